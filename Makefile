@@ -1,0 +1,54 @@
+# The README's commands. `make test` works on a fresh Debian/Ubuntu machine:
+# it installs what is missing, builds the firmware and the simavr harness, and
+# runs every test.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make
+PYTEST_ARGS ?=
+
+.PHONY: all deps apt venv firmware harness test test-firmware test-python demo bench clean
+
+all: firmware harness
+
+apt:
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing apt packages:$$missing"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $@
+
+venv: $(VENV)/.installed
+
+deps: apt venv
+
+firmware: apt
+	$(MAKE) -C firmware/arduino_mega
+
+harness: apt
+	$(MAKE) -C sim/avr
+
+test-firmware: apt
+	$(MAKE) -C firmware/arduino_mega test
+
+test-python: deps firmware harness
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test: deps firmware harness test-firmware test-python
+
+demo: deps firmware harness
+	$(VENV)/bin/cellbot demo $(ARGS)
+
+bench: deps firmware harness
+	$(VENV)/bin/cellbot bench $(ARGS)
+
+clean:
+	$(MAKE) -C firmware/arduino_mega clean
+	$(MAKE) -C sim/avr clean

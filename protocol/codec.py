@@ -1,0 +1,249 @@
+"""Host-side codec of the coil-driver protocol, built from messages.toml at import.
+
+A frame on the wire is COBS(header + payload + CRC) between two 0x00 bytes (the
+leading one ends any line noise before it, so the frame survives it).
+`encode` makes one; `decode_frame` checks and parses one (without delimiter);
+`StreamDecoder` takes arbitrary byte chunks and resynchronises after garbage.
+Every failure is a `ProtocolError` subclass whose `error` is the NACK code the
+receiver answers with (or None when no answer is due: the frame is not
+trustworthy enough to know whom to answer).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass, fields, make_dataclass
+from typing import Any
+
+from cobs import cobs
+from crc import Calculator, Crc16
+
+from .definition import DEFINITIONS, MessageDef
+
+PROTOCOL_VERSION = DEFINITIONS.version
+DEFINITIONS_HASH = DEFINITIONS.hash
+MAX_PAYLOAD_BYTES = DEFINITIONS.max_payload_bytes
+MAX_FRAME_BYTES = DEFINITIONS.max_encoded_frame_bytes
+_HEADER = struct.Struct("<BBH")
+_CRC = struct.Struct("<H")
+_crc16 = Calculator(Crc16.IBM_3740, optimized=True)  # CRC-16/CCITT-FALSE
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0 (check 0x29B1)."""
+    return _crc16.checksum(data)
+
+
+State = enum.IntEnum("State", DEFINITIONS.enums["state"])
+ErrorCode = enum.IntEnum("ErrorCode", DEFINITIONS.enums["error"])
+Fault = enum.IntEnum("Fault", DEFINITIONS.enums["fault"])
+Capability = enum.IntFlag("Capability", DEFINITIONS.enums["capability"])
+
+
+# ---- errors -------------------------------------------------------------------
+
+
+class ProtocolError(Exception):
+    """A frame that cannot be accepted. `error` is the NACK code, None for no reply."""
+
+    error: ErrorCode | None = None
+
+    def __init__(self, message: str, seq: int | None = None, msg_id: int | None = None):
+        super().__init__(message)
+        self.seq = seq
+        self.msg_id = msg_id
+
+
+class FramingError(ProtocolError):
+    """COBS decoding failed, or the frame is shorter than a header and CRC."""
+
+
+class FrameTooLong(FramingError):
+    """More bytes than the longest valid frame arrived before a delimiter."""
+
+
+class CrcError(ProtocolError):
+    """The CRC does not match: the frame is corrupt."""
+
+
+class BadVersion(ProtocolError):
+    error = ErrorCode.BAD_VERSION
+
+
+class UnknownMessage(ProtocolError):
+    error = ErrorCode.UNKNOWN_MESSAGE
+
+
+class BadLength(ProtocolError):
+    error = ErrorCode.BAD_LENGTH
+
+
+class NotFinite(ProtocolError):
+    error = ErrorCode.NOT_FINITE
+
+
+class OutOfRange(ProtocolError):
+    error = ErrorCode.OUT_OF_RANGE
+
+
+# ---- message classes ------------------------------------------------------------
+
+
+def _class_name(name: str) -> str:
+    return "".join(part.capitalize() for part in name.split("_"))
+
+
+class Message:
+    """Base of the generated message classes; `DEF` is the message's definition."""
+
+    DEF: MessageDef
+
+    def values(self) -> list[Any]:
+        out: list[Any] = []
+        for f in self.DEF.fields:
+            v = getattr(self, f.name)
+            out.extend(v if f.count > 1 else [v])
+        return out
+
+
+def _make_class(mdef: MessageDef) -> type[Message]:
+    specs = [(f.name, tuple if f.count > 1 else (float if f.is_float else int)) for f in mdef.fields]
+    cls = make_dataclass(_class_name(mdef.name), specs, bases=(Message,), frozen=True, namespace={"DEF": mdef})
+    cls.__doc__ = mdef.doc
+    cls.__module__ = __name__
+    return cls
+
+
+MESSAGE_CLASSES: dict[int, type[Message]] = {m.id: _make_class(m) for m in DEFINITIONS.messages}
+globals().update({cls.__name__: cls for cls in MESSAGE_CLASSES.values()})
+__all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
+    "Packet", "encode", "decode_frame", "StreamDecoder", "validate", "crc16", "ProtocolError",
+    "State", "ErrorCode", "Fault", "Capability", "PROTOCOL_VERSION", "DEFINITIONS_HASH",
+    "MAX_FRAME_BYTES", "MAX_PAYLOAD_BYTES", "raw_frame", "message_class", "Message", "MESSAGE_CLASSES",
+    "FramingError", "FrameTooLong", "CrcError", "BadVersion", "UnknownMessage", "BadLength", "NotFinite", "OutOfRange",
+]  # fmt: skip
+
+
+def message_class(name: str) -> type[Message]:
+    return MESSAGE_CLASSES[DEFINITIONS.by_name[name].id]
+
+
+@dataclass(frozen=True)
+class Packet:
+    """A decoded frame: the sender's sequence number and the message."""
+
+    seq: int
+    message: Message
+
+
+# ---- encode / decode ------------------------------------------------------------
+
+
+def validate(msg: Message, seq: int | None = None) -> None:
+    """Raise NotFinite / OutOfRange if a field breaks the definition's limits."""
+    mdef = msg.DEF
+    for f in mdef.fields:
+        raw = getattr(msg, f.name)
+        values = raw if f.count > 1 else (raw,)
+        for v in values:
+            if f.is_float and not math.isfinite(v):
+                raise NotFinite(f"{mdef.name}.{f.name} is {v}, must be finite", seq, mdef.id)
+            if f.min is not None and not (f.min <= v <= f.max):
+                raise OutOfRange(f"{mdef.name}.{f.name} = {v} outside [{f.min}, {f.max}]", seq, mdef.id)
+
+
+def raw_frame(msg: Message, seq: int, version: int = PROTOCOL_VERSION) -> bytes:
+    """Header + payload + CRC, before COBS (used by the vectors and the SPEC example)."""
+    body = _HEADER.pack(version, msg.DEF.id, seq & 0xFFFF) + msg.DEF.struct.pack(*msg.values())
+    return body + _CRC.pack(crc16(body))
+
+
+def encode(msg: Message, seq: int, *, check: bool = True) -> bytes:
+    """The complete wire frame (0x00 + COBS + 0x00). `check` refuses out-of-limit values."""
+    if check:
+        validate(msg, seq)
+    return b"\x00" + cobs.encode(raw_frame(msg, seq)) + b"\x00"
+
+
+def _parse(mdef: MessageDef, payload: bytes) -> Message:
+    values = list(mdef.struct.unpack(payload))
+    kwargs = {}
+    for f in mdef.fields:
+        if f.count > 1:
+            kwargs[f.name], values = tuple(values[: f.count]), values[f.count :]
+        else:
+            kwargs[f.name] = values.pop(0)
+    return MESSAGE_CLASSES[mdef.id](**kwargs)
+
+
+def decode_frame(frame: bytes, *, check: bool = True) -> Packet:
+    """Decode one frame (COBS bytes, no delimiter). Checks in the order SPEC.md gives."""
+    if len(frame) > MAX_FRAME_BYTES:
+        raise FrameTooLong(f"frame of {len(frame)} bytes exceeds {MAX_FRAME_BYTES}")
+    try:
+        raw = cobs.decode(bytes(frame))
+    except cobs.DecodeError as exc:
+        raise FramingError(f"bad COBS encoding ({exc})") from None
+    if len(raw) < _HEADER.size + _CRC.size:
+        raise FramingError(f"frame of {len(raw)} bytes is shorter than header + CRC")
+    body, (got_crc,) = raw[:-2], _CRC.unpack(raw[-2:])
+    if crc16(body) != got_crc:
+        raise CrcError(f"CRC mismatch: frame says 0x{got_crc:04X}, computed 0x{crc16(body):04X}")
+    version, msg_id, seq = _HEADER.unpack(body[: _HEADER.size])
+    payload = body[_HEADER.size :]
+    if version != PROTOCOL_VERSION:
+        raise BadVersion(f"protocol version {version}, this side speaks {PROTOCOL_VERSION}", seq, msg_id)
+    mdef = DEFINITIONS.by_id.get(msg_id)
+    if mdef is None:
+        raise UnknownMessage(f"unknown message id 0x{msg_id:02X}", seq, msg_id)
+    if len(payload) != mdef.payload_size:
+        raise BadLength(f"{mdef.name} payload is {len(payload)} bytes, expected {mdef.payload_size}", seq, msg_id)
+    msg = _parse(mdef, payload)
+    if check:
+        validate(msg, seq)
+    return Packet(seq, msg)
+
+
+class StreamDecoder:
+    """Splits a byte stream at 0x00 delimiters and decodes each frame.
+
+    `feed` never raises: it returns, in order, a Packet for every good frame and a
+    ProtocolError for every bad one, and drops bytes of an overlong frame until
+    the next delimiter (resynchronisation).
+    """
+
+    def __init__(self, *, check: bool = True):
+        self._buf = bytearray()
+        self._overflow = False
+        self._check = check
+
+    def feed(self, data: bytes) -> list[Packet | ProtocolError]:
+        out: list[Packet | ProtocolError] = []
+        for chunk_end, piece in _split_keep(data):
+            if self._overflow:
+                if chunk_end:
+                    self._overflow = False
+                continue
+            self._buf += piece
+            if len(self._buf) > MAX_FRAME_BYTES:
+                out.append(FrameTooLong(f"no delimiter within {MAX_FRAME_BYTES} bytes; resynchronising"))
+                self._buf.clear()
+                self._overflow = not chunk_end
+                continue
+            if chunk_end:
+                frame, self._buf = bytes(self._buf), bytearray()
+                if frame:  # empty frames (repeated delimiters) are idle fill, not errors
+                    try:
+                        out.append(decode_frame(frame, check=self._check))
+                    except ProtocolError as exc:
+                        out.append(exc)
+        return out
+
+
+def _split_keep(data: bytes):
+    """Yield (ends_with_delimiter, bytes_before_it) pieces of a chunk."""
+    parts = bytes(data).split(b"\x00")
+    for i, part in enumerate(parts):
+        yield i < len(parts) - 1, part
