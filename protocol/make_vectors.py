@@ -1,0 +1,157 @@
+"""Writes protocol/vectors/vectors.json: golden frames, valid and malformed.
+
+The file is committed; tests check that this script still reproduces it byte for
+byte (`python -m cellbot.protocol.make_vectors --check`), so a codec change that
+alters the wire format cannot slip through. Other implementations test against
+the JSON alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import struct
+import sys
+from pathlib import Path
+
+from cobs import cobs
+
+from . import codec as p
+from .definition import DEFINITIONS
+
+VECTOR_FILE = Path(__file__).with_name("vectors") / "vectors.json"
+
+DEFAULT_CONFIG = dict(
+    coil_gain=(1.0,) * 6,
+    coil_sign=(1, -1, 1, -1, 1, -1),
+    f_max_hz=20.0,
+    amplitude_max=1.0,
+    watchdog_timeout_ms=500,
+    telemetry_period_ms=100,
+    chirality=1,
+)
+
+# One representative instance of every message (values exactly representable in f32).
+EXAMPLES: dict[str, dict] = {
+    "HELLO": {},
+    "SET_ROLLING": dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5),
+    "SET_STATIC": dict(bx=0.25, by=-0.5, bz=1.0),
+    "STOP": {},
+    "HEARTBEAT": {},
+    "GET_CONFIG": {},
+    "SET_CONFIG": DEFAULT_CONFIG,
+    "SAVE_CONFIG": {},
+    "INFO": dict(
+        protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
+        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=15, coil_count=6,
+        f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
+        synthesis_rate_hz=10000,
+    ),  # fmt: skip
+    "CONFIG": DEFAULT_CONFIG,
+    "ACK": dict(ack_seq=41, ack_msg_id=0x10),
+    "NACK": dict(ack_seq=42, ack_msg_id=0x10, error=int(p.ErrorCode.OUT_OF_RANGE)),
+    "STATUS": dict(
+        state=1, fault=0, last_seq=41, uptime_ms=123456, frequency_hz=2.5, heading_rad=0.75,
+        amplitude=0.5, frames_ok=1000, crc_errors=2, framing_errors=3, rejected=4,
+        watchdog_trips=1, isr_load_permille=112,
+    ),  # fmt: skip
+}
+
+
+def _fields(msg: p.Message) -> dict:
+    return {f.name: (list(v) if isinstance(v := getattr(msg, f.name), tuple) else v) for f in msg.DEF.fields}
+
+
+def _valid(name: str, seq: int) -> dict:
+    msg = p.message_class(name)(**EXAMPLES[name])
+    return {
+        "name": f"valid_{name.lower()}",
+        "frame_hex": p.encode(msg, seq).hex(),
+        "expect": {"ok": True, "message": name, "seq": seq, "fields": _fields(msg)},
+    }
+
+
+def _wire(raw: bytes) -> str:
+    return (b"\x00" + cobs.encode(raw) + b"\x00").hex()
+
+
+def _with_crc(body: bytes) -> bytes:
+    return body + struct.pack("<H", p.crc16(body))
+
+
+def _bad(name: str, frame: bytes | str, error: type[p.ProtocolError], why: str) -> dict:
+    hexed = frame if isinstance(frame, str) else frame.hex()
+    nack = None if error.error is None else int(error.error)
+    return {"name": name, "why": why, "frame_hex": hexed, "expect": {"ok": False, "error": error.__name__, "nack": nack}}
+
+
+def _malformed() -> list[dict]:
+    rolling = p.SetRolling(**EXAMPLES["SET_ROLLING"])
+    good_raw = p.raw_frame(rolling, 7)
+    header = struct.Struct("<BBH")
+    roll_id = rolling.DEF.id
+    flipped = bytearray(good_raw)
+    flipped[5] ^= 0x01
+    too_long = bytes(range(1, 255)) * 2
+    return [
+        _bad("bad_crc", _wire(bytes(flipped)), p.CrcError, "one payload bit flipped after the CRC was computed"),
+        _bad("truncated", _wire(good_raw[:-3]), p.CrcError, "last three bytes missing: CRC no longer matches"),
+        _bad("too_short", _wire(b"\x01\x10\x07"), p.FramingError, "three bytes: shorter than header + CRC"),
+        _bad("bad_cobs", "0005010203" + "00", p.FramingError, "COBS code byte promises more bytes than the frame has"),
+        _bad("oversize", _wire(too_long[: DEFINITIONS.max_raw_frame_bytes + 10]), p.FrameTooLong,
+             "longer than the longest valid frame"),
+        _bad("wrong_version", _wire(_with_crc(header.pack(2, roll_id, 7) + good_raw[4:-2])), p.BadVersion,
+             "protocol version 2 in the header"),
+        _bad("unknown_id", _wire(_with_crc(header.pack(1, 0x7F, 7))), p.UnknownMessage, "message id 0x7F is not defined"),
+        _bad("bad_length", _wire(_with_crc(header.pack(1, roll_id, 7) + good_raw[4:-6])), p.BadLength,
+             "SET_ROLLING with 8 payload bytes instead of 12"),
+        _bad("nan_frequency", _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", math.nan, 0.0, 0.5))),
+             p.NotFinite, "frequency_hz is NaN"),
+        _bad("inf_heading", _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, math.inf, 0.5))),
+             p.NotFinite, "heading_rad is +infinity"),
+        _bad("frequency_out_of_range",
+             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 150.0, 0.0, 0.5))),
+             p.OutOfRange, "frequency_hz 150 above the message limit 100"),
+        _bad("amplitude_out_of_range",
+             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, 0.0, 1.5))),
+             p.OutOfRange, "amplitude 1.5 above 1"),
+        _bad("negative_frequency",
+             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", -1.0, 0.0, 0.5))),
+             p.OutOfRange, "frequency_hz below 0"),
+    ]  # fmt: skip
+
+
+def build() -> dict:
+    valid = [_valid(m.name, seq) for seq, m in enumerate(DEFINITIONS.messages, start=1)]
+    return {
+        "format": "cellbot-protocol-vectors",
+        "format_version": 1,
+        "protocol_version": p.PROTOCOL_VERSION,
+        "definitions_hash": p.DEFINITIONS_HASH,
+        "crc_check": {"input_ascii": "123456789", "crc16": p.crc16(b"123456789")},
+        "vectors": valid + _malformed(),
+    }
+
+
+def render() -> str:
+    return json.dumps(build(), indent=1) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="fail if the committed file is stale")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        if not VECTOR_FILE.exists() or VECTOR_FILE.read_text() != text:
+            print(f"{VECTOR_FILE} is stale: run python -m cellbot.protocol.make_vectors", file=sys.stderr)
+            return 1
+        return 0
+    VECTOR_FILE.parent.mkdir(exist_ok=True)
+    VECTOR_FILE.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
