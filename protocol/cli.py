@@ -1,0 +1,48 @@
+"""`cellbot protocol`: inspect frames and definitions when bringing up a coil driver."""
+
+from __future__ import annotations
+
+import json
+
+from . import codec as p
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("protocol", help="decode frames, show the protocol definitions")
+    cmds = parser.add_subparsers(dest="protocol_command", required=True)
+    decode = cmds.add_parser("decode", help="decode wire bytes given as hex (spaces allowed)")
+    decode.add_argument("hex", nargs="+", help="bytes as hex, e.g. '00 04 01 10 07 ... 00'")
+    decode.set_defaults(func=_decode)
+    info = cmds.add_parser("info", help="protocol version, definitions hash, frame limits")
+    info.set_defaults(func=_info)
+
+
+def _decode(args) -> int:
+    from ..cli import UserError
+
+    try:
+        data = bytes.fromhex("".join(args.hex))
+    except ValueError as exc:
+        raise UserError(f"not hex: {exc}") from None
+    if not data.endswith(b"\x00"):
+        data += b"\x00"
+    bad = 0
+    for item in p.StreamDecoder().feed(data):
+        if isinstance(item, p.Packet):
+            print(f"seq {item.seq}: {item.message}")
+        else:
+            bad += 1
+            code = "no reply" if item.error is None else f"NACK {item.error.name}"
+            print(f"error: {type(item).__name__}: {item} ({code})")
+    return 1 if bad else 0
+
+
+def _info(args) -> int:
+    print(json.dumps({
+        "protocol_version": p.PROTOCOL_VERSION,
+        "definitions_hash": f"0x{p.DEFINITIONS_HASH:08X}",
+        "max_payload_bytes": p.MAX_PAYLOAD_BYTES,
+        "max_frame_bytes": p.MAX_FRAME_BYTES,
+        "messages": {cls.DEF.name: f"0x{cls.DEF.id:02X}" for cls in p.MESSAGE_CLASSES.values()},
+    }, indent=1))  # fmt: skip
+    return 0
