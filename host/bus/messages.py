@@ -1,0 +1,172 @@
+"""Every message that travels on the bus, defined once with its encoding.
+
+Small messages are JSON objects (readable in any MCAP/Foxglove viewer and from
+any language); camera frames are a fixed binary header followed by the raw
+pixels, so a 5 MB frame is never copied through a text encoder. Every message
+carries `t_ns` (host monotonic time, or simulated time in lockstep) and `seq`
+(per publisher, +1 per message). The topic a type travels on is `TOPIC`, below
+`cellbot/<rig>/`.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import asdict, dataclass, field, fields
+from typing import ClassVar
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class BusMessageError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+@dataclass
+class BusMessage:
+    """Base: JSON encoding of all dataclass fields plus the schema version."""
+
+    TOPIC: ClassVar[str] = ""
+    t_ns: int = 0
+    seq: int = 0
+
+    def encode(self) -> bytes:
+        return json.dumps({"v": SCHEMA_VERSION, **asdict(self)}, separators=(",", ":")).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        try:
+            data = json.loads(payload)
+            if data.pop("v", None) != SCHEMA_VERSION:
+                raise BusMessageError(f"{cls.__name__}: schema version is not {SCHEMA_VERSION}")
+            names = {f.name for f in fields(cls)}
+            return cls(**{k: v for k, v in data.items() if k in names})
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise BusMessageError(f"{cls.__name__}: bad payload ({exc})") from None
+
+
+@dataclass
+class Detection(BusMessage):
+    """Where vision found the cellbot in one frame (pixel and stage coordinates)."""
+
+    TOPIC: ClassVar[str] = "vision/detection"
+    frame_seq: int = 0
+    found: bool = False
+    x_px: float = float("nan")
+    y_px: float = float("nan")
+    x_um: float = float("nan")
+    y_um: float = float("nan")
+    quality: float = 0.0  # 0..1, how sure the detector is
+    lost_frames: int = 0  # consecutive frames without a detection
+
+
+@dataclass
+class RobotState(BusMessage):
+    """Estimated stage position and filtered velocity of the cellbot."""
+
+    TOPIC: ClassVar[str] = "state"
+    x_um: float = float("nan")
+    y_um: float = float("nan")
+    vx_um_s: float = float("nan")
+    vy_um_s: float = float("nan")
+    valid: bool = False
+
+
+@dataclass
+class ReferencePoint(BusMessage):
+    """The desired position now (the controller samples its horizon from the path)."""
+
+    TOPIC: ClassVar[str] = "reference"
+    x_um: float = 0.0
+    y_um: float = 0.0
+
+
+@dataclass
+class FieldCommand(BusMessage):
+    """What the coils should do: a rolling field, or off (`stop`)."""
+
+    TOPIC: ClassVar[str] = "cmd/field"
+    frequency_hz: float = 0.0
+    heading_rad: float = 0.0
+    amplitude: float = 0.0
+    stop: bool = True
+    source: str = ""  # publishing node, for the log
+    reason: str = ""  # why (e.g. "safe: vision lost")
+
+
+@dataclass
+class FirmwareStatus(BusMessage):
+    """The driver's STATUS telemetry plus the link's own view of the connection."""
+
+    TOPIC: ClassVar[str] = "fw/status"
+    link: str = "disconnected"  # disconnected | handshake | connected
+    state: str = "UNKNOWN"
+    fault: str = "NONE"
+    uptime_ms: int = 0
+    frequency_hz: float = 0.0
+    heading_rad: float = 0.0
+    amplitude: float = 0.0
+    last_seq: int = 0
+    counters: dict = field(default_factory=dict)
+    nacks: int = 0
+    detail: str = ""
+
+
+@dataclass
+class NodeHeartbeat(BusMessage):
+    """A node's loop is alive (the liveliness token only proves the session is)."""
+
+    TOPIC: ClassVar[str] = "heartbeat"  # published under heartbeat/<node>
+    node: str = ""
+    loop_hz: float = 0.0
+    detail: str = ""
+
+
+@dataclass
+class SupervisorStatus(BusMessage):
+    """Rig health as the supervisor sees it; `safe` means the field is held off."""
+
+    TOPIC: ClassVar[str] = "supervisor/status"
+    safe: bool = True
+    reason: str = ""
+    nodes: dict = field(default_factory=dict)  # node -> "alive" | "silent" | "dead"
+
+
+@dataclass
+class Frame:
+    """A camera frame: 8-bit grayscale pixels of a region at (roi_x, roi_y)."""
+
+    TOPIC: ClassVar[str] = "camera/frame"
+    t_ns: int
+    seq: int
+    pixels: np.ndarray  # (height, width) uint8
+    roi_x: int = 0
+    roi_y: int = 0
+
+    _HEADER: ClassVar[struct.Struct] = struct.Struct("<4sHqQIIII")  # magic, version, t_ns, seq, w, h, x, y
+    _MAGIC: ClassVar[bytes] = b"CBFR"
+
+    def encode(self) -> bytes:
+        pix = np.ascontiguousarray(self.pixels, dtype=np.uint8)
+        h, w = pix.shape
+        header = self._HEADER.pack(self._MAGIC, SCHEMA_VERSION, self.t_ns, self.seq, w, h, self.roi_x, self.roi_y)
+        return header + pix.tobytes()
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Frame:
+        n = cls._HEADER.size
+        if len(payload) < n:
+            raise BusMessageError(f"Frame: {len(payload)} bytes, shorter than its header")
+        magic, version, t_ns, seq, w, h, x, y = cls._HEADER.unpack_from(payload)
+        if magic != cls._MAGIC or version != SCHEMA_VERSION:
+            raise BusMessageError("Frame: not a cellbot frame of this schema version")
+        if len(payload) != n + w * h:
+            raise BusMessageError(f"Frame: {len(payload) - n} pixel bytes for {w} x {h}")
+        pixels = np.frombuffer(payload, dtype=np.uint8, offset=n).reshape(h, w)
+        return cls(t_ns, seq, pixels, x, y)
+
+
+ALL_TYPES = (Frame, Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, NodeHeartbeat,
+             SupervisorStatus)  # fmt: skip

@@ -1,0 +1,186 @@
+"""Thin Eclipse Zenoh adapter: typed publish/subscribe, liveliness, clean shutdown.
+
+Topology (sandbox-safe by default): one process opens the session in `router`
+mode and listens on `tcp/127.0.0.1:<port>` (the supervisor, or `cellbot sim`
+when run alone); every other node is a `peer` that connects to it. Multicast and
+gossip scouting are off, so nothing leaves the machine unless the rig file names
+other endpoints (multi-machine labs: see docs/bus.md).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import zenoh
+
+from .messages import BusMessage, BusMessageError, Frame
+
+
+@dataclass
+class BusConfig:
+    """Where the bus lives. `router` is the endpoint every node meets at."""
+
+    rig: str = "sim"
+    router: str = "tcp/127.0.0.1:7447"
+    lease_ms: int = 1000  # a frozen (SIGSTOPped) node is declared dead after about this long
+    access_control_file: str = ""  # zenoh ACL (json5), applied by the router
+
+    def key(self, topic: str) -> str:
+        return f"cellbot/{self.rig}/{topic}"
+
+    def zenoh_config(self, as_router: bool) -> zenoh.Config:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps("router" if as_router else "peer"))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("scouting/gossip/enabled", "false")
+        cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+        if as_router:
+            cfg.insert_json5("listen/endpoints", json.dumps([self.router]))
+            cfg.insert_json5("connect/endpoints", "[]")
+            if self.access_control_file:
+                cfg.insert_json5("access_control", Path(self.access_control_file).read_text())
+        else:
+            cfg.insert_json5("listen/endpoints", "[]")
+            cfg.insert_json5("connect/endpoints", json.dumps([self.router]))
+        return cfg
+
+
+class Inbox:
+    """Messages of one subscription, handed to the node's own thread.
+
+    `newest_only` keeps just the last message (a controller wants the newest
+    state, vision the newest frame); otherwise up to `depth` are queued and the
+    oldest are dropped (counted in `dropped`).
+    """
+
+    def __init__(self, depth: int):
+        self._items: deque = deque(maxlen=depth)
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self.errors = 0
+
+    def put(self, item) -> None:
+        with self._cond:
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
+            self._items.append(item)
+            self._cond.notify()
+
+    def get(self, timeout_s: float | None = None):
+        """The next message, or None when none arrives within the timeout."""
+        with self._cond:
+            if not self._items and not self._cond.wait_for(lambda: bool(self._items), timeout_s):
+                return None
+            return self._items.popleft()
+
+    def drain(self) -> list:
+        with self._cond:
+            items = list(self._items)
+            self._items.clear()
+            return items
+
+
+class Publisher:
+    """Publishes one message type, stamping `t_ns` (if unset) and `seq`."""
+
+    def __init__(self, bus: Bus, key: str, clock_ns: Callable[[], int]):
+        self._pub = bus.session.declare_publisher(key)
+        self._clock_ns = clock_ns
+        self.key = key
+        self.seq = 0
+
+    def put(self, msg: BusMessage | Frame) -> None:
+        self.seq += 1
+        msg.seq = self.seq
+        if not msg.t_ns:
+            msg.t_ns = self._clock_ns()
+        self._pub.put(msg.encode())
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Bus:
+    """One node's session on the bus. Use as a context manager: it always closes."""
+
+    def __init__(self, config: BusConfig, node: str, *, as_router: bool = False,
+                 clock_ns: Callable[[], int] = time.monotonic_ns):  # fmt: skip
+        self.config = config
+        self.node = node
+        self.clock_ns = clock_ns
+        self.session = zenoh.open(config.zenoh_config(as_router))
+        self._closables: list = []
+
+    def key(self, topic: str) -> str:
+        return self.config.key(topic)
+
+    def publisher(self, msg_type: type, suffix: str = "") -> Publisher:
+        pub = Publisher(self, self.key(_topic(msg_type, suffix)), self.clock_ns)
+        self._closables.append(pub)
+        return pub
+
+    def subscribe(self, msg_type: type, *, suffix: str = "", newest_only: bool = False, depth: int = 256,
+                  callback: Callable | None = None) -> Inbox:  # fmt: skip
+        """Subscribe to a typed topic; messages arrive decoded in the returned Inbox
+        (or are handed to `callback` on zenoh's thread, which must be quick)."""
+        inbox = Inbox(1 if newest_only else depth)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = msg_type.decode(sample.payload.to_bytes())
+            except BusMessageError:
+                inbox.errors += 1
+                return
+            (callback or inbox.put)(msg)
+
+        self._closables.append(self.session.declare_subscriber(self.key(_topic(msg_type, suffix)), on_sample))
+        return inbox
+
+    def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        """Every sample under a key expression, undecoded (the recorder's view)."""
+        sub = self.session.declare_subscriber(
+            key_expr, lambda s: callback(str(s.key_expr), s.payload.to_bytes()) if s.kind == zenoh.SampleKind.PUT else None
+        )
+        self._closables.append(sub)
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        self.session.put(key, payload)
+
+    def declare_alive(self) -> None:
+        """A liveliness token `alive/<node>`: the supervisor sees this node die."""
+        self._closables.append(self.session.liveliness().declare_token(self.key(f"alive/{self.node}")))
+
+    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
+        """callback(node, alive) for every node token appearing or vanishing (history included)."""
+        prefix = self.key("alive/")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr)[len(prefix) :], sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(self.key("alive/*"), on_sample, history=True)
+        self._closables.append(sub)
+
+    def close(self) -> None:
+        for item in reversed(self._closables):
+            try:
+                (item.close if isinstance(item, Publisher) else item.undeclare)()
+            except zenoh.ZError:
+                pass
+        self._closables.clear()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _topic(msg_type: type, suffix: str) -> str:
+    return f"{msg_type.TOPIC}/{suffix}" if suffix else msg_type.TOPIC
