@@ -14,6 +14,7 @@ import sys
 # Modules with subcommands, in the order `cellbot --help` lists them.
 COMMAND_MODULES = [
     "cellbot.protocol.cli",
+    "cellbot.nodes.cli",
 ]
 
 

@@ -1,0 +1,160 @@
+"""The rig file: one TOML per rig, every setting of every node with its default here.
+
+`host/rigs/sim.toml` is the simulated rig (the default of every command);
+`host/rigs/lab-example.toml` is a starting point for a real one. A section missing
+from the file takes the defaults below; an unknown key is an error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from .bus.zenoh_bus import BusConfig
+from .settings_file import SettingsError, from_table, read_toml
+
+RIGS_DIR = Path(__file__).resolve().parent / "rigs"
+DEFAULT_RIG = RIGS_DIR / "sim.toml"
+
+
+@dataclass
+class SerialSettings:
+    port: str = ""  # e.g. /dev/ttyACM0; empty on a simulated rig (the simulator hands out its pty)
+    baud: int = 500000
+    reply_timeout_ms: int = 50  # SPEC section 8: no answer within this counts as lost
+    heartbeat_ms: int = 100  # at most watchdog / 3
+
+    def check(self) -> None:
+        if self.baud <= 0:
+            raise ValueError("baud must be positive")
+
+
+@dataclass
+class CameraSettings:
+    source: str = "sim"  # sim | opencv:<index or url> | genicam[:<serial>] | file:<video or image glob>
+    fps: float = 10.0
+    exposure_us: float = 0.0  # 0 keeps the camera's setting
+    roi: list[int] = field(default_factory=list)  # [x, y, width, height], empty for the full sensor
+
+    def check(self) -> None:
+        if self.fps <= 0:
+            raise ValueError("fps must be positive")
+        if self.roi and len(self.roi) != 4:
+            raise ValueError("roi is [x, y, width, height] or empty")
+
+
+@dataclass
+class VisionSettings:
+    threshold: int = 0  # 0: automatic (Otsu on the blurred frame); else the gray level below which is robot
+    blur_px: int = 5
+    min_area_px: int = 20
+    max_area_px: int = 5000
+    roi_px: int = 256  # side of the tracking window around the last position
+    reacquire_after_frames: int = 3  # full-frame search after this many misses in the ROI
+
+    def check(self) -> None:
+        if not 0 <= self.threshold <= 255:
+            raise ValueError("threshold is a gray level 0..255 (0 = automatic)")
+        if self.min_area_px >= self.max_area_px:
+            raise ValueError("min_area_px must be below max_area_px")
+
+
+@dataclass
+class CalibrationSettings:
+    """Pixel -> stage: stage = um_per_px * R(rotation) * (x_px, -y_px if flip_y) + offset."""
+
+    um_per_px: float = 1.0
+    flip_y: bool = True  # image y points down, stage y up
+    rotation_deg: float = 0.0
+    offset_um: list[float] = field(default_factory=lambda: [0.0, 0.0])
+
+    def check(self) -> None:
+        if not (self.um_per_px > 0 and math.isfinite(self.um_per_px)):
+            raise ValueError("um_per_px must be a positive number")
+
+
+@dataclass
+class EstimatorSettings:
+    window: int = 7  # frames in the Savitzky-Golay window (odd)
+    polyorder: int = 2
+
+    def check(self) -> None:
+        if self.window % 2 == 0 or self.window <= self.polyorder:
+            raise ValueError("window must be odd and larger than polyorder")
+
+
+@dataclass
+class ControlSettings:
+    """The MPC of the paper; defaults are the paper's values."""
+
+    mode: Literal["none", "gp_constant", "gp_along_horizon"] = "gp_constant"
+    dt_s: float = 0.1
+    horizon: int = 4
+    gamma: float = 0.85
+    q: float = 1.0
+    r: float = 0.01
+    f_max_hz: float = 5.0
+    amplitude: float = 1.0
+    model: str = ""  # model file; empty: no model yet (the controller refuses to run closed loop)
+
+    def check(self) -> None:
+        if self.dt_s <= 0 or self.horizon < 1 or not 0 < self.gamma <= 1:
+            raise ValueError("need dt_s > 0, horizon >= 1, 0 < gamma <= 1")
+        if not 0 < self.f_max_hz <= 100 or not 0 < self.amplitude <= 1:
+            raise ValueError("need 0 < f_max_hz <= 100 and 0 < amplitude <= 1")
+
+
+@dataclass
+class SafetySettings:
+    on_vision_lost: Literal["stop", "hold"] = "stop"
+    vision_lost_frames: int = 5
+    node_silent_ms: int = 500  # a node without heartbeat this long counts as dead
+    command_stale_ms: int = 300  # the link stops the field when no command is newer than this
+
+
+@dataclass
+class SimSettings:
+    scenario: str = ""  # scenario TOML; empty for the default scenario
+    firmware: Literal["python", "avr"] = "python"
+
+
+@dataclass
+class RecorderSettings:
+    directory: str = "runs"
+    flush_ms: int = 500
+
+
+@dataclass
+class RigConfig:
+    name: str = "sim"
+    simulated: bool = True
+    bus: BusConfig = field(default_factory=BusConfig)
+    serial: SerialSettings = field(default_factory=SerialSettings)
+    camera: CameraSettings = field(default_factory=CameraSettings)
+    vision: VisionSettings = field(default_factory=VisionSettings)
+    calibration: CalibrationSettings = field(default_factory=CalibrationSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    control: ControlSettings = field(default_factory=ControlSettings)
+    safety: SafetySettings = field(default_factory=SafetySettings)
+    sim: SimSettings = field(default_factory=SimSettings)
+    recorder: RecorderSettings = field(default_factory=RecorderSettings)
+    source: str = ""  # the file it came from
+
+    def check(self) -> None:
+        if not self.name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError("name may hold letters, digits, - and _ only (it is part of bus keys)")
+
+
+def load_rig(path: str | Path | None = None) -> RigConfig:
+    """Load a rig file (the simulated rig when None); errors name the file and field."""
+    path = Path(path) if path else DEFAULT_RIG
+    table = read_toml(path)
+    table.setdefault("bus", {})
+    rig = from_table(RigConfig, {**table, "source": str(path)}, f"{path}:")
+    rig.bus.rig = rig.name
+    return rig
+
+
+__all__ = ["RigConfig", "load_rig", "SettingsError", "DEFAULT_RIG"]
