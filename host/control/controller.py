@@ -1,0 +1,213 @@
+"""The MPC controller: one step = disturbance estimate + tracking QP + first control.
+
+The control loop calls `step` once per period with the measured position and the
+reference samples r_1..r_N. `step` never raises: a non-finite input, a malformed
+reference, a refused model or a solver failure returns the field-off command with
+the reason in the result (and logs it once when it first appears). Invalid settings
+and an unusable model raise ValueError at construction instead, outside the loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .command import FieldCommand
+from .config import MpcConfig
+from .frequency_disk import FrequencyDisk
+from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP
+
+log = logging.getLogger(__name__)
+
+# Sequential mode stops re-linearising once the plan moves less than this.
+SEQUENTIAL_TOLERANCE_HZ = 1e-6
+
+
+class ActuationModel(Protocol):
+    """What the controller needs of a learned model (cellbot.learning.model.CellbotModel).
+
+    Stage velocity = gain_matrix @ u + disturbance(u), u = f [cos heading, sin heading].
+    """
+
+    gain_matrix: np.ndarray
+    velocity_unit: str
+    f_max_hz: float
+    rig: str
+
+    def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and std of the disturbance velocity at controls u (n, 2), each (n, 2)."""
+
+
+@dataclass
+class StepResult:
+    """One step's command and diagnostics; `reason` says why the field is off, else None."""
+
+    command: FieldCommand
+    reason: str | None
+    status: str
+    planned_controls: np.ndarray | None = None
+    predicted_path_um: np.ndarray | None = None
+    disturbance_velocity: np.ndarray | None = None
+    qp_solves: int = 0
+    qp_iterations: int = 0
+    solve_time_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.reason is None
+
+
+def model_problem(model: object, config: MpcConfig) -> str | None:
+    """Why `model` cannot drive this controller, or None if it can."""
+    try:
+        rig, unit = model.rig, model.velocity_unit
+        gain = np.asarray(model.gain_matrix, dtype=float)
+        f_max = float(model.f_max_hz)
+        callable_disturbance = callable(model.disturbance)
+    except (AttributeError, TypeError, ValueError) as exc:
+        return f"model lacks the controller's interface ({exc}); give a cellbot.learning model"
+    if rig != config.rig:
+        return f"model was learned on rig {rig!r}, this controller drives rig {config.rig!r}; learn a model on this rig"
+    if unit != config.velocity_unit:
+        return f"model velocities are in {unit!r}, the controller needs {config.velocity_unit!r}; relearn or convert the model"
+    if gain.shape != (2, 2) or not np.all(np.isfinite(gain)):
+        return f"model gain_matrix must be a finite 2x2 matrix, got {gain.tolist()}"
+    if not np.isfinite(f_max) or f_max <= 0:
+        return f"model f_max_hz = {f_max} must be a positive frequency"
+    if not callable_disturbance:
+        return "model.disturbance is not callable"
+    return None
+
+
+class MpcController:
+    """Receding-horizon tracking with the learned actuation model (see MpcConfig for the problem)."""
+
+    def __init__(self, config: MpcConfig, model: ActuationModel):
+        self.config = config
+        problem = model_problem(model, config)
+        if problem:
+            raise ValueError(problem)
+        self._install(model)
+
+    def _install(self, model: ActuationModel) -> None:
+        cfg = self.config
+        self.model = model
+        self.f_max_hz = min(float(model.f_max_hz), cfg.f_max_hz or np.inf)
+        self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
+        self._gain = np.asarray(model.gain_matrix, dtype=float)
+        gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
+        qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
+        self._qp = qp_class(gains, cfg.dt_s, cfg.q, cfg.r, cfg.discount, self.disk)
+        self._refused: str | None = None
+        self.reset()
+
+    def set_model(self, model: ActuationModel) -> str | None:
+        """Swap in a newly learned model. Returns None, or the reason it was refused; a refused
+        model leaves the controller commanding field off until a valid model arrives."""
+        problem = model_problem(model, self.config)
+        if problem:
+            self._refused = f"model refused: {problem}"
+            log.warning(self._refused)
+            return problem
+        self._install(model)
+        return None
+
+    def reset(self) -> None:
+        """Forget the applied command and the last plan (e.g. after the field was off)."""
+        self._applied = np.zeros(2)
+        self._plan: np.ndarray | None = None
+        self._last_reason: str | None = None
+
+    def step(self, position_um: np.ndarray, reference_um: np.ndarray) -> StepResult:
+        """The command for now, given the position p_0 (2,) and the reference r_1..r_N (N, 2) in um."""
+        start = time.perf_counter()
+        try:
+            result = self._step(position_um, reference_um)
+        except Exception as exc:  # the loop must get a command, whatever broke
+            result = self._field_off(f"internal error in the controller: {exc!r}")
+        result.solve_time_s = time.perf_counter() - start
+        if result.reason != self._last_reason and result.reason is not None:
+            log.warning("field off: %s", result.reason)
+        self._last_reason = result.reason
+        return result
+
+    def _step(self, position_um, reference_um) -> StepResult:
+        if self._refused:
+            return self._field_off(self._refused)
+        n = self.config.horizon
+        p0 = np.asarray(position_um, dtype=float)
+        refs = np.asarray(reference_um, dtype=float)
+        if p0.shape != (2,):
+            return self._field_off(f"position has shape {p0.shape}, expected (2,) in um")
+        if not np.all(np.isfinite(p0)):
+            return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
+        if refs.ndim != 2 or refs.shape[1] != 2:
+            return self._field_off(f"reference has shape {refs.shape}, expected ({n}, 2) in um")
+        if refs.shape[0] != n:
+            return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
+        if not np.all(np.isfinite(refs)):
+            return self._field_off("reference contains a non-finite point")
+        if self.config.disturbance == "sequential":
+            return self._sequential(p0, refs)
+        if self.config.disturbance == "held":
+            velocity = self._disturbance_mean(self._applied[None])
+            if velocity is None:
+                return self._field_off(f"model disturbance is not finite at u = {self._applied.tolist()}")
+            velocity = np.repeat(velocity, n, axis=0)
+        else:
+            velocity = np.zeros((n, 2))
+        solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
+        return self._command(solution, velocity, solves=1, iterations=solution.iterations)
+
+    def _sequential(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
+        """Sequential QPs, each linearising the disturbance along the previous plan:
+        d(u) ~ d(v) + J(v) (u - v), J by forward differences in one batched model call."""
+        n, dt = self.config.horizon, self.config.dt_s
+        plan = (np.vstack([self._plan[1:], self._plan[-1:]]) if self._plan is not None
+                else np.repeat(self._applied[None], n, axis=0))
+        step_hz = 1e-4 * self.f_max_hz
+        solves = iterations = 0
+        for _ in range(self.config.sequential_iterations):
+            mean = self._disturbance_mean(np.vstack([plan, plan + [step_hz, 0.0], plan + [0.0, step_hz]]))
+            if mean is None:
+                return self._field_off("model disturbance is not finite along the planned controls")
+            velocity = mean[:n]
+            jacobian = np.stack([mean[n:2 * n] - velocity, mean[2 * n:] - velocity], axis=-1) / step_hz
+            self._qp.set_gains(self._gain + jacobian)
+            offsets = dt * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
+            solution = self._qp.solve(p0, offsets, refs)
+            solves, iterations = solves + 1, iterations + solution.iterations
+            if not solution.solved:
+                break
+            moved = np.abs(solution.controls - plan).max()
+            plan = solution.controls
+            if moved <= SEQUENTIAL_TOLERANCE_HZ:
+                break
+        return self._command(solution, velocity, solves, iterations)
+
+    def _disturbance_mean(self, u: np.ndarray) -> np.ndarray | None:
+        mean = np.asarray(self.model.disturbance(u)[0], dtype=float)
+        if mean.shape != u.shape:
+            raise ValueError(f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}")
+        return mean if np.all(np.isfinite(mean)) else None
+
+    def _command(self, solution: QpSolution, velocity: np.ndarray, solves: int, iterations: int) -> StepResult:
+        if not solution.solved:
+            return self._field_off(f"QP not solved (PIQP status {solution.status})")
+        if not (np.all(np.isfinite(solution.controls)) and np.all(np.isfinite(solution.path_um))):
+            return self._field_off("QP returned a non-finite solution")
+        u0 = self.disk.clip(solution.controls[0])
+        command = FieldCommand.from_control(u0, self.config.amplitude)
+        self._applied = u0
+        self._plan = solution.controls
+        return StepResult(command, None, solution.status, solution.controls, solution.path_um, velocity,
+                          solves, iterations)
+
+    def _field_off(self, reason: str) -> StepResult:
+        self._applied = np.zeros(2)
+        self._plan = None
+        return StepResult(FieldCommand.field_off(), reason, "field_off")
