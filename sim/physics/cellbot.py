@@ -1,0 +1,81 @@
+"""The lockstep integrator: held coil duties in, cellbot stage position out, deterministic under a seed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cellbot.sim.physics.coil_field import CoilField
+from cellbot.sim.physics.motion import RollingMotion
+from cellbot.sim.physics.rotation import rolling_heading_and_rate, rotation_per_substep
+from cellbot.sim.scenario import Scenario
+
+PHYSICS_STREAM = 0  # random stream of the physics under the scenario seed (the camera uses another)
+
+
+class CellbotPhysics:
+    """One cellbot driven by six coils.
+
+    `advance(t_end_s, t_s, duties)` takes duty samples (k,) times and (k, 6) signed
+    duties (coils +X -X +Y -Y +Z -Z), each held until the next sample, and
+    integrates from `time_s` to `t_end_s` in sub-steps. Samples later than
+    `t_end_s` are kept for the next call. Actuation latency delays the rolling
+    state (heading, rate, |B|) by `latency_s`, resolved to sub-steps.
+    """
+
+    def __init__(self, scenario: Scenario, seed: int | None = None):
+        self.scenario = scenario
+        p = scenario.physics
+        self.params = p
+        self.motion = RollingMotion(p)
+        self._field = CoilField(scenario.rig.coil_wiring, scenario.rig.coil_time_constant_s)
+        self._rng = np.random.default_rng([scenario.seed if seed is None else seed, PHYSICS_STREAM])
+        self._samples_per_substep = max(1, round(p.substep_s / p.field_sample_s))
+        self.time_s = 0.0
+        self.position_um = np.array([p.start_x_um, p.start_y_um], dtype=float)
+        self.true_velocity_um_s = np.zeros(2)
+        # rolling state per past sub-step, kept for the latency: end time, heading, rate, |B|
+        self._history = np.zeros((1, 4))
+
+    def advance(self, t_end_s: float, t_s=(), duties=None) -> None:
+        if duties is None:
+            duties = np.empty((0, 6))
+        self._field.push(t_s, duties)
+        span = t_end_s - self.time_s
+        if not span >= 0:
+            raise ValueError(f"advance to {t_end_s} s is before the physics time {self.time_s} s; time only moves "
+                             "forward")
+        if span == 0:
+            return
+        p = self.params
+        count = max(1, math.ceil(span / p.field_sample_s - 1e-9))
+        step_s = span / count
+        grid_t = self.time_s + step_s * np.arange(1, count + 1)
+        previous = self._field.field
+        field = self._field.sample(grid_t, step_s)
+        rotation, magnitude = rotation_per_substep(previous, field, self._samples_per_substep)
+        ends = grid_t[np.minimum(np.arange(1, len(rotation) + 1) * self._samples_per_substep, count) - 1]
+        durations = np.diff(np.concatenate([[self.time_s], ends]))
+        heading, rate = rolling_heading_and_rate(rotation / durations[:, None], p.chirality)
+        state = self._delayed(np.column_stack([ends, heading, rate, magnitude]))
+        velocity = self.motion.velocity(state[:, 1], state[:, 2], state[:, 3])
+        step = velocity * durations[:, None]
+        if p.diffusion_um2_s > 0:
+            step += self._rng.standard_normal(step.shape) * np.sqrt(2.0 * p.diffusion_um2_s * durations)[:, None]
+        self.position_um = self.position_um + step.sum(axis=0)
+        self.true_velocity_um_s = velocity[-1]
+        self.time_s = float(t_end_s)
+
+    def _delayed(self, new_state: np.ndarray) -> np.ndarray:
+        """The rolling state in force `latency_s` before each new sub-step's end."""
+        latency = self.params.latency_s
+        history = np.concatenate([self._history, new_state])
+        if latency == 0:
+            self._history = new_state[-1:]
+            return new_state
+        lookup = np.searchsorted(history[:, 0], new_state[:, 0] - latency - 1e-12, side="left")
+        lookup = np.clip(lookup, 0, len(history) - 1)
+        keep_from = max(0, np.searchsorted(history[:, 0], new_state[-1, 0] - latency, side="left") - 1)
+        self._history = history[keep_from:]
+        return history[lookup]
