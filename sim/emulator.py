@@ -1,0 +1,370 @@
+"""The coil driver's firmware, emulated in Python: bytes in, bytes out, duties out.
+
+A pure object with the simulator's firmware back-end interface (`write`, `read`,
+`advance_to`, `time_s`, `close`), reproducing the reference firmware's
+semantics: receiver checks and counters, the IDLE/ACTIVE/FAULT state machine,
+the command watchdog, periodic STATUS, and the synthesis interrupt's 32-bit
+phase accumulator at a fixed rate R. Time is counted in synthesis ticks
+(tick n is at n / R seconds); the synthesis of a whole interval is one numpy
+evaluation, so lockstep runs are limited by arithmetic, not by Python loops.
+
+Timing model: host bytes are handled at the driver's current time (replies are
+ready at once, well inside the 5 ms the SPEC allows); a new field is applied
+from the next synthesis tick, while STOP and a watchdog trip turn the coils off
+at once. Config persistence (the EEPROM): a JSON file when `config_path` is given
+(read at boot, written by SAVE_CONFIG; missing or corrupt means defaults, as on
+the reference driver), otherwise memory only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from cellbot import protocol as p
+
+COIL_COUNT = 6
+COIL_AXIS = np.array([0, 0, 1, 1, 2, 2])  # coils +X -X +Y -Y +Z -Z drive axes x x y y z z
+PHASE_BITS = 32
+FIRMWARE_VERSION = (0, 1, 0)
+DEFAULT_RATE_HZ = 10_000
+CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
+DEFAULT_CONFIG = p.SetConfig(
+    coil_gain=(1.0,) * COIL_COUNT,
+    coil_sign=(1, -1, 1, -1, 1, -1),
+    f_max_hz=20.0,
+    amplitude_max=1.0,
+    watchdog_timeout_ms=500,
+    telemetry_period_ms=100,
+    chirality=1,
+)
+CONFIG_FILE_FORMAT = "cellbot-driver-config"
+CONFIG_FILE_VERSION = 1
+
+_PHASE_MASK = (1 << PHASE_BITS) - 1
+_RADIANS_PER_COUNT = 2.0 * math.pi / (1 << PHASE_BITS)
+_OFF = np.zeros(COIL_COUNT)
+
+
+def phase_increment(frequency_hz: float, rate_hz: int) -> int:
+    """Accumulator step per tick: round(f * 2^32 / R), half away from zero."""
+    return math.floor(frequency_hz * (1 << PHASE_BITS) / rate_hz + 0.5) & _PHASE_MASK
+
+
+def check_config(config: p.SetConfig) -> None:
+    """Raise the ProtocolError (OUT_OF_RANGE / NOT_FINITE) a driver refuses `config` with."""
+    p.validate(config)
+    if config.chirality == 0:
+        raise p.OutOfRange("SET_CONFIG.chirality = 0, must be +1 or -1", msg_id=p.SetConfig.DEF.id)
+
+
+class ConfigFile:
+    """The emulated EEPROM: the saved configuration as versioned JSON."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def load(self) -> p.SetConfig | None:
+        """The saved configuration; None (boot with defaults, as the SPEC says) if none or corrupt."""
+        if not self.path.exists():
+            return None
+        try:
+            raw = json.loads(self.path.read_text())
+            return self._parse(raw)
+        except (OSError, ValueError, TypeError, p.ProtocolError) as exc:
+            warnings.warn(f"{self.path}: {exc}; booting with the default configuration", stacklevel=2)
+            return None
+
+    def _parse(self, raw) -> p.SetConfig:
+        header = (raw.get("format"), raw.get("version")) if isinstance(raw, dict) else None
+        if header != (CONFIG_FILE_FORMAT, CONFIG_FILE_VERSION):
+            raise ValueError(f"expected format {CONFIG_FILE_FORMAT!r} version {CONFIG_FILE_VERSION}, found {header}")
+        fields = {f.name: raw.get(f.name) for f in p.SetConfig.DEF.fields}
+        missing = [name for name, value in fields.items() if value is None]
+        if missing:
+            raise ValueError(f"missing field(s) {', '.join(missing)}")
+        for name in ("coil_gain", "coil_sign"):
+            if not isinstance(fields[name], list) or len(fields[name]) != COIL_COUNT:
+                raise ValueError(f"{name} must be a list of {COIL_COUNT} numbers (+X -X +Y -Y +Z -Z)")
+        config = p.SetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+        check_config(config)
+        return config
+
+    def save(self, config: p.SetConfig) -> None:
+        """Write atomically (a crash never leaves half a file). Raises OSError on failure."""
+        body = {"format": CONFIG_FILE_FORMAT, "version": CONFIG_FILE_VERSION, **asdict(config)}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(body, indent=2) + "\n")
+        tmp.replace(self.path)
+
+
+class FirmwareEmulator:
+    """The reference coil-driver firmware as a lockstep back end.
+
+    Parameters: `rate_hz` synthesis rate R; `rig_id` reported in INFO;
+    `config_path` persistent storage (None: memory only); `boot_fault`
+    Fault.RESET to emulate a boot after a hardware watchdog or brown-out reset.
+    """
+
+    def __init__(
+        self,
+        *,
+        rate_hz: int = DEFAULT_RATE_HZ,
+        rig_id: int = 0,
+        config_path: Path | None = None,
+        boot_fault: p.Fault = p.Fault.NONE,
+    ):
+        if int(rate_hz) != rate_hz or rate_hz < 1000:
+            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= 1000 Hz")
+        if boot_fault not in (p.Fault.NONE, p.Fault.RESET):
+            raise ValueError(f"boot_fault is {boot_fault!r}; a driver boots with fault NONE or RESET")
+        self.rate_hz = int(rate_hz)
+        self.rig_id = int(rig_id)
+        self._storage = ConfigFile(config_path) if config_path is not None else None
+        saved = self._storage.load() if self._storage else None
+        self.config: p.SetConfig = saved or DEFAULT_CONFIG
+        self._decoder = p.StreamDecoder(check=False)
+        self._out = bytearray()
+        self._tx_seq = 0
+        self._time_s = 0.0
+        self._tick = 0
+        self._last_feed_tick = 0
+        self._last_status_tick = 0
+        self.state = p.State.IDLE
+        self.fault = p.Fault(boot_fault)
+        self.last_seq = 0
+        self.frames_ok = self.crc_errors = self.framing_errors = self.rejected = self.watchdog_trips = 0
+        self._phase = 0
+        self._field_off()
+        self._duty = _OFF.copy()
+
+    # ---- back-end interface ----------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        return self._time_s
+
+    def write(self, data: bytes) -> None:
+        for item in self._decoder.feed(data):
+            self._receive(item)
+
+    def read(self) -> bytes:
+        out, self._out = bytes(self._out), bytearray()
+        return out
+
+    def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        if not t_s >= self._time_s:
+            raise ValueError(f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward")
+        times, duties = [np.array([self._time_s])], [self._duty[None, :]]
+        end_tick = math.floor(t_s * self.rate_hz + 1e-6)
+        while self._tick < end_tick:
+            stop = min(end_tick, self._last_status_tick + self._ticks(self.config.telemetry_period_ms))
+            watchdog_tick = self._last_feed_tick + self._ticks(self.config.watchdog_timeout_ms)
+            trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
+            if trips:
+                stop = watchdog_tick
+            self._synthesize(stop - 1 if trips else stop, times, duties)
+            self._tick = stop
+            if trips:
+                self._trip_watchdog()
+                times.append(np.array([stop / self.rate_hz]))
+                duties.append(self._duty[None, :])
+            if stop - self._last_status_tick >= self._ticks(self.config.telemetry_period_ms):
+                self._last_status_tick = stop
+                self._send(self.status_message())
+        self._time_s = float(t_s)
+        return np.concatenate(times), np.concatenate(duties)
+
+    def close(self) -> None:
+        """Nothing to release: the emulator holds no OS resources."""
+
+    # ---- observation -------------------------------------------------------------
+
+    def status_message(self) -> p.Status:
+        """The STATUS the driver would send now."""
+        rolling = self._mode == "rolling"
+        return p.Status(
+            state=int(self.state),
+            fault=int(self.fault),
+            last_seq=self.last_seq,
+            uptime_ms=(self._tick * 1000 // self.rate_hz) & 0xFFFFFFFF,
+            frequency_hz=self._frequency_hz if rolling else 0.0,
+            heading_rad=self._heading_rad if rolling else 0.0,
+            amplitude=self._amplitude if rolling else 0.0,
+            frames_ok=self.frames_ok & 0xFFFFFFFF,
+            crc_errors=self.crc_errors & 0xFFFFFFFF,
+            framing_errors=self.framing_errors & 0xFFFFFFFF,
+            rejected=self.rejected & 0xFFFFFFFF,
+            watchdog_trips=self.watchdog_trips & 0xFFFFFFFF,
+            isr_load_permille=0,
+        )
+
+    # ---- receiver ------------------------------------------------------------------
+
+    def _receive(self, item: p.Packet | p.ProtocolError) -> None:
+        if isinstance(item, p.FramingError):
+            self.framing_errors += 1
+            return
+        if isinstance(item, p.CrcError):
+            self.crc_errors += 1
+            return
+        self.frames_ok += 1
+        if isinstance(item, p.ProtocolError):
+            error = item.error
+            mdef = p.MESSAGE_CLASSES.get(item.msg_id)
+            if isinstance(item, p.BadLength) and mdef is not None and mdef.DEF.direction != "host_to_driver":
+                error = p.ErrorCode.UNKNOWN_MESSAGE  # unknown to the driver, whatever its length
+            self._nack(item.seq, item.msg_id, error)
+            return
+        msg, seq = item.message, item.seq
+        if msg.DEF.direction != "host_to_driver":
+            self._nack(seq, msg.DEF.id, p.ErrorCode.UNKNOWN_MESSAGE)
+            return
+        try:
+            p.validate(msg, seq)
+        except p.ProtocolError as exc:
+            self._nack(seq, msg.DEF.id, exc.error)
+            return
+        reply = self._handle(msg)
+        if isinstance(reply, p.ErrorCode):
+            self._nack(seq, msg.DEF.id, reply)
+            return
+        self.last_seq = seq
+        self._last_feed_tick = self._tick
+        self._send(reply if reply is not None else p.Ack(ack_seq=seq, ack_msg_id=msg.DEF.id))
+
+    def _handle(self, msg: p.Message) -> p.Message | p.ErrorCode | None:
+        """Apply one valid host message: its reply (None for ACK) or the NACK code."""
+        cfg = self.config
+        if isinstance(msg, p.Hello):
+            return self._info()
+        if isinstance(msg, p.GetConfig):
+            return p.Config(**asdict(cfg))
+        if isinstance(msg, p.SetRolling):
+            if msg.frequency_hz > cfg.f_max_hz or msg.amplitude > cfg.amplitude_max:
+                return p.ErrorCode.OUT_OF_RANGE
+            self._mode = "rolling"
+            self._frequency_hz, self._heading_rad, self._amplitude = msg.frequency_hz, msg.heading_rad, msg.amplitude
+            self._increment = phase_increment(msg.frequency_hz, self.rate_hz)
+            self._enter_active()
+        elif isinstance(msg, p.SetStatic):
+            if max(abs(msg.bx), abs(msg.by), abs(msg.bz)) > cfg.amplitude_max:
+                return p.ErrorCode.OUT_OF_RANGE
+            self._field_off()
+            self._mode = "static"
+            self._static_field = np.array([msg.bx, msg.by, msg.bz])
+            self._enter_active()
+        elif isinstance(msg, p.Stop):
+            self._field_off()
+            self._duty = _OFF.copy()
+            self.state, self.fault = p.State.IDLE, p.Fault.NONE
+        elif isinstance(msg, p.SetConfig):
+            if self.state == p.State.ACTIVE:
+                return p.ErrorCode.BAD_STATE
+            try:
+                check_config(msg)
+            except p.ProtocolError as exc:
+                return exc.error
+            self.config = msg
+        elif isinstance(msg, p.SaveConfig):
+            try:
+                if self._storage is not None:
+                    self._storage.save(self.config)
+            except OSError:
+                return p.ErrorCode.STORAGE_FAILED
+        return None  # HEARTBEAT and the commands above: ACK
+
+    def _nack(self, seq: int | None, msg_id: int | None, error: p.ErrorCode) -> None:
+        self.rejected += 1
+        self._send(p.Nack(ack_seq=seq or 0, ack_msg_id=msg_id or 0, error=int(error)))
+
+    def _send(self, msg: p.Message) -> None:
+        self._out += p.encode(msg, self._tx_seq, check=False)
+        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+
+    def _info(self) -> p.Info:
+        major, minor, patch = FIRMWARE_VERSION
+        return p.Info(
+            protocol_version=p.PROTOCOL_VERSION,
+            firmware_major=major,
+            firmware_minor=minor,
+            firmware_patch=patch,
+            definitions_hash=p.DEFINITIONS_HASH,
+            rig_id=self.rig_id,
+            capabilities=int(CAPABILITIES),
+            coil_count=COIL_COUNT,
+            f_max_hz=self.config.f_max_hz,
+            amplitude_max=self.config.amplitude_max,
+            watchdog_timeout_ms=self.config.watchdog_timeout_ms,
+            telemetry_period_ms=self.config.telemetry_period_ms,
+            synthesis_rate_hz=self.rate_hz,
+        )
+
+    # ---- state machine ---------------------------------------------------------------
+
+    def _enter_active(self) -> None:
+        self.state, self.fault = p.State.ACTIVE, p.Fault.NONE
+
+    def _field_off(self) -> None:
+        """Synthesis parameters of 'no field'; the phase accumulator keeps its value."""
+        self._mode = "off"
+        self._increment = 0
+        self._frequency_hz = self._heading_rad = self._amplitude = 0.0
+        self._static_field = np.zeros(3)
+
+    def _trip_watchdog(self) -> None:
+        self._field_off()
+        self._duty = _OFF.copy()
+        self.state, self.fault = p.State.FAULT, p.Fault.WATCHDOG
+        self.watchdog_trips += 1
+
+    def _ticks(self, ms: int) -> int:
+        return -(-ms * self.rate_hz // 1000)  # ceil: never earlier than the configured time
+
+    # ---- synthesis ---------------------------------------------------------------------
+
+    def _synthesize(self, last_tick: int, times: list, duties: list) -> None:
+        """Run the synthesis interrupt for ticks (self._tick, last_tick]; append duty changes."""
+        count = last_tick - self._tick
+        if count <= 0:
+            return
+        if self._mode == "rolling" and self._increment != 0:
+            steps = np.arange(1, count + 1, dtype=np.uint64)
+            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(_PHASE_MASK)
+            self._phase = int(phases[-1])
+            duty = self._coil_duties(self._field_at(phases))
+            times.append((self._tick + np.arange(1, count + 1)) / self.rate_hz)
+            duties.append(duty)
+            self._duty = duty[-1].copy()
+            return
+        if self._mode == "rolling":
+            duty = self._coil_duties(self._field_at(np.array([self._phase], dtype=np.uint64)))[0]
+        elif self._mode == "static":
+            duty = self._coil_duties(self._static_field[None, :])[0]
+        else:
+            duty = _OFF
+        if not np.array_equal(duty, self._duty):
+            times.append(np.array([(self._tick + 1) / self.rate_hz]))
+            duties.append(duty[None, :])
+            self._duty = duty.copy()
+
+    def _field_at(self, phases: np.ndarray) -> np.ndarray:
+        """Rolling field B (k, 3) at accumulator values `phases`."""
+        phi = phases.astype(np.float64) * _RADIANS_PER_COUNT
+        roll = self.config.chirality * np.sin(phi) * self._amplitude
+        field = np.empty((len(phases), 3))
+        field[:, 0] = roll * math.cos(self._heading_rad)
+        field[:, 1] = roll * math.sin(self._heading_rad)
+        field[:, 2] = np.cos(phi) * self._amplitude
+        return field
+
+    def _coil_duties(self, field: np.ndarray) -> np.ndarray:
+        """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1)."""
+        scale = np.asarray(self.config.coil_sign, dtype=np.float64) * np.asarray(self.config.coil_gain)
+        return np.clip(field[:, COIL_AXIS] * scale, -1.0, 1.0)
+
