@@ -1,18 +1,19 @@
-"""The controller's settings: one validated object, read from the rig file's [control] table.
+"""The controller's settings: one validated object, built from the rig file's [control] section.
 
-Invalid settings fail here, at construction, with a message naming the key and the
-fix, so that nothing in the control loop has to doubt them.
+The names follow the rig file (cellbot.rig.ControlSettings) so one vocabulary serves
+both. Invalid settings fail here, at construction, with a message naming the key
+and the fix, so that nothing in the control loop has to doubt them.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-DISTURBANCE_MODES = ("none", "held", "sequential")
+MODES = ("none", "gp_constant", "gp_along_horizon")
 FORMULATIONS = ("condensed", "sparse")
 
 
@@ -41,15 +42,16 @@ def _weight_matrix(value: Any, key: str, source: str) -> np.ndarray:
 class MpcConfig:
     """Settings of the tracking MPC; the defaults are the paper's values.
 
-    Cost: sum over t = 1..N of discount^(t-1) (p_t - r_t)' q (p_t - r_t), plus
+    Cost: sum over t = 1..N of gamma^(t-1) (p_t - r_t)' q (p_t - r_t), plus
     sum over t = 0..N-1 of u_t' r u_t (controls are not discounted).
 
     rig: the rig this controller drives; a model learned on another rig is refused.
     horizon: N, predicted steps. dt_s: step of the Euler model (= control period).
     q: position weight (1/um^2). r: control weight (1/Hz^2).
-    disturbance: "none" (naive MPC), "held" (model disturbance at the current
-      command, held over the horizon: the paper) or "sequential" (evaluated along
-      the predicted controls, re-linearised over `sequential_iterations` QPs).
+    mode: how the model's disturbance enters the prediction: "none" (the naive MPC
+      baseline), "gp_constant" (the disturbance at the current command, held over
+      the horizon: the paper) or "gp_along_horizon" (evaluated along the predicted
+      controls, re-linearised at the previous solution for `sequential_iterations` QPs).
     disk_sides: sides of the polygon inscribed in the disk |u| <= f_max (a multiple of
       4: the faces normal to x and y become the cheap variable bounds).
     formulation: "condensed" (dense, controls only: fastest for short horizons) or
@@ -63,10 +65,10 @@ class MpcConfig:
     rig: str
     horizon: int = 4
     dt_s: float = 0.1
-    discount: float = 0.85
+    gamma: float = 0.85
     q: np.ndarray = field(default_factory=lambda: np.eye(2))
     r: np.ndarray = field(default_factory=lambda: 0.01 * np.eye(2))
-    disturbance: str = "held"
+    mode: str = "gp_constant"
     sequential_iterations: int = 3
     disk_sides: int = 16
     formulation: str = "condensed"
@@ -83,12 +85,12 @@ class MpcConfig:
             raise ValueError(f"{src}: horizon = {self.horizon!r}; it must be an integer >= 1 (the paper uses 4)")
         if not _finite_number(self.dt_s) or self.dt_s <= 0:
             raise ValueError(f"{src}: dt_s = {self.dt_s!r}; it must be a positive number of seconds (the paper uses 0.1)")
-        if not _finite_number(self.discount) or not 0 < self.discount <= 1:
-            raise ValueError(f"{src}: discount = {self.discount!r}; it must be in (0, 1] (the paper uses 0.85)")
+        if not _finite_number(self.gamma) or not 0 < self.gamma <= 1:
+            raise ValueError(f"{src}: gamma = {self.gamma!r}; it must be in (0, 1] (the paper uses 0.85)")
         object.__setattr__(self, "q", _weight_matrix(self.q, "q", src))
         object.__setattr__(self, "r", _weight_matrix(self.r, "r", src))
-        if self.disturbance not in DISTURBANCE_MODES:
-            raise ValueError(f"{src}: disturbance = {self.disturbance!r}; choose one of {', '.join(DISTURBANCE_MODES)}")
+        if self.mode not in MODES:
+            raise ValueError(f"{src}: mode = {self.mode!r}; choose one of {', '.join(MODES)}")
         if (isinstance(self.sequential_iterations, bool) or not isinstance(self.sequential_iterations, int)
                 or self.sequential_iterations < 1):
             raise ValueError(f"{src}: sequential_iterations = {self.sequential_iterations!r}; it must be an integer >= 1")
@@ -105,13 +107,12 @@ class MpcConfig:
             raise ValueError(f"{src}: velocity_unit = {self.velocity_unit!r}; give the unit, e.g. \"um/s\"")
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], *, rig: str, source: str = "rig file [control]") -> MpcConfig:
-        """Build from a TOML table; unknown keys are refused so that a typo is not silently ignored."""
-        known = {f.name for f in fields(cls)} - {"rig", "source"}
-        unknown = sorted(set(table) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown key(s) {', '.join(unknown)}; known keys are {', '.join(sorted(known))}")
-        return cls(rig=rig, source=source, **dict(table))
+    def from_settings(cls, settings: object, *, rig: str, source: str = "rig file [control]") -> MpcConfig:
+        """From the rig file's [control] section (cellbot.rig.ControlSettings): every field of this
+        class the section has; the others keep their defaults."""
+        names = {f.name for f in fields(cls)} - {"rig", "source"}
+        values = {name: getattr(settings, name) for name in names if hasattr(settings, name)}
+        return cls(rig=rig, source=source, **values)
 
 
 def _finite_number(value: Any) -> bool:

@@ -101,7 +101,7 @@ class MpcController:
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
-        self._qp = qp_class(gains, cfg.dt_s, cfg.q, cfg.r, cfg.discount, self.disk)
+        self._qp = qp_class(gains, cfg.dt_s, cfg.q, cfg.r, cfg.gamma, self.disk)
         self._refused: str | None = None
         self.reset()
 
@@ -151,9 +151,9 @@ class MpcController:
             return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
         if not np.all(np.isfinite(refs)):
             return self._field_off("reference contains a non-finite point")
-        if self.config.disturbance == "sequential":
-            return self._sequential(p0, refs)
-        if self.config.disturbance == "held":
+        if self.config.mode == "gp_along_horizon":
+            return self._along_horizon(p0, refs)
+        if self.config.mode == "gp_constant":
             velocity = self._disturbance_mean(self._applied[None])
             if velocity is None:
                 return self._field_off(f"model disturbance is not finite at u = {self._applied.tolist()}")
@@ -163,7 +163,7 @@ class MpcController:
         solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
         return self._command(solution, velocity, solves=1, iterations=solution.iterations)
 
-    def _sequential(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
+    def _along_horizon(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
         """Sequential QPs, each linearising the disturbance along the previous plan:
         d(u) ~ d(v) + J(v) (u - v), J by forward differences in one batched model call."""
         n, dt = self.config.horizon, self.config.dt_s

@@ -4,12 +4,12 @@ Model over the horizon (t = 0..N-1): p_{t+1} = p_t + dt_s * K_t u_t + o_t, where
 the stage's actuation gain (the learned gain matrix, plus the disturbance's Jacobian
 when re-linearised) and o_t the stage's known displacement (dt_s times the
 disturbance, minus the linearisation's constant). Cost: sum_{t=1..N}
-discount^(t-1) (p_t - r_t)' Q (p_t - r_t) + sum_{t=0..N-1} u_t' R u_t, subject to
+gamma^(t-1) (p_t - r_t)' Q (p_t - r_t) + sum_{t=0..N-1} u_t' R u_t, subject to
 u_t inside the frequency polygon.
 
 Two formulations of the same problem:
 - CondensedTrackingQP eliminates the positions: 2N variables, a dense Hessian that
-  depends only on K, dt, N, discount, Q, R, so each step updates only the linear
+  depends only on K, dt, N, gamma, Q, R, so each step updates only the linear
   term. Fastest for short horizons.
 - SparseTrackingQP keeps the positions as variables with the dynamics as equality
   constraints: 4N variables but banded, so it scales linearly with N.
@@ -40,9 +40,9 @@ class QpSolution:
     iterations: int
 
 
-def stage_weights(q: np.ndarray, discount: float, horizon: int) -> np.ndarray:
-    """discount^(t-1) Q for the predicted positions p_1..p_N, shape (N, 2, 2)."""
-    return discount ** np.arange(horizon)[:, None, None] * q
+def stage_weights(q: np.ndarray, gamma: float, horizon: int) -> np.ndarray:
+    """gamma^(t-1) Q for the predicted positions p_1..p_N, shape (N, 2, 2)."""
+    return gamma ** np.arange(horizon)[:, None, None] * q
 
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:
@@ -68,12 +68,12 @@ class CondensedTrackingQP:
     """Controls-only QP: minimise U' H U + 2 U' F e with e = stacked (p0 + cumsum o - r)."""
 
     def __init__(self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray,
-                 discount: float, disk: FrequencyDisk):
+                 gamma: float, disk: FrequencyDisk):
         self.horizon = len(gains)
         self.dt_s = dt_s
         self.disk = disk
         n = self.horizon
-        self._weights = _block_diag(stage_weights(q, discount, n))
+        self._weights = _block_diag(stage_weights(q, gamma, n))
         self._control_weights = _block_diag(np.repeat(r[None], n, axis=0))
         # Stacked positions = E p0 + S o + S blockdiag(dt K_t) U, E = stacked identities, S = cumulative sum.
         self._cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(2))
@@ -115,11 +115,11 @@ class SparseTrackingQP:
     """QP over x = [u_0, p_1, u_1, p_2, ...] with the dynamics as equality constraints."""
 
     def __init__(self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray,
-                 discount: float, disk: FrequencyDisk):
+                 gamma: float, disk: FrequencyDisk):
         self.horizon = n = len(gains)
         self.dt_s = dt_s
         self.disk = disk
-        self._weights = stage_weights(q, discount, n)
+        self._weights = stage_weights(q, gamma, n)
         u_index = 4 * np.arange(n)[:, None] + np.arange(2)  # (N, 2) columns of u_t
         p_index = u_index + 2  # columns of p_{t+1}
         self._u_index, self._p_index = u_index, p_index

@@ -1,0 +1,103 @@
+"""The controller: disturbance modes against the independent solver, command output, closed loop."""
+
+import numpy as np
+import pytest
+
+from cellbot import protocol
+from cellbot.control import MpcConfig, MpcController
+from cellbot.control.references import circle
+
+from .fake_model import LAB_LIKE_GAIN, AffineModel
+from .reference_solver import all_face_normals, solve_reference
+
+SLOPE = np.array([[1.5, -0.8], [0.6, 2.0]])  # disturbance grows with the command
+OFFSET = np.array([4.0, -3.0])  # drift, um/s
+REFS = np.array([[30.0, 10.0], [34.0, 12.0], [38.0, 14.0], [42.0, 16.0]])
+
+
+def _controller(mode, formulation="condensed", **model_kwargs):
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET, **model_kwargs)
+    return MpcController(MpcConfig(rig="testrig", mode=mode, formulation=formulation), model), model
+
+
+def _expected(p0, gains, velocity, refs):
+    return solve_reference(p0, refs, gains, 0.1 * velocity, 0.1, np.eye(2), 0.01 * np.eye(2), 0.85,
+                           all_face_normals(16), 5.0 * np.cos(np.pi / 16))
+
+
+@pytest.mark.parametrize("formulation", ["condensed", "sparse"])
+def test_none_mode_ignores_the_disturbance(formulation):
+    controller, model = _controller("none", formulation)
+    result = controller.step(np.zeros(2), REFS)
+    expected = _expected(np.zeros(2), [LAB_LIKE_GAIN] * 4, np.zeros((4, 2)), REFS)
+    assert result.ok and not model.calls
+    np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("formulation", ["condensed", "sparse"])
+def test_gp_constant_holds_the_disturbance_at_the_applied_command(formulation):
+    controller, model = _controller("gp_constant", formulation)
+    first = controller.step(np.zeros(2), REFS)
+    second = controller.step(np.array([1.0, 2.0]), REFS)
+    np.testing.assert_array_equal(model.calls[0], [[0.0, 0.0]])  # nothing applied yet
+    np.testing.assert_allclose(model.calls[1], [first.command.control])  # one model call per step
+    held = np.tile(model.velocity(first.command.control) - LAB_LIKE_GAIN @ first.command.control, (4, 1))
+    expected = _expected(np.array([1.0, 2.0]), [LAB_LIKE_GAIN] * 4, held, REFS)
+    np.testing.assert_allclose(second.planned_controls, expected, atol=1e-6)
+    np.testing.assert_allclose(second.disturbance_velocity, held)
+
+
+@pytest.mark.parametrize("formulation", ["condensed", "sparse"])
+def test_gp_along_horizon_solves_the_true_problem_for_an_affine_disturbance(formulation):
+    """An affine disturbance is linearised exactly, so the sequential QPs reach the true optimum."""
+    controller, _ = _controller("gp_along_horizon", formulation)
+    result = controller.step(np.zeros(2), REFS)
+    expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
+    assert result.ok and 2 <= result.qp_solves <= 3
+    np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
+
+
+def test_gp_along_horizon_batches_one_model_call_per_qp():
+    controller, model = _controller("gp_along_horizon")
+    result = controller.step(np.zeros(2), REFS)
+    assert len(model.calls) == result.qp_solves and model.calls[0].shape == (12, 2)
+
+
+def test_command_is_the_first_control_as_frequency_and_heading():
+    controller, _ = _controller("gp_constant")
+    result = controller.step(np.zeros(2), REFS)
+    u0 = result.planned_controls[0]
+    assert result.command.frequency_hz == pytest.approx(np.hypot(*u0))
+    assert result.command.heading_rad == pytest.approx(np.arctan2(u0[1], u0[0]))
+    packet = protocol.decode_frame(protocol.encode(result.command.to_message(), seq=1)[1:-1])
+    assert isinstance(packet.message, protocol.SetRolling)
+    assert packet.message.frequency_hz == pytest.approx(result.command.frequency_hz, rel=1e-6)
+    assert packet.message.amplitude == 1.0
+
+
+def test_predicted_path_follows_the_model():
+    controller, model = _controller("gp_along_horizon")
+    result = controller.step(np.array([5.0, -5.0]), REFS)
+    p, path = np.array([5.0, -5.0]), []
+    for u in result.planned_controls:
+        p = p + 0.1 * model.velocity(u)
+        path.append(p)
+    np.testing.assert_allclose(result.predicted_path_um, path, atol=1e-5)
+
+
+def _closed_loop_error(mode):
+    """Track a circle in lockstep with a plant the model describes exactly; mean error in um."""
+    controller, model = _controller(mode)
+    path = circle(40.0, 15.0)
+    p, errors = np.zeros(2) + path.position(0.0), []
+    for k in range(120):
+        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+        p = p + 0.1 * model.velocity(result.command.control)
+        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    return np.mean(errors[20:])
+
+
+def test_modelled_disturbance_improves_closed_loop_tracking():
+    none, constant, along = (_closed_loop_error(m) for m in ("none", "gp_constant", "gp_along_horizon"))
+    assert along < constant < none
+    assert along < 0.5  # the model is exact: only the horizon's discretisation remains
