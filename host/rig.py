@@ -21,14 +21,19 @@ DEFAULT_RIG = RIGS_DIR / "sim.toml"
 
 @dataclass
 class SerialSettings:
-    port: str = ""  # e.g. /dev/ttyACM0; empty on a simulated rig (the simulator hands out its pty)
+    """The link node's port (host/nodes/link.py). $CELLBOT_SERIAL_PORT, when set, overrides `port`."""
+
+    port: str = ""  # e.g. /dev/ttyACM0; empty on a simulated rig (`cellbot up` hands the simulator's pty over)
     baud: int = 500000
-    reply_timeout_ms: int = 50  # SPEC section 8: no answer within this counts as lost
-    heartbeat_ms: int = 100  # at most watchdog / 3
+    reply_timeout_ms: int = 50  # SPEC section 8: no answer within this counts as lost (resent once)
+    heartbeat_ms: int = 100  # HEARTBEAT while a command is held; the link uses at most watchdog / 3
+    allow_definitions_mismatch: bool = False  # drive a driver built from other message definitions (SPEC 9)
 
     def check(self) -> None:
         if self.baud <= 0:
             raise ValueError("baud must be positive")
+        if not 1 <= self.reply_timeout_ms <= 1000 or not 10 <= self.heartbeat_ms <= 1000:
+            raise ValueError("need 1 <= reply_timeout_ms <= 1000 and 10 <= heartbeat_ms <= 1000")
 
 
 @dataclass
@@ -98,6 +103,7 @@ class ControlSettings:
     f_max_hz: float = 5.0
     amplitude: float = 1.0
     model: str = ""  # model file; empty: no model yet (the controller refuses to run closed loop)
+    script: str = ""  # play a command script instead of closed loop: "circular" or a script TOML (no model needed)
 
     def check(self) -> None:
         if self.dt_s <= 0 or self.horizon < 1 or not 0 < self.gamma <= 1:
@@ -108,10 +114,16 @@ class ControlSettings:
 
 @dataclass
 class SafetySettings:
+    """Safe-stop rules of the supervisor and the link; field off is the safe state."""
+
     on_vision_lost: Literal["stop", "hold"] = "stop"
     vision_lost_frames: int = 5
     node_silent_ms: int = 500  # a node without heartbeat this long counts as dead
     command_stale_ms: int = 300  # the link stops the field when no command is newer than this
+
+    def check(self) -> None:
+        if self.vision_lost_frames < 1 or self.node_silent_ms < 100 or self.command_stale_ms < 20:
+            raise ValueError("need vision_lost_frames >= 1, node_silent_ms >= 100 and command_stale_ms >= 20")
 
 
 @dataclass
@@ -122,8 +134,29 @@ class SimSettings:
 
 @dataclass
 class RecorderSettings:
-    directory: str = "runs"
+    """The MCAP log of every topic (host/nodes/recorder.py); a SIGKILL loses at most flush_ms of it."""
+
+    directory: str = "runs"  # relative to the working directory of `cellbot up`
     flush_ms: int = 500
+    frame_every: int = 1  # record every n-th camera frame; 0: no frames
+
+    def check(self) -> None:
+        if not 10 <= self.flush_ms <= 1000:
+            raise ValueError("flush_ms must be 10..1000 (a crash loses at most this much of the log)")
+        if self.frame_every < 0:
+            raise ValueError("frame_every must be >= 0 (0 records no frames)")
+
+
+@dataclass
+class SupervisorSettings:
+    """What `cellbot up` starts (host/supervisor.py): node names of host/nodes NODES, in start order."""
+
+    nodes: list[str] = field(default_factory=lambda: ["recorder", "link", "vision", "estimator", "controller"])
+    status_period_ms: int = 100  # SupervisorStatus (and a repeated stop while unsafe) this often
+
+    def check(self) -> None:
+        if len(set(self.nodes)) != len(self.nodes) or not 10 <= self.status_period_ms <= 1000:
+            raise ValueError("nodes must not repeat, and status_period_ms must be 10..1000")
 
 
 @dataclass
@@ -140,6 +173,7 @@ class RigConfig:
     safety: SafetySettings = field(default_factory=SafetySettings)
     sim: SimSettings = field(default_factory=SimSettings)
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
+    supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
     source: str = ""  # the file it came from
 
     def check(self) -> None:

@@ -1,0 +1,249 @@
+"""The link node: the only process that talks to the coil driver's serial port.
+
+It opens the port (reopening it when it vanishes), runs the driver session
+(cellbot.link.session: HELLO/INFO handshake, ACK tracking, reset detection) and
+lets through only what the command gate allows (cellbot.link.command_gate:
+supervisor stop, refused values, stale commands). It sends each new command at
+once, STOP as soon as the gate says field off, and HEARTBEAT while it holds a
+command; it publishes the driver's STATUS as FirmwareStatus. On shutdown it
+sends STOP. If the whole host dies, the driver's own watchdog turns the field off.
+
+Port: `serial.port` of the rig file, or the environment variable
+CELLBOT_SERIAL_PORT (set by `cellbot up` to the simulator's pty), which wins.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+
+import serial
+
+from cellbot import protocol as p
+
+from ..bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
+from ..bus.zenoh_bus import Inbox
+from ..link.command_gate import SUPERVISOR_SOURCE, CommandGate
+from ..link.session import Acked, Connected, DriverSession, Nacked, Refused, ReplyLost, Resync, Telemetry
+from .base import Node
+
+log = logging.getLogger("cellbot.link")
+
+PORT_ENV = "CELLBOT_SERIAL_PORT"
+REOPEN_INTERVAL_S = 0.5
+WAIT_S = 0.005  # longest wait for bus input before the port is read again
+DISCONNECTED_STATUS_PERIOD_S = 0.5
+
+
+def serial_port_name(rig) -> str:
+    return os.environ.get(PORT_ENV) or rig.serial.port
+
+
+class LinkNode(Node):
+    NAME = "link"
+
+    def __init__(self, rig, bus, *, clock=time.monotonic):
+        super().__init__(rig, bus)
+        self.clock = clock
+        self.port_name = serial_port_name(rig)
+        if not self.port_name:
+            from ..cli import UserError
+
+            raise UserError(f"{rig.source or 'rig file'}: serial.port is empty; set it to the driver's port "
+                            f"(e.g. /dev/ttyACM0), set {PORT_ENV}, or start the rig with `cellbot up`")  # fmt: skip
+        cfg = rig.serial
+        self.session = DriverSession(reply_timeout_s=cfg.reply_timeout_ms / 1000,
+                                     allow_definitions_mismatch=cfg.allow_definitions_mismatch)  # fmt: skip
+        self.gate = CommandGate(stale_s=rig.safety.command_stale_ms / 1000)
+        self.port: serial.SerialBase | None = None
+        self._sent: p.Message | None = None
+        self._sent_s = float("-inf")
+        self._force_send = False
+        self._open_tried_s = float("-inf")
+        self._status_s = float("-inf")
+        self._supervisor_s: float | None = None
+        self._last_reason = ""
+
+    # ---- node interface ------------------------------------------------------------
+
+    def setup(self) -> None:
+        self._inputs = Inbox(256)
+        self.bus.subscribe(FieldCommand, callback=self._inputs.put)
+        self.bus.subscribe(SupervisorStatus, callback=self._inputs.put)
+        self._status_pub = self.bus.publisher(FirmwareStatus)
+
+    def step(self) -> None:
+        now = self.clock()
+        if self.port is None and now - self._open_tried_s >= REOPEN_INTERVAL_S:
+            self._open(now)
+        first = self._inputs.get(WAIT_S)
+        now = self.clock()
+        for msg in ([first] if first is not None else []) + self._inputs.drain():
+            self._on_bus(msg, now)
+        self._check_supervisor(now)
+        if self.port is None:
+            if now - self._status_s >= DISCONNECTED_STATUS_PERIOD_S:
+                self._publish_status()
+            return
+        try:
+            self._serve(now)
+        except (serial.SerialException, OSError) as exc:
+            self._lost_port(f"serial port {self.port_name} failed: {exc}")
+
+    def teardown(self) -> None:
+        if self.port is None:
+            return
+        try:
+            if self.session.connected:
+                self.port.write(self.session.send(p.Stop(), self.clock()))
+                self.port.flush()
+                log.info("teardown: STOP sent")
+        except (serial.SerialException, OSError) as exc:
+            log.warning("teardown: could not send STOP (%s); the driver's watchdog turns the field off", exc)
+        finally:
+            self.port.close()
+            self.port = None
+
+    # ---- bus input ---------------------------------------------------------------------
+
+    def _on_bus(self, msg, now: float) -> None:
+        if isinstance(msg, SupervisorStatus):
+            self._supervisor_s = now
+            if msg.safe:
+                self.gate.supervisor_stop(msg.reason)
+            else:
+                self.gate.supervisor_clear()
+            return
+        if msg.source == SUPERVISOR_SOURCE:
+            if msg.stop:
+                self.gate.supervisor_stop(msg.reason)
+            return  # only SupervisorStatus(safe=False) clears a supervisor stop
+        problem = self.gate.offer(msg.stop, msg.frequency_hz, msg.heading_rad, msg.amplitude, now, msg.reason)
+        if problem:
+            log.warning("refused command from %s (seq %d): %s; sending STOP", msg.source or "?", msg.seq, problem)
+        self._force_send = True
+
+    def _check_supervisor(self, now: float) -> None:
+        """Once a supervisor has been seen, its silence holds the field off too."""
+        silent_s = self.rig.safety.node_silent_ms / 1000
+        if self._supervisor_s is not None and now - self._supervisor_s > silent_s:
+            self.gate.supervisor_stop(f"supervisor silent for more than {silent_s * 1000:.0f} ms")
+
+    # ---- serial side ---------------------------------------------------------------------
+
+    def _open(self, now: float) -> None:
+        self._open_tried_s = now
+        try:
+            self.port = serial.serial_for_url(self.port_name, baudrate=self.rig.serial.baud, timeout=0,
+                                              write_timeout=0.5)  # fmt: skip
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self.session.detail = f"cannot open {self.port_name}: {exc}"
+            return
+        log.info("opened %s", self.port_name)
+        self._sent = None
+        self.port.write(self.session.open(now))
+        self._publish_status()
+
+    def _lost_port(self, reason: str) -> None:
+        log.warning("%s; reopening", reason)
+        try:
+            self.port.close()
+        except (serial.SerialException, OSError):
+            pass
+        self.port = None
+        self.session.close()
+        self.session.detail = reason
+        self.gate.forget(self.clock())
+        self._publish_status()
+
+    def _serve(self, now: float) -> None:
+        out = bytearray()
+        waiting = self.port.in_waiting
+        if waiting:
+            reply, events = self.session.receive(self.port.read(waiting), now)
+            out += reply
+            for event in events:
+                self._on_session(event, now)
+        reply, events = self.session.poll(now)
+        out += reply
+        for event in events:
+            self._on_session(event, now)
+        if self.session.connected:
+            out += self._command_bytes(now)
+        if out:
+            self.port.write(bytes(out))
+
+    def _command_bytes(self, now: float) -> bytes:
+        decision = self.gate.decide(now)
+        if decision.reason != self._last_reason:
+            if decision.reason:
+                log.info("field off: %s", decision.reason)
+            self._last_reason = decision.reason
+            self.detail = decision.reason
+        if self._force_send or decision.message != self._sent:
+            self._force_send = False
+            self._sent, self._sent_s = decision.message, now
+            return self.session.send(decision.message, now)
+        if now - self._sent_s >= self._heartbeat_s():
+            self._sent_s = now
+            return self.session.send(p.Heartbeat(), now)
+        return b""
+
+    def _heartbeat_s(self) -> float:
+        period_s = self.rig.serial.heartbeat_ms / 1000
+        info = self.session.info
+        return min(period_s, info.watchdog_timeout_ms / 3000) if info else period_s
+
+    def _on_session(self, event, now: float) -> None:
+        if isinstance(event, Telemetry):
+            self._publish_status()
+        elif isinstance(event, Connected):
+            info = event.info
+            log.info("connected: firmware %d.%d.%d, f_max %.1f Hz, watchdog %d ms", info.firmware_major,
+                     info.firmware_minor, info.firmware_patch, info.f_max_hz, info.watchdog_timeout_ms)  # fmt: skip
+            self.gate.set_driver_limits(info.f_max_hz, info.amplitude_max)
+            self.gate.forget(now)
+            self._sent, self._force_send = None, True  # STOP first: a known state before any command
+            self._publish_status()
+        elif isinstance(event, Refused):
+            log.error("driver refused: %s", event.reason)
+            self._publish_status()
+        elif isinstance(event, Resync):
+            log.warning("re-handshake: %s; the previous command is dropped", event.reason)
+            self.gate.forget(now)
+            self._sent = None
+            self._publish_status()
+        elif isinstance(event, Nacked):
+            log.warning("driver NACKed %s: %s", event.message.DEF.name, _name(p.ErrorCode, event.error))
+            if not isinstance(event.message, (p.Stop, p.Heartbeat)):
+                self.gate.refuse_current(f"driver NACKed {event.message.DEF.name} ({_name(p.ErrorCode, event.error)})")
+        elif isinstance(event, ReplyLost):
+            log.warning("no reply to %s", event.message.DEF.name)
+        elif isinstance(event, Acked):
+            pass
+
+    def _publish_status(self) -> None:
+        self._status_s = self.clock()
+        s = self.session.last_status
+        link_counters = self.session.counters.as_dict()
+        link_counters["refused_commands"] = self.gate.refused
+        msg = FirmwareStatus(link=self.session.state, nacks=self.session.counters.nacks,
+                             detail=self.session.detail or self.detail)  # fmt: skip
+        if s is not None and self.port is not None:
+            msg.state, msg.fault = _name(p.State, s.state), _name(p.Fault, s.fault)
+            msg.uptime_ms, msg.last_seq = s.uptime_ms, s.last_seq
+            msg.frequency_hz, msg.heading_rad, msg.amplitude = s.frequency_hz, s.heading_rad, s.amplitude
+            driver = {k: getattr(s, k) for k in ("frames_ok", "crc_errors", "framing_errors", "rejected",
+                                                 "watchdog_trips", "isr_load_permille")}  # fmt: skip
+            msg.counters = {"driver": driver, "link": link_counters}
+        else:
+            msg.counters = {"link": link_counters}
+        self._status_pub.put(msg)
+
+
+def _name(enum_type, value) -> str:
+    try:
+        return enum_type(value).name
+    except ValueError:
+        return str(value)
