@@ -178,7 +178,8 @@ class FirmwareEmulator:
                 self._last_status_tick = stop
                 self._send(self.status_message())
         self._time_s = float(t_s)
-        return np.concatenate(times), np.concatenate(duties)
+        # a tick within rounding of t_s ran in this call; its time must not pass t_s (samples never go backwards)
+        return np.minimum(np.concatenate(times), self._time_s), np.concatenate(duties)
 
     def close(self) -> None:
         """Nothing to release: the emulator holds no OS resources."""

@@ -1,0 +1,220 @@
+"""A simulated rig: coil-driver firmware + cellbot physics + microscope camera.
+
+`SimulatedRig` is the lockstep composition (tests and experiments drive it step
+by step in simulated time): the firmware back end turns host bytes into coil
+duties, the physics moves the cellbot with the field those duties make, and the
+renderer draws the frame a camera would see. `RealTimeRunner` paces the same
+rig with the wall clock, serves the firmware's UART on a pty for the unchanged
+host link, and hands each camera frame to `on_frame(frame, t_ns)`: the seam
+where a bus publisher plugs in.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Callable
+
+import numpy as np
+
+from .clock import Clock, RealTimeClock
+from .emulator import FirmwareEmulator
+from .pty_port import PtyPort
+
+FIRMWARE_BACKENDS = ("python", "avr")
+
+
+class BackendUnavailable(RuntimeError):
+    """The requested firmware back end cannot run here (says what to install or build)."""
+
+
+def make_backend(firmware: str, **options):
+    """A firmware back end by name: 'python' (emulator) or 'avr' (real firmware in simavr)."""
+    if firmware == "python":
+        return FirmwareEmulator(**options)
+    if firmware == "avr":
+        try:
+            from .avr_firmware import AvrFirmware
+        except ImportError as exc:
+            raise BackendUnavailable(
+                f"the avr back end is not available ({exc}); build it with `make firmware harness`, "
+                "or use --firmware python"
+            ) from None
+        return AvrFirmware(**options)
+    raise ValueError(f"firmware is {firmware!r}; choose one of {', '.join(FIRMWARE_BACKENDS)}")
+
+
+class SimulatedRig:
+    """Firmware back end, physics and renderer advanced together in simulated time."""
+
+    def __init__(self, backend, physics, renderer):
+        self.backend = backend
+        self.physics = physics
+        self.renderer = renderer
+
+    @classmethod
+    def from_scenario(cls, scenario, *, firmware: str = "python", seed: int | None = None, **backend_options):
+        """Build every part from one scenario.
+
+        `seed` overrides the scenario's seed (None keeps it); physics and camera
+        draw from separate streams of it. The Python emulator synthesises at the
+        scenario's `rig.field_update_hz`; the avr firmware at its own rate.
+        """
+        from .camera import MicroscopeRenderer
+        from .physics import CellbotPhysics
+
+        if firmware == "python":
+            backend_options.setdefault("rate_hz", scenario.rig.field_update_hz)
+        backend = make_backend(firmware, **backend_options)
+        return cls(backend, CellbotPhysics(scenario, seed=seed), MicroscopeRenderer(scenario, seed=seed))
+
+    @property
+    def time_s(self) -> float:
+        return self.backend.time_s
+
+    @property
+    def position_um(self):
+        return self.physics.position_um
+
+    def write(self, data: bytes) -> None:
+        """Bytes from the host to the driver's UART."""
+        self.backend.write(data)
+
+    def read(self) -> bytes:
+        """Bytes the driver sent since the last read."""
+        return self.backend.read()
+
+    def step(self, dt_s: float) -> None:
+        """Advance firmware and physics by dt_s; the physics sees the duties the firmware produced."""
+        if not dt_s >= 0:
+            raise ValueError(f"dt_s is {dt_s}; a step moves simulated time forward (dt_s >= 0)")
+        t_end_s = self.backend.time_s + dt_s
+        t_s, duties = self.backend.advance_to(t_end_s)
+        self.physics.advance(t_end_s, t_s, duties)
+
+    def frame(self, roi=None):
+        """The camera frame at the current position (uint8), or None if the camera dropped it."""
+        return self.renderer.render(self.physics.position_um, roi)
+
+    def close(self) -> None:
+        self.backend.close()
+
+    def __enter__(self) -> SimulatedRig:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class RealTimeRunner:
+    """Runs a SimulatedRig against the wall clock, its UART served on a pty.
+
+    One thread serves the port and steps the rig at least every `step_s`; a
+    second renders frames every `frame_period_s` (rendering never delays a
+    reply) and calls `on_frame(frame, t_ns)`, t_ns on `clock`. Errors in either
+    thread stop the runner and are raised again by `close()`.
+    """
+
+    def __init__(
+        self,
+        rig: SimulatedRig,
+        *,
+        frame_period_s: float = 0.1,
+        on_frame: Callable[[np.ndarray, int], None] | None = None,
+        clock: Clock | None = None,
+        step_s: float = 0.001,
+    ):
+        if not frame_period_s > 0 or not step_s > 0:
+            raise ValueError("frame_period_s and step_s must be > 0")
+        self.rig = rig
+        self.clock = clock or RealTimeClock()
+        self.frame_period_s = frame_period_s
+        self.step_s = step_s
+        self.on_frame = on_frame
+        self.port = PtyPort()
+        self.frames_rendered = 0
+        self._stop = threading.Event()
+        self._positions: queue.Queue = queue.Queue(maxsize=1)
+        self._errors: list[BaseException] = []
+        self._threads = [
+            threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True),
+            threading.Thread(target=self._guard, args=(self._render,), name="sim-camera", daemon=True),
+        ]
+
+    @property
+    def path(self) -> str:
+        """The pty to open as the coil driver's serial port."""
+        return self.port.path
+
+    def start(self) -> RealTimeRunner:
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    @property
+    def running(self) -> bool:
+        return not self._stop.is_set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Block until the runner stops (error or close); True if it has stopped."""
+        return self._stop.wait(timeout_s)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop both threads (bounded wait), close the pty and the rig; re-raise a thread's error."""
+        self._stop.set()
+        for thread in self._threads:
+            if thread.is_alive():
+                thread.join(timeout_s)
+        self.port.close()
+        self.rig.close()
+        if self._errors:
+            raise self._errors[0]
+
+    def __enter__(self) -> RealTimeRunner:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _guard(self, loop: Callable[[], None]) -> None:
+        try:
+            loop()
+        except BaseException as exc:  # surfaced by close(); a silent dead thread would hide it
+            self._errors.append(exc)
+            self._stop.set()
+
+    def _serve(self) -> None:
+        start_ns, start_s = self.clock.now_ns(), self.rig.time_s
+        next_frame_s = start_s
+        while not self._stop.is_set():
+            data = self.port.receive(self.step_s)
+            now_s = start_s + (self.clock.now_ns() - start_ns) * 1e-9
+            self.rig.step(max(0.0, now_s - self.rig.time_s))
+            if data:
+                self.rig.write(data)
+            reply = self.rig.read()
+            if reply:
+                self.port.send(reply)
+            if now_s >= next_frame_s:
+                next_frame_s += self.frame_period_s * (int((now_s - next_frame_s) / self.frame_period_s) + 1)
+                self._offer_position(np.array(self.rig.position_um, dtype=float), self.clock.now_ns())
+
+    def _offer_position(self, position_um: np.ndarray, t_ns: int) -> None:
+        """Hand the newest position to the camera thread, replacing one it has not taken yet."""
+        try:
+            self._positions.get_nowait()
+        except queue.Empty:
+            pass
+        self._positions.put_nowait((position_um, t_ns))
+
+    def _render(self) -> None:
+        while not self._stop.is_set():
+            try:
+                position_um, t_ns = self._positions.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            frame = self.rig.renderer.render(position_um)
+            if frame is not None:
+                self.frames_rendered += 1
+                if self.on_frame is not None:
+                    self.on_frame(frame, t_ns)
