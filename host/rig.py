@@ -38,56 +38,80 @@ class SerialSettings:
 
 @dataclass
 class CameraSettings:
-    source: str = "sim"  # sim | opencv:<index or url> | genicam[:<serial>] | file:<video or image glob>
-    fps: float = 10.0
+    """Where frames come from. "sim": the simulator publishes them itself (no camera node)."""
+
+    source: str = "sim"  # sim | opencv:<index or url> | genicam[:<serial>] | file:<video, or image glob>
+    fps: float = 10.0  # frame rate asked of the camera; a file is replayed at this rate
     exposure_us: float = 0.0  # 0 keeps the camera's setting
-    roi: list[int] = field(default_factory=list)  # [x, y, width, height], empty for the full sensor
+    roi: list[int] = field(default_factory=list)  # [x, y, width, height] on the sensor, empty for all of it
+    cti_file: str = ""  # genicam: the GenTL producer (.cti); empty: search $GENICAM_GENTL64_PATH
 
     def check(self) -> None:
         if self.fps <= 0:
             raise ValueError("fps must be positive")
-        if self.roi and len(self.roi) != 4:
-            raise ValueError("roi is [x, y, width, height] or empty")
+        if self.exposure_us < 0:
+            raise ValueError("exposure_us must be >= 0 (0 keeps the camera's setting)")
+        if self.roi and (len(self.roi) != 4 or min(self.roi[:2]) < 0 or min(self.roi[2:]) <= 0):
+            raise ValueError("roi is [x, y, width, height] with x, y >= 0 and width, height > 0, or empty")
 
 
 @dataclass
 class VisionSettings:
-    threshold: int = 0  # 0: automatic (Otsu on the blurred frame); else the gray level below which is robot
-    blur_px: int = 5
+    """The dark-blob tracker (host/vision/tracker.py); areas are in full-resolution pixels."""
+
+    threshold: int = 0  # gray level below which a pixel is robot; 0: automatic, see dark_contrast
+    dark_contrast: float = 0.3  # automatic threshold: darker than (1 - this) x the local mean brightness
+    blur_px: int = 5  # Gaussian kernel side before thresholding (odd); 0 or 1: no blur
     min_area_px: int = 20
     max_area_px: int = 5000
     roi_px: int = 256  # side of the tracking window around the last position
     reacquire_after_frames: int = 3  # full-frame search after this many misses in the ROI
+    acquire_downscale: int = 4  # full-frame search on a frame this many times smaller (keep < robot diameter / 2)
 
     def check(self) -> None:
         if not 0 <= self.threshold <= 255:
             raise ValueError("threshold is a gray level 0..255 (0 = automatic)")
-        if self.min_area_px >= self.max_area_px:
-            raise ValueError("min_area_px must be below max_area_px")
+        if not 0 < self.dark_contrast < 1:
+            raise ValueError("dark_contrast is a fraction between 0 and 1")
+        if self.blur_px < 0 or (self.blur_px > 1 and self.blur_px % 2 == 0):
+            raise ValueError("blur_px is an odd kernel side, or 0 for no blur")
+        if not 0 < self.min_area_px < self.max_area_px:
+            raise ValueError("need 0 < min_area_px < max_area_px")
+        if self.roi_px < 16:
+            raise ValueError("roi_px must be at least 16")
+        if self.reacquire_after_frames < 0 or self.acquire_downscale < 1:
+            raise ValueError("need reacquire_after_frames >= 0 and acquire_downscale >= 1")
 
 
 @dataclass
 class CalibrationSettings:
-    """Pixel -> stage: stage = um_per_px * R(rotation) * (x_px, -y_px if flip_y) + offset."""
+    """Pixel -> stage: stage_um = um_per_px * R(rotation_deg) * (x - x0, y0 - y if flip_y else y - y0)."""
 
     um_per_px: float = 1.0
     flip_y: bool = True  # image y points down, stage y up
-    rotation_deg: float = 0.0
-    offset_um: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    rotation_deg: float = 0.0  # stage axes relative to the image axes, counter-clockwise
+    origin_px: list[float] = field(default_factory=lambda: [0.0, 0.0])  # image (x0, y0) of the stage origin
 
     def check(self) -> None:
         if not (self.um_per_px > 0 and math.isfinite(self.um_per_px)):
             raise ValueError("um_per_px must be a positive number")
+        if len(self.origin_px) != 2 or not all(map(math.isfinite, self.origin_px + [self.rotation_deg])):
+            raise ValueError("origin_px is [x, y] in pixels and rotation_deg a finite number")
 
 
 @dataclass
 class EstimatorSettings:
-    window: int = 7  # frames in the Savitzky-Golay window (odd)
+    """Causal Savitzky-Golay velocity on the last `window` detections (host/estimation.py)."""
+
+    window: int = 7  # detections in the fit
     polyorder: int = 2
+    max_gap_s: float = 1.0  # a longer gap between detections starts a new window
 
     def check(self) -> None:
-        if self.window % 2 == 0 or self.window <= self.polyorder:
-            raise ValueError("window must be odd and larger than polyorder")
+        if self.polyorder < 1 or self.window < self.polyorder + 2:
+            raise ValueError("need polyorder >= 1 and window >= polyorder + 2")
+        if not self.max_gap_s > 0:
+            raise ValueError("max_gap_s must be positive")
 
 
 @dataclass

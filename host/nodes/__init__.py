@@ -7,6 +7,9 @@ only what it needs (the vision node never loads the MPC).
 import importlib
 
 NODES = {
+    "camera": "cellbot.nodes.camera:CameraNode",
+    "vision": "cellbot.nodes.vision:VisionNode",
+    "estimator": "cellbot.nodes.estimator:EstimatorNode",
 }
 
 

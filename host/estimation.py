@@ -1,0 +1,85 @@
+"""Stage position and filtered velocity of the cellbot from its detections.
+
+Velocity as the paper gets it: numerical differentiation with low-pass
+filtering. Here a causal Savitzky-Golay filter: a least-squares polynomial of
+degree `polyorder` through the last `window` detections, differentiated at the
+newest one. It is fitted on the frames' own timestamps, so dropped or late
+frames (irregular spacing) do not bias it; on uniform spacing it equals
+scipy.signal.savgol_coeffs(window, polyorder, deriv=1, pos=window - 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def endpoint_derivative(t_s: np.ndarray, values: np.ndarray, polyorder: int) -> np.ndarray:
+    """d/dt at t_s[-1] of the least-squares polynomial through (t_s, values); values (n,) or (n, d)."""
+    t_s = np.asarray(t_s, dtype=float)
+    tau = t_s - t_s[-1]
+    scale = -tau[0] if tau[0] < 0 else 1.0  # tau in -1..0 keeps the Vandermonde matrix well conditioned
+    vander = np.vander(tau / scale, polyorder + 1, increasing=True)
+    coef, *_ = np.linalg.lstsq(vander, np.asarray(values, dtype=float), rcond=None)
+    return coef[1] / scale
+
+
+@dataclass(frozen=True)
+class EstimatedState:
+    x_um: float = math.nan
+    y_um: float = math.nan
+    vx_um_s: float = math.nan
+    vy_um_s: float = math.nan
+    valid: bool = False  # found in this frame and the velocity window is full
+
+
+class StateEstimator:
+    """Feed every detection in time order; `update` returns the state at that detection.
+
+    Position is the newest detection itself (the controller wants the
+    measurement, not a lagging average). A detection more than `max_gap_s`
+    after the previous one starts a new window (the old samples describe
+    another motion); a detection not newer than the previous is ignored and
+    counted in `out_of_order`.
+    """
+
+    def __init__(self, *, window: int = 7, polyorder: int = 2, max_gap_s: float = 1.0):
+        if polyorder < 1 or window < polyorder + 2:
+            raise ValueError(f"window {window}, polyorder {polyorder}: need polyorder >= 1, window >= polyorder + 2")
+        if not max_gap_s > 0:
+            raise ValueError(f"max_gap_s is {max_gap_s}; give a positive number of seconds")
+        self.window = window
+        self.polyorder = polyorder
+        self.max_gap_s = max_gap_s
+        self._t: deque = deque(maxlen=window)
+        self._p: deque = deque(maxlen=window)
+        self.out_of_order = 0
+
+    @classmethod
+    def from_settings(cls, estimator) -> StateEstimator:
+        """From the rig file's [estimator] section (cellbot.rig.EstimatorSettings)."""
+        return cls(window=estimator.window, polyorder=estimator.polyorder, max_gap_s=estimator.max_gap_s)
+
+    def reset(self) -> None:
+        self._t.clear()
+        self._p.clear()
+
+    def update(self, t_s: float, position_um: tuple[float, float] | None) -> EstimatedState:
+        """Add one frame's detection (None when the cellbot was not found in it)."""
+        if position_um is None or not all(map(math.isfinite, position_um)):
+            last = self._p[-1] if self._p else (math.nan, math.nan)
+            return EstimatedState(last[0], last[1])
+        if self._t and t_s <= self._t[-1]:
+            self.out_of_order += 1
+            return EstimatedState(*position_um)
+        if self._t and t_s - self._t[-1] > self.max_gap_s:
+            self.reset()
+        self._t.append(t_s)
+        self._p.append(tuple(position_um))
+        if len(self._t) < self.window:
+            return EstimatedState(*position_um)
+        vx, vy = endpoint_derivative(np.array(self._t), np.array(self._p), self.polyorder)
+        return EstimatedState(position_um[0], position_um[1], float(vx), float(vy), True)

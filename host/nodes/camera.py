@@ -1,0 +1,225 @@
+"""The camera node: frames from a capture source onto the bus key camera/frame.
+
+Sources, by the rig file's [camera] source:
+- `opencv:<index or url>`: an OpenCV VideoCapture device (webcam, V4L2, stream URL);
+- `genicam[:<serial>]`: a GenICam camera (the lab's FLIR is USB3 Vision) through the
+  optional `harvesters` package and the camera maker's GenTL producer (.cti);
+- `file:<video>` or `file:<image glob>`: a recording, replayed at `fps`; the node
+  stops at its end;
+- `sim`: the simulator publishes frames itself, so this node refuses to start.
+Exposure, frame rate and ROI are applied where the source supports them (a ROI
+the device cannot set is cropped here). Frames are 8-bit grayscale and carry
+their sensor offset (roi_x, roi_y) and the capture time.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..bus.messages import Frame
+from ..cli import UserError
+from .base import Node
+
+READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
+
+
+class CameraError(UserError):
+    """The camera source cannot be opened or read; the message names it and what to do."""
+
+
+class OpenCvSource:
+    """An OpenCV VideoCapture device or URL; exposure in the V4L2 unit of 100 us."""
+
+    def __init__(self, device: str, fps: float, exposure_us: float, roi: list[int]):
+        self.name = f"opencv:{device}"
+        self._cap = cv2.VideoCapture(int(device) if device.isdigit() else device)
+        if not self._cap.isOpened():
+            raise CameraError(f"camera source {self.name!r}: cannot open it; check that the camera is connected "
+                              "(ls /dev/video*) and not in use, or set [camera] source in the rig file")  # fmt: skip
+        self._cap.set(cv2.CAP_PROP_FPS, fps)
+        if exposure_us:
+            self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)  # V4L2: manual exposure
+            self._cap.set(cv2.CAP_PROP_EXPOSURE, exposure_us / 100.0)
+        self._roi = roi
+
+    def read(self) -> tuple[np.ndarray, int, int] | None:
+        ok, image = self._cap.read()
+        if not ok:
+            raise CameraError(f"camera source {self.name!r}: stopped delivering frames; check its cable and restart")
+        return crop(to_gray(image), self._roi)
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class FileSource:
+    """A video file or a sorted image sequence, replayed at `fps`; read() is None at the end."""
+
+    def __init__(self, pattern: str, fps: float, roi: list[int]):
+        self.name = f"file:{pattern}"
+        self._period_s = 1.0 / fps
+        self._roi = roi
+        self._next_s = time.monotonic()
+        self._cap = None
+        if any(ch in pattern for ch in "*?["):
+            self._images = sorted(glob.glob(pattern))
+            if not self._images:
+                raise CameraError(f"camera source {self.name!r}: no file matches; give a video file or a glob "
+                                  "of image files (e.g. file:run1/*.png)")  # fmt: skip
+        else:
+            if not Path(pattern).is_file():
+                raise CameraError(f"camera source {self.name!r}: no such file; give an existing video file or a "
+                                  "glob of image files")  # fmt: skip
+            self._images = []
+            self._cap = cv2.VideoCapture(pattern)
+            if not self._cap.isOpened():
+                raise CameraError(f"camera source {self.name!r}: OpenCV cannot decode it; convert it to an .avi "
+                                  "or .mp4 video, or export the frames as images")  # fmt: skip
+
+    def read(self) -> tuple[np.ndarray, int, int] | None:
+        delay_s = self._next_s - time.monotonic()
+        if delay_s > 0:
+            time.sleep(delay_s)
+        self._next_s = max(self._next_s + self._period_s, time.monotonic() - self._period_s)
+        if self._cap is not None:
+            ok, image = self._cap.read()
+            return crop(to_gray(image), self._roi) if ok else None
+        if not self._images:
+            return None
+        path = self._images.pop(0)
+        image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise CameraError(f"camera source {self.name!r}: {path} is not an image OpenCV can read")
+        return crop(image, self._roi)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+
+
+class GenicamSource:
+    """A GenICam camera through harvesters: Mono8, exposure, frame rate and ROI set on the device."""
+
+    def __init__(self, serial: str, fps: float, exposure_us: float, roi: list[int], cti_file: str):
+        self.name = "genicam" + (f":{serial}" if serial else "")
+        try:
+            from harvesters.core import Harvester
+        except ImportError:
+            raise CameraError(f"camera source {self.name!r} needs the harvesters package: "
+                              "pip install 'cellbot[genicam]', and the camera maker's GenTL producer") from None  # fmt: skip
+        producers = [cti_file] if cti_file else gentl_producers()
+        if not producers or not all(Path(p).is_file() for p in producers):
+            raise CameraError(f"camera source {self.name!r}: no GenTL producer (.cti) found; install the camera "
+                              "maker's SDK (FLIR: Spinnaker) and set [camera] cti_file or $GENICAM_GENTL64_PATH")  # fmt: skip
+        self._harvester = Harvester()
+        for path in producers:
+            self._harvester.add_file(path)
+        self._harvester.update()
+        if not self._harvester.device_info_list:
+            self._harvester.reset()
+            raise CameraError(f"camera source {self.name!r}: no camera found; check the USB3 cable and that no "
+                              "other program holds the camera")  # fmt: skip
+        try:
+            self._acquirer = self._harvester.create({"serial_number": serial} if serial else 0)
+        except (ValueError, IndexError) as exc:
+            self._harvester.reset()
+            raise CameraError(f"camera source {self.name!r}: {exc}; give the serial number as genicam:<serial>") from None
+        nodes = self._acquirer.remote_device.node_map
+        settings = [("PixelFormat", "Mono8")]
+        if exposure_us:
+            settings += [("ExposureAuto", "Off"), ("ExposureTime", float(exposure_us))]
+        settings += [("AcquisitionFrameRateEnable", True), ("AcquisitionFrameRate", float(fps))]
+        if roi:
+            settings += [("OffsetX", 0), ("OffsetY", 0), ("Width", roi[2]), ("Height", roi[3]),
+                         ("OffsetX", roi[0]), ("OffsetY", roi[1])]  # fmt: skip
+        for feature, value in settings:
+            try:
+                getattr(nodes, feature).value = value
+            except Exception as exc:  # genicam raises its own types for absent or read-only features
+                self.close()
+                raise CameraError(f"camera source {self.name!r}: cannot set {feature} = {value!r} ({exc}); "
+                                  "change [camera] in the rig file") from None  # fmt: skip
+        self._offset = (roi[0], roi[1]) if roi else (0, 0)
+        self._acquirer.start()
+
+    def read(self) -> tuple[np.ndarray, int, int] | None:
+        try:
+            with self._acquirer.fetch(timeout=READ_TIMEOUT_S) as buffer:
+                component = buffer.payload.components[0]
+                pixels = component.data.reshape(component.height, component.width).copy()
+        except Exception as exc:  # harvesters' timeout and transport errors
+            raise CameraError(f"camera source {self.name!r}: no frame ({exc}); check the camera and restart") from None
+        return pixels, *self._offset
+
+    def close(self) -> None:
+        try:
+            self._acquirer.stop()
+            self._acquirer.destroy()
+        finally:
+            self._harvester.reset()
+
+
+def gentl_producers() -> list[str]:
+    """GenTL producer files in the directories of $GENICAM_GENTL64_PATH (the GenICam standard variable)."""
+    dirs = [d for d in os.environ.get("GENICAM_GENTL64_PATH", "").split(os.pathsep) if d]
+    return sorted(p for d in dirs for p in glob.glob(os.path.join(d, "*.cti")))
+
+
+def open_source(camera):
+    """The frame source named by a [camera] section (cellbot.rig.CameraSettings)."""
+    kind, _, arg = camera.source.partition(":")
+    if kind == "sim":
+        raise CameraError("camera source 'sim': the simulator publishes frames on camera/frame itself, so the camera "
+                          "node does not run on a simulated rig; for a real camera set [camera] source")  # fmt: skip
+    if kind == "opencv":
+        return OpenCvSource(arg or "0", camera.fps, camera.exposure_us, camera.roi)
+    if kind == "file" and arg:
+        return FileSource(arg, camera.fps, camera.roi)
+    if kind == "genicam":
+        return GenicamSource(arg, camera.fps, camera.exposure_us, camera.roi, camera.cti_file)
+    raise CameraError(f"camera source {camera.source!r} is not one of sim, opencv:<index or url>, "
+                      "genicam[:<serial>], file:<video or image glob>; fix [camera] source in the rig file")  # fmt: skip
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
+def crop(image: np.ndarray, roi: list[int]) -> tuple[np.ndarray, int, int]:
+    """The [x, y, width, height] region of a full frame (all of it when roi is empty), with its offset."""
+    if not roi:
+        return image, 0, 0
+    x, y, w, h = roi
+    if x + w > image.shape[1] or y + h > image.shape[0]:
+        raise CameraError(f"camera roi {roi} does not fit the {image.shape[1]} x {image.shape[0]} frame; "
+                          "fix [camera] roi in the rig file")  # fmt: skip
+    return image[y : y + h, x : x + w], x, y
+
+
+class CameraNode(Node):
+    NAME = "camera"
+
+    def setup(self) -> None:
+        self.source = open_source(self.rig.camera)
+        self.publisher = self.bus.publisher(Frame)
+        self.detail = self.source.name
+
+    def step(self) -> None:
+        got = self.source.read()
+        if got is None:
+            self.detail = f"{self.source.name}: end of file"
+            self.stopping.set()
+            return
+        pixels, roi_x, roi_y = got
+        self.publisher.put(Frame(self.bus.clock_ns(), 0, np.ascontiguousarray(pixels), roi_x, roi_y))
+
+    def teardown(self) -> None:
+        source = getattr(self, "source", None)
+        if source is not None:
+            source.close()

@@ -1,0 +1,30 @@
+"""The estimator node: every Detection -> one RobotState (position, filtered velocity).
+
+Detections are queued, not thinned to the newest: the velocity filter needs
+each one in order. The state carries the detection's (the frame's) time.
+"""
+
+from __future__ import annotations
+
+from ..bus.messages import Detection, RobotState
+from ..estimation import StateEstimator
+from .base import HEARTBEAT_PERIOD_S, Node
+
+
+class EstimatorNode(Node):
+    NAME = "estimator"
+
+    def setup(self) -> None:
+        self.estimator = StateEstimator.from_settings(self.rig.estimator)
+        self.detections = self.bus.subscribe(Detection)
+        self.publisher = self.bus.publisher(RobotState)
+
+    def step(self) -> None:
+        detection = self.detections.get(timeout_s=HEARTBEAT_PERIOD_S)
+        if detection is None:
+            return
+        position = (detection.x_um, detection.y_um) if detection.found else None
+        state = self.estimator.update(detection.t_ns * 1e-9, position)
+        self.publisher.put(RobotState(t_ns=detection.t_ns, x_um=state.x_um, y_um=state.y_um, vx_um_s=state.vx_um_s,
+                                      vy_um_s=state.vy_um_s, valid=state.valid))  # fmt: skip
+        self.detail = f"{self.estimator.out_of_order} out of order" if self.estimator.out_of_order else ""

@@ -1,0 +1,90 @@
+"""Dark blobs in a bright-field image: the cellbot is a small dark particle.
+
+One pass of threshold + external contours (stack.md: far cheaper than
+connected components on OpenCV 5), then per plausible contour a sub-pixel
+centroid weighted by how far each pixel is below the threshold (weights fall
+to zero at the threshold, so the centroid moves smoothly with the blob instead
+of jumping by whole pixels as a binary centroid does), and a quality score.
+Coordinates: pixel centres at integer positions (OpenCV's convention), x right,
+y down, relative to the image given.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Blob:
+    x_px: float
+    y_px: float
+    area_px: int
+    contrast: float  # (background - blob mean) / background
+    quality: float  # 0..1: depth below the threshold x roundness, halved when clipped by the border
+    touches_border: bool  # clipped by the image edge: its centroid is biased
+
+
+class DarkBlobDetector:
+    """Finds dark blobs of plausible area; `detect` returns every candidate, best first.
+
+    threshold: gray level at or below which a pixel is dark; 0 picks it per image
+    as (1 - dark_contrast) x the image's mean brightness (a robot is a few
+    percent of any window, so the mean is the background). blur_px: Gaussian
+    kernel side applied first (odd; 0 or 1 for none).
+    """
+
+    def __init__(self, *, threshold: int = 0, dark_contrast: float = 0.3, blur_px: int = 5,
+                 min_area_px: float = 20, max_area_px: float = 5000):  # fmt: skip
+        if not 0 <= threshold <= 255 or not 0 < dark_contrast < 1:
+            raise ValueError("threshold is 0..255 (0: automatic) and dark_contrast in (0, 1)")
+        if blur_px < 0 or (blur_px > 1 and blur_px % 2 == 0):
+            raise ValueError(f"blur_px is {blur_px}; give an odd kernel side, or 0 for no blur")
+        if not 0 < min_area_px < max_area_px:
+            raise ValueError("need 0 < min_area_px < max_area_px")
+        self.threshold = threshold
+        self.dark_contrast = dark_contrast
+        self.blur_px = blur_px
+        self.min_area_px = min_area_px
+        self.max_area_px = max_area_px
+
+    def detect(self, gray: np.ndarray) -> list[Blob]:
+        """All dark blobs of plausible area in `gray` (uint8, 2-D), highest quality first."""
+        if gray.ndim != 2 or gray.dtype != np.uint8:
+            raise ValueError(f"expected a 2-D uint8 image, got {gray.dtype} of shape {gray.shape}")
+        smooth = cv2.GaussianBlur(gray, (self.blur_px, self.blur_px), 0) if self.blur_px > 1 else gray
+        background = max(cv2.mean(smooth)[0], 1.0)
+        level = float(self.threshold) if self.threshold else background * (1.0 - self.dark_contrast)
+        depth_at_threshold = max(background - level, 1.0) / background
+        _, mask = cv2.threshold(smooth, level, 255, cv2.THRESH_BINARY_INV)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        height, width = gray.shape
+        blobs = []
+        for contour in contours:
+            x, y, w, h = cv2.boundingRect(contour)
+            if w * h < self.min_area_px:
+                continue
+            blob_mask = np.zeros((h, w), np.uint8)
+            cv2.drawContours(blob_mask, [contour], -1, 255, cv2.FILLED, offset=(-x, -y))
+            blob_mask &= mask[y : y + h, x : x + w]  # holes are not robot
+            area = cv2.countNonZero(blob_mask)
+            if not self.min_area_px <= area <= self.max_area_px:
+                continue
+            patch = smooth[y : y + h, x : x + w]
+            weights = np.where(blob_mask > 0, np.maximum(level - patch.astype(np.float32), 0.0), 0.0)
+            total = float(weights.sum())  # not cv2.moments: it reads an (n, 2) array as a polygon
+            if total <= 0:
+                continue
+            contrast = (background - cv2.mean(patch, blob_mask)[0]) / background
+            _, radius = cv2.minEnclosingCircle(contour)
+            roundness = min(1.0, area / (math.pi * (radius + 0.5) ** 2))
+            touches = x == 0 or y == 0 or x + w == width or y + h == height
+            quality = min(1.0, contrast / (2.0 * depth_at_threshold)) * roundness * (0.5 if touches else 1.0)
+            cx = x + float(weights.sum(axis=0) @ np.arange(w)) / total
+            cy = y + float(weights.sum(axis=1) @ np.arange(h)) / total
+            blobs.append(Blob(cx, cy, area, contrast, quality, touches))
+        blobs.sort(key=lambda b: -b.quality)
+        return blobs

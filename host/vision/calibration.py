@@ -1,0 +1,33 @@
+"""Pixel -> stage coordinates: image (px, y down) to stage (um, x right, y up).
+
+A similarity transform with an optional mirror, set in the rig file's
+[calibration] section: stage_um = um_per_px * R(rotation) * F * (p_px - origin_px),
+F = diag(1, -1) when flip_y (image y points down, stage y up). The command
+frame is a third frame again, learned from data, never derived from this.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class PixelToStage:
+    def __init__(self, *, um_per_px: float = 1.0, rotation_rad: float = 0.0, flip_y: bool = True,
+                 origin_px: tuple[float, float] = (0.0, 0.0)):  # fmt: skip
+        if not (um_per_px > 0 and math.isfinite(um_per_px)):
+            raise ValueError(f"um_per_px is {um_per_px}; give a positive number")
+        c, s = math.cos(rotation_rad), math.sin(rotation_rad)
+        self.matrix = um_per_px * np.array([[c, -s], [s, c]]) @ np.diag([1.0, -1.0 if flip_y else 1.0])
+        self.origin_px = np.asarray(origin_px, dtype=float)
+
+    @classmethod
+    def from_settings(cls, calibration) -> PixelToStage:
+        """From the rig file's [calibration] section (cellbot.rig.CalibrationSettings)."""
+        return cls(um_per_px=calibration.um_per_px, rotation_rad=math.radians(calibration.rotation_deg),
+                   flip_y=calibration.flip_y, origin_px=tuple(calibration.origin_px))  # fmt: skip
+
+    def transform(self, xy_px) -> np.ndarray:
+        """Stage position(s) in um of pixel position(s) (..., 2)."""
+        return (np.asarray(xy_px, dtype=float) - self.origin_px) @ self.matrix.T
