@@ -134,7 +134,7 @@ class FirmwareEmulator:
         self._time_s = 0.0
         self._tick = 0
         self._last_feed_tick = 0
-        self._last_status_tick = 0
+        self._next_status_ms = self.config.telemetry_period_ms
         self.state = p.State.IDLE
         self.fault = p.Fault(boot_fault)
         self.last_seq = 0
@@ -163,7 +163,8 @@ class FirmwareEmulator:
         times, duties = [np.array([self._time_s])], [self._duty[None, :]]
         end_tick = math.floor(t_s * self.rate_hz + 1e-6)
         while self._tick < end_tick:
-            stop = min(end_tick, self._last_status_tick + self._ticks(self.config.telemetry_period_ms))
+            status_tick = self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
+            stop = min(end_tick, status_tick)
             watchdog_tick = self._last_feed_tick + self._ticks(self.config.watchdog_timeout_ms)
             trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
             if trips:
@@ -174,8 +175,8 @@ class FirmwareEmulator:
                 self._trip_watchdog()
                 times.append(np.array([stop / self.rate_hz]))
                 duties.append(self._duty[None, :])
-            if stop - self._last_status_tick >= self._ticks(self.config.telemetry_period_ms):
-                self._last_status_tick = stop
+            if stop == status_tick:
+                self._next_status_ms += self.config.telemetry_period_ms  # a new period counts from the next one
                 self._send(self.status_message())
         self._time_s = float(t_s)
         # a tick within rounding of t_s ran in this call; its time must not pass t_s (samples never go backwards)
@@ -188,15 +189,14 @@ class FirmwareEmulator:
 
     def status_message(self) -> p.Status:
         """The STATUS the driver would send now."""
-        rolling = self._mode == "rolling"
         return p.Status(
             state=int(self.state),
             fault=int(self.fault),
             last_seq=self.last_seq,
             uptime_ms=(self._tick * 1000 // self.rate_hz) & 0xFFFFFFFF,
-            frequency_hz=self._frequency_hz if rolling else 0.0,
-            heading_rad=self._heading_rad if rolling else 0.0,
-            amplitude=self._amplitude if rolling else 0.0,
+            frequency_hz=self._frequency_hz,
+            heading_rad=self._heading_rad,
+            amplitude=self._amplitude,
             frames_ok=self.frames_ok & 0xFFFFFFFF,
             crc_errors=self.crc_errors & 0xFFFFFFFF,
             framing_errors=self.framing_errors & 0xFFFFFFFF,
@@ -259,6 +259,10 @@ class FirmwareEmulator:
             self._field_off()
             self._mode = "static"
             self._static_field = np.array([msg.bx, msg.by, msg.bz])
+            # no frequency; direction and magnitude stand in for heading and amplitude (float32, as on the AVR)
+            b = np.float32([msg.bx, msg.by, msg.bz])
+            self._heading_rad = float(np.arctan2(b[1], b[0]))
+            self._amplitude = float(np.sqrt(np.dot(b, b)))
             self._enter_active()
         elif isinstance(msg, p.Stop):
             self._field_off()

@@ -395,8 +395,8 @@ def test_set_config_only_outside_active_and_takes_effect_at_once():
     assert host.send(chirality_0)[0].error == p.ErrorCode.OUT_OF_RANGE
     assert host.send(new, seq=91) == [p.Ack(ack_seq=91, ack_msg_id=p.SetConfig.DEF.id)]
     assert host.send(p.GetConfig()) == [p.Config(**vars(new))]
-    _, _, msgs = host.advance(2.0)
-    assert [m.uptime_ms for m in msgs if isinstance(m, p.Status)] == [1250, 1500, 1750, 2000]
+    _, _, msgs = host.advance(2.0)  # STATUS due at 1.1 s was scheduled with the old period; the new one follows
+    assert [m.uptime_ms for m in msgs if isinstance(m, p.Status)] == [1100, 1350, 1600, 1850]
 
 
 def test_save_config_persists_to_the_file_the_next_boot_reads(tmp_path):
@@ -458,6 +458,15 @@ def test_status_every_period_in_every_state_with_uptime_counters_and_applied_com
     assert statuses[0].frequency_hz == 0.0
 
 
+def test_status_of_a_static_field_reports_its_direction_and_magnitude():
+    driver = FirmwareEmulator()
+    Host(driver).send(p.SetStatic(bx=0.3, by=-0.4, bz=0.0))
+    s = status(driver)
+    assert s.frequency_hz == 0.0
+    assert s.heading_rad == pytest.approx(math.atan2(-0.4, 0.3), abs=1e-6)
+    assert s.amplitude == pytest.approx(0.5, abs=1e-6)
+
+
 def test_replies_are_ready_at_once_and_the_drivers_seq_counts_every_frame_sent():
     driver = FirmwareEmulator()
     decoder = p.StreamDecoder()
@@ -474,12 +483,12 @@ def test_the_drivers_seq_wraps_at_65536():
     driver = FirmwareEmulator(rate_hz=1000)
     host = Host(driver)
     host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 10}))  # seq 0
-    driver.advance_to(655.36)  # 65536 STATUS: seq 1 .. 65535, then 0
+    driver.advance_to(655.45)  # 65536 STATUS (at 0.1 s, then every 10 ms): seq 1 .. 65535, then 0
     frames = [f for f in driver.read().split(b"\x00") if f]  # COBS frames hold no zero byte
     assert len(frames) == 65536
     packets = [p.decode_frame(f) for f in frames[-3:]]
     assert [pk.seq for pk in packets] == [65534, 65535, 0]
-    assert packets[-1].message.uptime_ms == 655_360
+    assert packets[-1].message.uptime_ms == 655_450
 
 
 # ---- properties ----------------------------------------------------------------------------------
