@@ -16,7 +16,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cellbot.settings_file import SettingsError, from_table, read_toml
+from cellbot.settings_file import SettingsError, from_table
 
 FORMAT_VERSION = 1
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -71,7 +71,7 @@ class PhysicsParams:
                            minimum=0.0)
     gain_y: float = _param(0.88, "relative speed gain along stage y", minimum=0.0)
     gain_slope_per_hz: float = _param(
-        -0.03, "frequency-dependent gain g(f) = max(0, 1 + slope (f - reference)) (1/Hz)", minimum=-10.0, maximum=10.0)
+        -0.05, "frequency-dependent gain g(f) = max(0, 1 + slope (f - reference)) (1/Hz)", minimum=-10.0, maximum=10.0)
     gain_reference_hz: float = _param(3.0, "frequency at which g(f) = 1 (Hz)", minimum=0.0)
     stepout_hz_at_full_field: float = _param(
         8.0, "step-out cut-off at |B| = 1 (Hz), proportional to |B|; above it the bot slips and its mean rotation "
@@ -81,7 +81,7 @@ class PhysicsParams:
     flow_x_um_s: float = _param(0.3, "constant drift (flow) along stage x (um/s)")
     flow_y_um_s: float = _param(-0.7, "constant drift (flow) along stage y (um/s)")
     heading_bias_um_per_cycle: float = _param(
-        0.8, "heading-dependent bias: f_roll * b * [cos(n h + phase), sin(n h + phase)] with h the coil-frame "
+        1.4, "heading-dependent bias: f_roll * b * [cos(n h + phase), sin(n h + phase)] with h the coil-frame "
         "heading (um/cycle)", minimum=0.0)
     heading_bias_harmonic: int = _param(2, "n, the bias's harmonic of the heading", minimum=0, maximum=16)
     heading_bias_phase_rad: float = _param(0.6, "phase of the heading-dependent bias (rad)")
@@ -262,12 +262,14 @@ def load(path: str | Path) -> Scenario:
     path = Path(path)
     if not path.exists() and path.parent == Path(".") and (SCENARIO_DIR / f"{path.stem}.toml").exists():
         path = SCENARIO_DIR / f"{path.stem}.toml"
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such file; give a scenario file or one of the shipped scenarios: "
+                            f"{', '.join(shipped())}")
     try:
-        table = read_toml(path)
-    except SettingsError as exc:
-        names = ", ".join(shipped())
-        raise ScenarioError(f"{exc}; give a scenario file or one of the shipped scenarios: {names}") from None
-    return from_dict(table, str(path))
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot be read as text ({exc}); give a TOML scenario file") from None
+    return loads(text, str(path))
 
 
 def load_default() -> Scenario:

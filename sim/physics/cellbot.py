@@ -49,7 +49,7 @@ class CellbotPhysics:
         if span == 0:
             return
         p = self.params
-        count = max(1, math.ceil(span / p.field_sample_s - 1e-9))
+        count = max(1, math.ceil(span / p.field_sample_s - 1e-6))  # not one extra for a rounding excess
         step_s = span / count
         grid_t = self.time_s + step_s * np.arange(1, count + 1)
         previous = self._field.field

@@ -57,7 +57,7 @@ class CoilField:
         """B (M, 3) at the uniform grid `grid_t` (spacing `step_s`), consuming the samples it passes."""
         times = np.concatenate([[-np.inf], self._pending_t])
         duties = np.concatenate([self._held[None, :], self._pending_duty])
-        held = np.searchsorted(times, grid_t, side="right") - 1
+        held = np.searchsorted(times, grid_t + 1e-6 * step_s, side="right") - 1  # rounding-proof
         commanded = duties[held] @ self._duty_to_field
         if self.time_constant_s > 0:
             decay = np.exp(-step_s / self.time_constant_s)
