@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "cellbot.protocol.cli",
     "cellbot.nodes.cli",
     "cellbot.sim.cli",
+    "cellbot.learning.cli",
 ]
 
 

@@ -1,0 +1,140 @@
+"""`cellbot data ...` and `cellbot learn ...`: import recordings, fit, evaluate, refine models."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+
+from ..cli import UserError
+from .dataset import Dataset
+from .errors import DataError
+from .evaluation import cross_validate, evaluate, sweep_cycles
+from .gaussian_process import BinnedGaussianProcess
+from .iterative import refine
+from .legacy import import_legacy
+from .model import CellbotModel
+from .velocity import SavitzkyGolayVelocity
+
+
+def register(subparsers) -> None:
+    data = subparsers.add_parser("data", help="datasets: import recordings").add_subparsers(
+        dest="data_command", required=True, metavar="ACTION")
+    p = data.add_parser("import-legacy", help="import the lab's 7-column .npy circular-training recording")
+    p.add_argument("file", help="legacy .npy file (frame_dt, px, py, vx, vy, alpha, freq)")
+    p.add_argument("--out", required=True, help="dataset file to write (.npz)")
+    p.add_argument("--um-per-px", type=float, help="image scale; without it units stay px and px/s")
+    p.add_argument("--rig", default="", help="rig name stored in the metadata")
+    p.add_argument("--recompute-velocity", action="store_true",
+                   help="estimate velocity from positions (Savitzky-Golay) instead of the file's columns")
+    p.add_argument("--window-s", type=float, default=1.0, help="Savitzky-Golay window for --recompute-velocity")
+    p.add_argument("--drop-nan", action="store_true", help="skip rows with NaN instead of refusing the file")
+    p.set_defaults(func=_guarded(_import_legacy))
+
+    learn = subparsers.add_parser("learn", help="fit and evaluate velocity models").add_subparsers(
+        dest="learn_command", required=True, metavar="ACTION")
+    p = learn.add_parser("fit", help="fit calibration + GP disturbance model")
+    p.add_argument("datasets", nargs="+", help="dataset files (merged)")
+    p.add_argument("--out", required=True, help="model file to write (.npz)")
+    _add_fit_options(p)
+    p.set_defaults(func=_guarded(_fit))
+
+    p = learn.add_parser("eval", help="score a model on a dataset")
+    p.add_argument("model")
+    p.add_argument("dataset")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=_guarded(_eval))
+
+    p = learn.add_parser("cv", help="cross-validate, holding out whole sweep cycles")
+    p.add_argument("datasets", nargs="+")
+    p.add_argument("--json", action="store_true")
+    _add_fit_options(p)
+    p.set_defaults(func=_guarded(_cv))
+
+    p = learn.add_parser("refine", help="iterative training: add a run's novel samples and refit")
+    p.add_argument("model")
+    p.add_argument("dataset", help="tracking run recorded with the model")
+    p.add_argument("--out", required=True)
+    p.add_argument("--min-distance", type=float, default=0.05,
+                   help="novelty radius in GP input units (u / f_max_hz)")
+    p.set_defaults(func=_guarded(_refine))
+
+
+def _add_fit_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-gp", action="store_true", help="linear calibration only (the naive baseline)")
+    p.add_argument("--lag-s", type=float, help="command-to-motion lag; estimated when omitted")
+    p.add_argument("--max-lag-s", type=float, default=2.0, help="largest lag the estimate considers")
+    p.add_argument("--f-max-hz", type=float, help="frequency limit (default: the data's highest)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the optimiser's subsample")
+
+
+def _guarded(command: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Turn data errors into one-line user errors."""
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return command(args)
+        except DataError as exc:
+            raise UserError(str(exc)) from None
+    return run
+
+
+def _import_legacy(args) -> int:
+    estimator = SavitzkyGolayVelocity(args.window_s) if args.recompute_velocity else None
+    dataset = import_legacy(args.file, um_per_px=args.um_per_px, rig=args.rig,
+                            velocity_estimator=estimator, drop_nan=args.drop_nan)
+    dataset.save(args.out)
+    print(f"wrote {args.out}: {len(dataset)} samples, velocity in {dataset.velocity_unit}")
+    return 0
+
+
+def _load_merged(paths: list[str]) -> Dataset:
+    dataset = Dataset.load(paths[0])
+    for path in paths[1:]:
+        dataset = dataset.merge(Dataset.load(path))
+    return dataset
+
+
+def _fitter(args) -> Callable[[Dataset], CellbotModel]:
+    gp = BinnedGaussianProcess(random_state=args.seed)
+    return lambda dataset: CellbotModel.fit(dataset, gaussian_process=gp, with_gp=not args.no_gp,
+                                            lag_s=args.lag_s, max_lag_s=args.max_lag_s, f_max_hz=args.f_max_hz)
+
+
+def _fit(args) -> int:
+    model = _fitter(args)(_load_merged(args.datasets))
+    model.save(args.out)
+    c = model.calibration
+    print(f"wrote {args.out}: lag {model.lag_s:.3f} s, rotation {c.summary()['rotation_deg']:.1f} deg, "
+          f"handedness {c.handedness:+d}, axis gains {c.axis_gains[0]:.3g} / {c.axis_gains[1]:.3g}, "
+          f"a0_hat {c.a0_hat:.3g} {model.velocity_unit} per Hz, GP {'on' if model.has_gp else 'off'}")
+    return 0
+
+
+def _print_metrics(metrics: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(metrics, indent=2))
+        return
+    unit = metrics["velocity_unit"]
+    print(f"n = {metrics['n']}")
+    print(f"MAE model  x {metrics['mae']['x']:.3f}  y {metrics['mae']['y']:.3f} {unit}")
+    print(f"MAE linear x {metrics['linear_mae']['x']:.3f}  y {metrics['linear_mae']['y']:.3f} {unit}")
+    print(f"within 1 sigma {metrics['within_1sigma']:.1%}, within 2 sigma {metrics['within_2sigma']:.1%}")
+
+
+def _eval(args) -> int:
+    metrics = evaluate(CellbotModel.load(args.model), Dataset.load(args.dataset))
+    _print_metrics(metrics, args.json)
+    return 0
+
+
+def _cv(args) -> int:
+    dataset = _load_merged(args.datasets)
+    _print_metrics(cross_validate(dataset, sweep_cycles(dataset), _fitter(args)), args.json)
+    return 0
+
+
+def _refine(args) -> int:
+    model, added = refine(CellbotModel.load(args.model), Dataset.load(args.dataset), min_distance=args.min_distance)
+    model.save(args.out)
+    print(f"wrote {args.out}: added {added} novel samples, {len(model.training_u)} in total")
+    return 0
