@@ -1,0 +1,62 @@
+# CI build of the coil driver with Debian's avr-gcc (the lab flashes with
+# PlatformIO, platformio.ini, over the same sources), and the host unit tests
+# of the hardware-free core with g++.
+#
+#   make          build/cellbot.elf + .hex, prints flash and RAM use
+#   make test     g++ unit tests of src/core against protocol/vectors
+#   make clean
+
+MCU := atmega2560
+BUILD := build
+ELF := $(BUILD)/cellbot.elf
+PYTHON ?= python3
+VECTORS := ../../protocol/vectors/vectors.json
+
+CORE_SRC := $(wildcard src/core/*.cpp)
+HW_SRC := $(wildcard src/hw/*.cpp)
+HEADERS := $(wildcard src/*.h src/core/*.h src/hw/*.h)
+TEST_SRC := $(wildcard test/*.cpp)
+
+AVR_CXX := avr-g++
+AVR_FLAGS := -mmcu=$(MCU) -DF_CPU=16000000UL -Os -std=gnu++14 -Wall -Wextra -Werror \
+	-fno-exceptions -fno-rtti -fno-threadsafe-statics -ffunction-sections -fdata-sections -Isrc
+AVR_LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections
+
+HOST_CXX ?= g++
+HOST_FLAGS := -O2 -g -std=c++14 -Wall -Wextra -Werror -Isrc -I$(BUILD)/test
+
+AVR_OBJ := $(patsubst src/%.cpp,$(BUILD)/avr/%.o,$(CORE_SRC) $(HW_SRC))
+
+.PHONY: all test clean size
+
+all: $(ELF) $(BUILD)/cellbot.hex size
+
+$(BUILD)/avr/%.o: src/%.cpp $(HEADERS)
+	@mkdir -p $(dir $@)
+	$(AVR_CXX) $(AVR_FLAGS) -c $< -o $@
+
+$(ELF): $(AVR_OBJ)
+	$(AVR_CXX) $(AVR_LDFLAGS) $^ -o $@
+
+$(BUILD)/cellbot.hex: $(ELF)
+	avr-objcopy -O ihex -R .eeprom $< $@
+
+# Flash = .text + .data (initial values live in flash); RAM = .data + .bss + .noinit.
+size: $(ELF)
+	@avr-size -A $(ELF) | awk '\
+	  $$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} $$1==".noinit"{n=$$2} \
+	  END{printf "cellbot.elf: flash %d B of 262144 (%.1f %%), RAM %d B of 8192 (%.1f %%, static; stack not included)\n", \
+	      t+d, 100*(t+d)/262144, d+b+n, 100*(d+b+n)/8192}'
+
+$(BUILD)/test/vectors.inc: $(VECTORS) test/vectors_to_c.py
+	@mkdir -p $(dir $@)
+	$(PYTHON) test/vectors_to_c.py $(VECTORS) $@
+
+$(BUILD)/test/core_tests: $(CORE_SRC) $(TEST_SRC) $(HEADERS) $(wildcard test/*.h) $(BUILD)/test/vectors.inc
+	$(HOST_CXX) $(HOST_FLAGS) $(CORE_SRC) $(TEST_SRC) -o $@ -lm
+
+test: $(BUILD)/test/core_tests
+	$(BUILD)/test/core_tests
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,103 @@
+/* The coil driver's protocol state machine (protocol/SPEC.md): receives frames,
+   answers every message, keeps IDLE / ACTIVE / FAULT, plans the field, feeds
+   the command watchdog, and sends STATUS every telemetry period.
+
+   Hardware-free: the main loop hands it bytes and calls poll(); it talks to
+   the hardware through the Synthesizer (coil duties), CoilEnables, Storage
+   (EEPROM) and the TX byte queue the UART drains. */
+#ifndef CELLBOT_DRIVER_H
+#define CELLBOT_DRIVER_H
+
+#include <stdint.h>
+
+#include "config.h"
+#include "core/byte_queue.h"
+#include "core/config_record.h"
+#include "core/field_plan.h"
+#include "core/frame.h"
+#include "core/synthesizer.h"
+#include "protocol_messages.h"
+
+class CoilEnables {
+public:
+    /* Bit i: coil i's two enable lines high. */
+    virtual void set(uint8_t driven_mask) = 0;
+};
+
+class Storage {
+public:
+    virtual bool load(uint8_t *data, uint8_t length) = 0;
+    /* True only if the data reads back as written. */
+    virtual bool save(const uint8_t *data, uint8_t length) = 0;
+};
+
+typedef ByteQueue<UART_TX_QUEUE_BYTES> TxQueue;
+
+/* Counters and applied command that STATUS reports. */
+struct DriverStatus {
+    uint8_t state;
+    uint8_t fault;
+    uint16_t last_seq;
+    float frequency_hz;
+    float heading_rad;
+    float amplitude;
+    uint32_t frames_ok;
+    uint32_t crc_errors;
+    uint32_t framing_errors;
+    uint32_t rejected;
+    uint32_t watchdog_trips;
+};
+
+class Driver {
+public:
+    /* `isr_load_measured`: the hardware reports the synthesis interrupt's CPU
+       share (set_isr_load_permille), advertised as capability ISR_LOAD. */
+    Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured);
+
+    /* Once at start: load the configuration (defaults if the record is bad). */
+    void boot(bool reset_by_hardware_watchdog);
+
+    /* One byte received from the host. */
+    void receive(uint8_t byte);
+
+    /* Watchdog trips and telemetry; call often (every loop iteration). */
+    void poll();
+
+    void set_isr_load_permille(uint16_t permille) { isr_load_permille_ = permille; }
+
+    const DriverStatus &status() const { return status_; }
+    const cb_set_config_t &config() const { return config_; }
+    uint16_t tx_seq() const { return tx_seq_; }
+
+private:
+    void handle_frame(const uint8_t *raw, uint8_t length);
+    uint8_t execute(const FrameView &frame);
+    uint8_t set_rolling(const cb_set_rolling_t &command);
+    uint8_t set_static(const cb_set_static_t &command);
+    uint8_t set_config(const cb_set_config_t &config);
+    void stop_field(uint8_t state);
+    void apply_plan(uint8_t driven_mask);
+    void send(uint8_t msg_id, const void *payload, uint8_t length);
+    void send_ack(const FrameView &frame);
+    void send_nack(const FrameView &frame, uint8_t error);
+    void send_info();
+    void send_status();
+    uint32_t watchdog_deadline() const;
+
+    Synthesizer &synthesizer_;
+    CoilEnables &enables_;
+    Storage &storage_;
+    TxQueue &tx_;
+    FrameReceiver receiver_;
+    cb_set_config_t config_;
+    DriverStatus status_;
+    PlanScale scale_;
+    uint16_t tx_seq_;
+    const bool isr_load_measured_;
+    uint16_t isr_load_permille_;
+    uint8_t seen_trips_;
+    uint32_t frame_end_tick_;
+    uint32_t next_status_ms_;
+};
+
+#endif

@@ -1,0 +1,41 @@
+/* The H-bridge inputs of the six coils: PWM timers, duty writes from the
+   synthesis interrupt, and the enable lines (pin map in config.h). */
+#ifndef CELLBOT_COIL_OUTPUTS_H
+#define CELLBOT_COIL_OUTPUTS_H
+
+#include <stdint.h>
+
+#include "config.h"
+#include "core/driver.h"
+#include "core/synthesizer.h"
+#include "hw/pins.h"
+
+#define X(i, right, left, en_right, en_left)                                                         \
+    static_assert(pin_has_pwm(right) && pin_has_pwm(left), "coil " #i ": PWM pins need a compare output"); \
+    static_assert(!pin_on_timer(right, 5) && !pin_on_timer(left, 5), "coil " #i ": Timer5 is the synthesis timer");
+COIL_PINS(X)
+#undef X
+static_assert(PWM_TOP == 255, "the 8-bit timers (D4, D9, D10) fix TOP at 255");
+
+/* Timers 0-4 in fast PWM at PWM_TOP, compare outputs of the coil pins connected, duties 0. */
+void coil_outputs_init();
+
+/* Signed PWM counts per coil: positive on the "right" input, negative on "left". */
+CELLBOT_ALWAYS_INLINE void coil_outputs_write(const int16_t counts[COIL_COUNT])
+{
+#define X(i, right, left, en_right, en_left)                  \
+    {                                                         \
+        int16_t v = counts[i];                                \
+        pwm_write(right, v > 0 ? (uint8_t)v : 0);             \
+        pwm_write(left, v < 0 ? (uint8_t)-v : 0);             \
+    }
+    COIL_PINS(X)
+#undef X
+}
+
+class PinEnables : public CoilEnables {
+public:
+    void set(uint8_t driven_mask) override;
+};
+
+#endif

@@ -1,0 +1,98 @@
+/* The coil driver on the Arduino Mega 2560: wires the hardware-free core to
+   the timers, the UART, the pins and the EEPROM, and runs the main loop.
+
+   Interrupts: TIMER5_COMPA (synthesis, SYNTHESIS_RATE_HZ), USART0_RX (one
+   byte into a ring buffer), USART0_UDRE (transmit). The main loop decodes,
+   answers and plans, then sleeps until the next interrupt. */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+#include <avr/wdt.h>
+
+#include "config.h"
+#include "core/driver.h"
+#include "core/synthesizer.h"
+#include "hw/coil_outputs.h"
+#include "hw/eeprom_storage.h"
+#include "hw/uart.h"
+
+static Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS, LIMIT_COIL_DUTY_COUNTS);
+static PinEnables enables;
+static EepromStorage storage;
+static Driver driver(synthesizer, enables, storage, uart_tx, true);
+
+/* TCNT5 at the end of the last synthesis interrupt: its own duration in cycles. */
+static volatile uint16_t synthesis_end_count;
+
+/* MCUSR survives in .noinit; after a watchdog reset the watchdog stays armed
+   at its shortest timeout, so it is read and stopped before C++ start-up. */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+extern "C" void read_reset_cause() __attribute__((naked, used, section(".init3")));
+extern "C" void read_reset_cause()
+{
+    reset_cause = MCUSR;
+    MCUSR = 0;
+    wdt_disable();
+}
+
+extern "C" void __cxa_pure_virtual()
+{
+    for (;;) {
+    }
+}
+
+static void synthesis_timer_init()
+{
+    /* Timer5, CTC mode 4 (TOP = OCR5A), no prescaler */
+    static_assert(SYNTHESIS_TIMER_TOP < 65536UL, "synthesis rate too low for a 16-bit timer");
+    OCR5A = SYNTHESIS_TIMER_TOP;
+    TCCR5A = 0;
+    TCCR5B = _BV(WGM52) | _BV(CS50);
+    TIMSK5 = _BV(OCIE5A);
+}
+
+ISR(TIMER5_COMPA_vect)
+{
+    int16_t counts[COIL_COUNT];
+    synthesizer.tick(counts);
+    coil_outputs_write(counts);
+    synthesis_end_count = TCNT5;
+}
+
+static uint16_t isr_load_permille()
+{
+    uint16_t count;
+    cli();
+    count = synthesis_end_count;
+    sei();
+    return (uint16_t)(((uint32_t)count + SYNTHESIS_ISR_UNSEEN_CYCLES) * 1000UL / (SYNTHESIS_TIMER_TOP + 1UL));
+}
+
+int main()
+{
+    coil_outputs_init();
+    uart_init();
+    synthesis_timer_init();
+    driver.boot(reset_cause & (_BV(WDRF) | _BV(BORF)));
+    wdt_enable(HARDWARE_WATCHDOG_TIMEOUT);
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    sei();
+    for (;;) {
+        wdt_reset();
+        uint8_t byte;
+        while (uart_rx.pop(byte))
+            driver.receive(byte);
+        driver.set_isr_load_permille(isr_load_permille());
+        driver.poll();
+        uart_kick();
+        /* sleep until the next interrupt, unless a byte slipped in since the check */
+        cli();
+        if (uart_rx.empty()) {
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
+    }
+}
