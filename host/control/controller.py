@@ -143,13 +143,13 @@ class MpcController:
         refs = np.asarray(reference_um, dtype=float)
         if p0.shape != (2,):
             return self._field_off(f"position has shape {p0.shape}, expected (2,) in um")
-        if not np.all(np.isfinite(p0)):
-            return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
-        if refs.ndim != 2 or refs.shape[1] != 2:
+        if refs.shape != (n, 2):
+            if refs.ndim == 2 and refs.shape[1] == 2:
+                return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
             return self._field_off(f"reference has shape {refs.shape}, expected ({n}, 2) in um")
-        if refs.shape[0] != n:
-            return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
-        if not np.all(np.isfinite(refs)):
+        if not np.isfinite(p0).all():
+            return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
+        if not np.isfinite(refs).all():
             return self._field_off("reference contains a non-finite point")
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
@@ -193,12 +193,12 @@ class MpcController:
         mean = np.asarray(self.model.disturbance(u)[0], dtype=float)
         if mean.shape != u.shape:
             raise ValueError(f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}")
-        return mean if np.all(np.isfinite(mean)) else None
+        return mean if np.isfinite(mean).all() else None
 
     def _command(self, solution: QpSolution, velocity: np.ndarray, solves: int, iterations: int) -> StepResult:
         if not solution.solved:
             return self._field_off(f"QP not solved (PIQP status {solution.status})")
-        if not (np.all(np.isfinite(solution.controls)) and np.all(np.isfinite(solution.path_um))):
+        if not np.isfinite(solution.controls).all():  # the path is finite when the controls are
             return self._field_off("QP returned a non-finite solution")
         u0 = self.disk.clip(solution.controls[0])
         command = FieldCommand.from_control(u0, self.config.amplitude)

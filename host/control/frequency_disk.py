@@ -11,6 +11,8 @@ each remaining pair of opposite faces is one two-sided row.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -45,5 +47,5 @@ class FrequencyDisk:
 
     def clip(self, u: np.ndarray) -> np.ndarray:
         """Scale a control (2,) onto the disk if it lies outside (guards solver tolerance)."""
-        norm = float(np.hypot(u[0], u[1]))
+        norm = math.hypot(u[0], u[1])
         return u * (self.f_max_hz / norm) if norm > self.f_max_hz else u

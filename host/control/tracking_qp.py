@@ -20,7 +20,7 @@ set-up solver is the whole per-step cost.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import piqp
@@ -29,8 +29,7 @@ import scipy.sparse as sp
 from .frequency_disk import FrequencyDisk
 
 
-@dataclass(frozen=True)
-class QpSolution:
+class QpSolution(NamedTuple):
     """Planned controls u_0..u_{N-1} (Hz), predicted positions p_1..p_N (um), solver outcome."""
 
     controls: np.ndarray
@@ -89,26 +88,43 @@ class CondensedTrackingQP:
 
     def _set_gain_matrices(self, gains: np.ndarray) -> None:
         gains = _checked_gains(gains, self.horizon)
-        self._path_from_controls = self._cumulative @ _block_diag(self.dt_s * gains)
-        linear_from_error = self._path_from_controls.T @ self._weights
-        hessian = linear_from_error @ self._path_from_controls + self._control_weights
+        path_from_controls = self._cumulative @ _block_diag(self.dt_s * gains)
+        linear_from_error = path_from_controls.T @ self._weights
+        hessian = linear_from_error @ path_from_controls + self._control_weights
         self._hessian = 0.5 * (hessian + hessian.T)
-        # c = F (E p0 + S o - r), as one product with [p0, o, r].
+        # c = F (E p0 + S o - r) and the path, each as one product with stacked inputs.
         self._linear_term = np.hstack([linear_from_error @ self._stacked_identity,
                                        linear_from_error @ self._cumulative, -linear_from_error])
+        self._path_term = np.hstack([self._stacked_identity, self._cumulative, path_from_controls])
 
     def set_gains(self, gains: np.ndarray) -> None:
         """New stage gains (re-linearisation): rebuilds the Hessian and swaps it into the solver."""
         self._set_gain_matrices(gains)
         self._solver.update(P=np.asfortranarray(self._hessian))
 
+    @property
+    def hessian(self) -> np.ndarray:
+        """P of the QP in PIQP's form 1/2 x'Px + c'x (for running the same problem in another solver)."""
+        return self._hessian
+
+    @property
+    def face_rows(self) -> np.ndarray | None:
+        """Polygon rows G with -d <= G x <= d, d = disk.face_distance_hz (the bounds cover the rest)."""
+        return self._constraints
+
+    def linear_term(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> np.ndarray:
+        """c of the QP for this step."""
+        return self._linear_term @ np.concatenate([p0_um, offsets_um.ravel(), refs_um.ravel()])
+
+    def predicted_path(self, p0_um: np.ndarray, offsets_um: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """p_1..p_N (N, 2) under controls (2N,)."""
+        return (self._path_term @ np.concatenate([p0_um, offsets_um.ravel(), controls])).reshape(-1, 2)
+
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
-        offsets = offsets_um.ravel()
-        self._solver.update(c=self._linear_term @ np.concatenate([p0_um, offsets, refs_um.ravel()]))
+        self._solver.update(c=self.linear_term(p0_um, offsets_um, refs_um))
         status = self._solver.solve()
         controls = self._solver.result.x
-        path = self._stacked_identity @ p0_um + self._cumulative @ offsets + self._path_from_controls @ controls
-        return _solution(self._solver, controls.reshape(-1, 2), path.reshape(-1, 2), status)
+        return _solution(self._solver, controls.reshape(-1, 2), self.predicted_path(p0_um, offsets_um, controls), status)
 
 
 class SparseTrackingQP:
