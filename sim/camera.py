@@ -5,7 +5,9 @@ once; each frame pastes the moving cell (a disc with a bright halo) and its dark
 robot at the bot's position, adds shot and read noise, and quantises to 8 bits.
 Only the requested region of interest is computed. The image frame is x right,
 y DOWN, pixel centres at integer coordinates (as OpenCV's moments assume); the
-stage frame is x right, y up, in um.
+stage frame is x right, y up, in um. Noise comes from OpenCV's fast generator,
+reseeded for every frame from the renderer's own seeded stream (it resets
+OpenCV's global RNG; nothing else here uses it).
 """
 
 from __future__ import annotations

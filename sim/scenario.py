@@ -242,8 +242,6 @@ def from_dict(table: dict, source: str = "<scenario>") -> Scenario:
     try:
         for name, cls in SECTIONS.items():
             kwargs[name] = from_table(cls, table.get(name, {}), f"{source} [{name}]")
-    except ScenarioError:
-        raise
     except SettingsError as exc:
         raise ScenarioError(str(exc)) from None
     return Scenario(**kwargs)

@@ -22,6 +22,10 @@ class CellbotPhysics:
     integrates from `time_s` to `t_end_s` in sub-steps. Samples later than
     `t_end_s` are kept for the next call. Actuation latency delays the rolling
     state (heading, rate, |B|) by `latency_s`, resolved to sub-steps.
+
+    `position_um` (2,) is in the stage frame (x right, y up); `true_velocity_um_s`
+    is the deterministic velocity of the last sub-step (Brownian motion has none).
+    The random draws are one stream, so how a run is chunked does not change it.
     """
 
     def __init__(self, scenario: Scenario, seed: int | None = None):

@@ -4,6 +4,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cellbot.sim.physics import (
     CellbotPhysics,
@@ -86,13 +88,15 @@ def test_a_static_field_or_a_field_spinning_about_z_does_not_move_the_bot():
     assert np.allclose(spinning.position_um, 0.0)
 
 
-@pytest.mark.parametrize("rotation_rad, handedness", [(np.radians(95), 1), (np.radians(95), -1), (-2.0, -1)])
-def test_a_known_misalignment_rotates_the_motion_by_that_much(rotation_rad, handedness):
-    for heading in [0.0, 1.0, 2.5]:
-        physics = CellbotPhysics(ideal(coil_to_stage_rotation_rad=rotation_rad, coil_to_stage_handedness=handedness))
-        moved = displacement(physics, 0.0, 1.0, frequency_hz=3.0, heading_rad=heading)
-        expected_angle = rotation_rad + handedness * heading
-        assert np.angle(np.exp(1j * (np.arctan2(moved[1], moved[0]) - expected_angle))) == pytest.approx(0, abs=2e-3)
+@settings(derandomize=True, max_examples=25, deadline=None)
+@given(rotation_rad=st.floats(-np.pi, np.pi), handedness=st.sampled_from([-1, 1]),
+       heading_rad=st.floats(-np.pi, np.pi), frequency_hz=st.floats(0.5, 5.0))
+def test_a_known_misalignment_rotates_the_motion_by_that_much(rotation_rad, handedness, heading_rad, frequency_hz):
+    physics = CellbotPhysics(ideal(coil_to_stage_rotation_rad=rotation_rad, coil_to_stage_handedness=handedness))
+    drive(physics, 0.0, 0.1, frequency_hz=frequency_hz, heading_rad=heading_rad)
+    moved = displacement(physics, 0.1, 0.6, frequency_hz=frequency_hz, heading_rad=heading_rad)
+    expected_angle = rotation_rad + handedness * heading_rad
+    np.testing.assert_allclose(moved, A0 * frequency_hz * 0.5 * direction(expected_angle), atol=2e-3 * frequency_hz)
 
 
 def test_brownian_displacement_variance_is_2_d_t_per_axis():
