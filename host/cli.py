@@ -15,6 +15,7 @@ import sys
 COMMAND_MODULES = [
     "cellbot.protocol.cli",
     "cellbot.nodes.cli",
+    "cellbot.run_cli",
     "cellbot.sim.cli",
     "cellbot.learning.cli",
 ]

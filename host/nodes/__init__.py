@@ -7,6 +7,9 @@ only what it needs (the vision node never loads the MPC).
 import importlib
 
 NODES = {
+    "link": "cellbot.nodes.link:LinkNode",
+    "controller": "cellbot.nodes.controller:ControllerNode",
+    "recorder": "cellbot.nodes.recorder:RecorderNode",
     "camera": "cellbot.nodes.camera:CameraNode",
     "vision": "cellbot.nodes.vision:VisionNode",
     "estimator": "cellbot.nodes.estimator:EstimatorNode",

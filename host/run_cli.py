@@ -1,0 +1,136 @@
+"""Running a rig: `cellbot up` (supervisor), `cellbot status` (health), `cellbot replay` (a log back on the bus)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+
+BUS_SETTLE_S = 0.5
+
+
+def register(sub) -> None:
+    up = sub.add_parser("up", help="run the rig: bus router, simulator (simulated rigs) and every node, with safe stop")
+    up.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    up.set_defaults(func=_up)
+
+    status = sub.add_parser("status", help="show node health, firmware state and counters of a running rig")
+    status.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    status.add_argument("--seconds", type=float, default=1.0, help="how long to listen (default: 1)")
+    status.set_defaults(func=_status)
+
+    replay = sub.add_parser("replay", help="publish a recorded MCAP log back onto the bus")
+    replay.add_argument("log", help="an .mcap file written by the recorder")
+    replay.add_argument("--rig", default=None, help="rig file whose bus to publish on (default: the simulated rig)")
+    replay.add_argument("--speed", type=float, default=1.0, help="time factor; 0: as fast as possible (default: 1)")
+    replay.add_argument("--include-commands", action="store_true",
+                        help="also replay cmd/* and supervisor/status (never next to a live rig: it drives the coils)")
+    replay.add_argument("--as-router", action="store_true", help="be the bus router (when no rig is running)")
+    replay.add_argument("--list", action="store_true", help="only print the log's topics and message counts")
+    replay.set_defaults(func=_replay)  # fmt: skip
+
+
+def _rig(args):
+    from .cli import UserError
+    from .rig import SettingsError, load_rig
+
+    try:
+        return load_rig(args.rig)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _up(args) -> int:
+    from .nodes import NODES
+    from .supervisor import Supervisor
+    from .cli import UserError
+
+    rig = _rig(args)
+    unknown = [n for n in rig.supervisor.nodes if n not in NODES]
+    if unknown:
+        raise UserError(f"{rig.source}: supervisor.nodes names unknown node(s) {', '.join(unknown)}; "
+                        f"known: {', '.join(sorted(NODES))}")  # fmt: skip
+    if not rig.simulated and "link" in rig.supervisor.nodes and not rig.serial.port:
+        raise UserError(f"{rig.source}: serial.port is empty; set the coil driver's port (e.g. /dev/ttyACM0)")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    supervisor = Supervisor(rig, rig.source)
+    previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        supervisor.run()
+    except RuntimeError as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def _status(args) -> int:
+    from .bus.messages import FirmwareStatus, NodeHeartbeat, SupervisorStatus
+    from .bus.zenoh_bus import Bus
+
+    rig = _rig(args)
+    beats: dict[str, NodeHeartbeat] = {}
+    alive: dict[str, bool] = {}
+    with Bus(rig.bus, "status") as bus:
+        supervisor = bus.subscribe(SupervisorStatus, newest_only=True)
+        firmware = bus.subscribe(FirmwareStatus, newest_only=True)
+        bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: beats.__setitem__(m.node, m))
+        bus.watch_alive(alive.__setitem__)
+        time.sleep(max(0.1, args.seconds))
+        sup, fw = supervisor.get(0), firmware.get(0)
+    print(status_report(rig, sup, fw, beats, alive))
+    return 0 if sup is not None else 1
+
+
+def status_report(rig, sup, fw, beats: dict, alive: dict) -> str:
+    """The text `cellbot status` prints."""
+    lines = [f"rig {rig.name} on {rig.bus.router}"]
+    if sup is None:
+        lines.append("supervisor: not seen (is `cellbot up` running with this rig file?)")
+    else:
+        lines.append(f"supervisor: {'SAFE STOP' if sup.safe else 'running'}" + (f" ({sup.reason})" if sup.reason else ""))
+    names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
+    for name in names:
+        state = (sup.nodes.get(name) if sup else None) or ("alive" if alive.get(name) else "no token")
+        beat = beats.get(name)
+        extra = f"{beat.loop_hz:6.1f} Hz  {beat.detail}" if beat else "no heartbeat"
+        lines.append(f"  {name:<12} {state:<9} {extra}")
+    if fw is None:
+        lines.append("firmware: no FirmwareStatus (is the link running?)")
+    else:
+        lines.append(f"firmware: link {fw.link}, state {fw.state}, fault {fw.fault}, uptime {fw.uptime_ms / 1000:.1f} s, "
+                     f"f {fw.frequency_hz:.2f} Hz heading {fw.heading_rad:.2f} rad amplitude {fw.amplitude:.2f}")  # fmt: skip
+        for group, counters in fw.counters.items():
+            lines.append(f"  {group}: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
+        if fw.detail:
+            lines.append(f"  detail: {fw.detail}")
+    return "\n".join(lines)
+
+
+def _replay(args) -> int:
+    from .bus.zenoh_bus import Bus
+    from .cli import UserError
+    from .nodes.recorder import LogError, read_log
+    from .nodes.replay import replay
+
+    try:
+        if args.list:
+            counts: dict[str, int] = {}
+            for record in read_log(args.log):
+                counts[record.key] = counts.get(record.key, 0) + 1
+            for key, n in sorted(counts.items()):
+                print(f"{n:8d}  {key}")
+            return 0
+        rig = _rig(args)
+        with Bus(rig.bus, "replay", as_router=args.as_router) as bus:
+            time.sleep(BUS_SETTLE_S)  # let the session learn who subscribes before the first put
+            counts = replay(args.log, bus.put_raw, rig=rig.name, speed=args.speed,
+                            include_commands=args.include_commands)  # fmt: skip
+            time.sleep(BUS_SETTLE_S)  # deliver the last puts before the session closes
+    except LogError as exc:
+        raise UserError(str(exc)) from None
+    except ValueError as exc:
+        raise UserError(f"--speed: {exc}") from None
+    print(f"replayed {counts.published} messages ({counts.skipped} skipped)")
+    return 0

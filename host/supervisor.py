@@ -1,0 +1,269 @@
+"""The supervisor (`cellbot up`): the bus router, the nodes' parent, and the rig's safe stop.
+
+It opens the bus as its router, starts `cellbot sim` first on a simulated rig
+(handing the pty it prints to the link through CELLBOT_SERIAL_PORT), then every
+node of `supervisor.nodes` as a child process (`cellbot node NAME --rig FILE`).
+It watches each node's liveliness token, heartbeat and process, the vision
+detections and the link's FirmwareStatus (SafetyMonitor, pure). Whenever a rule
+fails it publishes a FieldCommand stop (source "supervisor"), which the link
+obeys over any controller command, and it keeps publishing SupervisorStatus
+with safe = True and the reason until every rule holds again; safe = False
+releases the link. It starts safe: the field stays off until every node runs,
+the driver is connected and vision has found the cellbot. Dead nodes are not
+restarted (the operator sees why in `cellbot status` and restarts the rig).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, SupervisorStatus
+from .bus.zenoh_bus import Bus, Inbox
+from .link.command_gate import SUPERVISOR_SOURCE
+from .nodes.link import PORT_ENV
+from .rig import RigConfig, SafetySettings
+
+log = logging.getLogger("cellbot.supervisor")
+
+SIM_START_TIMEOUT_S = 60.0
+CHILD_STOP_TIMEOUT_S = 5.0
+NODE_STATES = ("starting", "alive", "silent", "dead")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    safe: bool  # True: the field is held off
+    reason: str
+    nodes: dict
+
+
+@dataclass
+class _NodeHealth:
+    token: bool = False
+    heartbeat_s: float | None = None
+    exited: str = ""
+    was_alive: bool = False
+
+
+@dataclass
+class SafetyMonitor:
+    """The safe-stop rules, pure: feed it what the bus and the processes say, ask `evaluate(now)`."""
+
+    nodes: list[str]
+    safety: SafetySettings = field(default_factory=SafetySettings)
+    watch_vision: bool = True
+    watch_link: bool = True
+
+    def __post_init__(self) -> None:
+        self._health = {name: _NodeHealth() for name in self.nodes}
+        self._found_once = False
+        self._lost_frames = 0
+        self._link_state = "disconnected"
+        self._link_detail = ""
+        self._other_failure = ""
+
+    def alive(self, node: str, is_alive: bool) -> None:
+        if node in self._health:
+            health = self._health[node]
+            health.token = is_alive
+            health.was_alive |= is_alive
+
+    def heartbeat(self, node: str, now_s: float) -> None:
+        if node in self._health:
+            self._health[node].heartbeat_s = now_s
+
+    def exited(self, node: str, how: str) -> None:
+        if node in self._health:
+            self._health[node].exited = how
+        else:
+            self._other_failure = f"{node} {how}"
+
+    def detection(self, found: bool, lost_frames: int) -> None:
+        self._found_once |= found
+        self._lost_frames = 0 if found else lost_frames
+
+    def firmware(self, link: str, detail: str) -> None:
+        self._link_state, self._link_detail = link, detail
+
+    def node_states(self, now_s: float) -> dict:
+        silent_s = self.safety.node_silent_ms / 1000
+        states = {}
+        for name, h in self._health.items():
+            if h.exited or (h.was_alive and not h.token):
+                states[name] = "dead"
+            elif not h.token or h.heartbeat_s is None:
+                states[name] = "starting"
+            elif now_s - h.heartbeat_s > silent_s:
+                states[name] = "silent"
+            else:
+                states[name] = "alive"
+        return states
+
+    def evaluate(self, now_s: float) -> Verdict:
+        states = self.node_states(now_s)
+        return Verdict(bool(self._problem(states)), self._problem(states), states)
+
+    def _problem(self, states: dict) -> str:
+        if self._other_failure:
+            return self._other_failure
+        for name, state in states.items():
+            if state == "dead":
+                how = self._health[name].exited
+                return f"node {name} died" + (f" ({how})" if how else " (its liveliness token vanished)")
+        silent = [n for n, s in states.items() if s == "silent"]
+        if silent:
+            return f"node(s) {', '.join(silent)} silent for more than {self.safety.node_silent_ms} ms"
+        starting = [n for n, s in states.items() if s == "starting"]
+        if starting:
+            return f"waiting for node(s) {', '.join(starting)}"
+        if self.watch_link and "link" in states and self._link_state != "connected":
+            return f"coil driver {self._link_state}" + (f": {self._link_detail}" if self._link_detail else "")
+        if self.watch_vision and "vision" in states and self.safety.on_vision_lost == "stop":
+            if not self._found_once:
+                return "vision has not found the cellbot yet"
+            if self._lost_frames >= self.safety.vision_lost_frames:
+                return f"vision lost the cellbot for {self._lost_frames} frames"
+        return ""
+
+
+# ---- processes ----------------------------------------------------------------------------
+
+
+def cellbot_command(*args: str) -> list[str]:
+    """The command line of a cellbot subcommand, run by this interpreter."""
+    return [sys.executable, "-m", "cellbot.cli", *args]
+
+
+def start_simulator(rig: RigConfig, *, log_file=None) -> tuple[subprocess.Popen, str]:
+    """Start `cellbot sim` for a simulated rig; returns the process and the pty path it printed."""
+    args = ["sim", "--rig", rig.name, "--firmware", rig.sim.firmware]
+    if rig.sim.scenario:
+        args += ["--scenario", rig.sim.scenario]
+    proc = subprocess.Popen(cellbot_command(*args), stdout=subprocess.PIPE, stderr=log_file, text=True, bufsize=1)
+    deadline = time.monotonic() + SIM_START_TIMEOUT_S
+    lines: list[str] = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+        if line.startswith("serial port:"):
+            threading.Thread(target=_copy_lines, args=(proc.stdout, log_file or sys.stdout), daemon=True).start()
+            return proc, line.split(":", 1)[1].strip()
+    stop_process(proc)
+    raise RuntimeError("`cellbot sim` did not print its serial port: " + " | ".join(lines[-5:] or ["no output"]))
+
+
+def _copy_lines(source, sink) -> None:
+    for line in source:
+        sink.write(line)
+        sink.flush()
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = CHILD_STOP_TIMEOUT_S) -> None:
+    """SIGTERM, then SIGKILL after timeout_s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout_s)
+
+
+class Supervisor:
+    """Runs the rig until `stopping` is set (SIGTERM/SIGINT in `cellbot up`)."""
+
+    def __init__(self, rig: RigConfig, rig_file: str | Path, *, log_file=None):
+        self.rig = rig
+        self.rig_file = str(rig_file)
+        self.log_file = log_file
+        self.stopping = threading.Event()
+        self.monitor = SafetyMonitor(list(rig.supervisor.nodes), rig.safety)
+        self.children: dict[str, subprocess.Popen] = {}
+        self.verdict = Verdict(True, "starting", {})
+
+    def run(self) -> None:
+        with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
+            self._events = Inbox(10_000)
+            bus.watch_alive(lambda node, alive: self._events.put(("alive", node, alive)))
+            bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, None)))
+            bus.subscribe(Detection, callback=lambda m: self._events.put(("detection", m.found, m.lost_frames)))
+            bus.subscribe(FirmwareStatus, callback=lambda m: self._events.put(("firmware", m.link, m.detail)))
+            self._status = bus.publisher(SupervisorStatus)
+            self._stop = bus.publisher(FieldCommand)
+            self._publish(self.verdict)
+            try:
+                self._start_children()
+                self._watch()
+            finally:
+                self._shutdown()
+
+    def _start_children(self) -> None:
+        env = dict(os.environ)
+        if self.rig.simulated:
+            sim, port = start_simulator(self.rig, log_file=self.log_file)
+            self.children["sim"] = sim
+            env[PORT_ENV] = port
+            log.info("simulator serves the driver on %s", port)
+        for name in self.rig.supervisor.nodes:
+            self.children[name] = subprocess.Popen(cellbot_command("node", name, "--rig", self.rig_file), env=env,
+                                                   stdout=self.log_file, stderr=self.log_file)  # fmt: skip
+            log.info("started node %s (pid %d)", name, self.children[name].pid)
+
+    def _watch(self) -> None:
+        period_s = self.rig.supervisor.status_period_ms / 1000
+        next_status_s = time.monotonic()
+        while not self.stopping.is_set():
+            event = self._events.get(max(0.0, next_status_s - time.monotonic()))
+            now = time.monotonic()
+            for item in ([event] if event else []) + self._events.drain():
+                self._apply(item, now)
+            for name, proc in self.children.items():
+                code = proc.poll()
+                if code is not None:
+                    self.monitor.exited(name, f"exit code {code}")
+            verdict = self.monitor.evaluate(now)
+            if verdict.safe != self.verdict.safe or verdict.reason != self.verdict.reason:
+                log.warning("%s: %s", "SAFE STOP" if verdict.safe else "running", verdict.reason or "all rules hold")
+                self.verdict = verdict
+                self._publish(verdict)
+                next_status_s = now + period_s
+            elif now >= next_status_s:
+                self.verdict = verdict
+                self._status.put(SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes))
+                next_status_s = now + period_s
+
+    def _apply(self, item, now: float) -> None:
+        kind, a, b = item
+        if kind == "alive":
+            self.monitor.alive(a, b)
+        elif kind == "beat":
+            self.monitor.heartbeat(a, now)
+        elif kind == "detection":
+            self.monitor.detection(a, b)
+        elif kind == "firmware":
+            self.monitor.firmware(a, b)
+
+    def _publish(self, verdict: Verdict) -> None:
+        """Stop first (the link obeys it at once), then the status that holds or releases the link."""
+        if verdict.safe:
+            self._stop.put(FieldCommand(stop=True, source=SUPERVISOR_SOURCE, reason=verdict.reason))
+        self._status.put(SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes))
+
+    def _shutdown(self) -> None:
+        self._publish(Verdict(True, "supervisor shutting down", self.verdict.nodes))
+        for name in reversed(list(self.children)):  # controller first, recorder (and the simulator) last
+            if name != "sim":
+                stop_process(self.children[name])
+        if "sim" in self.children:
+            stop_process(self.children["sim"])
