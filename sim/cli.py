@@ -1,26 +1,32 @@
 """`cellbot sim`: run a simulated rig in real time and say how to reach it.
 
 The firmware (Python emulator or the real firmware in simavr) is served on a pty
-that the host's link opens like the board's serial port; camera frames go to the
-bus key `cellbot/<rig>/camera/frame`.
+that the host's link opens like the board's serial port; camera frames are
+published on the bus key `cellbot/<rig>/camera/frame`. The rig file gives the
+rig's name, its bus endpoint and (section [sim]) the scenario and firmware;
+the command line overrides the last two.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
 from .rig import FIRMWARE_BACKENDS, BackendUnavailable, RealTimeRunner, SimulatedRig
 
-FRAME_TOPIC = "camera/frame"
+BUS_MODES = ("router", "peer", "off")
 
 
 def register(sub) -> None:
     parser = sub.add_parser("sim", help="run a simulated rig (firmware on a pty, camera frames on the bus)")
-    parser.add_argument("--scenario", help="scenario TOML file or the name of a shipped one (default: default)")
-    parser.add_argument("--firmware", choices=FIRMWARE_BACKENDS, default="python",
-                        help="python: fast emulator; avr: the real firmware ELF in simavr (default: python)")
-    parser.add_argument("--rig", default="sim", help="rig name in the bus keys cellbot/<rig>/... (default: sim)")
+    parser.add_argument("--rig", help="rig file (default: the simulated rig, host/rigs/sim.toml)")
+    parser.add_argument("--scenario", help="scenario TOML file or a shipped scenario's name (default: the rig file's)")
+    parser.add_argument("--firmware", choices=FIRMWARE_BACKENDS,
+                        help="python: fast emulator; avr: the real firmware in simavr (default: the rig file's)")
+    parser.add_argument("--bus", choices=BUS_MODES, default="router",
+                        help="router: be the bus router at the rig file's endpoint (running alone); peer: connect "
+                             "to it (started by a supervisor); off: publish no frames (default: router)")
     parser.add_argument("--seed", type=int, help="seed of the physics and camera noise (default: the scenario's)")
     parser.add_argument("--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
@@ -29,39 +35,74 @@ def register(sub) -> None:
     parser.set_defaults(func=run)  # fmt: skip
 
 
-def run(args, on_frame=None) -> int:
-    """Start the rig, print where it is, serve until Ctrl-C or --duration. `on_frame` receives every frame."""
+def run(args) -> int:
+    """Start the rig, print where it is, serve until Ctrl-C or --duration."""
     from cellbot.cli import UserError
+    from cellbot.rig import SettingsError, load_rig
 
     if args.fps is not None and not args.fps > 0:
         raise UserError(f"--fps is {args.fps}; give a frame rate above 0")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration is {args.duration}; give a number of seconds above 0")
+    try:
+        rig_config = load_rig(args.rig)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+    firmware = args.firmware or rig_config.sim.firmware
     backend_options = {}
     if args.driver_config is not None:
-        if args.firmware != "python":
+        if firmware != "python":
             raise UserError("--driver-config applies to --firmware python only; the avr firmware has its own EEPROM")
         backend_options["config_path"] = args.driver_config
-    scenario = _load_scenario(args.scenario)
+    scenario = _load_scenario(args.scenario or rig_config.sim.scenario or None)
+    fps = args.fps or scenario.camera.frame_rate_hz
+    frame_key = rig_config.bus.key("camera/frame")
     try:
-        rig = SimulatedRig.from_scenario(scenario, firmware=args.firmware, seed=args.seed, **backend_options)
+        rig = SimulatedRig.from_scenario(scenario, firmware=firmware, seed=args.seed, **backend_options)
     except BackendUnavailable as exc:
         raise UserError(str(exc)) from None
-    fps = args.fps or scenario.camera.frame_rate_hz
-    runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
-    print(f"cellbot sim: rig {args.rig!r}, firmware {args.firmware}, scenario {scenario.name!r}, {fps:g} fps")
-    print(f"serial port: {runner.path}")
-    print(f"camera frames: cellbot/{args.rig}/{FRAME_TOPIC}")
-    print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
-    runner.start()
-    try:
-        runner.wait(args.duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        runner.close()
-    print(f"cellbot sim: stopped after {rig.time_s:.1f} s simulated, {runner.frames_rendered} frames", file=sys.stderr)
+    with contextlib.ExitStack() as stack:
+        stack.callback(rig.close)
+        on_frame = None if args.bus == "off" else _frame_publisher(stack, rig_config.bus, args.bus == "router")
+        runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
+        print(f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps")
+        print(f"serial port: {runner.path}")
+        if on_frame is None:
+            print("camera frames: not published (--bus off)")
+        else:
+            print(f"camera frames: {frame_key} (bus {args.bus} at {rig_config.bus.router})")
+        print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
+        runner.start()
+        try:
+            runner.wait(args.duration)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            runner.close()
+        print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
     return 0
+
+
+def _frame_publisher(stack: contextlib.ExitStack, bus_config, as_router: bool):
+    """on_frame(frame, t_ns) that publishes a bus Frame; the session closes with `stack`."""
+    import zenoh
+
+    from cellbot.bus.messages import Frame
+    from cellbot.bus.zenoh_bus import Bus
+    from cellbot.cli import UserError
+
+    try:
+        bus = stack.enter_context(Bus(bus_config, "sim", as_router=as_router))
+    except zenoh.ZError as exc:
+        where = "listen on" if as_router else "connect to"
+        raise UserError(f"cannot {where} the bus at {bus_config.router} ({exc}); free that port, set "
+                        "[bus] router in the rig file, or run with --bus off") from None  # fmt: skip
+    publisher = bus.publisher(Frame)
+
+    def on_frame(frame, t_ns: int) -> None:
+        publisher.put(Frame(t_ns=t_ns, seq=0, pixels=frame))
+
+    return on_frame
 
 
 def _load_scenario(name_or_path: str | None):

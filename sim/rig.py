@@ -160,13 +160,12 @@ class RealTimeRunner:
         return self._stop.wait(timeout_s)
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Stop both threads (bounded wait), close the pty and the rig; re-raise a thread's error."""
+        """Stop both threads (bounded wait) and close the pty; re-raise a thread's error. The rig stays open."""
         self._stop.set()
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout_s)
         self.port.close()
-        self.rig.close()
         if self._errors:
             raise self._errors[0]
 
