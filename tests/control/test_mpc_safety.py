@@ -157,7 +157,7 @@ finite = st.floats(-1e4, 1e4, allow_nan=False)
 gains = st.lists(st.floats(-30, 30, allow_nan=False), min_size=4, max_size=4).map(lambda v: np.reshape(v, (2, 2)))
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
 @given(gain=gains, f_max=st.floats(0.1, 20.0), p0=st.lists(finite, min_size=2, max_size=2),
        refs=st.lists(finite, min_size=8, max_size=8), slope=gains, offset=st.lists(finite, min_size=2, max_size=2),
        mode=st.sampled_from(["none", "gp_constant", "gp_along_horizon"]),
