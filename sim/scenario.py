@@ -56,7 +56,8 @@ class PhysicsParams:
     """The cellbot's motion: p_dot = a0 f g(f) dir(heading) + disturbances (stage frame, um, s)."""
 
     rolling_um_per_cycle: float = _param(
-        4.8, "a0: distance rolled per field turn (um/cycle); 4.8 um at 0.345 um/px is the lab data's ~14 px/s per Hz",
+        5.2, "a0: distance rolled per field turn (um/cycle); with the axis gains and 0.345 um/px it gives the lab "
+        "data's 13-16 px/s per Hz",
         minimum=0.0)
     chirality: int = _param(
         1, "+1: the bot rolls along unit(omega x z) for field rotation vector omega; -1: the opposite way",
@@ -65,11 +66,11 @@ class PhysicsParams:
         math.radians(95.0), "rotation from the coil-frame rolling direction to the stage-frame motion (rad); "
         "calibration must learn it", minimum=-2 * math.pi, maximum=2 * math.pi)
     coil_to_stage_handedness: int = _param(
-        -1, "+1: coil and stage frames have the same handedness; -1: mirrored (coil y flipped before the rotation)",
+        1, "+1: coil and stage frames have the same handedness; -1: mirrored (coil y flipped before the rotation)",
         choices=(-1, 1))
-    gain_x: float = _param(1.12, "relative speed gain along stage x (the lab data's axis gains differ ~25 %)",
+    gain_x: float = _param(1.1, "relative speed gain along stage x (the lab data's axis gains differ ~25 %)",
                            minimum=0.0)
-    gain_y: float = _param(0.88, "relative speed gain along stage y", minimum=0.0)
+    gain_y: float = _param(0.9, "relative speed gain along stage y", minimum=0.0)
     gain_slope_per_hz: float = _param(
         -0.05, "frequency-dependent gain g(f) = max(0, 1 + slope (f - reference)) (1/Hz)", minimum=-10.0, maximum=10.0)
     gain_reference_hz: float = _param(3.0, "frequency at which g(f) = 1 (Hz)", minimum=0.0)
@@ -182,7 +183,8 @@ class Scenario:
     """One simulated run's world; `seed` makes every random draw in it reproducible."""
 
     name: str = "default"
-    description: str = "Resembles the lab's 10x data; coil frame rotated 95 deg and mirrored against the stage."
+    description: str = ("Resembles the lab's 10x data: 13-16 px/s per Hz, axis gains 20 % apart, motion 95 deg from "
+                        "the command, mirrored in the image (y down) as in the lab recording.")
     seed: int = 1
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     camera: CameraParams = field(default_factory=CameraParams)

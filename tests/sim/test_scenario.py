@@ -3,9 +3,11 @@
 import dataclasses
 import tomllib
 
+import numpy as np
 import pytest
 
 from cellbot.sim import scenario as sc
+from cellbot.sim.physics import COIL_AXIS, CellbotPhysics
 
 SHIPPED = sc.shipped()
 
@@ -88,3 +90,39 @@ def test_bad_files_get_an_error_naming_the_file_the_field_and_the_fix(tmp_path, 
 def test_a_missing_file_names_the_shipped_scenarios(tmp_path):
     with pytest.raises(sc.ScenarioError, match="no such file.*shipped scenarios: .*default"):
         sc.load(tmp_path / "nothing.toml")
+
+
+def circular_training(scenario: sc.Scenario, frame_s: float = 0.1, amplitude: float = 0.8):
+    """The paper's learning phase in simulation: f = 1..5 Hz, heading swept 0..2 pi, a position per frame."""
+    physics = CellbotPhysics(scenario)
+    rate_s, phase, t = 1e-4, 0.0, 0.0
+    positions, commands = [], []
+    for f in [1.0, 2.0, 3.0, 4.0, 5.0]:
+        for heading in np.tile(np.linspace(0, 2 * np.pi, 160, endpoint=False), 3):
+            local = rate_s * np.arange(round(frame_s / rate_s) + 1)
+            angle = phase + 2 * np.pi * f * local
+            field = amplitude * np.stack([np.sin(angle) * np.cos(heading), np.sin(angle) * np.sin(heading),
+                                          np.cos(angle)], axis=1)
+            physics.advance(t + frame_s, t + local, field[:, COIL_AXIS] * [1, -1, 1, -1, 1, -1])
+            phase, t = phase + 2 * np.pi * f * frame_s, t + frame_s
+            positions.append(physics.position_um.copy())
+            commands.append((heading, f))
+    return np.array(positions), np.array(commands)
+
+
+def test_the_default_scenario_resembles_the_lab_data():
+    """Per-Hz speed 13-16 px/s, axis gains ~20 % apart, 95 deg, mirrored in the image, linear MAE near the paper's."""
+    scenario = sc.Scenario()
+    positions, commands = circular_training(scenario)
+    pixels = positions / scenario.camera.um_per_px * [1, -1]  # image axes, y down
+    velocity = np.gradient(pixels, 0.1, axis=0)
+    heading, f = commands.T
+    features = np.column_stack([f * np.cos(heading), f * np.sin(heading), np.ones_like(f)])
+    fit = np.linalg.lstsq(features, velocity, rcond=None)[0]
+    gains = np.linalg.norm(fit[:2], axis=1)  # px/s per Hz of u_x and of u_y
+    assert np.all((12.0 < gains) & (gains < 17.0)) and 1.15 < gains.max() / gains.min() < 1.35
+    motion_of_ux_deg = np.degrees(np.arctan2(-fit[0, 1], fit[0, 0]))  # back to stage axes
+    assert motion_of_ux_deg == pytest.approx(95.0, abs=3.0)
+    assert np.linalg.det(fit[:2]) < 0  # mirrored in the image (y down), as the lab recording is
+    mae = np.abs(velocity - features @ fit).mean(axis=0)
+    assert np.all((6.0 < mae) & (mae < 12.0))  # the paper: 9.64 / 10.18 px/s for its linear model
