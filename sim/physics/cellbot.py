@@ -25,7 +25,7 @@ class CellbotPhysics:
 
     `position_um` (2,) is in the stage frame (x right, y up); `true_velocity_um_s`
     is the deterministic velocity of the last sub-step (Brownian motion has none).
-    The random draws are one stream, so how a run is chunked does not change it.
+    The random draws are one stream, so chunking a run at sub-step boundaries does not change it.
     """
 
     def __init__(self, scenario: Scenario, seed: int | None = None):
