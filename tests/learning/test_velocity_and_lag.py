@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+from cellbot.learning import DataError, Dataset, SavitzkyGolayVelocity, align_commands, estimate_lag
+
+from .conftest import circular_run, known_map
+
+
+def _track(time_s, position):
+    n = len(time_s)
+    return Dataset.from_arrays(time_s, position, np.ones(n), np.zeros(n), np.zeros((n, 2)))
+
+
+def test_savitzky_golay_recovers_a_smooth_velocity_from_noisy_irregular_frames():
+    rng = np.random.default_rng(0)
+    time_s = np.cumsum(rng.uniform(0.07, 0.13, 600))
+    truth = np.column_stack([20 * np.cos(0.5 * time_s), 10 * np.ones_like(time_s)])
+    position = np.column_stack([40 * np.sin(0.5 * time_s), 10 * time_s]) + rng.normal(0, 0.5, (600, 2))
+    velocity = SavitzkyGolayVelocity(window_s=1.5).estimate(_track(time_s, position))
+    inner = slice(20, -20)
+    assert np.mean(np.abs(velocity[inner] - truth[inner])) < 1.0
+    naive = np.gradient(position, time_s, axis=0)
+    assert np.mean(np.abs(velocity[inner] - truth[inner])) < 0.3 * np.mean(np.abs(naive[inner] - truth[inner]))
+
+
+def test_savitzky_golay_adds_no_lag():
+    time_s = np.arange(400) * 0.1
+    position = np.column_stack([np.sin(time_s), np.zeros_like(time_s)])
+    velocity = SavitzkyGolayVelocity(window_s=1.0).estimate(_track(time_s, position))
+    lags = np.arange(-5, 6)
+    errors = [np.mean(np.abs(np.roll(velocity[:, 0], k)[20:-20] - np.cos(time_s)[20:-20])) for k in lags]
+    assert lags[int(np.argmin(errors))] == 0
+
+
+def test_too_short_segment_gets_a_clear_error():
+    with pytest.raises(DataError, match="too short"):
+        SavitzkyGolayVelocity(window_s=5.0).estimate(_track(np.arange(10) * 0.1, np.zeros((10, 2))))
+
+
+@pytest.mark.parametrize("lag_frames", [0, 3, 8])
+def test_lag_is_found_and_alignment_undoes_the_apparent_rotation(lag_frames):
+    gain = known_map(np.radians(95), (15.0, 12.0), 1)
+    run = circular_run(gain, noise=1.0, lag_frames=lag_frames, cycles=2)
+    lag = estimate_lag(run, max_lag_s=1.5)
+    assert lag == pytest.approx(lag_frames * 0.1, abs=0.051)
+    aligned = align_commands(run, lag)
+    np.testing.assert_allclose(aligned.velocity, aligned.command @ gain.T, atol=5.0)
+
+
+def test_align_pairs_each_velocity_with_the_command_lag_earlier():
+    run = circular_run(np.eye(2), frequencies=(1, 2), steps=10)
+    aligned = align_commands(run, 0.3)
+    assert len(aligned) == len(run) - 3
+    np.testing.assert_array_equal(aligned.heading_rad, run.heading_rad[:-3])
+    np.testing.assert_array_equal(aligned.velocity, run.velocity[3:])
+
+
+def test_negative_lag_is_refused():
+    with pytest.raises(DataError, match="lag_s must be >= 0"):
+        align_commands(circular_run(np.eye(2)), -0.1)
