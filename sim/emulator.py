@@ -11,7 +11,10 @@ evaluation, so lockstep runs are limited by arithmetic, not by Python loops.
 Timing model: host bytes are handled at the driver's current time (replies are
 ready at once, well inside the 5 ms the SPEC allows); a new field is applied
 from the next synthesis tick, while STOP and a watchdog trip turn the coils off
-at once. Config persistence (the EEPROM): a JSON file when `config_path` is given
+at once. As on the reference firmware, the accumulator advances only while a
+rolling field is synthesised (it holds through STOP, trips and static fields),
+and a STATUS is due every telemetry period counted from the previous due time.
+Config persistence (the EEPROM): a JSON file when `config_path` is given
 (read at boot, written by SAVE_CONFIG; missing or corrupt means defaults, as on
 the reference driver), otherwise memory only.
 """
@@ -217,8 +220,8 @@ class FirmwareEmulator:
         self.frames_ok += 1
         if isinstance(item, p.ProtocolError):
             error = item.error
-            mdef = p.MESSAGE_CLASSES.get(item.msg_id)
-            if isinstance(item, p.BadLength) and mdef is not None and mdef.DEF.direction != "host_to_driver":
+            known = p.MESSAGE_CLASSES.get(item.msg_id)
+            if isinstance(item, p.BadLength) and known is not None and known.DEF.direction != "host_to_driver":
                 error = p.ErrorCode.UNKNOWN_MESSAGE  # unknown to the driver, whatever its length
             self._nack(item.seq, item.msg_id, error)
             return
