@@ -11,6 +11,7 @@ trustworthy enough to know whom to answer).
 
 from __future__ import annotations
 
+import binascii
 import enum
 import math
 import struct
@@ -18,7 +19,6 @@ from dataclasses import dataclass, fields, make_dataclass
 from typing import Any
 
 from cobs import cobs
-from crc import Calculator, Crc16
 
 from .definition import DEFINITIONS, MessageDef
 
@@ -28,12 +28,15 @@ MAX_PAYLOAD_BYTES = DEFINITIONS.max_payload_bytes
 MAX_FRAME_BYTES = DEFINITIONS.max_encoded_frame_bytes
 _HEADER = struct.Struct("<BBH")
 _CRC = struct.Struct("<H")
-_crc16 = Calculator(Crc16.IBM_3740, optimized=True)  # CRC-16/CCITT-FALSE
 
 
 def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0 (check 0x29B1)."""
-    return _crc16.checksum(data)
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0 (check 0x29B1).
+
+    The standard library's crc_hqx is this CRC in C (0.1 us per frame against
+    ~12 us for a Python table); the tests cross-check it with the `crc` package.
+    """
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 State = enum.IntEnum("State", DEFINITIONS.enums["state"])

@@ -21,6 +21,13 @@ def test_crc_check_value_matches_spec():
     assert VECTORS["crc_check"]["crc16"] == 0x29B1
 
 
+@given(st.binary(max_size=80))
+def test_crc_agrees_with_an_independent_implementation(data):
+    from crc import Calculator, Crc16
+
+    assert p.crc16(data) == Calculator(Crc16.IBM_3740).checksum(data)
+
+
 def test_vector_file_is_fresh():
     assert make_vectors.main(["--check"]) == 0
 
