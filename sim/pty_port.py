@@ -3,8 +3,9 @@
 The host's unchanged link opens `path` with pyserial as if it were the real
 board. This end keeps the slave side open too, so a host that closes and reopens
 the port never hangs the simulator up. Bytes nobody reads pile up in the kernel
-buffer until it is full; after that they are dropped, as a UART with no listener
-would lose them.
+buffer, then in a small queue here; when that is full, whole sends (frames) are
+dropped, as the reference firmware drops whole frames when its TX queue is full,
+so a host that starts reading again never sees half a frame.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import tty
 class PtyPort:
     """Raw, non-blocking pty; `receive` and `send` move bytes on the driver's side."""
 
-    def __init__(self):
+    def __init__(self, max_pending_bytes: int = 4096):
+        self.max_pending_bytes = max_pending_bytes
+        self._pending = bytearray()
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line editing, no newline translation
         os.set_blocking(self._master, False)
@@ -45,16 +48,26 @@ class PtyPort:
             chunks.append(chunk)
         return b"".join(chunks)
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes queued here that the pty has not taken yet."""
+        return len(self._pending)
+
     def send(self, data: bytes) -> None:
-        """Queue bytes for the host; what does not fit in the kernel buffer is dropped."""
-        view = memoryview(data)
-        while view:
+        """Queue `data` whole (or drop it whole when the queue is full) and write what the pty takes.
+
+        Call it with b"" to keep flushing while the host is slow to read.
+        """
+        if len(self._pending) + len(data) > self.max_pending_bytes:
+            self.dropped_bytes += len(data)
+        else:
+            self._pending += data
+        while self._pending:
             try:
-                written = os.write(self._master, view)
+                written = os.write(self._master, self._pending)
             except BlockingIOError:
-                self.dropped_bytes += len(view)
                 return
-            view = view[written:]
+            del self._pending[:written]
 
     def close(self) -> None:
         for fd in (self._master, self._slave):

@@ -191,9 +191,7 @@ class RealTimeRunner:
             self.rig.step(max(0.0, now_s - self.rig.time_s))
             if data:
                 self.rig.write(data)
-            reply = self.rig.read()
-            if reply:
-                self.port.send(reply)
+            self.port.send(self.rig.read())  # whole frames; also flushes what the pty did not take yet
             if now_s >= next_frame_s:
                 next_frame_s += self.frame_period_s * (int((now_s - next_frame_s) / self.frame_period_s) + 1)
                 self._offer_position(np.array(self.rig.position_um, dtype=float), self.clock.now_ns())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -11,6 +12,7 @@ import serial
 from cellbot import protocol as p
 from cellbot.sim import scenario
 from cellbot.sim.emulator import FirmwareEmulator
+from cellbot.sim.pty_port import PtyPort
 from cellbot.sim.rig import BackendUnavailable, RealTimeRunner, SimulatedRig, make_backend
 
 ROLL = p.SetRolling(frequency_hz=5.0, heading_rad=0.0, amplitude=1.0)
@@ -166,3 +168,27 @@ def test_runner_refuses_nonpositive_periods():
     rig = SimulatedRig(FirmwareEmulator(), RecordingPhysics(), TinyRenderer())
     with pytest.raises(ValueError, match="must be > 0"):
         RealTimeRunner(rig, frame_period_s=0.0)
+
+
+def test_pty_port_drops_whole_frames_when_the_host_does_not_read():
+    frame = p.encode(p.Heartbeat(), 1) * 5  # 45 bytes: stands for any whole send
+    with PtyPort(max_pending_bytes=200) as port:
+        for _ in range(10_000):  # far more than the kernel buffers
+            port.send(frame)
+        assert port.dropped_bytes > 0 and port.dropped_bytes % len(frame) == 0
+        host = os.open(port.path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+        received = bytearray()
+        try:
+            for _ in range(10_000):  # bounded: read and flush until both sides are empty
+                try:
+                    chunk = os.read(host, 65536)
+                except BlockingIOError:
+                    chunk = b""
+                received += chunk
+                port.send(b"")
+                if not chunk and not port.pending_bytes:
+                    break
+        finally:
+            os.close(host)
+    assert len(received) % len(frame) == 0 and received == frame * (len(received) // len(frame))
+    assert len(received) + port.dropped_bytes == 10_000 * len(frame)
