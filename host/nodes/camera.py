@@ -38,7 +38,13 @@ class OpenCvSource:
 
     def __init__(self, device: str, fps: float, exposure_us: float, roi: list[int]):
         self.name = f"opencv:{device}"
-        self._cap = cv2.VideoCapture(int(device) if device.isdigit() else device)
+        log = cv2.utils.logging
+        previous = log.getLogLevel()
+        log.setLogLevel(log.LOG_LEVEL_ERROR)  # our one-line error says it; OpenCV's back-end warnings add noise
+        try:
+            self._cap = cv2.VideoCapture(int(device) if device.isdigit() else device)
+        finally:
+            log.setLogLevel(previous)
         if not self._cap.isOpened():
             raise CameraError(f"camera source {self.name!r}: cannot open it; check that the camera is connected "
                               "(ls /dev/video*) and not in use, or set [camera] source in the rig file")  # fmt: skip

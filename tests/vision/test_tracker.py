@@ -1,0 +1,100 @@
+"""The tracker: full-frame acquisition, ROI tracking, lost frames, re-acquisition, sensor coordinates."""
+
+import numpy as np
+import pytest
+
+from cellbot.rig import VisionSettings
+from cellbot.vision import CellbotTracker, DarkBlobDetector
+from cellbot.vision.synthetic import clean_disc, microscope_frame
+
+SHAPE = (768, 1024)
+
+
+def tracker(**kwargs) -> CellbotTracker:
+    return CellbotTracker.from_settings(VisionSettings(**kwargs))
+
+
+def test_acquires_on_a_full_lab_size_frame_then_tracks_in_the_roi():
+    frame = microscope_frame((2048, 2448), (1500.4, 700.8), seed=1)
+    tr = tracker()
+    first, second = tr.update(frame), tr.update(frame)
+    assert first.found and first.searched == "full" and first.lost_frames == 0
+    assert np.hypot(first.x_px - 1500.4, first.y_px - 700.8) < 0.3
+    assert second.searched == "roi" and (second.x_px, second.y_px) == pytest.approx((first.x_px, first.y_px))
+    assert 0.5 < first.quality <= 1
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_finds_the_robot_among_debris_and_empty_cells(seed):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([100, 100], [SHAPE[1] - 100, SHAPE[0] - 100])
+    track = tracker().update(microscope_frame(SHAPE, tuple(xy), debris=80, seed=seed))
+    assert track.found and np.hypot(track.x_px - xy[0], track.y_px - xy[1]) < 0.5
+
+
+def test_follows_a_moving_robot_frame_by_frame():
+    tr = tracker()
+    for i in range(12):
+        xy = (300.0 + 6.3 * i, 400.0 - 4.1 * i)  # 7.5 px per frame, as a fast robot at 10 fps
+        track = tr.update(microscope_frame(SHAPE, xy, seed=4))
+        assert track.found and np.hypot(track.x_px - xy[0], track.y_px - xy[1]) < 0.5
+        assert track.searched == ("full" if i == 0 else "roi")
+
+
+def test_tracking_keeps_the_blob_closest_to_the_last_position():
+    tr = tracker(roi_px=256)
+    for i in range(5):
+        image = np.minimum(clean_disc(SHAPE, 400 + 3 * i, 300, 5), clean_disc(SHAPE, 480 - 3 * i, 300, 5, level=20))
+        track = tr.update(image)
+        if i == 0:
+            assert track.x_px == pytest.approx(480, abs=0.1)  # acquisition takes the darker one
+        else:
+            assert track.x_px == pytest.approx(480 - 3 * i, abs=0.1)  # then follows it, though the other nears
+
+
+def test_lost_frames_count_up_and_the_full_frame_is_searched_again():
+    tr = tracker(reacquire_after_frames=2)
+    assert tr.update(clean_disc(SHAPE, 200, 200, 5)).found
+    empty = np.full(SHAPE, 200, np.uint8)
+    misses = [tr.update(empty) for _ in range(4)]
+    assert [m.lost_frames for m in misses] == [1, 2, 3, 4]
+    assert [m.searched for m in misses] == ["roi", "roi", "full", "full"]
+    assert not any(m.found for m in misses)
+    back = tr.update(clean_disc(SHAPE, 800, 600, 5))  # far outside the old ROI
+    assert back.found and back.lost_frames == 0 and back.x_px == pytest.approx(800, abs=0.1)
+
+
+def test_a_robot_outside_the_roi_is_not_found_until_reacquisition():
+    tr = tracker(reacquire_after_frames=1)
+    tr.update(clean_disc(SHAPE, 200, 200, 5))
+    far = clean_disc(SHAPE, 800, 600, 5)
+    assert not tr.update(far).found
+    assert tr.update(far).found
+
+
+def test_blob_clipped_by_the_roi_is_measured_again_in_a_window_centred_on_it():
+    tr = tracker(roi_px=64)
+    tr.update(clean_disc(SHAPE, 300, 300, 6))
+    moved = tr.update(clean_disc(SHAPE, 330.4, 300.2, 6))  # now across the window's right edge
+    assert moved.found and moved.x_px == pytest.approx(330.4, abs=0.1) and moved.y_px == pytest.approx(300.2, abs=0.1)
+
+
+def test_frames_that_are_a_sensor_region_give_sensor_coordinates():
+    tr = tracker()
+    region = clean_disc((200, 300), 120.25, 80.5, 5)
+    first, second = tr.update(region, roi_x=1000, roi_y=500), tr.update(region, roi_x=1000, roi_y=500)
+    for track in (first, second):
+        assert (track.x_px, track.y_px) == pytest.approx((1120.25, 580.5), abs=0.1)
+
+
+def test_noise_alone_is_not_a_robot():
+    rng = np.random.default_rng(0)
+    noisy = np.clip(rng.normal(165, 4, SHAPE), 0, 255).astype(np.uint8)
+    assert not tracker().update(noisy).found
+
+
+def test_bad_frames_and_parameters_are_refused():
+    with pytest.raises(ValueError, match="2-D uint8"):
+        tracker().update(np.zeros(SHAPE, np.float32))
+    with pytest.raises(ValueError):
+        CellbotTracker(DarkBlobDetector(), roi_px=8)
