@@ -1,0 +1,144 @@
+"""Benchmarks of the vision core and the estimator (collected by `cellbot bench`; never run as tests).
+
+Each `bench_<name>(quick)` returns measured figures; the alternative it is
+compared with runs side by side on the same frames. Targets (issue 5): full
+2448 x 2048 acquisition <= 3 ms, ROI tracking <= 0.3 ms per frame.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+from scipy.signal import savgol_coeffs
+
+from ..estimation import StateEstimator
+from .blobs import DarkBlobDetector
+from .synthetic import clean_disc, microscope_frame
+from .tracker import CellbotTracker
+
+LAB_FRAME = (2048, 2448)  # the lab's FLIR BFS-U3-28S5M
+
+
+def _timings_us(call, repeats: int) -> np.ndarray:
+    out = np.empty(repeats)
+    for i in range(repeats):
+        start = time.perf_counter_ns()
+        call()
+        out[i] = (time.perf_counter_ns() - start) / 1e3
+    return out
+
+
+def _figures(prefix: str, timings_us: np.ndarray) -> dict:
+    return {f"{prefix}median_us": float(np.median(timings_us)), f"{prefix}p99_us": float(np.percentile(timings_us, 99))}
+
+
+def _lab_frames(count: int) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
+    truths = [(700.0 + 37.3 * i, 1500.0 - 23.1 * i) for i in range(count)]
+    return [microscope_frame(LAB_FRAME, xy, seed=i) for i, xy in enumerate(truths)], truths
+
+
+def bench_vision_full_frame(quick: bool) -> dict:
+    """Acquisition on a full lab frame (downscaled search + full-resolution refinement) against one
+    full-resolution detector pass and against connectedComponentsWithStats on the thresholded frame."""
+    frames, truths = _lab_frames(2 if quick else 4)
+    repeats = 20 if quick else 100
+    tracker = CellbotTracker(DarkBlobDetector())
+    full_res = DarkBlobDetector()
+    errors, acquire, single_pass, components = [], [], [], []
+    for frame, truth in zip(frames, truths):
+
+        def acquire_once(frame=frame):
+            tracker.reset()
+            return tracker.update(frame)
+
+        track = acquire_once()
+        errors.append(float(np.hypot(track.x_px - truth[0], track.y_px - truth[1])) if track.found else np.inf)
+        acquire.append(_timings_us(acquire_once, repeats))
+        single_pass.append(_timings_us(lambda frame=frame: full_res.detect(frame), max(repeats // 4, 3)))
+        threshold = cv2.mean(frame)[0] * (1 - full_res.dark_contrast)
+        components.append(_timings_us(lambda frame=frame: cv2.connectedComponentsWithStats(
+            cv2.threshold(frame, threshold, 255, cv2.THRESH_BINARY_INV)[1]), max(repeats // 4, 3)))  # fmt: skip
+    acquire_us, single_us, cc_us = (np.concatenate(t) for t in (acquire, single_pass, components))
+    return {
+        "frame": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
+        **_figures("", acquire_us),
+        "target_us": 3000.0,
+        **_figures("full_resolution_pass_", single_us),
+        **_figures("connected_components_", cc_us),
+        "speedup_vs_full_resolution_pass": float(np.median(single_us) / np.median(acquire_us)),
+        "speedup_vs_connected_components": float(np.median(cc_us) / np.median(acquire_us)),
+        "max_position_error_px": max(errors),
+    }
+
+
+def bench_vision_roi_tracking(quick: bool) -> dict:
+    """Tracking in the 256 px window around the last position, against a full acquisition every frame."""
+    frames, truths = _lab_frames(2 if quick else 4)
+    repeats = 200 if quick else 2000
+    tracker = CellbotTracker(DarkBlobDetector())
+    tracking, errors = [], []
+    for frame, truth in zip(frames, truths):
+        tracker.reset()
+        tracker.update(frame)
+        track = tracker.update(frame)
+        errors.append(float(np.hypot(track.x_px - truth[0], track.y_px - truth[1])))
+        tracking.append(_timings_us(lambda frame=frame: tracker.update(frame), repeats))
+    tracking_us = np.concatenate(tracking)
+
+    def acquire():
+        tracker.reset()
+        tracker.update(frames[0])
+
+    acquire_us = _timings_us(acquire, max(repeats // 10, 10))
+    return {
+        **_figures("", tracking_us),
+        "target_us": 300.0,
+        **_figures("full_acquisition_", acquire_us),
+        "speedup_vs_full_acquisition": float(np.median(acquire_us) / np.median(tracking_us)),
+        "max_position_error_px": max(errors),
+    }
+
+
+def bench_subpixel_accuracy(quick: bool) -> dict:
+    """Centroid error on clean anti-aliased discs and on noisy microscope-like frames (not a timing)."""
+    rng = np.random.default_rng(0)
+    detector = DarkBlobDetector(blur_px=0)
+    clean = []
+    for _ in range(100 if quick else 1000):
+        cx, cy = rng.uniform(24, 40, 2)
+        blob = detector.detect(clean_disc((64, 64), cx, cy, rng.uniform(3, 8)))[0]
+        clean.append(np.hypot(blob.x_px - cx, blob.y_px - cy))
+    noisy = []
+    tracker = CellbotTracker(DarkBlobDetector())
+    for i in range(20 if quick else 200):
+        xy = tuple(rng.uniform(60, 240, 2))
+        tracker.reset()
+        track = tracker.update(microscope_frame((300, 300), xy, debris=5, seed=i))
+        noisy.append(np.hypot(track.x_px - xy[0], track.y_px - xy[1]) if track.found else np.inf)
+    return {"clean_disc_mean_error_px": float(np.mean(clean)), "clean_disc_max_error_px": float(np.max(clean)),
+            "noisy_frame_mean_error_px": float(np.mean(noisy)), "noisy_frame_max_error_px": float(np.max(noisy))}  # fmt: skip
+
+
+def bench_estimator_update(quick: bool) -> dict:
+    """One causal Savitzky-Golay update (window 7, order 2, fitted on the timestamps) against scipy's
+    uniform-spacing coefficients recomputed per sample (what irregular spacing would otherwise need)."""
+    repeats = 2000 if quick else 20000
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.08, 0.12, repeats + 7))
+    p = rng.normal(size=(repeats + 7, 2))
+    estimator = StateEstimator(window=7, polyorder=2)
+    for i in range(7):
+        estimator.update(t[i], p[i])
+    index = iter(range(7, repeats + 7))
+
+    def update():
+        i = next(index)
+        estimator.update(t[i], p[i])
+
+    ours = _timings_us(update, repeats)
+    window = p[:7]
+    scipy_us = _timings_us(lambda: savgol_coeffs(7, 2, deriv=1, delta=0.1, pos=6, use="dot") @ window, repeats)
+    return {**_figures("", ours), **_figures("scipy_savgol_coeffs_", scipy_us),
+            "ratio_to_scipy": float(np.median(ours) / np.median(scipy_us))}  # fmt: skip
