@@ -117,12 +117,12 @@ class GenicamSource:
         try:
             from harvesters.core import Harvester
         except ImportError:
-            raise CameraError(f"camera source {self.name!r} needs the harvesters package: "
-                              "pip install 'cellbot[genicam]', and the camera maker's GenTL producer") from None  # fmt: skip
+            raise CameraError(f"camera source {self.name!r} needs the harvesters package: pip install "
+                              "'cellbot[genicam]', and the camera maker's GenTL producer") from None  # fmt: skip
         producers = [cti_file] if cti_file else gentl_producers()
         if not producers or not all(Path(p).is_file() for p in producers):
             raise CameraError(f"camera source {self.name!r}: no GenTL producer (.cti) found; install the camera "
-                              "maker's SDK (FLIR: Spinnaker) and set [camera] cti_file or $GENICAM_GENTL64_PATH")  # fmt: skip
+                              "maker's SDK (FLIR: Spinnaker), set [camera] cti_file or $GENICAM_GENTL64_PATH")
         self._harvester = Harvester()
         for path in producers:
             self._harvester.add_file(path)
@@ -135,7 +135,7 @@ class GenicamSource:
             self._acquirer = self._harvester.create({"serial_number": serial} if serial else 0)
         except (ValueError, IndexError) as exc:
             self._harvester.reset()
-            raise CameraError(f"camera source {self.name!r}: {exc}; give the serial number as genicam:<serial>") from None
+            raise CameraError(f"camera source {self.name!r}: {exc}; give the serial as genicam:<serial>") from None
         nodes = self._acquirer.remote_device.node_map
         settings = [("PixelFormat", "Mono8")]
         if exposure_us:
@@ -190,7 +190,7 @@ def open_source(camera):
     if kind == "genicam":
         return GenicamSource(arg, camera.fps, camera.exposure_us, camera.roi, camera.cti_file)
     raise CameraError(f"camera source {camera.source!r} is not one of sim, opencv:<index or url>, "
-                      "genicam[:<serial>], file:<video or image glob>; fix [camera] source in the rig file")  # fmt: skip
+                      "genicam[:<serial>], file:<video or image glob>; fix [camera] source in the rig file")
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

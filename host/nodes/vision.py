@@ -2,13 +2,18 @@
 
 It takes the newest frame only (a late frame is worth less than a fresh one)
 and stamps the detection with the frame's own time, so the estimator
-differentiates over capture times, not over processing times.
+differentiates over capture times, not over processing times. OpenCV runs on
+one thread here: the work per frame is a few small windows, and on a busy
+machine its thread pool only adds wake-up delays (full-frame p99 3.6 ms with
+two threads, 1.3 ms with one; host/vision/benchmarks.py).
 """
 
 from __future__ import annotations
 
 import math
 import time
+
+import cv2
 
 from ..bus.messages import Detection, Frame
 from ..vision import CellbotTracker, PixelToStage
@@ -19,6 +24,7 @@ class VisionNode(Node):
     NAME = "vision"
 
     def setup(self) -> None:
+        cv2.setNumThreads(1)
         self.tracker = CellbotTracker.from_settings(self.rig.vision)
         self.calibration = PixelToStage.from_settings(self.rig.calibration)
         self.frames = self.bus.subscribe(Frame, newest_only=True)

@@ -2,7 +2,8 @@
 
 Each `bench_<name>(quick)` returns measured figures; the alternative it is
 compared with runs side by side on the same frames. Targets (issue 5): full
-2448 x 2048 acquisition <= 3 ms, ROI tracking <= 0.3 ms per frame.
+2448 x 2048 acquisition <= 3 ms, ROI tracking <= 0.3 ms per frame. OpenCV runs
+on one thread, as in the vision node.
 """
 
 from __future__ import annotations
@@ -22,11 +23,16 @@ LAB_FRAME = (2048, 2448)  # the lab's FLIR BFS-U3-28S5M
 
 
 def _timings_us(call, repeats: int) -> np.ndarray:
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
     out = np.empty(repeats)
-    for i in range(repeats):
-        start = time.perf_counter_ns()
-        call()
-        out[i] = (time.perf_counter_ns() - start) / 1e3
+    try:
+        for i in range(repeats):
+            start = time.perf_counter_ns()
+            call()
+            out[i] = (time.perf_counter_ns() - start) / 1e3
+    finally:
+        cv2.setNumThreads(threads)
     return out
 
 
@@ -117,8 +123,12 @@ def bench_subpixel_accuracy(quick: bool) -> dict:
         tracker.reset()
         track = tracker.update(microscope_frame((300, 300), xy, debris=5, seed=i))
         noisy.append(np.hypot(track.x_px - xy[0], track.y_px - xy[1]) if track.found else np.inf)
-    return {"clean_disc_mean_error_px": float(np.mean(clean)), "clean_disc_max_error_px": float(np.max(clean)),
-            "noisy_frame_mean_error_px": float(np.mean(noisy)), "noisy_frame_max_error_px": float(np.max(noisy))}  # fmt: skip
+    return {
+        "clean_disc_mean_error_px": float(np.mean(clean)),
+        "clean_disc_max_error_px": float(np.max(clean)),
+        "noisy_frame_mean_error_px": float(np.mean(noisy)),
+        "noisy_frame_max_error_px": float(np.max(noisy)),
+    }
 
 
 def bench_estimator_update(quick: bool) -> dict:

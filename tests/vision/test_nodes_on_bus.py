@@ -35,7 +35,8 @@ def free_port() -> int:
 
 @pytest.fixture
 def rig():
-    config = RigConfig(name="visiontest", calibration=CalibrationSettings(um_per_px=UM_PER_PX, origin_px=list(ORIGIN_PX)))
+    calibration = CalibrationSettings(um_per_px=UM_PER_PX, origin_px=list(ORIGIN_PX))
+    config = RigConfig(name="visiontest", calibration=calibration)
     config.bus = BusConfig(rig="visiontest", router=f"tcp/127.0.0.1:{free_port()}", lease_ms=500)
     return config
 

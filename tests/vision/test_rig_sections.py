@@ -1,4 +1,4 @@
-"""The [camera], [vision], [calibration] and [estimator] rig sections: defaults build the cores, errors name the field."""
+"""The [camera], [vision], [calibration] and [estimator] rig sections: they build the cores; errors name the field."""
 
 import pytest
 
