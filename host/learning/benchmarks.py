@@ -107,7 +107,10 @@ def bench_predict(quick: bool) -> dict:
         kernel = ConstantKernel(gp.constant_) * (RBF(gp.length_scale_) + WhiteKernel(gp.noise_level_))
         reference.append(GaussianProcessRegressor(kernel, optimizer=None).fit(model.training_u / model.f_max_hz,
                                                                                residual[:, axis]))
-    sk = lambda rows: [r.predict(rows / model.f_max_hz, return_std=True) for r in reference]  # noqa: E731
+
+    def sk(rows: np.ndarray) -> list:
+        return [r.predict(rows / model.f_max_hz, return_std=True) for r in reference]
+
     sk_single = per_call_us(sk, 1, max(calls // 10, 30))
     ours_mean, ours_std = model.disturbance(u[:500])
     sk_out = sk(u[:500])

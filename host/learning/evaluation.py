@@ -47,7 +47,10 @@ def score(velocity: np.ndarray, mean: np.ndarray, std: np.ndarray, linear_mean: 
     """
     error = np.abs(velocity - mean)
     z = error / std
-    per_axis = lambda values: {axis: float(values[:, i].mean()) for i, axis in enumerate(AXES)}  # noqa: E731
+
+    def per_axis(values: np.ndarray) -> dict[str, float]:
+        return {axis: float(values[:, i].mean()) for i, axis in enumerate(AXES)}
+
     return {"n": int(len(velocity)), "velocity_unit": unit, "mae": per_axis(error),
             "linear_mae": per_axis(np.abs(velocity - linear_mean)),
             "within_1sigma": float(np.mean(z <= 1)), "within_2sigma": float(np.mean(z <= 2)),
