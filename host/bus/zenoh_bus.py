@@ -2,7 +2,8 @@
 
 Topology (sandbox-safe by default): one process opens the session in `router`
 mode and listens on `tcp/127.0.0.1:<port>` (the supervisor, or `cellbot sim`
-when run alone); every other node is a `peer` that connects to it. Multicast and
+when run alone); every other node is a `client` of it (the router routes
+between clients; peers would need gossip to find each other). Multicast and
 gossip scouting are off, so nothing leaves the machine unless the rig file names
 other endpoints (multi-machine labs: see docs/bus.md).
 """
@@ -36,7 +37,7 @@ class BusConfig:
 
     def zenoh_config(self, as_router: bool) -> zenoh.Config:
         cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps("router" if as_router else "peer"))
+        cfg.insert_json5("mode", json.dumps("router" if as_router else "client"))
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("scouting/gossip/enabled", "false")
         cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
@@ -49,6 +50,10 @@ class BusConfig:
             cfg.insert_json5("listen/endpoints", "[]")
             cfg.insert_json5("connect/endpoints", json.dumps([self.router]))
         return cfg
+
+
+class BusUnavailable(ConnectionError):
+    """No router answers at the rig's bus endpoint."""
 
 
 class Inbox:
@@ -110,11 +115,11 @@ class Bus:
     """One node's session on the bus. Use as a context manager: it always closes."""
 
     def __init__(self, config: BusConfig, node: str, *, as_router: bool = False,
-                 clock_ns: Callable[[], int] = time.monotonic_ns):  # fmt: skip
+                 clock_ns: Callable[[], int] = time.monotonic_ns, connect_timeout_s: float = 5.0):  # fmt: skip
         self.config = config
         self.node = node
         self.clock_ns = clock_ns
-        self.session = zenoh.open(config.zenoh_config(as_router))
+        self.session = _open(config, as_router, connect_timeout_s)
         self._closables: list = []
 
     def key(self, topic: str) -> str:
@@ -180,6 +185,23 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _open(config: BusConfig, as_router: bool, timeout_s: float) -> zenoh.Session:
+    """Open the session; a client retries until the router is up or the timeout ends."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(config.zenoh_config(as_router))
+        except zenoh.ZError as exc:
+            if as_router:
+                raise BusUnavailable(f"cannot listen on {config.router} ({exc}); is another router running there?") from None
+            if time.monotonic() >= deadline:
+                raise BusUnavailable(
+                    f"no bus router at {config.router}: start `cellbot up --rig FILE` (or `cellbot sim`) first, "
+                    "or set [bus] router in the rig file"
+                ) from None
+            time.sleep(0.1)
 
 
 def _topic(msg_type: type, suffix: str) -> str:

@@ -13,13 +13,13 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
+    from ..bus.zenoh_bus import BusUnavailable
     from ..cli import UserError
     from ..rig import SettingsError, load_rig
     from .base import run_node
 
     try:
-        rig = load_rig(args.rig)
-    except SettingsError as exc:
+        run_node(node_class(args.name), load_rig(args.rig))
+    except (SettingsError, BusUnavailable) as exc:
         raise UserError(str(exc)) from None
-    run_node(node_class(args.name), rig)
     return 0

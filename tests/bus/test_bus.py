@@ -57,6 +57,25 @@ def test_publish_subscribe_between_sessions(config):
         assert got is not None and got.frequency_hz == 2.0 and got.seq >= 1 and got.t_ns > 0
 
 
+def test_two_nodes_hear_each_other_through_the_router(config):
+    with Bus(config, "router", as_router=True), Bus(config, "a") as a, Bus(config, "b") as b:
+        inbox = b.subscribe(FieldCommand)
+        pub = a.publisher(FieldCommand)
+        deadline = time.monotonic() + 10
+        got = None
+        while got is None and time.monotonic() < deadline:
+            pub.put(FieldCommand(frequency_hz=1.0, stop=False))
+            got = inbox.get(timeout_s=0.1)
+        assert got is not None and got.frequency_hz == 1.0
+
+
+def test_node_without_router_gets_a_clear_error(config):
+    from cellbot.bus.zenoh_bus import BusUnavailable
+
+    with pytest.raises(BusUnavailable, match="start `cellbot up"):
+        Bus(config, "lonely", connect_timeout_s=0.2)
+
+
 def test_liveliness_reports_killed_process(config):
     events = []
     with Bus(config, "supervisor", as_router=True) as sup:

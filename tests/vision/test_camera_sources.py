@@ -196,8 +196,16 @@ def test_genicam_without_a_camera_or_producer_is_a_clear_error(harvesters, monke
 
 
 def test_cellbot_node_camera_with_a_missing_file_exits_2_with_one_line(tmp_path, capsys):
+    import socket
+
+    from cellbot.bus.zenoh_bus import Bus, BusConfig
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        router = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     rig = tmp_path / "rig.toml"
-    rig.write_text('name = "t"\n[bus]\nrouter = "tcp/127.0.0.1:9"\n[camera]\nsource = "file:/no/such/run.avi"\n')
-    assert main(["node", "camera", "--rig", str(rig)]) == 2
+    rig.write_text(f'name = "t"\n[bus]\nrouter = "{router}"\n[camera]\nsource = "file:/no/such/run.avi"\n')
+    with Bus(BusConfig(rig="t", router=router), "router", as_router=True):
+        assert main(["node", "camera", "--rig", str(rig)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "camera source 'file:/no/such/run.avi': no such file" in err
