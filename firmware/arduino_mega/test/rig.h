@@ -50,7 +50,7 @@ struct Reply {
 };
 
 struct TestRig {
-    Synthesizer synthesizer{SYNTHESIS_TICKS_PER_MS, LIMIT_COIL_DUTY_COUNTS};
+    Synthesizer synthesizer{SYNTHESIS_TICKS_PER_MS};
     FakeEnables enables;
     FakeStorage storage;
     TxQueue tx;

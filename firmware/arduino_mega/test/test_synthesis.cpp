@@ -75,8 +75,10 @@ TEST(waveform_matches_analytic_field_within_quantisation)
     const float f = 3.7f, heading = 0.9f, amplitude = 0.8f;
     TestRig rig;
     rig.send(CB_MSG_SET_ROLLING, rolling(f, heading, amplitude));
-    /* output rounding 0.5 count, gain rounding 0.25, table phase step pi/1024 at full slope, Q15 */
-    const double bound = 0.5 + 0.25 + PWM_TOP * amplitude * kPi / SINE_TABLE_SIZE + 0.02;
+    /* output rounding 0.5 count, gain rounding 0.5, Q7 wave rounding (0.5/127 of the amplitude),
+       table phase step (pi/1024 at full slope) */
+    const double full = PWM_TOP * amplitude;
+    const double bound = 0.5 + 0.5 + full * 0.5 / 127 + full * kPi / SINE_TABLE_SIZE;
     double worst = 0;
     for (int k = 0; k < 30000; ++k) {
         if (k % 1000 == 0)
@@ -136,25 +138,43 @@ TEST(command_change_keeps_phase)
     CHECK_MSG(step <= 2 * kPi * 11.0 / SYNTHESIS_RATE_HZ + 2.0 / PWM_TOP, "Bz jumped by %.4f", step);
 }
 
+TEST(sine_table_is_q7_sin)
+{
+    int worst = 0;
+    for (int i = 0; i < SINE_TABLE_SIZE; ++i) {
+        int expected = (int)lround(127.0 * sin(2 * kPi * i / SINE_TABLE_SIZE));
+        worst = abs(kSineTable.q7[i] - expected) > worst ? abs(kSineTable.q7[i] - expected) : worst;
+    }
+    CHECK_MSG(worst == 0, "table differs from round(127 sin) by %d", worst);
+}
+
 TEST(duties_never_exceed_the_limit)
 {
-    Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS, 100);
-    CoilPlan &plan = synthesizer.draft();
-    plan.phase_increment = 12345678;
-    plan.cos_mask = 0x2A;
-    for (int i = 0; i < COIL_COUNT; ++i) {
-        plan.wave_gain[i] = (int16_t)(i % 2 ? 32767 : -32768);
-        plan.offset[i] = (int16_t)(i % 3 ? 30000 : -30000);
+    /* the planner clamps every gain; the tick cannot exceed |gain| */
+    cb_set_config_t config = config_defaults();
+    const int16_t limits[] = {LIMIT_COIL_DUTY_COUNTS, 100};
+    for (int16_t limit : limits) {
+        PlanScale scale{SYNTHESIS_RATE_HZ, PWM_TOP, limit};
+        for (int command = 0; command < 40; ++command) {
+            Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS);
+            CoilPlan &plan = synthesizer.draft();
+            float heading = command * 0.37f - 6.5f;
+            if (command % 2)
+                plan_rolling(config, scale, 0.5f * command, heading, 1.0f, plan);
+            else
+                plan_static(config, scale, cosf(heading), sinf(heading), command % 4 ? 1.0f : -1.0f, plan);
+            synthesizer.publish(60000);
+            int16_t counts[COIL_COUNT];
+            int worst = 0;
+            for (int k = 0; k < 4000; ++k) {
+                synthesizer.tick(counts);
+                for (int16_t v : counts)
+                    worst = abs(v) > worst ? abs(v) : worst;
+            }
+            CHECK_MSG(worst <= limit, "command %d: |counts| %d > limit %d", command, worst, limit);
+            CHECK_MSG(worst >= limit * 7 / 10, "command %d: |counts| only %d: is the field on?", command, worst);
+        }
     }
-    synthesizer.publish(1000000);
-    int16_t counts[COIL_COUNT];
-    int16_t worst = 0;
-    for (int k = 0; k < 5000; ++k) {
-        synthesizer.tick(counts);
-        for (int16_t v : counts)
-            worst = (int16_t)(abs(v) > worst ? abs(v) : worst);
-    }
-    CHECK_MSG(worst == 100, "largest |counts| %d, limit 100", worst);
 }
 
 TEST(plan_maps_axes_signs_and_gains_to_coils)
@@ -165,19 +185,20 @@ TEST(plan_maps_axes_signs_and_gains_to_coils)
     PlanScale scale{SYNTHESIS_RATE_HZ, PWM_TOP, PWM_TOP};
     CoilPlan plan;
     plan_static(config, scale, 0.2f, -0.4f, 1.0f, plan);
-    CHECK(plan.offset[0] == 51 && plan.offset[1] == -51);   /* +X, -X: +-0.2 */
-    CHECK(plan.offset[2] == -51 && plan.offset[3] == 102);  /* +Y half gain, -Y */
-    CHECK(plan.offset[4] == 255 && plan.offset[5] == 0);    /* -Z disabled */
+    CHECK(!plan.rolling && plan.phase_increment == 0);
+    CHECK(plan.gain[0] == 51 && plan.gain[1] == -51);   /* +X, -X: +-0.2 */
+    CHECK(plan.gain[2] == -51 && plan.gain[3] == 102);  /* +Y half gain, -Y */
+    CHECK(plan.gain[4] == 255 && plan.gain[5] == 0);    /* -Z disabled */
     CHECK(plan_driven_coils(plan) == 0x1F);
     config.chirality = -1;
     plan_rolling(config, scale, 2.0f, 0.0f, 1.0f, plan);
-    CHECK(plan.wave_gain[0] == -510 && plan.wave_gain[1] == 510); /* x follows chirality sin */
-    CHECK(plan.cos_mask == 0x30);
+    CHECK(plan.rolling && plan.gain[0] == -257 && plan.gain[1] == 257); /* x follows chirality sin */
+    CHECK(plan.gain[4] == 257 && plan.gain[5] == 0 && plan.gain[2] == 0);
 }
 
 TEST(synthesizer_watchdog_switches_off_at_the_deadline_tick)
 {
-    Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS, PWM_TOP);
+    Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS);
     cb_set_config_t config = config_defaults();
     PlanScale scale{SYNTHESIS_RATE_HZ, PWM_TOP, PWM_TOP};
     plan_static(config, scale, 0.5f, 0.0f, 0.0f, synthesizer.draft());

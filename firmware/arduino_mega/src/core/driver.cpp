@@ -5,7 +5,7 @@
 
 Driver::Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured)
     : synthesizer_(synthesizer), enables_(enables), storage_(storage), tx_(tx), config_(config_defaults()),
-      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_load_permille_(0), seen_trips_(0), frame_end_tick_(0), next_status_ms_(0)
+      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_load_permille_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0)
 {
     memset(&status_, 0, sizeof status_);
     status_.state = CB_STATE_IDLE;
@@ -22,7 +22,7 @@ void Driver::boot(bool reset_by_hardware_watchdog)
     stop_field(CB_STATE_IDLE);
     status_.fault = reset_by_hardware_watchdog ? CB_FAULT_RESET : CB_FAULT_NONE;
     seen_trips_ = synthesizer_.trip_count();
-    next_status_ms_ = synthesizer_.uptime_ms() + config_.telemetry_period_ms;
+    next_status_tick_ = synthesizer_.ticks() + telemetry_period_ticks();
 }
 
 void Driver::receive(uint8_t byte)
@@ -63,7 +63,7 @@ void Driver::handle_frame(const uint8_t *raw, uint8_t length)
     /* accepted: feeds the command watchdog */
     status_.last_seq = frame.seq;
     if (synthesizer_.is_on())
-        synthesizer_.feed(watchdog_deadline());
+        synthesizer_.feed(watchdog_ticks_left());
     if (frame.msg_id == CB_MSG_HELLO)
         send_info();
     else if (frame.msg_id == CB_MSG_GET_CONFIG)
@@ -148,7 +148,7 @@ void Driver::apply_plan(uint8_t driven_mask)
 {
     /* enables first, so the coils the new plan drives are live when its first tick lands */
     enables_.set(driven_mask);
-    synthesizer_.publish(watchdog_deadline());
+    synthesizer_.publish(watchdog_ticks_left());
     status_.state = CB_STATE_ACTIVE;
     status_.fault = CB_FAULT_NONE;
 }
@@ -161,10 +161,17 @@ void Driver::stop_field(uint8_t state)
     status_.frequency_hz = status_.heading_rad = status_.amplitude = 0.0f;
 }
 
-/* The watchdog runs from the end of the frame that fed it. */
-uint32_t Driver::watchdog_deadline() const
+uint32_t Driver::telemetry_period_ticks() const
 {
-    return frame_end_tick_ + (uint32_t)config_.watchdog_timeout_ms * SYNTHESIS_TICKS_PER_MS;
+    return (uint32_t)config_.telemetry_period_ms * SYNTHESIS_TICKS_PER_MS;
+}
+
+/* Ticks the watchdog has left: it runs from the end of the frame that fed it. */
+uint16_t Driver::watchdog_ticks_left() const
+{
+    uint32_t timeout = (uint32_t)config_.watchdog_timeout_ms * SYNTHESIS_TICKS_PER_MS;
+    uint32_t elapsed = synthesizer_.ticks() - frame_end_tick_;
+    return elapsed < timeout ? (uint16_t)(timeout - elapsed) : 1;
 }
 
 void Driver::poll()
@@ -178,12 +185,12 @@ void Driver::poll()
             status_.fault = CB_FAULT_WATCHDOG;
         }
     }
-    uint32_t now = synthesizer_.uptime_ms();
-    if ((int32_t)(now - next_status_ms_) >= 0) {
+    uint32_t now = synthesizer_.ticks();
+    if ((int32_t)(now - next_status_tick_) >= 0) {
         send_status();
-        next_status_ms_ += config_.telemetry_period_ms;
-        if ((int32_t)(now - next_status_ms_) >= 0) /* fell behind (e.g. an EEPROM write): resynchronise */
-            next_status_ms_ = now + config_.telemetry_period_ms;
+        next_status_tick_ += telemetry_period_ticks();
+        if ((int32_t)(now - next_status_tick_) >= 0) /* fell behind (e.g. an EEPROM write): resynchronise */
+            next_status_tick_ = now + telemetry_period_ticks();
     }
 }
 

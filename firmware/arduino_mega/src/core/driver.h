@@ -18,6 +18,9 @@
 #include "core/synthesizer.h"
 #include "protocol_messages.h"
 
+static_assert((uint32_t)CB_SET_CONFIG_WATCHDOG_TIMEOUT_MS_MAX * SYNTHESIS_TICKS_PER_MS <= 65535UL,
+              "the watchdog countdown is 16-bit: longest timeout in ticks must fit");
+
 class CoilEnables {
 public:
     /* Bit i: coil i's two enable lines high. */
@@ -82,7 +85,8 @@ private:
     void send_nack(const FrameView &frame, uint8_t error);
     void send_info();
     void send_status();
-    uint32_t watchdog_deadline() const;
+    uint16_t watchdog_ticks_left() const;
+    uint32_t telemetry_period_ticks() const;
 
     Synthesizer &synthesizer_;
     CoilEnables &enables_;
@@ -97,7 +101,7 @@ private:
     uint16_t isr_load_permille_;
     uint8_t seen_trips_;
     uint32_t frame_end_tick_;
-    uint32_t next_status_ms_;
+    uint32_t next_status_tick_;
 };
 
 #endif

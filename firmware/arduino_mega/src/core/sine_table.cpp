@@ -3,7 +3,7 @@
 namespace {
 
 /* sin(x) for |x| <= pi/2 by its Taylor series (terms to x^21: error < 1e-15,
-   far below Q15's 3e-5; the AVR evaluates this in its 32-bit double). */
+   far below Q7's 4e-3; the AVR evaluates this in its 32-bit double). */
 constexpr double sin_series(double x)
 {
     double term = x, sum = x;
@@ -16,22 +16,21 @@ constexpr double sin_series(double x)
 
 constexpr double kPi = 3.14159265358979323846;
 
-constexpr int16_t q15_sin_of_index(int i)
+constexpr int8_t q7_sin_of_index(int i)
 {
     /* fold into the first quadrant, keep the sign */
     int quadrant = i / (SINE_TABLE_SIZE / 4), within = i % (SINE_TABLE_SIZE / 4);
     int folded = (quadrant % 2 == 0) ? within : SINE_TABLE_SIZE / 4 - within;
     double s = sin_series(2.0 * kPi * folded / SINE_TABLE_SIZE);
-    double scaled = s * 32767.0 + 0.5;
-    int16_t magnitude = (int16_t)scaled;
-    return quadrant < 2 ? magnitude : (int16_t)-magnitude;
+    int8_t magnitude = (int8_t)(s * 127.0 + 0.5);
+    return quadrant < 2 ? magnitude : (int8_t)-magnitude;
 }
 
 constexpr SineTable make_table()
 {
     SineTable table{};
     for (int i = 0; i < SINE_TABLE_SIZE; ++i)
-        table.q15[i] = q15_sin_of_index(i);
+        table.q7[i] = q7_sin_of_index(i);
     return table;
 }
 

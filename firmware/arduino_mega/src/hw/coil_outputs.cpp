@@ -18,9 +18,8 @@ void coil_outputs_init()
     TCCR4B = _BV(WGM43) | _BV(WGM42) | _BV(CS40);
     ICR4 = PWM_TOP;
 
-    const int16_t zero[COIL_COUNT] = {0, 0, 0, 0, 0, 0};
-    coil_outputs_write(zero);
 #define X(i, right, left, en_right, en_left) \
+    COIL_OUTPUT_WRITE(right, left, 0);       \
     pin_write(right, false);                 \
     pin_write(left, false);                  \
     pin_make_output(right);                  \

@@ -20,18 +20,13 @@ static_assert(PWM_TOP == 255, "the 8-bit timers (D4, D9, D10) fix TOP at 255");
 /* Timers 0-4 in fast PWM at PWM_TOP, compare outputs of the coil pins connected, duties 0. */
 void coil_outputs_init();
 
-/* Signed PWM counts per coil: positive on the "right" input, negative on "left". */
-CELLBOT_ALWAYS_INLINE void coil_outputs_write(const int16_t counts[COIL_COUNT])
-{
-#define X(i, right, left, en_right, en_left)                  \
-    {                                                         \
-        int16_t v = counts[i];                                \
-        pwm_write(right, v > 0 ? (uint8_t)v : 0);             \
-        pwm_write(left, v < 0 ? (uint8_t)-v : 0);             \
-    }
-    COIL_PINS(X)
-#undef X
-}
+/* Signed PWM counts of one coil: positive on the "right" input, negative on "left". */
+#define COIL_OUTPUT_WRITE(right, left, counts)                   \
+    do {                                                         \
+        int16_t coil_v = (counts);                               \
+        pwm_write(right, coil_v > 0 ? (uint8_t)coil_v : 0);      \
+        pwm_write(left, coil_v < 0 ? (uint8_t)-coil_v : 0);      \
+    } while (0)
 
 class PinEnables : public CoilEnables {
 public:

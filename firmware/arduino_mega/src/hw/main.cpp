@@ -16,7 +16,7 @@
 #include "hw/eeprom_storage.h"
 #include "hw/uart.h"
 
-static Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS, LIMIT_COIL_DUTY_COUNTS);
+static Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS);
 static PinEnables enables;
 static EepromStorage storage;
 static Driver driver(synthesizer, enables, storage, uart_tx, true);
@@ -51,11 +51,29 @@ static void synthesis_timer_init()
     TIMSK5 = _BV(OCIE5A);
 }
 
-ISR(TIMER5_COMPA_vect)
+/* Fixed point only: one pair of table lookups, at most one 16 x 8 multiply per coil,
+   twelve OCR writes; the rolling and static paths are unrolled separately. */
+ISR(TIMER5_COMPA_vect, __attribute__((optimize("O3"))))
 {
-    int16_t counts[COIL_COUNT];
-    synthesizer.tick(counts);
-    coil_outputs_write(counts);
+    Synthesizer::Wave wave;
+    const CoilPlan *plan = synthesizer.advance(wave);
+    if (!plan) {
+#define X(i, right, left, en_right, en_left) COIL_OUTPUT_WRITE(right, left, 0);
+        COIL_PINS(X)
+#undef X
+    } else if (plan->rolling) {
+        const int16_t *gain = plan->gain;
+#define X(i, right, left, en_right, en_left) \
+    COIL_OUTPUT_WRITE(right, left, Synthesizer::coil_counts(gain[i], true, i, wave));
+        COIL_PINS(X)
+#undef X
+    } else {
+        const int16_t *gain = plan->gain;
+#define X(i, right, left, en_right, en_left) \
+    COIL_OUTPUT_WRITE(right, left, Synthesizer::coil_counts(gain[i], false, i, wave));
+        COIL_PINS(X)
+#undef X
+    }
     synthesis_end_count = TCNT5;
 }
 

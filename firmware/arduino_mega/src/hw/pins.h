@@ -6,6 +6,7 @@
 #include <avr/io.h>
 #include <stdint.h>
 
+#include "config.h"
 #include "hw/mega2560_pins.h"
 
 #define CELLBOT_ALWAYS_INLINE static inline __attribute__((always_inline))
@@ -50,12 +51,20 @@ CELLBOT_ALWAYS_INLINE void pwm_connect(uint8_t pin)
     }
 }
 
+/* Write a compare register. For the 16-bit timers only the low byte is
+   written: their TOP is 255, so every high byte this firmware writes is 0 and
+   the timer's TEMP register (the high byte a low-byte write commits) stays 0.
+   One store instead of two, twelve times per synthesis tick. */
+static_assert(PWM_TOP <= 255, "low-byte compare writes need TOP <= 255");
+#define PWM_WRITE_8(timer, ch, counts) OCR##timer##ch = (counts)
+#define PWM_WRITE_16(timer, ch, counts) OCR##timer##ch##L = (counts)
+
 CELLBOT_ALWAYS_INLINE void pwm_write(uint8_t pin, uint8_t counts)
 {
     switch (pin) {
-#define X(p, timer, ch, bits)        \
-    case p:                          \
-        OCR##timer##ch = counts;     \
+#define X(p, timer, ch, bits)                     \
+    case p:                                       \
+        PWM_WRITE_##bits(timer, ch, counts);      \
         break;
         MEGA2560_PWM_PINS(X)
 #undef X

@@ -1,0 +1,253 @@
+"""The real coil-driver firmware (the ELF) in simavr, through sim/avr's harness.
+
+`AvrFirmware` is the lockstep firmware back end (same interface as the Python
+emulator): `write` queues host bytes for the UART, `advance_to` runs the
+simulated ATmega2560 to a time and returns the coil duties of that interval,
+`read` returns what the firmware sent. `AvrFirmwarePty` runs the same firmware
+paced to the wall clock with UART0 on a pty (for the multi-process stack) and
+hands out the pty path and the duty stream. The wire formats are documented in
+sim/avr/README.md.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+HARNESS_PATH = REPO / "sim" / "avr" / "build" / "cellbot-avr-harness"
+FIRMWARE_PATH = REPO / "firmware" / "arduino_mega" / "build" / "cellbot.elf"
+CPU_HZ = 16_000_000
+DUTY_RECORD = np.dtype([("cycle", "<u8"), ("duty", "<f4", (6,))])  # 32 bytes, see sim/avr/README.md
+
+
+class HarnessError(RuntimeError):
+    """The harness is missing, did not answer in time, or the firmware crashed."""
+
+
+@dataclass(frozen=True)
+class IsrFigures:
+    """Cycles of one interrupt vector as simavr counted them (entry and RETI included)."""
+
+    count: int
+    min: int
+    max: int
+    mean: float
+
+
+@dataclass(frozen=True)
+class HarnessStats:
+    cycle: int
+    synthesis_rate_hz: int
+    synthesis: IsrFigures
+    uart_rx: IsrFigures
+    uart_udre: IsrFigures
+
+
+def _parse_stats(line: str) -> HarnessStats:
+    values = dict(item.split("=", 1) for item in line.split()[1:])
+
+    def isr(name: str) -> IsrFigures:
+        return IsrFigures(int(values[f"{name}_count"]), int(values[f"{name}_min"]), int(values[f"{name}_max"]),
+                          float(values[f"{name}_mean"]))  # fmt: skip
+
+    return HarnessStats(int(values["cycle"]), int(values["synthesis_rate_hz"]), isr("synthesis"), isr("uart_rx"),
+                        isr("uart_udre"))  # fmt: skip
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.is_file():
+        raise HarnessError(f"{what} {path} is missing; build it with `make firmware harness` in {REPO}")
+    return path
+
+
+def _records(data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    records = np.frombuffer(data, dtype=DUTY_RECORD)
+    return records["cycle"] / CPU_HZ, records["duty"].astype(float)
+
+
+class _Pipe:
+    """Reads exactly what the harness answers, never waiting longer than `timeout_s`."""
+
+    def __init__(self, fd: int, timeout_s: float):
+        self.fd, self.timeout_s, self._buffer = fd, timeout_s, bytearray()
+
+    def _fill(self, deadline: float) -> None:
+        remaining = deadline - time.monotonic()
+        ready, _, _ = select.select([self.fd], [], [], max(0.0, remaining))
+        if not ready:
+            raise HarnessError(f"the simavr harness did not answer within {self.timeout_s} s")
+        chunk = os.read(self.fd, 1 << 16)
+        if not chunk:
+            raise HarnessError("the simavr harness exited")
+        self._buffer += chunk
+
+    def line(self) -> str:
+        deadline = time.monotonic() + self.timeout_s
+        while b"\n" not in self._buffer:
+            self._fill(deadline)
+        end = self._buffer.index(b"\n") + 1
+        out, self._buffer = bytes(self._buffer[:end]), self._buffer[end:]
+        return out.decode("ascii").strip()
+
+    def exactly(self, n: int) -> bytes:
+        deadline = time.monotonic() + self.timeout_s
+        while len(self._buffer) < n:
+            self._fill(deadline)
+        out, self._buffer = bytes(self._buffer[:n]), self._buffer[n:]
+        return out
+
+
+class _Harness:
+    """One harness process; stderr goes to a temporary file quoted in errors."""
+
+    def __init__(self, args: list[str], timeout_s: float, pass_fds: tuple[int, ...] = ()):
+        self._log = tempfile.TemporaryFile()
+        self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
+                                        pass_fds=pass_fds)  # fmt: skip
+        self.pipe = _Pipe(self.process.stdout.fileno(), timeout_s)
+
+    def send(self, text: str) -> None:
+        try:
+            self.process.stdin.write(text.encode("ascii"))
+            self.process.stdin.flush()
+        except BrokenPipeError:
+            raise HarnessError(f"the simavr harness exited: {self.log()}") from None
+
+    def log(self) -> str:
+        self._log.seek(0)
+        return self._log.read().decode(errors="replace")[-2000:]
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        if self.process.poll() is None:
+            try:
+                self.send("q\n")
+                self.process.stdin.close()
+                self.process.wait(timeout_s)
+            except (HarnessError, OSError, subprocess.TimeoutExpired):
+                self.process.kill()
+                self.process.wait(timeout_s)
+        self.process.stdout.close()
+        self._log.close()
+
+
+class AvrFirmware:
+    """Lockstep back end: the firmware ELF on a simulated ATmega2560 at 16 MHz.
+
+    Duties are sampled at the end of every synthesis interrupt (one sample per
+    change); host bytes enter the UART at the line rate from the moment they
+    are written. `timeout_s` bounds every exchange with the harness.
+    """
+
+    def __init__(self, *, elf_path: Path | str = FIRMWARE_PATH, harness_path: Path | str = HARNESS_PATH,
+                 timeout_s: float = 60.0):  # fmt: skip
+        args = [str(_require(Path(harness_path), "harness")), "--mode", "lockstep",
+                str(_require(Path(elf_path), "firmware"))]  # fmt: skip
+        self._harness = _Harness(args, timeout_s)
+        self._out = bytearray()
+        self._time_s = 0.0
+
+    @property
+    def time_s(self) -> float:
+        return self._time_s
+
+    def write(self, data: bytes) -> None:
+        if data:
+            self._harness.send(f"w {bytes(data).hex()}\n")
+
+    def read(self) -> bytes:
+        out, self._out = bytes(self._out), bytearray()
+        return out
+
+    def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        if not t_s >= self._time_s:
+            raise ValueError(f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward")
+        self._harness.send(f"r {round(t_s * CPU_HZ)}\n")
+        header = self._harness.pipe.line().split()
+        if len(header) != 4 or header[0] not in ("ok", "crashed"):
+            raise HarnessError(f"unexpected harness answer {header!r}: {self._harness.log()}")
+        n_records, n_bytes = int(header[2]), int(header[3])
+        times, duties = _records(self._harness.pipe.exactly(n_records * DUTY_RECORD.itemsize))
+        self._out += self._harness.pipe.exactly(n_bytes)
+        if header[0] == "crashed":
+            raise HarnessError(f"the firmware crashed at cycle {header[1]}: {self._harness.log()}")
+        self._time_s = float(t_s)
+        # simavr may step past the target by one sleep interval (< 20 us); samples never pass t_s
+        return np.minimum(times, self._time_s), duties
+
+    def stats(self) -> HarnessStats:
+        """Interrupt cycle figures since start."""
+        self._harness.send("s\n")
+        return _parse_stats(self._harness.pipe.line())
+
+    def close(self) -> None:
+        self._harness.close()
+
+    def __enter__(self) -> AvrFirmware:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class AvrFirmwarePty:
+    """The firmware paced to the wall clock (or free-running), UART0 on a pty.
+
+    `path` is the serial port to open (a fresh pty per instance, so runs can
+    go in parallel); `read_duties()` returns the duty records streamed since
+    the last call, with simulated time.
+    """
+
+    def __init__(self, *, realtime: bool = True, elf_path: Path | str = FIRMWARE_PATH,
+                 harness_path: Path | str = HARNESS_PATH, timeout_s: float = 10.0):  # fmt: skip
+        read_fd, write_fd = os.pipe()
+        args = [str(_require(Path(harness_path), "harness")), "--mode", "realtime" if realtime else "free",
+                "--duty-fd", str(write_fd), str(_require(Path(elf_path), "firmware"))]  # fmt: skip
+        try:
+            self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,))
+        finally:
+            os.close(write_fd)
+        self._duty_fd = read_fd
+        os.set_blocking(read_fd, False)
+        self._partial = b""
+        match = re.fullmatch(r"pty (\S+)", self._harness.pipe.line())
+        if not match:
+            self.close()
+            raise HarnessError("the harness did not report its pty")
+        self.path = match.group(1)
+
+    def read_duties(self) -> tuple[np.ndarray, np.ndarray]:
+        data = self._partial
+        while True:
+            try:
+                chunk = os.read(self._duty_fd, 1 << 16)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            data += chunk
+        whole = len(data) - len(data) % DUTY_RECORD.itemsize
+        self._partial = data[whole:]
+        return _records(data[:whole])
+
+    def stats(self) -> HarnessStats:
+        self._harness.send("s\n")
+        return _parse_stats(self._harness.pipe.line())
+
+    def close(self) -> None:
+        self._harness.close()
+        os.close(self._duty_fd)
+
+    def __enter__(self) -> AvrFirmwarePty:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
