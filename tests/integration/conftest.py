@@ -167,10 +167,12 @@ class Stack:
                     pass
                 self.up.wait(10)
         finally:
-            if self.bus is not None:
-                self.bus.close()
-            self.runner.close()
             self._log.close()
+            try:
+                self.runner.close()  # first: its camera thread publishes on the bus
+            finally:
+                if self.bus is not None:
+                    self.bus.close()
 
     def _publish_frame(self, pixels, t_ns: int) -> None:
         if self._frame_pub is not None:
