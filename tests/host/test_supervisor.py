@@ -1,0 +1,162 @@
+"""The supervisor's safe-stop rules (pure), `cellbot status` text, `cellbot up` refusals, command scripts."""
+
+import math
+import socket
+
+import pytest
+
+from cellbot.bus.messages import FirmwareStatus, NodeHeartbeat, SupervisorStatus
+from cellbot.bus.zenoh_bus import Bus
+from cellbot.cli import UserError, main
+from cellbot.nodes.controller import CommandScript, ControllerNode
+from cellbot.rig import SafetySettings, load_rig
+from cellbot.run_cli import status_report
+from cellbot.supervisor import SafetyMonitor
+
+NODES = ["link", "vision", "controller"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def healthy(now_s=10.0, **safety):
+    monitor = SafetyMonitor(NODES, SafetySettings(**safety))
+    for node in NODES:
+        monitor.alive(node, True)
+        monitor.heartbeat(node, now_s)
+    monitor.firmware("connected", "")
+    monitor.detection(True, 0)
+    return monitor
+
+
+def test_all_rules_hold_releases_the_field():
+    verdict = healthy().evaluate(10.1)
+    assert not verdict.safe and verdict.reason == "" and set(verdict.nodes.values()) == {"alive"}
+
+
+def test_it_starts_safe_until_every_node_runs():
+    monitor = SafetyMonitor(NODES)
+    verdict = monitor.evaluate(0.0)
+    assert verdict.safe and "waiting for node(s) link, vision, controller" in verdict.reason
+
+
+def test_a_vanished_token_is_a_dead_node():
+    monitor = healthy()
+    monitor.alive("vision", False)
+    verdict = monitor.evaluate(10.1)
+    assert verdict.safe and "node vision died" in verdict.reason and verdict.nodes["vision"] == "dead"
+
+
+def test_an_exited_process_is_a_dead_node_even_with_its_token():
+    monitor = healthy()
+    monitor.exited("controller", "exit code 2")
+    assert "controller died (exit code 2)" in monitor.evaluate(10.1).reason
+
+
+def test_a_node_without_heartbeat_is_silent():
+    monitor = healthy(node_silent_ms=500)
+    for node in ("link", "vision"):
+        monitor.heartbeat(node, 10.6)
+    verdict = monitor.evaluate(10.6)
+    assert verdict.safe and "controller silent" in verdict.reason and verdict.nodes["controller"] == "silent"
+
+
+def test_vision_lost_for_n_frames_stops_and_reacquiring_releases():
+    monitor = healthy(vision_lost_frames=5)
+    monitor.detection(False, 4)
+    assert not monitor.evaluate(10.1).safe
+    monitor.detection(False, 5)
+    assert "vision lost the cellbot for 5 frames" in monitor.evaluate(10.1).reason
+    monitor.detection(True, 0)
+    assert not monitor.evaluate(10.1).safe
+
+
+def test_vision_lost_is_ignored_when_the_rig_says_hold():
+    monitor = healthy(on_vision_lost="hold")
+    monitor.detection(False, 50)
+    assert not monitor.evaluate(10.1).safe
+
+
+def test_a_driver_that_is_not_connected_holds_the_field_off():
+    monitor = healthy()
+    monitor.firmware("refused", "definitions hash differs")
+    assert "coil driver refused: definitions hash differs" in monitor.evaluate(10.1).reason
+
+
+def test_the_simulator_exiting_stops_the_rig():
+    monitor = healthy()
+    monitor.exited("sim", "exit code 1")
+    assert monitor.evaluate(10.1).reason == "sim exit code 1"
+
+
+def test_status_report_shows_nodes_firmware_and_counters():
+    rig = load_rig()
+    sup = SupervisorStatus(safe=True, reason="vision lost the cellbot for 5 frames", nodes={"link": "alive"})
+    fw = FirmwareStatus(link="connected", state="IDLE", counters={"driver": {"crc_errors": 0}, "link": {"nacks": 1}})
+    text = status_report(rig, sup, fw, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True})
+    assert "SAFE STOP (vision lost" in text and "link" in text and "190.0 Hz" in text
+    assert "state IDLE" in text and "crc_errors 0" in text
+    assert "not seen" in status_report(rig, None, None, {}, {})
+
+
+def test_up_refuses_unknown_nodes(tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_text('name = "x"\n[supervisor]\nnodes = ["link", "teleporter"]\n')
+    assert main(["up", "--rig", str(rig)]) == 2
+    assert "unknown node(s) teleporter" in capsys.readouterr().err
+
+
+def test_up_refuses_a_real_rig_without_a_serial_port(tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_text('name = "x"\nsimulated = false\n[supervisor]\nnodes = ["link"]\n')
+    assert main(["up", "--rig", str(rig)]) == 2
+    assert "serial.port is empty" in capsys.readouterr().err
+
+
+def test_closed_loop_control_without_a_model_is_refused(tmp_path):
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n')
+    rig = load_rig(rig_file)
+    with Bus(rig.bus, "controller", as_router=True) as bus:
+        with pytest.raises(UserError, match="model is empty; closed-loop control needs a learned model"):
+            ControllerNode(rig, bus)
+
+
+# ---- command scripts (the controller's scripted mode) --------------------------------------
+
+
+def test_circular_training_sweeps_every_frequency_and_heading():
+    script = CommandScript.circular(f_max_hz=5.0, amplitude=0.9, step_s=0.1)
+    assert len(script.steps) == 5 * 3 * 160 and script.duration_s == pytest.approx(240.0)
+    assert script.at(0.0).frequency_hz == 1.0 and script.at(0.05).heading_rad == 0.0
+    assert script.at(0.15).heading_rad == pytest.approx(2 * math.pi / 160)
+    assert script.at(239.95).frequency_hz == 5.0 and script.at(240.01) is None
+
+
+def test_a_script_file_plays_its_steps(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
+                    "[[step]]\nduration_s = 1.0\nfrequency_hz = 2.0\nheading_rad = 0.5\n"
+                    "[[step]]\nduration_s = 0.5\nfrequency_hz = 3.0\nheading_rad = 1.0\namplitude = 0.4\n")  # fmt: skip
+    script = CommandScript.load(path, default_amplitude=0.8)
+    assert script.at(0.5).amplitude == 0.8 and script.at(1.2).frequency_hz == 3.0 and script.at(1.6) is None
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [("version = 1\n", "not a command script"),
+     ('format = "cellbot-command-script"\nversion = 1\n', "no [[step]]"),
+     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1.0\n', "missing frequency_hz"),
+     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1\nfrequency_hz = 500\nheading_rad = 0\n',
+      "0 <= frequency_hz <= 100"),
+     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduraton_s = 1\n', "unknown key(s) duraton_s")],
+)  # fmt: skip
+def test_bad_script_files_name_the_file_and_the_fix(tmp_path, text, words):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match="s.toml") as info:
+        CommandScript.load(path, default_amplitude=1.0)
+    assert words in str(info.value)
