@@ -19,7 +19,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from cellbot.bus.messages import Frame
@@ -189,24 +188,8 @@ class Stack:
             return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-@pytest.fixture(scope="session")
-def bus_routes_between_nodes():
-    """Skip (with the reason) when the bus cannot carry a sample from one node to another via the router."""
-    cfg = BusConfig(rig="probe", router=f"tcp/127.0.0.1:{free_port()}")
-    with Bus(cfg, "router", as_router=True), Bus(cfg, "a") as a, Bus(cfg, "b") as b:
-        inbox = b.subscribe(Frame)
-        pub = a.publisher(Frame)
-        deadline, got = time.monotonic() + 5, None
-        while got is None and time.monotonic() < deadline:
-            pub.put(Frame(t_ns=1, seq=0, pixels=np.zeros((2, 2), np.uint8)))
-            got = inbox.get(0.1)
-    if got is None:
-        pytest.skip("the bus does not route between two nodes connected to the router (zenoh 'peer' mode with "
-                    "gossip off; nodes must open the session in 'client' mode: host/bus/zenoh_bus.py)")
-
-
 @pytest.fixture
-def make_stack(tmp_path, bus_routes_between_nodes):
+def make_stack(tmp_path):
     stacks = []
 
     def make(**kwargs) -> Stack:

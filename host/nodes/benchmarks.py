@@ -1,0 +1,169 @@
+"""Latency of the node chain across real processes (collected by `cellbot bench`).
+
+- bench_command_to_serial: FieldCommand published here -> link node process ->
+  SET_ROLLING bytes on the serial port (a pty whose far end is a stand-in driver in
+  this process that answers at once, so the figure is the host's share only).
+- bench_frame_to_state: Frame published here -> vision process -> estimator process
+  -> RobotState back here.
+Their sum is the frame-to-serial-bytes latency less the controller's own step
+(see cellbot.control.benchmarks for that). This process is the bus router.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+from cellbot import protocol as p
+
+from ..bus.messages import FieldCommand, Frame, NodeHeartbeat, RobotState
+from ..bus.zenoh_bus import Bus
+from ..rig import load_rig
+
+STARTUP_TIMEOUT_S = 60.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _figures(latencies_s: list[float], sent: int) -> dict:
+    us = np.array(latencies_s) * 1e6
+    return {"samples": len(us), "lost": sent - len(us), "median_us": float(np.median(us)),
+            "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max())}  # fmt: skip
+
+
+class _StandInDriver:
+    """Answers HELLO with INFO and everything else with ACK; timestamps each SET_ROLLING by heading."""
+
+    def __init__(self):
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        self._slave = slave
+        self.arrivals: dict[float, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        decoder, seq = p.StreamDecoder(), 0
+        info = p.Info(protocol_version=p.PROTOCOL_VERSION, firmware_major=0, firmware_minor=0, firmware_patch=0,
+                      definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=1, coil_count=6, f_max_hz=20.0,
+                      amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
+                      synthesis_rate_hz=10000)  # fmt: skip
+        while not self._stop.is_set():
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:
+                return
+            now = time.monotonic()
+            for item in decoder.feed(data):
+                if not isinstance(item, p.Packet):
+                    continue
+                msg = item.message
+                if isinstance(msg, p.SetRolling):
+                    self.arrivals.setdefault(round(msg.heading_rad, 4), now)
+                reply = info if isinstance(msg, p.Hello) else p.Ack(ack_seq=item.seq, ack_msg_id=msg.DEF.id)
+                os.write(self.master, p.encode(reply, seq))
+                seq = (seq + 1) & 0xFFFF
+
+    def close(self) -> None:
+        self._stop.set()
+        for fd in (self.master, self._slave):
+            os.close(fd)
+
+
+class _Rig:
+    """A temporary rig file with a free router port, and node processes started from it."""
+
+    def __init__(self, folder: Path, serial_port: str = ""):
+        port = _free_port()
+        self.file = folder / "rig.toml"
+        self.file.write_text(f'name = "bench{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
+                             f'[serial]\nport = "{serial_port}"\n[safety]\ncommand_stale_ms = 1000\n'
+                             '[calibration]\num_per_px = 1.0\n')  # fmt: skip
+        self.rig = load_rig(self.file)
+        self.children: list[subprocess.Popen] = []
+
+    def start(self, bus: Bus, *nodes: str) -> None:
+        beats = {n: bus.subscribe(NodeHeartbeat, suffix=n) for n in nodes}
+        for node in nodes:
+            self.children.append(subprocess.Popen([sys.executable, "-m", "cellbot.cli", "node", node, "--rig",
+                                                   str(self.file)], stdout=subprocess.DEVNULL))  # fmt: skip
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        for node, inbox in beats.items():
+            while inbox.get(0.2) is None:
+                if time.monotonic() > deadline or any(c.poll() is not None for c in self.children):
+                    raise RuntimeError(f"node {node} did not start")
+
+    def close(self) -> None:
+        for child in self.children:
+            child.terminate()
+        for child in self.children:
+            try:
+                child.wait(10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+
+
+def bench_command_to_serial(quick: bool) -> dict:
+    n = 50 if quick else 300
+    with tempfile.TemporaryDirectory() as folder:
+        driver = _StandInDriver()
+        rig = _Rig(Path(folder), driver.path)
+        try:
+            with Bus(rig.rig.bus, "bench", as_router=True) as bus:
+                rig.start(bus, "link")
+                pub = bus.publisher(FieldCommand)
+                latencies, sent_at = [], {}
+                time.sleep(0.5)  # the handshake
+                for i in range(n):
+                    heading = round(0.001 * (i + 1), 4)
+                    sent_at[heading] = time.monotonic()
+                    pub.put(FieldCommand(frequency_hz=1.0, heading_rad=heading, amplitude=0.5, stop=False,
+                                         source="bench"))  # fmt: skip
+                    time.sleep(0.02)
+                time.sleep(0.5)
+                latencies = [driver.arrivals[h] - t for h, t in sent_at.items() if h in driver.arrivals]
+        finally:
+            rig.close()
+            driver.close()
+    return _figures(latencies, n)
+
+
+def bench_frame_to_state(quick: bool) -> dict:
+    from ..vision.synthetic import microscope_frame
+
+    n = 30 if quick else 200
+    arrivals: dict[int, int] = {}  # frame t_ns (carried by Detection and RobotState) -> RobotState arrival
+    with tempfile.TemporaryDirectory() as folder:
+        rig = _Rig(Path(folder))
+        try:
+            with Bus(rig.rig.bus, "bench", as_router=True) as bus:
+                bus.subscribe(RobotState, callback=lambda m: arrivals.setdefault(m.t_ns, time.monotonic_ns()))
+                rig.start(bus, "vision", "estimator")
+                pub = bus.publisher(Frame)
+                frames = [microscope_frame((480, 640), (320 + 0.5 * i, 240.0)) for i in range(n)]
+                sent_ns = []
+                for pixels in frames:
+                    sent_ns.append(time.monotonic_ns())
+                    pub.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels))
+                    time.sleep(0.1)  # the camera's 10 fps
+                time.sleep(0.5)
+        finally:
+            rig.close()
+    if not arrivals:
+        raise RuntimeError("no RobotState came back from the vision and estimator processes")
+    return _figures([(arrivals[t] - t) * 1e-9 for t in sent_ns if t in arrivals], n)
