@@ -10,6 +10,7 @@ the command line overrides the last two.
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 from pathlib import Path
 
@@ -72,12 +73,14 @@ def run(args) -> int:
         else:
             print(f"camera frames: {frame_key} (bus {args.bus} at {rig_config.bus.router})")
         print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
+        previous = signal.signal(signal.SIGTERM, lambda *_: runner.stop())  # a supervisor stops it cleanly
         runner.start()
         try:
             runner.wait(args.duration)
         except KeyboardInterrupt:
             pass
         finally:
+            signal.signal(signal.SIGTERM, previous)
             runner.close()
         print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
     return 0
@@ -85,18 +88,14 @@ def run(args) -> int:
 
 def _frame_publisher(stack: contextlib.ExitStack, bus_config, as_router: bool):
     """on_frame(frame, t_ns) that publishes a bus Frame; the session closes with `stack`."""
-    import zenoh
-
     from cellbot.bus.messages import Frame
-    from cellbot.bus.zenoh_bus import Bus
+    from cellbot.bus.zenoh_bus import Bus, BusUnavailable
     from cellbot.cli import UserError
 
     try:
         bus = stack.enter_context(Bus(bus_config, "sim", as_router=as_router))
-    except zenoh.ZError as exc:
-        where = "listen on" if as_router else "connect to"
-        raise UserError(f"cannot {where} the bus at {bus_config.router} ({exc}); free that port, set "
-                        "[bus] router in the rig file, or run with --bus off") from None  # fmt: skip
+    except BusUnavailable as exc:
+        raise UserError(f"{exc} Set [bus] router in the rig file, or run with --bus off.") from None
     publisher = bus.publisher(Frame)
 
     def on_frame(frame, t_ns: int) -> None:

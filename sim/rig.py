@@ -34,13 +34,13 @@ def make_backend(firmware: str, **options):
         return FirmwareEmulator(**options)
     if firmware == "avr":
         try:
-            from .avr_firmware import AvrFirmware
+            from .avr_firmware import AvrFirmware, HarnessError
         except ImportError as exc:
-            raise BackendUnavailable(
-                f"the avr back end is not available ({exc}); build it with `make firmware harness`, "
-                "or use --firmware python"
-            ) from None
-        return AvrFirmware(**options)
+            raise BackendUnavailable(f"the avr back end is not available ({exc}); use --firmware python") from None
+        try:
+            return AvrFirmware(**options)
+        except HarnessError as exc:  # says what to build
+            raise BackendUnavailable(f"{exc}, or use --firmware python") from None
     raise ValueError(f"firmware is {firmware!r}; choose one of {', '.join(FIRMWARE_BACKENDS)}")
 
 
@@ -155,13 +155,17 @@ class RealTimeRunner:
     def running(self) -> bool:
         return not self._stop.is_set()
 
+    def stop(self) -> None:
+        """Ask both threads to stop (safe from a signal handler); close() waits for them."""
+        self._stop.set()
+
     def wait(self, timeout_s: float | None = None) -> bool:
         """Block until the runner stops (error or close); True if it has stopped."""
         return self._stop.wait(timeout_s)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Stop both threads (bounded wait) and close the pty; re-raise a thread's error. The rig stays open."""
-        self._stop.set()
+        self.stop()
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout_s)

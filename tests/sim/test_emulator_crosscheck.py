@@ -4,8 +4,9 @@ Both back ends are driven through the back-end interface only. Replies must be
 identical (INFO may differ in the ISR_LOAD capability, which only real firmware
 measures), STATUS must agree in state, fault and counters, and the coil duties
 must agree where timing does not matter: static fields and off exactly (up to
-the 8-bit PWM step), rolling fields up to the PWM step, the 1024-entry sine
-table and the few synthesis ticks a frame takes to cross the UART.
+the 8-bit PWM step), rolling fields up to the PWM step and the firmware's sine
+table once the real firmware's command latency (UART time plus its processing,
+a few ms, within the SPEC's 5 ms) is taken out.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ from cellbot import protocol as p
 from cellbot.sim.emulator import DEFAULT_CONFIG, FirmwareEmulator
 from cellbot.sim.rig import BackendUnavailable, make_backend
 
-GRID_S = 1e-3
+GRID_S = 1e-4
 PWM_STEP = 1 / 255
-ROLLING_TOLERANCE = 0.03  # PWM step + sine table (2 pi / 2048 of amplitude) + ~1 ms UART skew at 2 Hz
+ROLLING_TOLERANCE = 0.015  # two PWM steps + the firmware's sine table resolution at amplitude 0.8
+MAX_COMMAND_LATENCY_S = 5e-3  # SPEC section 8: replies within 5 ms; the field follows with its ACK
 
 
 def _bad_crc(frame: bytes) -> bytes:
@@ -57,8 +59,11 @@ def script() -> list[tuple[float, bytes]]:
 class Run:
     replies: list[p.Message]
     statuses: list[p.Status]
-    grid_s: np.ndarray
-    duties: np.ndarray  # (len(grid_s), 6), the held duty at each grid time
+    t_s: np.ndarray  # duty samples as the back end returned them, each held until the next
+    duties: np.ndarray
+
+    def held_at(self, times_s: np.ndarray) -> np.ndarray:
+        return self.duties[np.maximum(np.searchsorted(self.t_s, times_s, side="right") - 1, 0)]
 
 
 def drive(backend, steps, end_s: float = 2.5) -> Run:
@@ -72,15 +77,20 @@ def drive(backend, steps, end_s: float = 2.5) -> Run:
     for item in decoder.feed(backend.read()):
         assert isinstance(item, p.Packet), item
         messages.append(item.message)
-    t, d = np.concatenate(times), np.concatenate(duties)
-    grid = np.arange(0.0, end_s, GRID_S)
-    held = np.searchsorted(t, grid, side="right") - 1
     return Run(
         replies=[m for m in messages if not isinstance(m, p.Status)],
         statuses=[m for m in messages if isinstance(m, p.Status)],
-        grid_s=grid,
-        duties=d[np.maximum(held, 0)],
+        t_s=np.concatenate(times),
+        duties=np.concatenate(duties),
     )
+
+
+def rolling_error(a: Run, b: Run, start_s: float, stop_s: float) -> tuple[float, float]:
+    """Smallest max |duty difference| over the window when b may lag a by up to the command latency; (error, lag)."""
+    grid = np.arange(start_s, stop_s, GRID_S)
+    target = b.held_at(grid)
+    return min((float(np.abs(a.held_at(grid - lag) - target).max()), lag)
+               for lag in np.arange(0.0, MAX_COMMAND_LATENCY_S, 5e-5))  # fmt: skip
 
 
 def differences(a: Run, b: Run) -> list[str]:
@@ -97,18 +107,20 @@ def differences(a: Run, b: Run) -> list[str]:
         found.append(f"final STATUS differs:\n  {last_a}\n  {last_b}")
     if abs(len(a.statuses) - len(b.statuses)) > 1:
         found.append(f"{len(a.statuses)} vs {len(b.statuses)} STATUS messages")
-    windows = {
+    windows = {  # each starts more than the command latency after its command
         "static": (0.07, 0.29, PWM_STEP + 1e-9),
-        "rolling": (0.32, 1.78, ROLLING_TOLERANCE),
         "off after the watchdog": (1.81, 2.1, 0.0),
         "static with gain 0.5": (2.12, 2.19, PWM_STEP + 1e-9),
         "off after STOP": (2.21, 2.5, 0.0),
     }
     for name, (start, stop, tolerance) in windows.items():
-        inside = (a.grid_s >= start) & (a.grid_s < stop)
-        error = np.abs(a.duties[inside] - b.duties[inside]).max()
+        grid = np.arange(start, stop, GRID_S)
+        error = np.abs(a.held_at(grid) - b.held_at(grid)).max()
         if error > tolerance:
             found.append(f"{name}: duties differ by {error:.4f} > {tolerance:.4f}")
+    error, lag = rolling_error(a, b, 0.32, 1.78)
+    if error > ROLLING_TOLERANCE:
+        found.append(f"rolling: duties differ by {error:.4f} > {ROLLING_TOLERANCE:.4f} (best lag {lag * 1e3:.2f} ms)")
     return found
 
 

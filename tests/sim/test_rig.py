@@ -107,15 +107,12 @@ def test_from_scenario_rolls_the_cellbot_while_commanded_and_the_watchdog_stops_
         assert frame is None or (frame.shape == (48, 64) and frame.dtype == np.uint8)
 
 
-def test_backends_by_name_with_clear_errors():
+def test_backends_by_name_with_clear_errors(tmp_path):
     assert isinstance(make_backend("python", rate_hz=8000), FirmwareEmulator)
     with pytest.raises(ValueError, match="firmware is 'arm'; choose one of python, avr"):
         make_backend("arm")
-    try:
-        import cellbot.sim.avr_firmware  # noqa: F401
-    except ImportError:
-        with pytest.raises(BackendUnavailable, match="make firmware harness"):
-            make_backend("avr")
+    with pytest.raises(BackendUnavailable, match=r"missing\.elf is missing; build it with `make firmware harness`"):
+        make_backend("avr", elf_path=tmp_path / "missing.elf")
 
 
 # ---- real time on a pty --------------------------------------------------------------

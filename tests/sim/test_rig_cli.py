@@ -49,9 +49,13 @@ def test_cellbot_sim_serves_the_driver_on_the_printed_pty_and_publishes_frames_o
                 assert any(isinstance(m, p.Info) for m in got), got
             frame = frames.get(timeout_s=15)
             assert frame is not None and frame.pixels.ndim == 2
+        proc.terminate()  # SIGTERM, as a supervisor stops it: a clean stop, exit code 0
+        assert proc.wait(timeout=30) == 0
+        assert "cellbot sim: stopped after" in proc.stderr.read()
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
 
 
 @pytest.mark.parametrize(
@@ -74,16 +78,8 @@ def test_cellbot_sim_says_when_the_bus_endpoint_is_taken(tmp_path, capsys):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        rig_path = _rig_file(tmp_path, taken.getsockname()[1])
-        assert main(["sim", "--rig", str(rig_path), "--duration", "0.1"]) == 2
-    assert "cannot listen on the bus" in capsys.readouterr().err
+        port = taken.getsockname()[1]
+        assert main(["sim", "--rig", str(_rig_file(tmp_path, port)), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot listen on tcp/127.0.0.1:{port}" in err and "--bus off" in err and err.count("\n") == 1
 
-
-def test_cellbot_sim_without_the_avr_back_end_says_how_to_get_it(capsys):
-    try:
-        import cellbot.sim.avr_firmware  # noqa: F401
-    except ImportError:
-        assert main(["sim", "--bus", "off", "--firmware", "avr", "--duration", "0.1"]) == 2
-        assert "make firmware harness" in capsys.readouterr().err
-    else:
-        pytest.skip("the avr back end exists here")
