@@ -142,11 +142,10 @@ def cellbot_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "cellbot.cli", *args]
 
 
-def start_simulator(rig: RigConfig, *, log_file=None) -> tuple[subprocess.Popen, str]:
-    """Start `cellbot sim` for a simulated rig; returns the process and the pty path it printed."""
-    args = ["sim", "--rig", rig.name, "--firmware", rig.sim.firmware]
-    if rig.sim.scenario:
-        args += ["--scenario", rig.sim.scenario]
+def start_simulator(rig_file: str, *, log_file=None) -> tuple[subprocess.Popen, str]:
+    """Start `cellbot sim` (scenario and firmware from the rig file's [sim], frames published as a
+    client of this router); returns the process and the pty path it printed."""
+    args = ["sim", "--rig", rig_file, "--bus", "peer"]
     proc = subprocess.Popen(cellbot_command(*args), stdout=subprocess.PIPE, stderr=log_file, text=True, bufsize=1)
     deadline = time.monotonic() + SIM_START_TIMEOUT_S
     lines: list[str] = []
@@ -211,7 +210,7 @@ class Supervisor:
     def _start_children(self) -> None:
         env = dict(os.environ)
         if self.rig.simulated:
-            sim, port = start_simulator(self.rig, log_file=self.log_file)
+            sim, port = start_simulator(self.rig_file, log_file=self.log_file)
             self.children["sim"] = sim
             env[PORT_ENV] = port
             log.info("simulator serves the driver on %s", port)
