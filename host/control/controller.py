@@ -154,9 +154,13 @@ class MpcController:
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
         if self.config.mode == "gp_constant":
-            velocity = self._disturbance_mean(self._applied[None])
+            # The paper's "GP mean at the current command": the current command is not known
+            # before the solve, so take the previous plan's control for now (its second
+            # entry), or the last applied control when there is no plan yet.
+            expected = self._plan[1] if self._plan is not None and len(self._plan) > 1 else self._applied
+            velocity = self._disturbance_mean(expected[None])
             if velocity is None:
-                return self._field_off(f"model disturbance is not finite at u = {self._applied.tolist()}")
+                return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
             velocity = np.repeat(velocity, n, axis=0)
         else:
             velocity = np.zeros((n, 2))

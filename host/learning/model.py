@@ -99,6 +99,11 @@ class CellbotModel:
         return self.calibration.gain_matrix_
 
     @property
+    def rig(self) -> str:
+        """The rig the training data came from (a controller refuses a model of another rig)."""
+        return str(self.metadata.get("rig", ""))
+
+    @property
     def has_gp(self) -> bool:
         return self.processes is not None
 

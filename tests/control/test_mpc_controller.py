@@ -35,16 +35,19 @@ def test_none_mode_ignores_the_disturbance(formulation):
 
 
 @pytest.mark.parametrize("formulation", ["condensed", "sparse"])
-def test_gp_constant_holds_the_disturbance_at_the_applied_command(formulation):
+def test_gp_constant_holds_the_disturbance_at_the_expected_current_command(formulation):
+    """The paper's GP mean "at the current command": before the solve, the best guess of the
+    command about to be applied is the previous plan's control for now (its second entry)."""
     controller, model = _controller("gp_constant", formulation)
     first = controller.step(np.zeros(2), REFS)
     second = controller.step(np.array([1.0, 2.0]), REFS)
-    np.testing.assert_array_equal(model.calls[0], [[0.0, 0.0]])  # nothing applied yet
-    np.testing.assert_allclose(model.calls[1], [first.command.control])  # one model call per step
-    held = np.tile(model.velocity(first.command.control) - LAB_LIKE_GAIN @ first.command.control, (4, 1))
+    np.testing.assert_array_equal(model.calls[0], [[0.0, 0.0]])  # nothing applied or planned yet
+    expected_now = first.planned_controls[1]
+    np.testing.assert_allclose(model.calls[1], [expected_now])  # one model call per step
+    held = np.tile(model.velocity(expected_now) - LAB_LIKE_GAIN @ expected_now, (4, 1))
     expected = _expected(np.array([1.0, 2.0]), [LAB_LIKE_GAIN] * 4, held, REFS)
     np.testing.assert_allclose(second.planned_controls, expected, atol=1e-6)
-    np.testing.assert_allclose(second.disturbance_velocity, held)
+    np.testing.assert_allclose(second.disturbance_velocity, held, atol=1e-6)
 
 
 @pytest.mark.parametrize("formulation", ["condensed", "sparse"])
