@@ -17,99 +17,15 @@ Two modes, chosen in the rig file's [control] section:
 
 from __future__ import annotations
 
-import math
 import time
-import tomllib
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from ..bus.messages import FieldCommand, ReferencePoint, RobotState, SupervisorStatus
+from ..control.script import CommandScript, script_for
 from .base import Node
 
-SCRIPT_FORMAT = "cellbot-command-script"
-SCRIPT_VERSION = 1
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
-
-
-@dataclass(frozen=True)
-class ScriptStep:
-    duration_s: float
-    frequency_hz: float
-    heading_rad: float
-    amplitude: float
-
-
-class CommandScript:
-    """A timed sequence of rolling commands; `at(t_s)` is the step playing at script time t_s."""
-
-    def __init__(self, steps: list[ScriptStep]):
-        if not steps:
-            raise ValueError("a command script needs at least one step")
-        self.steps = list(steps)
-        self._ends_s = np.cumsum([s.duration_s for s in self.steps])
-
-    @property
-    def duration_s(self) -> float:
-        return float(self._ends_s[-1])
-
-    def at(self, t_s: float) -> ScriptStep | None:
-        """The step at script time t_s, None once the script is over."""
-        index = int(np.searchsorted(self._ends_s, t_s, side="right"))
-        return self.steps[index] if 0 <= t_s and index < len(self.steps) else None
-
-    @classmethod
-    def circular(cls, f_max_hz: float, amplitude: float, step_s: float, steps_per_sweep: int = 160,
-                 sweeps: int = 3) -> CommandScript:  # fmt: skip
-        """Circular training: each f = 1 .. floor(f_max) Hz, heading swept 0 .. 2 pi `sweeps` times."""
-        frequencies = range(1, int(math.floor(f_max_hz)) + 1)
-        if not frequencies:
-            raise ValueError(f"f_max_hz is {f_max_hz}; circular training needs f_max_hz >= 1")
-        headings = 2 * math.pi * np.arange(steps_per_sweep) / steps_per_sweep
-        return cls([ScriptStep(step_s, float(f), float(h), amplitude)
-                    for f in frequencies for _ in range(sweeps) for h in headings])  # fmt: skip
-
-    @classmethod
-    def load(cls, path: str | Path, default_amplitude: float) -> CommandScript:
-        """A script TOML: format = "cellbot-command-script", version = 1, then [[step]] tables with
-        duration_s, frequency_hz, heading_rad and optionally amplitude (default: control.amplitude)."""
-        path = Path(path)
-        try:
-            table = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read the command script ({exc})") from None
-        if (table.get("format"), table.get("version")) != (SCRIPT_FORMAT, SCRIPT_VERSION):
-            raise ValueError(f"{path}: not a command script; it must start with format = \"{SCRIPT_FORMAT}\" "
-                             f"and version = {SCRIPT_VERSION}")  # fmt: skip
-        raw_steps = table.get("step")
-        if not isinstance(raw_steps, list) or not raw_steps:
-            raise ValueError(f"{path}: no [[step]] tables; add at least one with duration_s, frequency_hz, heading_rad")
-        steps = []
-        for i, raw in enumerate(raw_steps):
-            where = f"{path}: step {i + 1}"
-            unknown = set(raw) - {"duration_s", "frequency_hz", "heading_rad", "amplitude"}
-            if unknown:
-                raise ValueError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-            try:
-                step = ScriptStep(float(raw["duration_s"]), float(raw["frequency_hz"]), float(raw["heading_rad"]),
-                                  float(raw.get("amplitude", default_amplitude)))  # fmt: skip
-            except KeyError as exc:
-                raise ValueError(f"{where}: missing {exc.args[0]}") from None
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}: duration_s, frequency_hz, heading_rad, amplitude must be numbers") from None
-            if not (step.duration_s > 0 and 0 <= step.frequency_hz <= 100 and 0 <= step.amplitude <= 1
-                    and math.isfinite(step.heading_rad)):  # fmt: skip
-                raise ValueError(f"{where}: need duration_s > 0, 0 <= frequency_hz <= 100, 0 <= amplitude <= 1")
-            steps.append(step)
-        return cls(steps)
-
-
-def script_for(settings) -> CommandScript:
-    """The script `control.script` names (raises ValueError naming the problem)."""
-    if settings.script == "circular":
-        return CommandScript.circular(settings.f_max_hz, settings.amplitude, settings.dt_s)
-    return CommandScript.load(settings.script, settings.amplitude)
 
 
 class ControllerNode(Node):

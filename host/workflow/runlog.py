@@ -1,0 +1,113 @@
+"""One experiment run, period by period: what was measured, commanded and wanted.
+
+A run log is what `cellbot collect` and `cellbot track` write and what
+`cellbot report` and iterative training read. It is saved as the learning
+package's open container (.npz of plain arrays + a JSON header, no pickle),
+and saved again every `checkpoint_every` periods so a crash loses little.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..learning.archive import read_archive, write_archive
+from ..learning.dataset import Dataset
+from ..learning.velocity import SavitzkyGolayVelocity
+
+FORMAT = "cellbot-run"
+VERSION = 1
+COLUMNS = {
+    "time_s": 1, "position_um": 2, "velocity_um_s": 2, "found": 1, "true_position_um": 2,
+    "frequency_hz": 1, "heading_rad": 1, "amplitude": 1, "reference_um": 2,
+}  # fmt: skip
+
+
+@dataclass
+class RunLog:
+    """Rows appended once per control period; `metadata` says what the run was."""
+
+    metadata: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+    checkpoint_every: int = 50
+    _rows: dict[str, list] = field(default_factory=lambda: {k: [] for k in COLUMNS})
+
+    def append(self, obs, command, reference_um=None) -> None:
+        """One period: the observation it started with and the command then applied."""
+        row = {
+            "time_s": obs.t_s, "position_um": obs.position_um, "velocity_um_s": obs.velocity_um_s,
+            "found": float(obs.found), "true_position_um": obs.true_position_um,
+            "frequency_hz": 0.0 if command.is_field_off else command.frequency_hz,
+            "heading_rad": command.heading_rad, "amplitude": command.amplitude,
+            "reference_um": (math.nan, math.nan) if reference_um is None else reference_um,
+        }  # fmt: skip
+        for key, value in row.items():
+            self._rows[key].append(value)
+        if self.path is not None and len(self) % self.checkpoint_every == 0:
+            self.save(self.path)
+
+    def __len__(self) -> int:
+        return len(self._rows["time_s"])
+
+    def array(self, key: str) -> np.ndarray:
+        values = np.asarray(self._rows[key], dtype=float)
+        return values.reshape(len(self), COLUMNS[key]) if COLUMNS[key] > 1 else values.reshape(len(self))
+
+    @property
+    def control_u(self) -> np.ndarray:
+        f = self.array("frequency_hz")
+        h = self.array("heading_rad")
+        return np.column_stack([f * np.cos(h), f * np.sin(h)])
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        write_archive(tmp, FORMAT, VERSION, {"metadata": self.metadata}, {k: self.array(k) for k in COLUMNS})
+        tmp.replace(path)  # atomic: a crash mid-write leaves the previous checkpoint
+
+    @classmethod
+    def load(cls, path: str | Path) -> RunLog:
+        header, arrays = read_archive(path, FORMAT, VERSION, "record the run again with this cellbot")
+        log = cls(metadata=header.get("metadata", {}))
+        for key, width in COLUMNS.items():
+            values = arrays[key]
+            log._rows[key] = [tuple(v) for v in values] if width > 1 else list(values)
+        return log
+
+    def to_dataset(self, velocity: SavitzkyGolayVelocity | None = None, min_segment: int = 20) -> Dataset:
+        """The samples where the cellbot was seen, velocity from positions (centred Savitzky-Golay).
+
+        A lost stretch splits the recording; pieces shorter than `min_segment`
+        periods are too short to differentiate and are left out.
+        """
+        seen = _long_runs(self.array("found") > 0, min_segment)
+        dataset = Dataset.from_arrays(
+            self.array("time_s")[seen], self.array("position_um")[seen], self.array("frequency_hz")[seen],
+            self.array("heading_rad")[seen], np.zeros((int(seen.sum()), 2)),
+            segment=_segments(seen), metadata={"rig": self.metadata.get("rig", ""),
+                                               "sources": [self.metadata.get("name", "run")]},
+        )  # fmt: skip
+        return dataset.with_velocity((velocity or SavitzkyGolayVelocity()).estimate(dataset))
+
+
+def _long_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
+    """`mask` with its runs of True shorter than min_length cleared."""
+    out = mask.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    for start, end in zip(edges[::2], edges[1::2]):
+        if end - start < min_length:
+            out[start:end] = False
+    return out
+
+
+def _segments(seen: np.ndarray) -> np.ndarray:
+    """Segment ids of the seen rows: a lost stretch breaks the recording in two."""
+    index = np.flatnonzero(seen)
+    breaks = np.ones(len(index), dtype=bool)
+    breaks[1:] = np.diff(index) != 1
+    return np.cumsum(breaks) - 1
