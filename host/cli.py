@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "cellbot.run_cli",
     "cellbot.sim.cli",
     "cellbot.learning.cli",
+    "cellbot.workflow.cli",
 ]
 
 

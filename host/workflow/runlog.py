@@ -17,7 +17,6 @@ import numpy as np
 
 from ..learning.archive import read_archive, write_archive
 from ..learning.dataset import Dataset
-from ..learning.velocity import SavitzkyGolayVelocity
 
 FORMAT = "cellbot-run"
 VERSION = 1
@@ -79,20 +78,26 @@ class RunLog:
             log._rows[key] = [tuple(v) for v in values] if width > 1 else list(values)
         return log
 
-    def to_dataset(self, velocity: SavitzkyGolayVelocity | None = None, min_segment: int = 20) -> Dataset:
-        """The samples where the cellbot was seen, velocity from positions (centred Savitzky-Golay).
+    def to_dataset(self, min_segment: int = 20) -> Dataset:
+        """The periods where the cellbot was seen, as learning samples.
 
-        A lost stretch splits the recording; pieces shorter than `min_segment`
-        periods are too short to differentiate and are left out.
+        Velocity is each period's displacement / dt, paired with the command
+        applied during that period: a tracking controller changes its command
+        every period, and any smoothing across periods would mix the motion of
+        several commands (Brownian motion makes it noisy instead; the GP learns
+        that noise). A lost stretch splits the recording; pieces shorter than
+        `min_segment` periods are left out, and so is each piece's last period.
         """
         seen = _long_runs(self.array("found") > 0, min_segment)
-        dataset = Dataset.from_arrays(
-            self.array("time_s")[seen], self.array("position_um")[seen], self.array("frequency_hz")[seen],
-            self.array("heading_rad")[seen], np.zeros((int(seen.sum()), 2)),
-            segment=_segments(seen), metadata={"rig": self.metadata.get("rig", ""),
-                                               "sources": [self.metadata.get("name", "run")]},
-        )  # fmt: skip
-        return dataset.with_velocity((velocity or SavitzkyGolayVelocity()).estimate(dataset))
+        index = np.flatnonzero(seen)
+        index = index[np.isin(index + 1, index)]  # the next period's position is needed too
+        time_s, position = self.array("time_s"), self.array("position_um")
+        velocity = (position[index + 1] - position[index]) / np.diff(time_s)[index, None]
+        return Dataset.from_arrays(
+            time_s[index], position[index], self.array("frequency_hz")[index], self.array("heading_rad")[index],
+            velocity, segment=_segments(index),
+            metadata={"rig": self.metadata.get("rig", ""), "sources": [self.metadata.get("name", "run")]},
+        )
 
 
 def _long_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
@@ -105,9 +110,8 @@ def _long_runs(mask: np.ndarray, min_length: int) -> np.ndarray:
     return out
 
 
-def _segments(seen: np.ndarray) -> np.ndarray:
-    """Segment ids of the seen rows: a lost stretch breaks the recording in two."""
-    index = np.flatnonzero(seen)
+def _segments(index: np.ndarray) -> np.ndarray:
+    """Segment ids of the kept rows: a gap breaks the recording in two."""
     breaks = np.ones(len(index), dtype=bool)
     breaks[1:] = np.diff(index) != 1
     return np.cumsum(breaks) - 1

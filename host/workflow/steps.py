@@ -56,7 +56,8 @@ def collect_circular(session: RigSession, rig: RigConfig, out: Path, *, sweeps: 
     """Circular training: the run log (`out`.run.npz, checkpointed) and the dataset (`out`)."""
     script = CommandScript.circular(rig.control.f_max_hz, rig.control.amplitude, rig.control.dt_s,
                                     steps_per_sweep=steps_per_sweep, sweeps=sweeps)  # fmt: skip
-    log = RunLog(metadata={"kind": "circular", "rig": rig.name, "name": out.stem}, path=_run_path(out))
+    log = RunLog(metadata={"kind": "circular", "rig": rig.name, "name": out.stem, "dt_s": rig.control.dt_s},
+                 path=_run_path(out))
     run_experiment(session, ScriptPolicy(script, rig.control.dt_s), log,
                    vision_lost_frames=rig.safety.vision_lost_frames, on_period=on_period)  # fmt: skip
     dataset = log.to_dataset()
@@ -77,7 +78,7 @@ def track(session: RigSession, rig: RigConfig, model: CellbotModel, mode: str, p
     config = replace(MpcConfig.from_settings(rig.control, rig=rig.name), mode=mode)
     controller = MpcController(config, model)
     reference = path.build(session.observe().position_um)
-    log = RunLog(metadata={"kind": "track", "rig": rig.name, "name": out.stem, "mode": mode,
+    log = RunLog(metadata={"kind": "track", "rig": rig.name, "name": out.stem, "mode": mode, "dt_s": config.dt_s,
                            "path": path.name, "speed_um_s": path.speed_um_s, "size_um": path.size_um,
                            "model_has_gp": model.has_gp}, path=out)  # fmt: skip
     run_experiment(session, TrackingPolicy(controller, reference), log,

@@ -1,0 +1,226 @@
+"""Workflow commands: `cellbot demo`, `collect circular`, `track`, `iterate`, `report`.
+
+Each runs on the rig its rig file names. A simulated rig runs in lockstep in
+this process (fast, exact); a real rig runs through the live stack that
+`cellbot up` started (see cellbot.workflow.bus_session). This module is a
+composition root, the one place (with `cellbot sim`) where host and simulator
+are wired together.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..cli import UserError
+
+
+def register(sub) -> None:
+    demo = sub.add_parser("demo", help="the paper's whole workflow on the simulated rig, with a report")
+    demo.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    demo.add_argument("--scenario", default="", help="scenario file or shipped name (default: the default scenario)")
+    demo.add_argument("--firmware", choices=["python", "avr"], default=None,
+                      help="firmware back end (default: the rig file's [sim] firmware)")  # fmt: skip
+    demo.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    demo.add_argument("--seed", type=int, default=None)
+    demo.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s (default 15)")
+    demo.add_argument("--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)")
+    demo.set_defaults(func=_demo)
+
+    collect = sub.add_parser("collect", help="record training data on a rig")
+    kinds = collect.add_subparsers(dest="kind", required=True)
+    circular = kinds.add_parser("circular", help="circular training: f = 1..f_max, heading sweeps")
+    _rig_args(circular)
+    circular.add_argument("--out", required=True, help="dataset file to write (.npz); the run log goes beside it")
+    circular.add_argument("--sweeps", type=int, default=3)
+    circular.set_defaults(func=_collect)
+
+    track = sub.add_parser("track", help="track a path with the MPC on a rig")
+    _rig_args(track)
+    track.add_argument("--path", default="lemniscate", help="lemniscate, circle, or a CSV of x_um,y_um waypoints")
+    track.add_argument("--size", type=float, default=120.0, help="lemniscate half width / circle radius, um")
+    track.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s")
+    model = track.add_mutually_exclusive_group(required=True)
+    model.add_argument("--model", help="model file from `cellbot learn fit`")
+    model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
+    track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon"], default=None,
+                       help="GP use in the MPC (default: the rig file's [control] mode)")  # fmt: skip
+    track.add_argument("--out", required=True, help="run log to write (.npz)")
+    track.set_defaults(func=_track)
+
+    iterate = sub.add_parser("iterate", help="iterative training: track, add the new samples, refit")
+    _rig_args(iterate)
+    iterate.add_argument("--model", required=True)
+    iterate.add_argument("--path", default="lemniscate")
+    iterate.add_argument("--speed", type=float, default=15.0)
+    iterate.add_argument("--out", required=True, help="refitted model file to write")
+    iterate.set_defaults(func=_iterate)
+
+    report = sub.add_parser("report", help="report (figures, tables, summary.json) of tracking runs")
+    report.add_argument("runs", nargs="+", help="run logs (.npz) from `cellbot track`")
+    report.add_argument("--model", action="append", default=[], metavar="STAGE=FILE",
+                        help="models to score, e.g. circular=model.npz (repeatable)")  # fmt: skip
+    report.add_argument("--heldout", help="run log whose data scores the models")
+    report.add_argument("--out", required=True, help="report folder")
+    report.set_defaults(func=_report)
+
+
+def _rig_args(parser) -> None:
+    parser.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    parser.add_argument("--scenario", default="", help="simulated rig only: scenario file or shipped name")
+    parser.add_argument("--seed", type=int, default=None, help="simulated rig only")
+
+
+def _load_rig(path):
+    from ..rig import SettingsError, load_rig
+
+    try:
+        return load_rig(path)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+
+
+@contextmanager
+def _progress():
+    """A rich progress display; yields a factory of per-stage callbacks."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description:<40}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn()) as progress:  # fmt: skip
+
+        def stage(name: str):
+            task = None
+
+            def on_period(k: int, total: int) -> None:
+                nonlocal task
+                if task is None:
+                    task = progress.add_task(name, total=total)
+                progress.update(task, completed=k)
+
+            return on_period
+
+        yield stage
+
+
+@contextmanager
+def _session(args, rig):
+    """The rig to run on: the simulator in lockstep, or the live stack of a real rig."""
+    if rig.simulated:
+        from ..sim.lockstep import LockstepRig
+        from ..sim.scenario import ScenarioError, load, load_default
+
+        try:
+            scenario = load(args.scenario) if args.scenario else (load(rig.sim.scenario) if rig.sim.scenario
+                                                                  else load_default())  # fmt: skip
+        except ScenarioError as exc:
+            raise UserError(str(exc)) from None
+        with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
+            yield session
+    else:
+        from .bus_session import BusSession, BusSessionError
+
+        try:
+            with BusSession(rig) as session:
+                yield session
+        except BusSessionError as exc:
+            raise UserError(str(exc)) from None
+
+
+def _demo(args) -> int:
+    from .demo import DemoSettings, run_demo
+    from .steps import PathSpec
+
+    rig = _load_rig(args.rig)
+    if not rig.simulated:
+        raise UserError(f"{rig.source} is a real rig; the demo runs on a simulated one (omit --rig)")
+    settings = DemoSettings(out=Path(args.out), scenario=args.scenario, firmware=args.firmware or rig.sim.firmware,
+                            seed=args.seed, path=PathSpec(speed_um_s=args.speed), sweeps=1 if args.quick else 3)
+    with _progress() as stage:
+        summary = run_demo(rig, settings, progress=stage)
+    print(_headline(summary))
+    print(f"report: {Path(args.out) / 'report' / 'report.md'}")
+    return 0
+
+
+def _headline(summary: dict) -> str:
+    parts = [f"{label}: mean {m['mean_error_um']:.2f} um, max {m['max_error_um']:.2f} um"
+             for label, m in summary["tracking"].items()]  # fmt: skip
+    return "\n".join(parts)
+
+
+def _collect(args) -> int:
+    from .steps import collect_circular
+
+    rig = _load_rig(args.rig)
+    out = Path(args.out)
+    with _session(args, rig) as session, _progress() as stage:
+        _, dataset = collect_circular(session, rig, out, sweeps=args.sweeps, on_period=stage("circular training"))
+    print(f"{len(dataset)} samples -> {out}")
+    return 0
+
+
+def _load_model(path: str):
+    from ..learning.errors import DataError
+    from ..learning.model import CellbotModel
+
+    try:
+        return CellbotModel.load(path)
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _track(args) -> int:
+    from .steps import PathSpec, track
+
+    rig = _load_rig(args.rig)
+    model = _load_model(args.model or args.no_gp)
+    mode = "none" if args.no_gp else (args.mode or rig.control.mode)
+    if mode == "none":
+        model = model.linear_only()
+    spec = PathSpec(args.path, args.size, args.speed)
+    with _session(args, rig) as session, _progress() as stage:
+        try:
+            _, metrics = track(session, rig, model, mode, spec, Path(args.out), on_period=stage(f"track ({mode})"))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    print(json.dumps(metrics.to_dict(), indent=1))
+    return 0
+
+
+def _iterate(args) -> int:
+    from .steps import PathSpec, iterate, track
+
+    rig = _load_rig(args.rig)
+    model = _load_model(args.model)
+    out = Path(args.out)
+    with _session(args, rig) as session, _progress() as stage:
+        log, _ = track(session, rig, model, rig.control.mode, PathSpec(args.path, speed_um_s=args.speed),
+                       out.with_name(out.stem + ".run.npz"), on_period=stage("track for iterative training"))
+    refined, added = iterate(model, [log])
+    refined.save(out)
+    print(f"added {added} new samples; model -> {out}")
+    return 0
+
+
+def _report(args) -> int:
+    from ..learning.errors import DataError
+    from .report import ExperimentRecord, write_report
+    from .runlog import RunLog
+
+    try:
+        runs = {Path(p).stem.removeprefix("track_"): RunLog.load(p) for p in args.runs}
+        heldout = RunLog.load(args.heldout).to_dataset() if args.heldout else None
+    except DataError as exc:
+        raise UserError(str(exc)) from None
+    models = {}
+    for item in args.model:
+        stage, sep, path = item.partition("=")
+        if not sep:
+            raise UserError(f"--model {item!r}: give STAGE=FILE, e.g. circular=model.npz")
+        models[stage] = _load_model(path)
+    dt_s = next(iter(runs.values())).metadata.get("dt_s", 0.1)
+    record = ExperimentRecord(dt_s=dt_s, runs=runs, models=models, evaluation=heldout)
+    write_report(record, Path(args.out))
+    print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
