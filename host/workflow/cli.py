@@ -1,10 +1,10 @@
 """Workflow commands: `cellbot demo`, `collect circular`, `track`, `iterate`, `report`.
 
 Each runs on the rig its rig file names. A simulated rig runs in lockstep in
-this process (fast, exact); a real rig runs through the live stack that
-`cellbot up` started (see cellbot.workflow.bus_session). This module is a
-composition root, the one place (with `cellbot sim`) where host and simulator
-are wired together.
+this process (fast, exact); a real rig (or a simulated one with --live) runs
+through the live stack that `cellbot up` started: its controller node runs the
+job (cellbot.workflow.bus_session). This module is a composition root, the one
+place (with `cellbot sim`) where host and simulator are wired together.
 """
 
 from __future__ import annotations
@@ -68,6 +68,8 @@ def register(sub) -> None:
 
 def _rig_args(parser) -> None:
     parser.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    parser.add_argument("--live", action="store_true",
+                        help="run through the live stack (`cellbot up`) even on a simulated rig")  # fmt: skip
     parser.add_argument("--scenario", default="", help="simulated rig only: scenario file or shipped name")
     parser.add_argument("--seed", type=int, default=None, help="simulated rig only")
 
@@ -104,26 +106,28 @@ def _progress():
 
 
 @contextmanager
-def _session(args, rig):
-    """The rig to run on: the simulator in lockstep, or the live stack of a real rig."""
-    if rig.simulated:
+def _executor(args, rig):
+    """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node."""
+    if rig.simulated and not args.live:
         from ..sim.lockstep import LockstepRig
         from ..sim.scenario import ScenarioError, load, load_default
+        from .jobs import LocalExecutor
 
         try:
-            scenario = load(args.scenario) if args.scenario else (load(rig.sim.scenario) if rig.sim.scenario
-                                                                  else load_default())  # fmt: skip
+            name = args.scenario or rig.sim.scenario
+            scenario = load(name) if name else load_default()
         except ScenarioError as exc:
             raise UserError(str(exc)) from None
         with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
-            yield session
+            yield LocalExecutor(session, rig)
     else:
-        from .bus_session import BusSession, BusSessionError
+        from ..bus.zenoh_bus import BusUnavailable
+        from .bus_session import BusExecutor, JobFailed
 
         try:
-            with BusSession(rig) as session:
-                yield session
-        except BusSessionError as exc:
+            with BusExecutor(rig) as executor:
+                yield executor
+        except (BusUnavailable, JobFailed) as exc:
             raise UserError(str(exc)) from None
 
 
@@ -153,9 +157,9 @@ def _collect(args) -> int:
     from .steps import collect_circular
 
     rig = _load_rig(args.rig)
-    out = Path(args.out)
-    with _session(args, rig) as session, _progress() as stage:
-        _, dataset = collect_circular(session, rig, out, sweeps=args.sweeps, on_period=stage("circular training"))
+    out = Path(args.out).absolute()
+    with _executor(args, rig) as executor, _progress() as stage:
+        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, on_period=stage("circular training"))
     print(f"{len(dataset)} samples -> {out}")
     return 0
 
@@ -174,14 +178,14 @@ def _track(args) -> int:
     from .steps import PathSpec, track
 
     rig = _load_rig(args.rig)
-    model = _load_model(args.model or args.no_gp)
+    model_path = Path(args.model or args.no_gp).absolute()
+    _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
-    if mode == "none":
-        model = model.linear_only()
     spec = PathSpec(args.path, args.size, args.speed)
-    with _session(args, rig) as session, _progress() as stage:
+    with _executor(args, rig) as executor, _progress() as stage:
         try:
-            _, metrics = track(session, rig, model, mode, spec, Path(args.out), on_period=stage(f"track ({mode})"))
+            _, metrics = track(executor, model_path, mode, spec, Path(args.out).absolute(),
+                               on_period=stage(f"track ({mode})"))  # fmt: skip
         except ValueError as exc:
             raise UserError(str(exc)) from None
     print(json.dumps(metrics.to_dict(), indent=1))
@@ -192,10 +196,11 @@ def _iterate(args) -> int:
     from .steps import PathSpec, iterate, track
 
     rig = _load_rig(args.rig)
-    model = _load_model(args.model)
-    out = Path(args.out)
-    with _session(args, rig) as session, _progress() as stage:
-        log, _ = track(session, rig, model, rig.control.mode, PathSpec(args.path, speed_um_s=args.speed),
+    model_path = Path(args.model).absolute()
+    model = _load_model(model_path)
+    out = Path(args.out).absolute()
+    with _executor(args, rig) as executor, _progress() as stage:
+        log, _ = track(executor, model_path, rig.control.mode, PathSpec(args.path, speed_um_s=args.speed),
                        out.with_name(out.stem + ".run.npz"), on_period=stage("track for iterative training"))
     refined, added = iterate(model, [log])
     refined.save(out)
@@ -219,8 +224,7 @@ def _report(args) -> int:
         if not sep:
             raise UserError(f"--model {item!r}: give STAGE=FILE, e.g. circular=model.npz")
         models[stage] = _load_model(path)
-    dt_s = next(iter(runs.values())).metadata.get("dt_s", 0.1)
-    record = ExperimentRecord(dt_s=dt_s, runs=runs, models=models, evaluation=heldout)
+    record = ExperimentRecord(runs=runs, models=models, evaluation=heldout)
     write_report(record, Path(args.out))
     print(f"report: {Path(args.out) / 'report.md'}")
     return 0

@@ -1,10 +1,11 @@
-"""The control-period loop every workflow step runs, and the policies it can play.
+"""One experiment, period by period, and the policies it can play.
 
-`run_experiment` asks the policy for a command at the start of each period,
-applies it, logs the period and lets it pass. Whatever the policy says, the
-loop turns the field off when the cellbot has been lost for
-`safety.vision_lost_frames` periods, and always at the end (also on an
-exception or Ctrl-C), so an experiment never leaves the coils driven.
+An `Experiment` asks its policy for a command at the start of each control
+period and logs the period. Whatever the policy says, it turns the field off
+when the cellbot has been lost for `vision_lost_frames` periods. It runs in
+two places with the same code: `run_experiment` drives a RigSession in a
+loop (lockstep simulation), and the controller node steps it on the live bus
+(`cellbot up`), one period per control tick.
 """
 
 from __future__ import annotations
@@ -66,24 +67,53 @@ class TrackingPolicy:
         return result.command, self.path.position(t_s)
 
 
-def run_experiment(session: RigSession, policy: Policy, log: RunLog, *, vision_lost_frames: int,
+class Experiment:
+    """A policy played for its periods, with the vision-lost rule and a run log."""
+
+    def __init__(self, policy: Policy, log: RunLog, *, vision_lost_frames: int):
+        self.policy = policy
+        self.log = log
+        self.vision_lost_frames = vision_lost_frames
+        self.k = 0
+        self._lost = 0
+
+    @property
+    def periods(self) -> int:
+        return self.policy.periods
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.policy.periods
+
+    def step(self, obs: Observation) -> FieldCommand:
+        """The command for the period starting with `obs` (field off once done)."""
+        if self.done:
+            return FieldCommand.field_off()
+        self._lost = 0 if obs.found else self._lost + 1
+        command, reference = self.policy.command(obs, self.k)
+        if self._lost >= self.vision_lost_frames:
+            command = FieldCommand.field_off()
+        self.log.append(obs, command, reference)
+        self.k += 1
+        return command
+
+    def finish(self) -> RunLog:
+        if self.log.path is not None:
+            self.log.save(self.log.path)
+        return self.log
+
+
+def run_experiment(session: RigSession, experiment: Experiment,
                    on_period: Callable[[int, int], None] | None = None) -> RunLog:  # fmt: skip
-    """Run the policy for its periods on the session; the log gets one row per period."""
+    """Play the experiment on the session; the field is off at the end, also on an exception or Ctrl-C."""
     obs = session.observe()
-    lost = 0
     try:
-        for k in range(policy.periods):
-            lost = 0 if obs.found else lost + 1
-            command, reference = policy.command(obs, k)
-            if lost >= vision_lost_frames:
-                command = FieldCommand.field_off()
-            session.apply(command)
-            log.append(obs, command, reference)
+        while not experiment.done:
+            session.apply(experiment.step(obs))
             obs = session.tick()
             if on_period is not None:
-                on_period(k + 1, policy.periods)
+                on_period(experiment.k, experiment.periods)
     finally:
         session.apply(FieldCommand.field_off())
-        if log.path is not None:
-            log.save(log.path)
-    return log
+        experiment.finish()
+    return experiment.log

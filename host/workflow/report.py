@@ -36,7 +36,6 @@ SUMMARY_VERSION = 1
 class ExperimentRecord:
     """What a report is made of: tracking runs by controller label, models by training stage."""
 
-    dt_s: float
     runs: dict[str, RunLog] = field(default_factory=dict)  # label -> tracking run
     models: dict[str, CellbotModel] = field(default_factory=dict)  # "circular", "iterative"
     evaluation: Dataset | None = None  # held-out data every model is scored on
@@ -44,8 +43,8 @@ class ExperimentRecord:
 
 
 def summarize(record: ExperimentRecord) -> dict:
-    tracking = {label: metrics_of(log, record.dt_s).to_dict() for label, log in record.runs.items()}
-    truth = {label: metrics_of(log, record.dt_s, truth=True).to_dict() for label, log in record.runs.items()
+    tracking = {label: metrics_of(log).to_dict() for label, log in record.runs.items()}
+    truth = {label: metrics_of(log, truth=True).to_dict() for label, log in record.runs.items()
              if np.isfinite(log.array("true_position_um")).all()}  # fmt: skip
     summary = {
         "summary_version": SUMMARY_VERSION,
