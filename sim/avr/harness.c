@@ -265,6 +265,8 @@ static int run_until(uint64_t target)
     while (avr->cycle < target) {
         feed_uart();
         uint64_t slice_end = avr->cycle + SLICE_CYCLES;
+        if (uart_in_read < uart_in.length && next_input_cycle < slice_end)
+            slice_end = next_input_cycle; /* the next host byte enters on time */
         if (slice_end > target)
             slice_end = target;
         while (avr->cycle < slice_end) {

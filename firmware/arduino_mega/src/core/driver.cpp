@@ -5,7 +5,7 @@
 
 Driver::Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured)
     : synthesizer_(synthesizer), enables_(enables), storage_(storage), tx_(tx), config_(config_defaults()),
-      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_load_permille_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0)
+      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_cycles_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0)
 {
     memset(&status_, 0, sizeof status_);
     status_.state = CB_STATE_IDLE;
@@ -257,6 +257,6 @@ void Driver::send_status()
     s.framing_errors = status_.framing_errors;
     s.rejected = status_.rejected;
     s.watchdog_trips = status_.watchdog_trips;
-    s.isr_load_permille = isr_load_permille_;
+    s.isr_load_permille = (uint16_t)((uint32_t)isr_cycles_ * 1000UL / (CPU_HZ / SYNTHESIS_RATE_HZ));
     send(CB_MSG_STATUS, &s, sizeof s);
 }

@@ -53,8 +53,8 @@ struct DriverStatus {
 
 class Driver {
 public:
-    /* `isr_load_measured`: the hardware reports the synthesis interrupt's CPU
-       share (set_isr_load_permille), advertised as capability ISR_LOAD. */
+    /* `isr_load_measured`: the hardware reports the synthesis interrupt's
+       cycles (set_isr_cycles), advertised as capability ISR_LOAD. */
     Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured);
 
     /* Once at start: load the configuration (defaults if the record is bad). */
@@ -66,7 +66,9 @@ public:
     /* Watchdog trips and telemetry; call often (every loop iteration). */
     void poll();
 
-    void set_isr_load_permille(uint16_t permille) { isr_load_permille_ = permille; }
+    /* Cycles the last synthesis interrupt took; STATUS reports them as a CPU
+       share (the division happens only then, not in every loop pass). */
+    void set_isr_cycles(uint16_t cycles) { isr_cycles_ = cycles; }
 
     const DriverStatus &status() const { return status_; }
     const cb_set_config_t &config() const { return config_; }
@@ -98,7 +100,7 @@ private:
     PlanScale scale_;
     uint16_t tx_seq_;
     const bool isr_load_measured_;
-    uint16_t isr_load_permille_;
+    uint16_t isr_cycles_;
     uint8_t seen_trips_;
     uint32_t frame_end_tick_;
     uint32_t next_status_tick_;

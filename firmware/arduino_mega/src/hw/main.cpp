@@ -21,7 +21,8 @@ static PinEnables enables;
 static EepromStorage storage;
 static Driver driver(synthesizer, enables, storage, uart_tx, true);
 
-/* TCNT5 at the end of the last synthesis interrupt: its own duration in cycles. */
+/* TCNT5 at the end of the last synthesis interrupt: its own duration in cycles
+   (the timer counts CPU cycles from the compare match that raised it). */
 static volatile uint16_t synthesis_end_count;
 
 /* MCUSR survives in .noinit; after a watchdog reset the watchdog stays armed
@@ -77,13 +78,13 @@ ISR(TIMER5_COMPA_vect, __attribute__((optimize("O3"))))
     synthesis_end_count = TCNT5;
 }
 
-static uint16_t isr_load_permille()
+static uint16_t synthesis_isr_cycles()
 {
     uint16_t count;
     cli();
     count = synthesis_end_count;
     sei();
-    return (uint16_t)(((uint32_t)count + SYNTHESIS_ISR_UNSEEN_CYCLES) * 1000UL / (SYNTHESIS_TIMER_TOP + 1UL));
+    return (uint16_t)(count + SYNTHESIS_ISR_UNSEEN_CYCLES);
 }
 
 int main()
@@ -100,7 +101,7 @@ int main()
         uint8_t byte;
         while (uart_rx.pop(byte))
             driver.receive(byte);
-        driver.set_isr_load_permille(isr_load_permille());
+        driver.set_isr_cycles(synthesis_isr_cycles());
         driver.poll();
         uart_kick();
         /* sleep until the next interrupt, unless a byte slipped in since the check */

@@ -10,8 +10,9 @@ static_assert(CPU_HZ % (8UL * UART_BAUD) == 0, "UART_BAUD must be exact at CPU_H
 
 void uart_init()
 {
-    UBRR0 = UART_UBRR;
+    /* U2X before UBRR: simavr derives the byte time when UBRR is written */
     UCSR0A = _BV(U2X0);
+    UBRR0 = UART_UBRR;
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
     UCSR0B = _BV(RXCIE0) | _BV(RXEN0) | _BV(TXEN0);
 }

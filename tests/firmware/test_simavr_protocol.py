@@ -1,0 +1,91 @@
+"""The host codec talks to the real firmware under simavr: handshake, commands, telemetry, refusals."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+from cobs import cobs
+
+from cellbot import protocol as p
+from tests.firmware.lockstep_host import LockstepHost
+
+pytestmark = pytest.mark.simavr
+
+
+def test_hello_gets_info_with_these_definitions(firmware):
+    host = LockstepHost(firmware)
+    host.advance(0.01)  # boot
+    info = host.request(p.Hello())
+    assert isinstance(info, p.Info)
+    assert info.protocol_version == 1 and info.definitions_hash == p.DEFINITIONS_HASH
+    assert (info.firmware_major, info.firmware_minor, info.firmware_patch) == (0, 1, 0)
+    assert info.coil_count == 6 and info.synthesis_rate_hz >= 8000
+    assert info.capabilities == (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
+                                 | p.Capability.ISR_LOAD)
+    assert (info.f_max_hz, info.amplitude_max, info.watchdog_timeout_ms, info.telemetry_period_ms) == (20.0, 1.0, 500, 100)
+
+
+def test_set_rolling_is_acked_and_reported_in_status(firmware):
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    ack = host.request(p.SetRolling(frequency_hz=2.0, heading_rad=0.5, amplitude=0.8))
+    assert ack == p.Ack(ack_seq=host.seq, ack_msg_id=p.SetRolling.DEF.id)
+    host.advance(0.25)
+    status = host.statuses()[-1]
+    assert status.state == p.State.ACTIVE and status.fault == p.Fault.NONE
+    assert status.frequency_hz == 2.0 and status.amplitude == pytest.approx(0.8)
+    assert status.last_seq == host.seq and status.frames_ok == 1
+    assert 0 < status.isr_load_permille < 1000
+    uptimes = [s.uptime_ms for s in host.statuses()]
+    assert uptimes == sorted(uptimes) and uptimes[-1] >= 200
+
+
+@pytest.mark.parametrize(
+    "frame, code",
+    [
+        (p.encode(p.SetRolling(frequency_hz=25.0, heading_rad=0.0, amplitude=0.5), 1), p.ErrorCode.OUT_OF_RANGE),
+        (p.encode(p.SetRolling(frequency_hz=float("nan"), heading_rad=0.0, amplitude=0.5), 1, check=False),
+         p.ErrorCode.NOT_FINITE),
+        (p.encode(p.SetStatic(bx=0.0, by=0.0, bz=1.5), 1, check=False), p.ErrorCode.OUT_OF_RANGE),
+        (p.encode(p.Ack(ack_seq=1, ack_msg_id=2), 1), p.ErrorCode.UNKNOWN_MESSAGE),
+    ],
+    ids=["above f_max", "nan", "beyond limits", "driver-to-host id"],
+)
+def test_bad_commands_are_nacked_and_change_nothing(firmware, frame, code):
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    firmware.write(frame)
+    host.advance(0.15)
+    replies = [pk.message for pk in host.packets if not isinstance(pk.message, p.Status)]
+    assert replies == [p.Nack(ack_seq=1, ack_msg_id=p.decode_frame(frame[1:-1], check=False).message.DEF.id,
+                              error=code)]
+    status = host.statuses()[-1]
+    assert status.state == p.State.IDLE and status.rejected == 1 and status.frames_ok == 1
+    t, d = host.duty_samples()
+    assert not d.any()
+
+
+def test_bad_version_and_length_are_nacked(firmware):
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    for version, payload, code in [(2, b"", p.ErrorCode.BAD_VERSION), (1, b"\x01\x02", p.ErrorCode.BAD_LENGTH)]:
+        body = struct.pack("<BBH", version, p.Heartbeat.DEF.id, 9) + payload
+        firmware.write(b"\x00" + cobs.encode(body + struct.pack("<H", p.crc16(body))) + b"\x00")
+        host.advance(0.01)
+        assert host.packets[-1].message == p.Nack(ack_seq=9, ack_msg_id=p.Heartbeat.DEF.id, error=code)
+
+
+def test_set_config_round_trips_and_is_refused_while_active(firmware):
+    from cellbot.sim.emulator import DEFAULT_CONFIG
+    from dataclasses import replace
+
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    config = replace(DEFAULT_CONFIG, f_max_hz=5.0, chirality=-1, coil_gain=(0.5,) * 6)
+    assert host.request(config) == p.Ack(ack_seq=host.seq, ack_msg_id=p.SetConfig.DEF.id)
+    got = host.request(p.GetConfig())
+    assert isinstance(got, p.Config) and got.f_max_hz == 5.0 and got.chirality == -1 and got.coil_gain == (0.5,) * 6
+    assert isinstance(host.request(p.SetRolling(frequency_hz=6.0, heading_rad=0.0, amplitude=0.5)), p.Nack)
+    host.request(p.SetRolling(frequency_hz=4.0, heading_rad=0.0, amplitude=0.5))
+    assert host.request(DEFAULT_CONFIG).error == p.ErrorCode.BAD_STATE
