@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "cellbot.sim.cli",
     "cellbot.learning.cli",
     "cellbot.workflow.cli",
+    "cellbot.rigcheck",
 ]
 
 
