@@ -97,6 +97,20 @@ class FieldCommand(BusMessage):
 
 
 @dataclass
+class OperatorStop(BusMessage):
+    """An operator's STOP for the supervisor (e.g. the dashboard's button); stop = False releases it.
+
+    The supervisor latches it as a safe-stop rule, so the field stays off until an operator
+    releases it. Under cmd/ so that a replay never sends it to a live rig.
+    """
+
+    TOPIC: ClassVar[str] = "cmd/operator_stop"
+    stop: bool = True
+    source: str = ""  # who asked (node and client address), for the log
+    reason: str = ""
+
+
+@dataclass
 class FirmwareStatus(BusMessage):
     """The driver's STATUS telemetry plus the link's own view of the connection."""
 
@@ -135,6 +149,20 @@ class SupervisorStatus(BusMessage):
 
 
 @dataclass
+class JobStatus(BusMessage):
+    """Progress of the experiment job the controller node runs (cellbot.workflow.jobs)."""
+
+    TOPIC: ClassVar[str] = "controller/job"
+    job_id: str = ""
+    state: str = "idle"  # idle | waiting (for a safe-to-run rig) | running | done | failed
+    kind: str = ""
+    k: int = 0
+    total: int = 0
+    log_path: str = ""
+    error: str = ""
+
+
+@dataclass
 class Frame:
     """A camera frame: 8-bit grayscale pixels of a region at (roi_x, roi_y)."""
 
@@ -168,5 +196,5 @@ class Frame:
         return cls(t_ns, seq, pixels, x, y)
 
 
-ALL_TYPES = (Frame, Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, NodeHeartbeat,
-             SupervisorStatus)  # fmt: skip
+ALL_TYPES = (Frame, Detection, RobotState, ReferencePoint, FieldCommand, OperatorStop, FirmwareStatus,
+             NodeHeartbeat, SupervisorStatus, JobStatus)  # fmt: skip

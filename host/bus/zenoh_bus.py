@@ -157,6 +157,22 @@ class Bus:
     def put_raw(self, key: str, payload: bytes) -> None:
         self.session.put(key, payload)
 
+    def serve(self, service: str, handler: Callable[[bytes], bytes]) -> None:
+        """Answer requests on `svc/<service>`: handler(request bytes) -> reply bytes (on zenoh's thread)."""
+
+        def on_query(query: zenoh.Query) -> None:
+            request = query.payload.to_bytes() if query.payload is not None else b""
+            query.reply(query.key_expr, handler(request))
+
+        self._closables.append(self.session.declare_queryable(self.key(f"svc/{service}"), on_query))
+
+    def request(self, service: str, payload: bytes = b"", timeout_s: float = 2.0) -> bytes | None:
+        """The first reply of the node serving `svc/<service>`, or None when nobody answers in time."""
+        for reply in self.session.get(self.key(f"svc/{service}"), payload=payload, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
     def declare_alive(self) -> None:
         """A liveliness token `alive/<node>`: the supervisor sees this node die."""
         self._closables.append(self.session.liveliness().declare_token(self.key(f"alive/{self.node}")))

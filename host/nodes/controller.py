@@ -1,31 +1,38 @@
 """The controller node: one FieldCommand every control period (control.dt_s).
 
-Two modes, chosen in the rig file's [control] section:
-- closed loop (default): the MPC core (cellbot.control.MpcController) with the
-  learned model in `control.model`, on the newest RobotState. References come
-  from ReferencePoint messages on the bus (topic `reference`): the newest point
-  is held over the whole horizon, so whoever publishes them (a path player, an
-  operator's click, a test) owns the timing of the path. Without a model file
-  the node refuses to start; without a valid state or any reference it
-  commands field off and says why.
-- scripted (`control.script` set): plays a command script, no model needed.
-  "circular" is circular training (f = 1 .. floor(f_max) Hz, the heading sweeping
-  0 .. 2 pi in 160 steps of dt_s, three sweeps per frequency, like the lab's
-  recording); otherwise a script TOML (see CommandScript.load). The script's
-  clock pauses while the supervisor holds the field off, so no step is lost.
+What it commands, in order of precedence:
+- a workflow job (`cellbot collect / track / iterate` against the live stack):
+  requested on `svc/controller/job` (a cellbot.workflow.jobs.JobSpec), run as
+  an Experiment one period per tick on the newest RobotState, progress on
+  `controller/job`, run log written where the job says; `svc/controller/abort`
+  stops it. A job waits until the supervisor lets the field on, and fails
+  (field off, log kept) when the supervisor holds the field off mid-run.
+- the rig file's `control.script`: a command script ("circular" training, or a
+  script TOML), no model needed; its clock pauses while the supervisor holds
+  the field off, so no step is lost.
+- the rig file's `control.model`: closed-loop MPC on ReferencePoint messages
+  (topic `reference`; the newest point held over the horizon, so whoever
+  publishes them — an operator's click, a path player — owns the path's timing).
+- otherwise idle: field off, and the heartbeat says why.
 """
 
 from __future__ import annotations
 
+import queue
 import time
+import uuid
 
 import numpy as np
 
-from ..bus.messages import FieldCommand, ReferencePoint, RobotState, SupervisorStatus
+from ..bus.messages import FieldCommand, JobStatus, ReferencePoint, RobotState, SupervisorStatus
+from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
+from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply, observation_from_state
+from ..workflow.jobs import JobSpec, build_experiment
 from .base import Node
 
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
+JOB_START_TIMEOUT_S = 60.0  # a job waiting this long for the supervisor's all-clear fails
 
 
 class ControllerNode(Node):
@@ -43,21 +50,28 @@ class ControllerNode(Node):
         try:
             if cfg.script:
                 self.script = script_for(cfg)
-            else:
+            elif cfg.model:
                 self.mpc = _closed_loop_controller(rig, where)
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self.period_s = cfg.dt_s
         self._horizon = cfg.horizon
+        self._requests: queue.Queue = queue.Queue()
+        self._abort = queue.Queue()
+        self._job = None  # (job_id, JobSpec, Experiment or None while waiting, start time)
 
     def setup(self) -> None:
         self.commands = self.bus.publisher(FieldCommand)
+        self.job_status = self.bus.publisher(JobStatus)
         self.states = self.bus.subscribe(RobotState, newest_only=True)
         self.references = self.bus.subscribe(ReferencePoint, newest_only=True)
         self.supervisor = self.bus.subscribe(SupervisorStatus, newest_only=True)
+        self.bus.serve(JOB_SERVICE, self._on_job_request)
+        self.bus.serve(ABORT_SERVICE, self._on_abort_request)
         self._state: RobotState | None = None
         self._reference: ReferencePoint | None = None
         self._held = False
+        self._reason_held = ""
         self._script_s = 0.0
         self._next_s = self._tick_s = self.clock()
 
@@ -67,19 +81,94 @@ class ControllerNode(Node):
         self._next_s = max(self._next_s + self.period_s, now)
         status = self.supervisor.get(0)
         if status is not None:
-            self._held = status.safe
+            self._held, self._reason_held = status.safe, status.reason
         self._state = self.states.get(0) or self._state
         self._reference = self.references.get(0) or self._reference
-        if self.script is not None:
+        self._take_requests(now)
+        if self._job is not None:
+            self.commands.put(self._job_step(now))
+        elif self.script is not None:
             if not self._held:
                 self._script_s += now - self._tick_s
             self._tick_s = now
             self.commands.put(self._scripted())
-        else:
+        elif self.mpc is not None:
             self.commands.put(self._closed_loop(time.monotonic_ns()))
+        else:
+            self.detail = "idle: no job, no control.script, no control.model"
+            self.commands.put(FieldCommand(stop=True, source=self.NAME, reason="controller idle"))
 
     def teardown(self) -> None:
+        if self._job is not None:
+            self._end_job("failed", "controller shutting down")
         self.commands.put(FieldCommand(stop=True, source=self.NAME, reason="controller shutting down"))
+
+    # ---- workflow jobs -----------------------------------------------------------
+
+    def _on_job_request(self, payload: bytes) -> bytes:
+        """On zenoh's thread: validate and queue; the node thread starts it."""
+        try:
+            spec = JobSpec.from_json(payload.decode())
+        except (ValueError, TypeError, UnicodeDecodeError) as exc:
+            return JobReply(False, error=f"not a job request ({exc})").encode()
+        if self._job is not None or not self._requests.empty():
+            return JobReply(False, error="a job is already running; abort it first").encode()
+        job_id = uuid.uuid4().hex[:12]
+        self._requests.put((job_id, spec))
+        return JobReply(True, job_id=job_id).encode()
+
+    def _on_abort_request(self, payload: bytes) -> bytes:
+        self._abort.put(payload.decode(errors="replace"))
+        return b"ok"
+
+    def _take_requests(self, now: float) -> None:
+        while not self._abort.empty():
+            job_id = self._abort.get()
+            if self._job is not None and self._job[0] == job_id:
+                self._end_job("failed", "aborted on request")
+        if self._job is None and not self._requests.empty():
+            job_id, spec = self._requests.get()
+            self._job = (job_id, spec, None, now)
+
+    def _job_step(self, now: float) -> FieldCommand:
+        job_id, spec, experiment, started = self._job
+        obs = observation_from_state(self._state, time.monotonic_ns())
+        if experiment is None:  # waiting for the supervisor's all-clear and a first state
+            if now - started > JOB_START_TIMEOUT_S:
+                return self._end_job("failed", f"the rig did not become ready within {JOB_START_TIMEOUT_S:.0f} s "
+                                               f"(supervisor: {self._reason_held or 'no status'})")  # fmt: skip
+            if self._held or not obs.found:
+                self._publish_job("waiting")
+                return FieldCommand(stop=True, source=self.NAME, reason="job waiting for the rig")
+            try:
+                experiment = build_experiment(spec, self.rig, obs.position_um)
+            except (ValueError, OSError) as exc:
+                return self._end_job("failed", str(exc))
+            self._job = (job_id, spec, experiment, started)
+        if experiment.done:  # the last period has passed
+            return self._end_job("done", "")
+        if self._held:
+            return self._end_job("failed", f"the supervisor holds the field off: {self._reason_held}")
+        command = experiment.step(obs)
+        self._publish_job("running")
+        self.detail = f"job {spec.kind} {experiment.k}/{experiment.periods}"
+        return _bus_command(command, self.NAME, f"job {spec.kind}")
+
+    def _end_job(self, state: str, error: str) -> FieldCommand:
+        job_id, spec, experiment, _ = self._job
+        if experiment is not None:
+            experiment.finish()
+        self._publish_job(state, error)
+        self._job = None
+        return FieldCommand(stop=True, source=self.NAME, reason=f"job {state}" + (f": {error}" if error else ""))
+
+    def _publish_job(self, state: str, error: str = "") -> None:
+        job_id, spec, experiment, _ = self._job
+        self.job_status.put(JobStatus(job_id=job_id, state=state, kind=spec.kind, log_path=spec.log_path,
+                                      k=experiment.k if experiment else 0,
+                                      total=experiment.periods if experiment else 0, error=error))  # fmt: skip
+
+    # ---- rig-file modes ------------------------------------------------------------
 
     def _scripted(self) -> FieldCommand:
         step = self.script.at(self._script_s)
@@ -104,23 +193,24 @@ class ControllerNode(Node):
             return FieldCommand(stop=True, source=self.NAME, reason=reason)
         refs = np.repeat([[reference.x_um, reference.y_um]], self._horizon, axis=0)
         result = self.mpc.step(np.array([state.x_um, state.y_um]), refs)
-        command = result.command
         self.detail = result.reason or f"{1e3 * result.solve_time_s:.2f} ms"
-        if command.is_field_off:
-            return FieldCommand(stop=True, source=self.NAME, reason=result.reason or "controller: field off")
-        return FieldCommand(frequency_hz=command.frequency_hz, heading_rad=command.heading_rad,
-                            amplitude=command.amplitude, stop=False, source=self.NAME, reason="mpc")  # fmt: skip
+        return _bus_command(result.command, self.NAME, "mpc", result.reason)
+
+
+def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str | None = None) -> FieldCommand:
+    """The control core's command as a bus message (field off as stop)."""
+    if command.is_field_off:
+        return FieldCommand(stop=True, source=source, reason=off_reason or f"{reason}: field off")
+    return FieldCommand(frequency_hz=command.frequency_hz, heading_rad=command.heading_rad,
+                        amplitude=command.amplitude, stop=False, source=source, reason=reason)  # fmt: skip
 
 
 def _closed_loop_controller(rig, where: str):
-    """The MPC with the rig's learned model; ValueError saying what to do when there is none."""
-    cfg = rig.control
-    if not cfg.model:
-        raise ValueError(f"{where}: model is empty; closed-loop control needs a learned model. Record circular "
-                         "training first (control.script = \"circular\"), learn a model, and set control.model")  # fmt: skip
+    """The MPC with the rig's learned model (ValueError saying what is wrong with the file)."""
     from ..control import MpcConfig, MpcController
     from ..learning.model import CellbotModel
 
+    cfg = rig.control
     try:
         model = CellbotModel.load(cfg.model)
     except (OSError, ValueError) as exc:

@@ -1,14 +1,13 @@
-"""The supervisor's safe-stop rules (pure), `cellbot status` text, `cellbot up` refusals, command scripts."""
+"""The supervisor's safe-stop rules (pure), `cellbot status` text, `cellbot up` refusals, the idle controller."""
 
-import math
 import socket
 
 import pytest
 
-from cellbot.bus.messages import FirmwareStatus, NodeHeartbeat, SupervisorStatus
+from cellbot.bus.messages import FieldCommand, FirmwareStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import UserError, main
-from cellbot.nodes.controller import CommandScript, ControllerNode
+from cellbot.nodes.controller import ControllerNode
 from cellbot.rig import SafetySettings, load_rig
 from cellbot.run_cli import status_report
 from cellbot.supervisor import SafetyMonitor
@@ -116,47 +115,25 @@ def test_up_refuses_a_real_rig_without_a_serial_port(tmp_path, capsys):
     assert "serial.port is empty" in capsys.readouterr().err
 
 
-def test_closed_loop_control_without_a_model_is_refused(tmp_path):
+def test_controller_without_job_script_or_model_is_idle_with_the_field_off(tmp_path):
     rig_file = tmp_path / "rig.toml"
     rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n')
     rig = load_rig(rig_file)
     with Bus(rig.bus, "controller", as_router=True) as bus:
-        with pytest.raises(UserError, match="model is empty; closed-loop control needs a learned model"):
+        node = ControllerNode(rig, bus)
+        inbox = bus.subscribe(FieldCommand)
+        node.setup()
+        node.step()
+        command = inbox.get(timeout_s=5.0)
+        assert command is not None and command.stop and command.reason == "controller idle"
+        assert "idle" in node.detail
+
+
+def test_controller_with_an_unreadable_model_says_which_file(tmp_path):
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
+                        f'[control]\nmodel = "{tmp_path / "missing.npz"}"\n')  # fmt: skip
+    rig = load_rig(rig_file)
+    with Bus(rig.bus, "controller", as_router=True) as bus:
+        with pytest.raises(UserError, match="cannot load model .*missing.npz"):
             ControllerNode(rig, bus)
-
-
-# ---- command scripts (the controller's scripted mode) --------------------------------------
-
-
-def test_circular_training_sweeps_every_frequency_and_heading():
-    script = CommandScript.circular(f_max_hz=5.0, amplitude=0.9, step_s=0.1)
-    assert len(script.steps) == 5 * 3 * 160 and script.duration_s == pytest.approx(240.0)
-    assert script.at(0.0).frequency_hz == 1.0 and script.at(0.05).heading_rad == 0.0
-    assert script.at(0.15).heading_rad == pytest.approx(2 * math.pi / 160)
-    assert script.at(239.95).frequency_hz == 5.0 and script.at(240.01) is None
-
-
-def test_a_script_file_plays_its_steps(tmp_path):
-    path = tmp_path / "s.toml"
-    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                    "[[step]]\nduration_s = 1.0\nfrequency_hz = 2.0\nheading_rad = 0.5\n"
-                    "[[step]]\nduration_s = 0.5\nfrequency_hz = 3.0\nheading_rad = 1.0\namplitude = 0.4\n")  # fmt: skip
-    script = CommandScript.load(path, default_amplitude=0.8)
-    assert script.at(0.5).amplitude == 0.8 and script.at(1.2).frequency_hz == 3.0 and script.at(1.6) is None
-
-
-@pytest.mark.parametrize(
-    "text, words",
-    [("version = 1\n", "not a command script"),
-     ('format = "cellbot-command-script"\nversion = 1\n', "no [[step]]"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1.0\n', "missing frequency_hz"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1\nfrequency_hz = 500\nheading_rad = 0\n',
-      "0 <= frequency_hz <= 100"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduraton_s = 1\n', "unknown key(s) duraton_s")],
-)  # fmt: skip
-def test_bad_script_files_name_the_file_and_the_fix(tmp_path, text, words):
-    path = tmp_path / "s.toml"
-    path.write_text(text)
-    with pytest.raises(ValueError, match="s.toml") as info:
-        CommandScript.load(path, default_amplitude=1.0)
-    assert words in str(info.value)

@@ -1,0 +1,105 @@
+"""Workflow jobs on a live stack: the controller node runs them, the CLI asks and waits.
+
+`BusExecutor.run(spec)` sends the job to the controller node's `svc/controller/job`
+service, follows its JobStatus messages (progress), and loads the run log the
+node wrote. The node and the CLI must see the same file system for the log
+(one machine, or a shared folder: docs/bus.md). `observation_from_state` is the
+node's side: the newest RobotState as the Observation an Experiment steps on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..bus.messages import JobStatus, RobotState
+from ..bus.zenoh_bus import Bus
+from ..rig import RigConfig
+from .jobs import JobSpec, Progress
+from .runlog import RunLog
+from .session import Observation
+
+JOB_SERVICE = "controller/job"
+ABORT_SERVICE = "controller/abort"
+STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
+START_TIMEOUT_S = 60.0  # the rig must become safe to run (supervisor) within this
+NAN2 = np.array([math.nan, math.nan])
+
+
+class JobFailed(RuntimeError):
+    """The controller refused or aborted a job; the message says why."""
+
+
+def observation_from_state(state: RobotState | None, now_ns: int, driver_state: str = "UNKNOWN") -> Observation:
+    """The newest state as an Observation; stale or invalid counts as not found."""
+    if state is None:
+        return Observation(now_ns * 1e-9, NAN2, NAN2, False, False, NAN2, driver_state)
+    fresh = (now_ns - state.t_ns) * 1e-9 <= STATE_MAX_AGE_S
+    found = bool(state.valid and fresh and math.isfinite(state.x_um))
+    return Observation(now_ns * 1e-9, np.array([state.x_um, state.y_um]), np.array([state.vx_um_s, state.vy_um_s]),
+                       found, found, NAN2, driver_state)  # fmt: skip
+
+
+@dataclass
+class JobReply:
+    """The controller's answer to a job request."""
+
+    accepted: bool
+    job_id: str = ""
+    error: str = ""
+
+    def encode(self) -> bytes:
+        return json.dumps(self.__dict__).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes) -> JobReply:
+        return cls(**json.loads(payload))
+
+
+class BusExecutor:
+    """Runs jobs in the controller node of the live stack the rig file names."""
+
+    def __init__(self, rig: RigConfig, *, poll_s: float = 0.2):
+        self.rig = rig
+        self.poll_s = poll_s
+        self.bus = Bus(rig.bus, "workflow")
+        self.status = self.bus.subscribe(JobStatus, depth=1024)
+
+    def run(self, spec: JobSpec, on_period: Progress | None = None) -> RunLog:
+        reply_bytes = self.bus.request(JOB_SERVICE, spec.to_json().encode(), timeout_s=5.0)
+        if reply_bytes is None:
+            raise JobFailed(f"no controller node answers on {self.rig.bus.key('svc/' + JOB_SERVICE)}: "
+                            "is `cellbot up --rig ...` running with a controller node?")  # fmt: skip
+        reply = JobReply.decode(reply_bytes)
+        if not reply.accepted:
+            raise JobFailed(f"the controller refused the job: {reply.error}")
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            status = self.status.get(timeout_s=self.poll_s)
+            if status is not None and status.job_id == reply.job_id:
+                if status.state == "running":
+                    deadline = time.monotonic() + 10 * STATE_MAX_AGE_S + 5.0
+                    if on_period is not None:
+                        on_period(status.k, status.total)
+                elif status.state == "done":
+                    if on_period is not None:
+                        on_period(status.total, status.total)
+                    return RunLog.load(status.log_path)
+                elif status.state == "failed":
+                    raise JobFailed(f"job {spec.kind} failed in the controller: {status.error}")
+            if time.monotonic() > deadline:
+                self.bus.request(ABORT_SERVICE, reply.job_id.encode(), timeout_s=1.0)
+                raise JobFailed(f"job {spec.kind}: no progress from the controller in time; aborted")
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def __enter__(self) -> BusExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
