@@ -109,10 +109,10 @@ def bench_pty_round_trip(quick: bool) -> dict:
     from cellbot.sim.scenario import load_default
 
     figures = {}
-    for name, frame_period_s in (("camera_off", 1e9), ("camera_full_frames_10fps", 0.1)):
+    for name, on_frame in (("camera_off", None), ("camera_full_frames_10fps", lambda frame, t_ns: None)):
         rig = SimulatedRig.from_scenario(load_default())
         times = []
-        with RealTimeRunner(rig, frame_period_s=frame_period_s) as runner:
+        with RealTimeRunner(rig, frame_period_s=0.1, on_frame=on_frame) as runner:
             with serial.Serial(runner.path, 500000, timeout=0.5) as port:
                 decoder = p.StreamDecoder()
                 for k in range(50 if quick else 300):

@@ -110,9 +110,11 @@ class RealTimeRunner:
     """Runs a SimulatedRig against the wall clock, its UART served on a pty.
 
     One thread serves the port and steps the rig at least every `step_s`; a
-    second renders frames every `frame_period_s` (rendering never delays a
-    reply) and calls `on_frame(frame, t_ns)`, t_ns on `clock`. Errors in either
-    thread stop the runner and are raised again by `close()`.
+    second renders frames every `frame_period_s` and calls `on_frame(frame,
+    t_ns)`, t_ns on `clock` (without `on_frame` nothing is rendered: a full
+    frame costs about a CPU core at 10 fps). Rendering runs beside serving, so
+    a reply never waits for a whole frame, only for Python's GIL. Errors in
+    either thread stop the runner and are raised again by `close()`.
     """
 
     def __init__(
@@ -136,10 +138,10 @@ class RealTimeRunner:
         self._stop = threading.Event()
         self._positions: queue.Queue = queue.Queue(maxsize=1)
         self._errors: list[BaseException] = []
-        self._threads = [
-            threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True),
-            threading.Thread(target=self._guard, args=(self._render,), name="sim-camera", daemon=True),
-        ]
+        self._threads = [threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True)]
+        if on_frame is not None:
+            self._threads.append(threading.Thread(target=self._guard, args=(self._render,), name="sim-camera",
+                                                  daemon=True))  # fmt: skip
 
     @property
     def path(self) -> str:
@@ -196,7 +198,7 @@ class RealTimeRunner:
             if data:
                 self.rig.write(data)
             self.port.send(self.rig.read())  # whole frames; also flushes what the pty did not take yet
-            if now_s >= next_frame_s:
+            if self.on_frame is not None and now_s >= next_frame_s:
                 next_frame_s += self.frame_period_s * (int((now_s - next_frame_s) / self.frame_period_s) + 1)
                 self._offer_position(np.array(self.rig.position_um, dtype=float), self.clock.now_ns())
 
@@ -217,5 +219,4 @@ class RealTimeRunner:
             frame = self.rig.renderer.render(position_um)
             if frame is not None:
                 self.frames_rendered += 1
-                if self.on_frame is not None:
-                    self.on_frame(frame, t_ns)
+                self.on_frame(frame, t_ns)

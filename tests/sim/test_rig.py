@@ -155,7 +155,7 @@ def test_runner_serves_the_firmware_on_a_pty_that_pyserial_opens_and_publishes_f
 
 def test_runner_close_raises_what_broke_its_threads():
     rig = SimulatedRig(FirmwareEmulator(), RecordingPhysics(), TinyRenderer(fail=True))
-    runner = RealTimeRunner(rig, frame_period_s=0.01).start()
+    runner = RealTimeRunner(rig, frame_period_s=0.01, on_frame=lambda frame, t_ns: None).start()
     assert runner.wait(10.0)  # the camera thread failed and stopped the runner
     with pytest.raises(RuntimeError, match="camera broke"):
         runner.close()
