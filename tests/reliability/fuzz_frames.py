@@ -34,6 +34,7 @@ class FuzzCase:
     data: bytes  # bytes on the wire (no delimiters: the caller frames each case)
     error: p.ErrorCode | None = None  # for "refused": the NACK it must get
     driver_limit: bool = False  # refused for the driver's configured limit only (the protocol allows it)
+    seq: int | None = None  # for "refused": the seq its NACK answers
 
 
 def random_message(rng: np.random.Generator, defs=ALL_MESSAGES) -> p.Message:
@@ -65,8 +66,8 @@ def _case(rng: np.random.Generator, kind: str, defs) -> FuzzCase:
     if kind == "random":
         return FuzzCase(kind, rng.integers(0, 256, size=int(rng.integers(1, 90)), dtype=np.uint8).tobytes())
     if kind == "refused":
-        data, error, driver_limit = _refused(rng, defs)
-        return FuzzCase(kind, data, error, driver_limit)
+        data, error, driver_limit, seq = _refused(rng, defs)
+        return FuzzCase(kind, data, error, driver_limit, seq)
     data = bytearray(cobs_body(random_message(rng, defs), int(rng.integers(65536))))
     for _ in range(int(rng.integers(1, 5))):
         _mutate(rng, data, defs)
@@ -91,7 +92,7 @@ def _mutate(rng: np.random.Generator, data: bytearray, defs) -> None:
         data[i:] = other[int(rng.integers(len(other))) :]
 
 
-def _refused(rng: np.random.Generator, defs) -> tuple[bytes, p.ErrorCode, bool]:
+def _refused(rng: np.random.Generator, defs) -> tuple[bytes, p.ErrorCode, bool, int]:
     """A well-formed frame the receiver must NACK, the error it must give, whether only the driver's limit refuses it."""
     seq = int(rng.integers(65536))
     how = int(rng.integers(6))
@@ -111,7 +112,7 @@ def _refused(rng: np.random.Generator, defs) -> tuple[bytes, p.ErrorCode, bool]:
         values, error = _bad_rolling(rng, how)
         body = struct.pack("<BBH", p.PROTOCOL_VERSION, p.SetRolling.DEF.id, seq) + p.SetRolling.DEF.struct.pack(*values)
     raw = body + struct.pack("<H", p.crc16(body))
-    return cobs.encode(raw), error, how == 5
+    return cobs.encode(raw), error, how == 5, seq
 
 
 def _bad_rolling(rng: np.random.Generator, how: int) -> tuple[list[float], p.ErrorCode]:
