@@ -5,8 +5,11 @@
   this process that answers at once, so the figure is the host's share only).
 - bench_frame_to_state: Frame published here -> vision process -> estimator process
   -> RobotState back here.
-Their sum is the frame-to-serial-bytes latency less the controller's own step
-(see cellbot.control.benchmarks for that). This process is the bus router.
+- bench_frame_to_serial: the whole chain in one piece, Frame published here ->
+  vision -> estimator -> controller (closed-loop MPC with a model learned from the
+  lab recording) -> link -> SET_ROLLING bytes on the pty, with its parts.
+This process is the bus router, so it sees every topic; all times are on one
+clock (CLOCK_MONOTONIC, shared by the processes).
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ def _figures(latencies_s: list[float], sent: int) -> dict:
 
 
 class _StandInDriver:
-    """Answers HELLO with INFO and everything else with ACK; timestamps each SET_ROLLING by heading."""
+    """Answers HELLO with INFO and everything else with ACK; timestamps each SET_ROLLING by heading
+    (`arrivals`, the first of each heading) and in order (`rolling`: arrival time, heading)."""
 
     def __init__(self):
         self.master, slave = os.openpty()
@@ -53,6 +57,7 @@ class _StandInDriver:
         self.path = os.ttyname(slave)
         self._slave = slave
         self.arrivals: dict[float, float] = {}
+        self.rolling: list[tuple[float, float]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
@@ -75,6 +80,7 @@ class _StandInDriver:
                 msg = item.message
                 if isinstance(msg, p.SetRolling):
                     self.arrivals.setdefault(round(msg.heading_rad, 4), now)
+                    self.rolling.append((now, msg.heading_rad))
                 reply = info if isinstance(msg, p.Hello) else p.Ack(ack_seq=item.seq, ack_msg_id=msg.DEF.id)
                 os.write(self.master, p.encode(reply, seq))
                 seq = (seq + 1) & 0xFFFF
@@ -88,12 +94,12 @@ class _StandInDriver:
 class _Rig:
     """A temporary rig file with a free router port, and node processes started from it."""
 
-    def __init__(self, folder: Path, serial_port: str = ""):
+    def __init__(self, folder: Path, serial_port: str = "", more_toml: str = ""):
         port = _free_port()
         self.file = folder / "rig.toml"
         self.file.write_text(f'name = "bench{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
                              f'[serial]\nport = "{serial_port}"\n[safety]\ncommand_stale_ms = 1000\n'
-                             '[calibration]\num_per_px = 1.0\n')  # fmt: skip
+                             '[calibration]\num_per_px = 1.0\n' + more_toml)  # fmt: skip
         self.rig = load_rig(self.file)
         self.children: list[subprocess.Popen] = []
 
@@ -167,3 +173,104 @@ def bench_frame_to_state(quick: bool) -> dict:
     if not arrivals:
         raise RuntimeError("no RobotState came back from the vision and estimator processes")
     return _figures([(arrivals[t] - t) * 1e-9 for t in sent_ns if t in arrivals], n)
+
+
+def _model_file(path: Path, rig_name: str) -> Path:
+    """A closed-loop model for the controller node, learned from the lab's recording (px taken as um)."""
+    from ..learning.benchmarks import LAB_FILE
+    from ..learning.legacy import import_legacy
+    from ..learning.model import CellbotModel
+
+    CellbotModel.fit(import_legacy(LAB_FILE, um_per_px=1.0, rig=rig_name)).save(path)
+    return path
+
+
+def _percentiles(values_s: list[float], prefix: str) -> dict:
+    us = np.array(values_s) * 1e6
+    return {f"{prefix}median_us": float(np.median(us)), f"{prefix}p99_us": float(np.percentile(us, 99))}
+
+
+def bench_frame_to_serial(quick: bool) -> dict:
+    """Full lab frame published -> vision -> estimator -> controller -> link -> SET_ROLLING on the pty.
+
+    A frame's latency ends when the bytes of the first command stamped after its RobotState reached
+    the router arrive on the pty. The controller steps on its own clock (control.dt_s), so the total
+    includes the wait for its next tick; frames come at seeded random intervals of 1..2 periods so
+    that the wait is sampled over the whole period. `processing` is the chain without that wait and
+    without the MPC step (frame -> state plus command -> bytes).
+    """
+    from ..bus.messages import ReferencePoint
+    from ..vision.benchmarks import LAB_FRAME
+    from ..vision.synthetic import microscope_frame
+
+    n = 30 if quick else 200
+    states: dict[int, int] = {}  # frame t_ns -> RobotState arrival (ns)
+    commands: list[FieldCommand] = []
+    with tempfile.TemporaryDirectory() as folder:
+        model = Path(folder) / "model.npz"
+        driver = _StandInDriver()
+        rig = _Rig(Path(folder), driver.path, f'[control]\nmodel = "{model}"\n')
+        period_s = rig.rig.control.dt_s
+        try:
+            _model_file(model, rig.rig.name)
+            with Bus(rig.rig.bus, "bench", as_router=True) as bus:
+                bus.subscribe(RobotState, callback=lambda m: states.setdefault(m.t_ns, time.monotonic_ns()))
+                bus.subscribe(FieldCommand, callback=lambda m: None if m.stop else commands.append(m))
+                rig.start(bus, "vision", "estimator", "controller", "link")
+                frames, reference = bus.publisher(Frame), bus.publisher(ReferencePoint)
+                base = microscope_frame(LAB_FRAME, (1000.0, 1024.0))
+                rng = np.random.default_rng(0)
+                sent_ns = []
+                for i in range(n + 5):  # the first 5 acquire the cellbot and start the estimator
+                    pixels = np.roll(base, i, axis=1)  # 1 px per frame across the reference's bearing
+                    if i == 5:
+                        reference.put(ReferencePoint(x_um=1000.0, y_um=-824.0))  # 200 um above the start
+                        time.sleep(2 * period_s)
+                    sent_ns.append(time.monotonic_ns())
+                    frames.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels))
+                    time.sleep(period_s * (1.0 + rng.random()))
+                time.sleep(0.5)
+        finally:
+            rig.close()
+            driver.close()
+    return {"frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
+            **_chain_figures(sent_ns[5:], states, commands, driver.rolling, period_s)}
+
+
+def _chain_figures(sent_ns: list[int], states: dict[int, int], commands: list[FieldCommand],
+                   rolling: list[tuple[float, float]], period_s: float) -> dict:  # fmt: skip
+    """Match each frame to the first command after its state, and that command to its bytes."""
+    commands = sorted(commands, key=lambda c: c.t_ns)
+    stamps = np.array([c.t_ns for c in commands])
+    serial_ns = np.array([t * 1e9 for t, _ in rolling])
+    serial_heading = np.array([h for _, h in rolling])
+    state_ns = np.sort(list(states.values()))
+    totals, to_state, waits, to_serial, lost = [], [], [], [], {"no_state": 0, "no_command": 0, "no_bytes": 0}
+    for sent in sent_ns:
+        if sent not in states:
+            lost["no_state"] += 1
+            continue
+        arrived = states[sent]
+        k = int(np.searchsorted(stamps, arrived, side="right"))
+        newer = state_ns[state_ns > arrived]
+        if k == len(commands) or (len(newer) and newer[0] < stamps[k]):  # none, or it used a newer state
+            lost["no_command"] += 1
+            continue
+        match = (serial_ns >= stamps[k]) & (np.abs(serial_heading - commands[k].heading_rad) < 1e-5)
+        if not match.any():
+            lost["no_bytes"] += 1
+            continue
+        serial = float(serial_ns[match].min())
+        totals.append((serial - sent) * 1e-9)
+        to_state.append((arrived - sent) * 1e-9)
+        waits.append((stamps[k] - arrived) * 1e-9)
+        to_serial.append((serial - stamps[k]) * 1e-9)
+    if not totals:
+        raise RuntimeError(f"no frame reached the serial port as a command ({lost})")
+    processing = np.array(to_state) + np.array(to_serial)
+    return {"frames": len(sent_ns), "samples": len(totals), **{f"lost_{k}": v for k, v in lost.items()},
+            "control_period_s": period_s,
+            **_percentiles(totals, ""), "max_us": float(np.max(totals) * 1e6),
+            **_percentiles(list(processing), "processing_"),
+            **_percentiles(to_state, "frame_to_state_"), **_percentiles(waits, "state_to_command_"),
+            **_percentiles(to_serial, "command_to_serial_")}  # fmt: skip
