@@ -4,7 +4,7 @@
 SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
-APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make
+APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make chromium
 PYTEST_ARGS ?=
 
 .PHONY: all deps apt venv firmware harness test test-firmware test-python demo bench clean

@@ -184,6 +184,37 @@ class SupervisorSettings:
 
 
 @dataclass
+class DashboardSettings:
+    """The browser live view and control panel (host/dashboard/), a node `cellbot up` starts when enabled.
+
+    Bound to loopback by default. Any other bind address (e.g. 0.0.0.0 for a laptop on the lab
+    network) needs `token`: requests from anywhere but 127.0.0.1 / ::1 must present it.
+    """
+
+    enabled: bool = False  # `cellbot up` starts the `dashboard` node (and watches it like any node)
+    bind: str = "127.0.0.1"
+    port: int = 8470
+    token: str = ""  # access token: required from any client other than 127.0.0.1 / ::1
+    stream_fps: float = 5.0  # camera images sent to each browser per second
+    stream_width_px: int = 640  # the live image is downscaled to this width
+    jpeg_quality: int = 70  # 1..100
+    zoom_px: int = 128  # side of the zoomed window around the cellbot (full-resolution px)
+    trail_points: int = 600  # how many past positions the trail and the error plot keep
+    video_directory: str = "runs"  # session videos (full and cropped), relative to the working directory
+
+    def check(self) -> None:
+        if not 0 <= self.port <= 65535:
+            raise ValueError("port is 0..65535 (0: any free port)")
+        if not 0 < self.stream_fps <= 30 or self.stream_width_px < 64 or not 1 <= self.jpeg_quality <= 100:
+            raise ValueError("need 0 < stream_fps <= 30, stream_width_px >= 64 and jpeg_quality 1..100")
+        if self.zoom_px < 16 or self.trail_points < 2:
+            raise ValueError("need zoom_px >= 16 and trail_points >= 2")
+        if self.bind not in ("127.0.0.1", "::1", "localhost") and not self.token:
+            raise ValueError(f"bind = {self.bind!r} serves other machines: set token (a long random string) "
+                             "or bind to 127.0.0.1")
+
+
+@dataclass
 class RigConfig:
     name: str = "sim"
     simulated: bool = True
@@ -198,6 +229,7 @@ class RigConfig:
     sim: SimSettings = field(default_factory=SimSettings)
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
+    dashboard: DashboardSettings = field(default_factory=DashboardSettings)
     source: str = ""  # the file it came from
 
     def check(self) -> None:

@@ -9,8 +9,10 @@ fails it publishes a FieldCommand stop (source "supervisor"), which the link
 obeys over any controller command, and it keeps publishing SupervisorStatus
 with safe = True and the reason until every rule holds again; safe = False
 releases the link. It starts safe: the field stays off until every node runs,
-the driver is connected and vision has found the cellbot. Dead nodes are not
-restarted (the operator sees why in `cellbot status` and restarts the rig).
+the driver is connected and vision has found the cellbot. An OperatorStop (the
+dashboard's STOP button) is a rule too: it holds until an operator releases it.
+Dead nodes are not restarted (the operator sees why in `cellbot status` and
+restarts the rig).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, SupervisorStatus
+from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, OperatorStop, SupervisorStatus
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
 from .nodes.link import PORT_ENV
@@ -69,6 +71,7 @@ class SafetyMonitor:
         self._link_state = "disconnected"
         self._link_detail = ""
         self._other_failure = ""
+        self._operator_stop = ""
 
     def alive(self, node: str, is_alive: bool) -> None:
         if node in self._health:
@@ -85,6 +88,10 @@ class SafetyMonitor:
             self._health[node].exited = how
         else:
             self._other_failure = f"{node} {how}"
+
+    def operator(self, stop: bool, reason: str) -> None:
+        """An operator's STOP latches until an operator releases it (stop = False)."""
+        self._operator_stop = (reason or "operator") if stop else ""
 
     def detection(self, found: bool, lost_frames: int) -> None:
         self._found_once |= found
@@ -112,6 +119,8 @@ class SafetyMonitor:
         return Verdict(bool(self._problem(states)), self._problem(states), states)
 
     def _problem(self, states: dict) -> str:
+        if self._operator_stop:
+            return f"operator STOP ({self._operator_stop})"
         if self._other_failure:
             return self._other_failure
         for name, state in states.items():
@@ -135,6 +144,15 @@ class SafetyMonitor:
 
 
 # ---- processes ----------------------------------------------------------------------------
+
+
+def supervised_nodes(rig: RigConfig) -> list[str]:
+    """supervisor.nodes, plus the dashboard when [dashboard] enabled (then its STOP button is a
+    node like any other: losing it stops the field)."""
+    nodes = list(rig.supervisor.nodes)
+    if rig.dashboard.enabled and "dashboard" not in nodes:
+        nodes.append("dashboard")
+    return nodes
 
 
 def cellbot_command(*args: str) -> list[str]:
@@ -187,7 +205,8 @@ class Supervisor:
         self.rig_file = str(rig_file)
         self.log_file = log_file
         self.stopping = threading.Event()
-        self.monitor = SafetyMonitor(list(rig.supervisor.nodes), rig.safety)
+        self.nodes = supervised_nodes(rig)
+        self.monitor = SafetyMonitor(self.nodes, rig.safety)
         self.children: dict[str, subprocess.Popen] = {}
         self.verdict = Verdict(True, "starting", {})
 
@@ -198,6 +217,7 @@ class Supervisor:
             bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, None)))
             bus.subscribe(Detection, callback=lambda m: self._events.put(("detection", m.found, m.lost_frames)))
             bus.subscribe(FirmwareStatus, callback=lambda m: self._events.put(("firmware", m.link, m.detail)))
+            bus.subscribe(OperatorStop, callback=lambda m: self._events.put(("operator", m.stop, m.source)))
             self._status = bus.publisher(SupervisorStatus)
             self._stop = bus.publisher(FieldCommand)
             self._publish(self.verdict)
@@ -214,7 +234,7 @@ class Supervisor:
             self.children["sim"] = sim
             env[PORT_ENV] = port
             log.info("simulator serves the driver on %s", port)
-        for name in self.rig.supervisor.nodes:
+        for name in self.nodes:
             self.children[name] = subprocess.Popen(cellbot_command("node", name, "--rig", self.rig_file), env=env,
                                                    stdout=self.log_file, stderr=self.log_file)  # fmt: skip
             log.info("started node %s (pid %d)", name, self.children[name].pid)
@@ -252,6 +272,8 @@ class Supervisor:
             self.monitor.detection(a, b)
         elif kind == "firmware":
             self.monitor.firmware(a, b)
+        elif kind == "operator":
+            self.monitor.operator(a, b)
 
     def _publish(self, verdict: Verdict) -> None:
         """Stop first (the link obeys it at once), then the status that holds or releases the link."""

@@ -13,6 +13,7 @@ NODES = {
     "camera": "cellbot.nodes.camera:CameraNode",
     "vision": "cellbot.nodes.vision:VisionNode",
     "estimator": "cellbot.nodes.estimator:EstimatorNode",
+    "dashboard": "cellbot.dashboard.node:DashboardNode",
 }
 
 

@@ -1,0 +1,131 @@
+"""What the page shows, gathered from bus messages: pure (values in, a JSON-ready dict out).
+
+Overlays are drawn in sensor pixels (the image the operator sees), so stage
+positions (state, reference, path) are mapped back through the rig's pixel ->
+stage calibration. The tracking error is |state - newest reference| at each state.
+The STOP the operator asked for counts as confirmed only when the firmware's own
+STATUS, received after the request, says the field is off.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict
+
+import numpy as np
+
+from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, ReferencePoint, RobotState,
+                            SupervisorStatus)  # fmt: skip
+
+FIELD_ON_STATES = ("ACTIVE",)
+
+
+class StageToPixel:
+    """The inverse of the rig's PixelToStage (a similarity transform with an optional mirror)."""
+
+    def __init__(self, pixel_to_stage):
+        self._inverse = np.linalg.inv(pixel_to_stage.matrix)
+        self._origin_px = pixel_to_stage.origin_px
+
+    def transform(self, xy_um) -> np.ndarray:
+        return np.asarray(xy_um, dtype=float) @ self._inverse.T + self._origin_px
+
+
+class LiveState:
+    def __init__(self, stage_to_pixel: StageToPixel, *, trail_points: int = 600):
+        self.to_px = stage_to_pixel
+        self.trail_px: deque = deque(maxlen=trail_points)
+        self.reference_px: deque = deque(maxlen=trail_points)
+        self.error_um: deque = deque(maxlen=trail_points)  # (t_s, error)
+        self.path_px: list = []
+        self.detection: Detection | None = None
+        self.state: RobotState | None = None
+        self.reference: ReferencePoint | None = None
+        self.command: FieldCommand | None = None
+        self.firmware: FirmwareStatus | None = None
+        self.supervisor: SupervisorStatus | None = None
+        self.heartbeats: dict[str, tuple[NodeHeartbeat, float]] = {}
+        self.disturbance: dict | None = None
+        self.image: dict = {}
+        self.stop_request: dict | None = None
+
+    def feed(self, msg, now_s: float) -> None:
+        if isinstance(msg, Detection):
+            self.detection = msg
+            if msg.found:
+                self.trail_px.append((round(msg.x_px, 1), round(msg.y_px, 1)))
+        elif isinstance(msg, RobotState):
+            self.state = msg
+            if msg.valid and self.reference is not None:
+                error = math.hypot(msg.x_um - self.reference.x_um, msg.y_um - self.reference.y_um)
+                self.error_um.append((round(now_s, 3), round(error, 2)))
+        elif isinstance(msg, ReferencePoint):
+            self.reference = msg
+            self.reference_px.append(tuple(np.round(self.to_px.transform([msg.x_um, msg.y_um]), 1)))
+        elif isinstance(msg, FieldCommand):
+            self.command = msg
+        elif isinstance(msg, FirmwareStatus):
+            self.firmware = msg
+            self._confirm_stop(msg, now_s)
+        elif isinstance(msg, SupervisorStatus):
+            self.supervisor = msg
+        elif isinstance(msg, NodeHeartbeat):
+            self.heartbeats[msg.node] = (msg, now_s)
+
+    def stop_requested(self, now_s: float, by: str) -> None:
+        self.stop_request = {"at_s": now_s, "by": by, "confirmed": False, "latency_ms": None, "state": ""}
+
+    def set_path_um(self, points_um) -> None:
+        """The desired path being played (empty: none)."""
+        points = np.asarray(points_um, dtype=float).reshape(-1, 2)
+        if len(points) > 400:  # the page needs a polyline, not every sample
+            points = points[np.linspace(0, len(points) - 1, 400).round().astype(int)]
+        self.path_px = np.round(self.to_px.transform(points), 1).tolist() if len(points) else []
+
+    def snapshot(self, now_s: float) -> dict:
+        """The page's whole state, JSON-ready."""
+        return {
+            "type": "state",
+            "t_s": round(now_s, 3),
+            "image": self.image,
+            "detection": _plain(self.detection),
+            "state": _plain(self.state),
+            "trail_px": list(self.trail_px),
+            "reference_px": list(self.reference_px),
+            "path_px": self.path_px,
+            "error_um": list(self.error_um),
+            "command": _plain(self.command),
+            "disturbance": self.disturbance,
+            "firmware": _plain(self.firmware),
+            "supervisor": _plain(self.supervisor),
+            "nodes": self._nodes(now_s),
+            "stop": self.stop_request,
+        }
+
+    def _confirm_stop(self, fw: FirmwareStatus, now_s: float) -> None:
+        req = self.stop_request
+        if req is None or req["confirmed"]:
+            return
+        if fw.link == "connected" and fw.state not in FIELD_ON_STATES and now_s >= req["at_s"]:
+            req.update(confirmed=True, latency_ms=round(1000 * (now_s - req["at_s"])), state=fw.state)
+
+    def _nodes(self, now_s: float) -> dict:
+        verdicts = self.supervisor.nodes if self.supervisor else {}
+        nodes = {}
+        for name in sorted(set(verdicts) | set(self.heartbeats)):
+            beat, seen_s = self.heartbeats.get(name, (None, None))
+            nodes[name] = {
+                "state": verdicts.get(name, "not supervised"),
+                "loop_hz": round(beat.loop_hz, 1) if beat else None,
+                "detail": beat.detail if beat else "",
+                "heartbeat_age_s": round(now_s - seen_s, 2) if seen_s is not None else None,
+            }
+        return nodes
+
+
+def _plain(msg) -> dict | None:
+    """A message as a JSON-ready dict (NaN -> None: JSON has no NaN)."""
+    if msg is None:
+        return None
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(msg).items()}

@@ -1,0 +1,266 @@
+"""The dashboard node: serves the page and bridges the bus and the browsers (both ways).
+
+Bus -> page: every topic the operator watches feeds LiveState; at `stream_fps`
+the newest frame is encoded (overview, zoom on the cellbot, mask preview of the
+detector settings being tuned) and sent with the state. Page -> bus: STOP and
+release go to the supervisor as OperatorStop (never straight to the link: the
+supervisor owns the safe stop, and its SupervisorStatus would undo a direct
+one); a chosen or drawn path is played as ReferencePoint messages every control
+period for the controller node to track; the session video is written here.
+Controls whose other end does not exist yet answer "not available yet" and say why.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, NodeHeartbeat, OperatorStop,
+                            ReferencePoint, RobotState, SupervisorStatus)  # fmt: skip
+from ..bus.zenoh_bus import Inbox
+from ..control.references import ArcLengthPath
+from ..nodes.base import HEARTBEAT_PERIOD_S, Node
+from ..vision.blobs import DarkBlobDetector
+from ..vision.calibration import PixelToStage
+from .access import AccessPolicy
+from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
+from .live_state import LiveState, StageToPixel
+from .path_player import SHAPES, PathPlayer, shape_path
+from .server import DashboardServer
+from .session_video import SessionVideo
+
+log = logging.getLogger("cellbot.dashboard")
+
+WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus)
+DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
+NOT_AVAILABLE = {
+    "workflow": "workflow steps on the live stack need cellbot.workflow.bus_session, which has not landed yet; "
+                "run them with `cellbot collect` / `track` / `iterate` meanwhile",
+    "controller": "the controller node takes its mode from the rig file ([control] mode / script) at start; "
+                  "it has no bus input to switch it yet",
+    "select": "the vision node has no input for choosing among candidates yet; it tracks the best one",
+    "detector_apply": "the vision node reads [vision] at start; copy the settings below into the rig file "
+                      "and restart the rig",
+}  # fmt: skip
+
+
+class DashboardNode(Node):
+    NAME = "dashboard"
+
+    def __init__(self, rig, bus, *, clock=time.monotonic):
+        super().__init__(rig, bus)
+        self.clock = clock
+        cfg = rig.dashboard
+        self.calibration = PixelToStage.from_settings(rig.calibration)
+        self.live = LiveState(StageToPixel(self.calibration), trail_points=cfg.trail_points)
+        self.encoder = FrameEncoder(width_px=cfg.stream_width_px, jpeg_quality=cfg.jpeg_quality, zoom_px=cfg.zoom_px)
+        self.detector_settings = {name: getattr(rig.vision, name) for name in DETECTOR_FIELDS}
+        self.detector = DarkBlobDetector(**self.detector_settings)
+        self.video = SessionVideo(cfg.video_directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
+        self.player = PathPlayer()
+        self.model, self.model_problem = _load_model(rig.control.model)
+        self._frame: Frame | None = None
+        self._stream_period_s = 1.0 / cfg.stream_fps
+        self._next_stream_s = self._next_reference_s = clock()
+
+    def setup(self) -> None:
+        self.inbox = Inbox(4096)
+        for msg_type in WATCHED:
+            self.bus.subscribe(msg_type, callback=self.inbox.put)
+        self.bus.subscribe(NodeHeartbeat, suffix="*", callback=self.inbox.put)
+        self.frames = self.bus.subscribe(Frame, depth=8)  # every frame for the video, the newest for the page
+        self.operator = self.bus.publisher(OperatorStop)
+        self.references = self.bus.publisher(ReferencePoint)
+        cfg = self.rig.dashboard
+        self.server = DashboardServer(policy=AccessPolicy(cfg.token), hello=self._hello(), host=cfg.bind,
+                                      port=cfg.port, on_request=lambda req, peer: self.inbox.put((req, peer)))  # fmt: skip
+        self.server.start()
+        self.detail = f"serving {self.server.url}"
+        log.info("dashboard on %s", self.server.url)
+        print(f"dashboard: {self.server.url}", flush=True)
+
+    def step(self) -> None:
+        now = self.clock()
+        wake_s = min(self._next_stream_s, self._next_reference_s if self.player.path else math.inf)
+        first = self.inbox.get(min(max(0.0, wake_s - now), HEARTBEAT_PERIOD_S))
+        now = self.clock()
+        for item in ([first] if first is not None else []) + self.inbox.drain():
+            if isinstance(item, tuple):
+                self._request(*item, now)
+            else:
+                self.live.feed(item, now)
+        for frame in self.frames.drain():
+            self._frame = frame
+            self.video.write(frame.pixels, self._center_in(frame))
+        if self.player.path is not None and now >= self._next_reference_s:
+            self._play(now)
+        if now >= self._next_stream_s:
+            self._next_stream_s = max(self._next_stream_s + self._stream_period_s, now)
+            self._stream(now)
+
+    def teardown(self) -> None:
+        self.video.stop()
+        if hasattr(self, "server"):
+            self.server.stop()
+
+    # ---- page -> bus -------------------------------------------------------------------------
+
+    def _request(self, req: dict, peer: str, now: float) -> None:
+        op = req.get("op")
+        handler = getattr(self, f"_op_{op}", None) if isinstance(op, str) and op.isidentifier() else None
+        try:
+            if handler is None:
+                raise ValueError(f"unknown request {op!r}")
+            text = handler(req, peer, now)
+            ok = True
+        except (ValueError, TypeError, KeyError, OSError) as exc:
+            text, ok = str(exc), False
+        self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+
+    def _op_stop(self, req, peer, now) -> str:
+        self.operator.put(OperatorStop(stop=True, source=f"dashboard ({peer})", reason="STOP button"))
+        self.live.stop_requested(now, peer)
+        self.player.stop()
+        self.live.set_path_um([])
+        log.warning("operator STOP from %s", peer)
+        return "STOP sent to the supervisor; waiting for the firmware to report the field off"
+
+    def _op_release(self, req, peer, now) -> str:
+        self.operator.put(OperatorStop(stop=False, source=f"dashboard ({peer})", reason="released"))
+        log.warning("operator STOP released from %s", peer)
+        return "STOP released; the supervisor lets the field on when every other rule holds"
+
+    def _op_path(self, req, peer, now) -> str:
+        speed_um_s = float(req.get("speed_um_s", 15.0))
+        if req.get("points_px"):
+            points_px = np.asarray(req["points_px"], dtype=float)
+            if points_px.ndim != 2 or points_px.shape[1] != 2:
+                raise ValueError("points_px is a list of [x, y] image pixels")
+            path, name = ArcLengthPath(self.calibration.transform(points_px), speed_um_s), "drawn"
+        else:
+            state = self.live.state
+            if state is None or not state.valid:
+                raise ValueError("no valid robot state yet: a shape starts where the cellbot is")
+            name = str(req.get("shape", "lemniscate"))
+            path = shape_path(name, float(req.get("size_um", 40.0)), speed_um_s, (state.x_um, state.y_um))
+        self.player.start(path, now, name)
+        self.live.set_path_um(path.points_um)
+        self._next_reference_s = now
+        return f"tracking the {name} path ({path.length_um:.0f} um at {speed_um_s:g} um/s)"
+
+    def _op_path_stop(self, req, peer, now) -> str:
+        self.player.stop()
+        self.live.set_path_um([])
+        state = self.live.state
+        if state is not None and state.valid:
+            self.references.put(ReferencePoint(x_um=state.x_um, y_um=state.y_um))
+            return "path stopped; holding the cellbot where it is"
+        return "path stopped"
+
+    def _op_detector(self, req, peer, now) -> str:
+        settings = {**self.detector_settings, **{k: req[k] for k in DETECTOR_FIELDS if k in req}}
+        settings["threshold"], settings["blur_px"] = int(settings["threshold"]), int(settings["blur_px"])
+        self.detector = DarkBlobDetector(**settings)  # ValueError says what is wrong
+        self.detector_settings = settings
+        return "previewing; " + NOT_AVAILABLE["detector_apply"]
+
+    def _op_record(self, req, peer, now) -> str:
+        if not req.get("on"):
+            files = self.video.stop()
+            return f"video stopped: {', '.join(map(str, files))}" if files else "not recording"
+        if self._frame is None:
+            raise ValueError("no camera frame yet: nothing to record")
+        files = self.video.start(self._frame.pixels.shape)
+        return f"recording {', '.join(map(str, files))}"
+
+    def _op_workflow(self, req, peer, now) -> str:
+        raise ValueError("not available yet: " + NOT_AVAILABLE["workflow"])
+
+    def _op_controller(self, req, peer, now) -> str:
+        raise ValueError("not available yet: " + NOT_AVAILABLE["controller"])
+
+    def _op_select(self, req, peer, now) -> str:
+        raise ValueError("not available yet: " + NOT_AVAILABLE["select"])
+
+    def _play(self, now: float) -> None:
+        self._next_reference_s = max(self._next_reference_s + self.rig.control.dt_s, now)
+        point = self.player.reference(now)
+        if point is None:
+            self.live.set_path_um([])
+            self.server.notice({"type": "notice", "op": "path", "ok": True, "text": "path finished"})
+            return
+        self.references.put(ReferencePoint(x_um=float(point[0]), y_um=float(point[1])))
+
+    # ---- bus -> page -------------------------------------------------------------------------
+
+    def _stream(self, now: float) -> None:
+        self._update_disturbance()
+        snapshot = self.live.snapshot(now)
+        snapshot["path"] = self.player.progress(now)
+        snapshot["recording"] = {"on": self.video.recording, "files": [str(f) for f in self.video.files],
+                                 "frames": self.video.frames}  # fmt: skip
+        snapshot["detector"] = self.detector_settings
+        images = {}
+        frame = self._frame
+        if frame is not None:
+            center = self._center_in(frame)
+            full, zoom, meta = self.encoder.encode(frame.pixels, center)
+            meta.update(seq=frame.seq, roi_x=frame.roi_x, roi_y=frame.roi_y)
+            window = Window(**meta["zoom"])
+            preview, blobs = mask_preview(frame.pixels, window, self.detector)
+            snapshot["image"] = meta
+            snapshot["mask_blobs"] = [{"x_px": round(b.x_px + window.x0 + frame.roi_x, 1),
+                                       "y_px": round(b.y_px + window.y0 + frame.roi_y, 1), "area_px": b.area_px}
+                                      for b in blobs]  # fmt: skip
+            snapshot["candidates"] = [{**c, "x_px": c["x_px"] + frame.roi_x, "y_px": c["y_px"] + frame.roi_y}
+                                      for c in candidates(frame.pixels, self.detector)]  # fmt: skip
+            images = {KIND_FULL: full, KIND_ZOOM: zoom, KIND_MASK: self.encoder.jpeg(preview)}
+        self.server.publish(snapshot, images)
+
+    def _center_in(self, frame: Frame):
+        """The cellbot's position in this frame's pixels (None when vision has not found it)."""
+        det = self.live.detection
+        if det is None or not det.found:
+            return None
+        return det.x_px - frame.roi_x, det.y_px - frame.roi_y
+
+    def _update_disturbance(self) -> None:
+        """The learned model's disturbance (mean, std) at the current command."""
+        cmd = self.live.command
+        if self.model is None:
+            self.live.disturbance = {"why": self.model_problem}
+        elif cmd is None or cmd.stop:
+            self.live.disturbance = {"why": "field off"}
+        else:
+            u = cmd.frequency_hz * np.array([[math.cos(cmd.heading_rad), math.sin(cmd.heading_rad)]])
+            mean, std = self.model.disturbance(u)
+            self.live.disturbance = {"unit": self.model.velocity_unit, "gp": self.model.has_gp,
+                                     "mean": np.round(mean[0], 3).tolist(), "std": np.round(std[0], 3).tolist()}  # fmt: skip
+
+    def _hello(self) -> dict:
+        control = self.rig.control
+        return {
+            "rig": self.rig.name,
+            "simulated": self.rig.simulated,
+            "shapes": list(SHAPES),
+            "controller": control.script and f"script {control.script}" or f"mpc {control.mode}",
+            "model": control.model or None,
+            "dt_s": control.dt_s,
+            "detector": self.detector_settings,
+            "not_available": NOT_AVAILABLE,
+        }
+
+
+def _load_model(path: str):
+    """The rig's learned model for the disturbance display, or (None, why not)."""
+    if not path:
+        return None, "no model in the rig file ([control] model)"
+    from ..learning.model import CellbotModel
+
+    try:
+        return CellbotModel.load(path), ""
+    except (OSError, ValueError) as exc:
+        return None, f"cannot load model {path}: {exc}"

@@ -1,0 +1,228 @@
+// The dashboard page: one WebSocket, JSON state + JPEG images in, JSON requests out. No build step.
+"use strict";
+
+const KIND_FULL = 0, KIND_ZOOM = 1, KIND_MASK = 2;
+const $ = (id) => document.getElementById(id);
+const live = { hello: null, state: null, frames: 0, images: {}, notices: [], drawn: [], drawing: false, picked: null };
+window.cellbot = live;  // for people poking at the page (and the browser test)
+
+let socket = null;
+
+function connect() {
+  const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+  socket = new WebSocket(`${scheme}//${location.host}/ws${location.search}`);
+  socket.binaryType = "arraybuffer";
+  socket.onopen = () => setBadge($("connection"), "live", "ok");
+  socket.onclose = () => { setBadge($("connection"), "disconnected: retrying", "warn"); setTimeout(connect, 1000); };
+  socket.onmessage = (event) => {
+    if (typeof event.data === "string") onJson(JSON.parse(event.data));
+    else onImage(new Uint8Array(event.data));
+  };
+}
+
+function send(request) {
+  if (socket && socket.readyState === WebSocket.OPEN) socket.send(JSON.stringify(request));
+  else logLine("not connected: request not sent", false);
+}
+
+function onJson(msg) {
+  if (msg.type === "hello") onHello(msg);
+  else if (msg.type === "notice") { live.notices.push(msg); logLine(`${msg.op}: ${msg.text}`, msg.ok); }
+  else if (msg.type === "state") { live.state = msg; render(); }
+}
+
+function onImage(bytes) {
+  const blob = new Blob([bytes.subarray(1)], { type: "image/jpeg" });
+  const kind = bytes[0];
+  createImageBitmap(blob).then((bitmap) => {
+    if (live.images[kind]) live.images[kind].close();
+    live.images[kind] = bitmap;
+    if (kind === KIND_FULL) live.frames += 1;
+    drawImages();
+  });
+}
+
+function onHello(hello) {
+  live.hello = hello;
+  $("rig").textContent = hello.rig + (hello.simulated ? " (simulated)" : "");
+  $("shape").innerHTML = hello.shapes.map((s) => `<option>${s}</option>`).join("");
+  $("controller").innerHTML = `<option>${hello.controller}</option>`;
+  $("controller-why").textContent = "controller choice not available yet: " + hello.not_available.controller;
+  for (const button of $("workflow").querySelectorAll("button")) {
+    button.disabled = true;
+    button.title = "not available yet: " + hello.not_available.workflow;
+  }
+  $("workflow-why").textContent = "not available yet: " + hello.not_available.workflow;
+  for (const [name, value] of Object.entries(hello.detector)) if ($(name)) $(name).value = value;
+  showToml(hello.detector);
+}
+
+// ---- rendering ---------------------------------------------------------------------------
+
+function setBadge(el, text, cls) { el.textContent = text; el.className = "badge " + (cls || ""); }
+function fmt(x, digits = 2) { return x === null || x === undefined ? "–" : Number(x).toFixed(digits); }
+function rows(table, pairs) {
+  table.innerHTML = pairs.map(([k, v, cls]) => `<tr><td>${k}</td><td class="${cls || ""}">${v}</td></tr>`).join("");
+}
+
+function render() {
+  const s = live.state;
+  const sup = s.supervisor;
+  if (sup) setBadge($("supervisor"), sup.safe ? `SAFE STOP: ${sup.reason}` : "running", sup.safe ? "warn" : "ok");
+  const fw = s.firmware;
+  if (fw) {
+    const on = fw.link === "connected" && fw.state === "ACTIVE";
+    setBadge($("fw-badge"), fw.link !== "connected" ? `driver ${fw.link}` : on ? "FIELD ON" : `field off (${fw.state})`,
+      on ? "ok" : "off");
+    rows($("firmware"), [["link", fw.link], ["state", fw.state], ["fault", fw.fault],
+      ["uptime", fmt(fw.uptime_ms / 1000, 1) + " s"], ["field", `${fmt(fw.frequency_hz)} Hz, ${fmt(fw.heading_rad)} rad, A ${fmt(fw.amplitude)}`],
+      ["nacks", fw.nacks], ["detail", fw.detail || "–"]]);
+    const counters = [];
+    for (const [group, values] of Object.entries(fw.counters || {}))
+      for (const [k, v] of Object.entries(values)) counters.push([`${group}.${k}`, v]);
+    rows($("counters"), counters);
+  }
+  const stop = s.stop;
+  $("stop-status").textContent = !stop ? "" : stop.confirmed
+    ? `STOP confirmed by the firmware (state ${stop.state}) after ${stop.latency_ms} ms`
+    : "STOP sent: waiting for the firmware's STATUS…";
+  const c = s.command;
+  rows($("command"), c ? [["from", `${c.source} ${c.reason ? "(" + c.reason + ")" : ""}`],
+    ["f", c.stop ? "field off" : `${fmt(c.frequency_hz)} Hz`], ["heading", c.stop ? "–" : `${fmt(c.heading_rad)} rad`],
+    ["amplitude", c.stop ? "–" : fmt(c.amplitude)]] : [["", "no command yet"]]);
+  const d = s.disturbance;
+  $("disturbance").textContent = !d ? "" : d.mean
+    ? `${d.gp ? "GP" : "linear model"} disturbance at this command: x ${fmt(d.mean[0])} ± ${fmt(d.std[0])}, ` +
+      `y ${fmt(d.mean[1])} ± ${fmt(d.std[1])} ${d.unit}`
+    : `disturbance: ${d.why}`;
+  rows($("nodes"), Object.entries(s.nodes).map(([name, n]) => [name,
+    `${n.state} · ${n.loop_hz === null ? "no heartbeat" : fmt(n.loop_hz, 0) + " Hz"}${n.detail ? " · " + n.detail : ""}`,
+    "state-" + n.state]));
+  const p = s.path;
+  $("path-info").textContent = p ? `tracking ${p.name}: ${p.t_s} s of ${p.lap_s} s${p.closed ? " per lap" : ""}` : "no path playing";
+  const r = s.recording;
+  $("record").textContent = r.on ? "Stop video" : "Record video";
+  if (r.files.length) $("record-info").textContent = `${r.on ? "recording" : "recorded"} ${r.frames} frames: ${r.files.join(", ")}`;
+  if (s.image.width_px) $("image-info").textContent = `frame ${s.image.seq}, ${s.image.width_px} x ${s.image.height_px} px, ` +
+    `${live.frames} images received`;
+  const det = s.detection;
+  $("zoom-info").textContent = det ? (det.found ? `found at (${fmt(det.x_px, 1)}, ${fmt(det.y_px, 1)}) px, quality ${fmt(det.quality)}`
+    : `lost for ${det.lost_frames} frames`) + ` · mask: ${(s.mask_blobs || []).length} blob(s) accepted` : "";
+  drawImages();
+  drawError();
+}
+
+function toCanvas(x, y) {
+  const im = live.state.image;
+  return [(x - im.roi_x) * im.scale, (y - im.roi_y) * im.scale];
+}
+function fromCanvas(cx, cy) {
+  const im = live.state.image;
+  return [cx / im.scale + im.roi_x, cy / im.scale + im.roi_y];
+}
+
+function polyline(ctx, points, color, width) {
+  if (points.length < 2) return;
+  ctx.strokeStyle = color; ctx.lineWidth = width; ctx.beginPath();
+  points.forEach(([x, y], i) => { const [cx, cy] = toCanvas(x, y); i ? ctx.lineTo(cx, cy) : ctx.moveTo(cx, cy); });
+  ctx.stroke();
+}
+
+function drawImages() {
+  const s = live.state, full = live.images[KIND_FULL];
+  const canvas = $("image"), ctx = canvas.getContext("2d");
+  if (full && s && s.image.width_px) {
+    if (canvas.width !== full.width || canvas.height !== full.height) { canvas.width = full.width; canvas.height = full.height; }
+    ctx.drawImage(full, 0, 0);
+    polyline(ctx, s.path_px, "#9ca3af", 2);
+    polyline(ctx, s.trail_px, "#2563eb", 2);
+    for (const c of s.candidates || []) {
+      const [x, y] = toCanvas(c.x_px, c.y_px);
+      ctx.strokeStyle = "#eab308"; ctx.lineWidth = 1; ctx.beginPath(); ctx.arc(x, y, 9, 0, 2 * Math.PI); ctx.stroke();
+    }
+    const ref = s.reference_px[s.reference_px.length - 1];
+    if (ref && s.path_px.length) { const [x, y] = toCanvas(...ref); ctx.fillStyle = "#dc2626"; ctx.fillRect(x - 3, y - 3, 6, 6); }
+    const det = s.detection;
+    if (det && det.found) {
+      const [x, y] = toCanvas(det.x_px, det.y_px), half = s.image.zoom.side * s.image.scale / 2;
+      ctx.strokeStyle = "#16a34a"; ctx.lineWidth = 2; ctx.strokeRect(x - half, y - half, 2 * half, 2 * half);
+    }
+    if (live.picked) { const [x, y] = toCanvas(...live.picked); ctx.fillStyle = "#eab308"; ctx.fillRect(x - 4, y - 4, 8, 8); }
+    polyline(ctx, live.drawn, "#c026d3", 2);
+  }
+  for (const [kind, id] of [[KIND_ZOOM, "zoom"], [KIND_MASK, "mask"]]) {
+    const bitmap = live.images[kind];
+    if (bitmap) $(id).getContext("2d").drawImage(bitmap, 0, 0, 192, 192);
+  }
+}
+
+function drawError() {
+  const canvas = $("error"), ctx = canvas.getContext("2d"), data = live.state.error_um;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (data.length < 2) { $("error-info").textContent = "no reference yet: start a path"; return; }
+  const t0 = data[0][0], t1 = data[data.length - 1][0], emax = Math.max(1, ...data.map((d) => d[1]));
+  ctx.strokeStyle = "#dc2626"; ctx.lineWidth = 1.5; ctx.beginPath();
+  data.forEach(([t, e], i) => {
+    const x = (t - t0) / Math.max(t1 - t0, 1e-6) * canvas.width, y = canvas.height * (1 - e / emax);
+    i ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
+  });
+  ctx.stroke();
+  const last = data[data.length - 1][1], mean = data.reduce((a, d) => a + d[1], 0) / data.length;
+  $("error-info").textContent = `now ${fmt(last, 1)} um · mean ${fmt(mean, 1)} um · max ${fmt(emax, 1)} um over ${fmt(t1 - t0, 0)} s`;
+}
+
+function logLine(text, ok) {
+  const li = document.createElement("li");
+  li.textContent = `${new Date().toLocaleTimeString()} ${text}`;
+  if (!ok) li.className = "bad";
+  $("log").prepend(li);
+}
+
+function showToml(settings) {
+  $("detector-toml").textContent = "[vision]\n" + Object.entries(settings).map(([k, v]) => `${k} = ${v}`).join("\n");
+}
+
+// ---- controls ----------------------------------------------------------------------------
+
+$("stop").onclick = () => send({ op: "stop" });
+$("release").onclick = () => send({ op: "release" });
+$("path-start").onclick = () => send({ op: "path", shape: $("shape").value, size_um: +$("size").value, speed_um_s: +$("speed").value });
+$("path-stop").onclick = () => send({ op: "path_stop" });
+$("record").onclick = () => send({ op: "record", on: !(live.state && live.state.recording.on) });
+$("detector-preview").onclick = () => {
+  const settings = {};
+  for (const name of ["threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px"]) settings[name] = +$(name).value;
+  showToml(settings);
+  send({ op: "detector", ...settings });
+};
+$("track-drawn").onclick = () => send({ op: "path", points_px: live.drawn, speed_um_s: +$("speed").value });
+$("clear-drawn").onclick = () => { live.drawn = []; $("track-drawn").disabled = true; drawImages(); };
+
+function mode() { return document.querySelector("input[name=mode]:checked").value; }
+function eventPx(event) {
+  const canvas = $("image"), box = canvas.getBoundingClientRect();
+  return fromCanvas((event.clientX - box.left) * canvas.width / box.width, (event.clientY - box.top) * canvas.height / box.height);
+}
+$("image").addEventListener("mousedown", (event) => {
+  if (!live.state || !live.state.image.width_px) return;
+  const [x, y] = eventPx(event);
+  if (mode() === "draw") { live.drawing = true; live.drawn = [[x, y]]; return; }
+  const cands = live.state.candidates || [];
+  let best = null, bestD = Infinity;
+  for (const c of cands) { const d = Math.hypot(c.x_px - x, c.y_px - y); if (d < bestD) { best = c; bestD = d; } }
+  live.picked = best ? [best.x_px, best.y_px] : [x, y];
+  send({ op: "select", x_px: live.picked[0], y_px: live.picked[1] });
+});
+$("image").addEventListener("mousemove", (event) => {
+  if (!live.drawing) return;
+  const [x, y] = eventPx(event), last = live.drawn[live.drawn.length - 1];
+  if (Math.hypot(x - last[0], y - last[1]) > 3) { live.drawn.push([x, y]); drawImages(); }
+});
+window.addEventListener("mouseup", () => {
+  if (!live.drawing) return;
+  live.drawing = false;
+  $("track-drawn").disabled = live.drawn.length < 2;
+});
+document.addEventListener("keydown", (event) => { if (event.key === "Escape") send({ op: "stop" }); });
+
+connect();

@@ -1,0 +1,108 @@
+"""End to end in a real browser: headless Chromium (Debian's package, driven by Playwright; no
+browser download) opens the dashboard of a simulated rig run by `cellbot up`, sees live frames
+and a moving trail, clicks STOP, and the firmware (the Python emulator, observed directly in this
+process) has every coil off within STOP_DEADLINE_S. The page then shows the firmware's
+confirmation; Release lets the field on again. A screenshot of the page during the run is
+written to docs/img/dashboard.png (linked from docs/dashboard.md).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ..integration.conftest import STARTUP_TIMEOUT_S, free_port, make_stack  # noqa: F401  (fixture)
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+# Playwright adds --headless (headless=True) and takes the fresh profile as user_data_dir.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+# The stated deadline from the click to every coil off (docs/dashboard.md). The path is browser ->
+# WebSocket -> dashboard node -> bus -> supervisor -> bus -> link -> serial -> firmware; it takes
+# tens of ms (the measured figure is printed); the rest is slack for a loaded 2-core machine.
+STOP_DEADLINE_S = 1.0
+SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "img" / "dashboard.png"
+NODES = ["link", "vision", "estimator", "controller"]
+
+
+def rolling_script(tmp_path) -> str:
+    path = tmp_path / "script.toml"
+    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
+                    "[[step]]\nduration_s = 120.0\nfrequency_hz = 3.0\nheading_rad = 0.6\n")  # fmt: skip
+    return str(path)
+
+
+def coils_off(driver) -> bool:
+    return driver.state.name != "ACTIVE" and not np.any(driver._duty)
+
+
+@pytest.fixture
+def browser(tmp_path):
+    if not Path(CHROMIUM).exists():
+        pytest.skip("Debian's chromium is not installed (`make apt` installs it)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is a dev dependency (`make venv`)")
+    with sync_api.sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(tmp_path / "chromium-profile", executable_path=CHROMIUM,
+                                                         headless=True, args=CHROMIUM_ARGS,
+                                                         viewport={"width": 1400, "height": 1000})  # fmt: skip
+        try:
+            yield context
+        finally:
+            context.close()
+
+
+def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, browser, tmp_path):  # noqa: F811
+    port = free_port()
+    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)},
+                       extra={"dashboard": {"enabled": True, "port": port, "stream_fps": 5.0,
+                                            "video_directory": str(tmp_path / "video")}})  # fmt: skip
+    url = f"http://127.0.0.1:{port}/"
+    stack.wait(lambda: _answers(url + "health"), STARTUP_TIMEOUT_S, "the dashboard to serve")
+    stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
+
+    page = browser.new_page()
+    page.goto(url)
+    page.wait_for_function("window.cellbot.frames >= 3", timeout=30_000)
+    page.wait_for_function("window.cellbot.state && window.cellbot.state.trail_px.length >= 5", timeout=30_000)
+    first = page.evaluate("window.cellbot.state.trail_px.at(-1)")
+    page.wait_for_function(f"(() => {{ const p = window.cellbot.state.trail_px.at(-1);"
+                           f" return Math.hypot(p[0] - {first[0]}, p[1] - {first[1]}) > 10; }})()", timeout=30_000)
+    frames_before = page.evaluate("window.cellbot.frames")
+    page.wait_for_function(f"window.cellbot.frames > {frames_before}", timeout=10_000)  # still live
+    assert "running" in page.text_content("#supervisor")
+    assert "FIELD ON" in page.text_content("#fw-badge")
+    assert set(page.evaluate("Object.keys(window.cellbot.state.nodes)")) >= set(NODES + ["dashboard"])
+    assert page.is_disabled("#workflow button[data-step=circular]")  # not available yet, and it says so
+    assert "not available yet" in page.text_content("#workflow-why")
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT))
+
+    assert not coils_off(stack.driver)
+    clicked_s = time.monotonic()
+    page.click("#stop")
+    stack.wait(lambda: coils_off(stack.driver), STOP_DEADLINE_S + 10, "every coil off after STOP", poll_s=0.001)
+    elapsed_s = time.monotonic() - clicked_s
+    print(f"\nSTOP click to every coil off: {1000 * elapsed_s:.0f} ms")
+    assert elapsed_s < STOP_DEADLINE_S
+    assert stack.driver.state.name == "IDLE" and stack.driver.watchdog_trips == 0  # the link's STOP, not the watchdog
+    page.wait_for_function("window.cellbot.state.stop && window.cellbot.state.stop.confirmed", timeout=10_000)
+    assert "STOP confirmed by the firmware (state IDLE)" in page.text_content("#stop-status")
+    assert "SAFE STOP: operator STOP" in page.text_content("#supervisor")
+    time.sleep(1.0)  # the operator STOP latches: the controller keeps commanding, the field stays off
+    assert coils_off(stack.driver)
+
+    page.click("#release")
+    stack.wait(stack.field_on, 20, "the field to come back on after Release")
+
+
+def _answers(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=2) as response:
+            return response.status == 200
+    except OSError:
+        return False
