@@ -145,16 +145,19 @@ class Packet:
 
 
 def validate(msg: Message, seq: int | None = None) -> None:
-    """Raise NotFinite / OutOfRange if a field breaks the definition's limits."""
+    """Raise NotFinite / OutOfRange if a field breaks the definition's limits.
+
+    Every float is checked for NaN/infinity before any range check (SPEC section 4,
+    checks 6 then 7), so the error does not depend on the order of the fields.
+    """
     mdef = msg.DEF
-    for f in mdef.fields:
-        raw = getattr(msg, f.name)
-        values = raw if f.count > 1 else (raw,)
-        for v in values:
-            if f.is_float and not math.isfinite(v):
-                raise NotFinite(f"{mdef.name}.{f.name} is {v}, must be finite", seq, mdef.id)
-            if f.min is not None and not (f.min <= v <= f.max):
-                raise OutOfRange(f"{mdef.name}.{f.name} = {v} outside [{f.min}, {f.max}]", seq, mdef.id)
+    values = [(f, v) for f in mdef.fields for v in (getattr(msg, f.name) if f.count > 1 else (getattr(msg, f.name),))]
+    for f, v in values:
+        if f.is_float and not math.isfinite(v):
+            raise NotFinite(f"{mdef.name}.{f.name} is {v}, must be finite", seq, mdef.id)
+    for f, v in values:
+        if f.min is not None and not (f.min <= v <= f.max):
+            raise OutOfRange(f"{mdef.name}.{f.name} = {v} outside [{f.min}, {f.max}]", seq, mdef.id)
 
 
 def raw_frame(msg: Message, seq: int, version: int = PROTOCOL_VERSION) -> bytes:

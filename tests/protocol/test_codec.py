@@ -72,6 +72,11 @@ def test_encode_refuses_out_of_range_and_nan():
         p.encode(p.SetRolling(frequency_hz=1.0, heading_rad=0.0, amplitude=math.nan), seq=1)
 
 
+def test_not_finite_is_reported_before_out_of_range_whatever_the_field_order():
+    with pytest.raises(p.NotFinite, match="amplitude"):
+        p.validate(p.SetRolling(frequency_hz=500.0, heading_rad=0.0, amplitude=math.nan))
+
+
 def test_longest_message_fits_the_frame_limit():
     longest = max(m.payload_size for m in DEFINITIONS.messages)
     assert longest <= p.MAX_PAYLOAD_BYTES
