@@ -42,6 +42,8 @@ test-python: deps firmware harness
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test: deps firmware harness test-firmware test-python
+	@# bench-quick: the benchmark suite must complete (nothing asserted; figures in `make bench`)
+	$(VENV)/bin/cellbot bench --quick > /dev/null
 
 demo: deps firmware harness
 	$(VENV)/bin/cellbot demo $(ARGS)

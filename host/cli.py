@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "cellbot.learning.cli",
     "cellbot.workflow.cli",
     "cellbot.rigcheck",
+    "cellbot.bench_cli",
 ]
 
 

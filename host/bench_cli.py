@@ -1,0 +1,46 @@
+"""`cellbot bench`: run the benchmark suite (cellbot.bench) and print a table, or JSON for machines."""
+
+from __future__ import annotations
+
+import json
+
+
+def register(sub) -> None:
+    bench = sub.add_parser("bench", help="measure how fast the system is: every figure with its target, nothing asserted")
+    bench.add_argument("--quick", action="store_true",
+                       help="fewer repetitions, slow alternatives skipped (under a minute; CI's smoke run)")
+    bench.add_argument("--json", action="store_true", help="print the report as JSON instead of tables")
+    bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks of the suite")
+    bench.add_argument("--list", action="store_true", help="list the suite's benchmarks and exit")
+    bench.set_defaults(func=_bench)  # fmt: skip
+
+
+def _bench(args) -> int:
+    from rich.console import Console
+
+    from . import bench
+    from .cli import UserError
+
+    if args.list:
+        for item in bench.SUITE:
+            print(f"{item.name:20} {item.function:55} {item.title}")
+        return 0
+    try:
+        chosen = bench.select(args.only)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    progress = Console(stderr=True)
+    machine_info, versions = bench.machine(), bench.versions()
+    outcomes = []
+    for item in chosen:
+        with progress.status(f"{item.name}: {item.title}"):
+            outcome = bench.run(item, args.quick)
+        progress.print(f"{item.name}: {outcome.status} in {outcome.wall_s:.1f} s"
+                       + (f" ({outcome.reason})" if outcome.reason else ""))  # fmt: skip
+        outcomes.append(outcome)
+    doc = bench.report(outcomes, args.quick, machine_info, versions)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        bench.print_report(doc, Console(width=160))
+    return 0
