@@ -144,10 +144,13 @@ class SafetySettings:
     vision_lost_frames: int = 5
     node_silent_ms: int = 500  # a node without heartbeat this long counts as dead
     command_stale_ms: int = 300  # the link stops the field when no command is newer than this
+    detection_timeout_ms: int = 500  # no detection this long (camera frames stopped) counts as vision lost
 
     def check(self) -> None:
         if self.vision_lost_frames < 1 or self.node_silent_ms < 100 or self.command_stale_ms < 20:
             raise ValueError("need vision_lost_frames >= 1, node_silent_ms >= 100 and command_stale_ms >= 20")
+        if self.detection_timeout_ms < 100:
+            raise ValueError("detection_timeout_ms must be >= 100 (longer than a frame period)")
 
 
 @dataclass
@@ -200,7 +203,7 @@ class DashboardSettings:
     jpeg_quality: int = 70  # 1..100
     zoom_px: int = 128  # side of the zoomed window around the cellbot (full-resolution px)
     trail_points: int = 600  # how many past positions the trail and the error plot keep
-    video_directory: str = "runs"  # session videos (full and cropped), relative to the working directory
+    directory: str = "runs"  # session videos and workflow run logs started from the page (relative to the cwd)
 
     def check(self) -> None:
         if not 0 <= self.port <= 65535:

@@ -71,6 +71,7 @@ class SafetyMonitor:
         self._link_state = "disconnected"
         self._link_detail = ""
         self._other_failure = ""
+        self._detection_s: float | None = None
         self._operator_stop = ""
 
     def alive(self, node: str, is_alive: bool) -> None:
@@ -93,9 +94,11 @@ class SafetyMonitor:
         """An operator's STOP latches until an operator releases it (stop = False)."""
         self._operator_stop = (reason or "operator") if stop else ""
 
-    def detection(self, found: bool, lost_frames: int) -> None:
+    def detection(self, found: bool, lost_frames: int, now_s: float | None = None) -> None:
         self._found_once |= found
         self._lost_frames = 0 if found else lost_frames
+        if now_s is not None:
+            self._detection_s = now_s
 
     def firmware(self, link: str, detail: str) -> None:
         self._link_state, self._link_detail = link, detail
@@ -116,9 +119,10 @@ class SafetyMonitor:
 
     def evaluate(self, now_s: float) -> Verdict:
         states = self.node_states(now_s)
-        return Verdict(bool(self._problem(states)), self._problem(states), states)
+        problem = self._problem(states, now_s)
+        return Verdict(bool(problem), problem, states)
 
-    def _problem(self, states: dict) -> str:
+    def _problem(self, states: dict, now_s: float) -> str:
         if self._operator_stop:
             return f"operator STOP ({self._operator_stop})"
         if self._other_failure:
@@ -138,6 +142,9 @@ class SafetyMonitor:
         if self.watch_vision and "vision" in states and self.safety.on_vision_lost == "stop":
             if not self._found_once:
                 return "vision has not found the cellbot yet"
+            timeout_s = self.safety.detection_timeout_ms / 1000
+            if self._detection_s is not None and now_s - self._detection_s > timeout_s:
+                return f"no detection for more than {self.safety.detection_timeout_ms} ms (camera frames stopped?)"
             if self._lost_frames >= self.safety.vision_lost_frames:
                 return f"vision lost the cellbot for {self._lost_frames} frames"
         return ""
@@ -269,7 +276,7 @@ class Supervisor:
         elif kind == "beat":
             self.monitor.heartbeat(a, now)
         elif kind == "detection":
-            self.monitor.detection(a, b)
+            self.monitor.detection(a, b, now)
         elif kind == "firmware":
             self.monitor.firmware(a, b)
         elif kind == "operator":
