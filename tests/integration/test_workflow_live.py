@@ -1,0 +1,81 @@
+"""The paper's workflow, shortened, through the live multi-process stack with the real firmware.
+
+`cellbot up` on a simulated rig whose firmware is the real ELF in simavr: the
+supervisor starts `cellbot sim --firmware avr` and every node; this test is the
+user's `cellbot collect / learn fit / track --live`: jobs run in the controller
+node, the run logs come back through the file system. Real time, so the run is
+short (two frequencies, one sweep, a small circle) and the deadlines generous.
+"""
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from cellbot.rig import load_rig
+from cellbot.sim import scenario as scenarios
+from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
+from cellbot.workflow.bus_session import BusExecutor
+from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
+
+from .conftest import free_port, toml_text, wait_for
+
+pytestmark = [
+    pytest.mark.simavr,
+    pytest.mark.slow,
+    pytest.mark.skipif(not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
+                       reason="firmware ELF or simavr harness not built (make firmware harness)"),  # fmt: skip
+]
+CAMERA = dict(width_px=640, height_px=512, stage_origin_x_px=320.0, stage_origin_y_px=256.0)
+
+
+@pytest.fixture
+def live_rig(tmp_path):
+    scenario = scenarios.load_default()
+    scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA))
+    (tmp_path / "scenario.toml").write_text(scenario.to_toml())
+    router = f"tcp/127.0.0.1:{free_port()}"
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(toml_text({
+        "name": f"live{os.getpid()}", "simulated": True,
+        "bus": {"router": router},
+        "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [320.0, 256.0]},
+        "control": {"f_max_hz": 2.0},
+        "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
+        "recorder": {"directory": str(tmp_path / "runs")},
+    }))  # fmt: skip
+    log = open(tmp_path / "up.log", "w")
+    up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
+                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    try:
+        yield load_rig(rig_file)
+    finally:
+        os.killpg(up.pid, signal.SIGTERM)
+        try:
+            up.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+            up.wait(10)
+        log.close()
+
+
+def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
+    started = time.monotonic()
+    with BusExecutor(live_rig) as executor:
+        wait_for(lambda: executor.bus.request("controller/job", b"{}", timeout_s=1.0), 90, "the controller node")
+        _, dataset = collect_circular(executor, tmp_path / "circular.npz", sweeps=1, steps_per_sweep=60)
+        model = fit_model([dataset], live_rig)
+        model.save(tmp_path / "model.npz")
+        path = PathSpec("circle", size_um=20.0, speed_um_s=8.0)
+        _, naive = track(executor, tmp_path / "model.npz", "none", path, tmp_path / "naive.npz")
+        _, gp = track(executor, tmp_path / "model.npz", "gp_along_horizon", path, tmp_path / "gp.npz")
+    print(f"\nlive workflow in {time.monotonic() - started:.0f} s: {len(dataset)} training samples; "
+          f"naive mean {naive.mean_error_um:.2f} max {naive.max_error_um:.2f} um, "
+          f"GP-MPC mean {gp.mean_error_um:.2f} max {gp.max_error_um:.2f} um")
+    assert len(dataset) > 100 and model.has_gp
+    assert naive.samples > 100 and gp.samples > 100
+    assert gp.mean_error_um < naive.mean_error_um
