@@ -15,8 +15,8 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, ReferencePoint, RobotState,
-                            SupervisorStatus)  # fmt: skip
+from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, ReferencePoint,
+                            RobotState, SupervisorStatus)  # fmt: skip
 
 FIELD_ON_STATES = ("ACTIVE",)
 
@@ -45,6 +45,7 @@ class LiveState:
         self.command: FieldCommand | None = None
         self.firmware: FirmwareStatus | None = None
         self.supervisor: SupervisorStatus | None = None
+        self.job: JobStatus | None = None
         self.heartbeats: dict[str, tuple[NodeHeartbeat, float]] = {}
         self.disturbance: dict | None = None
         self.image: dict = {}
@@ -70,6 +71,8 @@ class LiveState:
             self._confirm_stop(msg, now_s)
         elif isinstance(msg, SupervisorStatus):
             self.supervisor = msg
+        elif isinstance(msg, JobStatus):
+            self.job = msg
         elif isinstance(msg, NodeHeartbeat):
             self.heartbeats[msg.node] = (msg, now_s)
 
@@ -99,6 +102,7 @@ class LiveState:
             "disturbance": self.disturbance,
             "firmware": _plain(self.firmware),
             "supervisor": _plain(self.supervisor),
+            "job": _plain(self.job),
             "nodes": self._nodes(now_s),
             "stop": self.stop_request,
         }

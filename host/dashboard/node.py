@@ -6,8 +6,11 @@ detector settings being tuned) and sent with the state. Page -> bus: STOP and
 release go to the supervisor as OperatorStop (never straight to the link: the
 supervisor owns the safe stop, and its SupervisorStatus would undo a direct
 one); a chosen or drawn path is played as ReferencePoint messages every control
-period for the controller node to track; the session video is written here.
-Controls whose other end does not exist yet answer "not available yet" and say why.
+period for the controller node to track; workflow steps (circular training,
+tracking a path with the chosen MPC mode, abort) are jobs for the controller
+node (cellbot.workflow.bus_session), asked from a worker thread so the node's
+loop never waits on a reply; the session video is written here. Controls whose
+other end does not exist yet answer "not available yet" and say why.
 """
 
 from __future__ import annotations
@@ -15,16 +18,20 @@ from __future__ import annotations
 import logging
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
-from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, NodeHeartbeat, OperatorStop,
+from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, JobStatus, NodeHeartbeat, OperatorStop,
                             ReferencePoint, RobotState, SupervisorStatus)  # fmt: skip
 from ..bus.zenoh_bus import Inbox
-from ..control.references import ArcLengthPath
+from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
+from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
+from ..workflow.jobs import JobSpec, PathSpec
 from .access import AccessPolicy
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .live_state import LiveState, StageToPixel
@@ -34,13 +41,13 @@ from .session_video import SessionVideo
 
 log = logging.getLogger("cellbot.dashboard")
 
-WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus)
+WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus, JobStatus)
+MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
+JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
 NOT_AVAILABLE = {
-    "workflow": "workflow steps on the live stack need cellbot.workflow.bus_session, which has not landed yet; "
-                "run them with `cellbot collect` / `track` / `iterate` meanwhile",
-    "controller": "the controller node takes its mode from the rig file ([control] mode / script) at start; "
-                  "it has no bus input to switch it yet",
+    "iterate": "iterative training refits the GP between runs (tens of seconds of CPU per fit); run "
+               "`cellbot iterate --live --rig FILE` beside the page: its jobs show here and Abort stops them",
     "select": "the vision node has no input for choosing among candidates yet; it tracks the best one",
     "detector_apply": "the vision node reads [vision] at start; copy the settings below into the rig file "
                       "and restart the rig",
@@ -59,9 +66,11 @@ class DashboardNode(Node):
         self.encoder = FrameEncoder(width_px=cfg.stream_width_px, jpeg_quality=cfg.jpeg_quality, zoom_px=cfg.zoom_px)
         self.detector_settings = {name: getattr(rig.vision, name) for name in DETECTOR_FIELDS}
         self.detector = DarkBlobDetector(**self.detector_settings)
-        self.video = SessionVideo(cfg.video_directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
+        self.video = SessionVideo(cfg.directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
         self.player = PathPlayer()
         self.model, self.model_problem = _load_model(rig.control.model)
+        self.directory = Path(cfg.directory)
+        self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
         self._frame: Frame | None = None
         self._stream_period_s = 1.0 / cfg.stream_fps
         self._next_stream_s = self._next_reference_s = clock()
@@ -103,6 +112,7 @@ class DashboardNode(Node):
 
     def teardown(self) -> None:
         self.video.stop()
+        self._asking.shutdown(wait=True, cancel_futures=True)
         if hasattr(self, "server"):
             self.server.stop()
 
@@ -177,10 +187,63 @@ class DashboardNode(Node):
         return f"recording {', '.join(map(str, files))}"
 
     def _op_workflow(self, req, peer, now) -> str:
-        raise ValueError("not available yet: " + NOT_AVAILABLE["workflow"])
+        step = req.get("step")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        if step == "circular":
+            spec = JobSpec("circular", str(self.directory / f"{stamp}-circular.run.npz"), name=f"{stamp}-circular")
+        elif step == "track":
+            model = str(req.get("model") or self.rig.control.model)
+            if not model:
+                raise ValueError("tracking needs a learned model: set [control] model in the rig file "
+                                 "(circular training, then `cellbot fit`)")  # fmt: skip
+            mode = str(req.get("mode", "gp_constant"))
+            if mode not in MPC_MODES:
+                raise ValueError(f"controller {mode!r} is not one of {', '.join(MPC_MODES)}")
+            path = PathSpec(str(req.get("shape", "lemniscate")), float(req.get("size_um", 40.0)),
+                            float(req.get("speed_um_s", 15.0)))  # fmt: skip
+            shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
+            spec = JobSpec("track", str(self.directory / f"{stamp}-track-{mode}.run.npz"), model_path=model,
+                           mode=mode, path=path, name=f"{stamp}-track-{mode}")  # fmt: skip
+        elif step == "abort":
+            job = self.live.job
+            if job is None or job.state not in ("waiting", "running"):
+                raise ValueError("no workflow job is running")
+            self._asking.submit(self._ask, "abort", ABORT_SERVICE, job.job_id.encode())
+            return f"asking the controller to abort job {job.job_id}"
+        elif step == "drive_to_start":
+            return self._drive_to(req, now)
+        elif step == "iterate":
+            raise ValueError("not available from the page yet: " + NOT_AVAILABLE["iterate"])
+        else:
+            raise ValueError(f"unknown workflow step {step!r}")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._asking.submit(self._ask, "workflow", JOB_SERVICE, spec.to_json().encode())
+        return f"asking the controller to run {spec.kind} (run log {spec.log_path})"
 
-    def _op_controller(self, req, peer, now) -> str:
-        raise ValueError("not available yet: " + NOT_AVAILABLE["controller"])
+    def _drive_to(self, req, now) -> str:
+        """A straight line from the cellbot to the picked start point, played like any path."""
+        state = self.live.state
+        if state is None or not state.valid:
+            raise ValueError("no valid robot state yet: nothing to drive")
+        target_um = self.calibration.transform([float(req["x_px"]), float(req["y_px"])])
+        path = line((state.x_um, state.y_um), target_um, float(req.get("speed_um_s", 15.0)))
+        self.player.start(path, now, "drive to start")
+        self.live.set_path_um(path.points_um)
+        self._next_reference_s = now
+        return f"driving {path.length_um:.0f} um to the start point (the controller must run closed loop)"
+
+    def _ask(self, op: str, service: str, payload: bytes) -> None:
+        """A request to the controller node, on the worker thread; its answer goes to every page."""
+        reply = self.bus.request(service, payload, timeout_s=JOB_REPLY_TIMEOUT_S)
+        if reply is None:
+            notice = {"ok": False, "text": f"no controller node answers on svc/{service}"}
+        elif op == "abort":
+            notice = {"ok": True, "text": "abort requested"}
+        else:
+            answer = JobReply.decode(reply)
+            notice = {"ok": answer.accepted, "text": f"job {answer.job_id} accepted" if answer.accepted
+                      else f"the controller refused the job: {answer.error}"}  # fmt: skip
+        self.server.notice({"type": "notice", "op": op, **notice})
 
     def _op_select(self, req, peer, now) -> str:
         raise ValueError("not available yet: " + NOT_AVAILABLE["select"])
@@ -247,6 +310,7 @@ class DashboardNode(Node):
             "simulated": self.rig.simulated,
             "shapes": list(SHAPES),
             "controller": control.script and f"script {control.script}" or f"mpc {control.mode}",
+            "mpc_modes": list(MPC_MODES),
             "model": control.model or None,
             "dt_s": control.dt_s,
             "detector": self.detector_settings,

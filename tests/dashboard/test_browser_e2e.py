@@ -1,6 +1,7 @@
 """End to end in a real browser: headless Chromium (Debian's package, driven by Playwright; no
 browser download) opens the dashboard of a simulated rig run by `cellbot up`, sees live frames
-and a moving trail, clicks STOP, and the firmware (the Python emulator, observed directly in this
+and a moving trail, plays a path (reference points reach the bus), starts a circular-training job
+in the controller node and aborts it, clicks STOP, and the firmware (the Python emulator, observed directly in this
 process) has every coil off within STOP_DEADLINE_S. The page then shows the firmware's
 confirmation; Release lets the field on again. A screenshot of the page during the run is
 written to docs/img/dashboard.png (linked from docs/dashboard.md).
@@ -15,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from cellbot.bus.messages import ReferencePoint
 
 from ..integration.conftest import STARTUP_TIMEOUT_S, free_port, make_stack  # noqa: F401  (fixture)
 
@@ -60,7 +63,7 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     port = free_port()
     stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)},
                        extra={"dashboard": {"enabled": True, "port": port, "stream_fps": 5.0,
-                                            "video_directory": str(tmp_path / "video")}})  # fmt: skip
+                                            "directory": str(tmp_path / "dashboard")}})  # fmt: skip
     url = f"http://127.0.0.1:{port}/"
     stack.wait(lambda: _answers(url + "health"), STARTUP_TIMEOUT_S, "the dashboard to serve")
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
@@ -77,10 +80,23 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert "running" in page.text_content("#supervisor")
     assert "FIELD ON" in page.text_content("#fw-badge")
     assert set(page.evaluate("Object.keys(window.cellbot.state.nodes)")) >= set(NODES + ["dashboard"])
-    assert page.is_disabled("#workflow button[data-step=circular]")  # not available yet, and it says so
-    assert "not available yet" in page.text_content("#workflow-why")
+    assert page.is_disabled("#workflow button[data-step=iterate]")  # not from the page yet, and it says why
+    assert "not available from the page yet" in page.text_content("#workflow-why")
+
+    references = stack.bus.subscribe(ReferencePoint, depth=64)
+    page.select_option("#shape", "circle")
+    page.click("#path-start")
+    stack.wait(lambda: references.get(0.1), 10, "a reference point of the played path")
+    page.wait_for_function("window.cellbot.state.path_px.length > 10 && window.cellbot.state.error_um.length >= 3",
+                           timeout=15_000)  # fmt: skip
+    page.click("#workflow button[data-step=circular]")
+    page.wait_for_function("window.cellbot.state.job && window.cellbot.state.job.state === 'running'", timeout=30_000)
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
+    page.evaluate("window.scrollTo(0, 0)")
+    page.screenshot(path=str(SCREENSHOT), full_page=True)
+    page.click("#workflow button[data-step=abort]")
+    page.wait_for_function("window.cellbot.state.job.state === 'failed'", timeout=15_000)
+    assert "aborted" in page.text_content("#job")
 
     assert not coils_off(stack.driver)
     clicked_s = time.monotonic()

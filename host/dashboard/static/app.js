@@ -3,7 +3,8 @@
 
 const KIND_FULL = 0, KIND_ZOOM = 1, KIND_MASK = 2;
 const $ = (id) => document.getElementById(id);
-const live = { hello: null, state: null, frames: 0, images: {}, notices: [], drawn: [], drawing: false, picked: null };
+const live = { hello: null, state: null, frames: 0, images: {}, notices: [], drawn: [], drawing: false, picked: null,
+  start: null };
 window.cellbot = live;  // for people poking at the page (and the browser test)
 
 let socket = null;
@@ -46,13 +47,13 @@ function onHello(hello) {
   live.hello = hello;
   $("rig").textContent = hello.rig + (hello.simulated ? " (simulated)" : "");
   $("shape").innerHTML = hello.shapes.map((s) => `<option>${s}</option>`).join("");
-  $("controller").innerHTML = `<option>${hello.controller}</option>`;
-  $("controller-why").textContent = "controller choice not available yet: " + hello.not_available.controller;
-  for (const button of $("workflow").querySelectorAll("button")) {
-    button.disabled = true;
-    button.title = "not available yet: " + hello.not_available.workflow;
-  }
-  $("workflow-why").textContent = "not available yet: " + hello.not_available.workflow;
+  $("controller").innerHTML = hello.mpc_modes.map((m) => `<option>${m}</option>`).join("");
+  $("controller-why").textContent = `the controller node runs ${hello.controller} between jobs; ` +
+    `model: ${hello.model || "none in the rig file"}`;
+  const iterate = $("workflow").querySelector("[data-step=iterate]");
+  iterate.disabled = true;
+  iterate.title = "not available from the page yet: " + hello.not_available.iterate;
+  $("workflow-why").textContent = "Iterate: not available from the page yet: " + hello.not_available.iterate;
   for (const [name, value] of Object.entries(hello.detector)) if ($(name)) $(name).value = value;
   showToml(hello.detector);
 }
@@ -77,10 +78,8 @@ function render() {
     rows($("firmware"), [["link", fw.link], ["state", fw.state], ["fault", fw.fault],
       ["uptime", fmt(fw.uptime_ms / 1000, 1) + " s"], ["field", `${fmt(fw.frequency_hz)} Hz, ${fmt(fw.heading_rad)} rad, A ${fmt(fw.amplitude)}`],
       ["nacks", fw.nacks], ["detail", fw.detail || "–"]]);
-    const counters = [];
-    for (const [group, values] of Object.entries(fw.counters || {}))
-      for (const [k, v] of Object.entries(values)) counters.push([`${group}.${k}`, v]);
-    rows($("counters"), counters);
+    rows($("counters"), Object.entries(fw.counters || {}).map(([group, values]) =>
+      [group, Object.entries(values).map(([k, v]) => `${k} ${v}`).join(" · ")]));
   }
   const stop = s.stop;
   $("stop-status").textContent = !stop ? "" : stop.confirmed
@@ -98,6 +97,9 @@ function render() {
   rows($("nodes"), Object.entries(s.nodes).map(([name, n]) => [name,
     `${n.state} · ${n.loop_hz === null ? "no heartbeat" : fmt(n.loop_hz, 0) + " Hz"}${n.detail ? " · " + n.detail : ""}`,
     "state-" + n.state]));
+  const job = s.job;
+  $("job").textContent = !job ? "no workflow job yet" : `job ${job.kind} ${job.job_id}: ${job.state}` +
+    (job.total ? ` ${job.k}/${job.total}` : "") + (job.error ? ` (${job.error})` : "") + (job.log_path ? ` · ${job.log_path}` : "");
   const p = s.path;
   $("path-info").textContent = p ? `tracking ${p.name}: ${p.t_s} s of ${p.lap_s} s${p.closed ? " per lap" : ""}` : "no path playing";
   const r = s.recording;
@@ -134,7 +136,7 @@ function drawImages() {
   if (full && s && s.image.width_px) {
     if (canvas.width !== full.width || canvas.height !== full.height) { canvas.width = full.width; canvas.height = full.height; }
     ctx.drawImage(full, 0, 0);
-    polyline(ctx, s.path_px, "#9ca3af", 2);
+    polyline(ctx, s.path_px, "#4b5563", 2);
     polyline(ctx, s.trail_px, "#2563eb", 2);
     for (const c of s.candidates || []) {
       const [x, y] = toCanvas(c.x_px, c.y_px);
@@ -147,6 +149,8 @@ function drawImages() {
       const [x, y] = toCanvas(det.x_px, det.y_px), half = s.image.zoom.side * s.image.scale / 2;
       ctx.strokeStyle = "#16a34a"; ctx.lineWidth = 2; ctx.strokeRect(x - half, y - half, 2 * half, 2 * half);
     }
+    if (live.start) { const [x, y] = toCanvas(...live.start); ctx.strokeStyle = "#c026d3"; ctx.lineWidth = 2;
+      ctx.beginPath(); ctx.moveTo(x - 7, y - 7); ctx.lineTo(x + 7, y + 7); ctx.moveTo(x + 7, y - 7); ctx.lineTo(x - 7, y + 7); ctx.stroke(); }
     if (live.picked) { const [x, y] = toCanvas(...live.picked); ctx.fillStyle = "#eab308"; ctx.fillRect(x - 4, y - 4, 8, 8); }
     polyline(ctx, live.drawn, "#c026d3", 2);
   }
@@ -195,6 +199,18 @@ $("detector-preview").onclick = () => {
   showToml(settings);
   send({ op: "detector", ...settings });
 };
+for (const button of $("workflow").querySelectorAll("button")) {
+  button.onclick = () => {
+    const step = button.dataset.step, request = { op: "workflow", step };
+    if (step === "drive_to_start") {
+      if (!live.start) { logLine("pick a start point on the image first (mode: pick a start point)", false); return; }
+      Object.assign(request, { x_px: live.start[0], y_px: live.start[1], speed_um_s: +$("speed").value });
+    }
+    if (step === "track") Object.assign(request, { shape: $("shape").value, size_um: +$("size").value,
+      speed_um_s: +$("speed").value, mode: $("controller").value });
+    send(request);
+  };
+}
 $("track-drawn").onclick = () => send({ op: "path", points_px: live.drawn, speed_um_s: +$("speed").value });
 $("clear-drawn").onclick = () => { live.drawn = []; $("track-drawn").disabled = true; drawImages(); };
 
@@ -207,6 +223,7 @@ $("image").addEventListener("mousedown", (event) => {
   if (!live.state || !live.state.image.width_px) return;
   const [x, y] = eventPx(event);
   if (mode() === "draw") { live.drawing = true; live.drawn = [[x, y]]; return; }
+  if (mode() === "start") { live.start = [x, y]; drawImages(); return; }
   const cands = live.state.candidates || [];
   let best = null, bestD = Infinity;
   for (const c of cands) { const d = Math.hypot(c.x_px - x, c.y_px - y); if (d < bestD) { best = c; bestD = d; } }
