@@ -124,13 +124,17 @@ globals().update({cls.__name__: cls for cls in MESSAGE_CLASSES.values()})
 __all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
     "Packet", "encode", "decode_frame", "StreamDecoder", "validate", "crc16", "ProtocolError",
     "State", "ErrorCode", "Fault", "Capability", "PROTOCOL_VERSION", "DEFINITIONS_HASH",
-    "MAX_FRAME_BYTES", "MAX_PAYLOAD_BYTES", "raw_frame", "message_class", "Message", "MESSAGE_CLASSES",
+    "MAX_FRAME_BYTES", "MAX_PAYLOAD_BYTES", "DEFAULT_CONFIG", "raw_frame", "message_class", "Message", "MESSAGE_CLASSES",
     "FramingError", "FrameTooLong", "CrcError", "BadVersion", "UnknownMessage", "BadLength", "NotFinite", "OutOfRange",
 ]  # fmt: skip
 
 
 def message_class(name: str) -> type[Message]:
     return MESSAGE_CLASSES[DEFINITIONS.by_name[name].id]
+
+
+# The driver's configuration after reset (messages.toml [default_config]; SPEC 7.4).
+DEFAULT_CONFIG = message_class("SET_CONFIG")(**DEFINITIONS.default_config)
 
 
 @dataclass(frozen=True)

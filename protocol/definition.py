@@ -69,6 +69,7 @@ class Definitions:
     header_bytes: int
     messages: tuple[MessageDef, ...]
     enums: dict[str, dict[str, int]]
+    default_config: dict = None  # SET_CONFIG field values after reset (SPEC 7.4)
 
     @cached_property
     def by_id(self) -> dict[int, MessageDef]:
@@ -118,7 +119,9 @@ def load(path: Path = DEFINITION_FILE) -> Definitions:
             for f in m["fields"]
         )
         messages.append(MessageDef(m["name"], m["id"], m["direction"], m.get("doc", ""), fields))
-    defs = Definitions(proto["version"], proto["max_payload_bytes"], proto["header_bytes"], tuple(messages), enums)
+    defaults = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.get("default_config", {}).items()}
+    defs = Definitions(proto["version"], proto["max_payload_bytes"], proto["header_bytes"], tuple(messages), enums,
+                       defaults)
     _check(defs)
     return defs
 

@@ -22,15 +22,7 @@ from .definition import DEFINITIONS
 
 VECTOR_FILE = Path(__file__).with_name("vectors") / "vectors.json"
 
-DEFAULT_CONFIG = dict(
-    coil_gain=(1.0,) * 6,
-    coil_sign=(1, -1, 1, -1, 1, -1),
-    f_max_hz=20.0,
-    amplitude_max=1.0,
-    watchdog_timeout_ms=500,
-    telemetry_period_ms=100,
-    chirality=1,
-)
+DEFAULT_CONFIG = DEFINITIONS.default_config
 
 # One representative instance of every message (values exactly representable in f32).
 EXAMPLES: dict[str, dict] = {

@@ -37,15 +37,7 @@ PHASE_BITS = 32
 FIRMWARE_VERSION = (0, 1, 0)
 DEFAULT_RATE_HZ = 10_000
 CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
-DEFAULT_CONFIG = p.SetConfig(
-    coil_gain=(1.0,) * COIL_COUNT,
-    coil_sign=(1, -1, 1, -1, 1, -1),
-    f_max_hz=20.0,
-    amplitude_max=1.0,
-    watchdog_timeout_ms=500,
-    telemetry_period_ms=100,
-    chirality=1,
-)
+DEFAULT_CONFIG = p.DEFAULT_CONFIG
 CONFIG_FILE_FORMAT = "cellbot-driver-config"
 CONFIG_FILE_VERSION = 1
 
