@@ -46,6 +46,15 @@ class FrequencyDisk:
         return inside
 
     def clip(self, u: np.ndarray) -> np.ndarray:
-        """Scale a control (2,) onto the disk if it lies outside (guards solver tolerance)."""
+        """Scale a control (2,) onto the disk if it lies outside (guards solver tolerance).
+
+        The scaled vector's norm can round to a hair above f_max; scaling by the
+        float just below the ratio keeps |u| <= f_max exactly as computed.
+        """
         norm = math.hypot(u[0], u[1])
-        return u * (self.f_max_hz / norm) if norm > self.f_max_hz else u
+        if norm <= self.f_max_hz:
+            return u
+        scale = self.f_max_hz / norm
+        while math.hypot(u[0] * scale, u[1] * scale) > self.f_max_hz:
+            scale = math.nextafter(scale, 0.0)
+        return u * scale
