@@ -1,10 +1,12 @@
 """10,000 random, mutated and refused frames through the coil driver: the real firmware in simavr
-(and the Python emulator, its reference), in lockstep simulated time.
+and the Python emulator, in lockstep simulated time, paced like the link (one request, then its
+answer). tests/firmware/test_simavr_fuzz.py checks the firmware's counters against the host codec;
+this checks each frame: a resync after every one, and the NACK code of every refused frame.
 
-After every fuzzed frame comes a HEARTBEAT probe that must be ACKed (resync every time);
-every well-formed frame with a bad version, id, length, a NaN or a value out of limits must
-get its NACK; the coils never leave [-1, 1] and the applied command never exceeds the
-driver's limits; the firmware never crashes. Seeded: the same bytes every run.
+After every fuzzed frame comes a HEARTBEAT probe that must be ACKed; every well-formed frame with
+a bad version, id, length, a NaN or a value out of limits must get its NACK; the coils never leave
+[-1, 1] and the applied command never exceeds the driver's limits; the firmware never crashes.
+Seeded: the same bytes every run.
 """
 
 import numpy as np
