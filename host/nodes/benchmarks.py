@@ -197,7 +197,9 @@ def bench_frame_to_serial(quick: bool) -> dict:
     the router arrive on the pty. The controller steps on its own clock (control.dt_s), so the total
     includes the wait for its next tick; frames come at seeded random intervals of 1..2 periods so
     that the wait is sampled over the whole period. `processing` is the chain without that wait and
-    without the MPC step (frame -> state plus command -> bytes).
+    without the MPC step (frame -> state plus command -> bytes). A state that reaches the router just
+    before a tick but the controller just after it (a window of one bus hop and one step, under 1 %
+    of a period) is counted with that tick's command, one period too short.
     """
     from ..bus.messages import ReferencePoint
     from ..vision.benchmarks import LAB_FRAME
