@@ -83,6 +83,11 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert page.is_disabled("#workflow button[data-step=iterate]")  # not from the page yet, and it says why
     assert "not available from the page yet" in page.text_content("#workflow-why")
 
+    page.fill("#blur_px", "4")  # an even kernel: the page shows why, nothing changes
+    page.click("#detector-preview")
+    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector' && !n.ok)", timeout=10_000)
+    assert "blur_px" in page.text_content("#log")
+
     references = stack.bus.subscribe(ReferencePoint, depth=64)
     page.select_option("#shape", "circle")
     page.click("#path-start")

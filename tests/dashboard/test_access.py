@@ -1,0 +1,94 @@
+"""Who may use the dashboard: the access rule, and the real server refusing a non-local client.
+
+The non-local client is a real TCP connection from 127.0.0.2 (bound as the source address) to
+a server bound to 0.0.0.0: many checks call all of 127/8 local; ours trusts only 127.0.0.1/::1.
+"""
+
+import http.client
+import socket
+
+import pytest
+
+from cellbot.dashboard.access import TOKEN_HEADER, AccessPolicy, is_local
+from cellbot.dashboard.server import DashboardServer
+
+TOKEN = "correct-horse-battery-staple"
+
+
+@pytest.mark.parametrize("peer", ["127.0.0.1", "::1", "::ffff:127.0.0.1"])
+def test_only_the_machine_itself_is_local(peer):
+    assert is_local(peer)
+
+
+@pytest.mark.parametrize("peer", ["127.0.0.2", "127.1.2.3", "10.0.0.5", "192.168.1.20", "::ffff:10.0.0.5",
+                                  "fe80::1", "", None, "not-an-address"])  # fmt: skip
+def test_everything_else_is_not_local(peer):
+    assert not is_local(peer)
+
+
+def test_policy_needs_the_token_from_other_machines():
+    policy = AccessPolicy(TOKEN)
+    assert policy.refusal("127.0.0.1", None) == ""
+    assert policy.refusal("10.0.0.5", TOKEN) == ""
+    assert "token missing or wrong" in policy.refusal("10.0.0.5", None)
+    assert "token missing or wrong" in policy.refusal("10.0.0.5", TOKEN + "x")
+    assert "set [dashboard] token" in AccessPolicy("").refusal("10.0.0.5", TOKEN)
+
+
+@pytest.fixture
+def server():
+    server = DashboardServer(policy=AccessPolicy(TOKEN), on_request=lambda req, peer: None, hello={},
+                             host="0.0.0.0", port=0)  # fmt: skip
+    server.start()
+    yield server
+    server.stop()
+
+
+def get(server, path, *, source="127.0.0.1", headers=None):
+    conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=10, source_address=(source, 0))
+    try:
+        conn.request("GET", path, headers=headers or {})
+        response = conn.getresponse()
+        return response.status, response.read().decode(errors="replace"), response.getheader("Set-Cookie") or ""
+    finally:
+        conn.close()
+
+
+def test_a_non_local_client_without_the_token_is_refused(server):
+    status, body, _ = get(server, "/", source="127.0.0.2")
+    assert status == 403 and "token" in body
+    assert get(server, "/ws", source="127.0.0.2")[0] == 403
+    assert get(server, "/static/app.js", source="127.0.0.2")[0] == 403
+    assert get(server, "/?token=wrong", source="127.0.0.2")[0] == 403
+
+
+def test_a_non_local_client_with_the_token_is_served(server):
+    status, body, cookie = get(server, f"/?token={TOKEN}", source="127.0.0.2")
+    assert status == 200 and "STOP" in body
+    assert "cellbot_token=" in cookie and "HttpOnly" in cookie  # the page's WebSocket presents it again
+    assert get(server, "/health", source="127.0.0.2", headers={TOKEN_HEADER: TOKEN})[0] == 200
+    assert get(server, "/health", source="127.0.0.2", headers={"Cookie": f"cellbot_token={TOKEN}"})[0] == 200
+
+
+def test_the_rig_pc_itself_needs_no_token(server):
+    status, body, _ = get(server, "/")
+    assert status == 200 and "STOP" in body
+
+
+def test_a_websocket_from_another_sites_page_is_refused(server):
+    headers = {"Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
+               "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==", "Origin": "http://evil.example"}  # fmt: skip
+    status, body, _ = get(server, "/ws", headers=headers)
+    assert status == 403 and "evil.example" in body
+    ok = dict(headers, Origin=f"http://127.0.0.1:{server.port}")
+    assert get(server, "/ws", headers=ok)[0] == 101
+
+
+def test_a_taken_port_says_what_to_do():
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        server = DashboardServer(policy=AccessPolicy(), on_request=lambda req, peer: None, hello={},
+                                 port=taken.getsockname()[1])  # fmt: skip
+        with pytest.raises(OSError, match="choose another \\[dashboard\\] port"):
+            server.start()
