@@ -1,6 +1,6 @@
 """Deterministic random and mutated coil-driver frames for the fuzz tests.
 
-Three kinds, drawn from one numpy Generator so a seed fixes every byte:
+Three kinds, drawn from one random.Random (fast per draw) so a seed fixes every byte:
 - "mutated": a valid frame of a random message with one to four edits (bit flip,
   byte set, insert, delete, truncate, splice with another frame);
 - "random": random bytes of random length (mostly not COBS at all);
@@ -11,10 +11,11 @@ Three kinds, drawn from one numpy Generator so a seed fixes every byte:
 
 from __future__ import annotations
 
+import math
+import random
 import struct
 from dataclasses import dataclass
 
-import numpy as np
 from cobs import cobs
 
 from cellbot import protocol as p
@@ -37,9 +38,9 @@ class FuzzCase:
     seq: int | None = None  # for "refused": the seq its NACK answers
 
 
-def random_message(rng: np.random.Generator, defs=ALL_MESSAGES) -> p.Message:
+def random_message(rng: random.Random, defs=ALL_MESSAGES) -> p.Message:
     """A message with every field inside its limits."""
-    mdef = defs[rng.integers(len(defs))]
+    mdef = rng.choice(defs)
     kwargs = {}
     for f in mdef.fields:
         values = [_value(rng, f) for _ in range(f.count)]
@@ -57,56 +58,56 @@ def cobs_body(msg: p.Message, seq: int) -> bytes:
 
 
 def fuzz_cases(seed: int, n: int, defs=ALL_MESSAGES) -> list[FuzzCase]:
-    rng = np.random.default_rng(seed)
-    kinds = rng.choice(["mutated", "random", "refused"], size=n, p=[0.6, 0.2, 0.2])
+    rng = random.Random(seed)
+    kinds = rng.choices(["mutated", "random", "refused"], weights=[0.6, 0.2, 0.2], k=n)
     return [_case(rng, kind, defs) for kind in kinds]
 
 
-def _case(rng: np.random.Generator, kind: str, defs) -> FuzzCase:
+def _case(rng: random.Random, kind: str, defs) -> FuzzCase:
     if kind == "random":
-        return FuzzCase(kind, rng.integers(0, 256, size=int(rng.integers(1, 90)), dtype=np.uint8).tobytes())
+        return FuzzCase(kind, rng.randbytes(rng.randrange(1, 90)))
     if kind == "refused":
         data, error, driver_limit, seq = _refused(rng, defs)
         return FuzzCase(kind, data, error, driver_limit, seq)
-    data = bytearray(cobs_body(random_message(rng, defs), int(rng.integers(65536))))
-    for _ in range(int(rng.integers(1, 5))):
+    data = bytearray(cobs_body(random_message(rng, defs), rng.randrange(65536)))
+    for _ in range(rng.randrange(1, 5)):
         _mutate(rng, data, defs)
     return FuzzCase(kind, bytes(data))
 
 
-def _mutate(rng: np.random.Generator, data: bytearray, defs) -> None:
-    edit = int(rng.integers(6))
-    i = int(rng.integers(len(data))) if data else 0
+def _mutate(rng: random.Random, data: bytearray, defs) -> None:
+    edit = rng.randrange(6)
+    i = rng.randrange(len(data)) if data else 0
     if edit == 0 and data:
-        data[i] ^= 1 << int(rng.integers(8))
+        data[i] ^= 1 << rng.randrange(8)
     elif edit == 1 and data:
-        data[i] = int(rng.integers(256))
+        data[i] = rng.randrange(256)
     elif edit == 2:
-        data.insert(i, int(rng.integers(256)))
+        data.insert(i, rng.randrange(256))
     elif edit == 3 and len(data) > 1:
         del data[i]
     elif edit == 4:
-        del data[int(rng.integers(len(data) + 1)) :]
+        del data[rng.randrange(len(data) + 1) :]
     else:
-        other = cobs_body(random_message(rng, defs), int(rng.integers(65536)))
-        data[i:] = other[int(rng.integers(len(other))) :]
+        other = cobs_body(random_message(rng, defs), rng.randrange(65536))
+        data[i:] = other[rng.randrange(len(other)) :]
 
 
-def _refused(rng: np.random.Generator, defs) -> tuple[bytes, p.ErrorCode, bool, int]:
+def _refused(rng: random.Random, defs) -> tuple[bytes, p.ErrorCode, bool, int]:
     """A well-formed frame the receiver must NACK, the error it must give, whether only the driver's limit refuses it."""
-    seq = int(rng.integers(65536))
-    how = int(rng.integers(6))
+    seq = rng.randrange(65536)
+    how = rng.randrange(6)
     if how == 0:
-        body = p.raw_frame(random_message(rng, defs), seq, version=int(rng.choice([0, 2, 255])))[:-2]
+        body = p.raw_frame(random_message(rng, defs), seq, version=rng.choice([0, 2, 255]))[:-2]
         error = p.ErrorCode.BAD_VERSION
     elif how == 1:
         unused = sorted(set(range(256)) - {m.id for m in ALL_MESSAGES})
-        body = struct.pack("<BBH", p.PROTOCOL_VERSION, int(rng.choice(unused)), seq)
+        body = struct.pack("<BBH", p.PROTOCOL_VERSION, rng.choice(unused), seq)
         error = p.ErrorCode.UNKNOWN_MESSAGE
     elif how == 2:
-        mdef = defs[rng.integers(len(defs))]
-        size = int(rng.choice([s for s in range(0, 40) if s != mdef.payload_size]))
-        body = struct.pack("<BBH", p.PROTOCOL_VERSION, mdef.id, seq) + rng.bytes(size)
+        mdef = rng.choice(defs)
+        size = rng.choice([s for s in range(0, 40) if s != mdef.payload_size])
+        body = struct.pack("<BBH", p.PROTOCOL_VERSION, mdef.id, seq) + rng.randbytes(size)
         error = p.ErrorCode.BAD_LENGTH
     else:
         values, error = _bad_rolling(rng, how)
@@ -115,24 +116,23 @@ def _refused(rng: np.random.Generator, defs) -> tuple[bytes, p.ErrorCode, bool, 
     return cobs.encode(raw), error, how == 5, seq
 
 
-def _bad_rolling(rng: np.random.Generator, how: int) -> tuple[list[float], p.ErrorCode]:
-    values = [float(rng.uniform(0, DRIVER_F_MAX_HZ)), float(rng.uniform(-6, 6)), float(rng.uniform(0, 1))]
-    field = int(rng.integers(3))
+def _bad_rolling(rng: random.Random, how: int) -> tuple[list[float], p.ErrorCode]:
+    values = [rng.uniform(0, DRIVER_F_MAX_HZ), rng.uniform(-6, 6), rng.uniform(0, 1)]
+    field = rng.randrange(3)
     if how == 3:
-        values[field] = float(rng.choice([np.nan, np.inf, -np.inf]))
+        values[field] = rng.choice([math.nan, math.inf, -math.inf])
         return values, p.ErrorCode.NOT_FINITE
     if how == 4:
         limits = p.SetRolling.DEF.fields[field]
-        values[field] = float(limits.max + rng.uniform(0.01, 1e6)) if rng.random() < 0.5 else float(
-            limits.min - rng.uniform(0.01, 1e6))  # fmt: skip
+        values[field] = limits.max + rng.uniform(0.01, 1e6) if rng.random() < 0.5 else limits.min - rng.uniform(0.01, 1e6)
         return values, p.ErrorCode.OUT_OF_RANGE
-    values[0] = float(rng.uniform(DRIVER_F_MAX_HZ + 0.01, 100.0))  # within the protocol, above the driver's f_max
+    values[0] = rng.uniform(DRIVER_F_MAX_HZ + 0.01, 100.0)  # within the protocol, above the driver's f_max
     return values, p.ErrorCode.OUT_OF_RANGE
 
 
-def _value(rng: np.random.Generator, f) -> float | int:
+def _value(rng: random.Random, f) -> float | int:
     if f.is_float:
         lo, hi = (f.min, f.max) if f.min is not None else (-1e6, 1e6)
-        return float(np.float32(rng.uniform(lo, hi)))
+        return struct.unpack("<f", struct.pack("<f", rng.uniform(lo, hi)))[0]  # as a f32 field holds it
     lo, hi = (int(f.min), int(f.max)) if f.min is not None else _INT_RANGES[f.type]
-    return int(rng.integers(lo, hi + 1))
+    return rng.randint(lo, hi)

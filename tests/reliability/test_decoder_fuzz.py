@@ -1,9 +1,8 @@
 """100,000 random and mutated frames through the host's decoder: no crash, nothing out of limits,
 a resync after every one. Deterministic (fixed seed); the figures are printed (run with -s)."""
 
+import random
 import time
-
-import numpy as np
 
 from cellbot import protocol as p
 from cellbot.link.session import DriverSession
@@ -17,14 +16,14 @@ SEED = 20240909
 
 def test_the_host_decoder_survives_100k_fuzzed_frames_and_resyncs_after_each():
     cases = fuzz_cases(SEED, N_HOST)
-    rng = np.random.default_rng(SEED + 1)
+    rng = random.Random(SEED + 1)
     decoder = p.StreamDecoder()
     counts = {"packets": 0, "errors": 0, "refused_as_expected": 0}
     started = time.perf_counter()
     for i, case in enumerate(cases):
         probe = p.encode(p.Heartbeat(), i & 0xFFFF)
         stream = case.data + (b"\x00" if rng.random() < 0.5 else b"") + probe  # garbage ended by the probe, or not
-        cut = int(rng.integers(len(stream) + 1))
+        cut = rng.randrange(len(stream) + 1)
         items = decoder.feed(stream[:cut]) + decoder.feed(stream[cut:])  # split anywhere: state carries over
         *before, last = items
         assert isinstance(last, p.Packet) and last.seq == i & 0xFFFF and isinstance(last.message, p.Heartbeat), (

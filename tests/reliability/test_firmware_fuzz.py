@@ -9,6 +9,8 @@ a bad version, id, length, a NaN or a value out of limits must get its NACK; the
 Seeded: the same bytes every run.
 """
 
+import random
+
 import numpy as np
 import pytest
 
@@ -49,7 +51,7 @@ def handshake(backend, decoder):
 def test_fuzzed_frames_never_crash_the_driver_nor_drive_the_coils_out_of_limits(driver):
     name, backend = driver
     cases = fuzz_cases(SEED, N_FIRMWARE, COMMANDS)
-    rng = np.random.default_rng(SEED)
+    rng = random.Random(SEED)
     decoder = p.StreamDecoder()
     handshake(backend, decoder)
     duty_max, statuses, refusals_checked, missed = 0.0, [], 0, []
