@@ -85,11 +85,15 @@ class DashboardNode(Node):
         self.references = self.bus.publisher(ReferencePoint)
         cfg = self.rig.dashboard
         self.server = DashboardServer(policy=AccessPolicy(cfg.token), hello=self._hello(), host=cfg.bind,
-                                      port=cfg.port, on_request=lambda req, peer: self.inbox.put((req, peer)))  # fmt: skip
+                                      port=cfg.port, on_request=self._queue_request)  # fmt: skip
         self.server.start()
         self.detail = f"serving {self.server.url}"
         log.info("dashboard on %s", self.server.url)
         print(f"dashboard: {self.server.url}", flush=True)
+
+    def _queue_request(self, req: dict, peer: str) -> None:
+        """From the server's thread: handled in the node's loop, in order with the bus messages."""
+        self.inbox.put((req, peer))
 
     def step(self) -> None:
         now = self.clock()
@@ -301,7 +305,8 @@ class DashboardNode(Node):
             u = cmd.frequency_hz * np.array([[math.cos(cmd.heading_rad), math.sin(cmd.heading_rad)]])
             mean, std = self.model.disturbance(u)
             self.live.disturbance = {"unit": self.model.velocity_unit, "gp": self.model.has_gp,
-                                     "mean": np.round(mean[0], 3).tolist(), "std": np.round(std[0], 3).tolist()}  # fmt: skip
+                                     "mean": np.round(mean[0], 3).tolist(),
+                                     "std": np.round(std[0], 3).tolist()}  # fmt: skip
 
     def _hello(self) -> dict:
         control = self.rig.control
