@@ -32,7 +32,9 @@ def read_archive(path: str | Path, fmt: str, version: int, fix: str) -> tuple[di
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{path}: not a cellbot {what} file ({exc}); {fix}") from None
+        # numpy's text for a pickled object array suggests loading it unsafely: never repeat that advice
+        reason = "it holds pickled objects, which cellbot never loads" if "pickle" in str(exc) else str(exc)
+        raise DataError(f"{path}: not a cellbot {what} file ({reason}); {fix}") from None
     if not isinstance(loaded, np.lib.npyio.NpzFile):
         raise DataError(f"{path}: is a bare numpy array, not a cellbot {what} file (a legacy recording? "
                         "import it with `cellbot data import-legacy`)")
