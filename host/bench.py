@@ -244,13 +244,20 @@ def machine() -> dict[str, Any]:
                 break
     info = {"cpu": model, "cores": os.cpu_count(), "cores_usable": len(os.sched_getaffinity(0)),
             "load_average_1min": round(os.getloadavg()[0], 2), "python": platform.python_version(),
-            "platform": platform.platform()}  # fmt: skip
+            "platform": platform.platform(), "thread_pools": _thread_pools()}  # fmt: skip
     with contextlib.suppress(OSError, subprocess.SubprocessError):
         commit = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent,
                                 capture_output=True, text=True, timeout=5).stdout.strip()  # fmt: skip
         if commit:
             info["git"] = commit
     return info
+
+
+def _thread_pools() -> str:
+    """The BLAS / OpenMP pools loaded now and their thread counts (numpy's and scipy's, e.g. openblas 2)."""
+    from threadpoolctl import threadpool_info
+
+    return ", ".join(sorted({f"{p['internal_api']} {p['num_threads']}" for p in threadpool_info()}))
 
 
 def versions() -> dict[str, str]:
@@ -312,7 +319,7 @@ def print_report(doc: dict[str, Any], console) -> None:
     m = doc["machine"]
     console.print(f"[bold]cellbot bench[/bold]{' --quick' if doc['quick'] else ''}: {m['cpu']}, {m['cores']} cores "
                   f"({m['cores_usable']} usable), load {m['load_average_1min']} at start, Python {m['python']}, "
-                  f"{m['platform']}{', git ' + m['git'] if 'git' in m else ''}")  # fmt: skip
+                  f"{m['platform']}, threads {m['thread_pools']}{', git ' + m['git'] if 'git' in m else ''}")  # fmt: skip
     console.print("versions: " + ", ".join(f"{k} {v}" for k, v in doc["versions"].items()))
     console.print("Wall-clock times on this machine: medians are the figures to compare between runs (they "
                   "need a quiet machine); p99 shows its noise. Nothing is asserted.")

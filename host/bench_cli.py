@@ -12,11 +12,14 @@ def register(sub) -> None:
     bench.add_argument("--json", action="store_true", help="print the report as JSON instead of tables")
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks of the suite")
     bench.add_argument("--list", action="store_true", help="list the suite's benchmarks and exit")
+    bench.add_argument("--blas-threads", type=int, metavar="N",
+                       help="limit BLAS/OpenMP threads in this process (default: the libraries' own); 1 steadies a busy machine")
     bench.set_defaults(func=_bench)  # fmt: skip
 
 
 def _bench(args) -> int:
     from rich.console import Console
+    from threadpoolctl import threadpool_limits
 
     from . import bench
     from .cli import UserError
@@ -29,15 +32,18 @@ def _bench(args) -> int:
         chosen = bench.select(args.only)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    if args.blas_threads is not None and args.blas_threads < 1:
+        raise UserError(f"--blas-threads {args.blas_threads}: give a thread count of 1 or more")
     progress = Console(stderr=True)
-    machine_info, versions = bench.machine(), bench.versions()
     outcomes = []
-    for item in chosen:
-        with progress.status(f"{item.name}: {item.title}"):
-            outcome = bench.run(item, args.quick)
-        progress.print(f"{item.name}: {outcome.status} in {outcome.wall_s:.1f} s"
-                       + (f" ({outcome.reason})" if outcome.reason else ""))  # fmt: skip
-        outcomes.append(outcome)
+    with threadpool_limits(args.blas_threads):  # None: no limit
+        machine_info, versions = bench.machine(), bench.versions()
+        for item in chosen:
+            with progress.status(f"{item.name}: {item.title}"):
+                outcome = bench.run(item, args.quick)
+            progress.print(f"{item.name}: {outcome.status} in {outcome.wall_s:.1f} s"
+                           + (f" ({outcome.reason})" if outcome.reason else ""))  # fmt: skip
+            outcomes.append(outcome)
     doc = bench.report(outcomes, args.quick, machine_info, versions)
     if args.json:
         print(json.dumps(doc, indent=2))

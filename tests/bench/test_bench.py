@@ -71,7 +71,7 @@ def test_report_is_versioned_json_and_prints_misses_and_skips():
     skipped = bench.Outcome(bench.Benchmark("fw", "Firmware", "m:bench_fw", ()), "skipped", reason="no simavr")
     doc = json.loads(json.dumps(bench.report([ok, skipped], True, bench.machine(), bench.versions())))
     assert (doc["format"], doc["version"], doc["quick"]) == ("cellbot-bench", 1, True)
-    assert doc["machine"]["cores"] >= 1 and "numpy" in doc["versions"]
+    assert doc["machine"]["cores"] >= 1 and "numpy" in doc["versions"] and doc["machine"]["thread_pools"]
     assert doc["benchmarks"][0]["figures"][0]["meets"] is True
     assert doc["benchmarks"][1] | {"wall_s": 0} == {"name": "fw", "title": "Firmware", "function": "m:bench_fw",
                                                     "status": "skipped", "reason": "no simavr", "wall_s": 0,
@@ -98,6 +98,8 @@ def test_cli_runs_a_benchmark_and_prints_json(capfd):
     assert (rig["status"], rig["reason"]) == ("ok", "") and rig["results"]["realtime_factor"] > 0
 
 
-def test_cli_refuses_an_unknown_benchmark_in_one_line(capfd):
-    assert main(["bench", "--only", "nope"]) == 2
-    assert capfd.readouterr().err.strip().startswith("cellbot bench: error: unknown benchmark nope")
+@pytest.mark.parametrize("argv, message", [(["--only", "nope"], "unknown benchmark nope; the suite has: "),
+                                           (["--blas-threads", "0"], "--blas-threads 0: give a thread count of 1")])
+def test_cli_refuses_bad_options_in_one_line(capfd, argv, message):
+    assert main(["bench", *argv]) == 2
+    assert capfd.readouterr().err.strip().startswith(f"cellbot bench: error: {message}")
