@@ -1,5 +1,9 @@
 """The controller node: one FieldCommand every control period (control.dt_s).
 
+Each period starts when a new RobotState arrives (the camera paces the loop, and
+a frame's command leaves without waiting for a clock tick), within a window
+around the period's nominal start; without states it runs on the clock.
+
 What it commands, in order of precedence:
 - a workflow job (`cellbot collect / track / iterate` against the live stack):
   requested on `svc/controller/job` (a cellbot.workflow.jobs.JobSpec), run as
@@ -33,6 +37,9 @@ from .base import Node
 
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
 JOB_START_TIMEOUT_S = 60.0  # a job waiting this long for the supervisor's all-clear fails
+# A period starts with the first new state after (next tick - EARLY) and at the latest at (next tick + LATE).
+EARLY_FRACTION = 0.2
+LATE_FRACTION = 0.5
 
 
 class ControllerNode(Node):
@@ -76,13 +83,16 @@ class ControllerNode(Node):
         self._next_s = self._tick_s = self.clock()
 
     def step(self) -> None:
-        self.stopping.wait(max(0.0, self._next_s - self.clock()))
+        """One control period, started by a new RobotState (so a frame's command leaves at once),
+        or by the clock when no state comes (then the stale state counts as lost)."""
+        self.stopping.wait(max(0.0, self._next_s - EARLY_FRACTION * self.period_s - self.clock()))
+        fresh = self.states.get(timeout_s=max(0.0, self._next_s + LATE_FRACTION * self.period_s - self.clock()))
         now = self.clock()
         self._next_s = max(self._next_s + self.period_s, now)
         status = self.supervisor.get(0)
         if status is not None:
             self._held, self._reason_held = status.safe, status.reason
-        self._state = self.states.get(0) or self._state
+        self._state = fresh or self._state
         self._reference = self.references.get(0) or self._reference
         self._take_requests(now)
         if self._job is not None:
