@@ -52,6 +52,12 @@ class MpcConfig:
       baseline), "gp_constant" (the disturbance at the current command, held over
       the horizon: the paper) or "gp_along_horizon" (evaluated along the predicted
       controls, re-linearised at the previous solution for `sequential_iterations` QPs).
+    linearisation_starts: gp_along_horizon also re-linearises from this many constant plans
+      at f_max, headings spread over the turn, and keeps the plan of least cost under the
+      model itself (0: the previous plan only). When the disturbance depends strongly on the
+      heading, the velocity map is not convex in u, and a single linearisation can settle on
+      a heading that is a poor local optimum and keep it (the strong_flow scenario: 9 s at
+      10 um/s against a 15 um/s reference, with an accurate model).
     disk_sides: sides of the polygon inscribed in the disk |u| <= f_max (a multiple of
       4: the faces normal to x and y become the cheap variable bounds).
     formulation: "condensed" (dense, controls only: fastest for short horizons) or
@@ -70,6 +76,7 @@ class MpcConfig:
     r: np.ndarray = field(default_factory=lambda: 0.01 * np.eye(2))
     mode: str = "gp_constant"
     sequential_iterations: int = 3
+    linearisation_starts: int = 8
     disk_sides: int = 16
     formulation: str = "condensed"
     f_max_hz: float | None = None
@@ -94,6 +101,10 @@ class MpcConfig:
         if (isinstance(self.sequential_iterations, bool) or not isinstance(self.sequential_iterations, int)
                 or self.sequential_iterations < 1):
             raise ValueError(f"{src}: sequential_iterations = {self.sequential_iterations!r}; it must be an integer >= 1")
+        if (isinstance(self.linearisation_starts, bool) or not isinstance(self.linearisation_starts, int)
+                or self.linearisation_starts < 0):
+            raise ValueError(f"{src}: linearisation_starts = {self.linearisation_starts!r}; it must be an integer >= 0 "
+                             "(0: linearise at the previous plan only)")
         if (isinstance(self.disk_sides, bool) or not isinstance(self.disk_sides, int)
                 or self.disk_sides < 4 or self.disk_sides % 4):
             raise ValueError(f"{src}: disk_sides = {self.disk_sides!r}; it must be a multiple of 4 (16 keeps 98 % of f_max)")

@@ -19,7 +19,7 @@ import numpy as np
 from .command import FieldCommand
 from .config import MpcConfig
 from .frequency_disk import FrequencyDisk
-from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP
+from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP, stage_weights
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,10 @@ class MpcController:
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
         self._qp = qp_class(gains, cfg.dt_s, cfg.q, cfg.r, cfg.gamma, self.disk)
+        self._weights = stage_weights(cfg.q, cfg.gamma, cfg.horizon)
+        headings = 2 * np.pi * np.arange(cfg.linearisation_starts) / max(1, cfg.linearisation_starts)
+        starts = self.disk.face_distance_hz * np.column_stack([np.cos(headings), np.sin(headings)])
+        self._start_plans = np.repeat(starts[:, None, :], cfg.horizon, axis=1)
         self._refused: str | None = None
         self.reset()
 
@@ -168,30 +172,60 @@ class MpcController:
         return self._command(solution, velocity, solves=1, iterations=solution.iterations)
 
     def _along_horizon(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
-        """Sequential QPs, each linearising the disturbance along the previous plan:
-        d(u) ~ d(v) + J(v) (u - v), J by forward differences in one batched model call."""
+        """Sequential QPs, each linearising the disturbance along the previous iterate:
+        d(u) ~ d(v) + J(v) (u - v), J by forward differences. Run from the previous plan and from
+        the start plans together (one batched model call per round of QPs); the plan of least
+        cost under the model itself wins, the previous plan's on a tie."""
         n, dt = self.config.horizon, self.config.dt_s
-        plan = (np.vstack([self._plan[1:], self._plan[-1:]]) if self._plan is not None
+        warm = (np.vstack([self._plan[1:], self._plan[-1:]]) if self._plan is not None
                 else np.repeat(self._applied[None], n, axis=0))
+        plans = np.concatenate([warm[None], self._start_plans])
         step_hz = 1e-4 * self.f_max_hz
+        solutions: list[QpSolution | None] = [None] * len(plans)
+        velocities: list[np.ndarray | None] = [None] * len(plans)
+        active = np.ones(len(plans), dtype=bool)
         solves = iterations = 0
         for _ in range(self.config.sequential_iterations):
-            mean = self._disturbance_mean(np.vstack([plan, plan + [step_hz, 0.0], plan + [0.0, step_hz]]))
+            rows = np.flatnonzero(active)
+            if not len(rows):
+                break
+            batch = plans[rows]
+            probes = np.concatenate([batch, batch + [step_hz, 0.0], batch + [0.0, step_hz]])
+            mean = self._disturbance_mean(probes.reshape(-1, 2))
             if mean is None:
                 return self._field_off("model disturbance is not finite along the planned controls")
-            velocity = mean[:n]
-            jacobian = np.stack([mean[n:2 * n] - velocity, mean[2 * n:] - velocity], axis=-1) / step_hz
-            self._qp.set_gains(self._gain + jacobian)
-            offsets = dt * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
-            solution = self._qp.solve(p0, offsets, refs)
-            solves, iterations = solves + 1, iterations + solution.iterations
-            if not solution.solved:
-                break
-            moved = np.abs(solution.controls - plan).max()
-            plan = solution.controls
-            if moved <= SEQUENTIAL_TOLERANCE_HZ:
-                break
-        return self._command(solution, velocity, solves, iterations)
+            mean = mean.reshape(3, len(rows), n, 2)
+            for j, i in enumerate(rows):
+                velocity = mean[0, j]
+                jacobian = np.stack([mean[1, j] - velocity, mean[2, j] - velocity], axis=-1) / step_hz
+                self._qp.set_gains(self._gain + jacobian)
+                solution = self._qp.solve(p0, dt * (velocity - np.einsum("tij,tj->ti", jacobian, plans[i])), refs)
+                solutions[i], velocities[i] = solution, velocity
+                solves, iterations = solves + 1, iterations + solution.iterations
+                if not solution.solved:
+                    active[i] = False
+                    continue
+                moved = np.abs(solution.controls - plans[i]).max()
+                plans[i] = solution.controls
+                active[i] = moved > SEQUENTIAL_TOLERANCE_HZ
+        solved = [i for i, s in enumerate(solutions) if s.solved and np.isfinite(s.controls).all()]
+        if not solved:
+            return self._command(solutions[0], velocities[0], solves, iterations)
+        costs = self._model_costs(p0, refs, np.stack([solutions[i].controls for i in solved]))
+        if costs is None:
+            return self._field_off("model disturbance is not finite along the planned controls")
+        best = solved[int(np.argmin(costs))]
+        return self._command(solutions[best], velocities[best], solves, iterations)
+
+    def _model_costs(self, p0: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> np.ndarray | None:
+        """The MPC cost of plans (m, N, 2) with the model's own velocity, G u + d(u), not a linearisation."""
+        mean = self._disturbance_mean(controls.reshape(-1, 2))
+        if mean is None:
+            return None
+        velocity = controls @ self._gain.T + mean.reshape(controls.shape)
+        error = p0 + self.config.dt_s * np.cumsum(velocity, axis=1) - refs
+        return (np.einsum("mti,tij,mtj->m", error, self._weights, error)
+                + np.einsum("mti,ij,mtj->m", controls, self.config.r, controls))
 
     def _disturbance_mean(self, u: np.ndarray) -> np.ndarray | None:
         mean = np.asarray(self.model.disturbance(u)[0], dtype=float)

@@ -123,7 +123,7 @@ class CondensedTrackingQP:
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
         self._solver.update(c=self.linear_term(p0_um, offsets_um, refs_um))
         status = self._solver.solve()
-        controls = self._solver.result.x
+        controls = np.array(self._solver.result.x)  # a copy: the solver reuses its result buffer on the next solve
         return _solution(self._solver, controls.reshape(-1, 2), self.predicted_path(p0_um, offsets_um, controls), status)
 
 

@@ -30,3 +30,38 @@ class AffineModel:
 
 # A gain with rotation (about 95 degrees, as the lab data shows), unequal axes and a flip.
 LAB_LIKE_GAIN = np.array([[-1.2, -14.0], [-12.5, 0.8]])
+
+
+class HeadingBiasModel:
+    """The simulator's kind of disturbance: a bias f b [cos(2 h + phase), sin(2 h + phase)] that turns
+    twice as fast as the heading h, plus a flow. With b about half the rolling gain the velocity map
+    is not convex in u: in some directions no steady command is fast (the strong_flow scenario)."""
+
+    def __init__(self, gain_matrix, bias_um_per_cycle, phase_rad, flow_um_s, *, rig="testrig",
+                 velocity_unit="um/s", f_max_hz=5.0):
+        self.gain_matrix = np.asarray(gain_matrix, dtype=float)
+        self.bias = bias_um_per_cycle
+        self.phase_rad = phase_rad
+        self.flow = np.asarray(flow_um_s, dtype=float)
+        self.rig = rig
+        self.velocity_unit = velocity_unit
+        self.f_max_hz = f_max_hz
+
+    def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(u, dtype=float)
+        angle = 2 * np.arctan2(u[:, 1], u[:, 0]) + self.phase_rad
+        bias = self.bias * np.hypot(u[:, 0], u[:, 1])[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        return bias + self.flow, np.full(u.shape, 0.1)
+
+    def velocity(self, u: np.ndarray) -> np.ndarray:
+        return self.gain_matrix @ u + self.disturbance(np.asarray(u, dtype=float)[None])[0][0]
+
+
+def _rotation(angle_rad: float) -> np.ndarray:
+    return np.array([[np.cos(angle_rad), -np.sin(angle_rad)], [np.sin(angle_rad), np.cos(angle_rad)]])
+
+
+# sim/scenarios/strong_flow.toml's physics at 3 Hz: a0 = 5.2 um/cycle, axis gains 1.1 / 0.9, motion
+# 95 degrees from the command, bias 2.8 um/cycle at phase 2 rad, flow (-6, 3.5) um/s.
+STRONG_FLOW_LIKE = dict(gain_matrix=5.2 * np.diag([1.1, 0.9]) @ _rotation(np.radians(95.0)),
+                        bias_um_per_cycle=2.8, phase_rad=2.0, flow_um_s=(-6.0, 3.5))

@@ -5,9 +5,9 @@ import pytest
 
 from cellbot import protocol
 from cellbot.control import MpcConfig, MpcController
-from cellbot.control.references import circle
+from cellbot.control.references import circle, line
 
-from .fake_model import LAB_LIKE_GAIN, AffineModel
+from .fake_model import LAB_LIKE_GAIN, STRONG_FLOW_LIKE, AffineModel, HeadingBiasModel
 from .reference_solver import all_face_normals, solve_reference
 
 SLOPE = np.array([[1.5, -0.8], [0.6, 2.0]])  # disturbance grows with the command
@@ -52,18 +52,25 @@ def test_gp_constant_holds_the_disturbance_at_the_expected_current_command(formu
 
 @pytest.mark.parametrize("formulation", ["condensed", "sparse"])
 def test_gp_along_horizon_solves_the_true_problem_for_an_affine_disturbance(formulation):
-    """An affine disturbance is linearised exactly, so the sequential QPs reach the true optimum."""
+    """An affine disturbance is linearised exactly, so the sequential QPs reach the true optimum
+    (from the previous plan and from every start plan: 2 or 3 QPs each)."""
     controller, _ = _controller("gp_along_horizon", formulation)
     result = controller.step(np.zeros(2), REFS)
     expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
-    assert result.ok and 2 <= result.qp_solves <= 3
+    plans = 1 + controller.config.linearisation_starts
+    assert result.ok and 2 * plans <= result.qp_solves <= 3 * plans
     np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
 
 
-def test_gp_along_horizon_batches_one_model_call_per_qp():
+def test_gp_along_horizon_batches_one_model_call_per_round_of_qps():
+    """Each round linearises every plan still moving in one call (value and two probes per control),
+    and one more call scores the solutions."""
     controller, model = _controller("gp_along_horizon")
     result = controller.step(np.zeros(2), REFS)
-    assert len(model.calls) == result.qp_solves and model.calls[0].shape == (12, 2)
+    plans = 1 + controller.config.linearisation_starts
+    assert model.calls[0].shape == (3 * plans * 4, 2)
+    assert 3 <= len(model.calls) <= controller.config.sequential_iterations + 1
+    assert model.calls[-1].shape == (plans * 4, 2) and result.qp_solves >= plans
 
 
 def test_command_is_the_first_control_as_frequency_and_heading():
@@ -104,3 +111,40 @@ def test_modelled_disturbance_improves_closed_loop_tracking():
     none, constant, along = (_closed_loop_error(m) for m in ("none", "gp_constant", "gp_along_horizon"))
     assert along < constant < none
     assert along < 0.5  # the model is exact: only the horizon's discretisation remains
+
+
+def _line_error(starts):
+    """Mean error (um) tracking 15 um/s along -135 degrees, where the strong_flow-like plant is slowest,
+    with a plant the model describes exactly."""
+    model = HeadingBiasModel(**STRONG_FLOW_LIKE)
+    config = MpcConfig(rig="testrig", mode="gp_along_horizon", linearisation_starts=starts)
+    controller = MpcController(config, model)
+    path = line([0.0, 0.0], [-110.0, -110.0], 15.0)
+    p, errors = path.position(0.0), []
+    for k in range(100):
+        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+        assert result.ok
+        p = p + 0.1 * model.velocity(result.command.control)
+        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    return np.mean(errors)
+
+
+def test_gp_along_horizon_escapes_a_poor_local_linearisation():
+    """No steady command moves this plant at 15 um/s along -135 degrees, alternating two headings
+    does. Linearised only at its previous plan the MPC settles on one heading and falls behind;
+    the start plans find the alternation."""
+    assert _line_error(starts=MpcConfig(rig="testrig").linearisation_starts) < 1.5
+    assert _line_error(starts=0) > 4.0  # what the previous plan alone gives (the old behaviour)
+
+
+def test_start_plans_never_lose_to_the_previous_plan():
+    """The previous plan's solution is one of the candidates and wins ties, so the chosen plan costs
+    no more under the model than the previous plan alone would."""
+    model = HeadingBiasModel(**STRONG_FLOW_LIKE)
+    alone = MpcController(MpcConfig(rig="testrig", mode="gp_along_horizon", linearisation_starts=0), model)
+    multi = MpcController(MpcConfig(rig="testrig", mode="gp_along_horizon"), model)
+    refs = np.array([[-1.1, -1.1], [-2.2, -2.2], [-3.3, -3.3], [-4.4, -4.4]])
+    for controller in (alone, multi):
+        result = controller.step(np.zeros(2), refs)
+        controller.cost = controller._model_costs(np.zeros(2), refs, result.planned_controls[None])[0]
+    assert multi.cost <= alone.cost + 1e-9

@@ -85,3 +85,14 @@ def test_polygon_is_inscribed_in_the_disk():
     assert np.all(disk.contains(vertices, slack_hz=1e-12))
     assert np.all(disk.contains(on_circle * np.cos(np.pi / 12), slack_hz=1e-12))
     assert not np.any(disk.contains(on_circle * 1.0001))
+
+
+@pytest.mark.parametrize("qp_class", FORMULATIONS)
+def test_a_solution_keeps_its_values_after_the_next_solve(qp_class):
+    """The controller compares several solutions of one step, so a solution must not alias the solver's buffer."""
+    gains, p0, refs, offsets = _case(0, 4, 30.0)
+    qp = qp_class(gains, 0.1, Q_COUPLED, R, 0.85, FrequencyDisk(5.0, 16))
+    first = qp.solve(p0, offsets, refs)
+    kept = first.controls.copy()
+    qp.solve(-p0, offsets, -refs)
+    np.testing.assert_array_equal(first.controls, kept)

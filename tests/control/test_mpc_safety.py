@@ -138,6 +138,8 @@ def test_solver_failure_gives_field_off():
     ({"f_max_hz": -1.0}, "f_max_hz"),
     ({"amplitude": 0.0}, "amplitude"),
     ({"sequential_iterations": 0}, "sequential_iterations"),
+    ({"linearisation_starts": -1}, "linearisation_starts"),
+    ({"linearisation_starts": 2.0}, "linearisation_starts"),
 ])
 def test_invalid_settings_fail_at_construction_naming_the_key(config, key):
     with pytest.raises(ValueError, match=key):
