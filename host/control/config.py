@@ -58,6 +58,10 @@ class MpcConfig:
       heading, the velocity map is not convex in u, and a single linearisation can settle on
       a heading that is a poor local optimum and keep it (the strong_flow scenario: 9 s at
       10 um/s against a 15 um/s reference, with an accurate model).
+    dead_time_periods: control periods between a command and the motion it causes (the camera,
+      the actuation latency). The plan then starts where the commands already sent will have
+      taken the bot, and is compared with the reference that much later (the reference's last
+      step extrapolated for the periods past r_N). None: the model's lag_s in whole periods.
     disk_sides: sides of the polygon inscribed in the disk |u| <= f_max (a multiple of
       4: the faces normal to x and y become the cheap variable bounds).
     formulation: "condensed" (dense, controls only: fastest for short horizons) or
@@ -77,6 +81,7 @@ class MpcConfig:
     mode: str = "gp_constant"
     sequential_iterations: int = 3
     linearisation_starts: int = 8
+    dead_time_periods: int | None = None
     disk_sides: int = 16
     formulation: str = "condensed"
     f_max_hz: float | None = None
@@ -105,6 +110,11 @@ class MpcConfig:
                 or self.linearisation_starts < 0):
             raise ValueError(f"{src}: linearisation_starts = {self.linearisation_starts!r}; it must be an integer >= 0 "
                              "(0: linearise at the previous plan only)")
+        if self.dead_time_periods is not None and (
+                isinstance(self.dead_time_periods, bool) or not isinstance(self.dead_time_periods, int)
+                or not 0 <= self.dead_time_periods < self.horizon):
+            raise ValueError(f"{src}: dead_time_periods = {self.dead_time_periods!r}; it must be an integer in "
+                             f"0..horizon-1 ({self.horizon - 1}), or left out to use the model's lag")
         if (isinstance(self.disk_sides, bool) or not isinstance(self.disk_sides, int)
                 or self.disk_sides < 4 or self.disk_sides % 4):
             raise ValueError(f"{src}: disk_sides = {self.disk_sides!r}; it must be a multiple of 4 (16 keeps 98 % of f_max)")

@@ -10,6 +10,7 @@ and an unusable model raise ValueError at construction instead, outside the loop
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from typing import Protocol
@@ -106,6 +107,9 @@ class MpcController:
         headings = 2 * np.pi * np.arange(cfg.linearisation_starts) / max(1, cfg.linearisation_starts)
         starts = self.disk.face_distance_hz * np.column_stack([np.cos(headings), np.sin(headings)])
         self._start_plans = np.repeat(starts[:, None, :], cfg.horizon, axis=1)
+        lag_periods = math.ceil(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s - 1e-6)
+        self.dead_time_periods = min(max(0, lag_periods), cfg.horizon - 1) if cfg.dead_time_periods is None \
+            else cfg.dead_time_periods
         self._refused: str | None = None
         self.reset()
 
@@ -123,6 +127,7 @@ class MpcController:
     def reset(self) -> None:
         """Forget the applied command and the last plan (e.g. after the field was off)."""
         self._applied = np.zeros(2)
+        self._pending = np.zeros((self.dead_time_periods, 2))  # sent, not yet moving the bot (oldest first)
         self._plan: np.ndarray | None = None
         self._last_reason: str | None = None
 
@@ -155,6 +160,10 @@ class MpcController:
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
         if not np.isfinite(refs).all():
             return self._field_off("reference contains a non-finite point")
+        if self.dead_time_periods:
+            p0, refs = self._after_dead_time(p0, refs)
+            if p0 is None:
+                return self._field_off("model disturbance is not finite at the commands already sent")
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
         if self.config.mode == "gp_constant":
@@ -170,6 +179,20 @@ class MpcController:
             velocity = np.zeros((n, 2))
         solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
         return self._command(solution, velocity, solves=1, iterations=solution.iterations)
+
+    def _after_dead_time(self, p0: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """Where the commands already sent leave the bot (by this mode's model), and the reference from
+        then on: r_{d+1}..r_N, then r_N's last step repeated."""
+        d = self.dead_time_periods
+        velocity = self._pending @ self._gain.T
+        if self.config.mode != "none":
+            mean = self._disturbance_mean(self._pending)
+            if mean is None:
+                return None, refs
+            velocity = velocity + mean
+        last_step = refs[-1] - (refs[-2] if len(refs) > 1 else p0)
+        later = refs[-1] + last_step * np.arange(1, d + 1)[:, None]
+        return p0 + self.config.dt_s * velocity.sum(axis=0), np.vstack([refs[d:], later])
 
     def _along_horizon(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
         """Sequential QPs, each linearising the disturbance along the previous iterate:
@@ -240,12 +263,17 @@ class MpcController:
             return self._field_off("QP returned a non-finite solution")
         u0 = self.disk.clip(solution.controls[0])
         command = FieldCommand.from_control(u0, self.config.amplitude)
-        self._applied = u0
+        self._sent(u0)
         self._plan = solution.controls
         return StepResult(command, None, solution.status, solution.controls, solution.path_um, velocity,
                           solves, iterations)
 
+    def _sent(self, u: np.ndarray) -> None:
+        self._applied = u
+        if self.dead_time_periods:
+            self._pending = np.vstack([self._pending[1:], u[None]])
+
     def _field_off(self, reason: str) -> StepResult:
-        self._applied = np.zeros(2)
+        self._sent(np.zeros(2))
         self._plan = None
         return StepResult(FieldCommand.field_off(), reason, "field_off")

@@ -148,3 +148,40 @@ def test_start_plans_never_lose_to_the_previous_plan():
         result = controller.step(np.zeros(2), refs)
         controller.cost = controller._model_costs(np.zeros(2), refs, result.planned_controls[None])[0]
     assert multi.cost <= alone.cost + 1e-9
+
+
+def _dead_time_error(dead_time_periods):
+    """Mean error (um) on a circle when the plant moves with the command sent one period earlier."""
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    model.lag_s = 0.1
+    config = MpcConfig(rig="testrig", mode="gp_along_horizon", dead_time_periods=dead_time_periods)
+    controller = MpcController(config, model)
+    path = circle(40.0, 15.0)
+    p, sent, errors = path.position(0.0), np.zeros(2), []
+    for k in range(120):
+        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+        p, sent = p + 0.1 * model.velocity(sent), result.command.control
+        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    return controller.dead_time_periods, np.mean(errors[20:])
+
+
+def test_dead_time_from_the_models_lag_is_compensated():
+    """Planned as if the command moved the bot at once, a one-period dead time makes the MPC
+    overshoot and oscillate; starting the plan where the sent command leaves the bot does not."""
+    periods, compensated = _dead_time_error(None)
+    _, ignored = _dead_time_error(0)
+    assert periods == 1
+    assert compensated < 0.5 and ignored > 3 * compensated
+
+
+def test_plan_starts_where_the_commands_already_sent_leave_the_bot():
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_constant", dead_time_periods=2), model)
+    first = controller.step(np.zeros(2), REFS)
+    second = controller.step(np.zeros(2), REFS)
+    u0, u1 = first.planned_controls[0], second.planned_controls[0]
+    third = controller.step(np.zeros(2), REFS)
+    start = 0.1 * (model.velocity(u0) + model.velocity(u1))
+    # the first predicted position is one period after the pending commands, under the plan's first control
+    velocity = LAB_LIKE_GAIN @ third.planned_controls[0] + third.disturbance_velocity[0]
+    np.testing.assert_allclose(third.predicted_path_um[0], start + 0.1 * velocity, atol=1e-6)

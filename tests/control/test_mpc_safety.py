@@ -140,6 +140,8 @@ def test_solver_failure_gives_field_off():
     ({"sequential_iterations": 0}, "sequential_iterations"),
     ({"linearisation_starts": -1}, "linearisation_starts"),
     ({"linearisation_starts": 2.0}, "linearisation_starts"),
+    ({"dead_time_periods": 4}, "dead_time_periods"),
+    ({"dead_time_periods": -1}, "dead_time_periods"),
 ])
 def test_invalid_settings_fail_at_construction_naming_the_key(config, key):
     with pytest.raises(ValueError, match=key):
