@@ -63,6 +63,52 @@ class Detection(BusMessage):
 
 
 @dataclass
+class VisionPick(BusMessage):
+    """The operator's choice of which object is the cellbot: track the blob nearest this sensor pixel."""
+
+    TOPIC: ClassVar[str] = "vision/pick"
+    x_px: float = float("nan")
+    y_px: float = float("nan")
+    source: str = ""  # who asked (node and client address), for the log
+
+
+@dataclass
+class VisionSettingsUpdate(BusMessage):
+    """New values for the running vision node's [vision] settings (cellbot.rig.VisionSettings);
+    None keeps the value in effect. The node checks them by the rig file's rules and answers in
+    VisionStatus."""
+
+    TOPIC: ClassVar[str] = "vision/settings"
+    threshold: int | None = None
+    dark_contrast: float | None = None
+    blur_px: int | None = None
+    min_area_px: float | None = None
+    max_area_px: float | None = None
+    roi_px: int | None = None
+    reacquire_after_frames: int | None = None
+    acquire_downscale: int | None = None
+    source: str = ""
+
+
+@dataclass
+class VisionStatus(BusMessage):
+    """What the vision node applies now, and its answer to the last pick or settings request.
+
+    Published after every answer and once a second, so a page that opens later sees it too.
+    """
+
+    TOPIC: ClassVar[str] = "vision/status"
+    settings: dict = field(default_factory=dict)  # every [vision] setting in effect
+    target: str = "best"  # "best" (acquisition's choice) or "picked" (the operator's, since `picked_px`)
+    picked_px: list = field(default_factory=list)  # [x, y] where the operator's pick was found
+    answered: int = 0  # requests answered so far (a new answer: this grew)
+    request: str = ""  # the last answered request: "pick" | "settings"
+    ok: bool = True
+    text: str = ""  # what was done, or why it was refused
+    source: str = ""  # who asked
+
+
+@dataclass
 class RobotState(BusMessage):
     """Estimated stage position and filtered velocity of the cellbot."""
 
@@ -196,5 +242,5 @@ class Frame:
         return cls(t_ns, seq, pixels, x, y)
 
 
-ALL_TYPES = (Frame, Detection, RobotState, ReferencePoint, FieldCommand, OperatorStop, FirmwareStatus,
-             NodeHeartbeat, SupervisorStatus, JobStatus)  # fmt: skip
+ALL_TYPES = (Frame, Detection, VisionPick, VisionSettingsUpdate, VisionStatus, RobotState, ReferencePoint,
+             FieldCommand, OperatorStop, FirmwareStatus, NodeHeartbeat, SupervisorStatus, JobStatus)  # fmt: skip

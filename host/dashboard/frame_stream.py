@@ -67,14 +67,10 @@ class FrameEncoder:
 
 def mask_preview(pixels: np.ndarray, window: Window, detector: DarkBlobDetector) -> tuple[np.ndarray, list]:
     """The window's dark-pixel mask as the detector thresholds it (colour image: accepted blobs
-    circled in green) and the accepted blobs (window px). The threshold rule is the detector's
-    (blobs.py): a fixed gray level, or (1 - dark_contrast) x the window's mean brightness."""
+    circled in green) and the accepted blobs (window px). With an automatic threshold the level
+    follows this window's mean brightness, as it follows the tracking window's in the vision node."""
     gray = window.cut(pixels)
-    blur = detector.blur_px
-    smooth = cv2.GaussianBlur(gray, (blur, blur), 0) if blur > 1 else gray
-    level = float(detector.threshold) or max(cv2.mean(smooth)[0], 1.0) * (1.0 - detector.dark_contrast)
-    _, mask = cv2.threshold(smooth, level, 255, cv2.THRESH_BINARY_INV)
-    preview = cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR)
+    preview = cv2.cvtColor(detector.mask(gray), cv2.COLOR_GRAY2BGR)
     blobs = detector.detect(gray)
     for blob in blobs:
         radius = max(3, int(round(np.sqrt(blob.area_px / np.pi))) + 2)

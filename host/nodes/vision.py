@@ -6,18 +6,29 @@ differentiates over capture times, not over processing times. OpenCV runs on
 one thread here: the work per frame is a few small windows, and on a busy
 machine its thread pool only adds wake-up delays (full-frame p99 3.6 ms with
 two threads, 1.3 ms with one; host/vision/benchmarks.py).
+
+Operators steer it while it runs (the dashboard): a VisionPick names which
+object is the cellbot (picked in the newest frame processed, the one closest
+to what the operator saw), and a VisionSettingsUpdate retunes the tracker,
+checked by the rig file's own rules. Each answer, and once a second the
+settings in effect, go out as VisionStatus.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
 import cv2
 
-from ..bus.messages import Detection, Frame
+from ..bus.messages import Detection, Frame, VisionPick, VisionSettingsUpdate, VisionStatus
+from ..bus.zenoh_bus import Inbox
+from ..rig import VisionSettings
 from ..vision import CellbotTracker, PixelToStage
 from .base import HEARTBEAT_PERIOD_S, Node
+
+STATUS_PERIOD_S = 1.0
 
 
 class VisionNode(Node):
@@ -25,19 +36,95 @@ class VisionNode(Node):
 
     def setup(self) -> None:
         cv2.setNumThreads(1)
-        self.tracker = CellbotTracker.from_settings(self.rig.vision)
+        self.settings = self.rig.vision
+        self.tracker = CellbotTracker.from_settings(self.settings)
         self.calibration = PixelToStage.from_settings(self.rig.calibration)
         self.frames = self.bus.subscribe(Frame, newest_only=True)
         self.publisher = self.bus.publisher(Detection)
+        self.requests = Inbox(64)
+        self.bus.subscribe(VisionPick, callback=self.requests.put)
+        self.bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
+        self.status = VisionStatus(settings=dataclasses.asdict(self.settings))
+        self.status_publisher = self.bus.publisher(VisionStatus)
+        self._next_status_s = 0.0
+        self._last_frame: Frame | None = None
 
     def step(self) -> None:
+        for request in self.requests.drain():
+            self._answer(request)
+        if time.monotonic() >= self._next_status_s:
+            self._publish_status()
         frame = self.frames.get(timeout_s=HEARTBEAT_PERIOD_S)
         if frame is None:
             return
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
+        self._last_frame = frame
         x_um, y_um = self.calibration.transform((track.x_px, track.y_px)) if track.found else (math.nan, math.nan)
         self.publisher.put(Detection(t_ns=frame.t_ns, frame_seq=frame.seq, found=track.found, x_px=track.x_px,
                                      y_px=track.y_px, x_um=float(x_um), y_um=float(y_um), quality=track.quality,
                                      lost_frames=track.lost_frames))  # fmt: skip
-        self.detail = f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms"
+        self.detail = (f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
+                       f"target {self.status.target}")  # fmt: skip
+
+    # ---- operator requests ------------------------------------------------------------------
+
+    def _answer(self, request: VisionPick | VisionSettingsUpdate) -> None:
+        kind = "pick" if isinstance(request, VisionPick) else "settings"
+        try:
+            text = self._pick(request) if kind == "pick" else self._retune(request)
+            ok = True
+        except ValueError as exc:
+            text, ok = str(exc), False
+        self.status = dataclasses.replace(self.status, answered=self.status.answered + 1, request=kind, ok=ok,
+                                          text=text, source=request.source)  # fmt: skip
+        self._publish_status()
+
+    def _pick(self, pick: VisionPick) -> str:
+        frame = self._last_frame
+        if frame is None:
+            raise ValueError("no camera frame processed yet: nothing to pick from")
+        x, y = float(pick.x_px), float(pick.y_px)
+        track = self.tracker.pick(frame.pixels, x, y, frame.roi_x, frame.roi_y)
+        if track is None:
+            raise ValueError(f"no plausible cellbot within {self.settings.roi_px // 2} px of ({x:.0f}, {y:.0f}); "
+                             "still tracking the object it had (click on a candidate, or retune the detector)")
+        self.status = dataclasses.replace(self.status, target="picked",
+                                          picked_px=[round(track.x_px, 1), round(track.y_px, 1)])  # fmt: skip
+        return f"tracking the object at ({track.x_px:.1f}, {track.y_px:.1f}) px (clicked at ({x:.0f}, {y:.0f}))"
+
+    def _retune(self, update: VisionSettingsUpdate) -> str:
+        settings = updated_settings(self.settings, update)
+        tracker = CellbotTracker.from_settings(settings)
+        tracker.last_xy, tracker.lost_frames = self.tracker.last_xy, self.tracker.lost_frames  # keep the target
+        changed = {k: v for k, v in dataclasses.asdict(settings).items() if getattr(self.settings, k) != v}
+        self.settings, self.tracker = settings, tracker
+        self.status = dataclasses.replace(self.status, settings=dataclasses.asdict(settings))
+        if not changed:
+            return "settings unchanged (already in effect)"
+        return "applied " + ", ".join(f"{k} = {v}" for k, v in changed.items())
+
+    def _publish_status(self) -> None:
+        self.status_publisher.put(dataclasses.replace(self.status, t_ns=0))
+        self._next_status_s = time.monotonic() + STATUS_PERIOD_S
+
+
+def updated_settings(current: VisionSettings, update: VisionSettingsUpdate) -> VisionSettings:
+    """`current` with the update's given values, checked by the rig file's rules (ValueError says which)."""
+    changes = {}
+    for f in dataclasses.fields(current):
+        value = getattr(update, f.name, None)
+        if value is None:
+            continue
+        kind = type(getattr(current, f.name))
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"vision settings refused: {f.name} = {value!r} is not a number; nothing changed")
+        if kind is int and value != int(value):
+            raise ValueError(f"vision settings refused: {f.name} = {value} must be a whole number; nothing changed")
+        changes[f.name] = kind(value)
+    settings = dataclasses.replace(current, **changes)
+    try:
+        settings.check()
+    except ValueError as exc:
+        raise ValueError(f"vision settings refused: {exc}; nothing changed") from None
+    return settings

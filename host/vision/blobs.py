@@ -51,15 +51,24 @@ class DarkBlobDetector:
         self.min_area_px = min_area_px
         self.max_area_px = max_area_px
 
-    def detect(self, gray: np.ndarray) -> list[Blob]:
-        """All dark blobs of plausible area in `gray` (uint8, 2-D), highest quality first."""
+    def mask(self, gray: np.ndarray) -> np.ndarray:
+        """The dark-pixel mask (uint8, 255 = dark) of `gray` as `detect` thresholds it, before any area rule."""
+        return self._threshold(gray)[3]
+
+    def _threshold(self, gray: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """(smoothed image, background level, threshold level, dark mask): the one threshold rule."""
         if gray.ndim != 2 or gray.dtype != np.uint8:
             raise ValueError(f"expected a 2-D uint8 image, got {gray.dtype} of shape {gray.shape}")
         smooth = cv2.GaussianBlur(gray, (self.blur_px, self.blur_px), 0) if self.blur_px > 1 else gray
         background = max(cv2.mean(smooth)[0], 1.0)
         level = float(self.threshold) if self.threshold else background * (1.0 - self.dark_contrast)
-        depth_at_threshold = max(background - level, 1.0) / background
         _, mask = cv2.threshold(smooth, level, 255, cv2.THRESH_BINARY_INV)
+        return smooth, background, level, mask
+
+    def detect(self, gray: np.ndarray) -> list[Blob]:
+        """All dark blobs of plausible area in `gray` (uint8, 2-D), highest quality first."""
+        smooth, background, level, mask = self._threshold(gray)
+        depth_at_threshold = max(background - level, 1.0) / background
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         height, width = gray.shape
         blobs = []

@@ -7,7 +7,9 @@ tracking window around each and keeps the best. Tracking searches only the
 window around the last position and takes the plausible blob closest to it,
 preferring blobs that the window does not clip (a clipped one is searched
 again in a window centred on it). After `reacquire_after_frames` misses in a
-row the full frame is searched again. Positions are sensor pixels: a frame that
+row the full frame is searched again. When several objects pass for a cellbot,
+the operator can `pick` one: the blob nearest the chosen pixel is tracked from
+that frame on (acquisition still takes the best one after a loss). Positions are sensor pixels: a frame that
 is itself a region of the sensor (roi_x, roi_y) is placed where it belongs.
 """
 
@@ -31,7 +33,7 @@ class Track:
     y_px: float = math.nan
     quality: float = 0.0
     lost_frames: int = 0  # consecutive frames without the cellbot (0 when found)
-    searched: str = "roi"  # "roi" (window around the last position) or "full" (acquisition)
+    searched: str = "roi"  # "roi" (window around the last position), "full" (acquisition) or "pick"
 
 
 class CellbotTracker:
@@ -62,6 +64,19 @@ class CellbotTracker:
 
     def reset(self) -> None:
         self.last_xy, self.lost_frames = None, 0
+
+    def pick(self, pixels: np.ndarray, x_px: float, y_px: float, roi_x: int = 0, roi_y: int = 0) -> Track | None:
+        """Track the plausible blob nearest sensor (x_px, y_px) in this frame from now on; None (and
+        tracking unchanged) when the tracking window around that pixel holds none."""
+        if pixels.ndim != 2 or pixels.dtype != np.uint8:
+            raise ValueError(f"expected a 2-D uint8 frame, got {pixels.dtype} of shape {pixels.shape}")
+        if not (math.isfinite(x_px) and math.isfinite(y_px)):
+            raise ValueError(f"pick at ({x_px}, {y_px}): give finite sensor pixel coordinates")
+        hit = self._track(pixels, roi_x, roi_y, (x_px, y_px))
+        if hit is None:
+            return None
+        self.last_xy, self.lost_frames = (hit.x_px, hit.y_px), 0
+        return Track(True, hit.x_px, hit.y_px, hit.quality, 0, "pick")
 
     def update(self, pixels: np.ndarray, roi_x: int = 0, roi_y: int = 0) -> Track:
         """Find the cellbot in one frame (uint8, 2-D) whose top-left pixel is sensor (roi_x, roi_y)."""

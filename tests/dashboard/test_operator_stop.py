@@ -2,7 +2,7 @@
 
 import pytest
 
-from cellbot.rig import SettingsError, load_rig
+from cellbot.rig import DashboardSettings, SettingsError, load_rig
 from cellbot.supervisor import SafetyMonitor, supervised_nodes
 
 NODES = ["link", "vision", "controller"]
@@ -52,8 +52,9 @@ def test_an_enabled_dashboard_is_started_and_watched_like_any_node(tmp_path):
 
 
 def test_dashboard_defaults_serve_only_this_machine():
-    cfg = load_rig().dashboard
-    assert cfg.bind == "127.0.0.1" and cfg.token == "" and not cfg.enabled
+    assert not DashboardSettings().enabled  # off unless the rig file turns it on
+    cfg = load_rig().dashboard  # the shipped rig turns it on: on loopback, without a token
+    assert cfg.enabled and cfg.bind == "127.0.0.1" and cfg.token == ""
 
 
 @pytest.mark.parametrize("text, match", [

@@ -68,3 +68,13 @@ def test_bad_parameters_are_refused(kwargs):
 def test_non_gray_image_is_refused_with_its_shape():
     with pytest.raises(ValueError, match="2-D uint8"):
         DarkBlobDetector().detect(np.zeros((10, 10, 3), np.uint8))
+
+
+def test_mask_is_the_threshold_detect_uses():
+    image = np.minimum(clean_disc((64, 64), 20, 20, 5, level=60), clean_disc((64, 64), 45, 45, 5, level=150))
+    auto = DarkBlobDetector(blur_px=0).mask(image)  # level 0.7 x mean (~196): the faint disc is not dark
+    assert auto.dtype == np.uint8 and set(np.unique(auto)) == {0, 255}
+    assert auto[20, 20] == 255 and auto[45, 45] == 0 and auto[2, 2] == 0
+    fixed = DarkBlobDetector(threshold=160, blur_px=0).mask(image)  # at or below 160 is dark
+    assert fixed[45, 45] == 255
+    assert len(DarkBlobDetector(threshold=160, blur_px=0).detect(image)) == 2

@@ -5,6 +5,7 @@ once the last one's state arrived), so nothing depends on the machine's speed.
 Waits are bounded only to fail instead of hanging.
 """
 
+import dataclasses
 import socket
 import threading
 import time
@@ -13,13 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import Detection, Frame, RobotState
+from cellbot.bus.messages import Detection, Frame, RobotState, VisionPick, VisionSettingsUpdate, VisionStatus
 from cellbot.bus.zenoh_bus import Bus, BusConfig
 from cellbot.nodes.camera import CameraNode
 from cellbot.nodes.estimator import EstimatorNode
-from cellbot.nodes.vision import VisionNode
-from cellbot.rig import CalibrationSettings, CameraSettings, RigConfig
-from cellbot.vision.synthetic import microscope_frame
+from cellbot.nodes.vision import VisionNode, updated_settings
+from cellbot.rig import CalibrationSettings, CameraSettings, RigConfig, VisionSettings
+from cellbot.vision.synthetic import disc_coverage, microscope_frame
 
 SHAPE = (480, 640)
 UM_PER_PX = 0.5
@@ -144,3 +145,89 @@ def test_camera_node_publishes_an_image_sequence(rig, tmp_path):
         assert frame.pixels.shape == (10, 20) and (frame.roi_x, frame.roi_y) == (10, 5)
         assert int(frame.pixels[0, 0]) == 100 + frame.seq - 1
     assert [f.seq for f in received] == sorted(f.seq for f in received)
+
+
+def two_cellbots(a_xy, b_xy) -> np.ndarray:
+    """A frame with two dark objects: the robot-like one at a_xy (darker, in a cell: acquisition's
+    choice) and a slightly fainter one at b_xy."""
+    image = microscope_frame(SHAPE, a_xy, debris=10, seed=5).astype(np.float32)
+    image *= 1.0 - 0.5 * disc_coverage(SHAPE, b_xy[0], b_xy[1], 5.0)
+    return np.clip(np.round(image), 0, 255).astype(np.uint8)
+
+
+class LockstepVision:
+    """The vision node on its own session, driven frame by frame from the router's session."""
+
+    def __init__(self, router):
+        self.detections = router.subscribe(Detection)
+        self.status = router.subscribe(VisionStatus, depth=64)
+        self.frames, self.picks = router.publisher(Frame), router.publisher(VisionPick)
+        self.updates = router.publisher(VisionSettingsUpdate)
+        self.t_ns, self.answered = 1_000_000_000, 0
+        self.give_up = time.monotonic() + GIVE_UP_S
+
+    def detect(self, pixels) -> Detection:
+        self.t_ns += 100_000_000
+        detection = None
+        while detection is None:  # the first frames may be sent before the node's subscription is known
+            assert time.monotonic() < self.give_up, "the vision node did not answer"
+            self.frames.put(Frame(self.t_ns, 0, pixels))
+            detection = wait_for(self.detections, lambda d: d.t_ns == self.t_ns)
+        return detection
+
+    def ask(self, publisher, request) -> VisionStatus:
+        """Send a request until the node's status answers it (the answer counter grows)."""
+        answer = None
+        while answer is None:
+            assert time.monotonic() < self.give_up, "the vision node did not answer the request"
+            publisher.put(request)
+            answer = wait_for(self.status, lambda s: s.answered > self.answered)
+        self.answered = answer.answered
+        return answer
+
+
+def test_vision_node_tracks_the_object_the_operator_picks(rig):
+    with Bus(rig.bus, "router", as_router=True) as router, RunningNodes(rig, VisionNode):
+        vision = LockstepVision(router)
+        a, b = np.array([200.0, 240.0]), np.array([420.0, 260.0])
+        first = vision.detect(two_cellbots(a, b))
+        assert first.found and np.hypot(first.x_px - a[0], first.y_px - a[1]) < 0.5  # its own choice
+        answer = vision.ask(vision.picks, VisionPick(x_px=b[0] + 6, y_px=b[1] - 4, source="test"))
+        assert answer.ok and answer.request == "pick" and answer.target == "picked", answer.text
+        assert answer.picked_px == pytest.approx(list(b), abs=0.5) and answer.source == "test"
+        step = np.array([-6.0, 2.0])  # the two approach each other: tracking must stay on the picked one
+        for i in range(1, 8):
+            detection = vision.detect(two_cellbots(a - step * i, b + step * i))
+            assert detection.found and np.hypot(*(np.array([detection.x_px, detection.y_px]) - (b + step * i))) < 0.5
+        missed = vision.ask(vision.picks, VisionPick(x_px=600.0, y_px=60.0))
+        assert not missed.ok and "no plausible cellbot" in missed.text and missed.picked_px == answer.picked_px
+
+
+def test_vision_node_applies_settings_and_refuses_bad_ones(rig):
+    with Bus(rig.bus, "router", as_router=True) as router, RunningNodes(rig, VisionNode):
+        vision = LockstepVision(router)
+        frame = microscope_frame(SHAPE, (300.0, 200.0), seed=9)
+        assert vision.detect(frame).found
+        bad = vision.ask(vision.updates, VisionSettingsUpdate(blur_px=4, max_area_px=40))
+        assert not bad.ok and "blur_px is an odd kernel side" in bad.text and "nothing changed" in bad.text
+        assert bad.settings["max_area_px"] == 5000 and vision.detect(frame).found
+        small = vision.ask(vision.updates, VisionSettingsUpdate(max_area_px=40, source="test"))  # robot: ~78 px
+        assert small.ok and small.settings["max_area_px"] == 40 and "max_area_px = 40" in small.text
+        assert not vision.detect(frame).found  # obeyed: the robot is now too large to be one
+        back = vision.ask(vision.updates, VisionSettingsUpdate(max_area_px=5000, threshold=110))
+        assert back.ok and back.settings["threshold"] == 110 and vision.detect(frame).found
+
+
+def test_settings_updates_follow_the_rig_files_rules():
+    vision = VisionSettings()
+    assert updated_settings(vision, VisionSettingsUpdate(threshold=90.0, roi_px=128)) == VisionSettings(
+        threshold=90, roi_px=128)
+    for update, match in [(VisionSettingsUpdate(min_area_px=6000), "need 0 < min_area_px < max_area_px"),
+                          (VisionSettingsUpdate(threshold=300), "threshold is a gray level 0..255"),
+                          (VisionSettingsUpdate(blur_px=2.5), "blur_px = 2.5 must be a whole number"),
+                          (VisionSettingsUpdate(dark_contrast="lots"), "dark_contrast = 'lots' is not a number"),
+                          (VisionSettingsUpdate(roi_px=float("nan")), "roi_px = nan is not a number")]:
+        with pytest.raises(ValueError, match=match):
+            updated_settings(vision, update)
+    tunable = {f.name for f in dataclasses.fields(VisionSettingsUpdate)} - {"t_ns", "seq", "source"}
+    assert tunable == {f.name for f in dataclasses.fields(VisionSettings)}  # one list of settings

@@ -98,3 +98,27 @@ def test_bad_frames_and_parameters_are_refused():
         tracker().update(np.zeros(SHAPE, np.float32))
     with pytest.raises(ValueError):
         CellbotTracker(DarkBlobDetector(), roi_px=8)
+
+
+def two_objects(a_x: float, b_x: float) -> np.ndarray:
+    """Two cellbot-like discs on one row; the one at a_x is darker (acquisition's choice)."""
+    return np.minimum(clean_disc(SHAPE, a_x, 300, 5, level=20), clean_disc(SHAPE, b_x, 300, 5, level=70))
+
+
+def test_a_pick_switches_to_the_blob_nearest_the_pixel_and_tracking_follows_it():
+    tr = tracker()
+    assert tr.update(two_objects(300, 700)).x_px == pytest.approx(300, abs=0.1)
+    picked = tr.pick(two_objects(300, 700), 690.0, 310.0)
+    assert picked.found and picked.searched == "pick" and picked.x_px == pytest.approx(700, abs=0.1)
+    for i in range(1, 6):
+        track = tr.update(two_objects(300 + 4 * i, 700 - 4 * i))
+        assert track.searched == "roi" and track.x_px == pytest.approx(700 - 4 * i, abs=0.1)
+
+
+def test_a_pick_on_empty_background_leaves_tracking_unchanged():
+    tr = tracker(roi_px=64)
+    tr.update(two_objects(300, 700))
+    assert tr.pick(two_objects(300, 700), 500.0, 600.0) is None
+    assert tr.update(two_objects(302, 700)).x_px == pytest.approx(302, abs=0.1)
+    with pytest.raises(ValueError, match="finite"):
+        tr.pick(two_objects(300, 700), float("nan"), 3.0)
