@@ -34,10 +34,13 @@ def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_pe
 
 
 def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) -> CellbotModel:
+    """Calibration + GP on the datasets; the model claims only the frequencies the data covers
+    (a training run that lost the cellbot early has no data at the top frequencies)."""
     merged = datasets[0]
     for more in datasets[1:]:
         merged = merged.merge(more)
-    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz)
+    covered_hz = float(merged.frequency_hz.max()) if len(merged) else 0.0
+    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=min(rig.control.f_max_hz, covered_hz))
 
 
 def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *,
