@@ -16,7 +16,7 @@ from dataclasses import asdict
 import numpy as np
 
 from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, ReferencePoint,
-                            RobotState, SupervisorStatus)  # fmt: skip
+                            RobotState, SupervisorStatus, VisionStatus)  # fmt: skip
 
 FIELD_ON_STATES = ("ACTIVE",)
 
@@ -46,6 +46,7 @@ class LiveState:
         self.firmware: FirmwareStatus | None = None
         self.supervisor: SupervisorStatus | None = None
         self.job: JobStatus | None = None
+        self.vision: VisionStatus | None = None  # the settings the vision node applies, its target
         self.heartbeats: dict[str, tuple[NodeHeartbeat, float]] = {}
         self.disturbance: dict | None = None
         self.image: dict = {}
@@ -73,6 +74,8 @@ class LiveState:
             self.supervisor = msg
         elif isinstance(msg, JobStatus):
             self.job = msg
+        elif isinstance(msg, VisionStatus):
+            self.vision = msg
         elif isinstance(msg, NodeHeartbeat):
             self.heartbeats[msg.node] = (msg, now_s)
 
@@ -103,6 +106,7 @@ class LiveState:
             "firmware": _plain(self.firmware),
             "supervisor": _plain(self.supervisor),
             "job": _plain(self.job),
+            "vision": _plain(self.vision),
             "nodes": self._nodes(now_s),
             "stop": self.stop_request,
         }

@@ -5,7 +5,11 @@ the newest frame is encoded (overview, zoom on the cellbot, mask preview of the
 detector settings being tuned) and sent with the state. Page -> bus: STOP and
 release go to the supervisor as OperatorStop (never straight to the link: the
 supervisor owns the safe stop, and its SupervisorStatus would undo a direct
-one); a chosen or drawn path is played as ReferencePoint messages every control
+one); a click on the image picks which object the vision node tracks
+(VisionPick), and tuned detector settings, once previewed here, are applied by
+the vision node (VisionSettingsUpdate): it checks them and answers on
+vision/status, and its answer, not this node's guess, is what every page shows;
+a chosen or drawn path is played as ReferencePoint messages every control
 period for the controller node to track; workflow steps (circular training,
 tracking a path with the chosen MPC mode, abort) are jobs for the controller
 node (cellbot.workflow.bus_session), asked from a worker thread so the node's
@@ -24,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, JobStatus, NodeHeartbeat, OperatorStop,
-                            ReferencePoint, RobotState, SupervisorStatus)  # fmt: skip
+                            ReferencePoint, RobotState, SupervisorStatus, VisionPick, VisionSettingsUpdate,
+                            VisionStatus)  # fmt: skip
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
@@ -41,16 +46,16 @@ from .session_video import SessionVideo
 
 log = logging.getLogger("cellbot.dashboard")
 
-WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus, JobStatus)
+WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus, JobStatus,
+           VisionStatus)  # fmt: skip
 MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
+VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
+ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
 NOT_AVAILABLE = {
     "iterate": "iterative training refits the GP between runs (tens of seconds of CPU per fit); run "
                "`cellbot iterate --live --rig FILE` beside the page: its jobs show here and Abort stops them",
-    "select": "the vision node has no input for choosing among candidates yet; it tracks the best one",
-    "detector_apply": "the vision node reads [vision] at start; copy the settings below into the rig file "
-                      "and restart the rig",
 }  # fmt: skip
 
 
@@ -72,6 +77,7 @@ class DashboardNode(Node):
         self.directory = Path(cfg.directory)
         self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
         self._frame: Frame | None = None
+        self._vision_answered: int | None = None  # the vision node's answer count last seen
         self._stream_period_s = 1.0 / cfg.stream_fps
         self._next_stream_s = self._next_reference_s = clock()
 
@@ -83,6 +89,8 @@ class DashboardNode(Node):
         self.frames = self.bus.subscribe(Frame, depth=8)  # every frame for the video, the newest for the page
         self.operator = self.bus.publisher(OperatorStop)
         self.references = self.bus.publisher(ReferencePoint)
+        self.picks = self.bus.publisher(VisionPick)
+        self.vision_updates = self.bus.publisher(VisionSettingsUpdate)
         cfg = self.rig.dashboard
         self.server = DashboardServer(policy=AccessPolicy(cfg.token), hello=self._hello(), host=cfg.bind,
                                       port=cfg.port, on_request=self._queue_request)  # fmt: skip
@@ -104,6 +112,8 @@ class DashboardNode(Node):
             if isinstance(item, tuple):
                 self._request(*item, now)
             else:
+                if isinstance(item, VisionStatus):
+                    self._vision_answer(item)
                 self.live.feed(item, now)
         for frame in self.frames.drain():
             self._frame = frame
@@ -179,7 +189,39 @@ class DashboardNode(Node):
         settings["threshold"], settings["blur_px"] = int(settings["threshold"]), int(settings["blur_px"])
         self.detector = DarkBlobDetector(**settings)  # ValueError says what is wrong
         self.detector_settings = settings
-        return "previewing; " + NOT_AVAILABLE["detector_apply"]
+        return "previewing; Apply sends these settings to the vision node"
+
+    def _op_detector_apply(self, req, peer, now) -> str:
+        """The settings to the vision node, which checks them by the rig file's rules and answers."""
+        self._vision_listening(now)
+        values = {k: req[k] for k in DETECTOR_FIELDS if req.get(k) is not None}
+        if not values:
+            raise ValueError(f"give at least one of {', '.join(DETECTOR_FIELDS)}")
+        self.vision_updates.put(VisionSettingsUpdate(**values, source=f"dashboard ({peer})"))
+        self._vision_answered = self._vision_answered or 0
+        return "sent to the vision node: " + ", ".join(f"{k} = {v}" for k, v in values.items())
+
+    def _op_select(self, req, peer, now) -> str:
+        """The object nearest this sensor pixel is the cellbot: the vision node tracks it from now on."""
+        self._vision_listening(now)
+        x_px, y_px = float(req["x_px"]), float(req["y_px"])
+        if not (math.isfinite(x_px) and math.isfinite(y_px)):
+            raise ValueError("x_px and y_px are the clicked sensor pixel (finite numbers)")
+        self.picks.put(VisionPick(x_px=x_px, y_px=y_px, source=f"dashboard ({peer})"))
+        self._vision_answered = self._vision_answered or 0
+        return f"asked the vision node to track the object at ({x_px:.0f}, {y_px:.0f}) px"
+
+    def _vision_listening(self, now: float) -> None:
+        beat = self.live.heartbeats.get("vision")
+        if beat is None or now - beat[1] > VISION_SILENT_S:
+            raise ValueError("no vision node answers (no heartbeat from it): is the rig running with vision?")
+
+    def _vision_answer(self, status: VisionStatus) -> None:
+        """A new answer of the vision node (its count grew) goes to every page as a notice."""
+        seen, self._vision_answered = self._vision_answered, status.answered
+        if seen is not None and status.answered > seen and status.request:
+            self.server.notice({"type": "notice", "op": ANSWERED_OPS.get(status.request, status.request),
+                                "ok": status.ok, "text": f"vision node: {status.text}"})  # fmt: skip
 
     def _op_record(self, req, peer, now) -> str:
         if not req.get("on"):
@@ -248,9 +290,6 @@ class DashboardNode(Node):
             notice = {"ok": answer.accepted, "text": f"job {answer.job_id} accepted" if answer.accepted
                       else f"the controller refused the job: {answer.error}"}  # fmt: skip
         self.server.notice({"type": "notice", "op": op, **notice})
-
-    def _op_select(self, req, peer, now) -> str:
-        raise ValueError("not available yet: " + NOT_AVAILABLE["select"])
 
     def _play(self, now: float) -> None:
         self._next_reference_s = max(self._next_reference_s + self.rig.control.dt_s, now)

@@ -1,7 +1,9 @@
 """End to end in a real browser: headless Chromium (Debian's package, driven by Playwright; no
 browser download) opens the dashboard of a simulated rig run by `cellbot up`, sees live frames
-and a moving trail, plays a path (reference points reach the bus), starts a circular-training job
-in the controller node and aborts it, clicks STOP, and the firmware (the Python emulator, observed directly in this
+and a moving trail, picks a decoy (a second dark object drawn into the frames) by a click on the
+image and the vision node tracks it, picks the cellbot back, applies a detector setting to the
+vision node (and sees a bad one refused), plays a path (reference points reach the bus), starts a
+circular-training job in the controller node and aborts it, clicks STOP, and the firmware (the Python emulator, observed directly in this
 process) has every coil off within STOP_DEADLINE_S. The page then shows the firmware's
 confirmation; Release lets the field on again. A screenshot of the page during the run is
 written to docs/img/dashboard.png (linked from docs/dashboard.md).
@@ -17,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import ReferencePoint
+from cellbot.bus.messages import Frame, ReferencePoint
+from cellbot.vision.synthetic import disc_coverage
 
 from ..integration.conftest import STARTUP_TIMEOUT_S, free_port, make_stack  # noqa: F401  (fixture)
 
@@ -38,6 +41,34 @@ def rolling_script(tmp_path) -> str:
     path.write_text('format = "cellbot-command-script"\nversion = 1\n'
                     "[[step]]\nduration_s = 120.0\nfrequency_hz = 3.0\nheading_rad = 0.6\n")  # fmt: skip
     return str(path)
+
+
+class Decoy:
+    """Stands in for the stack's frame publisher: once placed (`xy`), every frame gets a second dark
+    object, fainter than the cellbot (so acquisition alone would never choose it)."""
+
+    def __init__(self, publisher):
+        self.publisher, self.xy = publisher, None
+
+    def put(self, frame: Frame) -> None:
+        if self.xy is not None:
+            dimmed = frame.pixels * (1.0 - 0.45 * disc_coverage(frame.pixels.shape, *self.xy, 5.0))
+            frame = Frame(frame.t_ns, 0, np.clip(np.round(dimmed), 0, 255).astype(np.uint8), frame.roi_x, frame.roi_y)
+        self.publisher.put(frame)
+
+
+def click_image_at(page, x_px: float, y_px: float) -> None:
+    """A real mouse click on the live image where sensor pixel (x_px, y_px) is drawn."""
+    x, y = page.evaluate(f"""(() => {{ const c = document.getElementById('image'), box = c.getBoundingClientRect(),
+        im = window.cellbot.state.image;
+        return [box.left + ({x_px} - im.roi_x) * im.scale * box.width / c.width,
+                box.top + ({y_px} - im.roi_y) * im.scale * box.height / c.height]; }})()""")
+    page.mouse.click(x, y)
+
+
+def detection_near(x_px: float, y_px: float, within_px: float = 3.0) -> str:
+    return (f"(() => {{ const d = window.cellbot.state.detection; return d && d.found && "
+            f"Math.hypot(d.x_px - {x_px}, d.y_px - {y_px}) < {within_px}; }})()")
 
 
 def coils_off(driver) -> bool:
@@ -64,6 +95,7 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)},
                        extra={"dashboard": {"enabled": True, "port": port, "stream_fps": 5.0,
                                             "directory": str(tmp_path / "dashboard")}})  # fmt: skip
+    stack._frame_pub = decoy = Decoy(stack._frame_pub)  # the stack's camera now publishes through it
     url = f"http://127.0.0.1:{port}/"
     stack.wait(lambda: _answers(url + "health"), STARTUP_TIMEOUT_S, "the dashboard to serve")
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
@@ -83,10 +115,40 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert page.is_disabled("#workflow button[data-step=iterate]")  # not from the page yet, and it says why
     assert "not available from the page yet" in page.text_content("#workflow-why")
 
+    # Click-pick: a decoy beside the cellbot's track; a click on it makes vision track it.
+    last = np.array(page.evaluate("window.cellbot.state.trail_px.at(-1)"))
+    heading = (last - first) / np.linalg.norm(last - first)
+    side = np.array([-heading[1], heading[0]])
+    decoy.xy = tuple(np.clip(last + 90 * side * (1 if 40 < (last + 90 * side)[1] < 360 else -1), 30, 370))
+    page.wait_for_function(f"(window.cellbot.state.candidates || []).some(c => Math.hypot(c.x_px - {decoy.xy[0]},"
+                           f" c.y_px - {decoy.xy[1]}) < 4)", timeout=10_000)  # the page sees two objects
+    click_image_at(page, *decoy.xy)
+    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'select' && n.ok && "
+                           "n.text.startsWith('vision node: tracking'))", timeout=10_000)  # fmt: skip
+    page.wait_for_function(detection_near(*decoy.xy), timeout=10_000)
+    assert "target: picked at" in page.text_content("#vision-applied")
+    robot = page.evaluate(f"window.cellbot.state.candidates.reduce((a, c) => Math.hypot(c.x_px - {decoy.xy[0]}, "
+                          f"c.y_px - {decoy.xy[1]}) > Math.hypot(a.x_px - {decoy.xy[0]}, a.y_px - {decoy.xy[1]}) "
+                          f"? c : a)")  # fmt: skip
+    click_image_at(page, robot["x_px"], robot["y_px"])  # and back to the cellbot
+    page.wait_for_function(f"window.cellbot.state.vision.picked_px.length && Math.hypot("
+                           f"window.cellbot.state.vision.picked_px[0] - {decoy.xy[0]}, "
+                           f"window.cellbot.state.vision.picked_px[1] - {decoy.xy[1]}) > 30", timeout=10_000)
+    page.wait_for_function(f"!({detection_near(*decoy.xy, 30)})", timeout=10_000)
+
+    # Detector settings: a bad one is refused by the vision node (and by the preview), a good one applied.
     page.fill("#blur_px", "4")  # an even kernel: the page shows why, nothing changes
-    page.click("#detector-preview")
-    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector' && !n.ok)", timeout=10_000)
-    assert "blur_px" in page.text_content("#log")
+    page.click("#detector-apply")
+    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector_apply' && !n.ok && "
+                           "n.text.includes('blur_px is an odd kernel side'))", timeout=10_000)  # fmt: skip
+    assert any(n["op"] == "detector" and not n["ok"] for n in page.evaluate("window.cellbot.notices"))
+    page.fill("#blur_px", "5")
+    page.fill("#min_area_px", "30")
+    page.click("#detector-apply")
+    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector_apply' && n.ok && "
+                           "n.text.includes('applied min_area_px = 30'))", timeout=10_000)  # fmt: skip
+    page.wait_for_function("document.getElementById('vision-applied').textContent.includes('area 30-5000 px')",
+                           timeout=10_000)  # fmt: skip
 
     references = stack.bus.subscribe(ReferencePoint, depth=64)
     page.select_option("#shape", "circle")

@@ -110,8 +110,18 @@ function render() {
   const det = s.detection;
   $("zoom-info").textContent = det ? (det.found ? `found at (${fmt(det.x_px, 1)}, ${fmt(det.y_px, 1)}) px, quality ${fmt(det.quality)}`
     : `lost for ${det.lost_frames} frames`) + ` · mask: ${(s.mask_blobs || []).length} blob(s) accepted` : "";
+  renderVision(s.vision);
   drawImages();
   drawError();
+}
+
+function renderVision(v) {
+  if (!v) { $("vision-applied").textContent = "vision node: no status yet (is it running?)"; return; }
+  const t = v.settings, auto = t.threshold === 0 ? `auto (${t.dark_contrast} below the mean)` : t.threshold;
+  $("vision-applied").textContent = `vision node applies: threshold ${auto}, blur ${t.blur_px} px, ` +
+    `area ${t.min_area_px}-${t.max_area_px} px · target: ` +
+    (v.target === "picked" ? `picked at (${v.picked_px.map((x) => fmt(x, 0)).join(", ")})` : "best candidate") +
+    (v.request ? ` · last ${v.request}: ${v.ok ? "" : "REFUSED "}${v.text}` : "");
 }
 
 function toCanvas(x, y) {
@@ -193,11 +203,17 @@ $("release").onclick = () => send({ op: "release" });
 $("path-start").onclick = () => send({ op: "path", shape: $("shape").value, size_um: +$("size").value, speed_um_s: +$("speed").value });
 $("path-stop").onclick = () => send({ op: "path_stop" });
 $("record").onclick = () => send({ op: "record", on: !(live.state && live.state.recording.on) });
-$("detector-preview").onclick = () => {
+function detectorSettings() {
   const settings = {};
   for (const name of ["threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px"]) settings[name] = +$(name).value;
   showToml(settings);
-  send({ op: "detector", ...settings });
+  return settings;
+}
+$("detector-preview").onclick = () => send({ op: "detector", ...detectorSettings() });
+$("detector-apply").onclick = () => {
+  const settings = detectorSettings();
+  send({ op: "detector", ...settings });  // the preview follows what the vision node is asked to apply
+  send({ op: "detector_apply", ...settings });
 };
 for (const button of $("workflow").querySelectorAll("button")) {
   button.onclick = () => {
