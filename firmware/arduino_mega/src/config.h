@@ -22,8 +22,8 @@
 /* Cycles of the synthesis interrupt after its last TCNT5 read (register pops
    and RETI) plus the vector jump before its first instruction; added to the
    self-measured ISR time that STATUS.isr_load_permille reports. Measured
-   against simavr's cycle count (sim/avr_benchmarks.py, bench_isr_load_report). */
-#define SYNTHESIS_ISR_UNSEEN_CYCLES 55U
+   against simavr's cycle count (sim/avr_benchmarks.py): 13 registers popped. */
+#define SYNTHESIS_ISR_UNSEEN_CYCLES 53U
 /* SPEC baud rate: exact at 16 MHz with U2X (UBRR = 16e6 / (8 * 500000) - 1 = 3). */
 #define UART_BAUD 500000UL
 #define UART_UBRR (CPU_HZ / (8UL * UART_BAUD) - 1UL)

@@ -75,10 +75,10 @@ TEST(waveform_matches_analytic_field_within_quantisation)
     const float f = 3.7f, heading = 0.9f, amplitude = 0.8f;
     TestRig rig;
     rig.send(CB_MSG_SET_ROLLING, rolling(f, heading, amplitude));
-    /* output rounding 0.5 count, gain rounding 0.5, Q7 wave rounding (0.5/127 of the amplitude),
+    /* output rounding 0.5 count, coefficient rounding 0.5, wave rounding (0.5/128 of the amplitude),
        table phase step (pi/1024 at full slope) */
     const double full = PWM_TOP * amplitude;
-    const double bound = 0.5 + 0.5 + full * 0.5 / 127 + full * kPi / SINE_TABLE_SIZE;
+    const double bound = 0.5 + 0.5 + full * 0.5 / SINE_MAGNITUDE_FULL + full * kPi / SINE_TABLE_SIZE;
     double worst = 0;
     for (int k = 0; k < 30000; ++k) {
         if (k % 1000 == 0)
@@ -138,14 +138,44 @@ TEST(command_change_keeps_phase)
     CHECK_MSG(step <= 2 * kPi * 11.0 / SYNTHESIS_RATE_HZ + 2.0 / PWM_TOP, "Bz jumped by %.4f", step);
 }
 
-TEST(sine_table_is_q7_sin)
+TEST(sine_tables_are_rounded_magnitudes_of_sin_and_cos)
 {
     int worst = 0;
-    for (int i = 0; i < SINE_TABLE_SIZE; ++i) {
-        int expected = (int)lround(127.0 * sin(2 * kPi * i / SINE_TABLE_SIZE));
-        worst = abs(kSineTable.q7[i] - expected) > worst ? abs(kSineTable.q7[i] - expected) : worst;
+    for (int i = 0; i < SINE_TABLE_SIZE / 2; ++i) {
+        double x = 2 * kPi * i / SINE_TABLE_SIZE;
+        int sin_error = abs(kSineMagnitude.sin_half[i] - (int)lround(SINE_MAGNITUDE_FULL * fabs(sin(x))));
+        int cos_error = abs(kSineMagnitude.cos_half[i] - (int)lround(SINE_MAGNITUDE_FULL * fabs(cos(x))));
+        worst = sin_error > worst ? sin_error : worst;
+        worst = cos_error > worst ? cos_error : worst;
     }
-    CHECK_MSG(worst == 0, "table differs from round(127 sin) by %d", worst);
+    CHECK_MSG(worst == 0, "tables differ from round(128 |sin|), round(128 |cos|) by %d", worst);
+}
+
+TEST(phase_increment_is_specs_rounding_exactly)
+{
+    /* SPEC 7.3: round(f 2^32 / R). Reference in double: f * 2^32 is exact and
+       f 2^32 / R is never within double rounding of a half unless it is one. */
+    const uint32_t rates[] = {SYNTHESIS_RATE_HZ, 8000, 1000, 16000};
+    uint32_t seed = 12345;
+    int checked = 0;
+    for (uint32_t rate : rates) {
+        for (int k = 0; k < 20000; ++k) {
+            seed = seed * 1103515245u + 12345u;
+            float f = (k < 10000) ? (float)(seed >> 8) / (float)(1u << 24) * 100.0f  /* 0..100 Hz */
+                                  : (float)k / 1000.0f;                             /* round decimals */
+            double reference = floor((double)f * 4294967296.0 / rate + 0.5);
+            uint32_t got = phase_increment(f, rate);
+            CHECK_MSG(got == (uint32_t)reference, "f %.9g R %u: %u, SPEC %.0f", (double)f, rate, got, reference);
+            ++checked;
+        }
+    }
+    /* ties round up: 625 * 2^-29 Hz at 10 kHz is exactly half a count */
+    CHECK(phase_increment(ldexpf(625.0f, -29), 10000) == 1);
+    CHECK(phase_increment(0.0f, 10000) == 0 && phase_increment(-0.0f, 10000) == 0);
+    CHECK(phase_increment(1e-40f, 10000) == 0); /* subnormal */
+    CHECK(phase_increment(100.0f, 10000) == 42949673u);
+    CHECK(phase_increment(7.0f, 10000) == 3006477u);  /* 3006477.1 */
+    CHECK(checked == 80000);
 }
 
 TEST(duties_never_exceed_the_limit)
@@ -186,14 +216,16 @@ TEST(plan_maps_axes_signs_and_gains_to_coils)
     CoilPlan plan;
     plan_static(config, scale, 0.2f, -0.4f, 1.0f, plan);
     CHECK(!plan.rolling && plan.phase_increment == 0);
-    CHECK(plan.gain[0] == 51 && plan.gain[1] == -51);   /* +X, -X: +-0.2 */
-    CHECK(plan.gain[2] == -51 && plan.gain[3] == 102);  /* +Y half gain, -Y */
-    CHECK(plan.gain[4] == 255 && plan.gain[5] == 0);    /* -Z disabled */
+    CHECK(plan.magnitude[0] == 51 && plan.magnitude[1] == 51);   /* +X, -X: +-0.2 */
+    CHECK(plan.magnitude[2] == 51 && plan.magnitude[3] == 102);  /* +Y half gain, -Y */
+    CHECK(plan.magnitude[4] == 255 && plan.magnitude[5] == 0);   /* -Z disabled */
+    CHECK(plan.negative == 0x06);                                /* -X and +Y */
     CHECK(plan_driven_coils(plan) == 0x1F);
     config.chirality = -1;
     plan_rolling(config, scale, 2.0f, 0.0f, 1.0f, plan);
-    CHECK(plan.rolling && plan.gain[0] == -257 && plan.gain[1] == 257); /* x follows chirality sin */
-    CHECK(plan.gain[4] == 257 && plan.gain[5] == 0 && plan.gain[2] == 0);
+    CHECK(plan.rolling && plan.phase_increment == phase_increment(2.0f, SYNTHESIS_RATE_HZ));
+    CHECK(plan.magnitude[0] == 255 && plan.magnitude[1] == 255 && (plan.negative & 0x03) == 0x01); /* chirality sin */
+    CHECK(plan.magnitude[4] == 255 && plan.magnitude[5] == 0 && plan.magnitude[2] == 0);
 }
 
 TEST(synthesizer_watchdog_switches_off_at_the_deadline_tick)

@@ -3,7 +3,7 @@
 namespace {
 
 /* sin(x) for |x| <= pi/2 by its Taylor series (terms to x^21: error < 1e-15,
-   far below Q7's 4e-3; the AVR evaluates this in its 32-bit double). */
+   far below the table's 4e-3; the AVR evaluates this in its 32-bit double). */
 constexpr double sin_series(double x)
 {
     double term = x, sum = x;
@@ -16,24 +16,24 @@ constexpr double sin_series(double x)
 
 constexpr double kPi = 3.14159265358979323846;
 
-constexpr int8_t q7_sin_of_index(int i)
+/* round(128 |sin|) at `step` of the first quadrant (0..256) */
+constexpr uint8_t magnitude_of_step(int step)
 {
-    /* fold into the first quadrant, keep the sign */
-    int quadrant = i / (SINE_TABLE_SIZE / 4), within = i % (SINE_TABLE_SIZE / 4);
-    int folded = (quadrant % 2 == 0) ? within : SINE_TABLE_SIZE / 4 - within;
-    double s = sin_series(2.0 * kPi * folded / SINE_TABLE_SIZE);
-    int8_t magnitude = (int8_t)(s * 127.0 + 0.5);
-    return quadrant < 2 ? magnitude : (int8_t)-magnitude;
+    return (uint8_t)(sin_series(2.0 * kPi * step / SINE_TABLE_SIZE) * SINE_MAGNITUDE_FULL + 0.5);
 }
 
-constexpr SineTable make_table()
+constexpr SineMagnitudeTable make_table()
 {
-    SineTable table{};
-    for (int i = 0; i < SINE_TABLE_SIZE; ++i)
-        table.q7[i] = q7_sin_of_index(i);
+    SineMagnitudeTable table{};
+    const int quarter = SINE_TABLE_SIZE / 4;
+    for (int i = 0; i < SINE_HALF_STEPS; ++i) {
+        /* on [0, pi): |sin x| = sin(min(x, pi - x)), |cos x| = sin(|pi/2 - x|) */
+        table.sin_half[i] = magnitude_of_step(i <= quarter ? i : SINE_HALF_STEPS - i);
+        table.cos_half[i] = magnitude_of_step(i <= quarter ? quarter - i : i - quarter);
+    }
     return table;
 }
 
 }  // namespace
 
-constexpr SineTable kSineTable = make_table();
+constexpr SineMagnitudeTable kSineMagnitude = make_table();

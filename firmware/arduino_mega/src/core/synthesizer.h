@@ -3,44 +3,69 @@
 
    Every tick the 32-bit phase accumulator advances by the plan's increment,
    round(2^32 f / R), so a command change (a new plan) never resets it: the
-   rotation stays phase-continuous. In a rolling plan coil i follows
-   gain[i] * sin(phase) (x and y coils) or gain[i] * cos(phase) (z coils),
-   the wave in Q7 and the gain in PWM counts * 128/127 (so the wave's peak
-   gives the full count); in a static plan gain[i] is the coil's constant PWM
-   count. The planner bounds every gain (rolling_gain_limit), and
-   |gain * wave| <= |gain| * 127/128, so no tick can exceed the limit.
+   rotation stays phase-continuous. Everything that does not change between
+   ticks is in the plan, computed once per command by the main loop: coil i's
+   coefficient as a magnitude in PWM counts and a sign. In a rolling plan coil
+   i gets coefficient * sin(phase) (x and y coils) or * cos(phase) (z coils);
+   in a static plan the coefficient itself. So a rolling tick is one 32-bit
+   add, two table loads (|sin|, |cos|), the signs from the phase's quadrant,
+   and per coil one fractional multiply and two compare-register writes. |sin| <= 1, so no tick exceeds the magnitude, which the planner
+   bounds by the duty limit.
 
    Plans are double-buffered: the loop writes the draft slot, then publishes
-   it with one byte store; the interrupt only reads the published slot. The
-   command watchdog counts down here too, so the field goes off in the very
-   tick the timeout ends, whatever the main loop is doing. */
+   it with one byte store (the mode: which slot, rolling or static); the
+   interrupt reads the published slot from the next tick on. The command
+   watchdog is a deadline on the tick count checked in the same interrupt, so
+   the field goes off in the very tick the timeout ends, whatever the main
+   loop does. */
 #ifndef CELLBOT_SYNTHESIZER_H
 #define CELLBOT_SYNTHESIZER_H
 
 #include <stdint.h>
 
 #include "config.h"
-#include "core/barrier.h"
+#include "core/atomic.h"
 #include "core/sine_table.h"
 
 #define COIL_COUNT 6
 
 struct CoilPlan {
     uint32_t phase_increment;
-    uint8_t rolling;            /* 1: gain times the coil's wave; 0: static counts */
-    int16_t gain[COIL_COUNT];   /* rolling: PWM counts * 128/127 at wave peak; static: PWM counts */
+    uint8_t rolling;                /* 1: coefficient times the coil's wave; 0: the coefficient */
+    uint8_t negative;               /* bit i: coil i's coefficient is negative */
+    uint8_t magnitude[COIL_COUNT];  /* |coefficient| in PWM counts */
 };
 
 /* Coils +X -X +Y -Y follow sin(phase), +Z -Z cos(phase) (SPEC.md's rolling field). */
 constexpr bool coil_follows_cos(uint8_t coil) { return coil >= 4; }
 
+/* Coils whose wave is negative in each quarter of the period: the sin coils
+   (bits 0-3) in the second half, the cos coils (bits 4-5) in the middle two. */
+constexpr uint8_t kSinCoils = 0x0F, kCosCoils = 0x30;
+constexpr uint8_t kQuadrantNegative[4] = {0, kCosCoils, kSinCoils | kCosCoils, kSinCoils};
+
+/* 2 a b in 16 bits: the AVR's fractional multiply, one instruction (plain
+   8 x 8 multiplies of one factor by several others become 16 x 16 ones
+   once the compiler shares the factor's zero extension). */
+static inline uint16_t twice_product(uint8_t a, uint8_t b) __attribute__((always_inline));
+static inline uint16_t twice_product(uint8_t a, uint8_t b)
+{
+#ifdef __AVR__
+    return __builtin_avr_fmul(a, b);
+#else
+    return (uint16_t)(2u * a * b);
+#endif
+}
+
 class Synthesizer {
 public:
+    /* The published mode: off, or the slot (bit 0) and whether it rolls. */
+    static const uint8_t kOff = 0x80, kSlotBit = 0x01, kRollingBit = 0x02;
+
     explicit Synthesizer(uint8_t ticks_per_ms)
-        : ticks_per_ms_(ticks_per_ms), active_(kOff), draft_(0), feed_slot_(0), feed_seq_(0), seen_feed_(0),
-          remaining_(0), trips_(0), ticks_(0), phase_(0)
+        : ticks_per_ms_(ticks_per_ms), mode_(kOff), draft_(0), deadline_low_(0), deadline_high_(0), trips_(0), ticks_low_(0),
+          ticks_middle_(0), ticks_high_(0), phase_(kHalfStep)
     {
-        feed_ticks_[0] = feed_ticks_[1] = 0;
     }
 
     /* ---- main loop side ---- */
@@ -48,128 +73,172 @@ public:
     /* The slot the interrupt is not reading; fill it, then publish(). */
     CoilPlan &draft()
     {
-        draft_ = (active_ == 0) ? 1 : 0;
+        draft_ = (mode_ == 0 || mode_ == kRollingBit) ? 1 : 0;
         return plans_[draft_];
     }
-
-    /* Largest |gain| of a rolling plan whose ticks stay within `limit_counts`. */
-    static constexpr int16_t rolling_gain_limit(int16_t limit_counts) { return (int16_t)(limit_counts * 128 / 127); }
 
     /* Synthesise the draft from the next tick on; the field goes off after
        `ticks_left` ticks unless fed again. */
     void publish(uint16_t ticks_left)
     {
-        feed(ticks_left);
-        CELLBOT_BARRIER();
-        active_ = draft_;
+        uint8_t mode = (uint8_t)(draft_ | (plans_[draft_].rolling ? kRollingBit : 0));
+        CELLBOT_ATOMIC
+        {
+            set_deadline(ticks_left);
+            mode_ = mode;
+        }
     }
 
-    /* Restart the watchdog countdown at `ticks_left` (>= 1) from the next tick. */
+    /* Restart the watchdog: the field goes off `ticks_left` ticks from now. */
     void feed(uint16_t ticks_left)
     {
-        uint8_t slot = feed_slot_ ^ 1;
-        feed_ticks_[slot] = ticks_left ? ticks_left : 1;
-        CELLBOT_BARRIER();
-        feed_slot_ = slot;
-        CELLBOT_BARRIER();
-        feed_seq_ = (uint8_t)(feed_seq_ + 1);
+        CELLBOT_ATOMIC
+        {
+            set_deadline(ticks_left);
+        }
     }
 
     /* All coils to zero from the next tick on. */
-    void switch_off() { active_ = kOff; }
+    void switch_off() { mode_ = kOff; }
 
-    bool is_on() const { return active_ != kOff; }
+    bool is_on() const { return mode_ != kOff; }
     uint8_t trip_count() const { return trips_; }
-    uint32_t ticks() const { return read_stable(ticks_); }
+    uint32_t ticks() const
+    {
+        uint32_t high;
+        uint8_t middle, low;
+        CELLBOT_ATOMIC
+        {
+            high = ticks_high_;
+            middle = ticks_middle_;
+            low = ticks_low_;
+        }
+        return high << 16 | (uint32_t)middle << 8 | low;
+    }
     uint32_t uptime_ms() const { return ticks() / ticks_per_ms_; }
     uint8_t ticks_per_ms() const { return ticks_per_ms_; }
-    uint32_t phase() const { return read_stable(phase_); }
+    /* The SPEC's accumulator. */
+    uint32_t phase() const
+    {
+        uint32_t phase;
+        CELLBOT_ATOMIC
+        {
+            phase = phase_;
+        }
+        return phase - kHalfStep;
+    }
 
     /* ---- interrupt side: one synthesis period ---- */
 
+    /* What every coil of this tick needs besides its magnitude. */
     struct Wave {
-        int8_t sin_q7, cos_q7;
+        uint8_t sin_magnitude, cos_magnitude; /* |sin(phase)|, |cos(phase)|, 128 = 1 (static: 128) */
+        uint8_t negative;                     /* bit i: coil i's output is negative this tick */
     };
 
-    /* Advance the clock, the watchdog and the phase by one tick. Returns the
-       plan of this tick, or nullptr when the field is off (all coils 0). */
-    inline const CoilPlan *advance(Wave &wave) __attribute__((always_inline))
+    /* Advance the clock and the watchdog by one tick. Returns this tick's
+       mode: kOff (all coils 0) or which plan and how. */
+    inline uint8_t advance() __attribute__((always_inline))
     {
-        ticks_ = ticks_ + 1;
-        uint8_t feed = feed_seq_;
-        if (feed != seen_feed_) {
-            seen_feed_ = feed;
-            remaining_ = feed_ticks_[feed_slot_];
+        uint8_t low = (uint8_t)(ticks_low_ + 1);
+        ticks_low_ = low;
+        if (low == 0) {
+            uint8_t middle = (uint8_t)(ticks_middle_ + 1);
+            ticks_middle_ = middle;
+            if (middle == 0)
+                ticks_high_ = (uint16_t)(ticks_high_ + 1);
         }
-        uint8_t slot = active_;
-        if (slot == kOff)
-            return nullptr;
-        if (--remaining_ == 0) {
-            active_ = kOff;
+        uint8_t mode = mode_;
+        if (mode == kOff)
+            return kOff;
+        /* the deadline's low byte matches once in 256 ticks; only then the rest */
+        if (low == deadline_low_ && ticks_middle_ == deadline_high_) {
+            mode_ = kOff;
             trips_ = (uint8_t)(trips_ + 1);
-            return nullptr;
+            return kOff;
         }
-        const CoilPlan *plan = &plans_[slot];
-        uint32_t phase = phase_ + plan->phase_increment;
-        phase_ = phase;
-        /* nearest of 1024 table steps: the top 10 bits of phase + half a step,
-           taken bytewise (a shift of a 32-bit value by 22 is a loop on the AVR) */
-        static_assert(SINE_TABLE_BITS == 10, "the index below takes 8 + 2 bits");
-        uint16_t top = (uint16_t)((uint32_t)(phase + (1UL << 21)) >> 16);
-        uint8_t low = (uint8_t)top;
-        uint16_t index = (uint16_t)((uint16_t)(top >> 8) << 2 | (uint8_t)(low >> 6));
-        wave.sin_q7 = kSineTable.q7[index];
-        wave.cos_q7 = kSineTable.q7[(index + SINE_TABLE_SIZE / 4) & (SINE_TABLE_SIZE - 1)];
-        return plan;
+        return mode;
     }
 
-    /* Signed PWM counts of coil i in this tick from its gain; with constant
-       `rolling` and i (the interrupt's unrolled writes) this folds to one
-       16 x 8 multiply (inline on the AVR) or nothing. */
-    static inline int16_t coil_counts(int16_t gain, bool rolling, uint8_t i, const Wave &wave)
+    /* The plan in `slot` (the interrupt names the slot as a constant, so
+       every plan field is a load from a fixed address). */
+    const CoilPlan &plan(uint8_t slot) const { return plans_[slot]; }
+
+    /* A static plan's tick: every coil its coefficient. */
+    static inline Wave static_wave(const CoilPlan &plan) __attribute__((always_inline))
+    {
+        return Wave{SINE_MAGNITUDE_FULL, SINE_MAGNITUDE_FULL, plan.negative};
+    }
+
+    /* A rolling plan's tick: advance the phase, return the wave there. */
+    inline Wave rolling_wave(const CoilPlan &plan) __attribute__((always_inline))
+    {
+        uint32_t phase = phase_ + plan.phase_increment;
+        phase_ = phase;
+        /* nearest of 1024 steps: the top 10 bits (phase_ is the accumulator
+           plus half a step), from the top 16 (a 32-bit shift is a loop here);
+           its top 2 bits are the quadrant */
+        static_assert(SINE_TABLE_BITS == 10, "the step below is the top 10 of 16 bits");
+        uint16_t step = (uint16_t)(phase >> 16) >> 6;
+        uint8_t quadrant = (uint8_t)(step >> 8);
+        Wave wave;
+        wave.sin_magnitude = kSineMagnitude.sin_half[step & (SINE_HALF_STEPS - 1)];
+        wave.cos_magnitude = kSineMagnitude.cos_half[step & (SINE_HALF_STEPS - 1)];
+        wave.negative = plan.negative ^ kQuadrantNegative[quadrant];
+        return wave;
+    }
+
+    /* PWM counts of coil i in this tick: round(magnitude * wave / 128). With
+       constant i (the interrupt's unrolled writes) this is one fractional
+       multiply (2 a b in 16 bits, no overflow as wave <= 128) and the high
+       byte; never above the magnitude, and exactly it at wave 128. */
+    static inline uint8_t coil_magnitude(uint8_t magnitude, uint8_t i, const Wave &wave)
         __attribute__((always_inline))
     {
-        if (!rolling)
-            return gain;
-        int8_t w = coil_follows_cos(i) ? wave.cos_q7 : wave.sin_q7;
-        return (int16_t)((int16_t)(gain * w + 64) >> 7);
+        uint8_t w = coil_follows_cos(i) ? wave.cos_magnitude : wave.sin_magnitude;
+        return (uint8_t)((uint16_t)(twice_product(magnitude, w) + 128u) >> 8);
     }
 
-    /* advance() and coil_counts() for every coil (host tests, simulators). */
+    static inline bool coil_negative(uint8_t i, const Wave &wave) __attribute__((always_inline))
+    {
+        return (wave.negative >> i) & 1u;
+    }
+
+    /* One whole tick as signed counts per coil (host tests, simulators). */
     void tick(int16_t counts[COIL_COUNT])
     {
-        Wave wave;
-        const CoilPlan *plan = advance(wave);
-        for (uint8_t i = 0; i < COIL_COUNT; ++i)
-            counts[i] = plan ? coil_counts(plan->gain[i], plan->rolling, i, wave) : 0;
+        uint8_t mode = advance();
+        const CoilPlan &p = plan(mode & kSlotBit);
+        Wave w = mode == kOff ? Wave{0, 0, 0} : (mode & kRollingBit) ? rolling_wave(p) : static_wave(p);
+        for (uint8_t i = 0; i < COIL_COUNT; ++i) {
+            int16_t m = coil_magnitude(p.magnitude[i], i, w);
+            counts[i] = coil_negative(i, w) ? (int16_t)-m : m;
+        }
     }
 
-    static const uint8_t kOff = 2;
-
 private:
-    static uint32_t read_stable(const volatile uint32_t &value)
+    /* Half a table step, so the top 10 bits of phase_ are the nearest step. */
+    static const uint32_t kHalfStep = 1UL << (31 - SINE_TABLE_BITS);
+
+    /* In CELLBOT_ATOMIC: the tick count then, plus `ticks_left` (>= 1). */
+    void set_deadline(uint16_t ticks_left)
     {
-        /* the interrupt may change a 32-bit value between byte loads: read until two reads agree */
-        uint32_t a, b;
-        do {
-            a = value;
-            b = value;
-        } while (a != b);
-        return a;
+        uint16_t now = (uint16_t)((uint16_t)ticks_middle_ << 8 | ticks_low_);
+        uint16_t deadline = (uint16_t)(now + (ticks_left ? ticks_left : 1));
+        deadline_low_ = (uint8_t)deadline;
+        deadline_high_ = (uint8_t)(deadline >> 8);
     }
 
     const uint8_t ticks_per_ms_;
     CoilPlan plans_[2];
-    volatile uint8_t active_; /* 0 or 1: the published plan; kOff: all coils zero */
+    volatile uint8_t mode_; /* kOff, or the published slot | kRollingBit if it rolls */
     uint8_t draft_;
-    volatile uint16_t feed_ticks_[2];
-    volatile uint8_t feed_slot_;
-    volatile uint8_t feed_seq_;
-    uint8_t seen_feed_;  /* interrupt only */
-    uint16_t remaining_; /* interrupt only: ticks until the watchdog trips */
+    uint8_t deadline_low_, deadline_high_; /* low 16 bits of the tick count at which the watchdog trips */
     volatile uint8_t trips_;
-    volatile uint32_t ticks_;
-    volatile uint32_t phase_;
+    /* the tick count in bytes, so a tick carries past the lowest only once in 256 */
+    volatile uint8_t ticks_low_, ticks_middle_;
+    volatile uint16_t ticks_high_;
+    volatile uint32_t phase_;      /* the SPEC's accumulator + kHalfStep */
 };
 
 #endif

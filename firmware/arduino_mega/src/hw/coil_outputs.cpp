@@ -19,7 +19,7 @@ void coil_outputs_init()
     ICR4 = PWM_TOP;
 
 #define X(i, right, left, en_right, en_left) \
-    COIL_OUTPUT_WRITE(right, left, 0);       \
+    COIL_OUTPUT_WRITE(right, left, false, 0);\
     pin_write(right, false);                 \
     pin_write(left, false);                  \
     pin_make_output(right);                  \

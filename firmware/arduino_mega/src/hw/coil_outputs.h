@@ -20,12 +20,19 @@ static_assert(PWM_TOP == 255, "the 8-bit timers (D4, D9, D10) fix TOP at 255");
 /* Timers 0-4 in fast PWM at PWM_TOP, compare outputs of the coil pins connected, duties 0. */
 void coil_outputs_init();
 
-/* Signed PWM counts of one coil: positive on the "right" input, negative on "left". */
-#define COIL_OUTPUT_WRITE(right, left, counts)                   \
-    do {                                                         \
-        int16_t coil_v = (counts);                               \
-        pwm_write(right, coil_v > 0 ? (uint8_t)coil_v : 0);      \
-        pwm_write(left, coil_v < 0 ? (uint8_t)-coil_v : 0);      \
+/* PWM counts of one coil and its direction: positive on the "right" input,
+   negative on "left"; the other input 0, written first, so the two are never
+   both on. */
+#define COIL_OUTPUT_WRITE(right, left, negative, counts) \
+    do {                                                 \
+        uint8_t coil_counts = (counts);                  \
+        if (negative) {                                  \
+            pwm_write(right, 0);                         \
+            pwm_write(left, coil_counts);                \
+        } else {                                         \
+            pwm_write(left, 0);                          \
+            pwm_write(right, coil_counts);               \
+        }                                                \
     } while (0)
 
 class PinEnables : public CoilEnables {

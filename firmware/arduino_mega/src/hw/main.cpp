@@ -52,28 +52,38 @@ static void synthesis_timer_init()
     TIMSK5 = _BV(OCIE5A);
 }
 
-/* Fixed point only: one pair of table lookups, at most one 16 x 8 multiply per coil,
-   twelve OCR writes; the rolling and static paths are unrolled separately. */
-ISR(TIMER5_COMPA_vect, __attribute__((optimize("O3"))))
+/* The coils' compare registers for one tick. */
+static inline void write_coils(const CoilPlan &plan, const Synthesizer::Wave &wave) __attribute__((always_inline));
+static inline void write_coils(const CoilPlan &plan, const Synthesizer::Wave &wave)
 {
-    Synthesizer::Wave wave;
-    const CoilPlan *plan = synthesizer.advance(wave);
-    if (!plan) {
-#define X(i, right, left, en_right, en_left) COIL_OUTPUT_WRITE(right, left, 0);
+#define X(i, right, left, en_right, en_left)                             \
+    COIL_OUTPUT_WRITE(right, left, Synthesizer::coil_negative(i, wave), \
+                      Synthesizer::coil_magnitude(plan.magnitude[i], i, wave));
+    COIL_PINS(X)
+#undef X
+}
+
+/* Bytes only: the plan (main loop) holds every coil's magnitude and sign, so a
+   tick is the phase step, one table pair and per coil one multiply and two
+   compare-register writes. Each plan slot and mode has its own copy of the
+   code, so every plan field is a load from a fixed address. */
+ISR(TIMER5_COMPA_vect, __attribute__((optimize("O2"))))
+{
+    uint8_t mode = synthesizer.advance();
+    if (mode == Synthesizer::kOff) {
+#define X(i, right, left, en_right, en_left) COIL_OUTPUT_WRITE(right, left, false, 0);
         COIL_PINS(X)
 #undef X
-    } else if (plan->rolling) {
-        const int16_t *gain = plan->gain;
-#define X(i, right, left, en_right, en_left) \
-    COIL_OUTPUT_WRITE(right, left, Synthesizer::coil_counts(gain[i], true, i, wave));
-        COIL_PINS(X)
-#undef X
+    } else if (mode & Synthesizer::kRollingBit) {
+        if (mode & Synthesizer::kSlotBit)
+            write_coils(synthesizer.plan(1), synthesizer.rolling_wave(synthesizer.plan(1)));
+        else
+            write_coils(synthesizer.plan(0), synthesizer.rolling_wave(synthesizer.plan(0)));
     } else {
-        const int16_t *gain = plan->gain;
-#define X(i, right, left, en_right, en_left) \
-    COIL_OUTPUT_WRITE(right, left, Synthesizer::coil_counts(gain[i], false, i, wave));
-        COIL_PINS(X)
-#undef X
+        if (mode & Synthesizer::kSlotBit)
+            write_coils(synthesizer.plan(1), Synthesizer::static_wave(synthesizer.plan(1)));
+        else
+            write_coils(synthesizer.plan(0), Synthesizer::static_wave(synthesizer.plan(0)));
     }
     synthesis_end_count = TCNT5;
 }
