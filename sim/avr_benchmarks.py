@@ -20,9 +20,11 @@ SPEC_BAUD = 500_000
 TARGET_CPU_SHARE = 0.15
 
 
-def _rolling_firmware(duration_s: float) -> tuple[AvrFirmware, p.Status]:
-    """Firmware driving all six coils with a rolling field for `duration_s`; returns it and its last STATUS."""
-    fw = AvrFirmware()
+def _rolling_firmware(duration_s: float, **paths) -> tuple[AvrFirmware, p.Status]:
+    """Firmware driving all six coils with a rolling field for `duration_s`; returns it and its last STATUS.
+
+    `paths`: AvrFirmware's elf_path / harness_path, to measure another build (e.g. another synthesis rate)."""
+    fw = AvrFirmware(**paths)
     fw.advance_to(0.01)
     fw.write(p.encode(p.SetRolling(frequency_hz=7.0, heading_rad=0.6, amplitude=1.0), 1))
     t, seq, statuses = 0.01, 1, []
@@ -38,7 +40,12 @@ def _rolling_firmware(duration_s: float) -> tuple[AvrFirmware, p.Status]:
 
 def bench_synthesis_isr(quick: bool) -> dict:
     """Synthesis interrupt cycles (simavr count + entry/RETI) and CPU share, six coils rolling."""
-    fw, status = _rolling_firmware(0.3 if quick else 2.0)
+    return synthesis_isr_figures(0.3 if quick else 2.0)
+
+
+def synthesis_isr_figures(duration_s: float, **paths) -> dict:
+    """bench_synthesis_isr's figures for a run of `duration_s`, of the default build or the one at `paths`."""
+    fw, status = _rolling_firmware(duration_s, **paths)
     try:
         isr = fw.stats().synthesis
         rate = fw.stats().synthesis_rate_hz

@@ -18,7 +18,9 @@ HEADERS := $(wildcard src/*.h src/core/*.h src/hw/*.h)
 TEST_SRC := $(wildcard test/*.cpp)
 
 AVR_CXX := avr-g++
-AVR_FLAGS := -mmcu=$(MCU) -DF_CPU=16000000UL -Os -std=gnu++14 -Wall -Wextra -Werror \
+# `make SYNTHESIS_RATE_HZ=8000UL BUILD=build-8k` builds another rate (config.h's default otherwise)
+RATE_FLAG := $(if $(SYNTHESIS_RATE_HZ),-DSYNTHESIS_RATE_HZ=$(SYNTHESIS_RATE_HZ))
+AVR_FLAGS := -mmcu=$(MCU) -DF_CPU=16000000UL $(RATE_FLAG) -Os -std=gnu++14 -Wall -Wextra -Werror \
 	-fno-exceptions -fno-rtti -fno-threadsafe-statics -ffunction-sections -fdata-sections -Isrc
 AVR_LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections
 

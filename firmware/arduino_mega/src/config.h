@@ -16,7 +16,9 @@
 /* The synthesis interrupt (Timer5, CTC mode 4) computes the field and writes
    every coil's PWM at this fixed rate. A multiple of 1000 so uptime and the
    command watchdog count whole milliseconds in ticks. */
+#ifndef SYNTHESIS_RATE_HZ /* a build may set it (make SYNTHESIS_RATE_HZ=8000UL), e.g. to measure */
 #define SYNTHESIS_RATE_HZ 10000UL
+#endif
 #define SYNTHESIS_TICKS_PER_MS (SYNTHESIS_RATE_HZ / 1000UL)
 #define SYNTHESIS_TIMER_TOP (CPU_HZ / SYNTHESIS_RATE_HZ - 1UL)
 /* Cycles of the synthesis interrupt after its last TCNT5 read (register pops
