@@ -30,20 +30,25 @@ pytestmark = [
     pytest.mark.skipif(not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
                        reason="firmware ELF or simavr harness not built (make firmware harness)"),  # fmt: skip
 ]
-CAMERA = dict(width_px=640, height_px=512, stage_origin_x_px=320.0, stage_origin_y_px=256.0)
+CAMERA = dict(width_px=1024, height_px=1024, stage_origin_x_px=512.0, stage_origin_y_px=512.0)
+# A steady flow of about a quarter of the top speed, so the learned disturbance matters more than the
+# noise of a short real-time run (in lockstep: naive 0.8-1.4 um mean error, GP-MPC 30-45 % lower);
+# the cellbot starts upstream so that the flow keeps it in view.
+PHYSICS = dict(flow_x_um_s=5.0, flow_y_um_s=-3.0, start_x_um=-60.0, start_y_um=40.0)
 
 
 @pytest.fixture
 def live_rig(tmp_path):
     scenario = scenarios.load_default()
-    scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA))
+    scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA),
+                                   physics=dataclasses.replace(scenario.physics, **PHYSICS))
     (tmp_path / "scenario.toml").write_text(scenario.to_toml())
     router = f"tcp/127.0.0.1:{free_port()}"
     rig_file = tmp_path / "rig.toml"
     rig_file.write_text(toml_text({
         "name": f"live{os.getpid()}", "simulated": True,
         "bus": {"router": router},
-        "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [320.0, 256.0]},
+        "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [512.0, 512.0]},
         "control": {"f_max_hz": 2.0},
         "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
         "recorder": {"directory": str(tmp_path / "runs")},
@@ -67,15 +72,15 @@ def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
     started = time.monotonic()
     with BusExecutor(live_rig) as executor:
         wait_for(lambda: executor.bus.request("controller/job", b"{}", timeout_s=1.0), 90, "the controller node")
-        _, dataset = collect_circular(executor, tmp_path / "circular.npz", sweeps=1, steps_per_sweep=60)
+        _, dataset = collect_circular(executor, tmp_path / "circular.npz", sweeps=1, steps_per_sweep=90)
         model = fit_model([dataset], live_rig)
         model.save(tmp_path / "model.npz")
         path = PathSpec("circle", size_um=20.0, speed_um_s=8.0)
         _, naive = track(executor, tmp_path / "model.npz", "none", path, tmp_path / "naive.npz")
-        _, gp = track(executor, tmp_path / "model.npz", "gp_along_horizon", path, tmp_path / "gp.npz")
+        _, gp = track(executor, tmp_path / "model.npz", "gp_constant", path, tmp_path / "gp.npz")
     print(f"\nlive workflow in {time.monotonic() - started:.0f} s: {len(dataset)} training samples; "
           f"naive mean {naive.mean_error_um:.2f} max {naive.max_error_um:.2f} um, "
           f"GP-MPC mean {gp.mean_error_um:.2f} max {gp.max_error_um:.2f} um")
-    assert len(dataset) > 100 and model.has_gp
+    assert len(dataset) > 150 and model.has_gp
     assert naive.samples > 100 and gp.samples > 100
     assert gp.mean_error_um < naive.mean_error_um
