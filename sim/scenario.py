@@ -166,7 +166,7 @@ class RigParams:
         "B_axis = 0.5 (w_plus duty_plus + w_minus duty_minus); a sign error here is a miswired coil")
     coil_time_constant_s: float = _param(5e-4, "first-order lag of coil current behind duty, L/R (s); 0: none",
                                          minimum=0.0, maximum=1.0)
-    field_update_hz: float = _param(10000.0, "rate of the emulated firmware's field synthesis (Hz)",
+    field_update_hz: float = _param(8000.0, "rate of the emulated firmware's field synthesis (Hz); the real one's is 8 kHz",
                                     minimum=1000.0)
 
     def check(self) -> None:

@@ -12,7 +12,7 @@ from tests.firmware.lockstep_host import LockstepHost
 
 pytestmark = pytest.mark.simavr
 
-RATE_HZ = 10_000
+RATE_HZ = 8_000
 
 
 def _roll(host, f, heading, amplitude, duration_s):
@@ -58,11 +58,13 @@ def test_no_phase_jump_when_the_command_changes(firmware):
     heading = np.where(np.arange(len(grid)) >= switched, new[1], old[1])
     d_h = np.stack([np.cos(heading), np.sin(heading)], axis=1)
     phi = np.unwrap(np.arctan2(np.sum(field[:, :2] * d_h, axis=1), field[:, 2]))
-    # a continuous phase moves by at most one tick of the faster rotation (plus 8-bit quantisation)
+    # a continuous phase moves by at most one tick of the faster rotation, plus the angle error of
+    # 8-bit duties (up to about 0.35 degrees per sample, so 0.7 between two); a jump is tens of degrees
     steps = np.abs(np.diff(phi))
-    assert np.degrees(steps.max()) <= np.degrees(2 * np.pi * new[0] / RATE_HZ) + 0.6
+    assert np.degrees(steps.max()) <= np.degrees(2 * np.pi * new[0] / RATE_HZ) + 0.7
     assert 0 <= grid[switched] - change_end <= 0.005 + 1 / RATE_HZ  # applied within the reply deadline
-    before, after = slice(switched - 1500, switched - 10), slice(switched + 10, switched + 1500)
+    window = int(0.15 * RATE_HZ)  # 150 ms of samples on each side of the change
+    before, after = slice(switched - window, switched - 10), slice(switched + 10, switched + window)
     assert np.polyfit(grid[before], phi[before], 1)[0] / (2 * np.pi) == pytest.approx(old[0], rel=0.005)
     assert np.polyfit(grid[after], phi[after], 1)[0] / (2 * np.pi) == pytest.approx(new[0], rel=0.005)
 

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from cellbot import protocol as p
 from cellbot.sim.emulator import DEFAULT_CONFIG, FirmwareEmulator
 
-R = 10_000
+R = 10_000  # these tests pin the synthesis rate (the emulator's default is the firmware's 8 kHz)
 VECTORS = Path(p.__file__).with_name("vectors") / "vectors.json"
 ROLL = p.SetRolling(frequency_hz=2.0, heading_rad=0.5, amplitude=0.8)
 
@@ -72,7 +72,7 @@ def f32(x: float) -> float:
 
 
 def test_boots_idle_with_coils_off_and_answers_hello_with_info():
-    driver = FirmwareEmulator(rig_id=7)
+    driver = FirmwareEmulator(rate_hz=R, rig_id=7)
     host = Host(driver)
     s = status(driver)
     assert (s.state, s.fault, s.uptime_ms, s.frames_ok) == (p.State.IDLE, p.Fault.NONE, 0, 0)
@@ -88,14 +88,14 @@ def test_boots_idle_with_coils_off_and_answers_hello_with_info():
 
 
 def test_get_config_answers_the_defaults_in_message_layout():
-    host = Host(FirmwareEmulator())
+    host = Host(FirmwareEmulator(rate_hz=R))
     (config,) = host.send(p.GetConfig())
     assert config == p.Config(**vars(DEFAULT_CONFIG))
     assert DEFAULT_CONFIG.coil_sign == (1, -1, 1, -1, 1, -1) and DEFAULT_CONFIG.chirality == 1
 
 
 def test_boot_after_hardware_reset_reports_fault_reset_until_a_field_command_or_stop():
-    driver = FirmwareEmulator(boot_fault=p.Fault.RESET)
+    driver = FirmwareEmulator(rate_hz=R, boot_fault=p.Fault.RESET)
     host = Host(driver)
     assert (status(driver).state, status(driver).fault) == (p.State.IDLE, p.Fault.RESET)
     host.send(p.Hello())
@@ -103,7 +103,7 @@ def test_boot_after_hardware_reset_reports_fault_reset_until_a_field_command_or_
     assert status(driver).fault == p.Fault.RESET
     host.send(p.Stop())
     assert (status(driver).state, status(driver).fault) == (p.State.IDLE, p.Fault.NONE)
-    driver = FirmwareEmulator(boot_fault=p.Fault.RESET)
+    driver = FirmwareEmulator(rate_hz=R, boot_fault=p.Fault.RESET)
     Host(driver).send(p.SetStatic(bx=0.1, by=0.0, bz=0.0))
     assert (status(driver).state, status(driver).fault) == (p.State.ACTIVE, p.Fault.NONE)
 
@@ -114,7 +114,7 @@ def test_constructor_refuses_bad_parameters_with_the_fix():
     with pytest.raises(ValueError, match="integer"):
         FirmwareEmulator(rate_hz=8000.5)
     with pytest.raises(ValueError, match="boots with fault NONE or RESET"):
-        FirmwareEmulator(boot_fault=p.Fault.WATCHDOG)
+        FirmwareEmulator(rate_hz=R, boot_fault=p.Fault.WATCHDOG)
 
 
 # ---- receiver checks ----------------------------------------------------------------
@@ -127,7 +127,7 @@ def _vectors():
 @pytest.mark.skipif(not VECTORS.exists(), reason="protocol/vectors/vectors.json not generated yet")
 @pytest.mark.parametrize("vector", _vectors(), ids=lambda v: v["name"])
 def test_every_protocol_vector_gets_the_drivers_answer(vector):
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     frame = bytes.fromhex(vector["frame_hex"])
     driver.write(frame)
@@ -160,7 +160,7 @@ def test_every_protocol_vector_gets_the_drivers_answer(vector):
 
 
 def test_framing_and_crc_errors_are_counted_and_never_answered():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     good = p.encode(p.Heartbeat(), 1)
     corrupt = bytearray(good)
@@ -177,7 +177,7 @@ def test_framing_and_crc_errors_are_counted_and_never_answered():
 
 
 def test_a_frame_split_into_single_bytes_is_decoded_once():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     for b in p.encode(p.Hello(), 9):
         driver.write(bytes([b]))
@@ -197,7 +197,7 @@ def test_a_frame_split_into_single_bytes_is_decoded_once():
 def test_header_and_length_checks_nack_with_the_frames_seq_and_id(raw_body, error):
     from cobs import cobs
 
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     driver.write(b"\x00" + cobs.encode(raw_body + p.crc16(raw_body).to_bytes(2, "little")) + b"\x00")
     assert host.messages() == [p.Nack(ack_seq=5, ack_msg_id=raw_body[1], error=error)]
@@ -222,7 +222,7 @@ def test_header_and_length_checks_nack_with_the_frames_seq_and_id(raw_body, erro
     ],
 )
 def test_refused_commands_are_nacked_counted_and_change_nothing(msg, error):
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(ROLL, seq=40)
     host.advance(0.2)
@@ -237,7 +237,7 @@ def test_refused_commands_are_nacked_counted_and_change_nothing(msg, error):
 
 
 def test_limits_in_force_follow_the_configuration():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "f_max_hz": 5.0, "amplitude_max": 0.5}))
     roll = host.send(p.SetRolling(frequency_hz=5.5, heading_rad=0.0, amplitude=0.5), seq=60)
@@ -256,7 +256,7 @@ def test_limits_in_force_follow_the_configuration():
 
 
 def test_rolling_field_is_the_spec_accumulator_tick_by_tick_and_phase_continuous_across_commands():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(p.SetRolling(frequency_hz=20.0, heading_rad=0.5, amplitude=0.8))
     t1, d1, _ = host.advance(0.1)
@@ -273,7 +273,7 @@ def test_rolling_field_is_the_spec_accumulator_tick_by_tick_and_phase_continuous
 
 
 def test_chirality_gain_and_sign_map_the_field_to_coils():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     gain, sign = (0.5, 1.0, 0.25, 0.75, 1.0, 0.5), (1, -1, -1, 0, 1, 1)
     assert host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": gain, "coil_sign": sign, "chirality": -1}))[
@@ -288,7 +288,7 @@ def test_chirality_gain_and_sign_map_the_field_to_coils():
 
 
 def test_static_field_is_constant_duties_from_the_next_tick():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.advance(0.01)
     host.send(p.SetStatic(bx=0.25, by=-0.5, bz=1.0))
@@ -300,7 +300,7 @@ def test_static_field_is_constant_duties_from_the_next_tick():
 
 
 def test_stop_turns_every_coil_off_at_once_and_the_phase_survives():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(p.SetRolling(frequency_hz=10.0, heading_rad=0.0, amplitude=1.0))
     host.advance(0.0123)
@@ -326,7 +326,7 @@ def test_duties_stay_within_minus_one_and_one_and_the_interface_samples_are_orde
 
 
 def test_advance_to_the_past_is_refused():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     driver.advance_to(1.0)
     with pytest.raises(ValueError, match=r"advance_to\(0.5\) is before the driver's time 1.0"):
         driver.advance_to(0.5)
@@ -338,7 +338,7 @@ def test_advance_to_the_past_is_refused():
 
 
 def test_watchdog_trips_exactly_timeout_after_the_last_accepted_message():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(ROLL)
     host.advance(0.3)
@@ -356,7 +356,7 @@ def test_watchdog_trips_exactly_timeout_after_the_last_accepted_message():
 
 
 def test_fault_is_left_by_a_field_command_or_stop_and_the_watchdog_sleeps_outside_active():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(ROLL)
     host.advance(1.0)
@@ -371,7 +371,7 @@ def test_fault_is_left_by_a_field_command_or_stop_and_the_watchdog_sleeps_outsid
 
 
 def test_a_configured_watchdog_timeout_takes_effect_at_once():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "watchdog_timeout_ms": 50}))
     host.send(p.SetStatic(bx=0.0, by=0.0, bz=0.5))
@@ -385,7 +385,7 @@ def test_a_configured_watchdog_timeout_takes_effect_at_once():
 
 
 def test_set_config_only_outside_active_and_takes_effect_at_once():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     new = p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 250, "chirality": -1})
     host.send(ROLL)
@@ -401,19 +401,19 @@ def test_set_config_only_outside_active_and_takes_effect_at_once():
 
 def test_save_config_persists_to_the_file_the_next_boot_reads(tmp_path):
     path = tmp_path / "eeprom.json"
-    host = Host(FirmwareEmulator(config_path=path))
+    host = Host(FirmwareEmulator(rate_hz=R, config_path=path))
     new = p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": (0.5,) * 6, "f_max_hz": 12.5})
     host.send(new)
     assert not path.exists()  # SET_CONFIG is RAM only
     assert host.send(p.SaveConfig(), seq=70) == [p.Ack(ack_seq=70, ack_msg_id=p.SaveConfig.DEF.id)]
     saved = json.loads(path.read_text())
     assert (saved["format"], saved["version"], saved["f_max_hz"]) == ("cellbot-driver-config", 1, 12.5)
-    rebooted = Host(FirmwareEmulator(config_path=path))
+    rebooted = Host(FirmwareEmulator(rate_hz=R, config_path=path))
     assert rebooted.send(p.GetConfig()) == [p.Config(**vars(new))]
 
 
 def test_save_config_that_cannot_write_is_nacked_storage_failed(tmp_path):
-    host = Host(FirmwareEmulator(config_path=tmp_path / "missing-folder" / "eeprom.json"))
+    host = Host(FirmwareEmulator(rate_hz=R, config_path=tmp_path / "missing-folder" / "eeprom.json"))
     assert host.send(p.SaveConfig(), seq=3) == [
         p.Nack(ack_seq=3, ack_msg_id=p.SaveConfig.DEF.id, error=p.ErrorCode.STORAGE_FAILED)
     ]
@@ -435,7 +435,7 @@ def test_a_corrupt_config_file_boots_with_defaults_and_says_which_file_and_why(t
     path = tmp_path / "eeprom.json"
     path.write_text(content)
     with pytest.warns(UserWarning, match=why) as warned:
-        host = Host(FirmwareEmulator(config_path=path))
+        host = Host(FirmwareEmulator(rate_hz=R, config_path=path))
     assert str(path) in str(warned[0].message) and "default configuration" in str(warned[0].message)
     assert host.send(p.GetConfig()) == [p.Config(**vars(DEFAULT_CONFIG))]
 
@@ -444,7 +444,7 @@ def test_a_corrupt_config_file_boots_with_defaults_and_says_which_file_and_why(t
 
 
 def test_status_every_period_in_every_state_with_uptime_counters_and_applied_command():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     _, _, idle = host.advance(0.35)
     host.send(ROLL, seq=300)
@@ -459,7 +459,7 @@ def test_status_every_period_in_every_state_with_uptime_counters_and_applied_com
 
 
 def test_status_of_a_static_field_reports_its_direction_and_magnitude():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     Host(driver).send(p.SetStatic(bx=0.3, by=-0.4, bz=0.0))
     s = status(driver)
     assert s.frequency_hz == 0.0
@@ -468,7 +468,7 @@ def test_status_of_a_static_field_reports_its_direction_and_magnitude():
 
 
 def test_replies_are_ready_at_once_and_the_drivers_seq_counts_every_frame_sent():
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     decoder = p.StreamDecoder()
     seqs = []
     driver.write(p.encode(p.Hello(), 1))
@@ -506,7 +506,7 @@ _frames = st.one_of(
 @settings(max_examples=150, derandomize=True, deadline=None)
 @given(st.lists(_frames, max_size=12), st.integers(1, 7))
 def test_any_byte_stream_gets_exactly_one_answer_per_frame_that_passed_the_crc(chunks, split):
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     data = b"".join(chunks)
     for i in range(0, len(data), split):
         driver.write(data[i : i + split])
@@ -530,7 +530,7 @@ _commands = st.one_of(
 @settings(max_examples=60, derandomize=True, deadline=None)
 @given(st.lists(st.tuples(_commands, st.floats(0, 0.4)), min_size=1, max_size=10))
 def test_coils_are_bounded_and_off_whenever_the_driver_is_not_active(steps):
-    driver = FirmwareEmulator()
+    driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     for command, dt in steps:
         host.send(command)

@@ -19,7 +19,7 @@ from cellbot.sim.physics import (
 from cellbot.sim.scenario import Scenario
 
 A0 = 4.8
-RATE_S = 1e-4  # duty sample period: the firmware's 10 kHz synthesis
+RATE_S = 1e-4  # duty sample period (10 kHz, finer than any firmware rate)
 
 
 def ideal(**physics) -> Scenario:

@@ -66,7 +66,7 @@ def test_step_feeds_the_physics_exactly_the_duties_the_firmware_produced():
     assert (t_end1, t_end2) == (0.05, pytest.approx(0.12))
     np.testing.assert_array_equal(t1, t_ref)
     np.testing.assert_array_equal(d1, d_ref)
-    assert t2[0] == t1[-1] and len(t2) == 701
+    assert t2[0] == t1[-1] and len(t2) == round(0.07 * reference.rate_hz) + 1
     assert rig.time_s == pytest.approx(0.12)
     assert [type(m) for m in decoded(rig.read())] == [p.Ack, p.Status]
 

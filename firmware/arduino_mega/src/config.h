@@ -17,7 +17,7 @@
    every coil's PWM at this fixed rate. A multiple of 1000 so uptime and the
    command watchdog count whole milliseconds in ticks. */
 #ifndef SYNTHESIS_RATE_HZ /* a build may set it (make SYNTHESIS_RATE_HZ=8000UL), e.g. to measure */
-#define SYNTHESIS_RATE_HZ 10000UL
+#define SYNTHESIS_RATE_HZ 8000UL
 #endif
 #define SYNTHESIS_TICKS_PER_MS (SYNTHESIS_RATE_HZ / 1000UL)
 #define SYNTHESIS_TIMER_TOP (CPU_HZ / SYNTHESIS_RATE_HZ - 1UL)
