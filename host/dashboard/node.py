@@ -13,8 +13,10 @@ a chosen or drawn path is played as ReferencePoint messages every control
 period for the controller node to track; workflow steps (circular training,
 tracking a path with the chosen MPC mode, abort) are jobs for the controller
 node (cellbot.workflow.bus_session), asked from a worker thread so the node's
-loop never waits on a reply; the session video is written here. Controls whose
-other end does not exist yet answer "not available yet" and say why.
+loop never waits on a reply. Iterate is a tracking job like any other, followed
+by its JobStatus; when it is done the model is refitted on its run log in a
+child process (iteration.py) and the new model is the one the page's next
+Track and Iterate use. The session video is written here.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
 from ..workflow.jobs import JobSpec, PathSpec
 from .access import AccessPolicy
+from .iteration import Refit, Refitter
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .live_state import LiveState, StageToPixel
 from .path_player import SHAPES, PathPlayer, shape_path
@@ -53,10 +56,7 @@ JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
-NOT_AVAILABLE = {
-    "iterate": "iterative training refits the GP between runs (tens of seconds of CPU per fit); run "
-               "`cellbot iterate --live --rig FILE` beside the page: its jobs show here and Abort stops them",
-}  # fmt: skip
+
 
 
 class DashboardNode(Node):
@@ -73,8 +73,11 @@ class DashboardNode(Node):
         self.detector = DarkBlobDetector(**self.detector_settings)
         self.video = SessionVideo(cfg.directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
         self.player = PathPlayer()
-        self.model, self.model_problem = _load_model(rig.control.model)
-        self.directory = Path(cfg.directory)
+        self.model_path = rig.control.model  # the model tracking jobs use: the rig's, then each iteration's
+        self.model, self.model_problem = _load_model(self.model_path)
+        self.refitter = Refitter()
+        self._iterations: dict[str, Refit] = {}  # run log path of an iteration's tracking job -> its refit
+        self.directory = Path(cfg.directory).absolute()  # one path for this and the controller node
         self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
         self._frame: Frame | None = None
         self._vision_answered: int | None = None  # the vision node's answer count last seen
@@ -114,6 +117,11 @@ class DashboardNode(Node):
             else:
                 if isinstance(item, VisionStatus):
                     self._vision_answer(item)
+                elif isinstance(item, JobStatus):
+                    self._follow_iteration(item)
+                elif isinstance(item, Refit):
+                    self._refitted(item)
+                    continue
                 self.live.feed(item, now)
         for frame in self.frames.drain():
             self._frame = frame
@@ -127,6 +135,7 @@ class DashboardNode(Node):
     def teardown(self) -> None:
         self.video.stop()
         self._asking.shutdown(wait=True, cancel_futures=True)
+        self.refitter.close()
         if hasattr(self, "server"):
             self.server.stop()
 
@@ -237,19 +246,13 @@ class DashboardNode(Node):
         stamp = time.strftime("%Y%m%d-%H%M%S")
         if step == "circular":
             spec = JobSpec("circular", str(self.directory / f"{stamp}-circular.run.npz"), name=f"{stamp}-circular")
-        elif step == "track":
-            model = str(req.get("model") or self.rig.control.model)
-            if not model:
-                raise ValueError("tracking needs a learned model: set [control] model in the rig file "
-                                 "(circular training, then `cellbot fit`)")  # fmt: skip
-            mode = str(req.get("mode", "gp_constant"))
-            if mode not in MPC_MODES:
-                raise ValueError(f"controller {mode!r} is not one of {', '.join(MPC_MODES)}")
-            path = PathSpec(str(req.get("shape", "lemniscate")), float(req.get("size_um", 40.0)),
-                            float(req.get("speed_um_s", 15.0)))  # fmt: skip
-            shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
-            spec = JobSpec("track", str(self.directory / f"{stamp}-track-{mode}.run.npz"), model_path=model,
-                           mode=mode, path=path, name=f"{stamp}-track-{mode}")  # fmt: skip
+        elif step in ("track", "iterate"):
+            if step == "iterate" and (self._iterations or self.refitter.busy):
+                raise ValueError("an iteration is already running: wait for its refit")
+            spec = self._track_spec(req, f"{stamp}-{step}")
+            if step == "iterate":
+                out = str(self.directory / f"{stamp}-iterate-model.npz")
+                self._iterations[spec.log_path] = Refit(spec.model_path, spec.log_path, out)
         elif step == "abort":
             job = self.live.job
             if job is None or job.state not in ("waiting", "running"):
@@ -258,13 +261,51 @@ class DashboardNode(Node):
             return f"asking the controller to abort job {job.job_id}"
         elif step == "drive_to_start":
             return self._drive_to(req, now)
-        elif step == "iterate":
-            raise ValueError("not available from the page yet: " + NOT_AVAILABLE["iterate"])
         else:
             raise ValueError(f"unknown workflow step {step!r}")
         self.directory.mkdir(parents=True, exist_ok=True)
         self._asking.submit(self._ask, "workflow", JOB_SERVICE, spec.to_json().encode())
         return f"asking the controller to run {spec.kind} (run log {spec.log_path})"
+
+    def _track_spec(self, req, name: str) -> JobSpec:
+        model = str(req.get("model") or self.model_path)
+        if not model:
+            raise ValueError("tracking needs a learned model: set [control] model in the rig file "
+                             "(circular training, then `cellbot fit`)")  # fmt: skip
+        mode = str(req.get("mode", "gp_constant"))
+        if mode not in MPC_MODES:
+            raise ValueError(f"controller {mode!r} is not one of {', '.join(MPC_MODES)}")
+        path = PathSpec(str(req.get("shape", "lemniscate")), float(req.get("size_um", 40.0)),
+                        float(req.get("speed_um_s", 15.0)))  # fmt: skip
+        shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
+        return JobSpec("track", str(self.directory / f"{name}-{mode}.run.npz"), model_path=model,
+                       mode=mode, path=path, name=f"{name}-{mode}")  # fmt: skip
+
+    def _follow_iteration(self, status: JobStatus) -> None:
+        """An iteration's tracking job ended: refit on its run log (done), or give up (failed)."""
+        job = self._iterations.get(status.log_path)
+        if job is None or status.state not in ("done", "failed"):
+            return
+        del self._iterations[status.log_path]
+        if status.state == "failed":
+            self.server.notice({"type": "notice", "op": "iterate", "ok": False,
+                                "text": f"the tracking run failed ({status.error}); no refit"})  # fmt: skip
+            return
+        self.refitter.start(job, self.inbox.put)  # the result comes back through the inbox
+        self.server.notice({"type": "notice", "op": "iterate", "ok": True,
+                            "text": f"tracking run done ({status.log_path}); refitting the model"})  # fmt: skip
+
+    def _refitted(self, result: Refit) -> None:
+        if result.error:
+            self.server.notice({"type": "notice", "op": "iterate", "ok": False,
+                                "text": f"refit failed: {result.error}; the model stays {self.model_path}"})
+            return
+        self.model_path = result.out_path
+        self.model, self.model_problem = _load_model(self.model_path)
+        self.server.notice({"type": "notice", "op": "iterate", "ok": True, "model": result.out_path,
+                            "text": f"refitted model ({result.added} new samples): {result.out_path}; Track and "
+                                    "Iterate use it from now on (to keep it, set [control] model in the rig "
+                                    "file)"})  # fmt: skip
 
     def _drive_to(self, req, now) -> str:
         """A straight line from the cellbot to the picked start point, played like any path."""
@@ -309,6 +350,8 @@ class DashboardNode(Node):
         snapshot["recording"] = {"on": self.video.recording, "files": [str(f) for f in self.video.files],
                                  "frames": self.video.frames}  # fmt: skip
         snapshot["detector"] = self.detector_settings
+        snapshot["model"] = self.model_path or None
+        snapshot["iterating"] = bool(self._iterations) or self.refitter.busy
         images = {}
         frame = self._frame
         if frame is not None:
@@ -358,7 +401,6 @@ class DashboardNode(Node):
             "model": control.model or None,
             "dt_s": control.dt_s,
             "detector": self.detector_settings,
-            "not_available": NOT_AVAILABLE,
         }
 
 

@@ -3,8 +3,8 @@ browser download) opens the dashboard of a simulated rig run by `cellbot up`, se
 and a moving trail, picks a decoy (a second dark object drawn into the frames) by a click on the
 image and the vision node tracks it, picks the cellbot back, applies a detector setting to the
 vision node (and sees a bad one refused), plays a path (reference points reach the bus), starts a
-circular-training job in the controller node and aborts it, clicks STOP, and the firmware (the Python emulator, observed directly in this
-process) has every coil off within STOP_DEADLINE_S. The page then shows the firmware's
+circular-training job in the controller node and aborts it, clicks STOP, and the firmware (the
+Python emulator, observed directly in this process) has every coil off within STOP_DEADLINE_S. The page then shows the firmware's
 confirmation; Release lets the field on again. A screenshot of the page during the run is
 written to docs/img/dashboard.png (linked from docs/dashboard.md).
 """
@@ -58,12 +58,12 @@ class Decoy:
 
 
 def click_image_at(page, x_px: float, y_px: float) -> None:
-    """A real mouse click on the live image where sensor pixel (x_px, y_px) is drawn."""
+    """A real mouse click on the live image where sensor pixel (x_px, y_px) is drawn (scrolled into view)."""
     x, y = page.evaluate(f"""(() => {{ const c = document.getElementById('image'), box = c.getBoundingClientRect(),
         im = window.cellbot.state.image;
-        return [box.left + ({x_px} - im.roi_x) * im.scale * box.width / c.width,
-                box.top + ({y_px} - im.roi_y) * im.scale * box.height / c.height]; }})()""")
-    page.mouse.click(x, y)
+        return [({x_px} - im.roi_x) * im.scale * box.width / c.width,
+                ({y_px} - im.roi_y) * im.scale * box.height / c.height]; }})()""")
+    page.locator("#image").click(position={"x": x, "y": y})
 
 
 def detection_near(x_px: float, y_px: float, within_px: float = 3.0) -> str:
@@ -112,8 +112,10 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert "running" in page.text_content("#supervisor")
     assert "FIELD ON" in page.text_content("#fw-badge")
     assert set(page.evaluate("Object.keys(window.cellbot.state.nodes)")) >= set(NODES + ["dashboard"])
-    assert page.is_disabled("#workflow button[data-step=iterate]")  # not from the page yet, and it says why
-    assert "not available from the page yet" in page.text_content("#workflow-why")
+    assert "none (set [control] model)" in page.text_content("#workflow-why")
+    page.click("#workflow button[data-step=iterate]")  # no model to start from: refused, and it says why
+    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'workflow' && !n.ok && "
+                           "n.text.includes('needs a learned model'))", timeout=10_000)  # fmt: skip
 
     # Click-pick: a decoy beside the cellbot's track; a click on it makes vision track it.
     last = np.array(page.evaluate("window.cellbot.state.trail_px.at(-1)"))

@@ -50,10 +50,6 @@ function onHello(hello) {
   $("controller").innerHTML = hello.mpc_modes.map((m) => `<option>${m}</option>`).join("");
   $("controller-why").textContent = `the controller node runs ${hello.controller} between jobs; ` +
     `model: ${hello.model || "none in the rig file"}`;
-  const iterate = $("workflow").querySelector("[data-step=iterate]");
-  iterate.disabled = true;
-  iterate.title = "not available from the page yet: " + hello.not_available.iterate;
-  $("workflow-why").textContent = "Iterate: not available from the page yet: " + hello.not_available.iterate;
   for (const [name, value] of Object.entries(hello.detector)) if ($(name)) $(name).value = value;
   showToml(hello.detector);
 }
@@ -100,6 +96,9 @@ function render() {
   const job = s.job;
   $("job").textContent = !job ? "no workflow job yet" : `job ${job.kind} ${job.job_id}: ${job.state}` +
     (job.total ? ` ${job.k}/${job.total}` : "") + (job.error ? ` (${job.error})` : "") + (job.log_path ? ` · ${job.log_path}` : "");
+  $("workflow-why").textContent = `model for Track and Iterate: ${s.model || "none (set [control] model)"}` +
+    (s.iterating ? " · iterating: tracking, then refitting" : "");
+  $("workflow").querySelector("[data-step=iterate]").disabled = s.iterating;
   const p = s.path;
   $("path-info").textContent = p ? `tracking ${p.name}: ${p.t_s} s of ${p.lap_s} s${p.closed ? " per lap" : ""}` : "no path playing";
   const r = s.recording;
@@ -222,7 +221,7 @@ for (const button of $("workflow").querySelectorAll("button")) {
       if (!live.start) { logLine("pick a start point on the image first (mode: pick a start point)", false); return; }
       Object.assign(request, { x_px: live.start[0], y_px: live.start[1], speed_um_s: +$("speed").value });
     }
-    if (step === "track") Object.assign(request, { shape: $("shape").value, size_um: +$("size").value,
+    if (step === "track" || step === "iterate") Object.assign(request, { shape: $("shape").value, size_um: +$("size").value,
       speed_um_s: +$("speed").value, mode: $("controller").value });
     send(request);
   };
