@@ -107,6 +107,35 @@ def bench_vision_roi_tracking(quick: bool) -> dict:
     }
 
 
+def bench_vision_pick(quick: bool) -> dict:
+    """An operator's pick (one window search around the clicked pixel, 8 px off the robot), against
+    the full acquisition it replaces; and the tracker rebuild a settings update costs."""
+    frames, truths = _lab_frames(2 if quick else 4)
+    repeats = 200 if quick else 2000
+    tracker = CellbotTracker(DarkBlobDetector())
+    picking, errors = [], []
+    for frame, (x, y) in zip(frames, truths):
+        track = tracker.pick(frame, x + 6.0, y - 5.3)
+        errors.append(float(np.hypot(track.x_px - x, track.y_px - y)))
+        picking.append(_timings_us(lambda frame=frame, x=x, y=y: tracker.pick(frame, x + 6.0, y - 5.3), repeats))
+    pick_us = np.concatenate(picking)
+
+    def acquire():
+        tracker.reset()
+        tracker.update(frames[0])
+
+    acquire_us = _timings_us(acquire, max(repeats // 10, 10))
+    detector = DarkBlobDetector(min_area_px=30)
+    rebuild_us = _timings_us(lambda: CellbotTracker(detector), repeats)
+    return {
+        **_figures("", pick_us),
+        **_figures("full_acquisition_", acquire_us),
+        "speedup_vs_full_acquisition": float(np.median(acquire_us) / np.median(pick_us)),
+        **_figures("retune_rebuild_", rebuild_us),
+        "max_position_error_px": max(errors),
+    }
+
+
 def bench_subpixel_accuracy(quick: bool) -> dict:
     """Centroid error on clean anti-aliased discs and on noisy microscope-like frames (not a timing)."""
     rng = np.random.default_rng(0)
