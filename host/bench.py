@@ -103,6 +103,11 @@ SUITE: tuple[Benchmark, ...] = (
                          ratio_label="full acquisition / ROI"),
                   Figure("per frame p99", "p99_us"),
                   Figure("largest position error (px)", "max_position_error_px"))),
+    Benchmark("vision_pick", "Vision: operator's click-pick on a full frame, against a full acquisition",
+              "cellbot.vision.benchmarks:bench_vision_pick", (
+                  Figure("pick median", "median_us", ratio="speedup_vs_full_acquisition",
+                         ratio_label="full acquisition / pick"),
+                  Figure("pick p99", "p99_us"))),
     Benchmark("frame_to_serial", "Frame to serial bytes across the node processes over Zenoh (full frames)",
               "cellbot.nodes.benchmarks:bench_frame_to_serial", (
                   Figure("total p50 (includes the wait for the controller's tick)", "median_us"),

@@ -1,6 +1,6 @@
 """Replay: publish a recorded log back onto the bus with its original timing.
 
-Command topics (`cmd/...`) and supervisor status are skipped unless asked for:
+Command topics (`cmd/...`), supervisor status and vision picks/settings are skipped unless asked for:
 a replay next to a live rig must never drive its coils or release its safe stop.
 The log's rig name can be remapped (`cellbot/<recorded rig>/` -> `cellbot/<rig>/`).
 """
@@ -12,10 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from ..bus.messages import FieldCommand, SupervisorStatus
+from ..bus.messages import FieldCommand, SupervisorStatus, VisionPick, VisionSettingsUpdate
 from .recorder import read_log
 
-CONTROL_TOPICS = (FieldCommand.TOPIC.split("/")[0] + "/", SupervisorStatus.TOPIC)
+# Topics that change what a live rig does: never replayed onto it unless asked for.
+CONTROL_TOPICS = (FieldCommand.TOPIC.split("/")[0] + "/", SupervisorStatus.TOPIC, VisionPick.TOPIC,
+                  VisionSettingsUpdate.TOPIC)  # fmt: skip
 
 
 @dataclass

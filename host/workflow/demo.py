@@ -70,7 +70,7 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
 
     started = time.perf_counter()
     with executor(0) as ex:
-        _, circular = steps.collect_circular(ex, out / "circular.npz", sweeps=settings.sweeps,
+        circular_log, circular = steps.collect_circular(ex, out / "circular.npz", sweeps=settings.sweeps,
                                              steps_per_sweep=settings.steps_per_sweep,
                                              on_period=progress("circular training"))  # fmt: skip
     timings["collect_s"] = time.perf_counter() - started
@@ -108,7 +108,8 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
         evaluation=held_out.to_dataset(),
         context={**(context or {}), "rig": rig.name, "path": settings.path.name,
                  "path_speed_um_s": settings.path.speed_um_s, "path_size_um": settings.path.size_um,
-                 "circular_samples": len(circular), "iterative_samples_added": added,
+                 "circular_samples": len(circular), "circular_periods": len(circular_log),
+                 "iterative_samples_added": added,
                  **{k: round(v, 2) for k, v in timings.items()}},  # fmt: skip
     )
     return write_report(record, out / "report")

@@ -7,6 +7,7 @@ dataset, model) as it goes, so nothing is lost when a later step fails.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 from ..control.metrics import TrackingMetrics, tracking_metrics
@@ -18,6 +19,8 @@ from .jobs import Executor, JobSpec, PathSpec, Progress
 from .runlog import RunLog
 
 TOLERANCE_UM = 10.0
+MIN_TRAINING_COVERAGE = 0.9  # below this share of periods with the cellbot seen, collect_circular warns
+log_warning = logging.getLogger(__name__).warning
 
 __all__ = ["collect_circular", "fit_model", "track", "metrics_of", "iterate", "PathSpec", "TOLERANCE_UM"]
 
@@ -30,17 +33,23 @@ def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_pe
     log = executor.run(spec, on_period)
     dataset = log.to_dataset()
     dataset.save(out)
+    kept = len(dataset) / max(len(log), 1)
+    if kept < MIN_TRAINING_COVERAGE:
+        top = float(dataset.frequency_hz.max()) if len(dataset) else 0.0
+        log_warning(f"circular training kept only {100 * kept:.0f} % of its periods (the cellbot was lost, e.g. "
+                    f"carried out of view); the data covers up to {top:g} Hz and the model extrapolates "
+                    "above that: re-centre the cellbot or shorten the run")  # fmt: skip
     return log, dataset
 
 
 def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) -> CellbotModel:
-    """Calibration + GP on the datasets; the model claims only the frequencies the data covers
-    (a training run that lost the cellbot early has no data at the top frequencies)."""
+    """Calibration + GP on the datasets, for commands up to the rig's f_max. Where the data
+    stops short of f_max (a training run that lost the cellbot early), the linear calibration
+    extrapolates and the GP's uncertainty grows: `collect_circular` warns when that happens."""
     merged = datasets[0]
     for more in datasets[1:]:
         merged = merged.merge(more)
-    covered_hz = float(merged.frequency_hz.max()) if len(merged) else 0.0
-    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=min(rig.control.f_max_hz, covered_hz))
+    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz)
 
 
 def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *,

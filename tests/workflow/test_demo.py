@@ -1,0 +1,52 @@
+"""The README's main job in lockstep: the paper's workflow and its report, with the paper's margins.
+
+On the default scenario GP-MPC must beat the naive MPC on the lemniscate by at least the
+paper's margins (mean 2-norm error -14 %, maximum deviation -28 %): the GP-along-horizon
+MPC does; the paper's GP-held-constant MPC must at least lower the mean error. Lockstep
+simulation with fixed seeds: the same figures every run.
+"""
+
+import json
+
+import pytest
+
+from cellbot.rig import load_rig
+from cellbot.workflow.demo import DemoSettings, run_demo
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    summary = run_demo(load_rig(), DemoSettings(out=out))
+    return out, summary
+
+
+def test_report_holds_every_table_and_figure(demo):
+    out, summary = demo
+    report = out / "report"
+    assert json.loads((report / "summary.json").read_text()) == summary
+    for name in ("report.md", "trajectories.png", "tracking_error.png", "velocity_circular.png",
+                 "velocity_iterative.png"):  # fmt: skip
+        assert (report / name).stat().st_size > 1000, name
+    assert set(summary["tracking"]) == {"naive", "gp_mpc", "gp_along_horizon", "gp_mpc_iterative"}
+    assert set(summary["model_error"]) >= {"linear", "gp_circular", "gp_iterative"}
+    for name in ("circular.npz", "model_circular.npz", "model_iterative.npz", "track_naive.npz", "heldout.npz"):
+        assert (out / name).exists(), name
+
+
+def test_gp_mpc_beats_the_naive_mpc_by_the_papers_margins(demo):
+    _, summary = demo
+    along = summary["improvement_vs_naive"]["gp_along_horizon"]
+    assert along["mean_error_pct"] <= -14 and along["max_error_pct"] <= -28
+    assert summary["improvement_vs_naive"]["gp_mpc"]["mean_error_pct"] < 0
+    assert summary["context"]["circular_samples"] >= 0.99 * summary["context"]["circular_periods"] - 1
+
+
+def test_the_gp_predicts_held_out_velocity_better_than_the_linear_model(demo):
+    _, summary = demo
+    err = summary["model_error"]
+    for axis in ("x", "y"):
+        assert err["gp_iterative"][axis] < err["linear"][axis]
+        assert err["gp_circular"][axis] < err["linear"][axis]
