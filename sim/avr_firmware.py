@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .backend import DriverBackend
+
 REPO = Path(__file__).resolve().parents[1]
 HARNESS_PATH = REPO / "sim" / "avr" / "build" / "cellbot-avr-harness"
 FIRMWARE_PATH = REPO / "firmware" / "arduino_mega" / "build" / "cellbot.elf"
@@ -139,7 +141,7 @@ class _Harness:
         self._log.close()
 
 
-class AvrFirmware:
+class AvrFirmware(DriverBackend):
     """Lockstep back end: the firmware ELF on a simulated ATmega2560 at 16 MHz.
 
     Duties are sampled at the end of every synthesis interrupt (one sample per
@@ -151,25 +153,15 @@ class AvrFirmware:
                  timeout_s: float = 60.0):  # fmt: skip
         args = [str(_require(Path(harness_path), "harness")), "--mode", "lockstep",
                 str(_require(Path(elf_path), "firmware"))]  # fmt: skip
+        super().__init__()
         self._harness = _Harness(args, timeout_s)
-        self._out = bytearray()
-        self._time_s = 0.0
-
-    @property
-    def time_s(self) -> float:
-        return self._time_s
 
     def write(self, data: bytes) -> None:
         if data:
             self._harness.send(f"w {bytes(data).hex()}\n")
 
-    def read(self) -> bytes:
-        out, self._out = bytes(self._out), bytearray()
-        return out
-
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        if not t_s >= self._time_s:
-            raise ValueError(f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward")
+        self._check_forward(t_s)
         self._harness.send(f"r {round(t_s * CPU_HZ)}\n")
         header = self._harness.pipe.line().split()
         if len(header) != 4 or header[0] not in ("ok", "crashed"):

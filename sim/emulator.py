@@ -31,6 +31,8 @@ import numpy as np
 
 from cellbot import protocol as p
 
+from .backend import DriverBackend
+
 COIL_COUNT = 6
 COIL_AXIS = np.array([0, 0, 1, 1, 2, 2])  # coils +X -X +Y -Y +Z -Z drive axes x x y y z z
 PHASE_BITS = 32
@@ -98,7 +100,7 @@ class ConfigFile:
         tmp.replace(self.path)
 
 
-class FirmwareEmulator:
+class FirmwareEmulator(DriverBackend):
     """The reference coil-driver firmware as a lockstep back end.
 
     Parameters: `rate_hz` synthesis rate R; `rig_id` reported in INFO;
@@ -118,15 +120,14 @@ class FirmwareEmulator:
             raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= 1000 Hz")
         if boot_fault not in (p.Fault.NONE, p.Fault.RESET):
             raise ValueError(f"boot_fault is {boot_fault!r}; a driver boots with fault NONE or RESET")
+        super().__init__()
         self.rate_hz = int(rate_hz)
         self.rig_id = int(rig_id)
         self._storage = ConfigFile(config_path) if config_path is not None else None
         saved = self._storage.load() if self._storage else None
         self.config: p.SetConfig = saved or DEFAULT_CONFIG
         self._decoder = p.StreamDecoder(check=False)
-        self._out = bytearray()
         self._tx_seq = 0
-        self._time_s = 0.0
         self._tick = 0
         self._last_feed_tick = 0
         self._next_status_ms = self.config.telemetry_period_ms
@@ -140,21 +141,12 @@ class FirmwareEmulator:
 
     # ---- back-end interface ----------------------------------------------------
 
-    @property
-    def time_s(self) -> float:
-        return self._time_s
-
     def write(self, data: bytes) -> None:
         for item in self._decoder.feed(data):
             self._receive(item)
 
-    def read(self) -> bytes:
-        out, self._out = bytes(self._out), bytearray()
-        return out
-
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        if not t_s >= self._time_s:
-            raise ValueError(f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward")
+        self._check_forward(t_s)
         times, duties = [np.array([self._time_s])], [self._duty[None, :]]
         end_tick = math.floor(t_s * self.rate_hz + 1e-6)
         while self._tick < end_tick:
