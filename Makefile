@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make chromium
 PYTEST_ARGS ?=
 
-.PHONY: all deps apt venv firmware harness test test-firmware test-python demo bench clean
+.PHONY: all deps apt venv firmware harness test test-firmware test-python bench-quick demo bench clean
 
 all: firmware harness
 
@@ -41,9 +41,12 @@ test-firmware: apt
 test-python: deps firmware harness
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test: deps firmware harness test-firmware test-python
-	@# bench-quick: the benchmark suite must complete (nothing asserted; figures in `make bench`)
-	$(VENV)/bin/cellbot bench --quick > /dev/null
+# The benchmark suite must complete (nothing asserted; figures in `make bench`). It runs
+# before pytest so that pytest's summary is the last thing `make test` prints.
+bench-quick: deps firmware harness
+	$(VENV)/bin/cellbot bench --quick > /dev/null 2>&1 || $(VENV)/bin/cellbot bench --quick
+
+test: deps firmware harness test-firmware bench-quick test-python
 
 demo: deps firmware harness
 	$(VENV)/bin/cellbot demo $(ARGS)
