@@ -156,9 +156,9 @@ class MpcController:
             if refs.ndim == 2 and refs.shape[1] == 2:
                 return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
             return self._field_off(f"reference has shape {refs.shape}, expected ({n}, 2) in um")
-        if not np.isfinite(p0).all():
+        if not _finite(p0):
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
-        if not np.isfinite(refs).all():
+        if not _finite(refs):
             return self._field_off("reference contains a non-finite point")
         if self.dead_time_periods:
             p0, refs = self._after_dead_time(p0, refs)
@@ -174,7 +174,7 @@ class MpcController:
             velocity = self._disturbance_mean(expected[None])
             if velocity is None:
                 return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
-            velocity = np.repeat(velocity, n, axis=0)
+            velocity = velocity.repeat(n, axis=0)
         else:
             velocity = np.zeros((n, 2))
         solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
@@ -254,12 +254,12 @@ class MpcController:
         mean = np.asarray(self.model.disturbance(u)[0], dtype=float)
         if mean.shape != u.shape:
             raise ValueError(f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}")
-        return mean if np.isfinite(mean).all() else None
+        return mean if _finite(mean) else None
 
     def _command(self, solution: QpSolution, velocity: np.ndarray, solves: int, iterations: int) -> StepResult:
         if not solution.solved:
             return self._field_off(f"QP not solved (PIQP status {solution.status})")
-        if not np.isfinite(solution.controls).all():  # the path is finite when the controls are
+        if not _finite(solution.controls):  # the path is finite when the controls are
             return self._field_off("QP returned a non-finite solution")
         u0 = self.disk.clip(solution.controls[0])
         command = FieldCommand.from_control(u0, self.config.amplitude)
@@ -277,3 +277,9 @@ class MpcController:
         self._sent(np.zeros(2))
         self._plan = None
         return StepResult(FieldCommand.field_off(), reason, "field_off")
+
+
+def _finite(values: np.ndarray) -> bool:
+    """np.isfinite(values).all() at a third of its cost on a step's few numbers: a sum of floats is
+    finite only if every term is, and only a sum that overflowed needs the exact check."""
+    return math.isfinite(sum(values.ravel().tolist())) or bool(np.isfinite(values).all())

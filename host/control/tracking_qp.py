@@ -59,8 +59,8 @@ def _checked_gains(gains: np.ndarray, horizon: int) -> np.ndarray:
     return gains
 
 
-def _solution(solver, controls: np.ndarray, path_um: np.ndarray, status) -> QpSolution:
-    return QpSolution(controls, path_um, status == piqp.PIQP_SOLVED, status.name, solver.result.info.iter)
+def _solution(result, controls: np.ndarray, path_um: np.ndarray, status) -> QpSolution:
+    return QpSolution(controls, path_um, status == piqp.PIQP_SOLVED, status.name, result.info.iter)
 
 
 class CondensedTrackingQP:
@@ -81,6 +81,15 @@ class CondensedTrackingQP:
         rows = disk.rows_per_step * n
         self._constraints = np.asfortranarray(np.kron(np.eye(n), disk.face_normals)) if rows else None
         limit = np.full(rows, disk.face_distance_hz) if rows else None
+        # One preallocated buffer [r, p0, o, U]: c is a product with its first part, the path with
+        # its last, so a step fills it in place instead of concatenating new arrays.
+        self._stacked = np.zeros(6 * n + 2)
+        self._refs_in = self._stacked[: 2 * n].reshape(n, 2)
+        self._p0_in = self._stacked[2 * n : 2 * n + 2]
+        self._offsets_in = self._stacked[2 * n + 2 : 4 * n + 2].reshape(n, 2)
+        self._controls_in = self._stacked[4 * n + 2 :]
+        self._linear_inputs, self._path_inputs = self._stacked[: 4 * n + 2], self._stacked[2 * n :]
+        self._c = np.zeros(2 * n)
         self._set_gain_matrices(gains)
         self._solver = piqp.DenseSolver()
         self._solver.setup(np.asfortranarray(self._hessian), np.zeros(2 * n), None, None,
@@ -92,9 +101,9 @@ class CondensedTrackingQP:
         linear_from_error = path_from_controls.T @ self._weights
         hessian = linear_from_error @ path_from_controls + self._control_weights
         self._hessian = 0.5 * (hessian + hessian.T)
-        # c = F (E p0 + S o - r) and the path, each as one product with stacked inputs.
-        self._linear_term = np.hstack([linear_from_error @ self._stacked_identity,
-                                       linear_from_error @ self._cumulative, -linear_from_error])
+        # c = F (E p0 + S o - r) and the path, each as one product with the stacked inputs.
+        self._linear_term = np.hstack([-linear_from_error, linear_from_error @ self._stacked_identity,
+                                       linear_from_error @ self._cumulative])
         self._path_term = np.hstack([self._stacked_identity, self._cumulative, path_from_controls])
 
     def set_gains(self, gains: np.ndarray) -> None:
@@ -114,17 +123,30 @@ class CondensedTrackingQP:
 
     def linear_term(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> np.ndarray:
         """c of the QP for this step."""
-        return self._linear_term @ np.concatenate([p0_um, offsets_um.ravel(), refs_um.ravel()])
+        self._load(p0_um, offsets_um, refs_um)
+        return self._linear_term @ self._linear_inputs
 
     def predicted_path(self, p0_um: np.ndarray, offsets_um: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """p_1..p_N (N, 2) under controls (2N,)."""
-        return (self._path_term @ np.concatenate([p0_um, offsets_um.ravel(), controls])).reshape(-1, 2)
+        self._p0_in[...], self._offsets_in[...] = p0_um, offsets_um
+        return self._path(controls)
 
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
-        self._solver.update(c=self.linear_term(p0_um, offsets_um, refs_um))
+        self._load(p0_um, offsets_um, refs_um)
+        np.dot(self._linear_term, self._linear_inputs, out=self._c)
+        self._solver.update(None, self._c)  # c only, by position (parsing the keyword costs a microsecond)
         status = self._solver.solve()
-        controls = np.array(self._solver.result.x)  # a copy: the solver reuses its result buffer on the next solve
-        return _solution(self._solver, controls.reshape(-1, 2), self.predicted_path(p0_um, offsets_um, controls), status)
+        result = self._solver.result
+        controls = np.array(result.x)  # a copy: the solver reuses its result buffer on the next solve
+        return _solution(result, controls.reshape(-1, 2), self._path(controls), status)
+
+    def _load(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> None:
+        self._refs_in[...], self._p0_in[...], self._offsets_in[...] = refs_um, p0_um, offsets_um
+
+    def _path(self, controls: np.ndarray) -> np.ndarray:
+        """The path from the loaded p0 and offsets, as a new array (a solution must not alias the buffer)."""
+        self._controls_in[...] = controls
+        return (self._path_term @ self._path_inputs).reshape(-1, 2)
 
 
 class SparseTrackingQP:
@@ -187,5 +209,6 @@ class SparseTrackingQP:
         b[0] += p0_um
         self._solver.update(c=c, b=b.ravel())
         status = self._solver.solve()
-        x = self._solver.result.x
-        return _solution(self._solver, x[self._u_index], x[self._p_index], status)
+        result = self._solver.result
+        x = result.x
+        return _solution(result, x[self._u_index], x[self._p_index], status)
