@@ -3,6 +3,10 @@
 Circular training (the paper's learning phase) is one: every f = 1 .. floor(f_max)
 Hz with the heading swept 0 .. 2 pi in 160 steps, three sweeps per frequency, like
 the lab's recording. Others come from a script TOML (see `CommandScript.load`).
+
+A script may name breaks: times between its steps where a player may pause it
+and resume it later without spoiling its design (circular training: between
+sweeps, where a closed-loop phase can bring a drifting cellbot back).
 """
 
 from __future__ import annotations
@@ -27,13 +31,23 @@ class ScriptStep:
 
 
 class CommandScript:
-    """A timed sequence of rolling commands; `at(t_s)` is the step playing at script time t_s."""
+    """A timed sequence of rolling commands; `at(t_s)` is the step playing at script time t_s.
 
-    def __init__(self, steps: list[ScriptStep]):
+    `breaks` are indices of steps before which the script may be paused; `breaks_s` their start times.
+    """
+
+    def __init__(self, steps: list[ScriptStep], breaks: tuple[int, ...] = ()):
         if not steps:
             raise ValueError("a command script needs at least one step")
+        if any(not 0 < b < len(steps) for b in breaks):
+            raise ValueError(f"breaks must fall between steps (1 .. {len(steps) - 1}); got {breaks}")
         self.steps = list(steps)
+        self.breaks = tuple(sorted(set(breaks)))
         self._ends_s = np.cumsum([s.duration_s for s in self.steps])
+
+    @property
+    def breaks_s(self) -> tuple[float, ...]:
+        return tuple(float(self._ends_s[b - 1]) for b in self.breaks)
 
     @property
     def duration_s(self) -> float:
@@ -47,13 +61,15 @@ class CommandScript:
     @classmethod
     def circular(cls, f_max_hz: float, amplitude: float, step_s: float, steps_per_sweep: int = 160,
                  sweeps: int = 3) -> CommandScript:  # fmt: skip
-        """Circular training: each f = 1 .. floor(f_max) Hz, heading swept 0 .. 2 pi `sweeps` times."""
+        """Circular training: each f = 1 .. floor(f_max) Hz, heading swept 0 .. 2 pi `sweeps` times;
+        a break between every two sweeps."""
         frequencies = range(1, int(math.floor(f_max_hz)) + 1)
         if not frequencies:
             raise ValueError(f"f_max_hz is {f_max_hz}; circular training needs f_max_hz >= 1")
         headings = 2 * math.pi * np.arange(steps_per_sweep) / steps_per_sweep
-        return cls([ScriptStep(step_s, float(f), float(h), amplitude)
-                    for f in frequencies for _ in range(sweeps) for h in headings])  # fmt: skip
+        steps = [ScriptStep(step_s, float(f), float(h), amplitude)
+                 for f in frequencies for _ in range(sweeps) for h in headings]  # fmt: skip
+        return cls(steps, breaks=tuple(range(steps_per_sweep, len(steps), steps_per_sweep)))
 
     @classmethod
     def load(cls, path: str | Path, default_amplitude: float) -> CommandScript:

@@ -5,11 +5,14 @@ period and logs the period. Whatever the policy says, it turns the field off
 when the cellbot has been lost for `vision_lost_frames` periods. It runs in
 two places with the same code: `run_experiment` drives a RigSession in a
 loop (lockstep simulation), and the controller node steps it on the live bus
-(`cellbot up`), one period per control tick.
+(`cellbot up`), one period per control tick. A policy's `periods` may grow
+while it plays (re-centring phases add periods); the experiment is done when
+the policy's periods have passed.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from typing import Callable, Protocol
@@ -20,15 +23,29 @@ from ..control.command import FieldCommand
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
 from ..control.script import CommandScript
+from ..learning.errors import DataError
+from .recentring import RecentringController, RecentringSettings
 from .runlog import RunLog
 from .session import Observation, RigSession
+
+log_warning = logging.getLogger(__name__).warning
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A policy's decision for one period: the command, the position it aims at, and whether the
+    period re-centres the cellbot (logged so that learning can tell such periods apart)."""
+
+    command: FieldCommand
+    reference_um: np.ndarray | None = None
+    recentring: bool = False
 
 
 class Policy(Protocol):
     periods: int
 
-    def command(self, obs: Observation, k: int) -> tuple[FieldCommand, np.ndarray | None]:
-        """Command for period k, and the reference position it aims at (None if none)."""
+    def command(self, obs: Observation, k: int) -> Plan:
+        """The plan for period k."""
 
 
 @dataclass
@@ -40,13 +57,101 @@ class ScriptPolicy:
 
     @property
     def periods(self) -> int:
-        return int(math.ceil(self.script.duration_s / self.dt_s - 1e-9))
+        return self._period_at(self.script.duration_s)
 
-    def command(self, obs: Observation, k: int):
+    @property
+    def break_periods(self) -> tuple[int, ...]:
+        """Periods before which the script may pause (its breaks), in order."""
+        return tuple(self._period_at(t) for t in self.script.breaks_s)
+
+    def command(self, obs: Observation, k: int) -> Plan:
         step = self.script.at((k + 0.5) * self.dt_s)
         if step is None:
-            return FieldCommand.field_off(), None
-        return FieldCommand(step.frequency_hz, step.heading_rad, step.amplitude), None
+            return Plan(FieldCommand.field_off())
+        return Plan(FieldCommand(step.frequency_hz, step.heading_rad, step.amplitude))
+
+    def _period_at(self, t_s: float) -> int:
+        return int(math.ceil(t_s / self.dt_s - 1e-9))
+
+
+class RecentringScriptPolicy:
+    """A script whose breaks may each be preceded by a re-centring phase (see recentring.py).
+
+    At a break, the actuation is fitted on the run log's samples so far and the coming
+    part of the script is predicted from where the cellbot is; a phase starts when the cellbot
+    is, or would get, farther than the radius from where it was first seen. `periods` counts
+    the script's periods plus those spent re-centring so far.
+    """
+
+    def __init__(self, script: ScriptPolicy, log: RunLog, settings: RecentringSettings, f_max_hz: float,
+                 amplitude: float):  # fmt: skip
+        self.script = script
+        self.log = log
+        self.settings = settings
+        self.f_max_hz = f_max_hz
+        self.amplitude = amplitude
+        self.recentring_periods = 0
+        self.phases = 0
+        self._breaks = script.break_periods
+        self._start_um: np.ndarray | None = None
+        self._phase: RecentringController | None = None
+        self._phase_periods = 0
+
+    @property
+    def periods(self) -> int:
+        return self.script.periods + self.recentring_periods
+
+    def command(self, obs: Observation, k: int) -> Plan:
+        if self._start_um is None and obs.found:
+            self._start_um = np.array(obs.position_um, dtype=float)
+        k_script = k - self.recentring_periods
+        if self._phase is None and k_script in self._breaks:
+            self._phase = self._phase_needed(obs, k_script)
+        if self._phase is not None:
+            plan = self._recentre(obs)
+            if plan is not None:
+                self.recentring_periods += 1
+                self._phase_periods += 1
+                return plan
+            self._phase = None
+        self._phase_periods = 0
+        return self.script.command(obs, k_script)
+
+    def _phase_needed(self, obs: Observation, k_script: int) -> RecentringController | None:
+        """A controller for a re-centring phase before the script's period k_script, or None."""
+        if self._start_um is None or not obs.found:
+            return None
+        controller = RecentringController(self._start_um, self.settings.gain_per_s, self.f_max_hz)
+        try:
+            data = self.log.to_dataset()
+            controller.fit(data.command, data.velocity)
+        except DataError as exc:
+            log_warning(f"circular training: no re-centring before period {k_script} ({exc})")
+            return None
+        coming = [self.script.command(obs, k).command.control for k in range(k_script, self._next_break(k_script))]
+        path = controller.predict_path(obs.position_um, np.array(coming), self.script.dt_s)
+        farthest = max([controller.distance_um(obs.position_um), *map(controller.distance_um, path)])
+        if farthest <= self.settings.radius_um:
+            return None
+        self.phases += 1
+        return controller
+
+    def _recentre(self, obs: Observation) -> Plan | None:
+        """This period's re-centring plan; None once the phase is over (arrived or out of time)."""
+        controller = self._phase
+        if obs.found and controller.distance_um(obs.position_um) <= self.settings.tolerance_um:
+            return None
+        if self._phase_periods * self.script.dt_s >= self.settings.max_s:
+            log_warning(f"circular training: re-centring gave up after {self.settings.max_s:g} s, "
+                        f"{controller.distance_um(obs.position_um):.0f} um from the start; the sweeps go on")
+            return None
+        if not obs.found:  # never drive blind; the vision-lost rule turns the field off if it lasts
+            return Plan(FieldCommand.field_off(), controller.target_um, recentring=True)
+        command = FieldCommand.from_control(controller.control(obs.position_um), self.amplitude)
+        return Plan(command, controller.target_um, recentring=True)
+
+    def _next_break(self, k_script: int) -> int:
+        return next((b for b in self._breaks if b > k_script), self.script.periods)
 
 
 @dataclass
@@ -64,7 +169,7 @@ class TrackingPolicy:
         cfg = self.controller.config
         t_s = k * cfg.dt_s
         result = self.controller.step(obs.position_um, self.path.horizon(t_s, cfg.dt_s, cfg.horizon))
-        return result.command, self.path.position(t_s)
+        return Plan(result.command, self.path.position(t_s))
 
 
 class Experiment:
@@ -90,10 +195,9 @@ class Experiment:
         if self.done:
             return FieldCommand.field_off()
         self._lost = 0 if obs.found else self._lost + 1
-        command, reference = self.policy.command(obs, self.k)
-        if self._lost >= self.vision_lost_frames:
-            command = FieldCommand.field_off()
-        self.log.append(obs, command, reference)
+        plan = self.policy.command(obs, self.k)
+        command = FieldCommand.field_off() if self._lost >= self.vision_lost_frames else plan.command
+        self.log.append(obs, command, plan.reference_um, recentring=plan.recentring)
         self.k += 1
         return command
 

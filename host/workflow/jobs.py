@@ -1,10 +1,12 @@
 """Experiment jobs: what to run, as data, so the same job runs here or in the controller node.
 
 A `JobSpec` names the experiment (circular training or tracking) and where its
-run log goes. `build_experiment` turns it into an Experiment for a rig. An
-executor runs it: `LocalExecutor` on a RigSession in this process (the
-simulated rig in lockstep); `cellbot.workflow.bus_session.BusExecutor` asks the
-controller node of a live stack to run it.
+run log goes (circular training re-centres a drifting cellbot between sweeps
+as its `recentring` settings say). `build_experiment` turns it into an
+Experiment for a rig. An executor runs it: `LocalExecutor` on a RigSession in
+this process (the simulated rig in lockstep);
+`cellbot.workflow.bus_session.BusExecutor` asks the controller node of a live
+stack to run it.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_fr
 from ..control.script import CommandScript
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
-from .experiment import Experiment, ScriptPolicy, TrackingPolicy, run_experiment
+from .experiment import Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment
+from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
 
@@ -54,6 +57,7 @@ class JobSpec:
     log_path: str
     sweeps: int = 3  # circular: heading sweeps per frequency
     steps_per_sweep: int = 160
+    recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
     mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration
     path: PathSpec = field(default_factory=PathSpec)
@@ -65,17 +69,22 @@ class JobSpec:
     @classmethod
     def from_json(cls, text: str) -> JobSpec:
         data = json.loads(text)
-        return cls(**{**data, "path": PathSpec(**data.get("path", {}))})
+        return cls(**{**data, "path": PathSpec(**data.get("path", {})),
+                      "recentring": RecentringSettings(**data.get("recentring", {}))})  # fmt: skip
 
 
 def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Experiment:
     """The experiment a job describes, on this rig, starting where the cellbot is."""
     cfg = rig.control
     metadata = {"kind": spec.kind, "rig": rig.name, "name": spec.name or Path(spec.log_path).stem, "dt_s": cfg.dt_s}
+    log = RunLog(metadata=metadata, path=Path(spec.log_path))
     if spec.kind == "circular":
         script = CommandScript.circular(cfg.f_max_hz, cfg.amplitude, cfg.dt_s, steps_per_sweep=spec.steps_per_sweep,
                                         sweeps=spec.sweeps)  # fmt: skip
         policy = ScriptPolicy(script, cfg.dt_s)
+        if spec.recentring.enabled:
+            policy = RecentringScriptPolicy(policy, log, spec.recentring, cfg.f_max_hz, cfg.amplitude)
+        metadata.update(recentring=asdict(spec.recentring))
     elif spec.kind == "track":
         model = CellbotModel.load(spec.model_path)
         if spec.mode == "none":
@@ -86,7 +95,6 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
                         size_um=spec.path.size_um, model=spec.model_path, model_has_gp=model.has_gp)  # fmt: skip
     else:
         raise ValueError(f"unknown job kind {spec.kind!r}; use circular or track")
-    log = RunLog(metadata=metadata, path=Path(spec.log_path))
     return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames)
 
 

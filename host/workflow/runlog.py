@@ -4,6 +4,11 @@ A run log is what `cellbot collect` and `cellbot track` write and what
 `cellbot report` and iterative training read. It is saved as the learning
 package's open container (.npz of plain arrays + a JSON header, no pickle),
 and saved again every `checkpoint_every` periods so a crash loses little.
+
+The `recentring` column marks periods a closed-loop re-centring phase
+commanded during circular training (recentring.py). It was added within
+version 1: a log without it has no such periods, and a reader that does not
+know it sees those periods as ordinary (command, velocity) samples.
 """
 
 from __future__ import annotations
@@ -17,13 +22,15 @@ import numpy as np
 
 from ..learning.archive import read_archive, write_archive
 from ..learning.dataset import Dataset
+from ..learning.errors import DataError
 
 FORMAT = "cellbot-run"
 VERSION = 1
 COLUMNS = {
     "time_s": 1, "position_um": 2, "velocity_um_s": 2, "found": 1, "true_position_um": 2,
-    "frequency_hz": 1, "heading_rad": 1, "amplitude": 1, "reference_um": 2,
+    "frequency_hz": 1, "heading_rad": 1, "amplitude": 1, "reference_um": 2, "recentring": 1,
 }  # fmt: skip
+OPTIONAL_COLUMNS = {"recentring": 0.0}  # columns added within the version: their value in older logs
 
 
 @dataclass
@@ -35,14 +42,15 @@ class RunLog:
     checkpoint_every: int = 50
     _rows: dict[str, list] = field(default_factory=lambda: {k: [] for k in COLUMNS})
 
-    def append(self, obs, command, reference_um=None) -> None:
-        """One period: the observation it started with and the command then applied."""
+    def append(self, obs, command, reference_um=None, *, recentring: bool = False) -> None:
+        """One period: the observation it started with, the command then applied, what it aimed at."""
         row = {
             "time_s": obs.t_s, "position_um": obs.position_um, "velocity_um_s": obs.velocity_um_s,
             "found": float(obs.found), "true_position_um": obs.true_position_um,
             "frequency_hz": 0.0 if command.is_field_off else command.frequency_hz,
             "heading_rad": command.heading_rad, "amplitude": command.amplitude,
             "reference_um": (math.nan, math.nan) if reference_um is None else reference_um,
+            "recentring": float(recentring),
         }  # fmt: skip
         for key, value in row.items():
             self._rows[key].append(value)
@@ -74,11 +82,15 @@ class RunLog:
         header, arrays = read_archive(path, FORMAT, VERSION, "record the run again with this cellbot")
         log = cls(metadata=header.get("metadata", {}))
         for key, width in COLUMNS.items():
+            if key not in arrays and key in OPTIONAL_COLUMNS:
+                arrays[key] = np.full(len(arrays.get("time_s", ())), OPTIONAL_COLUMNS[key])
+            if key not in arrays:
+                raise DataError(f"{path}: run log has no {key!r} column (damaged?); record the run again")
             values = arrays[key]
             log._rows[key] = [tuple(v) for v in values] if width > 1 else list(values)
         return log
 
-    def to_dataset(self, min_segment: int = 20) -> Dataset:
+    def to_dataset(self, min_segment: int = 20, *, with_recentring: bool = True) -> Dataset:
         """The periods where the cellbot was seen, as learning samples.
 
         Velocity is each period's displacement / dt, paired with the command
@@ -87,10 +99,21 @@ class RunLog:
         several commands (Brownian motion makes it noisy instead; the GP learns
         that noise). A lost stretch splits the recording; pieces shorter than
         `min_segment` periods are left out, and so is each piece's last period.
+
+        Re-centring periods (circular training's closed-loop phases) are kept: they are valid
+        (command, velocity) samples, and they lie where a controller fighting the same flow will
+        command (the demo's strong_flow scenario: held-out model error ~40 % lower with them).
+        `with_recentring=False` leaves them out, for the sweep design alone (balanced headings at
+        integer frequencies, as in the paper); the period after each re-centring stretch then
+        goes too, since the actuation lag carries the re-centring command into it.
         """
         seen = _long_runs(self.array("found") > 0, min_segment)
         index = np.flatnonzero(seen)
         index = index[np.isin(index + 1, index)]  # the next period's position is needed too
+        if not with_recentring:
+            recentring = self.array("recentring") > 0
+            after = np.concatenate([[False], recentring[:-1]])
+            index = index[~(recentring | after)[index]]
         time_s, position = self.array("time_s"), self.array("position_um")
         velocity = (position[index + 1] - position[index]) / np.diff(time_s)[index, None]
         return Dataset.from_arrays(
