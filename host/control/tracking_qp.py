@@ -146,7 +146,7 @@ class CondensedTrackingQP:
     def _path(self, controls: np.ndarray) -> np.ndarray:
         """The path from the loaded p0 and offsets, as a new array (a solution must not alias the buffer)."""
         self._controls_in[...] = controls
-        return (self._path_term @ self._path_inputs).reshape(-1, 2)
+        return np.dot(self._path_term, self._path_inputs).reshape(-1, 2)
 
 
 class SparseTrackingQP:
