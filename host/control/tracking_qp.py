@@ -101,7 +101,7 @@ class CondensedTrackingQP:
         linear_from_error = path_from_controls.T @ self._weights
         hessian = linear_from_error @ path_from_controls + self._control_weights
         self._hessian = 0.5 * (hessian + hessian.T)
-        # c = F (E p0 + S o - r) and the path, each as one product with the stacked inputs.
+        # c = F (E p0 + S o - r) and the path, each as one product with the stacked inputs (columns in their order).
         self._linear_term = np.hstack([-linear_from_error, linear_from_error @ self._stacked_identity,
                                        linear_from_error @ self._cumulative])
         self._path_term = np.hstack([self._stacked_identity, self._cumulative, path_from_controls])
@@ -132,6 +132,7 @@ class CondensedTrackingQP:
         return self._path(controls)
 
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
+        """Plan from p0 (2,) with stage offsets o (N, 2) towards r_1..r_N (N, 2), all in um."""
         self._load(p0_um, offsets_um, refs_um)
         np.dot(self._linear_term, self._linear_inputs, out=self._c)
         self._solver.update(None, self._c)  # c only, by position (parsing the keyword costs a microsecond)

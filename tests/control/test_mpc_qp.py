@@ -93,6 +93,18 @@ def test_a_solution_keeps_its_values_after_the_next_solve(qp_class):
     gains, p0, refs, offsets = _case(0, 4, 30.0)
     qp = qp_class(gains, 0.1, Q_COUPLED, R, 0.85, FrequencyDisk(5.0, 16))
     first = qp.solve(p0, offsets, refs)
-    kept = first.controls.copy()
-    qp.solve(-p0, offsets, -refs)
+    kept, kept_path = first.controls.copy(), first.path_um.copy()
+    qp.solve(-p0, -offsets, -refs)
     np.testing.assert_array_equal(first.controls, kept)
+    np.testing.assert_array_equal(first.path_um, kept_path)
+
+
+def test_condensed_terms_are_the_solved_problem():
+    """linear_term, hessian and predicted_path (which other solvers are run on) describe the problem solve
+    solves: away from the polygon, the controls are the unconstrained optimum -P^-1 c."""
+    gains, p0, refs, offsets = _case(0, 4, 2.0)
+    qp = CondensedTrackingQP(gains, 0.1, Q_COUPLED, R, 0.85, FrequencyDisk(5.0, 16))
+    solution = qp.solve(p0, offsets, refs)
+    unconstrained = -np.linalg.solve(qp.hessian, qp.linear_term(p0, offsets, refs))
+    np.testing.assert_allclose(solution.controls.ravel(), unconstrained, atol=1e-6)
+    np.testing.assert_allclose(qp.predicted_path(p0, offsets, unconstrained), solution.path_um, atol=1e-6)

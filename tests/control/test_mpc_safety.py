@@ -46,6 +46,15 @@ def test_bad_reference_gives_field_off(reference, reason):
     _assert_field_off(_controller().step(np.zeros(2), reference), reason)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered")
+def test_huge_but_finite_input_is_not_called_non_finite():
+    """The finite checks take a fast path through a float sum; a sum that overflows must fall back to
+    the exact check, not refuse a finite input as lost track (the solver may still fail on it)."""
+    huge = np.full(2, 1e308)
+    for result in (_controller().step(huge, REFS), _controller().step(np.zeros(2), np.vstack([REFS[:2], [huge, huge]]))):
+        assert "finite" not in (result.reason or "")
+
+
 def test_the_controller_recovers_after_bad_input():
     controller = _controller()
     first = controller.step(np.zeros(2), REFS)
