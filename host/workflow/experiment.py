@@ -91,7 +91,6 @@ class RecentringScriptPolicy:
         self.f_max_hz = f_max_hz
         self.amplitude = amplitude
         self.recentring_periods = 0
-        self.phases = 0
         self._breaks = script.break_periods
         self._start_um: np.ndarray | None = None
         self._phase: RecentringController | None = None
@@ -131,10 +130,7 @@ class RecentringScriptPolicy:
         coming = [self.script.command(obs, k).command.control for k in range(k_script, self._next_break(k_script))]
         path = controller.predict_path(obs.position_um, np.array(coming), self.script.dt_s)
         farthest = max([controller.distance_um(obs.position_um), *map(controller.distance_um, path)])
-        if farthest <= self.settings.radius_um:
-            return None
-        self.phases += 1
-        return controller
+        return controller if farthest > self.settings.radius_um else None
 
     def _recentre(self, obs: Observation) -> Plan | None:
         """This period's re-centring plan; None once the phase is over (arrived or out of time)."""

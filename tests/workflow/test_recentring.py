@@ -1,8 +1,8 @@
 """Re-centring during circular training: a drifting cellbot is brought back between sweeps.
 
 The fake rig moves the cellbot by v = G u + drift (G: rotation, unequal axis gains, like the
-simulator's default scenario) plus seeded Brownian steps; the job is built as `cellbot collect`
-and the controller node build it (jobs.build_experiment) and played with run_experiment.
+simulator's default scenario) plus seeded Brownian steps. The job is built as `cellbot collect`
+and the controller node build theirs (jobs.build_experiment) and played by run_experiment.
 """
 
 import json
