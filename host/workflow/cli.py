@@ -34,6 +34,10 @@ def register(sub) -> None:
     _rig_args(circular)
     circular.add_argument("--out", required=True, help="dataset file to write (.npz); the run log goes beside it")
     circular.add_argument("--sweeps", type=int, default=3)
+    circular.add_argument("--recentre-radius-um", type=float, default=250.0,
+                          help="between sweeps, drive the cellbot back to its start when it is (or the coming "
+                               "sweep would take it) farther than this (default 250 um)")  # fmt: skip
+    circular.add_argument("--no-recentring", action="store_true", help="play the sweeps open loop only")
     circular.set_defaults(func=_collect)
 
     track = sub.add_parser("track", help="track a path with the MPC on a rig")
@@ -154,12 +158,18 @@ def _headline(summary: dict) -> str:
 
 
 def _collect(args) -> int:
+    from .recentring import RecentringSettings
     from .steps import collect_circular
 
     rig = _load_rig(args.rig)
     out = Path(args.out).absolute()
+    try:
+        recentring = RecentringSettings(enabled=not args.no_recentring, radius_um=args.recentre_radius_um)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     with _executor(args, rig) as executor, _progress() as stage:
-        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, on_period=stage("circular training"))
+        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, recentring=recentring,
+                                      on_period=stage("circular training"))
     print(f"{len(dataset)} samples -> {out}")
     return 0
 

@@ -16,6 +16,7 @@ from ..learning.iterative import refine
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
 from .jobs import Executor, JobSpec, PathSpec, Progress
+from .recentring import RecentringSettings
 from .runlog import RunLog
 
 TOLERANCE_UM = 10.0
@@ -26,10 +27,12 @@ __all__ = ["collect_circular", "fit_model", "track", "metrics_of", "iterate", "P
 
 
 def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_per_sweep: int = 160,
+                     recentring: RecentringSettings | None = None,
                      on_period: Progress | None = None) -> tuple[RunLog, Dataset]:  # fmt: skip
     """Circular training: the run log (checkpointed, `out` with .run.npz) and the dataset (`out`)."""
     spec = JobSpec("circular", str(out.with_name(out.stem + ".run.npz")), sweeps=sweeps,
-                   steps_per_sweep=steps_per_sweep, name=out.stem)  # fmt: skip
+                   steps_per_sweep=steps_per_sweep, name=out.stem,
+                   recentring=recentring or RecentringSettings())  # fmt: skip
     log = executor.run(spec, on_period)
     dataset = log.to_dataset()
     dataset.save(out)
