@@ -222,14 +222,24 @@ class Frame:
     _HEADER: ClassVar[struct.Struct] = struct.Struct("<4sHqQIIII")  # magic, version, t_ns, seq, w, h, x, y
     _MAGIC: ClassVar[bytes] = b"CBFR"
 
-    def encode(self) -> bytes:
-        pix = np.ascontiguousarray(self.pixels, dtype=np.uint8)
-        h, w = pix.shape
-        header = self._HEADER.pack(self._MAGIC, SCHEMA_VERSION, self.t_ns, self.seq, w, h, self.roi_x, self.roi_y)
-        return header + pix.tobytes()
+    def encode(self, into: bytearray | None = None) -> bytearray:
+        """Header and pixels in one buffer, the pixels copied once; into `into` when it has the
+        right size (a publisher reuses its buffer: a fresh 5 MB one costs ~0.5 ms more to fault in).
+        `header + pixels.tobytes()` copied twice: 1.5-7 ms for a 5 MB frame on a busy machine."""
+        if self.pixels.ndim != 2 or self.pixels.dtype != np.uint8:
+            raise BusMessageError(f"Frame: pixels are {self.pixels.dtype} of shape {self.pixels.shape}; a frame "
+                                  "is 8-bit grayscale, a 2-D uint8 array (convert with cv2.cvtColor / astype)")
+        h, w = self.pixels.shape
+        n = self._HEADER.size
+        payload = into if into is not None and len(into) == n + w * h else bytearray(n + w * h)
+        self._HEADER.pack_into(payload, 0, self._MAGIC, SCHEMA_VERSION, self.t_ns, self.seq, w, h, self.roi_x,
+                               self.roi_y)  # fmt: skip
+        np.frombuffer(payload, dtype=np.uint8, offset=n).reshape(h, w)[:] = self.pixels
+        return payload
 
     @classmethod
-    def decode(cls, payload: bytes) -> Frame:
+    def decode(cls, payload: bytes | bytearray) -> Frame:
+        """The pixels are a view into `payload`, not a copy."""
         n = cls._HEADER.size
         if len(payload) < n:
             raise BusMessageError(f"Frame: {len(payload)} bytes, shorter than its header")

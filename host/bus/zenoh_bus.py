@@ -6,6 +6,11 @@ when run alone); every other node is a `client` of it (the router routes
 between clients; peers would need gossip to find each other). Multicast and
 gossip scouting are off, so nothing leaves the machine unless the rig file names
 other endpoints (multi-machine labs: see docs/bus.md).
+
+Large payloads (camera frames) are written into a zenoh shared-memory pool of
+their publisher and travel by reference, also from client to client through the
+router (measured: a 5 MB frame reaches a subscriber's callback in ~2.5 ms, ~5.5 ms
+as a plain payload, which zenoh copies twice more on the way; docs/bus.md).
 """
 
 from __future__ import annotations
@@ -19,6 +24,11 @@ from pathlib import Path
 from typing import Callable
 
 import zenoh
+
+try:
+    from zenoh import shm as _shm
+except ImportError:  # a zenoh build without shared memory: payloads go as plain copies
+    _shm = None
 
 from .messages import BusMessage, BusMessageError, Frame
 
@@ -124,12 +134,49 @@ class Inbox:
             return items
 
 
+class SharedMemoryPool:
+    """A publisher's zenoh shared-memory pool: a payload copied in once travels by reference.
+
+    Zenoh's implicit shared memory (on for payloads over 3 kB) copies the payload into the
+    Rust side and again into its own pool; this writes it straight into a pool sized for a few
+    payloads of the largest size seen. When the pool is full (receivers still hold every
+    buffer) or shared memory is unavailable, `wrap` returns the payload itself: it is sent as
+    a plain copy, nothing is lost.
+    """
+
+    MIN_BYTES = 64 * 1024  # below this a plain copy costs less than an allocation in the pool
+    PAYLOADS = 4  # the pool holds this many of the largest payload
+
+    def __init__(self):
+        self._provider = None
+        self._payload_bytes = 0
+
+    def wrap(self, payload: bytes | bytearray):
+        n = len(payload)
+        if n < self.MIN_BYTES or _shm is None:
+            return payload
+        if n > self._payload_bytes:
+            try:  # a pool slot takes a little more than its payload: one spare slot
+                self._provider = _shm.ShmProvider.default_backend((self.PAYLOADS + 1) * n)
+            except zenoh.ZError:
+                return payload
+            self._payload_bytes = n
+        try:
+            buffer = self._provider.alloc(n, _shm.GarbageCollect())
+        except zenoh.ZError:
+            return payload
+        buffer[0:n] = payload
+        return buffer
+
+
 class Publisher:
     """Publishes one message type, stamping `t_ns` (if unset) and `seq`."""
 
     def __init__(self, bus: Bus, key: str, clock_ns: Callable[[], int]):
         self._pub = bus.session.declare_publisher(key)
         self._clock_ns = clock_ns
+        self._shared_memory = SharedMemoryPool()
+        self._frame_buffer: bytearray | None = None  # the last large frame's, reused: zenoh copies before put returns
         self.key = key
         self.seq = 0
 
@@ -138,7 +185,13 @@ class Publisher:
         msg.seq = self.seq
         if not msg.t_ns:
             msg.t_ns = self._clock_ns()
-        self._pub.put(msg.encode())
+        if isinstance(msg, Frame):
+            payload = msg.encode(into=self._frame_buffer)
+            if len(payload) >= SharedMemoryPool.MIN_BYTES:  # small ones (tracking windows) are cheap to allocate
+                self._frame_buffer = payload
+        else:
+            payload = msg.encode()
+        self._pub.put(self._shared_memory.wrap(payload))
 
     def close(self) -> None:
         self._pub.undeclare()
