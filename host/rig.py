@@ -45,10 +45,16 @@ class CameraSettings:
     exposure_us: float = 0.0  # 0 keeps the camera's setting
     roi: list[int] = field(default_factory=list)  # [x, y, width, height] on the sensor, empty for all of it
     cti_file: str = ""  # genicam: the GenTL producer (.cti); empty: search $GENICAM_GENTL64_PATH
+    # Once vision tracks the cellbot, send only a window of this side around it (host/nodes/tracking_window.py;
+    # also the simulator's frames): 0 always sends whole frames. At least vision.roi_px; 2 x roi_px leaves room.
+    track_window_px: int = 0
+    full_frame_every: int = 10  # with a track window: every this many frames a whole one (dashboard, overview)
 
     def check(self) -> None:
         if self.fps <= 0:
             raise ValueError("fps must be positive")
+        if self.track_window_px < 0 or 0 < self.track_window_px < 16 or self.full_frame_every < 1:
+            raise ValueError("need track_window_px 0 (off) or >= 16, and full_frame_every >= 1")
         if self.exposure_us < 0:
             raise ValueError("exposure_us must be >= 0 (0 keeps the camera's setting)")
         if self.roi and (len(self.roi) != 4 or min(self.roi[:2]) < 0 or min(self.roi[2:]) <= 0):

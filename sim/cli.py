@@ -64,7 +64,7 @@ def run(args) -> int:
         raise UserError(str(exc)) from None
     with contextlib.ExitStack() as stack:
         stack.callback(rig.close)
-        on_frame = None if args.bus == "off" else _frame_publisher(stack, rig_config.bus, args.bus == "router")
+        on_frame = None if args.bus == "off" else _frame_publisher(stack, rig_config, args.bus == "router")
         runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
         print(f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps")
         print(f"serial port: {runner.path}")
@@ -86,20 +86,36 @@ def run(args) -> int:
     return 0
 
 
-def _frame_publisher(stack: contextlib.ExitStack, bus_config, as_router: bool):
-    """on_frame(frame, t_ns) that publishes a bus Frame; the session closes with `stack`."""
-    from cellbot.bus.messages import Frame
+def _frame_publisher(stack: contextlib.ExitStack, rig_config, as_router: bool):
+    """on_frame(frame, t_ns) that publishes a bus Frame; the session closes with `stack`.
+
+    With [camera] track_window_px set it sends what the lab camera would: a window around the
+    cellbot where vision's newest Detection puts it, and whole frames as the rig file says.
+    """
+    from cellbot.bus.messages import Detection, Frame
     from cellbot.bus.zenoh_bus import Bus, BusUnavailable
     from cellbot.cli import UserError
+    from cellbot.nodes.tracking_window import TrackingWindow
 
     try:
-        bus = stack.enter_context(Bus(bus_config, "sim", as_router=as_router))
+        window = TrackingWindow.from_settings(rig_config.camera, rig_config.vision)
+    except ValueError as exc:
+        raise UserError(f"{exc} (fix the rig file)") from None
+    try:
+        bus = stack.enter_context(Bus(rig_config.bus, "sim", as_router=as_router))
     except BusUnavailable as exc:
         raise UserError(f"{exc} Set [bus] router in the rig file, or run with --bus off.") from None
     publisher = bus.publisher(Frame)
+    detections = bus.subscribe(Detection, newest_only=True) if window else None
 
     def on_frame(frame, t_ns: int) -> None:
-        publisher.put(Frame(t_ns=t_ns, seq=0, pixels=frame))
+        pixels, roi_x, roi_y = frame, 0, 0
+        if window is not None:
+            detection = detections.get(0)
+            if detection is not None:
+                window.observe(detection.found, detection.x_px, detection.y_px)
+            pixels, roi_x, roi_y = window.cut(frame)
+        publisher.put(Frame(t_ns=t_ns, seq=0, pixels=pixels, roi_x=roi_x, roi_y=roi_y))
 
     return on_frame
 

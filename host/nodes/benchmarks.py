@@ -7,7 +7,8 @@
   -> RobotState back here.
 - bench_frame_to_serial: the whole chain in one piece, Frame published here ->
   vision -> estimator -> controller (closed-loop MPC with a model learned from the
-  lab recording) -> link -> SET_ROLLING bytes on the pty, with its parts.
+  lab recording) -> link -> SET_ROLLING bytes on the pty, with its parts; once with
+  full frames, once with the tracking windows a camera with [camera] track_window_px sends.
 This process is the bus router, so it sees every topic; all times are on one
 clock (CLOCK_MONOTONIC, shared by the processes).
 """
@@ -191,7 +192,10 @@ def _percentiles(values_s: list[float], prefix: str) -> dict:
 
 
 def bench_frame_to_serial(quick: bool) -> dict:
-    """Full lab frame published -> vision -> estimator -> controller -> link -> SET_ROLLING on the pty.
+    """Lab frame published -> vision -> estimator -> controller -> link -> SET_ROLLING on the pty,
+    with full frames (top level) and, under `window`, as a camera with [camera] track_window_px
+    sends them: a window around the cellbot where the newest Detection puts it, a full frame every
+    `full_frame_every` (split into `window/windows/...` and `window/full/...`).
 
     A frame's latency ends when the bytes of the first command stamped after its RobotState reached
     the router arrive on the pty. The controller steps on its own clock (control.dt_s), so the total
@@ -201,11 +205,26 @@ def bench_frame_to_serial(quick: bool) -> dict:
     before a tick but the controller just after it (a window of one bus hop and one step, under 1 %
     of a period) is counted with that tick's command, one period too short.
     """
-    from ..bus.messages import ReferencePoint
+    from ..rig import CameraSettings, VisionSettings
+    from ..vision.benchmarks import LAB_FRAME
+    from .tracking_window import TrackingWindow
+
+    n = 30 if quick else 200
+    camera = CameraSettings(track_window_px=2 * VisionSettings().roi_px)
+    full = _frame_chain(n, None)
+    window = _frame_chain(n, TrackingWindow.from_settings(camera, VisionSettings()))
+    return {"frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}", **full,
+            "window": {"window_px": camera.track_window_px, "full_frame_every": camera.full_frame_every, **window},
+            "window_over_full_frame_to_state_median": window["frame_to_state_median_us"]
+            / full["frame_to_state_median_us"]}  # fmt: skip
+
+
+def _frame_chain(n: int, window) -> dict:
+    """Run the chain on n frames (after 5 that acquire the cellbot), cut by `window` when given."""
+    from ..bus.messages import Detection, ReferencePoint
     from ..vision.benchmarks import LAB_FRAME
     from ..vision.synthetic import microscope_frame
 
-    n = 30 if quick else 200
     states: dict[int, int] = {}  # frame t_ns -> RobotState arrival (ns)
     commands: list[FieldCommand] = []
     with tempfile.TemporaryDirectory() as folder:
@@ -218,25 +237,37 @@ def bench_frame_to_serial(quick: bool) -> dict:
             with Bus(rig.rig.bus, "bench", as_router=True) as bus:
                 bus.subscribe(RobotState, callback=lambda m: states.setdefault(m.t_ns, time.monotonic_ns()))
                 bus.subscribe(FieldCommand, callback=lambda m: None if m.stop else commands.append(m))
+                detections = bus.subscribe(Detection, newest_only=True)
                 rig.start(bus, "vision", "estimator", "controller", "link")
                 frames, reference = bus.publisher(Frame), bus.publisher(ReferencePoint)
                 base = microscope_frame(LAB_FRAME, (1000.0, 1024.0))
                 rng = np.random.default_rng(0)
-                sent_ns = []
+                sent_ns, whole = [], []
                 for i in range(n + 5):  # the first 5 acquire the cellbot and start the estimator
-                    pixels = np.roll(base, i, axis=1)  # 1 px per frame across the reference's bearing
+                    pixels, roi_x, roi_y = np.roll(base, i, axis=1), 0, 0  # 1 px per frame across the bearing
                     if i == 5:
                         reference.put(ReferencePoint(x_um=1000.0, y_um=-824.0))  # 200 um above the start
                         time.sleep(2 * period_s)
                     sent_ns.append(time.monotonic_ns())
-                    frames.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels))
+                    if window is not None:  # what the camera node does with each captured frame
+                        detection = detections.get(0)
+                        if detection is not None:
+                            window.observe(detection.found, detection.x_px, detection.y_px)
+                        pixels, roi_x, roi_y = window.cut(pixels)
+                    whole.append(pixels.shape == base.shape)
+                    frames.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels, roi_x=roi_x, roi_y=roi_y))
                     time.sleep(period_s * (1.0 + rng.random()))
                 time.sleep(0.5)
         finally:
             rig.close()
             driver.close()
-    return {"frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
-            **_chain_figures(sent_ns[5:], states, commands, driver.rolling, period_s)}
+    sent_ns, whole = sent_ns[5:], whole[5:]
+    figures = _chain_figures(sent_ns, states, commands, driver.rolling, period_s)
+    if window is None:
+        return figures
+    parts = {"windows": [t for t, w in zip(sent_ns, whole) if not w], "full": [t for t, w in zip(sent_ns, whole) if w]}
+    return {**figures, **{name: _chain_figures(part, states, commands, driver.rolling, period_s)
+                          for name, part in parts.items() if part}}  # fmt: skip
 
 
 def _chain_figures(sent_ns: list[int], states: dict[int, int], commands: list[FieldCommand],

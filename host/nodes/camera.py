@@ -10,6 +10,12 @@ Sources, by the rig file's [camera] source:
 Exposure, frame rate and ROI are applied where the source supports them (a ROI
 the device cannot set is cropped here). Frames are 8-bit grayscale and carry
 their sensor offset (roi_x, roi_y) and the capture time.
+
+With [camera] track_window_px set, the node follows vision's newest Detection and
+sends only a window around the cellbot, with a whole frame every full_frame_every
+frames and while vision has lost it (host/nodes/tracking_window.py). The window
+is cut from the captured image here: what it saves is the bus and the vision
+node's copies of a 5 MB frame, which dominate the frame's latency (docs/bus.md).
 """
 
 from __future__ import annotations
@@ -22,9 +28,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..bus.messages import Frame
+from ..bus.messages import Detection, Frame
 from ..cli import UserError
 from .base import Node
+from .tracking_window import TrackingWindow
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 
@@ -212,8 +219,13 @@ class CameraNode(Node):
     NAME = "camera"
 
     def setup(self) -> None:
+        try:
+            self.window = TrackingWindow.from_settings(self.rig.camera, self.rig.vision)
+        except ValueError as exc:
+            raise CameraError(f"{exc} (fix the rig file)") from None
         self.source = open_source(self.rig.camera)
         self.publisher = self.bus.publisher(Frame)
+        self.detections = self.bus.subscribe(Detection, newest_only=True) if self.window else None
         self.detail = self.source.name
 
     def step(self) -> None:
@@ -222,8 +234,14 @@ class CameraNode(Node):
             self.detail = f"{self.source.name}: end of file"
             self.stopping.set()
             return
+        t_ns = self.bus.clock_ns()
         pixels, roi_x, roi_y = got
-        self.publisher.put(Frame(self.bus.clock_ns(), 0, np.ascontiguousarray(pixels), roi_x, roi_y))
+        if self.window is not None:
+            detection = self.detections.get(0)
+            if detection is not None:
+                self.window.observe(detection.found, detection.x_px, detection.y_px)
+            pixels, roi_x, roi_y = self.window.cut(pixels, roi_x, roi_y)
+        self.publisher.put(Frame(t_ns, 0, pixels, roi_x, roi_y))
 
     def teardown(self) -> None:
         source = getattr(self, "source", None)

@@ -3,6 +3,7 @@
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -11,7 +12,8 @@ import numpy as np
 import pytest
 
 from cellbot.bus.messages import BusMessageError, Detection, FieldCommand, Frame, FirmwareStatus
-from cellbot.bus.zenoh_bus import Bus, BusConfig
+from cellbot.bus import zenoh_bus
+from cellbot.bus.zenoh_bus import Bus, BusConfig, SharedMemoryPool
 
 
 def free_port() -> int:
@@ -100,3 +102,60 @@ def test_liveliness_reports_killed_process(config):
         finally:
             proc.kill()
             proc.wait()
+
+
+def test_frame_wire_format_is_header_then_pixels():
+    """Version 1 of docs/bus.md: `<4sHqQIIII` (magic, version, t_ns, seq, width, height, roi_x, roi_y), then rows."""
+    pix = np.arange(24, dtype=np.uint8).reshape(4, 6)[:, ::2]  # a strided view is sent as its rows
+    payload = Frame(7, 3, pix, roi_x=11, roi_y=12).encode()
+    header = struct.pack("<4sHqQIIII", b"CBFR", 1, 7, 3, 3, 4, 11, 12)
+    assert bytes(payload) == header + np.ascontiguousarray(pix).tobytes()
+
+
+def test_frame_encodes_into_a_buffer_of_its_size_only():
+    pix = np.full((3, 4), 9, np.uint8)
+    buffer = Frame(1, 1, np.zeros((3, 4), np.uint8)).encode()
+    assert Frame(2, 2, pix).encode(into=buffer) is buffer
+    np.testing.assert_array_equal(Frame.decode(buffer).pixels, pix)
+    other = Frame(3, 3, np.zeros((2, 2), np.uint8)).encode(into=buffer)
+    assert other is not buffer and Frame.decode(buffer).t_ns == 2  # the buffer was left alone
+
+
+@pytest.mark.parametrize("pixels", [np.zeros((3, 4), np.float32), np.zeros((3, 4, 3), np.uint8)])
+def test_frame_of_other_than_2d_uint8_pixels_is_refused(pixels):
+    with pytest.raises(BusMessageError, match="2-D uint8"):
+        Frame(1, 1, pixels).encode()
+
+
+needs_shm = pytest.mark.skipif(zenoh_bus._shm is None, reason="this zenoh build has no shared memory")
+
+
+@needs_shm
+def test_large_payloads_go_into_shared_memory_and_a_full_pool_falls_back_to_a_copy():
+    pool = SharedMemoryPool()
+    small = bytearray(SharedMemoryPool.MIN_BYTES - 1)
+    assert pool.wrap(small) is small
+    large = bytearray(b"x" * SharedMemoryPool.MIN_BYTES)
+    held = [pool.wrap(large) for _ in range(SharedMemoryPool.PAYLOADS)]  # receivers still hold these
+    assert all(isinstance(b, zenoh_bus._shm.ZShmMut) and bytes(b) == large for b in held)
+    spilled = [pool.wrap(large) for _ in range(3)]
+    assert any(b is large for b in spilled)  # no room left: sent as a plain copy
+
+
+@needs_shm
+def test_a_full_frame_reaches_another_client_through_the_router_in_shared_memory(config):
+    pix = np.random.default_rng(0).integers(0, 256, (512, 640), dtype=np.uint8)
+    with Bus(config, "router", as_router=True), Bus(config, "camera") as a, Bus(config, "vision") as b:
+        samples = []
+        sub = b.session.declare_subscriber(b.key(Frame.TOPIC), lambda s: samples.append(
+            (s.payload.as_shm() is not None, Frame.decode(s.payload.to_bytes()))))  # fmt: skip
+        pub = a.publisher(Frame)
+        deadline = time.monotonic() + 10
+        while not samples and time.monotonic() < deadline:
+            pub.put(Frame(0, 0, pix, roi_x=3, roi_y=4))
+            time.sleep(0.1)
+        sub.undeclare()
+    assert samples, "no frame arrived"
+    in_shm, frame = samples[0]
+    assert in_shm and (frame.roi_x, frame.roi_y) == (3, 4)
+    np.testing.assert_array_equal(frame.pixels, pix)

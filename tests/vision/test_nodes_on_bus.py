@@ -18,6 +18,7 @@ from cellbot.bus.messages import Detection, Frame, RobotState, VisionPick, Visio
 from cellbot.bus.zenoh_bus import Bus, BusConfig
 from cellbot.nodes.camera import CameraNode
 from cellbot.nodes.estimator import EstimatorNode
+from cellbot.nodes.tracking_window import Region, TrackingWindow
 from cellbot.nodes.vision import VisionNode, updated_settings
 from cellbot.rig import CalibrationSettings, CameraSettings, RigConfig, VisionSettings
 from cellbot.vision.synthetic import disc_coverage, microscope_frame
@@ -145,6 +146,65 @@ def test_camera_node_publishes_an_image_sequence(rig, tmp_path):
         assert frame.pixels.shape == (10, 20) and (frame.roi_x, frame.roi_y) == (10, 5)
         assert int(frame.pixels[0, 0]) == 100 + frame.seq - 1
     assert [f.seq for f in received] == sorted(f.seq for f in received)
+
+
+def test_tracking_window_follows_detections_with_whole_frames_as_told():
+    window = TrackingWindow(window_px=100, full_frame_every=4)
+    sensor = Region(0, 0, 640, 480)
+    assert window.next_region(sensor) == sensor  # nothing tracked yet
+    kinds = []
+    for _ in range(8):
+        window.observe(True, 300.4, 200.0)
+        kinds.append(window.next_region(sensor))
+    assert kinds == [Region(250, 150, 100, 100)] * 3 + [sensor] + [Region(250, 150, 100, 100)] * 3 + [sensor]
+    window.observe(True, 630.0, 5.0)  # at the sensor's corner: the window stays on the sensor, full size
+    assert window.next_region(sensor) == Region(540, 0, 100, 100)
+    window.observe(False, float("nan"), float("nan"))  # vision lost it: whole frames until found again
+    assert [window.next_region(sensor) for _ in range(3)] == [sensor] * 3
+
+
+def test_tracking_window_falls_back_to_whole_frames_without_fresh_detections():
+    window = TrackingWindow(window_px=64, full_frame_every=100, stale_frames=2)
+    bounds = Region(100, 50, 300, 200)  # an image that is itself a region of the sensor
+    window.observe(True, 250.0, 150.0)
+    assert [window.next_region(bounds) for _ in range(4)] == [Region(218, 118, 64, 64)] * 2 + [bounds] * 2
+    pixels = np.arange(200 * 300, dtype=np.int32).reshape(200, 300) % 251
+    window.observe(True, 250.0, 150.0)
+    cut, x, y = window.cut(pixels.astype(np.uint8), 100, 50)
+    assert (x, y) == (218, 118) and cut.shape == (64, 64)
+    np.testing.assert_array_equal(cut, pixels[68:132, 118:182])
+
+
+def test_a_tracking_window_smaller_than_the_vision_search_is_refused():
+    with pytest.raises(ValueError, match="track_window_px = 100 is smaller than vision.roi_px = 256"):
+        TrackingWindow.from_settings(CameraSettings(track_window_px=100), VisionSettings())
+    assert TrackingWindow.from_settings(CameraSettings(), VisionSettings()) is None  # 0: always whole frames
+    with pytest.raises(ValueError, match="track_window_px 0 \\(off\\) or >= 16"):
+        CameraSettings(track_window_px=8).check()
+
+
+def test_camera_node_sends_windows_around_what_vision_tracks(rig, tmp_path):
+    truth = [(200.0 + 3 * i, 300.0 - 2 * i) for i in range(60)]
+    for i, xy in enumerate(truth):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), microscope_frame(SHAPE, xy, seed=9))
+    rig.camera = CameraSettings(source=f"file:{tmp_path}/*.png", fps=20.0, track_window_px=256, full_frame_every=5)
+    rig.vision = VisionSettings(roi_px=128)
+    received = []
+    with Bus(rig.bus, "router", as_router=True) as router:
+        router.subscribe(Frame, callback=received.append)
+        with RunningNodes(rig, VisionNode), RunningNodes(rig, CameraNode) as camera:
+            camera.threads[0].join(GIVE_UP_S)
+    windows = [f for f in received if f.pixels.shape != SHAPE]
+    assert windows, "the camera never sent a tracking window"
+    for frame in windows:
+        assert frame.pixels.shape == (256, 256)
+        x, y = truth[frame.seq - 1]  # the seq-th image: the window holds the cellbot, well inside
+        assert 64 <= x - frame.roi_x <= 192 and 64 <= y - frame.roi_y <= 192
+        image = microscope_frame(SHAPE, (x, y), seed=9)
+        np.testing.assert_array_equal(frame.pixels, image[frame.roi_y : frame.roi_y + 256, frame.roi_x : frame.roi_x + 256])
+    seqs = [f.seq for f in received]
+    runs = np.diff([s for s, f in zip(seqs, received) if f.pixels.shape == SHAPE])
+    assert len(runs) and runs.max() <= 5  # a whole frame at least every full_frame_every frames
 
 
 def two_cellbots(a_xy, b_xy) -> np.ndarray:
