@@ -4,7 +4,8 @@
 supervisor starts `cellbot sim --firmware avr` and every node; this test is the
 user's `cellbot collect / learn fit / track --live`: jobs run in the controller
 node, the run logs come back through the file system. Real time, so the run is
-short (two frequencies, one sweep, a small circle) and the deadlines generous.
+short (two frequencies, one sweep, a small circle, each controller twice) and the
+deadlines generous.
 """
 
 import dataclasses
@@ -76,11 +77,15 @@ def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
         model = fit_model([dataset], live_rig)
         model.save(tmp_path / "model.npz")
         path = PathSpec("circle", size_um=20.0, speed_um_s=8.0)
-        _, naive = track(executor, tmp_path / "model.npz", "none", path, tmp_path / "naive.npz")
-        _, gp = track(executor, tmp_path / "model.npz", "gp_constant", path, tmp_path / "gp.npz")
+        # alternate the two controllers, twice each, so that a slow change in machine load
+        # (real time: the pipeline's latency varies with it) weighs on both alike
+        runs = {"none": [], "gp_along_horizon": []}
+        for k in range(2):
+            for mode in runs:
+                runs[mode].append(track(executor, tmp_path / "model.npz", mode, path, tmp_path / f"{mode}{k}.npz")[1])
+    naive, gp = ([round(m.mean_error_um, 2) for m in runs[mode]] for mode in runs)
     print(f"\nlive workflow in {time.monotonic() - started:.0f} s: {len(dataset)} training samples; "
-          f"naive mean {naive.mean_error_um:.2f} max {naive.max_error_um:.2f} um, "
-          f"GP-MPC mean {gp.mean_error_um:.2f} max {gp.max_error_um:.2f} um")
+          f"mean error naive {naive} um, GP-MPC {gp} um")
     assert len(dataset) > 150 and model.has_gp
-    assert naive.samples > 100 and gp.samples > 100
-    assert gp.mean_error_um < naive.mean_error_um
+    assert all(m.samples > 100 for mode in runs for m in runs[mode])
+    assert sum(gp) < sum(naive)
