@@ -108,7 +108,8 @@ SUITE: tuple[Benchmark, ...] = (
                   Figure("pick median", "median_us", ratio="speedup_vs_full_acquisition",
                          ratio_label="full acquisition / pick"),
                   Figure("pick p99", "p99_us"))),
-    Benchmark("frame_to_serial", "Frame to serial bytes across the node processes over Zenoh (full frames)",
+    Benchmark("frame_to_serial", "Frame to serial bytes across the node processes over Zenoh (full frames, then "
+              "camera tracking windows)",
               "cellbot.nodes.benchmarks:bench_frame_to_serial", (
                   Figure("total p50 (includes the wait for the controller's tick)", "median_us"),
                   Figure("total p99", "p99_us", "<= 3000 us", 3000.0),
@@ -117,7 +118,12 @@ SUITE: tuple[Benchmark, ...] = (
                   Figure("part: frame -> state (vision, estimator) median", "frame_to_state_median_us"),
                   Figure("part: state -> command (tick wait + MPC) median", "state_to_command_median_us"),
                   Figure("part: command -> bytes on the pty (link) median", "command_to_serial_median_us"),
-                  Figure("frames matched to their bytes", "samples"))),
+                  Figure("frames matched to their bytes", "samples"),
+                  Figure("windows: frame -> state median", "window/windows/frame_to_state_median_us",
+                         ratio="window_over_full_frame_to_state_median", ratio_label="window / full frame"),
+                  Figure("windows: frame -> state p99", "window/windows/frame_to_state_p99_us"),
+                  Figure("windows: without the tick wait and MPC step, p99", "window/windows/processing_p99_us",
+                         "<= 3000 us", 3000.0))),
     Benchmark("command_to_serial", "Command to serial bytes through the link process alone",
               "cellbot.nodes.benchmarks:bench_command_to_serial",
               (Figure("p50", "median_us"), Figure("p99", "p99_us")),
