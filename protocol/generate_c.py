@@ -1,7 +1,8 @@
 """Generate the firmware's C header from messages.toml (through definition.py).
 
 The header carries everything a C receiver needs and nothing hand-written:
-the definitions hash, version, frame sizes, enums, message ids, payload sizes,
+the definitions hash, version, frame sizes, enums, the default configuration,
+message ids, payload sizes,
 directions, packed payload structs, field limits, and one check function per
 message (NOT_FINITE before OUT_OF_RANGE, as SPEC.md orders them). It is C99
 and C++ alike, so the firmware, its host tests and other labs' drivers can use
@@ -38,6 +39,17 @@ def _struct(m: MessageDef) -> list[str]:
     lines.append(f"}} cb_{m.name.lower()}_t;")
     lines.append(f"CB_STATIC_ASSERT(sizeof(cb_{m.name.lower()}_t) == {m.payload_size}, {m.name.lower()}_size);")
     return lines
+
+
+def _defaults(defs: Definitions) -> list[str]:
+    """The driver's configuration after reset ([default_config], SPEC 7.4), one macro per SET_CONFIG field."""
+    fields = {f.name: f for f in defs.by_name["SET_CONFIG"].fields}
+    lines = ["/* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */"]
+    for name, value in defs.default_config.items():
+        f = fields[name]
+        text = "{" + ", ".join(_c_literal(f, v) for v in value) + "}" if f.count > 1 else _c_literal(f, value)
+        lines.append(f"#define CB_DEFAULT_{name.upper()} {text}")
+    return lines + [""]
 
 
 def _limits(m: MessageDef) -> list[str]:
@@ -138,6 +150,7 @@ def render(defs: Definitions = DEFINITIONS) -> str:
         out.append(f"/* enums.{enum_name} */")
         out += [f"#define CB_{enum_name.upper()}_{k} {v}" for k, v in values.items()]
         out.append("")
+    out += _defaults(defs)
     out.append("/* Message ids and payload sizes */")
     for m in defs.messages:
         out.append(f"#define CB_MSG_{m.name} 0x{m.id:02X}")

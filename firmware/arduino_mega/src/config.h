@@ -47,14 +47,16 @@
 #define LIMIT_COIL_DUTY_COUNTS ((int)(LIMIT_COIL_DUTY_MAX * PWM_TOP + 0.5f))
 
 /* ---- defaults of the run-time configuration (SET_CONFIG / EEPROM) -------- */
-/* Coils in protocol order +X -X +Y -Y +Z -Z. */
-#define DEFAULT_COIL_GAIN {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f}
-#define DEFAULT_COIL_SIGN {1, -1, 1, -1, 1, -1}
-#define DEFAULT_F_MAX_HZ 20.0f
-#define DEFAULT_AMPLITUDE_MAX 1.0f
-#define DEFAULT_WATCHDOG_TIMEOUT_MS 500
-#define DEFAULT_TELEMETRY_PERIOD_MS 100
-#define DEFAULT_CHIRALITY 1
+/* Defined once, in protocol/messages.toml [default_config], and generated into
+   protocol_messages.h (the host's emulator and vectors use the same source).
+   Coils in protocol order +X -X +Y -Y +Z -Z. */
+#define DEFAULT_COIL_GAIN CB_DEFAULT_COIL_GAIN
+#define DEFAULT_COIL_SIGN CB_DEFAULT_COIL_SIGN
+#define DEFAULT_F_MAX_HZ CB_DEFAULT_F_MAX_HZ
+#define DEFAULT_AMPLITUDE_MAX CB_DEFAULT_AMPLITUDE_MAX
+#define DEFAULT_WATCHDOG_TIMEOUT_MS CB_DEFAULT_WATCHDOG_TIMEOUT_MS
+#define DEFAULT_TELEMETRY_PERIOD_MS CB_DEFAULT_TELEMETRY_PERIOD_MS
+#define DEFAULT_CHIRALITY CB_DEFAULT_CHIRALITY
 
 /* EEPROM address of the configuration record (magic, version, payload, CRC). */
 #define CONFIG_EEPROM_ADDRESS 0

@@ -44,6 +44,15 @@
 #define CB_CAPABILITY_CONFIG_PERSIST 4
 #define CB_CAPABILITY_ISR_LOAD 8
 
+/* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */
+#define CB_DEFAULT_COIL_GAIN {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f}
+#define CB_DEFAULT_COIL_SIGN {1, -1, 1, -1, 1, -1}
+#define CB_DEFAULT_F_MAX_HZ 20.0f
+#define CB_DEFAULT_AMPLITUDE_MAX 1.0f
+#define CB_DEFAULT_WATCHDOG_TIMEOUT_MS 500
+#define CB_DEFAULT_TELEMETRY_PERIOD_MS 100
+#define CB_DEFAULT_CHIRALITY 1
+
 /* Message ids and payload sizes */
 #define CB_MSG_HELLO 0x01
 #define CB_HELLO_PAYLOAD_BYTES 0
