@@ -15,7 +15,7 @@ import binascii
 import enum
 import math
 import struct
-from dataclasses import dataclass, fields, make_dataclass
+from dataclasses import dataclass, make_dataclass
 from typing import Any
 
 from cobs import cobs

@@ -17,7 +17,7 @@ import numpy as np
 from cellbot import protocol as p
 from cellbot.control.command import FieldCommand
 from cellbot.estimation import StateEstimator
-from cellbot.link.session import Acked, Connected, DriverSession, Nacked, Refused, Resync, Telemetry
+from cellbot.link.session import DriverSession, Nacked, Refused, Telemetry
 from cellbot.vision.calibration import PixelToStage
 from cellbot.vision.tracker import CellbotTracker
 from cellbot.workflow.session import Observation
@@ -114,8 +114,6 @@ class LockstepRig:
                 self.driver_state = p.State(event.status.state).name
             elif isinstance(event, Nacked):
                 self.nacks.append(f"{event.message.DEF.name}: {event.error}")
-            elif isinstance(event, (Acked, Connected, Resync)):
-                pass
 
     def _take_frames(self, until_s: float) -> None:
         while self._next_frame_s <= until_s + 1e-9:
