@@ -167,17 +167,22 @@ class SimSettings:
 
 @dataclass
 class RecorderSettings:
-    """The MCAP log of every topic (host/nodes/recorder.py); a SIGKILL loses at most flush_ms of it."""
+    """The MCAP log of every topic (host/nodes/recorder.py); a SIGKILL loses at most flush_ms of it.
+
+    Below min_free_mb of free disk the recorder stops recording (never the rig) and warns."""
 
     directory: str = "runs"  # relative to the working directory of `cellbot up`
     flush_ms: int = 500
-    frame_every: int = 1  # record every n-th camera frame; 0: no frames
+    frame_rate_hz: float = 1.0  # camera frames kept at most this often (a full frame is 5 MB); 0: no frames
+    min_free_mb: int = 500  # stop recording when the log's disk has less free space than this
 
     def check(self) -> None:
         if not 10 <= self.flush_ms <= 1000:
             raise ValueError("flush_ms must be 10..1000 (a crash loses at most this much of the log)")
-        if self.frame_every < 0:
-            raise ValueError("frame_every must be >= 0 (0 records no frames)")
+        if not 0 <= self.frame_rate_hz <= 1000:
+            raise ValueError("frame_rate_hz must be 0..1000 (0 records no frames)")
+        if self.min_free_mb < 0:
+            raise ValueError("min_free_mb must be >= 0")
 
 
 @dataclass

@@ -90,6 +90,7 @@ def status_report(rig, sup, fw, beats: dict, alive: dict) -> str:
         lines.append("supervisor: not seen (is `cellbot up` running with this rig file?)")
     else:
         lines.append(f"supervisor: {'SAFE STOP' if sup.safe else 'running'}" + (f" ({sup.reason})" if sup.reason else ""))
+        lines += [f"warning: {node}: {text}" for node, text in sup.warnings.items()]
     names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
     for name in names:
         state = (sup.nodes.get(name) if sup else None) or ("alive" if alive.get(name) else "no token")

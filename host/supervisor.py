@@ -12,7 +12,9 @@ releases the link. It starts safe: the field stays off until every node runs,
 the driver is connected and vision has found the cellbot. An OperatorStop (the
 dashboard's STOP button) is a rule too: it holds until an operator releases it.
 Dead nodes are not restarted (the operator sees why in `cellbot status` and
-restarts the rig).
+restarts the rig). A node's heartbeat warning (the recorder's "recording
+stopped: disk nearly full") is logged once and reported in SupervisorStatus;
+the rig runs on.
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ class SafetyMonitor:
         self._other_failure = ""
         self._detection_s: float | None = None
         self._operator_stop = ""
+        self.warnings: dict[str, str] = {}  # node -> standing warning; the rig runs on with it
 
     def alive(self, node: str, is_alive: bool) -> None:
         if node in self._health:
@@ -80,9 +83,16 @@ class SafetyMonitor:
             health.token = is_alive
             health.was_alive |= is_alive
 
-    def heartbeat(self, node: str, now_s: float) -> None:
+    def heartbeat(self, node: str, now_s: float, warning: str = "") -> bool:
+        """A node's heartbeat and its standing warning; True when the warning is new (to log it once)."""
         if node in self._health:
             self._health[node].heartbeat_s = now_s
+        new = bool(warning) and self.warnings.get(node) != warning
+        if warning:
+            self.warnings[node] = warning
+        else:
+            self.warnings.pop(node, None)
+        return new
 
     def exited(self, node: str, how: str) -> None:
         if node in self._health:
@@ -221,7 +231,7 @@ class Supervisor:
         with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
             self._events = Inbox(10_000)
             bus.watch_alive(lambda node, alive: self._events.put(("alive", node, alive)))
-            bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, None)))
+            bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, m.warning)))
             bus.subscribe(Detection, callback=lambda m: self._events.put(("detection", m.found, m.lost_frames)))
             bus.subscribe(FirmwareStatus, callback=lambda m: self._events.put(("firmware", m.link, m.detail)))
             bus.subscribe(OperatorStop, callback=lambda m: self._events.put(("operator", m.stop, m.source)))
@@ -266,7 +276,7 @@ class Supervisor:
                 next_status_s = now + period_s
             elif now >= next_status_s:
                 self.verdict = verdict
-                self._status.put(SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes))
+                self._status.put(self._status_message(verdict))
                 next_status_s = now + period_s
 
     def _apply(self, item, now: float) -> None:
@@ -274,7 +284,8 @@ class Supervisor:
         if kind == "alive":
             self.monitor.alive(a, b)
         elif kind == "beat":
-            self.monitor.heartbeat(a, now)
+            if self.monitor.heartbeat(a, now, b):
+                log.warning("node %s: %s", a, b)
         elif kind == "detection":
             self.monitor.detection(a, b, now)
         elif kind == "firmware":
@@ -286,7 +297,10 @@ class Supervisor:
         """Stop first (the link obeys it at once), then the status that holds or releases the link."""
         if verdict.safe:
             self._stop.put(FieldCommand(stop=True, source=SUPERVISOR_SOURCE, reason=verdict.reason))
-        self._status.put(SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes))
+        self._status.put(self._status_message(verdict))
+
+    def _status_message(self, verdict: Verdict) -> SupervisorStatus:
+        return SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes, warnings=self.monitor.warnings)
 
     def _shutdown(self) -> None:
         self._publish(Verdict(True, "supervisor shutting down", self.verdict.nodes))

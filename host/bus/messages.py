@@ -1,7 +1,8 @@
 """Every message that travels on the bus, defined once with its encoding.
 
 Small messages are JSON objects (readable in any MCAP/Foxglove viewer and from
-any language); camera frames are a fixed binary header followed by the raw
+any language: standard JSON, so a NaN travels as null and decodes back to NaN in
+a float field); camera frames are a fixed binary header followed by the raw
 pixels, so a 5 MB frame is never copied through a text encoder. Every message
 carries `t_ns` (host monotonic time, or simulated time in lockstep) and `seq`
 (per publisher, +1 per message). The topic a type travels on is `TOPIC`, below
@@ -11,8 +12,10 @@ carries `t_ns` (host monotonic time, or simulated time in lockstep) and `seq`
 from __future__ import annotations
 
 import json
+import math
 import struct
 from dataclasses import asdict, dataclass, field, fields
+from functools import cache
 from typing import ClassVar
 
 import numpy as np
@@ -33,7 +36,11 @@ class BusMessage:
     seq: int = 0
 
     def encode(self) -> bytes:
-        return json.dumps({"v": SCHEMA_VERSION, **asdict(self)}, separators=(",", ":")).encode()
+        data = {"v": SCHEMA_VERSION, **asdict(self)}
+        try:
+            return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:  # a NaN or infinity somewhere: standard JSON has null for it
+            return json.dumps(_nan_to_null(data), separators=(",", ":"), allow_nan=False).encode()
 
     @classmethod
     def decode(cls, payload: bytes):
@@ -41,10 +48,32 @@ class BusMessage:
             data = json.loads(payload)
             if data.pop("v", None) != SCHEMA_VERSION:
                 raise BusMessageError(f"{cls.__name__}: schema version is not {SCHEMA_VERSION}")
-            names = {f.name for f in fields(cls)}
-            return cls(**{k: v for k, v in data.items() if k in names})
+            floats = _float_fields(cls)
+            return cls(**{k: math.nan if v is None and k in floats else v
+                          for k, v in data.items() if k in _field_names(cls)})  # fmt: skip
         except (ValueError, TypeError, AttributeError) as exc:
             raise BusMessageError(f"{cls.__name__}: bad payload ({exc})") from None
+
+
+@cache
+def _field_names(cls) -> frozenset:
+    return frozenset(f.name for f in fields(cls))
+
+
+@cache
+def _float_fields(cls) -> frozenset:
+    """Fields annotated plain `float` (annotations are strings here): null in them means NaN."""
+    return frozenset(f.name for f in fields(cls) if f.type == "float")
+
+
+def _nan_to_null(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nan_to_null(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_nan_to_null(v) for v in value]
+    return value
 
 
 @dataclass
@@ -182,6 +211,7 @@ class NodeHeartbeat(BusMessage):
     node: str = ""
     loop_hz: float = 0.0
     detail: str = ""
+    warning: str = ""  # a standing problem that does not stop the rig (the supervisor logs and reports it)
 
 
 @dataclass
@@ -192,6 +222,17 @@ class SupervisorStatus(BusMessage):
     safe: bool = True
     reason: str = ""
     nodes: dict = field(default_factory=dict)  # node -> "alive" | "silent" | "dead"
+    warnings: dict = field(default_factory=dict)  # node -> its standing warning (the rig runs on)
+
+
+@dataclass
+class ModelUpdate(BusMessage):
+    """A newly learned model for the running controller (`cellbot learn fit --rig RIG`): the file to
+    load, which the controller and the publisher must both see (one machine or a shared folder)."""
+
+    TOPIC: ClassVar[str] = "model"
+    path: str = ""
+    source: str = ""  # who published it, for the log
 
 
 @dataclass
@@ -253,4 +294,4 @@ class Frame:
 
 
 ALL_TYPES = (Frame, Detection, VisionPick, VisionSettingsUpdate, VisionStatus, RobotState, ReferencePoint,
-             FieldCommand, OperatorStop, FirmwareStatus, NodeHeartbeat, SupervisorStatus, JobStatus)  # fmt: skip
+             FieldCommand, OperatorStop, FirmwareStatus, NodeHeartbeat, SupervisorStatus, ModelUpdate, JobStatus)  # fmt: skip

@@ -30,6 +30,7 @@ class Node:
         self.stopping = threading.Event()
         self.steps = 0
         self.detail = ""
+        self.warning = ""  # a standing problem the rig runs on with (the supervisor logs and reports it)
         self._heartbeat = bus.publisher(NodeHeartbeat, suffix=self.NAME)
         self._last_beat = 0.0
         self._beat_steps = 0
@@ -59,7 +60,7 @@ class Node:
         now = time.monotonic()
         if now - self._last_beat >= HEARTBEAT_PERIOD_S:
             rate = (self.steps - self._beat_steps) / (now - self._last_beat) if self._last_beat else 0.0
-            self._heartbeat.put(NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail))
+            self._heartbeat.put(NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail, warning=self.warning))
             self._last_beat, self._beat_steps = now, self.steps
 
 
