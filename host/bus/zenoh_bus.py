@@ -193,6 +193,15 @@ class Publisher:
             payload = msg.encode()
         self._pub.put(self._shared_memory.wrap(payload))
 
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """True once some subscriber on the bus matches this key (then a put reaches it)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
     def close(self) -> None:
         self._pub.undeclare()
 

@@ -36,6 +36,7 @@ def register(subparsers) -> None:
     p = learn.add_parser("fit", help="fit calibration + GP disturbance model")
     p.add_argument("datasets", nargs="+", help="dataset files (merged)")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
+    p.add_argument("--rig", help="rig file of a running `cellbot up`: its controller picks the model up at once")
     _add_fit_options(p)
     p.set_defaults(func=_guarded(_fit))
 
@@ -107,7 +108,26 @@ def _fit(args) -> int:
     print(f"wrote {args.out}: lag {model.lag_s:.3f} s, rotation {c.summary()['rotation_deg']:.1f} deg, "
           f"handedness {c.handedness:+d}, axis gains {c.axis_gains[0]:.3g} / {c.axis_gains[1]:.3g}, "
           f"a0_hat {c.a0_hat:.3g} {model.velocity_unit} per Hz, GP {'on' if model.has_gp else 'off'}")
+    if args.rig:
+        _announce(args.rig, args.out)
     return 0
+
+
+def _announce(rig_file: str, model_file: str) -> None:
+    """Hand the model to the rig's running controller (the live stack's bus), and say what happened."""
+    from pathlib import Path
+
+    from ..rig import SettingsError, load_rig
+    from ..workflow.bus_session import announce_model
+
+    try:
+        rig = load_rig(rig_file)
+    except SettingsError as exc:
+        raise UserError(str(exc)) from None
+    path = str(Path(model_file).absolute())
+    print(f"model {announce_model(rig, path)}")
+    if not rig.control.model or Path(rig.control.model).absolute() != Path(path):
+        print(f"to keep it after a restart, set [control] model = \"{model_file}\" in {rig_file}")
 
 
 def _print_metrics(metrics: dict, as_json: bool) -> None:

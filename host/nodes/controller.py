@@ -14,27 +14,37 @@ What it commands, in order of precedence:
 - the rig file's `control.script`: a command script ("circular" training, or a
   script TOML), no model needed; its clock pauses while the supervisor holds
   the field off, so no step is lost.
-- the rig file's `control.model`: closed-loop MPC on ReferencePoint messages
-  (topic `reference`; the newest point held over the horizon, so whoever
-  publishes them — an operator's click, a path player — owns the path's timing).
-- otherwise idle: field off, and the heartbeat says why.
+- the rig file's `control.model`, or the newest model announced on the `model`
+  topic (ModelUpdate, from `cellbot learn fit --rig RIG`): closed-loop MPC on
+  ReferencePoint messages (topic `reference`; the newest point held over the
+  horizon, so whoever publishes them — an operator's click, a path player — owns
+  the path's timing).
+- otherwise idle: field off, and the heartbeat says why. A lab's first day has
+  no model: the controller idles, saying "no model yet: run collect circular,
+  then learn fit", while jobs (circular collection first) run as usual. A model
+  file that cannot drive this rig is refused with the reason, never fatal.
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 
-from ..bus.messages import FieldCommand, JobStatus, ReferencePoint, RobotState, SupervisorStatus
+from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
 from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply, observation_from_state
 from ..workflow.jobs import JobSpec, build_experiment
 from .base import Node
 
+log = logging.getLogger("cellbot.controller")
+
+NO_MODEL = "no model yet: run collect circular, then learn fit"
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
 JOB_START_TIMEOUT_S = 60.0  # a job waiting this long for the supervisor's all-clear fails
 # A period starts with the first new state after (next tick - EARLY) and at the latest at (next tick + LATE).
@@ -51,16 +61,16 @@ class ControllerNode(Node):
 
         self.clock = clock
         cfg = rig.control
-        where = f"{rig.source or 'rig file'} [control]"
         self.script: CommandScript | None = None
         self.mpc = None
+        self.idle_reason = NO_MODEL
         try:
             if cfg.script:
                 self.script = script_for(cfg)
-            elif cfg.model:
-                self.mpc = _closed_loop_controller(rig, where)
         except ValueError as exc:
             raise UserError(str(exc)) from None
+        if not cfg.script and cfg.model and Path(cfg.model).exists():
+            self._use_model(cfg.model, f"{rig.source or 'rig file'} [control] model")
         self.period_s = cfg.dt_s
         self._horizon = cfg.horizon
         self._requests: queue.Queue = queue.Queue()
@@ -73,6 +83,7 @@ class ControllerNode(Node):
         self.states = self.bus.subscribe(RobotState, newest_only=True)
         self.references = self.bus.subscribe(ReferencePoint, newest_only=True)
         self.supervisor = self.bus.subscribe(SupervisorStatus, newest_only=True)
+        self.models = self.bus.subscribe(ModelUpdate, newest_only=True)
         self.bus.serve(JOB_SERVICE, self._on_job_request)
         self.bus.serve(ABORT_SERVICE, self._on_abort_request)
         self._state: RobotState | None = None
@@ -94,6 +105,9 @@ class ControllerNode(Node):
             self._held, self._reason_held = status.safe, status.reason
         self._state = fresh or self._state
         self._reference = self.references.get(0) or self._reference
+        update = self.models.get(0)
+        if update is not None:
+            self._use_model(update.path, f"model announced by {update.source or 'someone'}")
         self._take_requests(now)
         if self._job is not None:
             self.commands.put(self._job_step(now))
@@ -105,13 +119,26 @@ class ControllerNode(Node):
         elif self.mpc is not None:
             self.commands.put(self._closed_loop(time.monotonic_ns()))
         else:
-            self.detail = "idle: no job, no control.script, no control.model"
-            self.commands.put(FieldCommand(stop=True, source=self.NAME, reason="controller idle"))
+            self.detail = f"idle: {self.idle_reason}"
+            self.commands.put(FieldCommand(stop=True, source=self.NAME, reason=f"controller idle: {self.idle_reason}"))
 
     def teardown(self) -> None:
         if self._job is not None:
             self._end_job("failed", "controller shutting down")
         self.commands.put(FieldCommand(stop=True, source=self.NAME, reason="controller shutting down"))
+
+    def _use_model(self, path: str, where: str) -> None:
+        """Drive closed loop with this model file from now on; one that cannot is refused, saying why."""
+        try:
+            self.mpc = _closed_loop_controller(self.rig, path, where)
+        except ValueError as exc:
+            self.warning = f"model refused: {exc}"
+            log.warning("%s", self.warning)
+            if self.mpc is None:
+                self.idle_reason = f"{exc}; fix it, or run collect circular, then learn fit"
+            return
+        self.warning = ""
+        log.info("closed loop with model %s (%s)", path, where)
 
     # ---- workflow jobs -----------------------------------------------------------
 
@@ -215,15 +242,17 @@ def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str
                         amplitude=command.amplitude, stop=False, source=source, reason=reason)  # fmt: skip
 
 
-def _closed_loop_controller(rig, where: str):
-    """The MPC with the rig's learned model (ValueError saying what is wrong with the file)."""
+def _closed_loop_controller(rig, path: str, where: str):
+    """The MPC with a learned model file (ValueError saying what is wrong with it)."""
     from ..control import MpcConfig, MpcController
     from ..learning.model import CellbotModel
 
-    cfg = rig.control
     try:
-        model = CellbotModel.load(cfg.model)
+        model = CellbotModel.load(path)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{where}: cannot load model {cfg.model} ({exc})") from None
-    config = MpcConfig.from_settings(cfg, rig=rig.name, source=where)
-    return MpcController(config, model)
+        raise ValueError(f"{where}: cannot load model {path} ({exc})") from None
+    config = MpcConfig.from_settings(rig.control, rig=rig.name, source=where)
+    try:
+        return MpcController(config, model)
+    except ValueError as exc:
+        raise ValueError(f"{where}: model {path}: {exc}") from None

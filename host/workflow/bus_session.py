@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bus.messages import JobStatus, RobotState
-from ..bus.zenoh_bus import Bus
+from ..bus.messages import JobStatus, ModelUpdate, RobotState
+from ..bus.zenoh_bus import Bus, BusUnavailable
 from ..rig import RigConfig
 from .jobs import JobSpec, Progress
 from .runlog import RunLog
@@ -27,6 +27,8 @@ JOB_SERVICE = "controller/job"
 ABORT_SERVICE = "controller/abort"
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
 START_TIMEOUT_S = 60.0  # the rig must become safe to run (supervisor) within this
+ANNOUNCE_TIMEOUT_S = 5.0  # a running controller subscribes to the model topic within this
+DELIVERY_S = 0.5  # the session stays open this long after the put, so that it is delivered
 NAN2 = np.array([math.nan, math.nan])
 
 
@@ -42,6 +44,20 @@ def observation_from_state(state: RobotState | None, now_ns: int, driver_state: 
     found = bool(state.valid and fresh and math.isfinite(state.x_um))
     return Observation(now_ns * 1e-9, np.array([state.x_um, state.y_um]), np.array([state.vx_um_s, state.vy_um_s]),
                        found, found, NAN2, driver_state)  # fmt: skip
+
+
+def announce_model(rig: RigConfig, path: str) -> str:
+    """Publish a model file on the rig's `model` topic for its running controller; what happened, in words."""
+    try:
+        with Bus(rig.bus, "workflow") as bus:
+            publisher = bus.publisher(ModelUpdate)
+            if not publisher.wait_for_subscriber(ANNOUNCE_TIMEOUT_S):
+                return f"no controller of rig {rig.name} listens on {publisher.key}; it loads [control] model at start"
+            publisher.put(ModelUpdate(path=path, source="learn fit"))
+            time.sleep(DELIVERY_S)
+    except BusUnavailable:
+        return f"no `cellbot up` runs rig {rig.name}; a controller loads [control] model at start"
+    return f"announced on {publisher.key}: the running controller uses it now (`cellbot status` shows it)"
 
 
 @dataclass

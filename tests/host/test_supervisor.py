@@ -1,16 +1,20 @@
 """The supervisor's safe-stop rules (pure), `cellbot status` text, `cellbot up` refusals, the idle controller."""
 
+import re
 import socket
 
+import numpy as np
 import pytest
 
 from cellbot.bus.messages import FieldCommand, FirmwareStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import UserError, main
-from cellbot.nodes.controller import ControllerNode
+from cellbot.learning.model import CellbotModel
+from cellbot.nodes.controller import NO_MODEL, ControllerNode
 from cellbot.rig import SafetySettings, load_rig
 from cellbot.run_cli import status_report
 from cellbot.supervisor import SafetyMonitor
+from cellbot.workflow.bus_session import announce_model
 
 NODES = ["link", "vision", "controller"]
 
@@ -115,25 +119,54 @@ def test_up_refuses_a_real_rig_without_a_serial_port(tmp_path, capsys):
     assert "serial.port is empty" in capsys.readouterr().err
 
 
-def test_controller_without_job_script_or_model_is_idle_with_the_field_off(tmp_path):
+def _controller_rig(tmp_path, control: str = ""):
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n')
-    rig = load_rig(rig_file)
+    rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n[control]\n{control}')
+    return load_rig(rig_file)
+
+
+def _linear_model(path, rig="x"):
+    headings = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    f = np.repeat([1.0, 2.0], 20)
+    u = f[:, None] * np.column_stack([np.cos(headings), np.sin(headings)])
+    CellbotModel.from_samples(u, 3.0 * u, "um/s", 5.0, metadata={"rig": rig}).save(path)
+
+
+def test_controller_without_a_model_idles_with_the_field_off_and_says_what_to_do(tmp_path):
+    for control in ("", f'model = "{tmp_path / "models" / "lab1.npz"}"\n'):  # none, or not learned yet
+        rig = _controller_rig(tmp_path, control)
+        with Bus(rig.bus, "controller", as_router=True) as bus:
+            node = ControllerNode(rig, bus)
+            inbox = bus.subscribe(FieldCommand)
+            node.setup()
+            node.step()
+            command = inbox.get(timeout_s=5.0)
+            assert command is not None and command.stop
+            assert command.reason == f"controller idle: {NO_MODEL}" and NO_MODEL in node.detail
+            assert NO_MODEL == "no model yet: run collect circular, then learn fit"
+
+
+def test_controller_refuses_an_unreadable_or_foreign_model_without_dying(tmp_path):
+    (tmp_path / "bad.npz").write_bytes(b"not a model")
+    _linear_model(tmp_path / "other.npz", rig="another-rig")
+    for name, expected in (("bad.npz", "cannot load model .*bad.npz"), ("other.npz", "learned on rig 'another-rig'")):
+        rig = _controller_rig(tmp_path, f'model = "{tmp_path / name}"\n')
+        with Bus(rig.bus, "controller", as_router=True) as bus:
+            node = ControllerNode(rig, bus)
+            assert node.mpc is None and re.search(expected, node.warning) and node.warning.startswith("model refused")
+
+
+def test_a_model_announced_on_the_bus_is_picked_up_by_the_running_controller(tmp_path):
+    rig = _controller_rig(tmp_path, f'model = "{tmp_path / "lab1.npz"}"\n')
     with Bus(rig.bus, "controller", as_router=True) as bus:
         node = ControllerNode(rig, bus)
-        inbox = bus.subscribe(FieldCommand)
         node.setup()
         node.step()
-        command = inbox.get(timeout_s=5.0)
-        assert command is not None and command.stop and command.reason == "controller idle"
-        assert "idle" in node.detail
-
-
-def test_controller_with_an_unreadable_model_says_which_file(tmp_path):
-    rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "x"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
-                        f'[control]\nmodel = "{tmp_path / "missing.npz"}"\n')  # fmt: skip
-    rig = load_rig(rig_file)
-    with Bus(rig.bus, "controller", as_router=True) as bus:
-        with pytest.raises(UserError, match="cannot load model .*missing.npz"):
-            ControllerNode(rig, bus)
+        assert node.mpc is None and NO_MODEL in node.detail
+        _linear_model(tmp_path / "lab1.npz")
+        said = announce_model(rig, str(tmp_path / "lab1.npz"))
+        assert said.startswith("announced on cellbot/x/model")
+        node.step()
+        assert node.mpc is not None and node.warning == ""
+        assert node.detail == "no valid robot state"  # closed loop now, waiting for a state
+    assert "no `cellbot up` runs rig x" in announce_model(rig, str(tmp_path / "lab1.npz"))
