@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make chromium
 PYTEST_ARGS ?=
 
-.PHONY: all deps apt venv firmware harness test test-firmware test-python bench-quick demo bench clean
+.PHONY: all deps apt venv firmware firmware-pio harness test test-firmware test-python bench-quick demo bench clean
 
 all: firmware harness
 
@@ -32,13 +32,18 @@ deps: apt venv
 firmware: apt
 	$(MAKE) -C firmware/arduino_mega
 
+# The lab's build command, offline: platformio.ini validated and built with Debian's avr-gcc
+# (firmware/arduino_mega/Makefile `pio`); its ELF must match the Makefile's within 1 %.
+firmware-pio: deps firmware
+	$(MAKE) -C firmware/arduino_mega pio PIO=$(abspath $(VENV))/bin/pio
+
 harness: apt
 	$(MAKE) -C sim/avr
 
 test-firmware: apt
 	$(MAKE) -C firmware/arduino_mega test
 
-test-python: deps firmware harness
+test-python: deps firmware firmware-pio harness
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # The benchmark suite must complete (nothing asserted; figures in `make bench`). It runs
@@ -46,7 +51,7 @@ test-python: deps firmware harness
 bench-quick: deps firmware harness
 	$(VENV)/bin/cellbot bench --quick > /dev/null 2>&1 || $(VENV)/bin/cellbot bench --quick
 
-test: deps firmware harness test-firmware bench-quick test-python
+test: deps firmware firmware-pio harness test-firmware bench-quick test-python
 
 demo: deps firmware harness
 	$(VENV)/bin/cellbot demo $(ARGS)
