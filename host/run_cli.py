@@ -12,6 +12,10 @@ BUS_SETTLE_S = 0.5
 def register(sub) -> None:
     up = sub.add_parser("up", help="run the rig: bus router, simulator (simulated rigs) and every node, with safe stop")
     up.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    up.add_argument("--sim-camera", action="store_true",
+                    help="driver bring-up: the real coil driver on the rig's serial port, a simulated camera and "
+                         "cellbot that follow the field it reports (no microscope needed)")
+    up.add_argument("--scenario", default=None, help="with --sim-camera: scenario file or shipped name")
     up.set_defaults(func=_up)
 
     status = sub.add_parser("status", help="show node health, firmware state and counters of a running rig")
@@ -41,19 +45,19 @@ def _rig(args):
 
 
 def _up(args) -> int:
-    from .nodes import NODES
-    from .supervisor import Supervisor
     from .cli import UserError
+    from .preflight import rig_problems
+    from .supervisor import Supervisor, supervised_nodes
 
+    if args.scenario is not None and not args.sim_camera:
+        raise UserError("--scenario goes with --sim-camera (a simulated rig takes its scenario from [sim] scenario)")
     rig = _rig(args)
-    unknown = [n for n in rig.supervisor.nodes if n not in NODES]
-    if unknown:
-        raise UserError(f"{rig.source}: supervisor.nodes names unknown node(s) {', '.join(unknown)}; "
-                        f"known: {', '.join(sorted(NODES))}")  # fmt: skip
-    if not rig.simulated and "link" in rig.supervisor.nodes and not rig.serial.port:
-        raise UserError(f"{rig.source}: serial.port is empty; set the coil driver's port (e.g. /dev/ttyACM0)")
+    problems = rig_problems(rig, supervised_nodes(rig, args.sim_camera), sim_camera=args.sim_camera)
+    if problems:
+        raise UserError(f"{len(problems)} problem(s), nothing started:\n" + "\n".join(problems))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    supervisor = Supervisor(rig, rig.source)
+    sim_camera = (args.scenario or "") if args.sim_camera else None
+    supervisor = Supervisor(rig, rig.source, sim_camera=sim_camera)
     previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         supervisor.run()

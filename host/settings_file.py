@@ -40,10 +40,17 @@ def from_table(cls: type, table: dict, where: str):
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(table) - set(known))
-    if unknown:
-        raise SettingsError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    problems = [f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(known)}"] if unknown else []
     sep = " " if where.endswith(":") else "."
-    kwargs = {name: _coerce(hints[name], value, f"{where}{sep}{name}") for name, value in table.items()}
+    kwargs = {}
+    for name, value in table.items():
+        if name in known:
+            try:
+                kwargs[name] = _coerce(hints[name], value, f"{where}{sep}{name}")
+            except SettingsError as exc:  # every problem of the file at once, one line each
+                problems.append(str(exc))
+    if problems:
+        raise SettingsError("\n".join(problems))
     try:
         obj = cls(**kwargs)
     except (TypeError, ValueError) as exc:

@@ -163,10 +163,15 @@ class SafetyMonitor:
 # ---- processes ----------------------------------------------------------------------------
 
 
-def supervised_nodes(rig: RigConfig) -> list[str]:
-    """supervisor.nodes, plus the dashboard when [dashboard] enabled (then its STOP button is a
-    node like any other: losing it stops the field)."""
+def supervised_nodes(rig: RigConfig, sim_camera: bool = False) -> list[str]:
+    """supervisor.nodes, plus the camera node when [camera] names a real source (a simulated
+    camera, `sim` or `--sim-camera`, publishes its own frames), plus the dashboard when
+    [dashboard] enabled (then its STOP button is a node like any other: losing it stops the field)."""
     nodes = list(rig.supervisor.nodes)
+    if sim_camera:
+        nodes = [n for n in nodes if n != "camera"]
+    elif rig.camera.source != "sim" and "camera" not in nodes:
+        nodes.insert(0, "camera")
     if rig.dashboard.enabled and "dashboard" not in nodes:
         nodes.append("dashboard")
     return nodes
@@ -177,10 +182,15 @@ def cellbot_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "cellbot.cli", *args]
 
 
-def start_simulator(rig_file: str, *, log_file=None) -> tuple[subprocess.Popen, str]:
+def start_simulator(rig_file: str, *, log_file=None, follow_scenario: str | None = None) -> tuple[subprocess.Popen, str]:
     """Start `cellbot sim` (scenario and firmware from the rig file's [sim], frames published as a
-    client of this router); returns the process and the pty path it printed."""
+    client of this router); returns the process and the pty path it printed. With
+    `follow_scenario` ("" for the rig file's scenario) it follows the rig's real driver instead
+    (`cellbot sim --follow-driver`) and the path is ""."""
     args = ["sim", "--rig", rig_file, "--bus", "peer"]
+    if follow_scenario is not None:
+        args += ["--follow-driver"] + (["--scenario", follow_scenario] if follow_scenario else [])
+    ready = "serial port:" if follow_scenario is None else "following:"
     proc = subprocess.Popen(cellbot_command(*args), stdout=subprocess.PIPE, stderr=log_file, text=True, bufsize=1)
     deadline = time.monotonic() + SIM_START_TIMEOUT_S
     lines: list[str] = []
@@ -189,11 +199,11 @@ def start_simulator(rig_file: str, *, log_file=None) -> tuple[subprocess.Popen, 
         if not line:
             break
         lines.append(line.rstrip())
-        if line.startswith("serial port:"):
+        if line.startswith(ready):
             threading.Thread(target=_copy_lines, args=(proc.stdout, log_file or sys.stdout), daemon=True).start()
-            return proc, line.split(":", 1)[1].strip()
+            return proc, line.split(":", 1)[1].strip() if follow_scenario is None else ""
     stop_process(proc)
-    raise RuntimeError("`cellbot sim` did not print its serial port: " + " | ".join(lines[-5:] or ["no output"]))
+    raise RuntimeError(f"`cellbot sim` did not print {ready!r}: " + " | ".join(lines[-5:] or ["no output"]))
 
 
 def _copy_lines(source, sink) -> None:
@@ -215,14 +225,18 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = CHILD_STOP_TIMEOUT_S
 
 
 class Supervisor:
-    """Runs the rig until `stopping` is set (SIGTERM/SIGINT in `cellbot up`)."""
+    """Runs the rig until `stopping` is set (SIGTERM/SIGINT in `cellbot up`).
 
-    def __init__(self, rig: RigConfig, rig_file: str | Path, *, log_file=None):
+    `sim_camera` (driver bring-up: a scenario name, "" for the rig file's): the real driver on
+    the rig's serial port, and `cellbot sim --follow-driver` as camera and cellbot."""
+
+    def __init__(self, rig: RigConfig, rig_file: str | Path, *, log_file=None, sim_camera: str | None = None):
         self.rig = rig
         self.rig_file = str(rig_file)
         self.log_file = log_file
+        self.sim_camera = sim_camera
         self.stopping = threading.Event()
-        self.nodes = supervised_nodes(rig)
+        self.nodes = supervised_nodes(rig, sim_camera is not None)
         self.monitor = SafetyMonitor(self.nodes, rig.safety)
         self.children: dict[str, subprocess.Popen] = {}
         self.verdict = Verdict(True, "starting", {})
@@ -246,7 +260,11 @@ class Supervisor:
 
     def _start_children(self) -> None:
         env = dict(os.environ)
-        if self.rig.simulated:
+        if self.sim_camera is not None:
+            self.children["sim"], _ = start_simulator(self.rig_file, log_file=self.log_file,
+                                                      follow_scenario=self.sim_camera)  # fmt: skip
+            log.info("simulated camera and cellbot follow the driver on %s", self.rig.serial.port)
+        elif self.rig.simulated:
             sim, port = start_simulator(self.rig_file, log_file=self.log_file)
             self.children["sim"] = sim
             env[PORT_ENV] = port

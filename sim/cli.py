@@ -4,7 +4,10 @@ The firmware (Python emulator or the real firmware in simavr) is served on a pty
 that the host's link opens like the board's serial port; camera frames are
 published on the bus key `cellbot/<rig>/camera/frame`. The rig file gives the
 rig's name, its bus endpoint and (section [sim]) the scenario and firmware;
-the command line overrides the last two.
+the command line overrides the last two. With --follow-driver there is no
+simulated firmware: a real coil driver runs on the rig's serial port (driver
+bring-up, `cellbot up --sim-camera`), and the simulated cellbot and camera
+follow the field it reports in the link's FirmwareStatus.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ def register(sub) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     parser.add_argument("--driver-config", type=Path,
                         help="python firmware only: JSON file the emulated EEPROM lives in (default: memory)")
+    parser.add_argument("--follow-driver", action="store_true",
+                        help="no simulated firmware: the cellbot and camera follow the field the rig's real coil "
+                             "driver reports on the bus (driver bring-up; `cellbot up --sim-camera` starts this)")
     parser.set_defaults(func=run)  # fmt: skip
 
 
@@ -49,6 +55,8 @@ def run(args) -> int:
         rig_config = load_rig(args.rig)
     except SettingsError as exc:
         raise UserError(str(exc)) from None
+    if args.follow_driver:
+        return _follow_driver(args, rig_config)
     firmware = args.firmware or rig_config.sim.firmware
     backend_options = {}
     if args.driver_config is not None:
@@ -64,7 +72,9 @@ def run(args) -> int:
         raise UserError(str(exc)) from None
     with contextlib.ExitStack() as stack:
         stack.callback(rig.close)
-        on_frame = None if args.bus == "off" else _frame_publisher(stack, rig_config, args.bus == "router")
+        on_frame = None
+        if args.bus != "off":
+            on_frame = _frame_publisher(stack.enter_context(_bus(rig_config, "sim", args.bus == "router")), rig_config)
         runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
         print(f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps")
         print(f"serial port: {runner.path}")
@@ -73,27 +83,68 @@ def run(args) -> int:
         else:
             print(f"camera frames: {frame_key} (bus {args.bus} at {rig_config.bus.router})")
         print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
-        previous = signal.signal(signal.SIGTERM, lambda *_: runner.stop())  # a supervisor stops it cleanly
-        runner.start()
-        try:
-            runner.wait(args.duration)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-            runner.close()
+        _serve(runner, args.duration)  # a supervisor stops it cleanly with SIGTERM
         print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
     return 0
 
 
-def _frame_publisher(stack: contextlib.ExitStack, rig_config, as_router: bool):
-    """on_frame(frame, t_ns) that publishes a bus Frame; the session closes with `stack`.
+def _follow_driver(args, rig_config) -> int:
+    """The simulated cellbot and camera moved by the field the rig's real driver reports."""
+    from cellbot.bus.messages import FirmwareStatus
+    from cellbot.cli import UserError
+
+    if args.bus == "off" or args.firmware or args.driver_config:
+        raise UserError("--follow-driver follows a real driver over the bus: leave out --bus off, --firmware and "
+                        "--driver-config")  # fmt: skip
+    scenario = _load_scenario(args.scenario or rig_config.sim.scenario or None)
+    fps = args.fps or scenario.camera.frame_rate_hz
+    rig = SimulatedRig.following_driver(scenario, seed=args.seed)
+    with contextlib.ExitStack() as stack:
+        bus = stack.enter_context(_bus(rig_config, "sim", args.bus == "router"))
+        on_frame = _frame_publisher(bus, rig_config)
+        bus.subscribe(FirmwareStatus, callback=lambda s: rig.backend.report(
+            s.link == "connected" and s.state == "ACTIVE", s.frequency_hz, s.heading_rad, s.amplitude))
+        runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame, serve_port=False, step_s=0.01)
+        print(f"cellbot sim: rig {rig_config.name!r}, following the coil driver on {rig_config.serial.port or '?'}, "
+              f"scenario {scenario.name!r}, {fps:g} fps")  # fmt: skip
+        print(f"following: {rig_config.bus.key(FirmwareStatus.TOPIC)}")
+        print(f"camera frames: {rig_config.bus.key('camera/frame')} (bus {args.bus} at {rig_config.bus.router})")
+        print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
+        _serve(runner, args.duration)
+        print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
+    return 0
+
+
+def _serve(runner, duration_s) -> None:
+    """Run until SIGTERM (a supervisor), Ctrl-C or the duration."""
+    previous = signal.signal(signal.SIGTERM, lambda *_: runner.stop())
+    runner.start()
+    try:
+        runner.wait(duration_s)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        runner.close()
+
+
+def _bus(rig_config, node: str, as_router: bool):
+    from cellbot.bus.zenoh_bus import Bus, BusUnavailable
+    from cellbot.cli import UserError
+
+    try:
+        return Bus(rig_config.bus, node, as_router=as_router)
+    except BusUnavailable as exc:
+        raise UserError(f"{exc} Set [bus] router in the rig file, or run with --bus off.") from None
+
+
+def _frame_publisher(bus, rig_config):
+    """on_frame(frame, t_ns) that publishes a bus Frame on `bus`.
 
     With [camera] track_window_px set it sends what the lab camera would: a window around the
     cellbot where vision's newest Detection puts it, and whole frames as the rig file says.
     """
     from cellbot.bus.messages import Detection, Frame
-    from cellbot.bus.zenoh_bus import Bus, BusUnavailable
     from cellbot.cli import UserError
     from cellbot.nodes.tracking_window import TrackingWindow
 
@@ -101,10 +152,6 @@ def _frame_publisher(stack: contextlib.ExitStack, rig_config, as_router: bool):
         window = TrackingWindow.from_settings(rig_config.camera, rig_config.vision)
     except ValueError as exc:
         raise UserError(f"{exc} (fix the rig file)") from None
-    try:
-        bus = stack.enter_context(Bus(rig_config.bus, "sim", as_router=as_router))
-    except BusUnavailable as exc:
-        raise UserError(f"{exc} Set [bus] router in the rig file, or run with --bus off.") from None
     publisher = bus.publisher(Frame)
     detections = bus.subscribe(Detection, newest_only=True) if window else None
 

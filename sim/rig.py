@@ -68,6 +68,16 @@ class SimulatedRig:
         backend = make_backend(firmware, **backend_options)
         return cls(backend, CellbotPhysics(scenario, seed=seed), MicroscopeRenderer(scenario, seed=seed))
 
+    @classmethod
+    def following_driver(cls, scenario, *, seed: int | None = None):
+        """Physics and camera moved by the field a real driver reports (`report` on the back end)."""
+        from .camera import MicroscopeRenderer
+        from .physics import CellbotPhysics
+        from .reported_field import ReportedField
+
+        backend = ReportedField(scenario.rig.field_update_hz)
+        return cls(backend, CellbotPhysics(scenario, seed=seed), MicroscopeRenderer(scenario, seed=seed))
+
     @property
     def time_s(self) -> float:
         return self.backend.time_s
@@ -125,6 +135,7 @@ class RealTimeRunner:
         on_frame: Callable[[np.ndarray, int], None] | None = None,
         clock: Clock | None = None,
         step_s: float = 0.001,
+        serve_port: bool = True,
     ):
         if not frame_period_s > 0 or not step_s > 0:
             raise ValueError("frame_period_s and step_s must be > 0")
@@ -133,7 +144,7 @@ class RealTimeRunner:
         self.frame_period_s = frame_period_s
         self.step_s = step_s
         self.on_frame = on_frame
-        self.port = PtyPort()
+        self.port = PtyPort() if serve_port else None  # None: the back end has no UART (a followed driver)
         self.frames_rendered = 0
         self._stop = threading.Event()
         self._positions: queue.Queue = queue.Queue(maxsize=1)
@@ -145,8 +156,8 @@ class RealTimeRunner:
 
     @property
     def path(self) -> str:
-        """The pty to open as the coil driver's serial port."""
-        return self.port.path
+        """The pty to open as the coil driver's serial port ("" without one)."""
+        return self.port.path if self.port is not None else ""
 
     def start(self) -> RealTimeRunner:
         for thread in self._threads:
@@ -171,7 +182,8 @@ class RealTimeRunner:
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout_s)
-        self.port.close()
+        if self.port is not None:
+            self.port.close()
         if self._errors:
             raise self._errors[0]
 
@@ -192,12 +204,17 @@ class RealTimeRunner:
         start_ns, start_s = self.clock.now_ns(), self.rig.time_s
         next_frame_s = start_s
         while not self._stop.is_set():
-            data = self.port.receive(self.step_s)
+            if self.port is None:
+                self._stop.wait(self.step_s)
+                data = b""
+            else:
+                data = self.port.receive(self.step_s)
             now_s = start_s + (self.clock.now_ns() - start_ns) * 1e-9
             self.rig.step(max(0.0, now_s - self.rig.time_s))
             if data:
                 self.rig.write(data)
-            self.port.send(self.rig.read())  # whole frames; also flushes what the pty did not take yet
+            if self.port is not None:
+                self.port.send(self.rig.read())  # whole frames; also flushes what the pty did not take yet
             if self.on_frame is not None and now_s >= next_frame_s:
                 next_frame_s += self.frame_period_s * (int((now_s - next_frame_s) / self.frame_period_s) + 1)
                 self._offer_position(np.array(self.rig.position_um, dtype=float), self.clock.now_ns())

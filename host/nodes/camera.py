@@ -184,6 +184,34 @@ def gentl_producers() -> list[str]:
     return sorted(p for d in dirs for p in glob.glob(os.path.join(d, "*.cti")))
 
 
+def source_problem(camera) -> str:
+    """Why the [camera] source cannot be reached, checked without opening the device ("" if it can)."""
+    kind, _, arg = camera.source.partition(":")
+    if kind == "sim":
+        return ("'sim' on a real rig: no node publishes frames; set the real source, or run "
+                "`cellbot up --sim-camera` for a simulated camera")
+    if kind == "opencv":
+        device = arg or "0"
+        if device.isdigit() and not Path(f"/dev/video{device}").exists():
+            return f"opencv:{device}: /dev/video{device} does not exist; connect the camera or give its index"
+        return ""
+    if kind == "file" and arg:
+        found = glob.glob(arg) if any(ch in arg for ch in "*?[") else [arg] if Path(arg).is_file() else []
+        return "" if found else f"file:{arg}: no such file; give a video file or a glob of image files"
+    if kind == "genicam":
+        try:
+            import harvesters  # noqa: F401
+        except ImportError:
+            return "genicam needs the harvesters package: pip install 'cellbot[genicam]'"
+        producers = [camera.cti_file] if camera.cti_file else gentl_producers()
+        if not producers or not all(Path(p).is_file() for p in producers):
+            return ("genicam: no GenTL producer (.cti) found; install the camera maker's SDK (FLIR: Spinnaker), "
+                    "set [camera] cti_file or $GENICAM_GENTL64_PATH")
+        return ""
+    return (f"{camera.source!r} is not one of sim, opencv:<index or url>, genicam[:<serial>], "
+            "file:<video or image glob>")
+
+
 def open_source(camera):
     """The frame source named by a [camera] section (cellbot.rig.CameraSettings)."""
     kind, _, arg = camera.source.partition(":")

@@ -242,6 +242,15 @@ def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str
                         amplitude=command.amplitude, stop=False, source=source, reason=reason)  # fmt: skip
 
 
+def model_problem_for(rig, path: str) -> str:
+    """Why this model file cannot drive this rig's controller ("" if it can)."""
+    try:
+        _closed_loop_controller(rig, path, path)
+    except ValueError as exc:
+        return str(exc).removeprefix(f"{path}: ")
+    return ""
+
+
 def _closed_loop_controller(rig, path: str, where: str):
     """The MPC with a learned model file (ValueError saying what is wrong with it)."""
     from ..control import MpcConfig, MpcController
