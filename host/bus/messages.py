@@ -247,6 +247,8 @@ class JobStatus(BusMessage):
     total: int = 0
     log_path: str = ""
     error: str = ""
+    reference_x_um: float = float("nan")  # the running job's reference now (a track job's path), for plots
+    reference_y_um: float = float("nan")
 
 
 @dataclass

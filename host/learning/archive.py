@@ -20,6 +20,7 @@ def write_archive(path: str | Path, fmt: str, version: int, header: dict[str, An
                   arrays: dict[str, np.ndarray]) -> None:
     """Write `arrays` and `header` (plus format and version) to `path` exactly as named."""
     text = json.dumps({"format": fmt, "version": version, **header})
+    Path(path).parent.mkdir(parents=True, exist_ok=True)  # models/ on a lab's first day
     with open(path, "wb") as out:
         np.savez(out, header=np.array(text), **arrays)
 

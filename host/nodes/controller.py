@@ -28,6 +28,7 @@ What it commands, in order of precedence:
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
 import uuid
@@ -201,9 +202,11 @@ class ControllerNode(Node):
 
     def _publish_job(self, state: str, error: str = "") -> None:
         job_id, spec, experiment, _ = self._job
+        reference = experiment.reference_um if experiment else (math.nan, math.nan)
         self.job_status.put(JobStatus(job_id=job_id, state=state, kind=spec.kind, log_path=spec.log_path,
                                       k=experiment.k if experiment else 0,
-                                      total=experiment.periods if experiment else 0, error=error))  # fmt: skip
+                                      total=experiment.periods if experiment else 0, error=error,
+                                      reference_x_um=float(reference[0]), reference_y_um=float(reference[1])))  # fmt: skip
 
     # ---- rig-file modes ------------------------------------------------------------
 

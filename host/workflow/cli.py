@@ -34,6 +34,8 @@ def register(sub) -> None:
     _rig_args(circular)
     circular.add_argument("--out", required=True, help="dataset file to write (.npz); the run log goes beside it")
     circular.add_argument("--sweeps", type=int, default=3)
+    circular.add_argument("--steps-per-sweep", type=int, default=160,
+                          help="headings per sweep, one control period each (default 160: 16 s at 10 Hz)")
     circular.add_argument("--recentre-radius-um", type=float, default=250.0,
                           help="between sweeps, drive the cellbot back to its start when it is (or the coming "
                                "sweep would take it) farther than this (default 250 um)")  # fmt: skip
@@ -163,13 +165,16 @@ def _collect(args) -> int:
 
     rig = _load_rig(args.rig)
     out = Path(args.out).absolute()
+    if args.sweeps < 1 or args.steps_per_sweep < 8:
+        raise UserError(f"--sweeps {args.sweeps} --steps-per-sweep {args.steps_per_sweep}: give at least 1 sweep "
+                        "of at least 8 headings")  # fmt: skip
     try:
         recentring = RecentringSettings(enabled=not args.no_recentring, radius_um=args.recentre_radius_um)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     with _executor(args, rig) as executor, _progress() as stage:
-        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, recentring=recentring,
-                                      on_period=stage("circular training"))
+        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
+                                      recentring=recentring, on_period=stage("circular training"))
     print(f"{len(dataset)} samples -> {out}")
     return 0
 

@@ -177,6 +177,7 @@ class Experiment:
         self.vision_lost_frames = vision_lost_frames
         self.k = 0
         self._lost = 0
+        self.reference_um = np.array([math.nan, math.nan])  # the last period's reference (NaN: none)
 
     @property
     def periods(self) -> int:
@@ -194,6 +195,8 @@ class Experiment:
         plan = self.policy.command(obs, self.k)
         command = FieldCommand.field_off() if self._lost >= self.vision_lost_frames else plan.command
         self.log.append(obs, command, plan.reference_um, recentring=plan.recentring)
+        if plan.reference_um is not None:
+            self.reference_um = np.asarray(plan.reference_um, dtype=float)
         self.k += 1
         return command
 
