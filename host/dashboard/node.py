@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, JobStatus, NodeHeartbeat, OperatorStop,
-                            ReferencePoint, RobotState, SupervisorStatus, VisionPick, VisionSettingsUpdate,
-                            VisionStatus)  # fmt: skip
+from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, JobStatus, ModelUpdate, NodeHeartbeat,
+                            OperatorStop, ReferencePoint, RobotState, SupervisorStatus, VisionPick,
+                            VisionSettingsUpdate, VisionStatus)  # fmt: skip
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
@@ -50,7 +50,7 @@ from .session_video import SessionVideo
 log = logging.getLogger("cellbot.dashboard")
 
 WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus, JobStatus,
-           VisionStatus)  # fmt: skip
+           VisionStatus, ModelUpdate)  # fmt: skip
 MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
@@ -121,6 +121,10 @@ class DashboardNode(Node):
                     self._follow_iteration(item)
                 elif isinstance(item, Refit):
                     self._refitted(item)
+                    continue
+                elif isinstance(item, ModelUpdate):  # `learn fit --rig`: Track and Iterate use it from now on
+                    self.model_path = item.path
+                    self.model, self.model_problem = _load_model(self.model_path)
                     continue
                 self.live.feed(item, now)
         for frame in self.frames.drain():
