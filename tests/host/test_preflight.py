@@ -22,7 +22,8 @@ def test_up_reports_every_problem_of_the_lab_rig_at_once_naming_key_and_fix(tmp_
     text = text.replace('port = "/dev/ttyACM0"', f'port = "{tmp_path}/ttyACM9"')
     text = text.replace('router = "tcp/127.0.0.1:7447"', 'router = "tcp/127.0.0.1"')
     (tmp_path / "a-file").write_text("")
-    rig.write_text(text + f'\n[recorder]\ndirectory = "{tmp_path}/a-file/runs"\n')
+    text = text.replace('directory = "runs"', f'directory = "{tmp_path}/a-file/runs"', 1)
+    rig.write_text(text)
     assert main(["up", "--rig", str(rig)]) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()

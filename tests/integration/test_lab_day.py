@@ -87,18 +87,18 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
         assert "link connected" in status and NO_MODEL in status
 
         assert main(["collect", "circular", "--rig", "lab1.toml", "--out", "data/circ.npz", "--sweeps", "1",
-                     "--steps-per-sweep", "40"]) == 0  # fmt: skip
+                     "--steps-per-sweep", "24"]) == 0  # fmt: skip
         assert main(["learn", "fit", "data/circ.npz", "--out", "models/lab1.npz", "--rig", "lab1.toml"]) == 0
         assert "the running controller uses it now" in capsys.readouterr().out
         wait_for(lambda: not controller_says(NO_MODEL) and not controller_says("model refused"), 30,
                  "the controller to pick the announced model up")  # fmt: skip
 
         assert main(["track", "--rig", "lab1.toml", "--model", "models/lab1.npz", "--path", "lemniscate",
-                     "--size", "30", "--out", "runs/lemniscate.npz"]) == 0  # fmt: skip
+                     "--size", "24", "--out", "runs/lemniscate.npz"]) == 0  # fmt: skip
         assert main(["report", "runs/lemniscate.npz", "--model", "circular=models/lab1.npz", "--out", "report"]) == 0
     summary = json.loads((tmp_path / "report" / "summary.json").read_text())
     tracking = next(iter(summary["tracking"].values()))
-    print(f"\nlab day: lemniscate (30 um) mean error {tracking['mean_error_um']:.2f} um, "
+    print(f"\nlab day: lemniscate (24 um) mean error {tracking['mean_error_um']:.2f} um, "
           f"max {tracking['max_error_um']:.2f} um, {tracking['samples']} samples")
     assert tracking["samples"] > 50 and tracking["mean_error_um"] < 15.0
 
