@@ -131,12 +131,12 @@ class ControllerNode(Node):
     def _use_model(self, path: str, where: str) -> None:
         """Drive closed loop with this model file from now on; one that cannot is refused, saying why."""
         try:
-            self.mpc = _closed_loop_controller(self.rig, path, where)
+            self.mpc = _closed_loop_controller(self.rig, path)
         except ValueError as exc:
-            self.warning = f"model refused: {exc}"
+            self.warning = f"model refused: {where}: {exc}"
             log.warning("%s", self.warning)
             if self.mpc is None:
-                self.idle_reason = f"{exc}; fix it, or run collect circular, then learn fit"
+                self.idle_reason = f"{where}: {exc}; fix it, or run collect circular, then learn fit"
             return
         self.warning = ""
         log.info("closed loop with model %s (%s)", path, where)
@@ -248,13 +248,13 @@ def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str
 def model_problem_for(rig, path: str) -> str:
     """Why this model file cannot drive this rig's controller ("" if it can)."""
     try:
-        _closed_loop_controller(rig, path, path)
+        _closed_loop_controller(rig, path)
     except ValueError as exc:
-        return str(exc).removeprefix(f"{path}: ")
+        return str(exc)
     return ""
 
 
-def _closed_loop_controller(rig, path: str, where: str):
+def _closed_loop_controller(rig, path: str):
     """The MPC with a learned model file (ValueError saying what is wrong with it)."""
     from ..control import MpcConfig, MpcController
     from ..learning.model import CellbotModel
@@ -262,9 +262,9 @@ def _closed_loop_controller(rig, path: str, where: str):
     try:
         model = CellbotModel.load(path)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{where}: cannot load model {path} ({exc})") from None
-    config = MpcConfig.from_settings(rig.control, rig=rig.name, source=where)
+        raise ValueError(f"cannot load model {path} ({exc})") from None
+    config = MpcConfig.from_settings(rig.control, rig=rig.name, source=f"{rig.source or 'rig file'} [control]")
     try:
         return MpcController(config, model)
     except ValueError as exc:
-        raise ValueError(f"{where}: model {path}: {exc}") from None
+        raise ValueError(f"model {path}: {exc}") from None

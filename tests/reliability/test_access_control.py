@@ -10,13 +10,13 @@ import time
 import pytest
 
 from cellbot import protocol as p
-from cellbot.bus.messages import FieldCommand, SupervisorStatus
+from cellbot.bus.messages import FieldCommand, ModelUpdate, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus, BusCredentialsError, BusUnavailable
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import RIGS_DIR, load_rig
 from tests.host.test_link_node import Board, free_port, never, wait_for
 
-IDENTITIES = ["supervisor", "link", "controller", "vision"]
+IDENTITIES = ["supervisor", "link", "controller", "vision", "workflow"]
 
 
 @pytest.fixture
@@ -96,6 +96,19 @@ def test_a_forged_supervisor_release_is_dropped(guarded):
         wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on after the real release")
     finally:
         stop.set()
+
+
+def test_only_operators_hand_the_controller_a_model(guarded):
+    rig, board, node, router, open_client = guarded
+    received = router.subscribe(ModelUpdate)
+    intruder = open_client("vision").publisher(ModelUpdate)
+    operator = open_client("workflow").publisher(ModelUpdate)  # `cellbot learn fit --rig`
+    time.sleep(0.3)
+    publish_for(intruder, lambda: ModelUpdate(path="/tmp/evil.npz", source="learn fit"), 0.5)
+    assert received.get(timeout_s=0.3) is None
+    operator.put(ModelUpdate(path="/tmp/m.npz", source="learn fit"))
+    got = received.get(timeout_s=5.0)
+    assert got is not None and got.path == "/tmp/m.npz"
 
 
 def test_strangers_cannot_join_the_bus(guarded, tmp_path):
