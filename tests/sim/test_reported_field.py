@@ -46,3 +46,11 @@ def test_the_simulated_cellbot_rolls_where_the_reported_field_points_it():
     rig2.backend.report(True, 3.0, np.pi, 1.0)
     rig2.step(2.0)
     assert np.dot(moved, rig2.position_um - start) < 0  # ...and the opposite heading rolls it back the other way
+
+
+def test_follow_driver_needs_the_bus_and_no_simulated_firmware(capsys):
+    from cellbot.cli import main
+
+    assert main(["sim", "--follow-driver", "--bus", "off"]) == 2
+    assert main(["sim", "--follow-driver", "--firmware", "avr"]) == 2
+    assert "--follow-driver follows a real driver over the bus" in capsys.readouterr().err
