@@ -29,7 +29,7 @@ from cellbot.rig import RIGS_DIR, load_rig
 from cellbot.sim import scenario as scenarios
 from cellbot.sim.rig import RealTimeRunner, SimulatedRig
 
-from .conftest import STARTUP_TIMEOUT_S, free_port, wait_for
+from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, wait_for
 
 pytestmark = pytest.mark.slow
 CAMERA = dict(width_px=640, height_px=480, stage_origin_x_px=320.0, stage_origin_y_px=240.0)
@@ -55,8 +55,12 @@ def lab_day(tmp_path, monkeypatch):
     up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", "lab1.toml", "--sim-camera",
                            "--scenario", "small_camera.toml"], stdout=log, stderr=subprocess.STDOUT,
                           start_new_session=True)  # fmt: skip
+    rig = load_rig(tmp_path / "lab1.toml")
     try:
-        yield load_rig(tmp_path / "lab1.toml"), up
+        router_port = int(rig.bus.router.rsplit(":", 1)[1])
+        wait_for(lambda: Stack._listening(router_port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
+        assert up.poll() is None, (tmp_path / "up.log").read_text()[-3000:]
+        yield rig, up
     finally:
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGTERM)
@@ -75,12 +79,20 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
     with Bus(rig.bus, "test") as bus:
         beats = bus.subscribe(NodeHeartbeat, suffix="controller", newest_only=True)
 
-        def controller_says(text):
-            beat = beats.get(0.2)
+        def controller():
+            """The controller's newest heartbeat (None if none came within 0.5 s)."""
             assert up.poll() is None, (tmp_path / "up.log").read_text()[-3000:]
-            return beat is not None and text in beat.detail
+            return beats.get(0.5)
 
-        wait_for(lambda: controller_says(NO_MODEL), STARTUP_TIMEOUT_S, "the controller idling without a model")
+        def idle_without_model():
+            beat = controller()
+            return beat is not None and beat.detail == f"idle: {NO_MODEL}"
+
+        def closed_loop_with_model():
+            beat = controller()
+            return beat is not None and not beat.detail.startswith("idle") and not beat.warning
+
+        wait_for(idle_without_model, STARTUP_TIMEOUT_S, "the controller idling without a model")
         assert main(["status", "--rig", "lab1.toml"]) == 0
         status = capsys.readouterr().out
         assert "  camera " not in status  # the simulator stands in for the camera node
@@ -90,8 +102,7 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
                      "--steps-per-sweep", "24"]) == 0  # fmt: skip
         assert main(["learn", "fit", "data/circ.npz", "--out", "models/lab1.npz", "--rig", "lab1.toml"]) == 0
         assert "the running controller uses it now" in capsys.readouterr().out
-        wait_for(lambda: not controller_says(NO_MODEL) and not controller_says("model refused"), 30,
-                 "the controller to pick the announced model up")  # fmt: skip
+        wait_for(closed_loop_with_model, 30, "the controller to pick the announced model up")
 
         assert main(["track", "--rig", "lab1.toml", "--model", "models/lab1.npz", "--path", "lemniscate",
                      "--size", "24", "--out", "runs/lemniscate.npz"]) == 0  # fmt: skip
