@@ -44,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"cellbot {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"cellbot {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # a JobInterrupted says what became of the live job
+        print(f"cellbot {args.command}: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
         return 130
 
 

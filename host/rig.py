@@ -209,6 +209,9 @@ class DashboardSettings:
     bind: str = "127.0.0.1"
     port: int = 8470
     token: str = ""  # access token: required from any client other than 127.0.0.1 / ::1
+    # names browsers may use besides loopback, the bind address and (for 0.0.0.0) the machine's own
+    # names, e.g. ["rigpc.lab.example"]: a request whose Host header names anything else is refused
+    allowed_hosts: list[str] = field(default_factory=list)
     stream_fps: float = 5.0  # camera images sent to each browser per second
     stream_width_px: int = 640  # the live image is downscaled to this width
     jpeg_quality: int = 70  # 1..100

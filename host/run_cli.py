@@ -1,12 +1,16 @@
-"""Running a rig: `cellbot up` (supervisor), `cellbot status` (health), `cellbot replay` (a log back on the bus)."""
+"""Running a rig: `cellbot up` (supervisor), `cellbot status` (health), `cellbot abort` (stop a live job),
+`cellbot replay` (a log back on the bus)."""
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import time
+from dataclasses import asdict
 
 BUS_SETTLE_S = 0.5
+HOLDERS_SHOWN = 6  # `cellbot up` names at most this many processes in its way
 
 
 def register(sub) -> None:
@@ -21,7 +25,13 @@ def register(sub) -> None:
     status = sub.add_parser("status", help="show node health, firmware state and counters of a running rig")
     status.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
     status.add_argument("--seconds", type=float, default=1.0, help="how long to listen (default: 1)")
+    status.add_argument("--json", action="store_true",
+                        help="print one JSON object (supervisor, nodes, firmware, job) for scripts")  # fmt: skip
     status.set_defaults(func=_status)
+
+    abort = sub.add_parser("abort", help="abort the workflow job a running rig's controller runs (field off)")
+    abort.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
+    abort.set_defaults(func=_abort)
 
     replay = sub.add_parser("replay", help="publish a recorded MCAP log back onto the bus")
     replay.add_argument("log", help="an .mcap file written by the recorder")
@@ -44,24 +54,43 @@ def _rig(args):
         raise UserError(str(exc)) from None
 
 
-def _up(args) -> int:
+def _bus(rig, node: str):
+    """A client session on the rig's bus; UserError when no stack runs there."""
+    from .bus.zenoh_bus import Bus, BusUnavailable
     from .cli import UserError
+
+    try:
+        return Bus(rig.bus, node, connect_timeout_s=2.0)
+    except BusUnavailable as exc:
+        raise UserError(str(exc)) from None
+
+
+def _up(args) -> int:
+    from .bus.zenoh_bus import BusUnavailable
+    from .cli import UserError
+    from .port_holders import rig_holders
     from .preflight import rig_problems
     from .supervisor import Supervisor, supervised_nodes
 
     if args.scenario is not None and not args.sim_camera:
         raise UserError("--scenario goes with --sim-camera (a simulated rig takes its scenario from [sim] scenario)")
     rig = _rig(args)
+    holders = rig_holders(rig, rig.source)  # first: with another stack running, nothing else matters
+    if holders:
+        shown = "; ".join(str(h) for h in holders[:HOLDERS_SHOWN]) + ("; ..." if len(holders) > HOLDERS_SHOWN else "")
+        raise UserError(f"another stack holds this rig: {shown}. Stop it first "
+                        f"(kill {' '.join(str(h.pid) for h in holders)}), or give this rig other ports")  # fmt: skip
     problems = rig_problems(rig, supervised_nodes(rig, args.sim_camera), sim_camera=args.sim_camera)
     if problems:
         raise UserError(f"{len(problems)} problem(s), nothing started:\n" + "\n".join(problems))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     sim_camera = (args.scenario or "") if args.sim_camera else None
     supervisor = Supervisor(rig, rig.source, sim_camera=sim_camera)
-    previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stop_signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+    previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in stop_signals}
     try:
         supervisor.run()
-    except RuntimeError as exc:
+    except (RuntimeError, BusUnavailable) as exc:
         raise UserError(str(exc)) from None
     finally:
         for sig, handler in previous.items():
@@ -70,24 +99,66 @@ def _up(args) -> int:
 
 
 def _status(args) -> int:
-    from .bus.messages import FirmwareStatus, NodeHeartbeat, SupervisorStatus
-    from .bus.zenoh_bus import Bus
+    from .bus.messages import FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
 
     rig = _rig(args)
     beats: dict[str, NodeHeartbeat] = {}
     alive: dict[str, bool] = {}
-    with Bus(rig.bus, "status") as bus:
+    with _bus(rig, "status") as bus:
         supervisor = bus.subscribe(SupervisorStatus, newest_only=True)
         firmware = bus.subscribe(FirmwareStatus, newest_only=True)
+        job = bus.subscribe(JobStatus, newest_only=True)
         bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: beats.__setitem__(m.node, m))
         bus.watch_alive(alive.__setitem__)
         time.sleep(max(0.1, args.seconds))
-        sup, fw = supervisor.get(0), firmware.get(0)
-    print(status_report(rig, sup, fw, beats, alive))
+        sup, fw, job = supervisor.get(0), firmware.get(0), job.get(0)
+    if args.json:
+        print(json.dumps(status_record(rig, sup, fw, job, beats, alive), indent=1))
+    else:
+        print(status_report(rig, sup, fw, beats, alive, job))
     return 0 if sup is not None else 1
 
 
-def status_report(rig, sup, fw, beats: dict, alive: dict) -> str:
+def status_record(rig, sup, fw, job, beats: dict, alive: dict) -> dict:
+    """What `cellbot status --json` prints: null where nothing was heard."""
+    names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
+    nodes = {name: {"state": _node_state(name, sup, alive), "loop_hz": beats[name].loop_hz if name in beats else None,
+                    "detail": beats[name].detail if name in beats else ""} for name in names}  # fmt: skip
+    fields = ("link", "state", "fault", "uptime_ms", "frequency_hz", "heading_rad", "amplitude", "counters", "detail")
+    return {
+        "rig": rig.name,
+        "router": rig.bus.router,
+        "supervisor": None if sup is None else {"safe": sup.safe, "reason": sup.reason},
+        "nodes": nodes,
+        "firmware": None if fw is None else {k: getattr(fw, k) for k in fields},
+        "job": None if job is None else {k: v for k, v in asdict(job).items() if k not in ("t_ns", "seq")},
+    }
+
+
+def _node_state(name: str, sup, alive: dict) -> str:
+    return (sup.nodes.get(name) if sup else None) or ("alive" if alive.get(name) else "no token")
+
+
+def _abort(args) -> int:
+    from .bus.messages import JobStatus
+    from .cli import UserError
+    from .workflow.bus_session import JobFailed, abort_job
+
+    rig = _rig(args)
+    with _bus(rig, "workflow") as bus:
+        statuses = bus.subscribe(JobStatus, depth=256)
+        try:
+            reply = abort_job(bus, statuses)
+        except JobFailed as exc:
+            raise UserError(str(exc)) from None
+    if reply is None:
+        raise UserError("the controller took the abort but did not confirm the job's end in time; "
+                        "check with `cellbot status`")  # fmt: skip
+    print(f"aborted job {reply.job_id}; field off" if reply.accepted else f"nothing to abort: {reply.error}")
+    return 0
+
+
+def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
     """The text `cellbot status` prints."""
     lines = [f"rig {rig.name} on {rig.bus.router}"]
     if sup is None:
@@ -97,11 +168,16 @@ def status_report(rig, sup, fw, beats: dict, alive: dict) -> str:
         lines += [f"warning: {node}: {text}" for node, text in sup.warnings.items()]
     names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
     for name in names:
-        state = (sup.nodes.get(name) if sup else None) or ("alive" if alive.get(name) else "no token")
+        state = _node_state(name, sup, alive)
         beat = beats.get(name)
         extra = f"{beat.loop_hz:6.1f} Hz  {beat.detail}" if beat else "no heartbeat"
         lines.append(f"  {name:<12} {state:<9} {extra}")
-    if fw is None:
+    if job is not None:
+        lines.append(f"job: {job.kind} {job.job_id} {job.state}" + (f" {job.k}/{job.total}" if job.total else "")
+                     + (f" ({job.error})" if job.error else ""))  # fmt: skip
+    if fw is None and alive.get("link"):
+        lines.append("firmware: the link node runs but has published no FirmwareStatus yet")
+    elif fw is None:
         lines.append("firmware: no FirmwareStatus (is the link running?)")
     else:
         lines.append(f"firmware: link {fw.link}, state {fw.state}, fault {fw.fault}, uptime {fw.uptime_ms / 1000:.1f} s, "

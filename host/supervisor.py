@@ -15,12 +15,20 @@ Dead nodes are not restarted (the operator sees why in `cellbot status` and
 restarts the rig). A node's heartbeat warning (the recorder's "recording
 stopped: disk nearly full") is logged once and reported in SupervisorStatus;
 the rig runs on.
+
+The children never outlive it: they run in its process group with SIGINT
+ignored (a Ctrl-C in the terminal reaches the supervisor alone, which stops
+them in order), and each follows it through CELLBOT_SUPERVISOR_PID
+(nodes/base.py: follow_supervisor): when the supervisor dies, even by SIGKILL,
+the kernel sends each child SIGTERM and the link sends STOP on its way out.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -32,6 +40,7 @@ from pathlib import Path
 from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, OperatorStop, SupervisorStatus
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
+from .nodes.base import SUPERVISOR_PID_ENV
 from .nodes.link import PORT_ENV
 from .rig import RigConfig, SafetySettings
 
@@ -182,34 +191,70 @@ def cellbot_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "cellbot.cli", *args]
 
 
-def start_simulator(rig_file: str, *, log_file=None, follow_scenario: str | None = None) -> tuple[subprocess.Popen, str]:
-    """Start `cellbot sim` (scenario and firmware from the rig file's [sim], frames published as a
-    client of this router); returns the process and the pty path it printed. With
-    `follow_scenario` ("" for the rig file's scenario) it follows the rig's real driver instead
-    (`cellbot sim --follow-driver`) and the path is ""."""
+def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[list[str], str]:
+    """`cellbot sim` (scenario and firmware from the rig file's [sim], frames published as a client
+    of this router) and the line it prints when ready ("serial port: <pty>"). With `follow_scenario`
+    ("" for the rig file's scenario) it follows the rig's real driver instead (`--follow-driver`,
+    ready at "following:")."""
     args = ["sim", "--rig", rig_file, "--bus", "peer"]
-    if follow_scenario is not None:
-        args += ["--follow-driver"] + (["--scenario", follow_scenario] if follow_scenario else [])
-    ready = "serial port:" if follow_scenario is None else "following:"
-    proc = subprocess.Popen(cellbot_command(*args), stdout=subprocess.PIPE, stderr=log_file, text=True, bufsize=1)
+    if follow_scenario is None:
+        return args, "serial port:"
+    return args + ["--follow-driver"] + (["--scenario", follow_scenario] if follow_scenario else []), "following:"
+
+
+def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
+    """A child that follows this process (env SUPERVISOR_PID_ENV) and ignores SIGINT: Python
+    keeps an ignored SIGINT ignored, so a Ctrl-C in the terminal reaches the supervisor alone."""
+    with _sigint_ignored():
+        return subprocess.Popen(cellbot_command(*args), env={**env, SUPERVISOR_PID_ENV: str(os.getpid())}, **popen)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal dispositions belong to the main thread (a supervisor run by a test)
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def wait_for_simulator(proc: subprocess.Popen, ready: str, stopping: threading.Event, *, log_file=None) -> str | None:
+    """What `cellbot sim` prints after `ready` (the pty path; its output goes on to the log), or
+    None when `stopping` is set first. RuntimeError when it exits or stays silent."""
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=_copy_lines, args=(proc.stdout, lines, log_file or sys.stdout, ready), daemon=True).start()
     deadline = time.monotonic() + SIM_START_TIMEOUT_S
-    lines: list[str] = []
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
+    seen: list[str] = []
+    while time.monotonic() < deadline and not stopping.is_set():
+        try:
+            line = lines.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if line is None:
             break
-        lines.append(line.rstrip())
+        seen.append(line.rstrip())
         if line.startswith(ready):
-            threading.Thread(target=_copy_lines, args=(proc.stdout, log_file or sys.stdout), daemon=True).start()
-            return proc, line.split(":", 1)[1].strip() if follow_scenario is None else ""
-    stop_process(proc)
-    raise RuntimeError(f"`cellbot sim` did not print {ready!r}: " + " | ".join(lines[-5:] or ["no output"]))
+            return line.split(":", 1)[1].strip()
+    if stopping.is_set():
+        return None
+    raise RuntimeError(f"`cellbot sim` did not print {ready!r}: " + " | ".join(seen[-5:] or ["no output"]))
 
 
-def _copy_lines(source, sink) -> None:
+def _copy_lines(source, lines: queue.Queue, sink, ready: str) -> None:
+    """Hands lines to `lines` up to the `ready` line, then copies them to `sink`."""
+    is_ready = False
     for line in source:
-        sink.write(line)
-        sink.flush()
+        if is_ready:
+            sink.write(line)
+            sink.flush()
+        else:
+            lines.put(line)
+            is_ready = line.startswith(ready)
+    if not is_ready:
+        lines.put(None)
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = CHILD_STOP_TIMEOUT_S) -> None:
@@ -259,19 +304,26 @@ class Supervisor:
                 self._shutdown()
 
     def _start_children(self) -> None:
+        """The simulator (simulated rigs), then every node; stops early when `stopping` is set
+        (Ctrl-C during start-up), and `run` stops whatever had started."""
         env = dict(os.environ)
-        if self.sim_camera is not None:
-            self.children["sim"], _ = start_simulator(self.rig_file, log_file=self.log_file,
-                                                      follow_scenario=self.sim_camera)  # fmt: skip
-            log.info("simulated camera and cellbot follow the driver on %s", self.rig.serial.port)
-        elif self.rig.simulated:
-            sim, port = start_simulator(self.rig_file, log_file=self.log_file)
-            self.children["sim"] = sim
-            env[PORT_ENV] = port
-            log.info("simulator serves the driver on %s", port)
+        if self.sim_camera is not None or self.rig.simulated:
+            args, ready = simulator_args(self.rig_file, self.sim_camera)
+            self.children["sim"] = start_child(args, env, stdout=subprocess.PIPE, stderr=self.log_file, text=True,
+                                               bufsize=1)  # fmt: skip
+            said = wait_for_simulator(self.children["sim"], ready, self.stopping, log_file=self.log_file)
+            if said is None:
+                return
+            if self.sim_camera is not None:
+                log.info("simulated camera and cellbot follow the driver on %s", self.rig.serial.port)
+            else:
+                env[PORT_ENV] = said
+                log.info("simulator serves the driver on %s", said)
         for name in self.nodes:
-            self.children[name] = subprocess.Popen(cellbot_command("node", name, "--rig", self.rig_file), env=env,
-                                                   stdout=self.log_file, stderr=self.log_file)  # fmt: skip
+            if self.stopping.is_set():
+                return
+            self.children[name] = start_child(["node", name, "--rig", self.rig_file], env,
+                                              stdout=self.log_file, stderr=self.log_file)  # fmt: skip
             log.info("started node %s (pid %d)", name, self.children[name].pid)
 
     def _watch(self) -> None:

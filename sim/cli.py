@@ -116,15 +116,20 @@ def _follow_driver(args, rig_config) -> int:
 
 
 def _serve(runner, duration_s) -> None:
-    """Run until SIGTERM (a supervisor), Ctrl-C or the duration."""
-    previous = signal.signal(signal.SIGTERM, lambda *_: runner.stop())
+    """Run until SIGTERM (a supervisor, also by dying: follow_supervisor), SIGHUP (a closed terminal),
+    Ctrl-C or the duration."""
+    from cellbot.nodes.base import follow_supervisor
+
+    previous = {sig: signal.signal(sig, lambda *_: runner.stop()) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    follow_supervisor()
     runner.start()
     try:
         runner.wait(duration_s)
     except KeyboardInterrupt:
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         runner.close()
 
 

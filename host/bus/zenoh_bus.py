@@ -270,16 +270,24 @@ class Bus:
 
     def declare_alive(self) -> None:
         """A liveliness token `alive/<node>`: the supervisor sees this node die."""
-        self._closables.append(self.session.liveliness().declare_token(self.key(f"alive/{self.node}")))
+        self.declare_token(f"alive/{self.node}")
 
     def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
         """callback(node, alive) for every node token appearing or vanishing (history included)."""
-        prefix = self.key("alive/")
+        self.watch_tokens("alive", callback)
+
+    def declare_token(self, topic: str) -> None:
+        """A liveliness token on `topic`: it vanishes when this session ends, however the process ends."""
+        self._closables.append(self.session.liveliness().declare_token(self.key(topic)))
+
+    def watch_tokens(self, folder: str, callback: Callable[[str, bool], None]) -> None:
+        """callback(name, alive) for every token `<folder>/<name>` appearing or vanishing (history included)."""
+        prefix = self.key(f"{folder}/")
 
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr)[len(prefix) :], sample.kind == zenoh.SampleKind.PUT)
 
-        sub = self.session.liveliness().declare_subscriber(self.key("alive/*"), on_sample, history=True)
+        sub = self.session.liveliness().declare_subscriber(self.key(f"{folder}/*"), on_sample, history=True)
         self._closables.append(sub)
 
     def close(self) -> None:

@@ -39,7 +39,7 @@ from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
 from ..workflow.jobs import JobSpec, PathSpec
-from .access import AccessPolicy
+from .access import AccessPolicy, dashboard_names
 from .iteration import Refit, Refitter
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .live_state import LiveState, StageToPixel
@@ -95,7 +95,8 @@ class DashboardNode(Node):
         self.picks = self.bus.publisher(VisionPick)
         self.vision_updates = self.bus.publisher(VisionSettingsUpdate)
         cfg = self.rig.dashboard
-        self.server = DashboardServer(policy=AccessPolicy(cfg.token), hello=self._hello(), host=cfg.bind,
+        policy = AccessPolicy(cfg.token, dashboard_names(cfg.bind, cfg.allowed_hosts))
+        self.server = DashboardServer(policy=policy, hello=self._hello(), host=cfg.bind,
                                       port=cfg.port, on_request=self._queue_request)  # fmt: skip
         self.server.start()
         self.detail = f"serving {self.server.url}"
@@ -329,7 +330,8 @@ class DashboardNode(Node):
         if reply is None:
             notice = {"ok": False, "text": f"no controller node answers on svc/{service}"}
         elif op == "abort":
-            notice = {"ok": True, "text": "abort requested"}
+            answer = JobReply.decode(reply)
+            notice = {"ok": answer.accepted, "text": "abort requested" if answer.accepted else answer.error}
         else:
             answer = JobReply.decode(reply)
             notice = {"ok": answer.accepted, "text": f"job {answer.job_id} accepted" if answer.accepted

@@ -6,8 +6,9 @@ newest state and images per client (a slow browser skips frames, it never
 delays the rig); `notice(...)` is queued for every client. Browsers -> node:
 each JSON request is handed to `on_request(request, peer)` on the server's
 thread (the node queues it). Every HTTP and WebSocket request passes the access
-rule (access.py); a WebSocket must also come from a page of this server (its
-Origin), so a web page elsewhere cannot press buttons in the operator's browser.
+rule (access.py: peer address, token, Host header); a WebSocket must also come
+from a page of this server (its Origin), so a web page elsewhere cannot press
+buttons in the operator's browser.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ class DashboardServer:
     async def _access(self, request: web.Request, handler):
         presented = (request.query.get(TOKEN_QUERY) or request.headers.get(TOKEN_HEADER)
                      or request.cookies.get(TOKEN_COOKIE))  # fmt: skip
-        refusal = self.policy.refusal(request.remote, presented)
+        refusal = self.policy.refusal(request.remote, presented, request.headers.get("Host"))
         if refusal:
             log.warning("refused %s %s from %s: %s", request.method, request.path, request.remote, refusal)
             return web.Response(status=403, text=refusal + "\n")

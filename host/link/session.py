@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from cellbot import protocol as p
 
 UPTIME_WRAP_MS = 1 << 32
+HANDSHAKE_DIAGNOSIS_S = 2.0  # no INFO after this long: say what the port does instead
 # An uptime decrease larger than this is a reset, not the u32 wrap after 49.7 days.
 UPTIME_WRAP_SLACK_MS = 60_000
 
@@ -113,6 +114,8 @@ class DriverSession:
         self._newest_seq: int | None = None
         self._hello_s = float("-inf")
         self._lost_in_row = 0
+        self._handshake_s = 0.0
+        self._heard = {"bytes": 0, "echoed": 0, "bad": 0}  # what the port sent back during this handshake
 
     @property
     def connected(self) -> bool:
@@ -165,13 +168,31 @@ class DriverSession:
             events.append(event)
         return bytes(out), events
 
+    def handshake_problem(self, now_s: float) -> str:
+        """Why a handshake gets no INFO after HANDSHAKE_DIAGNOSIS_S ("" before that, or when connected)."""
+        if self.state != "handshake" or now_s - self._handshake_s < HANDSHAKE_DIAGNOSIS_S:
+            return ""
+        waited = f"no INFO reply to HELLO for {now_s - self._handshake_s:.0f} s"
+        if self._heard["echoed"]:
+            return f"{waited}: the port sends our own frames back (an echo or loopback, not a coil driver)"
+        if self._heard["bad"] or self._heard["bytes"]:
+            return (f"{waited}: the port sends {self._heard['bytes']} bytes that are not cellbot frames "
+                    "(another device, or the wrong baud rate)")  # fmt: skip
+        return f"{waited}: the port is silent (not a coil driver, not powered, or not flashed)"
+
     def receive(self, data: bytes, now_s: float) -> tuple[bytes, list]:
         """Bytes the driver sent: (bytes to write back, events)."""
         out, events = bytearray(), []
+        if self.state == "handshake":
+            self._heard["bytes"] += len(data)
         for item in self._decoder.feed(data):
             if isinstance(item, p.ProtocolError):
                 self.counters.bad_frames += 1
+                self._heard["bad"] += 1
                 events.append(BadFrame(item))
+                continue
+            if item.message.DEF.direction == "host_to_driver":
+                self._heard["echoed"] += 1
                 continue
             reply, new_events = self._handle(item.message, now_s)
             out += reply
@@ -229,6 +250,7 @@ class DriverSession:
 
     def _start_handshake(self, now_s: float) -> bytes:
         self.state, self.info = "handshake", None
+        self._handshake_s, self._heard = now_s, dict.fromkeys(self._heard, 0)
         self._pending.clear()
         self._lost_in_row = 0
         self.counters.handshakes += 1

@@ -3,13 +3,23 @@
 A node is one job (PX4 style) that talks only through bus topics. Subclasses
 implement `setup()` (declare publishers and subscriptions) and `step()` (one
 pass of the loop; it waits on its own inputs with a timeout so the heartbeat
-keeps going). `run_node` runs one until SIGTERM/SIGINT, always closing the
-session so the interpreter can exit.
+keeps going). `run_node` runs one until SIGTERM, SIGHUP or SIGINT, always
+closing the session so the interpreter can exit.
+
+A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
+Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG),
+and every node checks its parent on each heartbeat as well (other systems, and
+a supervisor that died before the request). Either way it stops as on SIGTERM:
+teardown leaves its outputs safe (the link sends STOP).
 """
 
 from __future__ import annotations
 
+import ctypes
+import logging
+import os
 import signal
+import sys
 import threading
 import time
 from typing import ClassVar
@@ -19,6 +29,23 @@ from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
 
 HEARTBEAT_PERIOD_S = 0.1
+SUPERVISOR_PID_ENV = "CELLBOT_SUPERVISOR_PID"
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+log = logging.getLogger("cellbot.node")
+
+
+def follow_supervisor() -> int | None:
+    """The supervisor's pid when this process is its child; asks the kernel for SIGTERM on its death
+    (Linux). A supervisor already gone by now raises SIGTERM at once."""
+    pid = os.environ.get(SUPERVISOR_PID_ENV, "")
+    if not pid.isdigit():
+        return None
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != int(pid):
+        os.kill(os.getpid(), signal.SIGTERM)
+    return int(pid)
 
 
 class Node:
@@ -34,6 +61,7 @@ class Node:
         self._heartbeat = bus.publisher(NodeHeartbeat, suffix=self.NAME)
         self._last_beat = 0.0
         self._beat_steps = 0
+        self.supervisor_pid: int | None = None  # set by run_node: the node stops when its parent is gone
 
     def setup(self) -> None:
         """Declare publishers and subscriptions."""
@@ -59,20 +87,27 @@ class Node:
     def _beat(self) -> None:
         now = time.monotonic()
         if now - self._last_beat >= HEARTBEAT_PERIOD_S:
+            if self.supervisor_pid is not None and os.getppid() != self.supervisor_pid:
+                log.warning("%s: the supervisor (pid %d) is gone; stopping", self.NAME, self.supervisor_pid)
+                self.stopping.set()
             rate = (self.steps - self._beat_steps) / (now - self._last_beat) if self._last_beat else 0.0
             self._heartbeat.put(NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail, warning=self.warning))
             self._last_beat, self._beat_steps = now, self.steps
 
 
 def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
-    """Run one node in this process until SIGTERM or SIGINT."""
+    """Run one node in this process until SIGTERM, SIGHUP or SIGINT (or its supervisor's death).
+
+    Under a supervisor SIGINT stays ignored: the supervisor alone answers the terminal's Ctrl-C."""
+    stopping = threading.Event()
+    stop_signals = [signal.SIGTERM, signal.SIGHUP]
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        stop_signals.append(signal.SIGINT)
+    previous = {sig: signal.signal(sig, lambda *_: stopping.set()) for sig in stop_signals}
+    supervisor_pid = follow_supervisor()
     with Bus(rig.bus, node_cls.NAME) as bus:
         node = node_cls(rig, bus, **kwargs)
-
-        def stop(*_):
-            node.stopping.set()
-
-        previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
+        node.stopping, node.supervisor_pid = stopping, supervisor_pid
         try:
             node.run()
         finally:

@@ -10,7 +10,11 @@ What it commands, in order of precedence:
   an Experiment one period per tick on the newest RobotState, progress on
   `controller/job`, run log written where the job says; `svc/controller/abort`
   stops it. A job waits until the supervisor lets the field on, and fails
-  (field off, log kept) when the supervisor holds the field off mid-run.
+  (field off, log kept) when the supervisor holds the field off mid-run. It
+  belongs to the client that asked (JobSpec.owner, a liveliness token): when
+  that token vanishes (the client's Ctrl-C or death) the job is aborted. A job
+  that raises (its run log cannot be written, a bad path file) fails with the
+  cause in its JobStatus; the node, and the next job, carry on.
 - the rig file's `control.script`: a command script ("circular" training, or a
   script TOML), no model needed; its clock pauses while the supervisor holds
   the field off, so no step is lost.
@@ -30,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -39,7 +44,7 @@ import numpy as np
 from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
 from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
-from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply, observation_from_state
+from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
 from ..workflow.jobs import JobSpec, build_experiment
 from .base import Node
 
@@ -74,8 +79,10 @@ class ControllerNode(Node):
             self._use_model(cfg.model, f"{rig.source or 'rig file'} [control] model")
         self.period_s = cfg.dt_s
         self._horizon = cfg.horizon
-        self._requests: queue.Queue = queue.Queue()
-        self._abort = queue.Queue()
+        self._lock = threading.Lock()  # _pending and _job, also read by the services on zenoh's thread
+        self._pending: tuple[str, JobSpec] | None = None  # accepted, not yet started
+        self._abort: queue.Queue = queue.Queue()  # (job_id, reason)
+        self._gone_clients: set[str] = set()  # owners whose token vanished
         self._job = None  # (job_id, JobSpec, Experiment or None while waiting, start time)
 
     def setup(self) -> None:
@@ -87,6 +94,7 @@ class ControllerNode(Node):
         self.models = self.bus.subscribe(ModelUpdate, newest_only=True)
         self.bus.serve(JOB_SERVICE, self._on_job_request)
         self.bus.serve(ABORT_SERVICE, self._on_abort_request)
+        self.bus.watch_tokens(CLIENT_TOKENS, self._on_client_token)
         self._state: RobotState | None = None
         self._reference: ReferencePoint | None = None
         self._held = False
@@ -111,7 +119,7 @@ class ControllerNode(Node):
             self._use_model(update.path, f"model announced by {update.source or 'someone'}")
         self._take_requests(now)
         if self._job is not None:
-            self.commands.put(self._job_step(now))
+            self.commands.put(self._contained_job_step(now))
         elif self.script is not None:
             if not self._held:
                 self._script_s += now - self._tick_s
@@ -149,24 +157,47 @@ class ControllerNode(Node):
             spec = JobSpec.from_json(payload.decode())
         except (ValueError, TypeError, UnicodeDecodeError) as exc:
             return JobReply(False, error=f"not a job request ({exc})").encode()
-        if self._job is not None or not self._requests.empty():
-            return JobReply(False, error="a job is already running; abort it first").encode()
-        job_id = uuid.uuid4().hex[:12]
-        self._requests.put((job_id, spec))
+        with self._lock:
+            if self._job is not None or self._pending is not None:
+                return JobReply(False, error="a job is already running; abort it first (`cellbot abort`)").encode()
+            job_id = uuid.uuid4().hex[:12]
+            self._pending = (job_id, spec)
         return JobReply(True, job_id=job_id).encode()
 
     def _on_abort_request(self, payload: bytes) -> bytes:
-        self._abort.put(payload.decode(errors="replace"))
-        return b"ok"
+        """On zenoh's thread: abort the job named in the payload, or whichever runs when it is empty."""
+        wanted = payload.decode(errors="replace")
+        with self._lock:
+            current = self._job[0] if self._job is not None else (self._pending[0] if self._pending else "")
+        if not current or (wanted and wanted != current):
+            error = f"job {wanted} is not running" if wanted else "no job is running"
+            return JobReply(False, job_id=current, error=error).encode()
+        self._abort.put((current, "aborted on request"))
+        return JobReply(True, job_id=current).encode()
+
+    def _on_client_token(self, owner: str, alive: bool) -> None:
+        if not alive:
+            self._gone_clients.add(owner)
 
     def _take_requests(self, now: float) -> None:
+        with self._lock:
+            if self._job is None and self._pending is not None:
+                job_id, spec = self._pending
+                self._job, self._pending = (job_id, spec, None, now), None
         while not self._abort.empty():
-            job_id = self._abort.get()
+            job_id, reason = self._abort.get()
             if self._job is not None and self._job[0] == job_id:
-                self._end_job("failed", "aborted on request")
-        if self._job is None and not self._requests.empty():
-            job_id, spec = self._requests.get()
-            self._job = (job_id, spec, None, now)
+                self._end_job("failed", reason)
+        if self._job is not None and self._job[1].owner in self._gone_clients:
+            self._end_job("failed", "the client that started it went away (Ctrl-C or its process ended)")
+
+    def _contained_job_step(self, now: float) -> FieldCommand:
+        """A job's period; whatever it raises fails the job alone, with the cause, never the node."""
+        try:
+            return self._job_step(now)
+        except Exception as exc:  # noqa: BLE001 - a job must not take the controller (and the rig) down
+            log.exception("job failed")
+            return self._end_job("failed", f"{type(exc).__name__}: {exc}")
 
     def _job_step(self, now: float) -> FieldCommand:
         job_id, spec, experiment, started = self._job
@@ -195,9 +226,16 @@ class ControllerNode(Node):
     def _end_job(self, state: str, error: str) -> FieldCommand:
         job_id, spec, experiment, _ = self._job
         if experiment is not None:
-            experiment.finish()
+            try:
+                experiment.finish()
+            except Exception as exc:  # noqa: BLE001 - the job fails, the node stays up
+                log.exception("run log not written")
+                state = "failed"
+                error = "; ".join(filter(None, [error, f"run log not written to {spec.log_path} "
+                                                       f"({type(exc).__name__}: {exc})"]))  # fmt: skip
         self._publish_job(state, error)
-        self._job = None
+        with self._lock:
+            self._job = None
         return FieldCommand(stop=True, source=self.NAME, reason=f"job {state}" + (f": {error}" if error else ""))
 
     def _publish_job(self, state: str, error: str = "") -> None:

@@ -82,14 +82,13 @@ class LinkNode(Node):
         for msg in ([first] if first is not None else []) + self._inputs.drain():
             self._on_bus(msg, now)
         self._check_supervisor(now)
-        if self.port is None:
-            if now - self._status_s >= DISCONNECTED_STATUS_PERIOD_S:
-                self._publish_status()
-            return
-        try:
-            self._serve(now)
-        except (serial.SerialException, OSError) as exc:
-            self._lost_port(f"serial port {self.port_name} failed: {exc}")
+        if self.port is not None:
+            try:
+                self._serve(now)
+            except (serial.SerialException, OSError) as exc:
+                self._lost_port(f"serial port {self.port_name} failed: {exc}")
+        if not self.session.connected and now - self._status_s >= DISCONNECTED_STATUS_PERIOD_S:
+            self._publish_status()  # the driver sends no STATUS: say why, twice a second
 
     def teardown(self) -> None:
         if self.port is None:
@@ -228,8 +227,11 @@ class LinkNode(Node):
         s = self.session.last_status
         link_counters = self.session.counters.as_dict()
         link_counters["refused_commands"] = self.gate.refused
+        problem = self.session.handshake_problem(self._status_s)
+        if problem:
+            problem = f"{self.port_name}: {problem}; check it with `cellbot rig check --port {self.port_name}`"
         msg = FirmwareStatus(link=self.session.state, nacks=self.session.counters.nacks,
-                             detail=self.session.detail or self.detail)  # fmt: skip
+                             detail=problem or self.session.detail or self.detail)  # fmt: skip
         if s is not None and self.port is not None:
             msg.state, msg.fault = _name(p.State, s.state), _name(p.Fault, s.fault)
             msg.uptime_ms, msg.last_seq = s.uptime_ms, s.last_seq

@@ -62,6 +62,7 @@ class JobSpec:
     mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
+    owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))

@@ -9,7 +9,7 @@ import socket
 
 import pytest
 
-from cellbot.dashboard.access import TOKEN_HEADER, AccessPolicy, is_local
+from cellbot.dashboard.access import LOCAL_NAMES, TOKEN_HEADER, AccessPolicy, dashboard_names, is_local
 from cellbot.dashboard.server import DashboardServer
 
 TOKEN = "correct-horse-battery-staple"
@@ -27,12 +27,29 @@ def test_everything_else_is_not_local(peer):
 
 
 def test_policy_needs_the_token_from_other_machines():
-    policy = AccessPolicy(TOKEN)
-    assert policy.refusal("127.0.0.1", None) == ""
-    assert policy.refusal("10.0.0.5", TOKEN) == ""
-    assert "token missing or wrong" in policy.refusal("10.0.0.5", None)
-    assert "token missing or wrong" in policy.refusal("10.0.0.5", TOKEN + "x")
-    assert "set [dashboard] token" in AccessPolicy("").refusal("10.0.0.5", TOKEN)
+    policy = AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES})
+    assert policy.refusal("127.0.0.1", None, "127.0.0.1:8470") == ""
+    assert policy.refusal("10.0.0.5", TOKEN, "rigpc:8470") == ""
+    assert "token missing or wrong" in policy.refusal("10.0.0.5", None, "rigpc:8470")
+    assert "token missing or wrong" in policy.refusal("10.0.0.5", TOKEN + "x", "rigpc:8470")
+    assert "set [dashboard] token" in AccessPolicy("").refusal("10.0.0.5", TOKEN, "localhost")
+
+
+@pytest.mark.parametrize("host", ["evil.example:8470", "evil.example", "127.0.0.1.evil.example", "", None,
+                                  "rigpc.evil.example:80"])  # fmt: skip
+def test_policy_refuses_a_host_header_naming_another_site(host):
+    """DNS rebinding: the attacker's name resolves to 127.0.0.1, the peer is local, the token is right."""
+    assert "does not name this dashboard" in AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES}).refusal("127.0.0.1", TOKEN, host)
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1:8470", "localhost", "LocalHost:1", "[::1]:8470", "rigpc.", "RIGPC:8470"])
+def test_policy_takes_the_dashboards_own_names(host):
+    assert AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES}).refusal("127.0.0.1", None, host) == ""
+
+
+def test_dashboard_names_are_the_bind_address_loopback_and_the_allowed_ones():
+    assert dashboard_names("10.1.2.3", ["Rig.Lab."]) == {"10.1.2.3", "rig.lab", *LOCAL_NAMES}
+    assert socket.gethostname().lower() in dashboard_names("0.0.0.0")
 
 
 @pytest.fixture
@@ -82,6 +99,17 @@ def test_a_websocket_from_another_sites_page_is_refused(server):
     assert status == 403 and "evil.example" in body
     ok = dict(headers, Origin=f"http://127.0.0.1:{server.port}")
     assert get(server, "/ws", headers=ok)[0] == 101
+
+
+def test_a_rebound_name_is_refused_for_pages_and_websockets(server):
+    """evil.example re-pointed at 127.0.0.1: the page and its WebSocket (Origin matching its Host) get 403."""
+    rebound = {"Host": f"evil.example:{server.port}"}
+    status, body, _ = get(server, "/", headers=rebound)
+    assert status == 403 and "does not name this dashboard" in body
+    ws = {"Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
+          "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==", "Origin": f"http://evil.example:{server.port}", **rebound}
+    assert get(server, "/ws", headers=ws)[0] == 403
+    assert get(server, f"/?token={TOKEN}", headers=rebound)[0] == 403  # the token does not make it ours
 
 
 def test_a_taken_port_says_what_to_do():
