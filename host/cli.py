@@ -49,5 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m cellbot.cli` (how the supervisor starts nodes): run the imported
+    from cellbot.cli import main as package_main  # module, whose UserError the subcommands raise
+
+    sys.exit(package_main())
