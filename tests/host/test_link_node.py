@@ -203,3 +203,23 @@ def test_teardown_sends_stop(stack):
     node.stopping.set()
     wait_for(lambda: board.driver.state == p.State.IDLE, what="STOP on teardown")
     assert board.driver.watchdog_trips == 0
+
+
+def test_a_silent_port_is_reported_with_what_to_check(tmp_path, rig_and_bus):
+    """Not a coil driver: the link keeps publishing FirmwareStatus that says so and names `cellbot rig check`."""
+    rig, bus = rig_and_bus
+    pty = PtyPort()  # nobody answers on it
+    (tmp_path / "ttyCELLBOT").symlink_to(pty.path)
+    node = LinkNode(rig, bus)
+    statuses = bus.subscribe(FirmwareStatus, newest_only=True)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: (s := statuses.get(0.1)) is not None and "rig check" in s.detail, what="the diagnosis")
+        status = statuses.get(5.0)
+        assert status.link == "handshake" and "the port is silent" in status.detail
+        assert f"`cellbot rig check --port {tmp_path / 'ttyCELLBOT'}`" in status.detail
+    finally:
+        node.stopping.set()
+        thread.join(10)
+        pty.close()

@@ -207,3 +207,41 @@ def test_gate_stop_command_is_field_off():
     offer(gate, 0.0)
     offer(gate, 0.1, stop=True)
     assert gate.decide(0.11).field_off
+
+
+class NotADriver:
+    """What a wrong port does with the host's bytes: echoes them, answers garbage, or nothing."""
+
+    def __init__(self, kind: str):
+        self.kind, self._out = kind, b""
+
+    def advance_to(self, t_s: float) -> None:
+        pass
+
+    def write(self, data: bytes) -> None:
+        if self.kind == "echo":
+            self._out += data
+        elif self.kind == "garbage" and data:
+            self._out += b"\x13\x37 AT+OK\r\n\x00\xff\xfe\x00"
+
+    def read(self) -> bytes:
+        out, self._out = self._out, b""
+        return out
+
+
+@pytest.mark.parametrize("kind, says", [("echo", "sends our own frames back"),
+                                        ("garbage", "bytes that are not cellbot frames"),
+                                        ("silent", "the port is silent")])  # fmt: skip
+def test_a_port_that_is_not_a_driver_is_named_for_what_it_does(kind, says):
+    wire = Wire(driver=NotADriver(kind))
+    wire.run(1.0)
+    assert wire.session.state == "handshake" and wire.session.handshake_problem(wire.t_s) == ""  # too early
+    wire.run(1.5)
+    problem = wire.session.handshake_problem(wire.t_s)
+    assert problem.startswith("no INFO reply to HELLO for ") and says in problem
+
+
+def test_a_driver_has_no_handshake_problem():
+    wire = Wire()
+    wire.run(3.0)
+    assert wire.session.connected and wire.session.handshake_problem(wire.t_s) == ""

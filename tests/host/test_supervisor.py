@@ -1,18 +1,19 @@
 """The supervisor's safe-stop rules (pure), `cellbot status` text, `cellbot up` refusals, the idle controller."""
 
+import json
 import re
 import socket
 
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import FieldCommand, FirmwareStatus, NodeHeartbeat, SupervisorStatus
+from cellbot.bus.messages import FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import UserError, main
 from cellbot.learning.model import CellbotModel
 from cellbot.nodes.controller import NO_MODEL, ControllerNode
 from cellbot.rig import SafetySettings, load_rig
-from cellbot.run_cli import status_report
+from cellbot.run_cli import status_record, status_report
 from cellbot.supervisor import SafetyMonitor
 from cellbot.workflow.bus_session import announce_model
 
@@ -103,6 +104,31 @@ def test_status_report_shows_nodes_firmware_and_counters():
     assert "SAFE STOP (vision lost" in text and "link" in text and "190.0 Hz" in text
     assert "state IDLE" in text and "crc_errors 0" in text
     assert "not seen" in status_report(rig, None, None, {}, {})
+
+
+def test_status_does_not_blame_a_link_that_runs():
+    rig = load_rig()
+    sup = SupervisorStatus(safe=True, reason="waiting for node(s) link", nodes={"link": "starting"})
+    assert "is the link running?" in status_report(rig, sup, None, {}, {})
+    text = status_report(rig, sup, None, {}, {"link": True})
+    assert "is the link running?" not in text and "the link node runs but has published no FirmwareStatus" in text
+
+
+def test_status_json_has_supervisor_nodes_firmware_and_job():
+    rig = load_rig()
+    sup = SupervisorStatus(safe=False, nodes={"link": "alive", "controller": "alive"})
+    fw = FirmwareStatus(link="connected", state="ACTIVE", frequency_hz=2.0)
+    job = JobStatus(job_id="abc", state="running", kind="track", k=3, total=10)
+    record = status_record(rig, sup, fw, job, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True})
+    assert json.loads(json.dumps(record)) == record
+    assert record["supervisor"] == {"safe": False, "reason": ""}
+    assert record["nodes"]["link"] == {"state": "alive", "loop_hz": 190.0, "detail": ""}
+    assert record["nodes"]["controller"]["loop_hz"] is None
+    assert record["firmware"]["state"] == "ACTIVE" and record["firmware"]["frequency_hz"] == 2.0
+    assert record["job"] == {"job_id": "abc", "state": "running", "kind": "track", "k": 3, "total": 10,
+                             "log_path": "", "error": ""}  # fmt: skip
+    empty = status_record(rig, None, None, None, {}, {})
+    assert empty["supervisor"] is None and empty["firmware"] is None and empty["job"] is None
 
 
 def test_up_refuses_unknown_nodes(tmp_path, capsys):
