@@ -76,7 +76,7 @@ def _socket_holders(port: int, *, listening: bool, what: str, nodes_only: bool =
 def _fd_holders(matches, what: str, nodes_only: bool = False) -> list[Holder]:
     found = []
     for pid in _pids():
-        if nodes_only and not _command(pid).startswith("cellbot node "):
+        if nodes_only and (_cellbot_args(pid) or [""])[0] != "node":
             continue
         try:
             fds = os.listdir(PROC / str(pid) / "fd")
@@ -98,8 +98,8 @@ def _nodes_of(rig_file: str) -> list[Holder]:
     wanted = os.path.realpath(rig_file)
     found = []
     for pid in _pids():
-        args = _command(pid).split(" ")
-        if args[0] != "cellbot" or len(args) < 2 or args[1] not in ("up", "node", "sim") or "--rig" not in args[:-1]:
+        args = _cellbot_args(pid)
+        if not args or args[0] not in ("up", "node", "sim") or "--rig" not in args[:-1]:
             continue
         rig = args[args.index("--rig") + 1]
         try:
@@ -125,10 +125,16 @@ def _args(pid: int) -> list[str]:
         return []
 
 
-def _command(pid: int) -> str:
-    """A short command line: `cellbot node link --rig rig.toml` for ours."""
+def _cellbot_args(pid: int) -> list[str] | None:
+    """The arguments after `cellbot` (the entry point or `python -m cellbot.cli`); None for other programs."""
     args = _args(pid)
     for i, arg in enumerate(args):
-        if arg == "cellbot.cli" or arg.endswith("/cellbot"):
-            return " ".join(["cellbot", *args[i + 1 :]])
-    return " ".join(args)[:80] or "?"
+        if arg == "cellbot.cli" or os.path.basename(arg) == "cellbot":
+            return args[i + 1 :]
+    return None
+
+
+def _command(pid: int) -> str:
+    """A short command line: `cellbot node link --rig rig.toml` for ours."""
+    args = _cellbot_args(pid)
+    return " ".join(["cellbot", *args]) if args is not None else (" ".join(_args(pid))[:80] or "?")
