@@ -195,7 +195,7 @@ class ControllerNode(Node):
         """A job's period; whatever it raises fails the job alone, with the cause, never the node."""
         try:
             return self._job_step(now)
-        except Exception as exc:  # noqa: BLE001 - a job must not take the controller (and the rig) down
+        except Exception as exc:  # a job must not take the controller (and the rig) down
             log.exception("job failed")
             return self._end_job("failed", f"{type(exc).__name__}: {exc}")
 
@@ -228,7 +228,7 @@ class ControllerNode(Node):
         if experiment is not None:
             try:
                 experiment.finish()
-            except Exception as exc:  # noqa: BLE001 - the job fails, the node stays up
+            except Exception as exc:  # the job fails, the node stays up
                 log.exception("run log not written")
                 state = "failed"
                 error = "; ".join(filter(None, [error, f"run log not written to {spec.log_path} "
