@@ -211,14 +211,18 @@ def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
 
 @contextlib.contextmanager
 def _sigint_ignored():
+    """SIGINT ignored for the children started inside; blocked too, so that a Ctrl-C meanwhile
+    stays pending (Linux never discards a blocked signal) and reaches the restored handler."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal dispositions belong to the main thread (a supervisor run by a test)
         return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def wait_for_simulator(proc: subprocess.Popen, ready: str, stopping: threading.Event, *, log_file=None) -> str | None:

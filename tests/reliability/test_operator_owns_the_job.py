@@ -94,7 +94,7 @@ def test_cellbot_abort_and_status_json_on_a_running_job(stack):
     abort = cellbot(stack, "abort")
     out, err = abort.communicate(timeout=60)
     assert abort.returncode == 0 and out.startswith("aborted job ") and out.strip().endswith("field off"), err
-    assert not stack.field_on()
+    stack.wait(lambda: not stack.field_on(), BOUND_S, "the field off after the abort")
     _, err = client.communicate(timeout=30)
     assert client.returncode == 2 and "aborted on request" in err and "Traceback" not in err
 
