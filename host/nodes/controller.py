@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -196,8 +197,7 @@ class ControllerNode(Node):
         try:
             return self._job_step(now)
         except Exception as exc:  # a job must not take the controller (and the rig) down
-            log.exception("job failed")
-            return self._end_job("failed", f"{type(exc).__name__}: {exc}")
+            return self._end_job("failed", _failure("job failed", exc))
 
     def _job_step(self, now: float) -> FieldCommand:
         job_id, spec, experiment, started = self._job
@@ -229,10 +229,8 @@ class ControllerNode(Node):
             try:
                 experiment.finish()
             except Exception as exc:  # the job fails, the node stays up
-                log.exception("run log not written")
                 state = "failed"
-                error = "; ".join(filter(None, [error, f"run log not written to {spec.log_path} "
-                                                       f"({type(exc).__name__}: {exc})"]))  # fmt: skip
+                error = "; ".join(filter(None, [error, _failure(f"run log not written to {spec.log_path}", exc)]))
         self._publish_job(state, error)
         with self._lock:
             self._job = None
@@ -273,6 +271,13 @@ class ControllerNode(Node):
         result = self.mpc.step(np.array([state.x_um, state.y_um]), refs)
         self.detail = result.reason or f"{1e3 * result.solve_time_s:.2f} ms"
         return _bus_command(result.command, self.NAME, "mpc", result.reason)
+
+
+def _failure(what: str, exc: Exception) -> str:
+    """One line for the job's status and the node's log (the traceback too with CELLBOT_DEBUG=1)."""
+    line = f"{what} ({type(exc).__name__}: {exc})"
+    log.error("%s", line, exc_info=bool(os.environ.get("CELLBOT_DEBUG")))
+    return line
 
 
 def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str | None = None) -> FieldCommand:

@@ -28,7 +28,10 @@ BOUND_S = 3.0  # far above the stated deadline (one control period plus the link
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    s = Stack(tmp_path_factory.mktemp("operator"), nodes=NODES, control={"f_max_hz": 2.0})
+    # tolerant of a loaded machine (the emulated board answers from this process): these tests are about
+    # the jobs' owner, not about lost replies or silent nodes
+    s = Stack(tmp_path_factory.mktemp("operator"), nodes=NODES, control={"f_max_hz": 2.0},
+              extra={"serial": {"reply_timeout_ms": 250}, "safety": {"node_silent_ms": 2000}})  # fmt: skip
     try:
         s.start()
         verdicts = s.bus.subscribe(SupervisorStatus, newest_only=True)
@@ -117,7 +120,7 @@ def test_a_job_failing_in_the_controller_reports_why_and_the_node_runs_the_next(
                 folder.rmdir()
                 folder.write_text("not a folder")
 
-        with pytest.raises(JobFailed, match="run log not written to .*gone/x.npz"):
+        with pytest.raises(JobFailed, match="run log not written to .*gone/x.npz \\(FileExistsError"):
             executor.run(JobSpec("circular", str(folder / "x.npz"), **short), on_period=pull_the_folder)
         log = executor.run(JobSpec("circular", str(stack.tmp_path / "next.npz"), **short))
     assert len(log) > 0 and (stack.tmp_path / "next.npz").exists()
