@@ -21,6 +21,8 @@ from .test_stack import FIELD_OFF_DEADLINE_S, measure_field_off, rolling_script
 
 pytestmark = pytest.mark.slow
 NODES = ["link", "controller"]
+# the emulated board answers from the test process: tolerate its late replies on a loaded machine
+TOLERANT = {"serial": {"reply_timeout_ms": 250}}
 
 
 def running(pid: int) -> bool:
@@ -36,7 +38,7 @@ def wait_gone(pids, what: str) -> None:
 
 
 def test_sigkill_of_the_supervisor_stops_every_node_and_the_link_sends_stop(make_stack, tmp_path):
-    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)})
+    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)}, extra=TOLERANT)
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
     children = list(child_pids(stack.up.pid))
     assert len(children) == len(NODES)
@@ -48,7 +50,7 @@ def test_sigkill_of_the_supervisor_stops_every_node_and_the_link_sends_stop(make
 
 
 def test_a_second_up_is_refused_with_the_pids_and_sighup_ends_the_stack(make_stack, tmp_path):
-    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)})
+    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)}, extra=TOLERANT)
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
     children = list(child_pids(stack.up.pid))
     second = subprocess.run([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(stack.rig_file)],
