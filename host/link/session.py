@@ -13,7 +13,8 @@ once (SPEC section 8) if nothing newer was sent since; `lost_replies_to_resync`
 lost replies in a row, STATUS uptime going backwards or an INFO nobody asked for
 mean the driver restarted or the line broke: the session forgets every pending
 command and handshakes again (`Resync` event), so the caller never resends a
-command from before the reset.
+command from before the reset. A handshake without INFO for a while says what
+the port does instead (`handshake_problem`: echoes, other bytes, silence).
 """
 
 from __future__ import annotations

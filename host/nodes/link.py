@@ -5,8 +5,9 @@ It opens the port (reopening it when it vanishes), runs the driver session
 lets through only what the command gate allows (cellbot.link.command_gate:
 supervisor stop, refused values, stale commands). It sends each new command at
 once, STOP as soon as the gate says field off, and HEARTBEAT while it holds a
-command; it publishes the driver's STATUS as FirmwareStatus. On shutdown it
-sends STOP. If the whole host dies, the driver's own watchdog turns the field off.
+command; it publishes the driver's STATUS as FirmwareStatus, and while no
+driver is connected a FirmwareStatus twice a second that says why (a port that
+is not a coil driver is named for what it does). On shutdown it sends STOP. If the whole host dies, the driver's own watchdog turns the field off.
 
 Port: `serial.port` of the rig file, or the environment variable
 CELLBOT_SERIAL_PORT (set by `cellbot up` to the simulator's pty), which wins.
