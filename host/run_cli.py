@@ -7,7 +7,6 @@ import json
 import logging
 import signal
 import time
-from dataclasses import asdict
 
 BUS_SETTLE_S = 0.5
 HOLDERS_SHOWN = 6  # `cellbot up` names at most this many processes in its way
@@ -131,7 +130,8 @@ def status_record(rig, sup, fw, job, beats: dict, alive: dict) -> dict:
         "supervisor": None if sup is None else {"safe": sup.safe, "reason": sup.reason},
         "nodes": nodes,
         "firmware": None if fw is None else {k: getattr(fw, k) for k in fields},
-        "job": None if job is None else {k: v for k, v in asdict(job).items() if k not in ("t_ns", "seq")},
+        "job": None if job is None else {k: getattr(job, k) for k in ("job_id", "kind", "state", "k", "total",
+                                                                      "log_path", "error")},  # fmt: skip
     }
 
 
