@@ -23,7 +23,7 @@ from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
-from .conftest import free_port, toml_text, wait_for
+from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, toml_text, wait_for
 
 pytestmark = [
     pytest.mark.simavr,
@@ -58,6 +58,8 @@ def live_rig(tmp_path):
     up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
                           stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
     try:
+        port = int(router.rsplit(":", 1)[1])  # the router first: a client gives up after a few seconds
+        wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
         yield load_rig(rig_file)
     finally:
         os.killpg(up.pid, signal.SIGTERM)
