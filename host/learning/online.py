@@ -1,0 +1,328 @@
+"""Online learning: the GP disturbance model updated during a run, one velocity sample at a time.
+
+`OnlineGaussianProcess` keeps a fitted `BinnedGaussianProcess` conditioned as
+samples arrive, hyperparameters fixed. A sample falls into a cell of the
+model's own binning grid; the posterior's cached inverse covariance is updated
+in O(m^2) for m bins instead of refactored in O(m^3):
+
+- a new cell (its input at the cell centre) extends the inverse by its Schur
+  complement;
+- a known cell with fewer than `max_count` samples takes the running mean of
+  its targets and one more count: its noise term shrinks, a rank-one
+  (Sherman-Morrison) change of the inverse;
+- a cell at `max_count` forgets: its target moves by 1/max_count of the new
+  sample's residual (an exponential moving average over about max_count
+  visits), so a changed disturbance replaces the old one and the covariance
+  stays as it was.
+
+`OnlineLearner` turns a run's periods into lag-corrected samples (the displacement
+over a period, paired with the command in effect lag_s before it, as
+`RunLog.to_dataset` + `align_commands` do offline) and guards every update:
+
+- a frozen camera (a position repeated exactly while the field rolls the bot)
+  and a velocity outlier (more than `outlier_sigma` predicted stds from the
+  model's prediction shifted by the median miss of the recent samples: a lost or
+  misdetected frame) are refused; a lasting shift moves that median, so a changed
+  disturbance is learned, not refused;
+- a full buffer (a new cell beyond `max_bins`) is refused;
+- every `holdout_every`-th sample is held back; every `check_every` learned
+  samples the model is scored on the newest held-back samples against the last
+  checkpoint, and rolled back to it when its error rose by more than
+  `tolerance`.
+
+Each refusal and roll-back is counted and its reason kept (`report()`), for the run log.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections import Counter, deque
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import blas
+
+from .gaussian_process import BinnedGaussianProcess
+from .model import CellbotModel
+
+MAX_EVENTS = 200  # reasons kept in the report; the counts are always complete
+MIN_RECENT = 3  # recent samples needed before their median miss counts
+MIN_PERIOD_S = 0.01  # the shortest control period the command history is sized for
+
+
+class OnlineGaussianProcess:
+    """Incremental conditioning of a fitted BinnedGaussianProcess (a private copy) on new samples.
+
+    max_bins: the buffer; a sample that needs a new cell beyond it is refused.
+    max_count: samples a cell remembers; past it a cell forgets old samples (moving average).
+    """
+
+    def __init__(self, gp: BinnedGaussianProcess, *, max_bins: int = 600, max_count: int = 30):
+        self.gp = copy.deepcopy(gp)
+        self.max_bins = max_bins
+        self.max_count = max_count
+        self.width = gp.bin_fraction * gp.length_scale_
+        self._noise = gp.constant_ * gp.noise_level_
+        self._buffers: list[np.ndarray] | None = None
+        self._adopt()
+
+    @property
+    def size(self) -> int:
+        return len(self.gp.inputs_)
+
+    def fits(self, x: np.ndarray) -> bool:
+        """Whether a sample at x can be added: its cell is known or the buffer has room."""
+        return self._cell(x) in self._cells or self.size < self.max_bins
+
+    def add(self, x: np.ndarray, y: float) -> None:
+        """Condition on one sample (x (d,), y); check `fits` first."""
+        gp = self.gp
+        cell = self._cell(x)
+        i = self._cells.get(cell)
+        if i is None:
+            if self.size >= self.max_bins:
+                raise ValueError(f"buffer full ({self.max_bins} bins)")
+            self._append((np.asarray(cell) + 0.5) * self.width, float(y))
+            self._cells[cell] = self.size - 1
+        elif gp.counts_[i] < self.max_count:
+            n = gp.counts_[i]
+            gp.targets_[i] += (y - gp.targets_[i]) / (n + 1)
+            self._shrink_noise(i, self._noise * (1.0 / (n + 1) - 1.0 / n))
+            gp.counts_[i] = n + 1
+            gp.alpha_ = gp.inverse_ @ gp.targets_
+        else:
+            step = (y - gp.targets_[i]) / self.max_count
+            gp.targets_[i] += step
+            gp.alpha_ += gp.inverse_[:, i] * step
+
+    def _cell(self, x: np.ndarray) -> tuple:
+        return tuple(np.floor(np.asarray(x, dtype=float) / self.width).astype(np.int64).tolist())
+
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of (inputs, targets, counts): what `restore` returns to."""
+        return self.gp.inputs_.copy(), self.gp.targets_.copy(), self.gp.counts_.copy()
+
+    def restore(self, state: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Back to a saved state, by one full factorisation (rare: a roll-back)."""
+        self.gp.condition(*(a.copy() for a in state))
+        self._adopt()
+
+    def _adopt(self) -> None:
+        """Index the bins' cells and move the inverse into the preallocated buffers."""
+        gp = self.gp
+        m = self.size
+        capacity = max(self.max_bins, m)
+        if getattr(self, "_buffers", None) is None or len(self._buffers[0]) < capacity * capacity:
+            self._buffers = [np.empty(capacity * capacity), np.empty(capacity * capacity)]
+        inverse = self._square(0, m)
+        inverse[:] = gp.inverse_
+        gp.inverse_ = inverse
+        self._current = 0
+        cells = np.floor(gp.inputs_ / self.width).astype(np.int64)
+        self._cells: dict[tuple, int] = {}
+        for i, cell in enumerate(map(tuple, cells.tolist())):
+            self._cells.setdefault(cell, i)
+
+    def _square(self, buffer: int, m: int) -> np.ndarray:
+        """An (m, m) Fortran-ordered view of a buffer: contiguous, so BLAS updates it in place."""
+        return self._buffers[buffer][: m * m].reshape((m, m), order="F")
+
+    def _append(self, x: np.ndarray, y: float) -> None:
+        """One more bin: the inverse of [[K, k], [k', kappa]] from K^-1 and the Schur complement."""
+        gp = self.gp
+        k = gp._kernel(x[None], gp.inputs_)[0]
+        b = gp.inverse_ @ k
+        schur = gp.constant_ + self._noise - k @ b
+        blas.dger(1.0 / schur, b, b, a=gp.inverse_, overwrite_a=True)
+        m = self.size
+        self._current = 1 - self._current  # the other buffer takes the grown matrix
+        inverse = self._square(self._current, m + 1)
+        inverse[:m, :m] = gp.inverse_
+        inverse[:m, m] = inverse[m, :m] = -b / schur
+        inverse[m, m] = 1.0 / schur
+        gp.inverse_ = inverse
+        gp.inputs_ = np.vstack([gp.inputs_, x[None]])
+        gp.targets_ = np.append(gp.targets_, y)
+        gp.counts_ = np.append(gp.counts_, 1.0)
+        gp.alpha_ = inverse @ gp.targets_
+
+    def _shrink_noise(self, i: int, delta: float) -> None:
+        """K_ii += delta (delta < 0: one more sample in bin i), by Sherman-Morrison, in place."""
+        column = self.gp.inverse_[:, i].copy()
+        blas.dger(-delta / (1.0 + delta * column[i]), column, column, a=self.gp.inverse_, overwrite_a=True)
+
+
+@dataclass(frozen=True)
+class OnlineSettings:
+    """The guard and the buffer of online learning (see the module docstring)."""
+
+    outlier_sigma: float = 6.0
+    outlier_memory: int = 5  # outliers are judged against the median miss of this many recent samples
+    holdout_every: int = 5
+    holdout_window: int = 30
+    check_every: int = 10
+    min_holdout: int = 10  # held-back samples needed before the first check
+    tolerance: float = 0.02  # relative rise of the held-back error that rolls back
+    max_bins: int = 600
+    max_count: int = 30
+
+    def __post_init__(self) -> None:
+        for name in ("outlier_memory", "holdout_every", "holdout_window", "check_every", "min_holdout",
+                     "max_bins", "max_count"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"online learning: {name} = {getattr(self, name)!r}; it must be >= 1")
+        if not self.outlier_sigma > 0 or not self.tolerance >= 0:
+            raise ValueError("online learning: outlier_sigma must be > 0 and tolerance >= 0")
+        if self.min_holdout > self.holdout_window:
+            raise ValueError("online learning: min_holdout must not exceed holdout_window")
+
+
+class OnlineLearner:
+    """A model that learns from a run's periods while a controller uses it (`model`, updated in place)."""
+
+    def __init__(self, model: CellbotModel, settings: OnlineSettings | None = None):
+        if not model.has_gp:
+            raise ValueError("online learning needs a model with a GP (the naive MPC's linear model has none)")
+        self.settings = settings or OnlineSettings()
+        s = self.settings
+        self.online = tuple(OnlineGaussianProcess(gp, max_bins=s.max_bins, max_count=s.max_count)
+                            for gp in model.processes)
+        self.model = CellbotModel(model.calibration, model.velocity_unit, model.f_max_hz, lag_s=model.lag_s,
+                                  processes=tuple(o.gp for o in self.online), training_u=model.training_u,
+                                  training_velocity=model.training_velocity, metadata=dict(model.metadata))
+        self._history: deque = deque(maxlen=int(math.ceil(model.lag_s / MIN_PERIOD_S)) + 2)
+        self._residuals: deque = deque(maxlen=s.outlier_memory)  # the model's recent misses, refused ones too
+        self._holdout: deque = deque(maxlen=s.holdout_window)
+        self._learned: list[tuple[np.ndarray, np.ndarray]] = []
+        self._seen = self._passed = 0
+        self._noise_std = np.array([math.sqrt(gp.constant_ * gp.noise_level_) * getattr(gp, "std_scale_", 1.0)
+                                    for gp in model.processes])  # the least predictive std there is
+        self._checkpoint = self._snapshot()
+        self.counts: Counter = Counter()
+        self.events: list[dict[str, Any]] = []
+        self.holdout_mae: list[float] = []  # after each check: the kept model's held-back error
+
+    # ---- the run's periods ---------------------------------------------------------
+
+    def observe(self, t_s: float, position_um: np.ndarray | None, u_before: np.ndarray | None) -> str | None:
+        """A period starts: its time, the measured position (None: not seen) and the control applied in the
+        period before it (None at the first). Learns the sample that period completes; None, or why not."""
+        if self._history and u_before is not None:
+            t, p, _ = self._history[-1]
+            self._history[-1] = (t, p, np.asarray(u_before, dtype=float))
+        position = None if position_um is None else np.asarray(position_um, dtype=float)
+        self._history.append((t_s, position, None))
+        sample = self._sample()
+        if sample is None:
+            return "no sample: not seen, or no command lag_s before in this seen stretch"
+        return self.learn(*sample)
+
+    def _sample(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(command in effect lag_s before the finished period, that period's velocity), or None: as
+        `RunLog.to_dataset` + `align_commands`, within one stretch of periods where the bot was seen."""
+        if len(self._history) < 2:
+            return None
+        (t0, p0, _), (t1, p1, _) = self._history[-2], self._history[-1]
+        if p1 is None:
+            return None
+        cause_t = t0 - self.model.lag_s + 1e-9
+        for t, position, u in reversed(list(self._history)[:-1]):
+            if position is None or u is None:
+                return None
+            if t <= cause_t:
+                return u, (p1 - p0) / (t1 - t0)
+        return None
+
+    # ---- guarded learning --------------------------------------------------------------
+
+    def learn(self, u: np.ndarray, velocity: np.ndarray) -> str | None:
+        """One lag-corrected sample (command u (2,), measured velocity (2,)); None, or why it was not learned."""
+        s = self.settings
+        self._seen += 1
+        u, velocity = np.asarray(u, dtype=float), np.asarray(velocity, dtype=float)
+        if not (np.isfinite(u).all() and np.isfinite(velocity).all()):
+            return self._refuse("not finite", f"non-finite sample u = {u.tolist()}, v = {velocity.tolist()}")
+        if velocity[0] == 0.0 and velocity[1] == 0.0 and np.any(u != 0.0):
+            return self._refuse("frozen camera", f"the position repeated exactly under a {np.hypot(*u):.2f} Hz "
+                                                 "field (frozen camera?)")
+        x = u / self.model.f_max_hz
+        residual = velocity - self._mean_velocity(u[None], self._bins())[0]
+        offset = np.median(self._residuals, axis=0) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
+        self._residuals.append(residual)
+        miss = np.abs(residual - offset)
+        if np.max(miss / self._noise_std) > s.outlier_sigma:  # perhaps: judge by the full predictive std
+            z = float(np.max(miss / self.model.predict_velocity(u[None])[1][0]))
+            if z > s.outlier_sigma:
+                return self._refuse("outlier", f"velocity {z:.1f} sigma from the model and the recent samples "
+                                               "(a lost or misdetected frame?)")
+        self._passed += 1
+        if self._passed % s.holdout_every == 0:
+            self._holdout.append((u, velocity))
+            self.counts["held back"] += 1
+            return "held back"
+        if not all(online.fits(x) for online in self.online):
+            return self._refuse("buffer full", f"buffer full ({s.max_bins} bins) and u = {u.round(2).tolist()} "
+                                               "is in a new cell: the model keeps what it has")
+        residual = velocity - self.model.calibration.predict(u[None])[0]
+        for online, target in zip(self.online, residual):
+            online.add(x, float(target))
+        self._learned.append((u, velocity))
+        self.counts["learned"] += 1
+        if len(self._learned) - self._checkpoint[0] >= s.check_every and len(self._holdout) >= s.min_holdout:
+            return self._check()
+        return None
+
+    def _check(self) -> str | None:
+        """Score the model against the last checkpoint on the held-back samples; roll back if it got worse."""
+        u = np.array([h[0] for h in self._holdout])
+        velocity = np.array([h[1] for h in self._holdout])
+        now = float(np.abs(self._mean_velocity(u, self._bins()) - velocity).mean())
+        kept, states, alphas = self._checkpoint
+        before = float(np.abs(self._mean_velocity(u, [(st[0], a) for st, a in zip(states, alphas)]) - velocity).mean())
+        if now > before * (1 + self.settings.tolerance):
+            dropped = len(self._learned) - kept
+            del self._learned[kept:]
+            self.counts["learned"] -= dropped
+            for online, state in zip(self.online, states):
+                online.restore(state)
+            self.holdout_mae.append(before)
+            return self._refuse("rolled back", f"the last {dropped} samples raised the held-back error from "
+                                                f"{before:.3g} to {now:.3g} {self.model.velocity_unit}")
+        self._checkpoint = self._snapshot()
+        self.holdout_mae.append(now)
+        return None
+
+    def _bins(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(o.gp.inputs_, o.gp.alpha_) for o in self.online]
+
+    def _mean_velocity(self, u: np.ndarray, bins: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """The model's mean velocity at u (n, 2) with the GP posterior given per axis as (inputs, alpha)."""
+        x = u / self.model.f_max_hz
+        gp_mean = [gp._kernel(x, inputs) @ alpha for gp, (inputs, alpha) in zip(self.model.processes, bins)]
+        return self.model.calibration.predict(u) + np.column_stack(gp_mean)
+
+    def _snapshot(self) -> tuple[int, tuple, tuple]:
+        """(samples learned, per-axis (inputs, targets, counts), per-axis alpha): what a roll-back returns to."""
+        return (len(getattr(self, "_learned", ())), tuple(o.state() for o in self.online),
+                tuple(o.gp.alpha_.copy() for o in self.online))
+
+    def _refuse(self, kind: str, reason: str) -> str:
+        self.counts[kind] += 1
+        if len(self.events) < MAX_EVENTS:
+            self.events.append({"sample": self._seen, "kind": kind, "reason": reason})
+        return reason
+
+    # ---- what the run leaves ------------------------------------------------------------
+
+    def learned_samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u, velocity) of the samples the model holds from this run (rolled-back ones left out)."""
+        return (np.array([u for u, _ in self._learned]).reshape(-1, 2),
+                np.array([v for _, v in self._learned]).reshape(-1, 2))
+
+    def report(self) -> dict[str, Any]:
+        """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""
+        return {"settings": asdict(self.settings), "counts": dict(self.counts),
+                "bins": [o.size for o in self.online], "holdout_mae": [round(e, 4) for e in self.holdout_mae],
+                "events": self.events}
