@@ -89,6 +89,15 @@ SUITE: tuple[Benchmark, ...] = (
                   Figure("one point median, scikit-learn", "sklearn_single_median_us"),
                   Figure("per point in batches of 1000, median (us)", "batch1000_median_us_per_point"),
                   Figure("largest mean difference to scikit-learn on all points", "max_abs_mean_diff_vs_sklearn_full"))),
+    Benchmark("gp_online_update", "Online GP update during a run (both axes, guard included), lab model and "
+              "3 unseen sweep cycles streamed, against conditioning afresh per sample",
+              "cellbot.learning.benchmarks:bench_online_update", (
+                  Figure("guarded update median", "update_median_us", "<= 200 us", 200.0,
+                         ratio="refit_over_update_median", ratio_label="refit / online update"),
+                  Figure("guarded update p99", "update_p99_us"),
+                  Figure("guarded update max (a roll-back refactors)", "update_max_us"),
+                  Figure("refit of both axes' conditioning, median", "refit_both_axes_median_us"),
+                  Figure("bins x, y after the stream", "bins_after"))),
     Benchmark("vision_full_frame", "Vision: acquisition on a full 2448 x 2048 frame",
               "cellbot.vision.benchmarks:bench_vision_full_frame", (
                   Figure("per frame median", "median_us", "<= 3000 us", 3000.0,

@@ -126,3 +126,39 @@ def bench_predict(quick: bool) -> dict:
             "max_abs_mean_diff_vs_sklearn_full": float(np.max(np.abs(ours_mean - sk_mean))),
             "max_abs_std_diff_vs_sklearn_full": float(np.max(np.abs(ours_std - sk_std))),
             "velocity_unit": dataset.velocity_unit}
+
+
+def bench_online_update(quick: bool) -> dict:
+    """Cost of one guarded online update (both axes' GPs, outlier check, held-back checks and roll-backs
+    included) against the alternative, conditioning the GPs afresh on every new sample."""
+    from .gaussian_process import BinnedGaussianProcess
+    from .online import OnlineLearner
+
+    dataset = _lab()
+    cycles = sweep_cycles(dataset)
+    streamed = np.isin(cycles, [3, 9, 15])  # whole sweep cycles the model did not see, in time order
+    lag = estimate_lag(dataset)
+    model = CellbotModel.fit(dataset.subset(~streamed), lag_s=lag)
+    stream = align_commands(dataset.subset(streamed), lag)
+    learner = OnlineLearner(model)
+    times = np.empty(len(stream))
+    for i, (u, v) in enumerate(zip(stream.command, stream.velocity)):
+        start = time.perf_counter()
+        learner.learn(u, v)
+        times[i] = time.perf_counter() - start
+    refits = []
+    for online in learner.online[: 1 if quick else 2]:
+        gp = BinnedGaussianProcess()
+        gp.set_hyperparameters(online.gp.constant_, online.gp.length_scale_, online.gp.noise_level_)
+        state = online.state()
+        for _ in range(3 if quick else 10):
+            start = time.perf_counter()
+            gp.condition(*state)
+            refits.append(time.perf_counter() - start)
+    refit_us = 2 * float(np.median(refits)) * 1e6  # both axes
+    return {"samples": len(stream), "bins_after": [o.size for o in learner.online], "outcomes": dict(learner.counts),
+            "update_median_us": round(float(np.median(times)) * 1e6, 1),
+            "update_p99_us": round(float(np.percentile(times, 99)) * 1e6, 1),
+            "update_max_us": round(float(times.max()) * 1e6, 1),
+            "refit_both_axes_median_us": round(refit_us, 1),
+            "refit_over_update_median": round(refit_us / (float(np.median(times)) * 1e6), 1)}

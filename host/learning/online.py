@@ -88,10 +88,10 @@ class OnlineGaussianProcess:
             self._cells[cell] = self.size - 1
         elif gp.counts_[i] < self.max_count:
             n = gp.counts_[i]
-            gp.targets_[i] += (y - gp.targets_[i]) / (n + 1)
-            self._shrink_noise(i, self._noise * (1.0 / (n + 1) - 1.0 / n))
+            step = (y - gp.targets_[i]) / (n + 1)
+            gp.targets_[i] += step
+            self._shrink_noise(i, self._noise * (1.0 / (n + 1) - 1.0 / n), step)
             gp.counts_[i] = n + 1
-            gp.alpha_ = gp.inverse_ @ gp.targets_
         else:
             step = (y - gp.targets_[i]) / self.max_count
             gp.targets_[i] += step
@@ -136,6 +136,7 @@ class OnlineGaussianProcess:
         b = gp.inverse_ @ k
         schur = gp.constant_ + self._noise - k @ b
         blas.dger(1.0 / schur, b, b, a=gp.inverse_, overwrite_a=True)
+        correction = (b @ gp.targets_ - y) / schur
         m = self.size
         self._current = 1 - self._current  # the other buffer takes the grown matrix
         inverse = self._square(self._current, m + 1)
@@ -146,12 +147,16 @@ class OnlineGaussianProcess:
         gp.inputs_ = np.vstack([gp.inputs_, x[None]])
         gp.targets_ = np.append(gp.targets_, y)
         gp.counts_ = np.append(gp.counts_, 1.0)
-        gp.alpha_ = inverse @ gp.targets_
+        gp.alpha_ = np.append(gp.alpha_ + b * correction, -correction)
 
-    def _shrink_noise(self, i: int, delta: float) -> None:
-        """K_ii += delta (delta < 0: one more sample in bin i), by Sherman-Morrison, in place."""
-        column = self.gp.inverse_[:, i].copy()
-        blas.dger(-delta / (1.0 + delta * column[i]), column, column, a=self.gp.inverse_, overwrite_a=True)
+    def _shrink_noise(self, i: int, delta: float, step: float) -> None:
+        """K_ii += delta (delta < 0: one more sample in bin i) while target i moved by `step`: Sherman-Morrison
+        on the inverse, in place, and on alpha = K^-1 targets in O(m)."""
+        gp = self.gp
+        column = gp.inverse_[:, i].copy()
+        scale = delta / (1.0 + delta * column[i])
+        gp.alpha_ += column * (step - scale * (gp.alpha_[i] + step * column[i]))
+        blas.dger(-scale, column, column, a=gp.inverse_, overwrite_a=True)
 
 
 @dataclass(frozen=True)
@@ -249,7 +254,7 @@ class OnlineLearner:
                                                  "field (frozen camera?)")
         x = u / self.model.f_max_hz
         residual = velocity - self._mean_velocity(u[None], self._bins())[0]
-        offset = np.median(self._residuals, axis=0) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
+        offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
         self._residuals.append(residual)
         miss = np.abs(residual - offset)
         if np.max(miss / self._noise_std) > s.outlier_sigma:  # perhaps: judge by the full predictive std
@@ -265,7 +270,7 @@ class OnlineLearner:
         if not all(online.fits(x) for online in self.online):
             return self._refuse("buffer full", f"buffer full ({s.max_bins} bins) and u = {u.round(2).tolist()} "
                                                "is in a new cell: the model keeps what it has")
-        residual = velocity - self.model.calibration.predict(u[None])[0]
+        residual = velocity - self.model.calibration.gain_matrix_ @ u - self.model.calibration.drift_
         for online, target in zip(self.online, residual):
             online.add(x, float(target))
         self._learned.append((u, velocity))
@@ -326,3 +331,10 @@ class OnlineLearner:
         return {"settings": asdict(self.settings), "counts": dict(self.counts),
                 "bins": [o.size for o in self.online], "holdout_mae": [round(e, 4) for e in self.holdout_mae],
                 "events": self.events}
+
+
+def _median(vectors) -> np.ndarray:
+    """Per-axis median of a few 2-vectors (sorting in Python: cheaper than numpy at this size)."""
+    n = len(vectors)
+    columns = (sorted(v[0] for v in vectors), sorted(v[1] for v in vectors))
+    return np.array([(c[(n - 1) // 2] + c[n // 2]) / 2 for c in columns])
