@@ -134,6 +134,7 @@ class ControlSettings:
     amplitude: float = 1.0
     model: str = ""  # model file; empty: no model yet (the controller refuses to run closed loop)
     script: str = ""  # play a command script instead of closed loop: "circular" or a script TOML (no model needed)
+    online: bool = False  # track/iterate learn the GP during the run (--online/--no-online override it)
 
     def check(self) -> None:
         if self.dt_s <= 0 or self.horizon < 1 or not 0 < self.gamma <= 1:

@@ -326,6 +326,17 @@ class OnlineLearner:
         return (np.array([u for u, _ in self._learned]).reshape(-1, 2),
                 np.array([v for _, v in self._learned]).reshape(-1, 2))
 
+    def updated_model(self, source: str) -> CellbotModel:
+        """The model as learned so far, for a file: its training samples gain the run's learned samples
+        (so a later refit or `cellbot iterate` starts from them), its metadata names the run."""
+        u, velocity = self.learned_samples()
+        m = self.model
+        metadata = {**m.metadata, "sources": [*m.metadata.get("sources", []), source],
+                    "online": {"samples_learned": len(u), "counts": dict(self.counts)}}
+        return CellbotModel(m.calibration, m.velocity_unit, m.f_max_hz, lag_s=m.lag_s, processes=m.processes,
+                            training_u=np.concatenate([m.training_u, u]),
+                            training_velocity=np.concatenate([m.training_velocity, velocity]), metadata=metadata)
+
     def report(self) -> dict[str, Any]:
         """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""
         return {"settings": asdict(self.settings), "counts": dict(self.counts),

@@ -9,6 +9,7 @@ place (with `cellbot sim`) where host and simulator are wired together.
 
 from __future__ import annotations
 
+import argparse
 import json
 from contextlib import contextmanager
 from pathlib import Path
@@ -52,6 +53,7 @@ def register(sub) -> None:
     model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
     track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon"], default=None,
                        help="GP use in the MPC (default: the rig file's [control] mode)")  # fmt: skip
+    _online_arg(track)
     track.add_argument("--out", required=True, help="run log to write (.npz)")
     track.set_defaults(func=_track)
 
@@ -60,6 +62,7 @@ def register(sub) -> None:
     iterate.add_argument("--model", required=True)
     iterate.add_argument("--path", default="lemniscate")
     iterate.add_argument("--speed", type=float, default=15.0)
+    _online_arg(iterate)
     iterate.add_argument("--out", required=True, help="refitted model file to write")
     iterate.set_defaults(func=_iterate)
 
@@ -78,6 +81,21 @@ def _rig_args(parser) -> None:
                         help="run through the live stack (`cellbot up`) even on a simulated rig")  # fmt: skip
     parser.add_argument("--scenario", default="", help="simulated rig only: scenario file or shipped name")
     parser.add_argument("--seed", type=int, default=None, help="simulated rig only")
+
+
+def _online_arg(parser) -> None:
+    parser.add_argument("--online", action=argparse.BooleanOptionalAction, default=None,
+                        help="learn the GP during the run, guarded; the updated model goes beside the run log as "
+                             "<log>.model.npz (default: the rig file's [control] online, off when unset)")
+
+
+def _online(args, rig, mode: str) -> bool:
+    online = rig.control.online if args.online is None else args.online
+    if online and mode == "none":
+        if args.online:
+            raise UserError("--online needs the GP: the naive MPC (--no-gp) has none; drop one of them")
+        return False  # the rig file's default does not apply to the naive MPC
+    return online
 
 
 def _load_rig(path):
@@ -196,14 +214,18 @@ def _track(args) -> int:
     model_path = Path(args.model or args.no_gp).absolute()
     _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
+    online = _online(args, rig, mode)
     spec = PathSpec(args.path, args.size, args.speed)
+    out = Path(args.out).absolute()
     with _executor(args, rig) as executor, _progress() as stage:
         try:
-            _, metrics = track(executor, model_path, mode, spec, Path(args.out).absolute(),
-                               on_period=stage(f"track ({mode})"))  # fmt: skip
+            log, metrics = track(executor, model_path, mode, spec, out, online=online,
+                                 on_period=stage(f"track ({mode}{', online' if online else ''})"))  # fmt: skip
         except ValueError as exc:
             raise UserError(str(exc)) from None
     print(json.dumps(metrics.to_dict(), indent=1))
+    if online:
+        _print_online(log, out)
     return 0
 
 
@@ -214,13 +236,26 @@ def _iterate(args) -> int:
     model_path = Path(args.model).absolute()
     model = _load_model(model_path)
     out = Path(args.out).absolute()
+    online = _online(args, rig, rig.control.mode)
+    run_path = out.with_name(out.stem + ".run.npz")
     with _executor(args, rig) as executor, _progress() as stage:
         log, _ = track(executor, model_path, rig.control.mode, PathSpec(args.path, speed_um_s=args.speed),
-                       out.with_name(out.stem + ".run.npz"), on_period=stage("track for iterative training"))
+                       run_path, online=online, on_period=stage("track for iterative training"))
     refined, added = iterate(model, [log])
     refined.save(out)
+    if online:
+        _print_online(log, run_path)
     print(f"added {added} new samples; model -> {out}")
     return 0
+
+
+def _print_online(log, run_path: Path) -> None:
+    from .experiment import online_model_path
+
+    counts = log.metadata["online"]["counts"]
+    refused = ", ".join(f"{n} {kind}" for kind, n in counts.items() if kind not in ("learned", "held back"))
+    print(f"online: learned {counts.get('learned', 0)} samples, held back {counts.get('held back', 0)}"
+          f"{', refused ' + refused if refused else ''}; model -> {online_model_path(run_path)}")
 
 
 def _report(args) -> int:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Protocol
 
 import numpy as np
@@ -24,6 +25,7 @@ from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
 from ..control.script import CommandScript
 from ..learning.errors import DataError
+from ..learning.online import OnlineLearner
 from .recentring import RecentringController, RecentringSettings
 from .runlog import RunLog
 from .session import Observation, RigSession
@@ -152,14 +154,15 @@ class RecentringScriptPolicy:
 
 @dataclass
 class TrackingPolicy:
-    """MPC along a path: the horizon's references are the path's next N samples."""
+    """MPC along a path, `laps` times round: the horizon's references are the path's next N samples."""
 
     controller: MpcController
     path: ArcLengthPath
+    laps: int = 1
 
     @property
     def periods(self) -> int:
-        return int(math.ceil(self.path.duration_s / self.controller.config.dt_s))
+        return int(math.ceil(self.laps * self.path.duration_s / self.controller.config.dt_s))
 
     def command(self, obs: Observation, k: int):
         cfg = self.controller.config
@@ -169,14 +172,21 @@ class TrackingPolicy:
 
 
 class Experiment:
-    """A policy played for its periods, with the vision-lost rule and a run log."""
+    """A policy played for its periods, with the vision-lost rule and a run log.
 
-    def __init__(self, policy: Policy, log: RunLog, *, vision_lost_frames: int):
+    With a `learner` (online learning), each period's observation first completes a velocity sample
+    the learner may add to the model the policy's controller uses; at the end the run log's metadata
+    says what it learned and refused, and the updated model is saved beside the run log
+    (`online_model_path`)."""
+
+    def __init__(self, policy: Policy, log: RunLog, *, vision_lost_frames: int, learner: OnlineLearner | None = None):
         self.policy = policy
         self.log = log
         self.vision_lost_frames = vision_lost_frames
+        self.learner = learner
         self.k = 0
         self._lost = 0
+        self._applied_u: np.ndarray | None = None  # the control of the period before
         self.reference_um = np.array([math.nan, math.nan])  # the last period's reference (NaN: none)
 
     @property
@@ -192,8 +202,11 @@ class Experiment:
         if self.done:
             return FieldCommand.field_off()
         self._lost = 0 if obs.found else self._lost + 1
+        if self.learner is not None:
+            self.learner.observe(obs.t_s, obs.position_um if obs.found else None, self._applied_u)
         plan = self.policy.command(obs, self.k)
         command = FieldCommand.field_off() if self._lost >= self.vision_lost_frames else plan.command
+        self._applied_u = command.control
         self.log.append(obs, command, plan.reference_um, recentring=plan.recentring)
         if plan.reference_um is not None:
             self.reference_um = np.asarray(plan.reference_um, dtype=float)
@@ -201,9 +214,19 @@ class Experiment:
         return command
 
     def finish(self) -> RunLog:
+        if self.learner is not None:
+            self.log.metadata["online"] = self.learner.report()
+            if self.log.path is not None:
+                self.learner.updated_model(self.log.metadata.get("name", "run")).save(online_model_path(self.log.path))
         if self.log.path is not None:
             self.log.save(self.log.path)
         return self.log
+
+
+def online_model_path(log_path: str | Path) -> Path:
+    """Where a run with online learning leaves its updated model: beside the run log, `<log>.model.npz`."""
+    path = Path(log_path)
+    return path.with_name(f"{path.name.removesuffix('.npz')}.model.npz")
 
 
 def run_experiment(session: RigSession, experiment: Experiment,

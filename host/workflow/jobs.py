@@ -1,7 +1,7 @@
 """Experiment jobs: what to run, as data, so the same job runs here or in the controller node.
 
-A `JobSpec` names the experiment (circular training or tracking) and where its
-run log goes (circular training re-centres a drifting cellbot between sweeps
+A `JobSpec` names the experiment (circular training or tracking, with or without
+online learning) and where its run log goes (circular training re-centres a drifting cellbot between sweeps
 as its `recentring` settings say). `build_experiment` turns it into an
 Experiment for a rig. An executor runs it: `LocalExecutor` on a RigSession in
 this process (the simulated rig in lockstep);
@@ -23,6 +23,7 @@ from ..control.controller import MpcController
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.script import CommandScript
 from ..learning.model import CellbotModel
+from ..learning.online import OnlineLearner
 from ..rig import RigConfig
 from .experiment import Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment
 from .recentring import RecentringSettings
@@ -39,6 +40,7 @@ class PathSpec:
     name: str = "lemniscate"
     size_um: float = 120.0  # lemniscate half width, circle radius
     speed_um_s: float = 15.0
+    laps: int = 1  # times round a closed path (lemniscate, circle); an open one is held at its end
 
     def build(self, start_um: np.ndarray) -> ArcLengthPath:
         """The path placed so that it starts where the cellbot is."""
@@ -60,6 +62,7 @@ class JobSpec:
     recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
     mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration
+    online: bool = False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
@@ -90,10 +93,17 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         model = CellbotModel.load(spec.model_path)
         if spec.mode == "none":
             model = model.linear_only()
+        if spec.online and not model.has_gp:
+            raise ValueError("online learning needs a model with a GP; the naive MPC (--no-gp) has none: "
+                             "track with --no-online")
+        learner = OnlineLearner(model) if spec.online else None
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
-        policy = TrackingPolicy(MpcController(config, model), spec.path.build(start_um))
+        policy = TrackingPolicy(MpcController(config, learner.model if learner else model), spec.path.build(start_um),
+                                laps=spec.path.laps)
         metadata.update(mode=spec.mode, path=spec.path.name, speed_um_s=spec.path.speed_um_s,
-                        size_um=spec.path.size_um, model=spec.model_path, model_has_gp=model.has_gp)  # fmt: skip
+                        size_um=spec.path.size_um, laps=spec.path.laps, model=spec.model_path,
+                        model_has_gp=model.has_gp, online=spec.online)  # fmt: skip
+        return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
     else:
         raise ValueError(f"unknown job kind {spec.kind!r}; use circular or track")
     return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames)

@@ -55,10 +55,11 @@ def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) 
     return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz)
 
 
-def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *,
+def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *, online: bool = False,
           on_period: Progress | None = None) -> tuple[RunLog, TrackingMetrics]:  # fmt: skip
-    """Track `path` with the MPC in `mode` ("none": the naive MPC on the model's linear calibration)."""
-    spec = JobSpec("track", str(out), model_path=str(model_path), mode=mode, path=path, name=out.stem)
+    """Track `path` with the MPC in `mode` ("none": the naive MPC on the model's linear calibration);
+    `online` learns the GP during the run and leaves the updated model beside the run log."""
+    spec = JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=path, name=out.stem)
     log = executor.run(spec, on_period)
     return log, metrics_of(log)
 
