@@ -2,7 +2,8 @@
 
 circular training -> calibration + GP fit -> track the lemniscate with the
 naive MPC, the paper's GP-MPC and the GP-along-horizon MPC -> one round of
-iterative training -> track again -> a held-out run -> report. Every artefact
+iterative training -> track again -> the default controller learning online
+for two laps (scored on the second) -> a held-out run -> report. Every artefact
 (datasets, models, run logs) is written into the output folder as soon as it
 exists. `run_workflow` takes the rig as an executor factory, so the same
 sequence runs in lockstep (`run_demo`, the composition root where simulator
@@ -13,12 +14,14 @@ from __future__ import annotations
 
 import time
 from contextlib import AbstractContextManager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
+from ..learning.model import CellbotModel
 from ..rig import RigConfig
 from . import steps
+from .experiment import online_model_path
 from .jobs import Executor, LocalExecutor
 from .report import ExperimentRecord, write_report
 
@@ -97,6 +100,17 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
         runs["gp_mpc_iterative"], _ = steps.track(ex, out / "model_iterative.npz", "gp_constant", settings.path,
                                                   out / "track_gp_mpc_iterative.npz",
                                                   on_period=progress("track: gp_mpc after iterative training"))
+    # The rig's default controller learning online, two laps from the circular model; reported on the second
+    # lap (`tracking.online`), with the model it leaves (`model_error.gp_online`).
+    started = time.perf_counter()
+    with executor(1) as ex:
+        online_log, _ = steps.track(ex, out / "model_circular.npz", rig.control.mode,
+                                    replace(settings.path, laps=2), out / "track_online.npz", online=True,
+                                    on_period=progress("track: online learning, two laps"))
+    runs["online"] = online_log.since(len(online_log) // 2)
+    online_model = CellbotModel.load(online_model_path(out / "track_online.npz"))
+    timings["track_online_s"] = time.perf_counter() - started
+
     # Held-out data for every model: a run none of them was trained on.
     with executor(2) as ex:
         held_out, _ = steps.track(ex, out / "model_iterative.npz", "gp_constant", settings.path, out / "heldout.npz",
@@ -104,12 +118,13 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
 
     record = ExperimentRecord(
         runs=runs,
-        models={"circular": model, "iterative": iterative},
+        models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
         context={**(context or {}), "rig": rig.name, "path": settings.path.name,
                  "path_speed_um_s": settings.path.speed_um_s, "path_size_um": settings.path.size_um,
                  "circular_samples": len(circular), "circular_periods": len(circular_log),
                  "iterative_samples_added": added,
+                 "online_samples_learned": online_log.metadata["online"]["counts"].get("learned", 0),
                  **{k: round(v, 2) for k, v in timings.items()}},  # fmt: skip
     )
     return write_report(record, out / "report")

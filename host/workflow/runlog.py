@@ -57,6 +57,10 @@ class RunLog:
         if self.path is not None and len(self) % self.checkpoint_every == 0:
             self.save(self.path)
 
+    def since(self, period: int) -> RunLog:
+        """The periods from `period` on (a run's second lap, say) as a run log of their own, not saved."""
+        return RunLog(metadata=dict(self.metadata), _rows={k: v[period:] for k, v in self._rows.items()})
+
     def __len__(self) -> int:
         return len(self._rows["time_s"])
 

@@ -30,9 +30,10 @@ def test_report_holds_every_table_and_figure(demo):
     for name in ("report.md", "trajectories.png", "tracking_error.png", "velocity_circular.png",
                  "velocity_iterative.png"):  # fmt: skip
         assert (report / name).stat().st_size > 1000, name
-    assert set(summary["tracking"]) == {"naive", "gp_mpc", "gp_along_horizon", "gp_mpc_iterative"}
-    assert set(summary["model_error"]) >= {"linear", "gp_circular", "gp_iterative"}
-    for name in ("circular.npz", "model_circular.npz", "model_iterative.npz", "track_naive.npz", "heldout.npz"):
+    assert set(summary["tracking"]) == {"naive", "gp_mpc", "gp_along_horizon", "gp_mpc_iterative", "online"}
+    assert set(summary["model_error"]) >= {"linear", "gp_circular", "gp_iterative", "gp_online"}
+    for name in ("circular.npz", "model_circular.npz", "model_iterative.npz", "track_naive.npz", "heldout.npz",
+                 "track_online.npz", "track_online.model.npz"):
         assert (out / name).exists(), name
 
 
@@ -50,3 +51,11 @@ def test_the_gp_predicts_held_out_velocity_better_than_the_linear_model(demo):
     for axis in ("x", "y"):
         assert err["gp_iterative"][axis] < err["linear"][axis]
         assert err["gp_circular"][axis] < err["linear"][axis]
+        assert err["gp_online"][axis] < err["linear"][axis]
+
+
+def test_the_online_controller_is_scored_on_its_second_lap(demo):
+    _, summary = demo
+    one_lap = summary["tracking"]["naive"]["samples"]
+    assert abs(summary["tracking"]["online"]["samples"] - one_lap) <= 1
+    assert summary["context"]["online_samples_learned"] > 0.5 * one_lap

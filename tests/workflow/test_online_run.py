@@ -1,0 +1,80 @@
+"""Online learning in a lockstep run: a corrupted camera stream is refused, the model's error falls,
+the run log says why, and the updated model is a normal model file beside the run log."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cellbot.learning.model import CellbotModel
+from cellbot.rig import load_rig
+from cellbot.sim.lockstep import LockstepRig
+from cellbot.sim.scenario import load_default
+from cellbot.workflow import steps
+from cellbot.workflow.experiment import online_model_path
+from cellbot.workflow.jobs import LocalExecutor
+
+pytestmark = pytest.mark.slow
+
+FROZEN = set(range(60, 360, 45))  # the camera repeats its last frame
+JUMPS = set(range(80, 360, 55))  # a misdetection: another object 40 um away for one frame
+
+
+class CorruptedCamera:
+    """A rig session whose observations suffer frozen frames and one-frame misdetections."""
+
+    def __init__(self, session):
+        self.session = session
+        self.dt_s = session.dt_s
+        self.k = 0
+        self._last = None
+
+    @property
+    def time_s(self):
+        return self.session.time_s
+
+    def observe(self):
+        return self.session.observe()
+
+    def apply(self, command):
+        self.session.apply(command)
+
+    def tick(self):
+        obs = self.session.tick()
+        self.k += 1
+        if self.k in FROZEN and self._last is not None:
+            obs = dataclasses.replace(obs, position_um=self._last.position_um.copy())
+        elif self.k in JUMPS:
+            obs = dataclasses.replace(obs, position_um=obs.position_um + 40.0)
+        self._last = obs
+        return obs
+
+    def close(self):
+        self.session.close()
+
+
+def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(tmp_path):
+    rig, scenario = load_rig(), load_default()
+    with LockstepRig(rig, scenario, seed=3) as session:
+        _, data = steps.collect_circular(LocalExecutor(session, rig), tmp_path / "circular.npz", sweeps=1,
+                                         steps_per_sweep=48)
+    steps.fit_model([data], rig).save(tmp_path / "model.npz")
+    path = steps.PathSpec("circle", size_um=30.0, speed_um_s=10.0, laps=2)
+    with LockstepRig(rig, scenario, seed=4) as session:
+        log, _ = steps.track(LocalExecutor(CorruptedCamera(session), rig), tmp_path / "model.npz", "gp_constant",
+                             path, tmp_path / "track.npz", online=True)
+    online = log.metadata["online"]
+    counts = online["counts"]
+    # each frozen frame gives one zero velocity, each jump two outlying ones (there and back)
+    assert counts["frozen camera"] >= len(FROZEN) - 1
+    assert counts["outlier"] >= 2 * len(JUMPS) - 1
+    assert counts["learned"] > 150
+    assert {e["kind"] for e in online["events"]} >= {"frozen camera", "outlier"}
+    assert online["holdout_mae"][-1] < online["holdout_mae"][0]  # the error on held-back samples fell
+    model = CellbotModel.load(online_model_path(tmp_path / "track.npz"))
+    assert len(model.training_u) == len(CellbotModel.load(tmp_path / "model.npz").training_u) + counts["learned"]
+    assert model.metadata["online"]["samples_learned"] == counts["learned"]
+    # the saved model predicts as the learner's did: a normal model file, re-conditioned on load
+    u = np.random.default_rng(0).uniform(-3, 3, (20, 2))
+    assert np.isfinite(model.predict_velocity(u)[0]).all()
+
