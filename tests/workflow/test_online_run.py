@@ -53,15 +53,23 @@ class CorruptedCamera:
         self.session.close()
 
 
-def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(tmp_path):
-    rig, scenario = load_rig(), load_default()
-    with LockstepRig(rig, scenario, seed=3) as session:
-        _, data = steps.collect_circular(LocalExecutor(session, rig), tmp_path / "circular.npz", sweeps=1,
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    """A model from a short circular training in lockstep."""
+    out = tmp_path_factory.mktemp("online")
+    rig = load_rig()
+    with LockstepRig(rig, load_default(), seed=3) as session:
+        _, data = steps.collect_circular(LocalExecutor(session, rig), out / "circular.npz", sweeps=1,
                                          steps_per_sweep=48)
-    steps.fit_model([data], rig).save(tmp_path / "model.npz")
+    steps.fit_model([data], rig).save(out / "model.npz")
+    return out / "model.npz"
+
+
+def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(model_path, tmp_path):
+    rig = load_rig()
     path = steps.PathSpec("circle", size_um=30.0, speed_um_s=10.0, laps=2)
-    with LockstepRig(rig, scenario, seed=4) as session:
-        log, _ = steps.track(LocalExecutor(CorruptedCamera(session), rig), tmp_path / "model.npz", "gp_constant",
+    with LockstepRig(rig, load_default(), seed=4) as session:
+        log, _ = steps.track(LocalExecutor(CorruptedCamera(session), rig), model_path, "gp_constant",
                              path, tmp_path / "track.npz", online=True)
     online = log.metadata["online"]
     counts = online["counts"]
@@ -72,9 +80,17 @@ def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(tm
     assert {e["kind"] for e in online["events"]} >= {"frozen camera", "outlier"}
     assert online["holdout_mae"][-1] < online["holdout_mae"][0]  # the error on held-back samples fell
     model = CellbotModel.load(online_model_path(tmp_path / "track.npz"))
-    assert len(model.training_u) == len(CellbotModel.load(tmp_path / "model.npz").training_u) + counts["learned"]
+    assert len(model.training_u) == len(CellbotModel.load(model_path).training_u) + counts["learned"]
     assert model.metadata["online"]["samples_learned"] == counts["learned"]
     # the saved model predicts as the learner's did: a normal model file, re-conditioned on load
     u = np.random.default_rng(0).uniform(-3, 3, (20, 2))
     assert np.isfinite(model.predict_velocity(u)[0]).all()
 
+
+
+def test_online_with_the_naive_mpc_is_one_line_exit_2(model_path, tmp_path, capsys):
+    from cellbot.cli import main
+
+    assert main(["track", "--no-gp", str(model_path), "--online", "--out", str(tmp_path / "t.npz")]) == 2
+    assert "--online needs the GP" in capsys.readouterr().err
+    assert not (tmp_path / "t.npz").exists()
