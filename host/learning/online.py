@@ -19,6 +19,11 @@ in O(m^2) for m bins instead of refactored in O(m^3):
 over a period, paired with the command in effect lag_s before it, as
 `RunLog.to_dataset` + `align_commands` do offline) and guards every update:
 
+- a sample whose command differs from the one before or after it by more than
+  `max_command_step_hz` is refused: a lag that is not a whole number of periods
+  mixes the two commands' motion in it (a chattering controller under 150 ms of
+  latency: most of its misses were such samples);
+
 - a frozen camera (a position repeated exactly while the field rolls the bot)
   and a velocity outlier (more than `outlier_sigma` predicted stds from the
   model's prediction shifted by the median miss of the recent samples: a lost or
@@ -172,14 +177,15 @@ class OnlineSettings:
     tolerance: float = 0.02  # relative rise of the held-back error that rolls back
     max_bins: int = 600
     max_count: int = 30
+    max_command_step_hz: float = 1.5  # a sample whose command changed more than this next to it mixes two commands
 
     def __post_init__(self) -> None:
         for name in ("outlier_memory", "holdout_every", "holdout_window", "check_every", "min_holdout",
                      "max_bins", "max_count"):
             if getattr(self, name) < 1:
                 raise ValueError(f"online learning: {name} = {getattr(self, name)!r}; it must be >= 1")
-        if not self.outlier_sigma > 0 or not self.tolerance >= 0:
-            raise ValueError("online learning: outlier_sigma must be > 0 and tolerance >= 0")
+        if not self.outlier_sigma > 0 or not self.tolerance >= 0 or not self.max_command_step_hz > 0:
+            raise ValueError("online learning: outlier_sigma and max_command_step_hz must be > 0, tolerance >= 0")
         if self.min_holdout > self.holdout_window:
             raise ValueError("online learning: min_holdout must not exceed holdout_window")
 
@@ -197,7 +203,7 @@ class OnlineLearner:
         self.model = CellbotModel(model.calibration, model.velocity_unit, model.f_max_hz, lag_s=model.lag_s,
                                   processes=tuple(o.gp for o in self.online), training_u=model.training_u,
                                   training_velocity=model.training_velocity, metadata=dict(model.metadata))
-        self._history: deque = deque(maxlen=int(math.ceil(model.lag_s / MIN_PERIOD_S)) + 2)
+        self._history: deque = deque(maxlen=int(math.ceil(model.lag_s / MIN_PERIOD_S)) + 3)  # + the cause's neighbours
         self._residuals: deque = deque(maxlen=s.outlier_memory)  # the model's recent misses, refused ones too
         self._holdout: deque = deque(maxlen=s.holdout_window)
         self._learned: list[tuple[np.ndarray, np.ndarray]] = []
@@ -222,22 +228,29 @@ class OnlineLearner:
         sample = self._sample()
         if sample is None:
             return "no sample: not seen, or no command lag_s before in this seen stretch"
-        return self.learn(*sample)
+        u, velocity, step = sample
+        if step > self.settings.max_command_step_hz:
+            return self._refuse("command not steady", f"the command changed by {step:.2f} Hz around the sample's "
+                                                      "cause: its motion mixes two commands")
+        return self.learn(u, velocity)
 
-    def _sample(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(command in effect lag_s before the finished period, that period's velocity), or None: as
-        `RunLog.to_dataset` + `align_commands`, within one stretch of periods where the bot was seen."""
-        if len(self._history) < 2:
+    def _sample(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(command in effect lag_s before the finished period, that period's velocity, the largest change of
+        the command into and out of its period), or None: as `RunLog.to_dataset` + `align_commands`, within
+        one stretch of periods where the bot was seen."""
+        history = list(self._history)
+        if len(history) < 2 or history[-1][1] is None:
             return None
-        (t0, p0, _), (t1, p1, _) = self._history[-2], self._history[-1]
-        if p1 is None:
-            return None
+        (t0, p0, _), (t1, p1, _) = history[-2], history[-1]
         cause_t = t0 - self.model.lag_s + 1e-9
-        for t, position, u in reversed(list(self._history)[:-1]):
+        for j in range(len(history) - 2, -1, -1):
+            t, position, u = history[j]
             if position is None or u is None:
                 return None
             if t <= cause_t:
-                return u, (p1 - p0) / (t1 - t0)
+                neighbours = [history[i][2] for i in (j - 1, j + 1) if 0 <= i < len(history)]
+                step = max([float(np.hypot(*(u - n))) for n in neighbours if n is not None], default=0.0)
+                return u, (p1 - p0) / (t1 - t0), step
         return None
 
     # ---- guarded learning --------------------------------------------------------------

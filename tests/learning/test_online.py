@@ -162,3 +162,17 @@ def test_observe_pairs_each_velocity_with_the_command_lag_s_before():
     # frame 6 is lost, so nothing after it has a seen stretch reaching back 0.2 s by frame 9
     assert [float(u[0]) for u, _ in seen] == [0.0, 1.0, 2.0]
     np.testing.assert_allclose([float(v[0]) for _, v in seen], [5.0, 7.0, 9.0])
+
+
+def test_a_sample_whose_command_jumped_next_to_it_is_refused():
+    """With lag 0 only the command before can mix into a period's motion; with a lag of a period, the
+    one after too (the true latency may be shorter than the estimate)."""
+    commands = np.array([[3.0, 0.0]] * 4 + [[-3.0, 0.0]] * 4)  # the heading flips after period 3
+    for lag_s, expected in ((0.0, [5]), (0.1, [5, 6])):
+        model = _model()
+        model.lag_s = lag_s
+        learner = OnlineLearner(model)
+        reasons = [learner.observe(0.1 * k, np.array([0.5 * k, 0.0]), commands[k - 1] if k else None)
+                   for k in range(8)]
+        assert [k for k, r in enumerate(reasons) if r and "command changed by 6.00 Hz" in r] == expected
+        assert learner.counts["command not steady"] == len(expected)
