@@ -228,11 +228,7 @@ class OnlineLearner:
         sample = self._sample()
         if sample is None:
             return "no sample: not seen, or no command lag_s before in this seen stretch"
-        u, velocity, step = sample
-        if step > self.settings.max_command_step_hz:
-            return self._refuse("command not steady", f"the command changed by {step:.2f} Hz around the sample's "
-                                                      "cause: its motion mixes two commands")
-        return self.learn(u, velocity)
+        return self.learn(*sample)
 
     def _sample(self) -> tuple[np.ndarray, np.ndarray, float] | None:
         """(command in effect lag_s before the finished period, that period's velocity, the largest change of
@@ -255,8 +251,9 @@ class OnlineLearner:
 
     # ---- guarded learning --------------------------------------------------------------
 
-    def learn(self, u: np.ndarray, velocity: np.ndarray) -> str | None:
-        """One lag-corrected sample (command u (2,), measured velocity (2,)); None, or why it was not learned."""
+    def learn(self, u: np.ndarray, velocity: np.ndarray, command_step_hz: float = 0.0) -> str | None:
+        """One lag-corrected sample (command u (2,), measured velocity (2,), the largest change of the command
+        next to it); None, or why it was not learned."""
         s = self.settings
         self._seen += 1
         u, velocity = np.asarray(u, dtype=float), np.asarray(velocity, dtype=float)
@@ -265,6 +262,9 @@ class OnlineLearner:
         if velocity[0] == 0.0 and velocity[1] == 0.0 and np.any(u != 0.0):
             return self._refuse("frozen camera", f"the position repeated exactly under a {np.hypot(*u):.2f} Hz "
                                                  "field (frozen camera?)")
+        if command_step_hz > s.max_command_step_hz:
+            return self._refuse("command not steady", f"the command changed by {command_step_hz:.2f} Hz around the "
+                                                      "sample's cause: its motion mixes two commands")
         x = u / self.model.f_max_hz
         residual = velocity - self._mean_velocity(u[None], self._bins())[0]
         offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)

@@ -153,7 +153,7 @@ def test_observe_pairs_each_velocity_with_the_command_lag_s_before():
     model.lag_s = 0.2
     learner = OnlineLearner(model)
     seen = []
-    learner.learn = lambda u, v: seen.append((u.copy(), v.copy()))
+    learner.learn = lambda u, v, step: seen.append((u.copy(), v.copy()))
     commands = np.arange(10.0)[:, None] * [1.0, 0.0]
     for k in range(10):
         position = None if k == 6 else np.array([k * k * 0.1, 0.0])
