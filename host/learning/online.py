@@ -54,6 +54,7 @@ from .model import CellbotModel
 
 MAX_EVENTS = 200  # reasons kept in the report; the counts are always complete
 MIN_RECENT = 3  # recent samples needed before their median miss counts
+REFACTOR_EVERY = 500  # updates after which a check refactors the posterior afresh (~10 ms at 600 bins)
 MIN_PERIOD_S = 0.01  # the shortest control period the command history is sized for
 
 
@@ -86,6 +87,7 @@ class OnlineGaussianProcess:
         gp = self.gp
         cell = self._cell(x)
         i = self._cells.get(cell)
+        self.updates += 1
         if i is None:
             if self.size >= self.max_bins:
                 raise ValueError(f"buffer full ({self.max_bins} bins)")
@@ -119,12 +121,13 @@ class OnlineGaussianProcess:
         gp = self.gp
         m = self.size
         capacity = max(self.max_bins, m)
-        if getattr(self, "_buffers", None) is None or len(self._buffers[0]) < capacity * capacity:
+        if self._buffers is None or len(self._buffers[0]) < capacity * capacity:
             self._buffers = [np.empty(capacity * capacity), np.empty(capacity * capacity)]
         inverse = self._square(0, m)
         inverse[:] = gp.inverse_
         gp.inverse_ = inverse
         self._current = 0
+        self.updates = 0  # since the last full factorisation
         cells = np.floor(gp.inputs_ / self.width).astype(np.int64)
         self._cells: dict[tuple, int] = {}
         for i, cell in enumerate(map(tuple, cells.tolist())):
@@ -308,6 +311,9 @@ class OnlineLearner:
             self.holdout_mae.append(before)
             return self._refuse("rolled back", f"the last {dropped} samples raised the held-back error from "
                                                 f"{before:.3g} to {now:.3g} {self.model.velocity_unit}")
+        for online in self.online:  # rounding errors of the updates never pile up: refactor now and then
+            if online.updates >= REFACTOR_EVERY:
+                online.restore(online.state())
         self._checkpoint = self._snapshot()
         self.holdout_mae.append(now)
         return None
