@@ -22,7 +22,7 @@ def _bench(args) -> int:
     from threadpoolctl import threadpool_limits
 
     from . import bench
-    from .cli import UserError
+    from .errors import UserError
 
     if args.list:
         for item in bench.SUITE:

@@ -1,15 +1,23 @@
 """The `cellbot` command. Each feature module registers its own subcommands.
 
 A subcommand module exposes `register(subparsers)`, adding parsers whose
-`func(args) -> int` runs the command. Errors users can fix are raised as
-`UserError` and printed as one line, never as a traceback.
+`func(args) -> int` runs the command. Errors users can fix (cellbot.errors, and
+the protocol's `ProtocolError`) are printed as one line and exit with code 2 (3
+when a guard stopped the field); a bad option is one line too. Anything else is
+a bug: one line asking for a report, exit code 1. `CELLBOT_DEBUG=1` adds the
+traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
+
+from .errors import CellbotError
+from .protocol.codec import ProtocolError
 
 # Modules with subcommands, in the order `cellbot --help` lists them.
 COMMAND_MODULES = [
@@ -24,12 +32,15 @@ COMMAND_MODULES = [
 ]
 
 
-class UserError(Exception):
-    """An error the user can fix (bad file, missing device): printed as one line."""
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a bad option reported in one line (and exit code 2) instead of the usage text."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cellbot", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="cellbot", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
@@ -39,17 +50,26 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = os.environ.get("CELLBOT_DEBUG", "") not in ("", "0")
     try:
         return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"cellbot {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except (CellbotError, ProtocolError) as exc:
+        _say(args, f"error: {exc}", debug)
+        return getattr(exc, "exit_code", 2)
     except KeyboardInterrupt as exc:  # a JobInterrupted says what became of the live job
-        print(f"cellbot {args.command}: interrupted" + (f": {exc}" if str(exc) else ""), file=sys.stderr)
+        _say(args, "interrupted" + (f": {exc}" if str(exc) else ""), debug)
         return 130
+    except Exception as exc:
+        _say(args, f"internal error: {type(exc).__name__}: {exc}; this is a bug: please report it with the "
+                   "traceback that CELLBOT_DEBUG=1 shows", debug)  # fmt: skip
+        return 1
 
 
-if __name__ == "__main__":  # `python -m cellbot.cli` (how the supervisor starts nodes): run the imported
-    from cellbot.cli import main as package_main  # module, whose UserError the subcommands raise
+def _say(args, line: str, debug: bool) -> None:
+    if debug:
+        traceback.print_exc()
+    print(f"cellbot {args.command}: {' '.join(line.split())}", file=sys.stderr)
 
-    sys.exit(package_main())
+
+if __name__ == "__main__":  # `python -m cellbot.cli`, as the supervisor starts nodes
+    sys.exit(main())

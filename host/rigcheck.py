@@ -557,7 +557,7 @@ def register(sub) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     if args.baud <= 0:
         raise UserError(f"--baud is {args.baud}; give the driver's baud rate (SPEC: 500000)")

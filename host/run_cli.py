@@ -44,7 +44,7 @@ def register(sub) -> None:
 
 
 def _rig(args):
-    from .cli import UserError
+    from .errors import UserError
     from .rig import SettingsError, load_rig
 
     try:
@@ -56,7 +56,7 @@ def _rig(args):
 def _bus(rig, node: str):
     """A client session on the rig's bus; UserError when no stack runs there."""
     from .bus.zenoh_bus import Bus, BusUnavailable
-    from .cli import UserError
+    from .errors import UserError
 
     try:
         return Bus(rig.bus, node, connect_timeout_s=2.0)
@@ -66,7 +66,7 @@ def _bus(rig, node: str):
 
 def _up(args) -> int:
     from .bus.zenoh_bus import BusUnavailable
-    from .cli import UserError
+    from .errors import UserError
     from .port_holders import rig_holders
     from .preflight import rig_problems
     from .supervisor import Supervisor, supervised_nodes
@@ -141,7 +141,7 @@ def _node_state(name: str, sup, alive: dict) -> str:
 
 def _abort(args) -> int:
     from .bus.messages import JobStatus
-    from .cli import UserError
+    from .errors import UserError
     from .workflow.bus_session import JobFailed, abort_job
 
     rig = _rig(args)
@@ -191,7 +191,7 @@ def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
 
 def _replay(args) -> int:
     from .bus.zenoh_bus import Bus
-    from .cli import UserError
+    from .errors import UserError
     from .nodes.recorder import LogError, read_log
     from .nodes.replay import replay
 

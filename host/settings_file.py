@@ -1,21 +1,73 @@
 """Typed settings from TOML tables, with errors that name the file, the field and the fix.
 
 A settings section is a dataclass whose fields have defaults (the documented
-defaults of the rig or scenario file). `from_table` builds one from a TOML
-table, refusing unknown keys and wrong types, so a typo in a rig file is an
-error, not a silently ignored setting.
+defaults of the rig or scenario file), declared with `setting(default, doc,
+bounds)`: the one place a setting's default, documentation and range live.
+`from_table` builds one from a TOML table, refusing unknown keys, wrong types,
+non-finite numbers and values outside the bounds, so a typo in a rig file is an
+error, not a silently ignored setting. `option` checks a command-line number
+with the same rules.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import math
 import tomllib
 import typing
 from pathlib import Path
 
+from .errors import SettingsError
 
-class SettingsError(ValueError):
-    """A settings file that cannot be used; the message says where and how to fix it."""
+
+def setting(default, doc: str, *, minimum=None, maximum=None, above=None, choices=None):
+    """A documented dataclass field; its bounds are checked whenever the section is built from a table."""
+    meta = {"doc": doc, "minimum": minimum, "maximum": maximum, "above": above, "choices": choices}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def check_value(name: str, value, *, minimum=None, maximum=None, above=None, choices=None) -> None:
+    """ValueError naming `name` when the value (or a list's item) is not finite or out of bounds."""
+    for v in value if isinstance(value, list) else [value]:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{name} = {value!r} is not finite; give a finite number")
+        if choices is not None and v not in choices:
+            raise ValueError(f"{name} = {value!r}; use one of {', '.join(map(str, choices))}")
+        if minimum is not None and v < minimum:
+            raise ValueError(f"{name} = {value!r} is below {minimum}; use a value >= {minimum}")
+        if maximum is not None and v > maximum:
+            raise ValueError(f"{name} = {value!r} is above {maximum}; use a value <= {maximum}")
+        if above is not None and v <= above:
+            raise ValueError(f"{name} = {value!r}; use a value > {above}")
+
+
+def check_bounds(section) -> None:
+    """Check every field of a settings dataclass: finite numbers, and the bounds `setting` gave it."""
+    for f in dataclasses.fields(section):
+        bounds = {k: f.metadata.get(k) for k in ("minimum", "maximum", "above", "choices")}
+        check_value(f.name, getattr(section, f.name), **bounds)
+
+
+def option(kind: type = float, **bounds):
+    """An argparse `type` for a number option: refuses non-finite values and values outside `bounds`
+    (argparse names the option in its one-line error)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        try:
+            check_value("value", value, **bounds)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("value = ")) from None
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
 
 
 def read_toml(path: str | Path) -> dict:
@@ -55,12 +107,13 @@ def from_table(cls: type, table: dict, where: str):
         obj = cls(**kwargs)
     except (TypeError, ValueError) as exc:
         raise SettingsError(f"{where}: {exc}") from None
-    check = getattr(obj, "check", None)
-    if check is not None:
-        try:
+    try:
+        check_bounds(obj)
+        check = getattr(obj, "check", None)
+        if check is not None:
             check()
-        except ValueError as exc:
-            raise SettingsError(f"{where}: {exc}") from None
+    except ValueError as exc:
+        raise SettingsError(f"{where}: {exc}") from None
     return obj
 
 

@@ -18,12 +18,10 @@ def register(sub) -> None:
 
 
 def _decode(args) -> int:
-    from ..cli import UserError
-
     try:
         data = bytes.fromhex("".join(args.hex))
     except ValueError as exc:
-        raise UserError(f"not hex: {exc}") from None
+        raise p.ProtocolError(f"not hex: {exc}; give the frame's bytes as hex, e.g. '00 04 01 10 07'") from None
     if not data.endswith(b"\x00"):
         data += b"\x00"
     bad = 0

@@ -44,7 +44,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Start the rig, print where it is, serve until Ctrl-C or --duration."""
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
     from cellbot.rig import SettingsError, load_rig
 
     if args.fps is not None and not args.fps > 0:
@@ -91,7 +91,7 @@ def run(args) -> int:
 def _follow_driver(args, rig_config) -> int:
     """The simulated cellbot and camera moved by the field the rig's real driver reports."""
     from cellbot.bus.messages import FirmwareStatus
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     if args.bus == "off" or args.firmware or args.driver_config:
         raise UserError("--follow-driver follows a real driver over the bus: leave out --bus off, --firmware and "
@@ -135,7 +135,7 @@ def _serve(runner, duration_s) -> None:
 
 def _bus(rig_config, node: str, as_router: bool):
     from cellbot.bus.zenoh_bus import Bus, BusUnavailable
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     try:
         return Bus(rig_config.bus, node, as_router=as_router)
@@ -150,7 +150,7 @@ def _frame_publisher(bus, rig_config):
     cellbot where vision's newest Detection puts it, and whole frames as the rig file says.
     """
     from cellbot.bus.messages import Detection, Frame
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
     from cellbot.nodes.tracking_window import TrackingWindow
 
     try:
@@ -173,7 +173,7 @@ def _frame_publisher(bus, rig_config):
 
 
 def _load_scenario(name_or_path: str | None):
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     from . import scenario
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cellbot.settings_file import SettingsError, from_table
+from cellbot.settings_file import check_bounds as _check_bounds
+from cellbot.settings_file import setting as _param
 
 FORMAT_VERSION = 1
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -24,31 +26,6 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 class ScenarioError(SettingsError):
     """A scenario file that cannot be used; the message names the file, the field and the fix."""
-
-
-def _param(default, doc: str, *, minimum=None, maximum=None, above=None, choices=None):
-    """A documented field; the bounds are checked when a scenario is built."""
-    meta = {"doc": doc, "minimum": minimum, "maximum": maximum, "above": above, "choices": choices}
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _check_bounds(section) -> None:
-    for f in dataclasses.fields(section):
-        value, meta = getattr(section, f.name), f.metadata
-        values = value if isinstance(value, list) else [value]
-        for v in values:
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{f.name} = {value!r} is not finite; give a finite number")
-            if meta.get("choices") is not None and v not in meta["choices"]:
-                raise ValueError(f"{f.name} = {value!r}; use one of {', '.join(map(str, meta['choices']))}")
-            if meta.get("minimum") is not None and v < meta["minimum"]:
-                raise ValueError(f"{f.name} = {value!r} is below {meta['minimum']}; use a value >= {meta['minimum']}")
-            if meta.get("maximum") is not None and v > meta["maximum"]:
-                raise ValueError(f"{f.name} = {value!r} is above {meta['maximum']}; use a value <= {meta['maximum']}")
-            if meta.get("above") is not None and v <= meta["above"]:
-                raise ValueError(f"{f.name} = {value!r}; use a value > {meta['above']}")
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ numerical code: no bus, serial port or camera.
 
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .evaluation import cross_validate, evaluate, sweep_cycles
 from .gaussian_process import BinnedGaussianProcess
 from .iterative import novel_samples, refine

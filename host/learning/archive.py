@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError
+from ..errors import DataError
 
 
 def write_archive(path: str | Path, fmt: str, version: int, header: dict[str, Any],

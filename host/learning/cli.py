@@ -6,9 +6,9 @@ import argparse
 import json
 from collections.abc import Callable
 
-from ..cli import UserError
+from ..errors import UserError
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .evaluation import cross_validate, evaluate, sweep_cycles
 from .gaussian_process import BinnedGaussianProcess
 from .iterative import refine
@@ -29,7 +29,7 @@ def register(subparsers) -> None:
                    help="estimate velocity from positions (Savitzky-Golay) instead of the file's columns")
     p.add_argument("--window-s", type=float, default=1.0, help="Savitzky-Golay window for --recompute-velocity")
     p.add_argument("--drop-nan", action="store_true", help="skip rows with NaN instead of refusing the file")
-    p.set_defaults(func=_guarded(_import_legacy))
+    p.set_defaults(func=_import_legacy)
 
     learn = subparsers.add_parser("learn", help="fit and evaluate velocity models").add_subparsers(
         dest="learn_command", required=True, metavar="ACTION")
@@ -38,19 +38,19 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--rig", help="rig file of a running `cellbot up`: its controller picks the model up at once")
     _add_fit_options(p)
-    p.set_defaults(func=_guarded(_fit))
+    p.set_defaults(func=_fit)
 
     p = learn.add_parser("eval", help="score a model on a dataset")
     p.add_argument("model")
     p.add_argument("dataset")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    p.set_defaults(func=_guarded(_eval))
+    p.set_defaults(func=_eval)
 
     p = learn.add_parser("cv", help="cross-validate, holding out whole sweep cycles")
     p.add_argument("datasets", nargs="+")
     p.add_argument("--json", action="store_true")
     _add_fit_options(p)
-    p.set_defaults(func=_guarded(_cv))
+    p.set_defaults(func=_cv)
 
     p = learn.add_parser("refine", help="iterative training: add a run's novel samples and refit")
     p.add_argument("model")
@@ -58,7 +58,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--min-distance", type=float, default=0.05,
                    help="novelty radius in GP input units (u / f_max_hz)")
-    p.set_defaults(func=_guarded(_refine))
+    p.set_defaults(func=_refine)
 
 
 def _add_fit_options(p: argparse.ArgumentParser) -> None:
@@ -67,16 +67,6 @@ def _add_fit_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-lag-s", type=float, default=2.0, help="largest lag the estimate considers")
     p.add_argument("--f-max-hz", type=float, help="frequency limit (default: the data's highest)")
     p.add_argument("--seed", type=int, default=0, help="seed of the optimiser's subsample")
-
-
-def _guarded(command: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
-    """Turn data errors into one-line user errors."""
-    def run(args: argparse.Namespace) -> int:
-        try:
-            return command(args)
-        except DataError as exc:
-            raise UserError(str(exc)) from None
-    return run
 
 
 def _import_legacy(args) -> int:

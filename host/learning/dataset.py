@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from .archive import read_archive, write_archive
-from .errors import DataError
+from ..errors import DataError
 
 FORMAT = "cellbot-dataset"
 VERSION = 1

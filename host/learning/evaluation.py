@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .lag import align_commands
 from .model import AXES, CellbotModel
 

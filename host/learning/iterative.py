@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands
 from .model import CellbotModel

@@ -14,7 +14,7 @@ import numpy as np
 
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 
 
 def align_commands(dataset: Dataset, lag_s: float) -> Dataset:

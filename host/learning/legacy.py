@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .velocity import SavitzkyGolayVelocity
 
 COLUMNS = ("frame_dt", "px", "py", "vx", "vy", "alpha", "freq")

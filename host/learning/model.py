@@ -27,7 +27,7 @@ import numpy as np
 from .archive import read_archive, write_archive
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands, estimate_lag
 

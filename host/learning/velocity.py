@@ -14,7 +14,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from .dataset import Dataset
-from .errors import DataError
+from ..errors import DataError
 
 
 class SavitzkyGolayVelocity:

@@ -29,14 +29,14 @@ import cv2
 import numpy as np
 
 from ..bus.messages import Detection, Frame
-from ..cli import UserError
+from ..errors import DeviceError
 from .base import Node
 from .tracking_window import TrackingWindow
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 
 
-class CameraError(UserError):
+class CameraError(DeviceError):
     """The camera source cannot be opened or read; the message names it and what to do."""
 
 

@@ -14,7 +14,7 @@ def register(sub) -> None:
 
 def _run(args) -> int:
     from ..bus.zenoh_bus import BusUnavailable
-    from ..cli import UserError
+    from ..errors import UserError
     from ..rig import SettingsError, load_rig
     from .base import run_node
 

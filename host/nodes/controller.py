@@ -64,7 +64,7 @@ class ControllerNode(Node):
 
     def __init__(self, rig, bus, *, clock=time.monotonic):
         super().__init__(rig, bus)
-        from ..cli import UserError
+        from ..errors import UserError
 
         self.clock = clock
         cfg = rig.control

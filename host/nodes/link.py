@@ -49,7 +49,7 @@ class LinkNode(Node):
         self.clock = clock
         self.port_name = serial_port_name(rig)
         if not self.port_name:
-            from ..cli import UserError
+            from ..errors import UserError
 
             raise UserError(f"{rig.source or 'rig file'}: serial.port is empty; set it to the driver's port "
                             f"(e.g. /dev/ttyACM0), set {PORT_ENV}, or start the rig with `cellbot up`")  # fmt: skip

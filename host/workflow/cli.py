@@ -13,7 +13,7 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..cli import UserError
+from ..errors import UserError
 
 
 def register(sub) -> None:
@@ -180,7 +180,7 @@ def _collect(args) -> int:
 
 
 def _load_model(path: str):
-    from ..learning.errors import DataError
+    from ..errors import DataError
     from ..learning.model import CellbotModel
 
     try:
@@ -224,7 +224,7 @@ def _iterate(args) -> int:
 
 
 def _report(args) -> int:
-    from ..learning.errors import DataError
+    from ..errors import DataError
     from .report import ExperimentRecord, write_report
     from .runlog import RunLog
 

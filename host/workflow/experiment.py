@@ -23,7 +23,7 @@ from ..control.command import FieldCommand
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
 from ..control.script import CommandScript
-from ..learning.errors import DataError
+from ..errors import DataError
 from .recentring import RecentringController, RecentringSettings
 from .runlog import RunLog
 from .session import Observation, RigSession

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..learning.calibration import ActuationCalibration
-from ..learning.errors import DataError
+from ..errors import DataError
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..learning.archive import read_archive, write_archive
 from ..learning.dataset import Dataset
-from ..learning.errors import DataError
+from ..errors import DataError
 
 FORMAT = "cellbot-run"
 VERSION = 1

@@ -21,7 +21,7 @@ def test_lab_example_loads():
     [
         ("name = 'x'\n[control]\nhorizn = 4\n", r"x\.toml: control: unknown key\(s\) horizn"),
         ("name = 'x'\n[control]\nhorizon = 'four'\n", r"control\.horizon: expected int"),
-        ("name = 'x'\n[control]\ngamma = 1.5\n", r"control: need dt_s > 0"),
+        ("name = 'x'\n[control]\ngamma = 1.5\n", r"control: gamma = 1.5 is above 1.0"),
         ("name = 'x'\n[safety]\non_vision_lost = 'panic'\n", r"on_vision_lost: 'panic' is not one of"),
         ("name = 'x' [", r"not valid TOML"),
         ("name = 'a b'\n", r"name may hold"),

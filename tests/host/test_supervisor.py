@@ -9,7 +9,8 @@ import pytest
 
 from cellbot.bus.messages import FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
-from cellbot.cli import UserError, main
+from cellbot.cli import main
+from cellbot.errors import UserError
 from cellbot.learning.model import CellbotModel
 from cellbot.nodes.controller import NO_MODEL, ControllerNode
 from cellbot.rig import SafetySettings, load_rig

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cellbot.learning.dataset import Dataset
-from cellbot.learning.errors import DataError
+from cellbot.errors import DataError
 
 
 def test_a_pickled_file_is_refused_without_suggesting_unsafe_loading(tmp_path):

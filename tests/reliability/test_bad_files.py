@@ -16,7 +16,7 @@ def _dataset_without_fields(path):
 CASES = [
     ("rig.toml", 'name = "x"\n[safety]\nvision_lost_frames = "five"\n', ["up", "--rig", "{f}"],
      ["safety.vision_lost_frames", "expected int"]),
-    ("rig.toml", 'name = "x"\n[safety]\nnode_silent_ms = 5\n', ["up", "--rig", "{f}"], ["node_silent_ms >= 100"]),
+    ("rig.toml", 'name = "x"\n[safety]\nnode_silent_ms = 5\n', ["up", "--rig", "{f}"], ["node_silent_ms = 5 is below 100", "use a value >= 100"]),
     ("rig.toml", 'name = "x"\n[bus]\nrouter = 7447\n', ["up", "--rig", "{f}"], ["bus.router"]),
     ("scenario.toml", "nonsense = 1\n", ["sim", "--scenario", "{f}"], ["unknown key(s) nonsense", "default.toml"]),
     ("dataset.npz", _dataset_without_fields, ["learn", "fit", "{f}", "--out", "{d}/m.json"],

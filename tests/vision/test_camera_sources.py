@@ -7,7 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cellbot.cli import UserError, main
+from cellbot.cli import main
+from cellbot.errors import CellbotError
 from cellbot.nodes.camera import CameraError, open_source
 from cellbot.rig import CameraSettings
 
@@ -67,7 +68,7 @@ def test_video_file_gives_gray_frames(tmp_path):
     ("usb3:0", "is not one of sim, opencv"),
 ])  # fmt: skip
 def test_missing_camera_or_file_is_a_one_line_user_error(spec, message):
-    with pytest.raises(UserError, match=message) as info:
+    with pytest.raises(CellbotError, match=message) as info:
         source(spec)
     assert "\n" not in str(info.value)
 

@@ -13,7 +13,7 @@ import pytest
 
 from cellbot.control.command import FieldCommand
 from cellbot.control.script import CommandScript
-from cellbot.learning.errors import DataError
+from cellbot.errors import DataError
 from cellbot.rig import load_rig
 from cellbot.workflow.experiment import ScriptPolicy
 from cellbot.workflow.jobs import JobSpec, LocalExecutor, build_experiment

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cellbot.control.command import FieldCommand
-from cellbot.learning.errors import DataError
+from cellbot.errors import DataError
 from cellbot.workflow.runlog import RunLog
 from cellbot.workflow.session import Observation
 
