@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (CellbotError, ProtocolError) as exc:
-        _say(args, f"error: {exc}", debug)
+        _say(args, f"{getattr(exc, 'label', 'error')}: {exc}", debug)
         return getattr(exc, "exit_code", 2)
     except KeyboardInterrupt as exc:  # a JobInterrupted says what became of the live job
         _say(args, "interrupted" + (f": {exc}" if str(exc) else ""), debug)

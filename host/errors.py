@@ -2,7 +2,7 @@
 
 Each message names the file, field or option at fault and says what to do. The
 `cellbot` command prints any `CellbotError` as one line and exits with its
-`exit_code` (2, or 3 when a guard stopped the field), never with a traceback;
+`exit_code` (2; 3 when a guard stopped the field; 130 for Ctrl-C), never with a traceback;
 `CELLBOT_DEBUG=1` shows the traceback too. This module imports nothing, so the
 cores can raise these without depending on the CLI, the bus or a device.
 The protocol package keeps its own `ProtocolError` (it depends on nothing of ours).
@@ -13,6 +13,7 @@ class CellbotError(Exception):
     """Something the user can fix; printed as one line."""
 
     exit_code = 2
+    label = "error"
 
 
 class UserError(CellbotError):
@@ -35,3 +36,10 @@ class GuardStop(CellbotError):
     """A guard turned the field off mid-run (runaway cellbot); the message names the likely cause."""
 
     exit_code = 3
+
+
+class Interrupted(CellbotError):
+    """Ctrl-C during a run; the message says what was kept and how to use it."""
+
+    exit_code = 130
+    label = "interrupted"

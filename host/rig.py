@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from .bus.zenoh_bus import BusConfig
 from .settings_file import SettingsError, from_table, read_toml, setting
 
@@ -136,11 +138,20 @@ class WorkspaceSettings:
             if len(pair) != 2 or not pair[0] < pair[1]:
                 raise ValueError(f"{name} = {pair}; give [min, max] in um with min < max")
 
+    def too_small_for(self, points_um) -> str:
+        """'' when the points' extent fits the workspace wherever they start; else what does not fit."""
+        span = np.ptp(np.asarray(points_um, dtype=float), axis=0)
+        room = (self.x_um[1] - self.x_um[0], self.y_um[1] - self.y_um[0])
+        if span[0] > room[0] or span[1] > room[1]:
+            return (f"it spans {span[0]:.4g} x {span[1]:.4g} um, more than the workspace's {room[0]:g} x {room[1]:g} um "
+                    "(rig file [workspace])")
+        return ""
+
     def outside(self, points_um) -> str:
         """'' when every (x, y) point is inside; else which point is outside, for an error message."""
         for x, y in points_um:
             if not (self.x_um[0] <= x <= self.x_um[1] and self.y_um[0] <= y <= self.y_um[1]):
-                return (f"({x:.4g}, {y:.4g}) um is outside the workspace x {self.x_um}, y {self.y_um} um "
+                return (f"it reaches ({x:.4g}, {y:.4g}) um, outside the workspace x {self.x_um}, y {self.y_um} um "
                         "(rig file [workspace])")
         return ""
 

@@ -31,7 +31,7 @@ class ArcLengthPath:
         if closed and np.any(points[0] != points[-1]):
             points = np.vstack([points, points[:1]])
         steps = np.hypot(*np.diff(points, axis=0).T)
-        keep = np.concatenate([[True], steps > 0])  # repeated points add no length
+        keep = np.concatenate([[True], steps > 0])[: len(points)]  # repeated points add no length
         points, steps = points[keep], steps[steps > 0]
         if len(points) < 2:
             raise ValueError(f"a path needs at least two distinct points, got {len(points)}; add waypoints")

@@ -8,6 +8,7 @@ The header's `format` and `version` are checked before anything else is read.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -30,17 +31,17 @@ def read_archive(path: str | Path, fmt: str, version: int, fix: str) -> tuple[di
     what = fmt.removeprefix("cellbot-")
     try:
         loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise DataError(f"{path}: is a bare numpy array, not a cellbot {what} file (a legacy recording? "
+                            "import it with `cellbot data import-legacy`)")
+        with loaded as npz:
+            arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
-    except (OSError, ValueError, EOFError) as exc:
-        # numpy's text for a pickled object array suggests loading it unsafely: never repeat that advice
-        reason = "it holds pickled objects, which cellbot never loads" if "pickle" in str(exc) else str(exc)
-        raise DataError(f"{path}: not a cellbot {what} file ({reason}); {fix}") from None
-    if not isinstance(loaded, np.lib.npyio.NpzFile):
-        raise DataError(f"{path}: is a bare numpy array, not a cellbot {what} file (a legacy recording? "
-                        "import it with `cellbot data import-legacy`)")
-    with loaded as npz:
-        arrays = {k: npz[k] for k in npz.files}
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a folder, not a cellbot {what} file") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise DataError(f"{path}: not a cellbot {what} file ({_reason(path, exc)}); {fix}") from None
     try:
         header = json.loads(str(arrays.pop("header")))
         found = header.get("format")
@@ -52,3 +53,19 @@ def read_archive(path: str | Path, fmt: str, version: int, fix: str) -> tuple[di
         raise DataError(f"{path}: {what} format version {header.get('version')!r}, but this cellbot reads "
                         f"version {version}; {fix}")
     return header, arrays
+
+
+def _reason(path: str | Path, exc: Exception) -> str:
+    """Why numpy could not read the file, in words that never advise loading it unsafely."""
+    if isinstance(exc, zipfile.BadZipFile):
+        return f"damaged: {exc}, e.g. a truncated copy"
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+    except OSError:
+        return str(exc)
+    if magic[:2] != b"PK" and magic != b"\x93NUMPY":
+        return "not a numpy .npz file at all"
+    if "pickle" in str(exc):  # numpy's text suggests allow_pickle=True: never repeat that advice
+        return "it holds pickled objects, which cellbot never loads"
+    return str(exc)

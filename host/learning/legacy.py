@@ -31,6 +31,10 @@ def import_legacy(path: str | Path, *, um_per_px: float | None = None, rig: str 
         raise DataError(f"{path}: no such file") from None
     except (OSError, ValueError, EOFError) as exc:
         raise DataError(f"{path}: not a numpy .npy array ({exc})") from None
+    if isinstance(table, np.lib.npyio.NpzFile):
+        table.close()
+        raise DataError(f"{path}: is a .npz archive (a cellbot dataset or run log?), not a legacy 7-column .npy "
+                        "recording; use it as it is with `cellbot learn fit`")
     if table.ndim != 2 or table.shape[1] != len(COLUMNS):
         raise DataError(f"{path}: expected a 2-D array with {len(COLUMNS)} columns ({', '.join(COLUMNS)}), "
                         f"got shape {table.shape}")

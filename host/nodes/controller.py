@@ -45,8 +45,9 @@ import numpy as np
 from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
 from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
+from ..errors import CellbotError
 from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
-from ..workflow.jobs import JobSpec, build_experiment
+from ..workflow.jobs import JobSpec, build_experiment, check_job
 from .base import Node
 
 log = logging.getLogger("cellbot.controller")
@@ -158,6 +159,10 @@ class ControllerNode(Node):
             spec = JobSpec.from_json(payload.decode())
         except (ValueError, TypeError, UnicodeDecodeError) as exc:
             return JobReply(False, error=f"not a job request ({exc})").encode()
+        try:
+            check_job(spec, self.rig)  # its files, path and speed, before anything moves
+        except CellbotError as exc:
+            return JobReply(False, error=str(exc)).encode()
         with self._lock:
             if self._job is not None or self._pending is not None:
                 return JobReply(False, error="a job is already running; abort it first (`cellbot abort`)").encode()
@@ -211,11 +216,11 @@ class ControllerNode(Node):
                 return FieldCommand(stop=True, source=self.NAME, reason="job waiting for the rig")
             try:
                 experiment = build_experiment(spec, self.rig, obs.position_um)
-            except (ValueError, OSError) as exc:
+            except (CellbotError, ValueError, OSError) as exc:
                 return self._end_job("failed", str(exc))
             self._job = (job_id, spec, experiment, started)
-        if experiment.done:  # the last period has passed
-            return self._end_job("done", "")
+        if experiment.done:  # the last period has passed, or a guard stopped the run
+            return self._end_job("failed" if experiment.stopped else "done", experiment.stopped)
         if self._held:
             return self._end_job("failed", f"the supervisor holds the field off: {self._reason_held}")
         command = experiment.step(obs)

@@ -13,7 +13,14 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import DataError, Interrupted, UserError
+from ..output_paths import check_output, check_output_folder
+from ..settings_file import option
+
+
+# Options that set a job's fields (--sweeps, --size, --speed) are checked by the job's own settings
+# (jobs.py), when the job is built, before anything runs; the others here.
+SEED = option(int, minimum=0)
 
 
 def register(sub) -> None:
@@ -23,7 +30,8 @@ def register(sub) -> None:
     demo.add_argument("--firmware", choices=["python", "avr"], default=None,
                       help="firmware back end (default: the rig file's [sim] firmware)")  # fmt: skip
     demo.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    demo.add_argument("--seed", type=int, default=None)
+    demo.add_argument("--force", action="store_true", help="replace an earlier demo in the --out folder")
+    demo.add_argument("--seed", type=SEED, default=None)
     demo.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s (default 15)")
     demo.add_argument("--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)")
     demo.set_defaults(func=_demo)
@@ -33,10 +41,12 @@ def register(sub) -> None:
     circular = kinds.add_parser("circular", help="circular training: f = 1..f_max, heading sweeps")
     _rig_args(circular)
     circular.add_argument("--out", required=True, help="dataset file to write (.npz); the run log goes beside it")
-    circular.add_argument("--sweeps", type=int, default=3)
+    _force_arg(circular)
+    circular.add_argument("--sweeps", type=int, default=3,
+                          help="heading sweeps per frequency (default 3, at most 20)")
     circular.add_argument("--steps-per-sweep", type=int, default=160,
                           help="headings per sweep, one control period each (default 160: 16 s at 10 Hz)")
-    circular.add_argument("--recentre-radius-um", type=float, default=250.0,
+    circular.add_argument("--recentre-radius-um", type=option(float, minimum=0.0), default=250.0,
                           help="between sweeps, drive the cellbot back to its start when it is (or the coming "
                                "sweep would take it) farther than this (default 250 um)")  # fmt: skip
     circular.add_argument("--no-recentring", action="store_true", help="play the sweeps open loop only")
@@ -45,7 +55,8 @@ def register(sub) -> None:
     track = sub.add_parser("track", help="track a path with the MPC on a rig")
     _rig_args(track)
     track.add_argument("--path", default="lemniscate", help="lemniscate, circle, or a CSV of x_um,y_um waypoints")
-    track.add_argument("--size", type=float, default=120.0, help="lemniscate half width / circle radius, um")
+    track.add_argument("--size", type=float, default=120.0,
+                       help="lemniscate half width / circle radius, um")
     track.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s")
     model = track.add_mutually_exclusive_group(required=True)
     model.add_argument("--model", help="model file from `cellbot learn fit`")
@@ -53,6 +64,7 @@ def register(sub) -> None:
     track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon"], default=None,
                        help="GP use in the MPC (default: the rig file's [control] mode)")  # fmt: skip
     track.add_argument("--out", required=True, help="run log to write (.npz)")
+    _force_arg(track)
     track.set_defaults(func=_track)
 
     iterate = sub.add_parser("iterate", help="iterative training: track, add the new samples, refit")
@@ -61,6 +73,7 @@ def register(sub) -> None:
     iterate.add_argument("--path", default="lemniscate")
     iterate.add_argument("--speed", type=float, default=15.0)
     iterate.add_argument("--out", required=True, help="refitted model file to write")
+    _force_arg(iterate)
     iterate.set_defaults(func=_iterate)
 
     report = sub.add_parser("report", help="report (figures, tables, summary.json) of tracking runs")
@@ -77,16 +90,17 @@ def _rig_args(parser) -> None:
     parser.add_argument("--live", action="store_true",
                         help="run through the live stack (`cellbot up`) even on a simulated rig")  # fmt: skip
     parser.add_argument("--scenario", default="", help="simulated rig only: scenario file or shipped name")
-    parser.add_argument("--seed", type=int, default=None, help="simulated rig only")
+    parser.add_argument("--seed", type=SEED, default=None, help="simulated rig only")
+
+
+def _force_arg(parser) -> None:
+    parser.add_argument("--force", action="store_true", help="replace --out (and its run log) if it exists")
 
 
 def _load_rig(path):
-    from ..rig import SettingsError, load_rig
+    from ..rig import load_rig
 
-    try:
-        return load_rig(path)
-    except SettingsError as exc:
-        raise UserError(str(exc)) from None
+    return load_rig(path)
 
 
 @contextmanager
@@ -116,14 +130,11 @@ def _executor(args, rig):
     """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node."""
     if rig.simulated and not args.live:
         from ..sim.lockstep import LockstepRig
-        from ..sim.scenario import ScenarioError, load, load_default
+        from ..sim.scenario import load, load_default
         from .jobs import LocalExecutor
 
-        try:
-            name = args.scenario or rig.sim.scenario
-            scenario = load(name) if name else load_default()
-        except ScenarioError as exc:
-            raise UserError(str(exc)) from None
+        name = args.scenario or rig.sim.scenario
+        scenario = load(name) if name else load_default()
         with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
             yield LocalExecutor(session, rig)
     else:
@@ -139,13 +150,13 @@ def _executor(args, rig):
 
 def _demo(args) -> int:
     from .demo import DemoSettings, run_demo
-    from .steps import PathSpec
 
     rig = _load_rig(args.rig)
     if not rig.simulated:
         raise UserError(f"{rig.source} is a real rig; the demo runs on a simulated one (omit --rig)")
+    check_output_folder(args.out, force=args.force)
     settings = DemoSettings(out=Path(args.out), scenario=args.scenario, firmware=args.firmware or rig.sim.firmware,
-                            seed=args.seed, path=PathSpec(speed_um_s=args.speed), sweeps=1 if args.quick else 3)
+                            seed=args.seed, path=_path_spec(speed_um_s=args.speed), sweeps=1 if args.quick else 3)
     with _progress() as stage:
         summary = run_demo(rig, settings, progress=stage)
     print(_headline(summary))
@@ -159,64 +170,109 @@ def _headline(summary: dict) -> str:
     return "\n".join(parts)
 
 
+def _path_spec(**fields):
+    """A PathSpec from options; its bounds (jobs.py) checked now, naming the option."""
+    from .jobs import PathSpec
+
+    try:
+        return PathSpec(**fields)
+    except ValueError as exc:
+        raise UserError(f"{_option_names(str(exc))}") from None
+
+
+def _option_names(message: str) -> str:
+    """A settings message in the words of the options that set them."""
+    for field, flag in (("size_um", "--size"), ("speed_um_s", "--speed"), ("sweeps", "--sweeps"),
+                        ("steps_per_sweep", "--steps-per-sweep"), ("radius_um", "--recentre-radius-um")):  # fmt: skip
+        message = message.replace(f"{field} = ", f"{flag} ")
+    return message
+
+
+def _outputs(args, *paths: Path, inputs=()) -> None:
+    """Every file the command will write, checked before it starts."""
+    for path in paths:
+        check_output(path, inputs=inputs, force=args.force)
+
+
+def _run_log_of(out: Path) -> Path:
+    return out.with_name(out.stem + ".run.npz")
+
+
 def _collect(args) -> int:
+    from .jobs import JobSpec
     from .recentring import RecentringSettings
     from .steps import collect_circular
 
     rig = _load_rig(args.rig)
     out = Path(args.out).absolute()
-    if args.sweeps < 1 or args.steps_per_sweep < 8:
-        raise UserError(f"--sweeps {args.sweeps} --steps-per-sweep {args.steps_per_sweep}: give at least 1 sweep "
-                        "of at least 8 headings")  # fmt: skip
     try:
         recentring = RecentringSettings(enabled=not args.no_recentring, radius_um=args.recentre_radius_um)
+        JobSpec("circular", str(out), sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep)
     except ValueError as exc:
-        raise UserError(str(exc)) from None
+        raise UserError(_option_names(str(exc))) from None
+    _outputs(args, out, _run_log_of(out))
     with _executor(args, rig) as executor, _progress() as stage:
-        _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
-                                      recentring=recentring, on_period=stage("circular training"))
+        try:
+            _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
+                                          recentring=recentring, on_period=stage("circular training"))
+        except KeyboardInterrupt:
+            raise Interrupted(_kept_after_interrupt(out)) from None
     print(f"{len(dataset)} samples -> {out}")
     return 0
 
 
-def _load_model(path: str):
-    from ..errors import DataError
+def _kept_after_interrupt(out: Path) -> str:
+    """Turn an interrupted collection's run log into its dataset; say what was kept."""
+    from .runlog import RunLog
+
+    log_path = _run_log_of(out)
+    try:
+        log = RunLog.load(log_path)
+        dataset = log.to_dataset()
+    except DataError as exc:
+        return f"nothing to keep ({exc})"
+    dataset.save(out)
+    return (f"after {len(log)} periods: kept the run log {log_path} and its {len(dataset)} samples "
+            f"as the dataset {out} (fit it with `cellbot learn fit {out.name} --out model.npz`, or collect again)")
+
+
+def _load_model(path):
     from ..learning.model import CellbotModel
 
-    try:
-        return CellbotModel.load(path)
-    except DataError as exc:
-        raise UserError(str(exc)) from None
+    return CellbotModel.load(path)
 
 
 def _track(args) -> int:
-    from .steps import PathSpec, track
+    from .steps import track
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model or args.no_gp).absolute()
     _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
-    spec = PathSpec(args.path, args.size, args.speed)
+    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=args.speed)
+    out = Path(args.out).absolute()
+    _outputs(args, out, inputs=[model_path])
     with _executor(args, rig) as executor, _progress() as stage:
         try:
-            _, metrics = track(executor, model_path, mode, spec, Path(args.out).absolute(),
-                               on_period=stage(f"track ({mode})"))  # fmt: skip
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
+            _, metrics = track(executor, model_path, mode, spec, out, on_period=stage(f"track ({mode})"))
+        except KeyboardInterrupt:
+            raise Interrupted(f"the run so far is in {out} (`cellbot report` reads it)") from None
     print(json.dumps(metrics.to_dict(), indent=1))
     return 0
 
 
 def _iterate(args) -> int:
-    from .steps import PathSpec, iterate, track
+    from .steps import iterate, track
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model).absolute()
     model = _load_model(model_path)
+    spec = _path_spec(name=args.path, speed_um_s=args.speed)
     out = Path(args.out).absolute()
+    _outputs(args, out, _run_log_of(out), inputs=[model_path])
     with _executor(args, rig) as executor, _progress() as stage:
-        log, _ = track(executor, model_path, rig.control.mode, PathSpec(args.path, speed_um_s=args.speed),
-                       out.with_name(out.stem + ".run.npz"), on_period=stage("track for iterative training"))
+        log, _ = track(executor, model_path, rig.control.mode, spec, _run_log_of(out),
+                       on_period=stage("track for iterative training"))  # fmt: skip
     refined, added = iterate(model, [log])
     refined.save(out)
     print(f"added {added} new samples; model -> {out}")
@@ -224,21 +280,22 @@ def _iterate(args) -> int:
 
 
 def _report(args) -> int:
-    from ..errors import DataError
     from .report import ExperimentRecord, write_report
     from .runlog import RunLog
 
-    try:
-        runs = {Path(p).stem.removeprefix("track_"): RunLog.load(p) for p in args.runs}
-        heldout = RunLog.load(args.heldout).to_dataset() if args.heldout else None
-    except DataError as exc:
-        raise UserError(str(exc)) from None
+    runs = {Path(p).stem.removeprefix("track_"): RunLog.load(p) for p in args.runs}
+    for path, log in zip(args.runs, runs.values()):
+        if log.metadata.get("kind", "track") != "track":
+            raise UserError(f"{path}: is a {log.metadata['kind']} run log; `cellbot report` takes tracking runs "
+                            "from `cellbot track` (fit circular training with `cellbot learn fit`)")  # fmt: skip
+    heldout = RunLog.load(args.heldout).to_dataset() if args.heldout else None
     models = {}
     for item in args.model:
         stage, sep, path = item.partition("=")
         if not sep:
             raise UserError(f"--model {item!r}: give STAGE=FILE, e.g. circular=model.npz")
         models[stage] = _load_model(path)
+    check_output_folder(args.out, force=True)
     record = ExperimentRecord(runs=runs, models=models, evaluation=heldout)
     write_report(record, Path(args.out))
     print(f"report: {Path(args.out) / 'report.md'}")

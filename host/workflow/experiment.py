@@ -2,7 +2,9 @@
 
 An `Experiment` asks its policy for a command at the start of each control
 period and logs the period. Whatever the policy says, it turns the field off
-when the cellbot has been lost for `vision_lost_frames` periods. It runs in
+when the cellbot has been lost for `vision_lost_frames` periods, and ends the
+run with the field off when the policy says stop (the tracking policy's runaway
+guard), its reason kept in `stopped` and in the run log's metadata. It runs in
 two places with the same code: `run_experiment` drives a RigSession in a
 loop (lockstep simulation), and the controller node steps it on the live bus
 (`cellbot up`), one period per control tick. A policy's `periods` may grow
@@ -22,8 +24,9 @@ import numpy as np
 from ..control.command import FieldCommand
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
+from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
-from ..errors import DataError
+from ..errors import DataError, GuardStop
 from .recentring import RecentringController, RecentringSettings
 from .runlog import RunLog
 from .session import Observation, RigSession
@@ -39,6 +42,7 @@ class Plan:
     command: FieldCommand
     reference_um: np.ndarray | None = None
     recentring: bool = False
+    stop: str = ""  # why the run must end now, field off (a guard tripped)
 
 
 class Policy(Protocol):
@@ -152,10 +156,12 @@ class RecentringScriptPolicy:
 
 @dataclass
 class TrackingPolicy:
-    """MPC along a path: the horizon's references are the path's next N samples."""
+    """MPC along a path: the horizon's references are the path's next N samples; the runaway
+    guard stops the run when the cellbot leaves the reference against the model's prediction."""
 
     controller: MpcController
     path: ArcLengthPath
+    guard: RunawayGuard | None = None
 
     @property
     def periods(self) -> int:
@@ -165,7 +171,13 @@ class TrackingPolicy:
         cfg = self.controller.config
         t_s = k * cfg.dt_s
         result = self.controller.step(obs.position_um, self.path.horizon(t_s, cfg.dt_s, cfg.horizon))
-        return Plan(result.command, self.path.position(t_s))
+        reference = self.path.position(t_s)
+        if self.guard is not None:
+            predicted = self.controller.model.predict_velocity(result.command.control[None])[0][0]
+            stop = self.guard.check(obs.position_um if obs.found else None, reference, predicted)
+            if stop:
+                return Plan(FieldCommand.field_off(), reference, stop=stop)
+        return Plan(result.command, reference)
 
 
 class Experiment:
@@ -178,6 +190,7 @@ class Experiment:
         self.k = 0
         self._lost = 0
         self.reference_um = np.array([math.nan, math.nan])  # the last period's reference (NaN: none)
+        self.stopped = ""
 
     @property
     def periods(self) -> int:
@@ -185,7 +198,7 @@ class Experiment:
 
     @property
     def done(self) -> bool:
-        return self.k >= self.policy.periods
+        return bool(self.stopped) or self.k >= self.policy.periods
 
     def step(self, obs: Observation) -> FieldCommand:
         """The command for the period starting with `obs` (field off once done)."""
@@ -198,6 +211,9 @@ class Experiment:
         if plan.reference_um is not None:
             self.reference_um = np.asarray(plan.reference_um, dtype=float)
         self.k += 1
+        if plan.stop:
+            self.stopped = plan.stop
+            self.log.metadata["stopped"] = plan.stop
         return command
 
     def finish(self) -> RunLog:
@@ -208,7 +224,8 @@ class Experiment:
 
 def run_experiment(session: RigSession, experiment: Experiment,
                    on_period: Callable[[int, int], None] | None = None) -> RunLog:  # fmt: skip
-    """Play the experiment on the session; the field is off at the end, also on an exception or Ctrl-C."""
+    """Play the experiment on the session; the field is off at the end, also on an exception or Ctrl-C.
+    A run a guard stopped raises GuardStop once its log is saved."""
     obs = session.observe()
     try:
         while not experiment.done:
@@ -219,4 +236,6 @@ def run_experiment(session: RigSession, experiment: Experiment,
     finally:
         session.apply(FieldCommand.field_off())
         experiment.finish()
+    if experiment.stopped:
+        raise GuardStop(f"{experiment.stopped} (the run so far is in {experiment.log.path})")
     return experiment.log

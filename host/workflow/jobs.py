@@ -2,8 +2,12 @@
 
 A `JobSpec` names the experiment (circular training or tracking) and where its
 run log goes (circular training re-centres a drifting cellbot between sweeps
-as its `recentring` settings say). `build_experiment` turns it into an
-Experiment for a rig. An executor runs it: `LocalExecutor` on a RigSession in
+as its `recentring` settings say). `check_job` refuses, before anything moves,
+a job that cannot run to its end: a log path that cannot be written, a CSV or
+model that does not load, a path larger than the rig's workspace or a speed no
+direction of the model reaches. `build_experiment` turns it into an Experiment
+for a rig, refusing a path that would leave the workspace from where the
+cellbot is. An executor runs it: `LocalExecutor` on a RigSession in
 this process (the simulated rig in lockstep);
 `cellbot.workflow.bus_session.BusExecutor` asks the controller node of a live
 stack to run it.
@@ -12,6 +16,7 @@ stack to run it.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Literal, Protocol
@@ -21,48 +26,85 @@ import numpy as np
 from ..control.config import MpcConfig
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
+from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
+from ..errors import UserError
 from ..learning.model import CellbotModel
+from ..output_paths import check_output
 from ..rig import RigConfig
+from ..settings_file import check_bounds, setting
 from .experiment import Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment
 from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
 
 Progress = Callable[[int, int], None]
+MAX_TRACK_S = 3600.0  # a tracking job longer than this is refused (a typo in --speed or --size)
+log_warning = logging.getLogger(__name__).warning
 
 
 @dataclass(frozen=True)
 class PathSpec:
     """Which reference to track: a named shape (size in um) or a CSV of waypoints, at a speed."""
 
-    name: str = "lemniscate"
-    size_um: float = 120.0  # lemniscate half width, circle radius
-    speed_um_s: float = 15.0
+    name: str = setting("lemniscate", "lemniscate, circle, or a CSV of x_um,y_um waypoints")
+    size_um: float = setting(120.0, "lemniscate half width, circle radius (um)", above=0.0)
+    speed_um_s: float = setting(15.0, "reference speed (um/s)", above=0.0)
 
-    def build(self, start_um: np.ndarray) -> ArcLengthPath:
-        """The path placed so that it starts where the cellbot is."""
-        start = np.asarray(start_um, dtype=float)
-        if self.name == "lemniscate":
-            return lemniscate(self.size_um, self.speed_um_s, center_um=start - (self.size_um, 0.0))
-        if self.name == "circle":
-            return circle(self.size_um, self.speed_um_s, center_um=start - (self.size_um, 0.0))
-        path = waypoints_from_csv(self.name, self.speed_um_s)
-        return ArcLengthPath(path.points_um - path.points_um[0] + start, self.speed_um_s)
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
+    def build(self, start_um: np.ndarray | None, workspace=None) -> ArcLengthPath:
+        """The path placed so that it starts where the cellbot is (None: not known yet); refused
+        (UserError) when it does not fit the workspace (rig file [workspace]), leaves it from the
+        start, or takes longer than MAX_TRACK_S."""
+        start = np.zeros(2) if start_um is None else np.asarray(start_um, dtype=float)
+        try:
+            if self.name == "lemniscate":
+                path = lemniscate(self.size_um, self.speed_um_s, center_um=start - (self.size_um, 0.0))
+            elif self.name == "circle":
+                path = circle(self.size_um, self.speed_um_s, center_um=start - (self.size_um, 0.0))
+            else:
+                csv = waypoints_from_csv(self.name, self.speed_um_s)
+                path = ArcLengthPath(csv.points_um - csv.points_um[0] + start, self.speed_um_s)
+        except ValueError as exc:
+            message = str(exc)
+            raise UserError(message if self.name in message else f"--path {self.name}: {message}") from None
+        if workspace is not None:
+            problem = workspace.too_small_for(path.points_um) or (start_um is not None and workspace.outside(path.points_um))
+            if problem:
+                raise UserError(f"{self._described(start_um)}: {problem}; {self._smaller()} or widen the workspace")
+        if path.duration_s > MAX_TRACK_S:
+            raise UserError(f"{self._described(None)}: {path.length_um:.4g} um at {self.speed_um_s:g} um/s takes "
+                            f"{path.duration_s:.4g} s, more than the {MAX_TRACK_S:g} s a job may run; raise --speed "
+                            f"or {self._smaller()}")  # fmt: skip
+        return path
+
+    def _described(self, start_um) -> str:
+        size = f" (size {self.size_um:g} um)" if self.name in ("lemniscate", "circle") else ""
+        where = "" if start_um is None else f" from the cellbot at ({start_um[0]:.0f}, {start_um[1]:.0f}) um"
+        return f"path {self.name}{size}{where}"
+
+    def _smaller(self) -> str:
+        return "make it smaller (--size)" if self.name in ("lemniscate", "circle") else "move its waypoints closer"
 
 
 @dataclass(frozen=True)
 class JobSpec:
     kind: Literal["circular", "track"]
     log_path: str
-    sweeps: int = 3  # circular: heading sweeps per frequency
-    steps_per_sweep: int = 160
+    sweeps: int = setting(3, "circular: heading sweeps per frequency (20 at 5 Hz f_max: 27 min)",
+                          minimum=1, maximum=20)
+    steps_per_sweep: int = setting(160, "circular: control periods per heading sweep", minimum=8, maximum=10000)
     recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
     mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -72,6 +114,29 @@ class JobSpec:
         data = json.loads(text)
         return cls(**{**data, "path": PathSpec(**data.get("path", {})),
                       "recentring": RecentringSettings(**data.get("recentring", {}))})  # fmt: skip
+
+
+def check_job(spec: JobSpec, rig: RigConfig) -> None:
+    """Refuse (CellbotError, naming the file or option) a job that could not run to its end, before
+    anything moves: its log path, model and path, where the cellbot's start does not matter."""
+    check_output(spec.log_path, option="run log", force=True)
+    if spec.kind == "track":
+        model = CellbotModel.load(spec.model_path)
+        spec.path.build(None, rig.workspace)
+        _check_speed(spec.path.speed_um_s, model, rig.control.f_max_hz)
+
+
+def _check_speed(speed_um_s: float, model: CellbotModel, f_max_hz: float, headings: int = 72) -> None:
+    """Refuse a speed the model reaches in no direction; warn when some directions fall short of it."""
+    f = min(f_max_hz, model.f_max_hz)
+    angle = np.linspace(0.0, 2 * np.pi, headings, endpoint=False)
+    speeds = np.linalg.norm(model.predict_velocity(f * np.column_stack([np.cos(angle), np.sin(angle)]))[0], axis=1)
+    if speed_um_s > speeds.max():
+        raise UserError(f"--speed {speed_um_s:g} um/s: the model reaches at most {speeds.max():.1f} um/s (at "
+                        f"{f:g} Hz) in any direction; track at {speeds.min():.1f} um/s or less")  # fmt: skip
+    if speed_um_s > speeds.min():
+        log_warning(f"--speed {speed_um_s:g} um/s: the model reaches only {speeds.min():.1f} um/s in its slowest "
+                    f"direction (at {f:g} Hz): the cellbot will fall behind there")  # fmt: skip
 
 
 def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Experiment:
@@ -91,7 +156,12 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         if spec.mode == "none":
             model = model.linear_only()
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
-        policy = TrackingPolicy(MpcController(config, model), spec.path.build(start_um))
+        try:
+            controller = MpcController(config, model)
+        except ValueError as exc:
+            raise UserError(f"{spec.model_path}: {exc}") from None
+        guard = RunawayGuard(rig.safety.runaway_distance_um, rig.safety.runaway_away_s, cfg.dt_s)
+        policy = TrackingPolicy(controller, spec.path.build(start_um, rig.workspace), guard)
         metadata.update(mode=spec.mode, path=spec.path.name, speed_um_s=spec.path.speed_um_s,
                         size_um=spec.path.size_um, model=spec.model_path, model_has_gp=model.has_gp)  # fmt: skip
     else:
@@ -112,5 +182,6 @@ class LocalExecutor:
     rig: RigConfig
 
     def run(self, spec: JobSpec, on_period: Progress | None = None) -> RunLog:
+        check_job(spec, self.rig)
         experiment = build_experiment(spec, self.rig, self.session.observe().position_um)
         return run_experiment(self.session, experiment, on_period)
