@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from .settings_file import option
+
 
 def register(sub) -> None:
     bench = sub.add_parser("bench", help="measure how fast the system is: every figure with its target, nothing asserted")
@@ -12,7 +14,7 @@ def register(sub) -> None:
     bench.add_argument("--json", action="store_true", help="print the report as JSON instead of tables")
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks of the suite")
     bench.add_argument("--list", action="store_true", help="list the suite's benchmarks and exit")
-    bench.add_argument("--blas-threads", type=int, metavar="N",
+    bench.add_argument("--blas-threads", type=option(int, minimum=1), metavar="N",
                        help="limit BLAS/OpenMP threads in this process (default: the libraries' own); 1 steadies a busy machine")
     bench.set_defaults(func=_bench)  # fmt: skip
 

@@ -143,8 +143,8 @@ class WorkspaceSettings:
         span = np.ptp(np.asarray(points_um, dtype=float), axis=0)
         room = (self.x_um[1] - self.x_um[0], self.y_um[1] - self.y_um[0])
         if span[0] > room[0] or span[1] > room[1]:
-            return (f"it spans {span[0]:.4g} x {span[1]:.4g} um, more than the workspace's {room[0]:g} x {room[1]:g} um "
-                    "(rig file [workspace])")
+            return (f"it spans {span[0]:.4g} x {span[1]:.4g} um, more than the workspace's {room[0]:g} x "
+                    f"{room[1]:g} um (rig file [workspace])")
         return ""
 
     def outside(self, points_um) -> str:

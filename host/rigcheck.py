@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Protocol
 
 from cellbot import protocol as p
+from cellbot.settings_file import option
 
 REPLY_TIMEOUT_S = 0.05  # SPEC 8: no answer within 50 ms is a lost frame
 REPLY_DEADLINE_S = 0.005  # SPEC 8: answers within 5 ms of the request's last delimiter
@@ -549,8 +550,8 @@ def register(sub) -> None:
     rig_sub = rig.add_subparsers(dest="rig_command", required=True, metavar="RIG_COMMAND")
     check = rig_sub.add_parser("check", help="run the SPEC conformance suite against a coil driver")
     check.add_argument("--port", required=True, help="serial port of the driver, e.g. /dev/ttyACM0")
-    check.add_argument("--baud", type=int, default=500_000, help="baud rate (SPEC: 500000)")
-    check.add_argument("--allowance-ms", type=float, default=2.0,
+    check.add_argument("--baud", type=option(int, minimum=1), default=500_000, help="baud rate (SPEC: 500000)")
+    check.add_argument("--allowance-ms", type=option(float, minimum=0.0, maximum=1000.0), default=2.0,
                        help="extra latency the host side adds (USB, OS) on top of the SPEC's 5 ms (default 2)")
     check.add_argument("--json", action="store_true", help="print the report as JSON")
     check.set_defaults(func=run_check)

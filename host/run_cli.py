@@ -8,6 +8,8 @@ import logging
 import signal
 import time
 
+from .settings_file import option
+
 BUS_SETTLE_S = 0.5
 HOLDERS_SHOWN = 6  # `cellbot up` names at most this many processes in its way
 
@@ -23,7 +25,8 @@ def register(sub) -> None:
 
     status = sub.add_parser("status", help="show node health, firmware state and counters of a running rig")
     status.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
-    status.add_argument("--seconds", type=float, default=1.0, help="how long to listen (default: 1)")
+    status.add_argument("--seconds", type=option(float, above=0.0, maximum=3600.0), default=1.0,
+                        help="how long to listen (default: 1)")
     status.add_argument("--json", action="store_true",
                         help="print one JSON object (supervisor, nodes, firmware, job) for scripts")  # fmt: skip
     status.set_defaults(func=_status)
@@ -35,7 +38,8 @@ def register(sub) -> None:
     replay = sub.add_parser("replay", help="publish a recorded MCAP log back onto the bus")
     replay.add_argument("log", help="an .mcap file written by the recorder")
     replay.add_argument("--rig", default=None, help="rig file whose bus to publish on (default: the simulated rig)")
-    replay.add_argument("--speed", type=float, default=1.0, help="time factor; 0: as fast as possible (default: 1)")
+    replay.add_argument("--speed", type=option(float, minimum=0.0, maximum=1000.0), default=1.0,
+                        help="time factor; 0: as fast as possible (default: 1)")
     replay.add_argument("--include-commands", action="store_true",
                         help="also replay cmd/* and supervisor/status (never next to a live rig: it drives the coils)")
     replay.add_argument("--as-router", action="store_true", help="be the bus router (when no rig is running)")

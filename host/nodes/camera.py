@@ -89,11 +89,15 @@ class FileSource:
             if not Path(pattern).is_file():
                 raise CameraError(f"camera source {self.name!r}: no such file; give an existing video file or a "
                                   "glob of image files")  # fmt: skip
+            if cv2.haveImageReader(pattern):
+                raise CameraError(f"camera source {self.name!r}: is a single image, not a recording; give a video "
+                                  f"file or a glob of images (e.g. file:{Path(pattern).parent / '*.png'})")  # fmt: skip
             self._images = []
             self._cap = cv2.VideoCapture(pattern)
-            if not self._cap.isOpened():
+            if not self._cap.isOpened() or not self._cap.grab():
                 raise CameraError(f"camera source {self.name!r}: OpenCV cannot decode it; convert it to an .avi "
                                   "or .mp4 video, or export the frames as images")  # fmt: skip
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)  # the grab above only proved a frame is there
 
     def read(self) -> tuple[np.ndarray, int, int] | None:
         delay_s = self._next_s - time.monotonic()
