@@ -6,9 +6,9 @@ the disturbance a per-axis Gaussian process with the paper's kernel. Pure
 numerical code: no bus, serial port or camera.
 """
 
+from ..errors import DataError
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from ..errors import DataError
 from .evaluation import cross_validate, evaluate, sweep_cycles
 from .gaussian_process import BinnedGaussianProcess
 from .iterative import novel_samples, refine

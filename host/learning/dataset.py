@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from .archive import read_archive, write_archive
 from ..errors import DataError
+from .archive import read_archive, write_archive
 
 FORMAT = "cellbot-dataset"
 VERSION = 1

@@ -13,8 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .dataset import Dataset
 from ..errors import DataError
+from .dataset import Dataset
 from .lag import align_commands
 from .model import AXES, CellbotModel
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .dataset import Dataset
 from ..errors import DataError
+from .dataset import Dataset
 from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands
 from .model import CellbotModel

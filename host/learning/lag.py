@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import DataError
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from ..errors import DataError
 
 
 def align_commands(dataset: Dataset, lag_s: float) -> Dataset:

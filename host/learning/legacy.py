@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import Dataset
 from ..errors import DataError
+from .dataset import Dataset
 from .velocity import SavitzkyGolayVelocity
 
 COLUMNS = ("frame_dt", "px", "py", "vx", "vy", "alpha", "freq")

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import DataError
 from .archive import read_archive, write_archive
 from .calibration import ActuationCalibration
 from .dataset import Dataset
-from ..errors import DataError
 from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands, estimate_lag
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .dataset import Dataset
 from ..errors import DataError
+from .dataset import Dataset
 
 
 class SavitzkyGolayVelocity:

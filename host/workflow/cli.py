@@ -243,6 +243,7 @@ def _load_model(path):
 
 
 def _track(args) -> int:
+    from .jobs import JobSpec, check_job
     from .steps import track
 
     rig = _load_rig(args.rig)
@@ -252,6 +253,7 @@ def _track(args) -> int:
     spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=args.speed)
     out = Path(args.out).absolute()
     _outputs(args, out, inputs=[model_path])
+    check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, path=spec), rig)
     with _executor(args, rig) as executor, _progress() as stage:
         try:
             _, metrics = track(executor, model_path, mode, spec, out, on_period=stage(f"track ({mode})"))
@@ -262,6 +264,7 @@ def _track(args) -> int:
 
 
 def _iterate(args) -> int:
+    from .jobs import JobSpec, check_job
     from .steps import iterate, track
 
     rig = _load_rig(args.rig)
@@ -270,6 +273,8 @@ def _iterate(args) -> int:
     spec = _path_spec(name=args.path, speed_um_s=args.speed)
     out = Path(args.out).absolute()
     _outputs(args, out, _run_log_of(out), inputs=[model_path])
+    check_job(JobSpec("track", str(_run_log_of(out)), model_path=str(model_path), mode=rig.control.mode, path=spec),
+              rig)
     with _executor(args, rig) as executor, _progress() as stage:
         log, _ = track(executor, model_path, rig.control.mode, spec, _run_log_of(out),
                        on_period=stage("track for iterative training"))  # fmt: skip

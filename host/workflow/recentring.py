@@ -20,27 +20,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..learning.calibration import ActuationCalibration
 from ..errors import DataError
+from ..learning.calibration import ActuationCalibration
+from ..settings_file import check_bounds, setting
 
 
 @dataclass(frozen=True)
 class RecentringSettings:
     """When and how circular training brings the cellbot back (travels in a JobSpec as JSON)."""
 
-    enabled: bool = True
-    # Re-centre when the cellbot is, or by the calibration's prediction of the coming sweep would get,
-    # farther than this from the start. The default keeps a 10x view (845 x 707 um) around a centred
-    # start and leaves a run without much drift untouched (the default scenario's sweeps reach ~220 um).
-    radius_um: float = 250.0
-    tolerance_um: float = 5.0  # a re-centring phase ends this close to the start
-    gain_per_s: float = 1.0  # wanted speed towards the start per um of distance (1/s)
-    max_s: float = 60.0  # a phase that has not arrived by then gives up; the sweeps go on from there
+    enabled: bool = setting(True, "re-centre between sweeps when needed")
+    radius_um: float = setting(
+        250.0, "re-centre when the cellbot is, or by the calibration's prediction of the coming sweep would get, "
+        "farther than this from the start; the default keeps a 10x view (845 x 707 um) around a centred start and "
+        "leaves a run without much drift untouched (the default scenario's sweeps reach ~220 um)", minimum=0.0)
+    tolerance_um: float = setting(5.0, "a re-centring phase ends this close to the start", above=0.0)
+    gain_per_s: float = setting(1.0, "wanted speed towards the start per um of distance (1/s)", above=0.0)
+    max_s: float = setting(60.0, "a phase that has not arrived by then gives up; the sweeps go on from there",
+                           above=0.0)
 
     def __post_init__(self) -> None:
-        if not (self.radius_um >= 0 and self.tolerance_um > 0 and self.gain_per_s > 0 and self.max_s > 0):
-            raise ValueError(f"recentring settings {self}: need radius_um >= 0 and tolerance_um, gain_per_s, "
-                             "max_s > 0")  # fmt: skip
+        check_bounds(self)
 
 
 class RecentringController:
