@@ -7,14 +7,20 @@ simulated rig would start moving.
 """
 
 import hashlib
+import socket
 import zipfile
 
 import cv2
 import numpy as np
 import pytest
 
+from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
 from cellbot.learning import CellbotModel, Dataset
+from cellbot.nodes.controller import ControllerNode
+from cellbot.rig import load_rig
+from cellbot.workflow.bus_session import JOB_SERVICE, JobReply
+from cellbot.workflow.jobs import JobSpec, PathSpec
 from cellbot.workflow.runlog import RunLog
 
 
@@ -159,3 +165,35 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(files, ca
     monkeypatch.setenv("CELLBOT_DEBUG", "1")
     assert main(argv) == 1
     assert "Traceback" in capsys.readouterr().err
+
+
+def test_a_live_controller_refuses_bad_jobs_before_they_start_and_stays_up(files, tmp_path):
+    """What a client that skips the CLI's checks could send: each refused with its reason, none
+    started, and the node takes a good job afterwards."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(f'name = "jobs"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n')
+    rig = load_rig(rig_file)
+    CellbotModel.fit(_circular_dataset("jobs"), with_gp=False).save(tmp_path / "m.npz")
+    track = dict(kind="track", log_path=str(tmp_path / "t.npz"), model_path=str(tmp_path / "m.npz"))
+    bad = {
+        "cannot write in /proc": JobSpec(**{**track, "log_path": "/proc/t.npz"}),
+        "is a folder": JobSpec(**{**track, "log_path": str(tmp_path)}),
+        "at least two distinct points": JobSpec(**track, path=PathSpec(str(files / "header_only.csv"))),
+        "workspace": JobSpec(**track, path=PathSpec(size_um=1e6)),
+        "reaches at most": JobSpec(**track, path=PathSpec(speed_um_s=1000.0)),
+        "image.png": JobSpec(**{**track, "model_path": str(files / "image.png")}),
+    }
+    with Bus(rig.bus, "controller", as_router=True) as bus, Bus(rig.bus, "workflow") as client:
+        node = ControllerNode(rig, bus)
+        node.setup()
+        for reason, spec in bad.items():
+            reply = JobReply.decode(client.request(JOB_SERVICE, spec.to_json().encode(), timeout_s=10.0))
+            assert not reply.accepted and reason in reply.error, (reason, reply.error)
+            node.step()
+            assert node._job is None
+        reply = JobReply.decode(client.request(JOB_SERVICE, JobSpec(**track).to_json().encode(), timeout_s=10.0))
+        assert reply.accepted, reply.error
+    assert not (tmp_path / "t.npz").exists()
