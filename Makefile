@@ -54,7 +54,7 @@ bench-quick: deps firmware harness
 test: deps firmware firmware-pio harness test-firmware bench-quick test-python
 
 demo: deps firmware harness
-	$(VENV)/bin/cellbot demo $(ARGS)
+	$(VENV)/bin/cellbot demo --force $(ARGS)
 
 bench: deps firmware harness
 	$(VENV)/bin/cellbot bench $(ARGS)

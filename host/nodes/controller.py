@@ -22,7 +22,7 @@ What it commands, in order of precedence:
   topic (ModelUpdate, from `cellbot learn fit --rig RIG`): closed-loop MPC on
   ReferencePoint messages (topic `reference`; the newest point held over the
   horizon, so whoever publishes them — an operator's click, a path player — owns
-  the path's timing).
+  the path's timing); a point outside the rig file's [workspace] holds the field off.
 - otherwise idle: field off, and the heartbeat says why. A lab's first day has
   no model: the controller idles, saying "no model yet: run collect circular,
   then learn fit", while jobs (circular collection first) run as usual. A model
@@ -269,6 +269,8 @@ class ControllerNode(Node):
             reason = f"robot state is {(now_ns - state.t_ns) * 1e-9:.2f} s old"
         elif reference is None:
             reason = "no reference point yet (publish ReferencePoint on the reference topic)"
+        elif outside := self.rig.workspace.outside([(reference.x_um, reference.y_um)]):
+            reason = f"reference refused: {outside}"
         if reason:
             self.detail = reason
             return FieldCommand(stop=True, source=self.NAME, reason=reason)

@@ -8,12 +8,14 @@ simulated rig would start moving.
 
 import hashlib
 import socket
+import time
 import zipfile
 
 import cv2
 import numpy as np
 import pytest
 
+from cellbot.bus.messages import FieldCommand, ReferencePoint, RobotState
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
 from cellbot.learning import CellbotModel, Dataset
@@ -167,16 +169,21 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(files, ca
     assert "Traceback" in capsys.readouterr().err
 
 
-def test_a_live_controller_refuses_bad_jobs_before_they_start_and_stays_up(files, tmp_path):
-    """What a client that skips the CLI's checks could send: each refused with its reason, none
-    started, and the node takes a good job afterwards."""
+def _live_rig(folder, extra=""):
+    """A rig file of its own on a free port, and a linear model learned on it."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "jobs"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n')
-    rig = load_rig(rig_file)
-    CellbotModel.fit(_circular_dataset("jobs"), with_gp=False).save(tmp_path / "m.npz")
+    CellbotModel.fit(_circular_dataset("jobs"), with_gp=False).save(folder / "m.npz")
+    rig_file = folder / "rig.toml"
+    rig_file.write_text(f'name = "jobs"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n{extra}')
+    return load_rig(rig_file)
+
+
+def test_a_live_controller_refuses_bad_jobs_before_they_start_and_stays_up(files, tmp_path):
+    """What a client that skips the CLI's checks could send: each refused with its reason, none
+    started, and the node takes a good job afterwards."""
+    rig = _live_rig(tmp_path)
     track = dict(kind="track", log_path=str(tmp_path / "t.npz"), model_path=str(tmp_path / "m.npz"))
     bad = {
         "cannot write in /proc": JobSpec(**{**track, "log_path": "/proc/t.npz"}),
@@ -197,3 +204,24 @@ def test_a_live_controller_refuses_bad_jobs_before_they_start_and_stays_up(files
         reply = JobReply.decode(client.request(JOB_SERVICE, JobSpec(**track).to_json().encode(), timeout_s=10.0))
         assert reply.accepted, reply.error
     assert not (tmp_path / "t.npz").exists()
+
+
+def test_a_live_controller_holds_the_field_off_for_a_reference_outside_the_workspace(tmp_path):
+    """A dashboard path of 1e9 um: the closed loop refuses the point instead of chasing it."""
+    rig = _live_rig(tmp_path, f'[control]\nmodel = "{tmp_path / "m.npz"}"\n')
+    with Bus(rig.bus, "controller", as_router=True) as bus, Bus(rig.bus, "dashboard") as client:
+        node = ControllerNode(rig, bus)
+        node.setup()
+        commands = bus.subscribe(FieldCommand)
+        states, references = client.publisher(RobotState), client.publisher(ReferencePoint)
+        seen = []
+        for _ in range(100):
+            states.put(RobotState(t_ns=time.monotonic_ns(), x_um=0.0, y_um=0.0, vx_um_s=0.0, vy_um_s=0.0, valid=True))
+            references.put(ReferencePoint(x_um=1e9, y_um=0.0))
+            node.step()
+            command = commands.get(timeout_s=5.0)
+            seen.append((command.stop, command.reason) if command else None)
+            if command and command.reason.startswith("reference refused"):
+                break
+        assert command.stop and "outside the workspace" in command.reason, seen
+        assert all(stop for stop, _ in filter(None, seen)), seen  # never a field-on command
