@@ -196,17 +196,26 @@ def test_genicam_without_a_camera_or_producer_is_a_clear_error(harvesters, monke
         source("genicam")
 
 
-def test_cellbot_node_camera_with_a_missing_file_exits_2_with_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("name, message", [
+    ("/no/such/run.avi", "camera source 'file:/no/such/run.avi': no such file"),
+    ("{d}/one.png", "is a single image, not a recording; give a video file or a glob of images"),
+    ("{d}/empty.avi", "OpenCV cannot decode it"),
+])  # fmt: skip
+def test_cellbot_node_camera_with_a_file_it_cannot_play_exits_2_with_one_line(tmp_path, capsys, name, message):
+    """Never a silent exit 0: a missing file, a single image, a video without a frame."""
     import socket
 
     from cellbot.bus.zenoh_bus import Bus, BusConfig
 
+    cv2.imwrite(str(tmp_path / "one.png"), np.zeros((32, 32), np.uint8))
+    writer = cv2.VideoWriter(str(tmp_path / "empty.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 32))
+    writer.release()  # a valid container with no frame in it
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         router = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     rig = tmp_path / "rig.toml"
-    rig.write_text(f'name = "t"\n[bus]\nrouter = "{router}"\n[camera]\nsource = "file:/no/such/run.avi"\n')
+    rig.write_text(f'name = "t"\n[bus]\nrouter = "{router}"\n[camera]\nsource = "file:{name.format(d=tmp_path)}"\n')
     with Bus(BusConfig(rig="t", router=router), "router", as_router=True):
         assert main(["node", "camera", "--rig", str(rig)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "camera source 'file:/no/such/run.avi': no such file" in err
+    assert err.count("\n") == 0 and message in err, err
