@@ -30,6 +30,7 @@ try:
 except ImportError:  # a zenoh build without shared memory: payloads go as plain copies
     _shm = None
 
+from ..errors import DeviceError
 from .messages import BusMessage, BusMessageError, Frame
 
 
@@ -84,7 +85,7 @@ class BusConfig:
         return {**login, "dictionary_file": str(self.credentials_file)} if as_router else login
 
 
-class BusUnavailable(ConnectionError):
+class BusUnavailable(DeviceError, ConnectionError):
     """No router answers at the rig's bus endpoint."""
 
 

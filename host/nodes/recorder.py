@@ -44,6 +44,7 @@ from mcap.writer import Writer
 
 from ..bus.messages import ALL_TYPES, BusMessageError, Frame, NodeHeartbeat
 from ..bus.zenoh_bus import Inbox
+from ..errors import DataError
 from .base import Node
 
 log = logging.getLogger("cellbot.recorder")
@@ -73,7 +74,7 @@ OPAQUE_JSON_SCHEMA = json.dumps({
 FRAME_ID = "camera"
 
 
-class LogError(ValueError):
+class LogError(DataError):
     """A file that is not a cellbot log."""
 
 

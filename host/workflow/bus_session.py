@@ -23,6 +23,7 @@ import numpy as np
 
 from ..bus.messages import JobStatus, ModelUpdate, RobotState
 from ..bus.zenoh_bus import Bus, BusUnavailable
+from ..errors import UserError
 from ..rig import RigConfig
 from .jobs import JobSpec, Progress
 from .runlog import RunLog
@@ -39,7 +40,7 @@ DELIVERY_S = 0.5  # the session stays open this long after the put, so that it i
 NAN2 = np.array([math.nan, math.nan])
 
 
-class JobFailed(RuntimeError):
+class JobFailed(UserError):
     """The controller refused or aborted a job; the message says why."""
 
 

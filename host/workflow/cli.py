@@ -138,14 +138,10 @@ def _executor(args, rig):
         with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
             yield LocalExecutor(session, rig)
     else:
-        from ..bus.zenoh_bus import BusUnavailable
-        from .bus_session import BusExecutor, JobFailed
+        from .bus_session import BusExecutor
 
-        try:
-            with BusExecutor(rig) as executor:
-                yield executor
-        except (BusUnavailable, JobFailed) as exc:
-            raise UserError(str(exc)) from None
+        with BusExecutor(rig) as executor:
+            yield executor
 
 
 def _demo(args) -> int:

@@ -71,7 +71,9 @@ class PathSpec:
             message = str(exc)
             raise UserError(message if self.name in message else f"--path {self.name}: {message}") from None
         if workspace is not None:
-            problem = workspace.too_small_for(path.points_um) or (start_um is not None and workspace.outside(path.points_um))
+            problem = workspace.too_small_for(path.points_um)
+            if not problem and start_um is not None:
+                problem = workspace.outside(path.points_um)
             if problem:
                 raise UserError(f"{self._described(start_um)}: {problem}; {self._smaller()} or widen the workspace")
         if path.duration_s > MAX_TRACK_S:
