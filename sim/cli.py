@@ -35,10 +35,8 @@ def register(sub) -> None:
                              "to it (started by a supervisor); off: publish no frames (default: router)")
     parser.add_argument("--seed", type=option(int, minimum=0),
                         help="seed of the physics and camera noise (default: the scenario's)")
-    parser.add_argument("--fps", type=option(float, above=0.0, maximum=1000.0),
-                        help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
-    parser.add_argument("--duration", type=option(float, above=0.0),
-                        help="stop after this many seconds (default: run until Ctrl-C)")
+    parser.add_argument("--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     parser.add_argument("--driver-config", type=Path,
                         help="python firmware only: JSON file the emulated EEPROM lives in (default: memory)")
     parser.add_argument("--follow-driver", action="store_true",

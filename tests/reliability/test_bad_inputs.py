@@ -100,7 +100,8 @@ CASES = {
     "--speed nan (replay)": (["replay", "{d}/x.mcap", "--speed", "nan"], ["--speed"]),
     "--speed 1000 (unreachable)": (T + ["--out", "{d}/t.npz", "--speed", "1000"], ["--speed", "reaches at most"]),
     "--size 0": (T + ["--out", "{d}/t.npz", "--size", "0"], ["--size"]),
-    "--fps nan (sim)": (["sim", "--fps", "nan"], ["--fps"]),
+    "--fps nan (sim)": (["sim", "--bus", "off", "--fps", "nan"], ["--fps"]),
+    "--seed -1 (sim)": (["sim", "--bus", "off", "--seed", "-1"], ["--seed"]),
     "--seconds -1 (status)": (["status", "--seconds", "-1"], ["--seconds"]),
     "not hex (protocol)": (["protocol", "decode", "zz"], ["not hex"]),
     # guards: workspace bounds and job limits
@@ -216,7 +217,8 @@ def test_a_live_controller_holds_the_field_off_for_a_reference_outside_the_works
         states, references = client.publisher(RobotState), client.publisher(ReferencePoint)
         seen = []
         for _ in range(100):
-            states.put(RobotState(t_ns=time.monotonic_ns(), x_um=0.0, y_um=0.0, vx_um_s=0.0, vy_um_s=0.0, valid=True))
+            states.put(RobotState(t_ns=time.monotonic_ns(), x_um=0.0, y_um=0.0, vx_um_s=0.0, vy_um_s=0.0,
+                                  valid=True))  # fmt: skip
             references.put(ReferencePoint(x_um=1e9, y_um=0.0))
             node.step()
             command = commands.get(timeout_s=5.0)
