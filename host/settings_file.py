@@ -41,7 +41,7 @@ def check_value(name: str, value, *, minimum=None, maximum=None, above=None, cho
         if maximum is not None and v > maximum:
             raise ValueError(f"{name} = {value!r} is above {maximum}; use a value <= {maximum}")
         if above is not None and v <= above:
-            raise ValueError(f"{name} = {value!r}; use a value > {above}")
+            raise ValueError(f"{name} = {value!r} is not above {above}; use a value > {above}")
 
 
 def check_bounds(section) -> None:
@@ -49,6 +49,15 @@ def check_bounds(section) -> None:
     for f in dataclasses.fields(section):
         bounds = {k: f.metadata.get(k) for k in ("minimum", "maximum", "above", "choices")}
         check_value(f.name, getattr(section, f.name), **bounds)
+
+
+def validate(section) -> None:
+    """The whole check of a settings section, however it was made (file, dashboard tuning, code):
+    every field's bounds, then the section's own `check()` for rules across fields."""
+    check_bounds(section)
+    check = getattr(section, "check", None)
+    if check is not None:
+        check()
 
 
 def option(kind: type = float, **bounds):
@@ -108,10 +117,7 @@ def from_table(cls: type, table: dict, where: str):
     except (TypeError, ValueError) as exc:
         raise SettingsError(f"{where}: {exc}") from None
     try:
-        check_bounds(obj)
-        check = getattr(obj, "check", None)
-        if check is not None:
-            check()
+        validate(obj)
     except ValueError as exc:
         raise SettingsError(f"{where}: {exc}") from None
     return obj

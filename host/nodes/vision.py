@@ -25,6 +25,7 @@ import cv2
 from ..bus.messages import Detection, Frame, VisionPick, VisionSettingsUpdate, VisionStatus
 from ..bus.zenoh_bus import Inbox
 from ..rig import VisionSettings
+from ..settings_file import validate
 from ..vision import CellbotTracker, PixelToStage
 from .base import HEARTBEAT_PERIOD_S, Node
 
@@ -124,7 +125,7 @@ def updated_settings(current: VisionSettings, update: VisionSettingsUpdate) -> V
         changes[f.name] = kind(value)
     settings = dataclasses.replace(current, **changes)
     try:
-        settings.check()
+        validate(settings)
     except ValueError as exc:
         raise ValueError(f"vision settings refused: {exc}; nothing changed") from None
     return settings

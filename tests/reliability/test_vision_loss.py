@@ -74,5 +74,5 @@ def test_a_detection_timeout_shorter_than_a_frame_is_refused(tmp_path):
 
     rig = tmp_path / "rig.toml"
     rig.write_text("[safety]\ndetection_timeout_ms = 20\n")
-    with pytest.raises(SettingsError, match="rig.toml.*detection_timeout_ms must be >= 100"):
+    with pytest.raises(SettingsError, match="rig.toml.*detection_timeout_ms = 20 is below 100"):
         load_rig(rig)

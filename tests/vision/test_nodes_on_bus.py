@@ -283,7 +283,7 @@ def test_settings_updates_follow_the_rig_files_rules():
     assert updated_settings(vision, VisionSettingsUpdate(threshold=90.0, roi_px=128)) == VisionSettings(
         threshold=90, roi_px=128)
     for update, match in [(VisionSettingsUpdate(min_area_px=6000), "need 0 < min_area_px < max_area_px"),
-                          (VisionSettingsUpdate(threshold=300), "threshold is a gray level 0..255"),
+                          (VisionSettingsUpdate(threshold=300), "threshold = 300 is above 255"),
                           (VisionSettingsUpdate(blur_px=2.5), "blur_px = 2.5 must be a whole number"),
                           (VisionSettingsUpdate(dark_contrast="lots"), "dark_contrast = 'lots' is not a number"),
                           (VisionSettingsUpdate(roi_px=float("nan")), "roi_px = nan is not a number")]:

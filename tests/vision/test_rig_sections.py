@@ -26,10 +26,10 @@ def test_sections_build_the_tracker_calibration_and_estimator(tmp_path):
     ("[vision]\nmin_area_px = 500\nmax_area_px = 100\n", "vision: need 0 < min_area_px < max_area_px"),
     ("[vision]\nthreshhold = 3\n", "vision: unknown key(s) threshhold"),
     ("[calibration]\norigin_px = [1.0]\n", "calibration: origin_px is [x, y]"),
-    ("[calibration]\num_per_px = -1\n", "calibration: um_per_px must be a positive number"),
+    ("[calibration]\num_per_px = -1\n", "calibration: um_per_px = -1.0 is not above 0.0"),
     ("[estimator]\nwindow = 3\npolyorder = 2\n", "estimator: need polyorder >= 1 and window >= polyorder + 2"),
     ("[camera]\nroi = [0, 0, 0, 10]\n", "camera: roi is [x, y, width, height]"),
-    ("[camera]\nexposure_us = -5\n", "camera: exposure_us must be >= 0"),
+    ("[camera]\nexposure_us = -5\n", "camera: exposure_us = -5.0 is below 0.0"),
 ])  # fmt: skip
 def test_bad_settings_name_the_file_and_section(tmp_path, body, field):
     with pytest.raises(SettingsError) as info:

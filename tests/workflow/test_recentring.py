@@ -171,7 +171,7 @@ def test_recentring_settings_travel_in_the_job_spec_and_bad_ones_are_refused():
     old = json.loads(spec.to_json())
     del old["recentring"]
     assert JobSpec.from_json(json.dumps(old)).recentring == RecentringSettings()
-    with pytest.raises(ValueError, match="radius_um >= 0"):
+    with pytest.raises(ValueError, match="radius_um = -1.0 is below 0.0"):
         RecentringSettings(radius_um=-1.0)
 
 
