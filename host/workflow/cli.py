@@ -173,7 +173,7 @@ def _path_spec(**fields):
     try:
         return PathSpec(**fields)
     except ValueError as exc:
-        raise UserError(f"{_option_names(str(exc))}") from None
+        raise UserError(_option_names(str(exc))) from None
 
 
 def _option_names(message: str) -> str:
@@ -190,14 +190,10 @@ def _outputs(args, *paths: Path, inputs=()) -> None:
         check_output(path, inputs=inputs, force=args.force)
 
 
-def _run_log_of(out: Path) -> Path:
-    return out.with_name(out.stem + ".run.npz")
-
-
 def _collect(args) -> int:
     from .jobs import JobSpec
     from .recentring import RecentringSettings
-    from .steps import collect_circular
+    from .steps import collect_circular, run_log_of
 
     rig = _load_rig(args.rig)
     out = Path(args.out).absolute()
@@ -206,7 +202,7 @@ def _collect(args) -> int:
         JobSpec("circular", str(out), sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep)
     except ValueError as exc:
         raise UserError(_option_names(str(exc))) from None
-    _outputs(args, out, _run_log_of(out))
+    _outputs(args, out, run_log_of(out))
     with _executor(args, rig) as executor, _progress() as stage:
         try:
             _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
@@ -220,8 +216,9 @@ def _collect(args) -> int:
 def _kept_after_interrupt(out: Path) -> str:
     """Turn an interrupted collection's run log into its dataset; say what was kept."""
     from .runlog import RunLog
+    from .steps import run_log_of
 
-    log_path = _run_log_of(out)
+    log_path = run_log_of(out)
     try:
         log = RunLog.load(log_path)
         dataset = log.to_dataset()
@@ -261,18 +258,18 @@ def _track(args) -> int:
 
 def _iterate(args) -> int:
     from .jobs import JobSpec, check_job
-    from .steps import iterate, track
+    from .steps import iterate, run_log_of, track
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model).absolute()
     model = _load_model(model_path)
     spec = _path_spec(name=args.path, speed_um_s=args.speed)
     out = Path(args.out).absolute()
-    _outputs(args, out, _run_log_of(out), inputs=[model_path])
-    check_job(JobSpec("track", str(_run_log_of(out)), model_path=str(model_path), mode=rig.control.mode, path=spec),
+    _outputs(args, out, run_log_of(out), inputs=[model_path])
+    check_job(JobSpec("track", str(run_log_of(out)), model_path=str(model_path), mode=rig.control.mode, path=spec),
               rig)
     with _executor(args, rig) as executor, _progress() as stage:
-        log, _ = track(executor, model_path, rig.control.mode, spec, _run_log_of(out),
+        log, _ = track(executor, model_path, rig.control.mode, spec, run_log_of(out),
                        on_period=stage("track for iterative training"))  # fmt: skip
     refined, added = iterate(model, [log])
     refined.save(out)

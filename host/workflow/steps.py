@@ -23,14 +23,15 @@ TOLERANCE_UM = 10.0
 MIN_TRAINING_COVERAGE = 0.9  # below this share of periods with the cellbot seen, collect_circular warns
 log_warning = logging.getLogger(__name__).warning
 
-__all__ = ["collect_circular", "fit_model", "track", "metrics_of", "iterate", "PathSpec", "TOLERANCE_UM"]
+__all__ = ["collect_circular", "run_log_of", "fit_model", "track", "metrics_of", "iterate", "PathSpec",
+           "TOLERANCE_UM"]
 
 
 def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_per_sweep: int = 160,
                      recentring: RecentringSettings | None = None,
                      on_period: Progress | None = None) -> tuple[RunLog, Dataset]:  # fmt: skip
     """Circular training: the run log (checkpointed, `out` with .run.npz) and the dataset (`out`)."""
-    spec = JobSpec("circular", str(out.with_name(out.stem + ".run.npz")), sweeps=sweeps,
+    spec = JobSpec("circular", str(run_log_of(out)), sweeps=sweeps,
                    steps_per_sweep=steps_per_sweep, name=out.stem,
                    recentring=recentring or RecentringSettings())  # fmt: skip
     log = executor.run(spec, on_period)
@@ -43,6 +44,11 @@ def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_pe
                     f"carried out of view); the data covers up to {top:g} Hz and the model extrapolates "
                     "above that: re-centre the cellbot or shorten the run")  # fmt: skip
     return log, dataset
+
+
+def run_log_of(out: Path) -> Path:
+    """Where the run log of a command writing `out` goes: beside it, as <stem>.run.npz."""
+    return out.with_name(out.stem + ".run.npz")
 
 
 def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) -> CellbotModel:
