@@ -18,7 +18,7 @@ from cellbot.sim.lockstep import LockstepRig
 from cellbot.sim.scenario import load_default
 from cellbot.workflow.jobs import LocalExecutor
 from cellbot.workflow.runlog import RunLog
-from cellbot.workflow.steps import collect_circular
+from cellbot.workflow.steps import collect_circular, metrics_of
 
 pytestmark = pytest.mark.slow
 
@@ -53,18 +53,29 @@ def test_the_same_model_on_its_own_scenario_runs_to_the_end(default_model, tmp_p
     assert "stopped" not in RunLog.load(out).metadata
 
 
-def test_ctrl_c_during_circular_training_keeps_a_dataset_that_loads(tmp_path):
-    out = tmp_path / "c.npz"
-    proc = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "collect", "circular", "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    run_log = tmp_path / "c.run.npz"
+def _interrupt_once_checkpointed(argv, checkpoint):
+    """Run `cellbot argv`, Ctrl-C it once its run log has a checkpoint on disk; (exit code, stderr lines)."""
+    proc = subprocess.Popen([sys.executable, "-m", "cellbot.cli", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 120
-    while not run_log.exists() and time.monotonic() < deadline and proc.poll() is None:
+    while not checkpoint.exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-    assert run_log.exists(), "no checkpoint of the run log appeared"
+    assert checkpoint.exists(), "no checkpoint of the run log appeared"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    lines = err.strip().splitlines()
-    assert proc.returncode == 130 and len(lines) == 1 and "interrupted" in lines[-1], err
-    assert str(out) in lines[-1] and "cellbot learn fit" in lines[-1]
-    assert len(Dataset.load(out)) > 0 and len(RunLog.load(run_log)) > 0
+    return proc.returncode, err.strip().splitlines()
+
+
+def test_ctrl_c_during_circular_training_keeps_a_dataset_that_loads(tmp_path):
+    out = tmp_path / "c.npz"
+    code, lines = _interrupt_once_checkpointed(["collect", "circular", "--out", str(out)], tmp_path / "c.run.npz")
+    assert code == 130 and len(lines) == 1 and "interrupted" in lines[0], lines
+    assert str(out) in lines[0] and "cellbot learn fit" in lines[0]
+    assert len(Dataset.load(out)) > 0 and len(RunLog.load(tmp_path / "c.run.npz")) > 0
+
+
+def test_ctrl_c_during_tracking_keeps_a_run_log_with_metrics(default_model, tmp_path):
+    out = tmp_path / "t.npz"
+    code, lines = _interrupt_once_checkpointed(["track", "--model", str(default_model), "--out", str(out)], out)
+    assert code == 130 and len(lines) == 1 and str(out) in lines[0] and "cellbot report" in lines[0], lines
+    assert metrics_of(RunLog.load(out)).samples >= 50  # at least the first checkpoint's periods
