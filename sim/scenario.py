@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cellbot.settings_file import SettingsError, from_table
-from cellbot.settings_file import check_bounds as _check_bounds
 from cellbot.settings_file import setting as _param
 
 FORMAT_VERSION = 1
@@ -75,7 +74,6 @@ class PhysicsParams:
     start_y_um: float = _param(0.0, "initial stage y of the bot (um)")
 
     def check(self) -> None:
-        _check_bounds(self)
         if self.field_sample_s > self.substep_s:
             raise ValueError(f"field_sample_s = {self.field_sample_s} exceeds substep_s = {self.substep_s}; "
                              "make it <= substep_s")
@@ -130,9 +128,6 @@ class CameraParams:
     drop_probability: float = _param(0.0, "probability that a frame is dropped (render returns None)",
                                      minimum=0.0, maximum=1.0)
 
-    def check(self) -> None:
-        _check_bounds(self)
-
 
 @dataclass(frozen=True)
 class RigParams:
@@ -147,7 +142,6 @@ class RigParams:
                                     minimum=1000.0)
 
     def check(self) -> None:
-        _check_bounds(self)
         if len(self.coil_wiring) != 6:
             raise ValueError(f"coil_wiring has {len(self.coil_wiring)} entries; give 6, for +X -X +Y -Y +Z -Z")
 
