@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import FieldCommand, ReferencePoint, RobotState
+from cellbot.bus.messages import FieldCommand, JobStatus, ReferencePoint, RobotState
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
 from cellbot.learning import CellbotModel, Dataset
@@ -227,3 +227,28 @@ def test_a_live_controller_holds_the_field_off_for_a_reference_outside_the_works
                 break
         assert command.stop and "outside the workspace" in command.reason, seen
         assert all(stop for stop, _ in filter(None, seen)), seen  # never a field-on command
+
+
+def test_a_live_controller_stops_a_runaway_job_and_says_why(tmp_path):
+    """The job runs in the controller node: a cellbot that keeps moving away from the path while
+    the model predicts it approaches ends the job as failed, field off, run log kept."""
+    rig = _live_rig(tmp_path)
+    spec = JobSpec("track", str(tmp_path / "t.npz"), model_path=str(tmp_path / "m.npz"), path=PathSpec(size_um=30.0))
+    with Bus(rig.bus, "controller", as_router=True) as bus, Bus(rig.bus, "workflow") as client:
+        node = ControllerNode(rig, bus)
+        node.setup()
+        jobs, commands = client.subscribe(JobStatus, depth=1024), bus.subscribe(FieldCommand, newest_only=True)
+        states = client.publisher(RobotState)
+        assert JobReply.decode(client.request(JOB_SERVICE, spec.to_json().encode(), timeout_s=10.0)).accepted
+        ended = None
+        for k in range(400):  # the path starts at its right tip and runs left; the cellbot runs right
+            states.put(RobotState(t_ns=time.monotonic_ns(), x_um=2.0 * k, y_um=0.0, vx_um_s=20.0, vy_um_s=0.0,
+                                  valid=True))  # fmt: skip
+            node.step()
+            while (status := jobs.get(0)) is not None:
+                ended = status if status.state in ("done", "failed") else ended
+            if ended:
+                break
+    assert ended is not None and ended.state == "failed" and "runaway" in ended.error and "handedness" in ended.error
+    assert commands.get(timeout_s=5.0).stop  # field off
+    assert RunLog.load(tmp_path / "t.npz").metadata["stopped"] == ended.error
