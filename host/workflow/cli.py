@@ -251,7 +251,8 @@ def _track(args) -> int:
         try:
             _, metrics = track(executor, model_path, mode, spec, out, on_period=stage(f"track ({mode})"))
         except KeyboardInterrupt:
-            raise Interrupted(f"the run so far is in {out} (`cellbot report` reads it)") from None
+            kept = f"the run so far is in {out} (`cellbot report` reads it)" if out.exists() else "nothing recorded yet"
+            raise Interrupted(kept) from None
     print(json.dumps(metrics.to_dict(), indent=1))
     return 0
 
