@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
 def _say(args, line: str, debug: bool) -> None:
     if debug:
         traceback.print_exc()
-    print(f"cellbot {args.command}: {' '.join(line.split())}", file=sys.stderr)
+    print(f"cellbot {args.command}: {line}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # `python -m cellbot.cli`, as the supervisor starts nodes
