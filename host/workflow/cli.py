@@ -207,10 +207,14 @@ def _collect(args) -> int:
         try:
             _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
                                           recentring=recentring, on_period=stage("circular training"))
-        except KeyboardInterrupt:
-            raise Interrupted(_kept_after_interrupt(out)) from None
+        except KeyboardInterrupt as exc:  # live: JobInterrupted says whether the controller confirmed the abort
+            raise Interrupted(_joined(exc, _kept_after_interrupt(out))) from None
     print(f"{len(dataset)} samples -> {out}")
     return 0
+
+
+def _joined(interrupt: KeyboardInterrupt, kept: str) -> str:
+    return f"{interrupt}; {kept}" if str(interrupt) else kept
 
 
 def _kept_after_interrupt(out: Path) -> str:
@@ -250,9 +254,9 @@ def _track(args) -> int:
     with _executor(args, rig) as executor, _progress() as stage:
         try:
             _, metrics = track(executor, model_path, mode, spec, out, on_period=stage(f"track ({mode})"))
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             kept = f"the run so far is in {out} (`cellbot report` reads it)" if out.exists() else "nothing recorded yet"
-            raise Interrupted(kept) from None
+            raise Interrupted(_joined(exc, kept)) from None
     print(json.dumps(metrics.to_dict(), indent=1))
     return 0
 
