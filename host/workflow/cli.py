@@ -228,6 +228,8 @@ def _kept_after_interrupt(out: Path) -> str:
         dataset = log.to_dataset()
     except DataError as exc:
         return f"nothing to keep ({exc})"
+    if not len(dataset):
+        return f"after {len(log)} periods: kept the run log {log_path}, too short for samples; collect again"
     dataset.save(out)
     return (f"after {len(log)} periods: kept the run log {log_path} and its {len(dataset)} samples "
             f"as the dataset {out} (fit it with `cellbot learn fit {out.name} --out model.npz`, or collect again)")

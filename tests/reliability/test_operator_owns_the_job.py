@@ -71,7 +71,9 @@ def test_ctrl_c_in_the_client_aborts_the_job_and_turns_the_field_off(stack):
     print(f"\nfield off {1000 * elapsed_s:.0f} ms after Ctrl-C in `cellbot collect --live`")
     assert elapsed_s < BOUND_S and stack.driver.state.name == "IDLE"
     assert client.returncode == 130 and "Traceback" not in err
-    assert err.strip().splitlines()[-1] == "cellbot collect: interrupted: job circular aborted, field off"
+    last = err.strip().splitlines()[-1]  # then what was kept of the run
+    assert last.startswith("cellbot collect: interrupted: job circular aborted, field off; after "), last
+    assert "interrupted.run.npz" in last
 
 
 def test_a_killed_client_aborts_its_job(stack):
