@@ -17,6 +17,8 @@ import signal
 import sys
 from pathlib import Path
 
+from cellbot.settings_file import option
+
 from .rig import FIRMWARE_BACKENDS, BackendUnavailable, RealTimeRunner, SimulatedRig
 
 BUS_MODES = ("router", "peer", "off")
@@ -31,7 +33,8 @@ def register(sub) -> None:
     parser.add_argument("--bus", choices=BUS_MODES, default="router",
                         help="router: be the bus router at the rig file's endpoint (running alone); peer: connect "
                              "to it (started by a supervisor); off: publish no frames (default: router)")
-    parser.add_argument("--seed", type=int, help="seed of the physics and camera noise (default: the scenario's)")
+    parser.add_argument("--seed", type=option(int, minimum=0),
+                        help="seed of the physics and camera noise (default: the scenario's)")
     parser.add_argument("--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     parser.add_argument("--driver-config", type=Path,
@@ -44,7 +47,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     """Start the rig, print where it is, serve until Ctrl-C or --duration."""
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
     from cellbot.rig import SettingsError, load_rig
 
     if args.fps is not None and not args.fps > 0:
@@ -91,7 +94,7 @@ def run(args) -> int:
 def _follow_driver(args, rig_config) -> int:
     """The simulated cellbot and camera moved by the field the rig's real driver reports."""
     from cellbot.bus.messages import FirmwareStatus
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     if args.bus == "off" or args.firmware or args.driver_config:
         raise UserError("--follow-driver follows a real driver over the bus: leave out --bus off, --firmware and "
@@ -135,7 +138,7 @@ def _serve(runner, duration_s) -> None:
 
 def _bus(rig_config, node: str, as_router: bool):
     from cellbot.bus.zenoh_bus import Bus, BusUnavailable
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     try:
         return Bus(rig_config.bus, node, as_router=as_router)
@@ -150,7 +153,7 @@ def _frame_publisher(bus, rig_config):
     cellbot where vision's newest Detection puts it, and whole frames as the rig file says.
     """
     from cellbot.bus.messages import Detection, Frame
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
     from cellbot.nodes.tracking_window import TrackingWindow
 
     try:
@@ -173,7 +176,7 @@ def _frame_publisher(bus, rig_config):
 
 
 def _load_scenario(name_or_path: str | None):
-    from cellbot.cli import UserError
+    from cellbot.errors import UserError
 
     from . import scenario
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cellbot.settings_file import SettingsError, from_table
+from cellbot.settings_file import setting as _param
 
 FORMAT_VERSION = 1
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -24,31 +25,6 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 class ScenarioError(SettingsError):
     """A scenario file that cannot be used; the message names the file, the field and the fix."""
-
-
-def _param(default, doc: str, *, minimum=None, maximum=None, above=None, choices=None):
-    """A documented field; the bounds are checked when a scenario is built."""
-    meta = {"doc": doc, "minimum": minimum, "maximum": maximum, "above": above, "choices": choices}
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
-
-
-def _check_bounds(section) -> None:
-    for f in dataclasses.fields(section):
-        value, meta = getattr(section, f.name), f.metadata
-        values = value if isinstance(value, list) else [value]
-        for v in values:
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{f.name} = {value!r} is not finite; give a finite number")
-            if meta.get("choices") is not None and v not in meta["choices"]:
-                raise ValueError(f"{f.name} = {value!r}; use one of {', '.join(map(str, meta['choices']))}")
-            if meta.get("minimum") is not None and v < meta["minimum"]:
-                raise ValueError(f"{f.name} = {value!r} is below {meta['minimum']}; use a value >= {meta['minimum']}")
-            if meta.get("maximum") is not None and v > meta["maximum"]:
-                raise ValueError(f"{f.name} = {value!r} is above {meta['maximum']}; use a value <= {meta['maximum']}")
-            if meta.get("above") is not None and v <= meta["above"]:
-                raise ValueError(f"{f.name} = {value!r}; use a value > {meta['above']}")
 
 
 @dataclass(frozen=True)
@@ -98,7 +74,6 @@ class PhysicsParams:
     start_y_um: float = _param(0.0, "initial stage y of the bot (um)")
 
     def check(self) -> None:
-        _check_bounds(self)
         if self.field_sample_s > self.substep_s:
             raise ValueError(f"field_sample_s = {self.field_sample_s} exceeds substep_s = {self.substep_s}; "
                              "make it <= substep_s")
@@ -153,9 +128,6 @@ class CameraParams:
     drop_probability: float = _param(0.0, "probability that a frame is dropped (render returns None)",
                                      minimum=0.0, maximum=1.0)
 
-    def check(self) -> None:
-        _check_bounds(self)
-
 
 @dataclass(frozen=True)
 class RigParams:
@@ -170,7 +142,6 @@ class RigParams:
                                     minimum=1000.0)
 
     def check(self) -> None:
-        _check_bounds(self)
         if len(self.coil_wiring) != 6:
             raise ValueError(f"coil_wiring has {len(self.coil_wiring)} entries; give 6, for +X -X +Y -Y +Z -Z")
 

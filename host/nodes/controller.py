@@ -22,7 +22,7 @@ What it commands, in order of precedence:
   topic (ModelUpdate, from `cellbot learn fit --rig RIG`): closed-loop MPC on
   ReferencePoint messages (topic `reference`; the newest point held over the
   horizon, so whoever publishes them — an operator's click, a path player — owns
-  the path's timing).
+  the path's timing); a point outside the rig file's [workspace] holds the field off.
 - otherwise idle: field off, and the heartbeat says why. A lab's first day has
   no model: the controller idles, saying "no model yet: run collect circular,
   then learn fit", while jobs (circular collection first) run as usual. A model
@@ -45,8 +45,9 @@ import numpy as np
 from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
 from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
+from ..errors import CellbotError
 from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
-from ..workflow.jobs import JobSpec, build_experiment
+from ..workflow.jobs import JobSpec, build_experiment, check_job
 from .base import Node
 
 log = logging.getLogger("cellbot.controller")
@@ -64,7 +65,7 @@ class ControllerNode(Node):
 
     def __init__(self, rig, bus, *, clock=time.monotonic):
         super().__init__(rig, bus)
-        from ..cli import UserError
+        from ..errors import UserError
 
         self.clock = clock
         cfg = rig.control
@@ -158,6 +159,10 @@ class ControllerNode(Node):
             spec = JobSpec.from_json(payload.decode())
         except (ValueError, TypeError, UnicodeDecodeError) as exc:
             return JobReply(False, error=f"not a job request ({exc})").encode()
+        try:
+            check_job(spec, self.rig)  # its files, path and speed, before anything moves
+        except CellbotError as exc:
+            return JobReply(False, error=str(exc)).encode()
         with self._lock:
             if self._job is not None or self._pending is not None:
                 return JobReply(False, error="a job is already running; abort it first (`cellbot abort`)").encode()
@@ -211,11 +216,11 @@ class ControllerNode(Node):
                 return FieldCommand(stop=True, source=self.NAME, reason="job waiting for the rig")
             try:
                 experiment = build_experiment(spec, self.rig, obs.position_um)
-            except (ValueError, OSError) as exc:
+            except (CellbotError, ValueError, OSError) as exc:
                 return self._end_job("failed", str(exc))
             self._job = (job_id, spec, experiment, started)
-        if experiment.done:  # the last period has passed
-            return self._end_job("done", "")
+        if experiment.done:  # the last period has passed, or a guard stopped the run
+            return self._end_job("failed" if experiment.stopped else "done", experiment.stopped)
         if self._held:
             return self._end_job("failed", f"the supervisor holds the field off: {self._reason_held}")
         command = experiment.step(obs)
@@ -264,6 +269,8 @@ class ControllerNode(Node):
             reason = f"robot state is {(now_ns - state.t_ns) * 1e-9:.2f} s old"
         elif reference is None:
             reason = "no reference point yet (publish ReferencePoint on the reference topic)"
+        elif outside := self.rig.workspace.outside([(reference.x_um, reference.y_um)]):
+            reason = f"reference refused: {outside}"
         if reason:
             self.detail = reason
             return FieldCommand(stop=True, source=self.NAME, reason=reason)

@@ -13,7 +13,7 @@ import pytest
 
 from cellbot.control.command import FieldCommand
 from cellbot.control.script import CommandScript
-from cellbot.learning.errors import DataError
+from cellbot.errors import DataError
 from cellbot.rig import load_rig
 from cellbot.workflow.experiment import ScriptPolicy
 from cellbot.workflow.jobs import JobSpec, LocalExecutor, build_experiment
@@ -171,7 +171,7 @@ def test_recentring_settings_travel_in_the_job_spec_and_bad_ones_are_refused():
     old = json.loads(spec.to_json())
     del old["recentring"]
     assert JobSpec.from_json(json.dumps(old)).recentring == RecentringSettings()
-    with pytest.raises(ValueError, match="radius_um >= 0"):
+    with pytest.raises(ValueError, match="radius_um = -1.0 is below 0.0"):
         RecentringSettings(radius_um=-1.0)
 
 
