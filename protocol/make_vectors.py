@@ -18,6 +18,7 @@ from pathlib import Path
 from cobs import cobs
 
 from . import codec as p
+from . import synthesis
 from .definition import DEFINITIONS
 
 VECTOR_FILE = Path(__file__).with_name("vectors") / "vectors.json"
@@ -34,11 +35,12 @@ EXAMPLES: dict[str, dict] = {
     "GET_CONFIG": {},
     "SET_CONFIG": DEFAULT_CONFIG,
     "SAVE_CONFIG": {},
+    "GET_FIELD_SAMPLE": {},
     "INFO": dict(
         protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
-        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=15, coil_count=6,
+        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=31, coil_count=6,
         f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
-        synthesis_rate_hz=10000,
+        synthesis_rate_hz=8000,
     ),  # fmt: skip
     "CONFIG": DEFAULT_CONFIG,
     "ACK": dict(ack_seq=41, ack_msg_id=0x10),
@@ -46,9 +48,28 @@ EXAMPLES: dict[str, dict] = {
     "STATUS": dict(
         state=1, fault=0, last_seq=41, uptime_ms=123456, frequency_hz=2.5, heading_rad=0.75,
         amplitude=0.5, frames_ok=1000, crc_errors=2, framing_errors=3, rejected=4,
-        watchdog_trips=1, isr_load_permille=112,
+        watchdog_trips=1, isr_load_permille=112, replies_dropped=0,
+    ),  # fmt: skip
+    "FIELD_SAMPLE": dict(
+        tick=80000, phase=0x40000000, watchdog_trip_tick=0, driven_coils=0x3F,
+        duty=(0.25, -0.25, 0.5, -0.5, 0.0, -0.0),
     ),  # fmt: skip
 }
+
+SYNTHESIS_RATE_HZ = 8000  # the reference firmware's R (SPEC 7.3)
+# Synthesis golden vectors: from reset (accumulator 0), one command, then `ticks` ticks (SPEC 7.6).
+SYNTHESIS_CASES = [
+    ("default_one_tick", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 1),
+    ("default_quarter_turn", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 800),
+    ("default_long", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 12345),
+    ("chirality_minus", {"chirality": -1}, dict(frequency_hz=7.0, heading_rad=-2.0, amplitude=0.8), 3001),
+    ("gains_signs_and_a_disabled_coil",
+     {"coil_gain": (0.5, 0.75, 1.0, 0.25, 0.875, 0.625), "coil_sign": (-1, 1, 0, -1, 1, 1)},
+     dict(frequency_hz=3.25, heading_rad=1.25, amplitude=1.0), 2222),
+    ("f_max_100_wraps", {"f_max_hz": 100.0}, dict(frequency_hz=100.0, heading_rad=3.0, amplitude=0.375), 59999),
+    ("slow_heading_pi", {}, dict(frequency_hz=0.125, heading_rad=3.140625, amplitude=0.625), 40000),
+]  # fmt: skip
+
 
 
 def _fields(msg: p.Message) -> dict:
@@ -114,6 +135,20 @@ def _malformed() -> list[dict]:
     ]  # fmt: skip
 
 
+def _synthesis(name: str, changes: dict, command: dict, ticks: int) -> dict:
+    config = DEFAULT_CONFIG | changes
+    cfg = p.SetConfig(**config)
+    increment = synthesis.phase_increment(command["frequency_hz"], SYNTHESIS_RATE_HZ)
+    phase = synthesis.phase_after(0, increment, ticks)
+    duty = synthesis.rolling_duties(cfg, phase, command["heading_rad"], command["amplitude"])
+    return {
+        "name": name, "config": _fields(cfg), "command": {"message": "SET_ROLLING", **command},
+        "synthesis_rate_hz": SYNTHESIS_RATE_HZ, "start_phase": 0, "ticks": ticks,
+        "expect": {"phase_increment": increment, "phase": phase, "duty": [round(float(d), 9) for d in duty],
+                   "duty_tolerance": synthesis.DUTY_TOLERANCE},
+    }  # fmt: skip
+
+
 def build() -> dict:
     valid = [_valid(m.name, seq) for seq, m in enumerate(DEFINITIONS.messages, start=1)]
     return {
@@ -123,6 +158,7 @@ def build() -> dict:
         "definitions_hash": p.DEFINITIONS_HASH,
         "crc_check": {"input_ascii": "123456789", "crc16": p.crc16(b"123456789")},
         "vectors": valid + _malformed(),
+        "synthesis": [_synthesis(*case) for case in SYNTHESIS_CASES],
     }
 
 

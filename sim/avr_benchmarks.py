@@ -146,3 +146,66 @@ def bench_simulation_speed(quick: bool) -> dict:
     fw.close()
     wall = time.perf_counter() - start
     return {"simulated_s": sim_s, "wall_s": wall, "realtime_factor": sim_s / wall}
+
+
+def bench_pty_reply_latency(quick: bool) -> dict:
+    """What the real-time harness adds to a reply, seen by a host on its pty (HEARTBEAT -> ACK).
+
+    Round trip at the host minus the wire time of request and reply (11 bits a byte in simavr)
+    minus the firmware's own reply latency in simulated time (bench_reply_latency): the rest is
+    the harness's pacing and pty forwarding, plus this machine's scheduling. Also sends 50
+    HEARTBEATs back to back and counts the ACKs (SPEC 8: every frame answered or the drop counted).
+    """
+    import os
+
+    import serial
+
+    from .avr_firmware import AvrFirmwarePty
+
+    repeats = 200 if quick else 1000
+    wire_s = (len(p.encode(p.Heartbeat(), 1)) + len(p.encode(p.Ack(ack_seq=1, ack_msg_id=0x13), 1))) * 11 / SPEC_BAUD
+    load_1min = os.getloadavg()[0]
+    with AvrFirmwarePty(realtime=True) as fw:
+        port = serial.Serial(fw.path, SPEC_BAUD, timeout=0)
+        decoder = p.StreamDecoder()
+
+        def acks(deadline_s: float, wanted: int) -> list:
+            got: list = []
+            end = time.monotonic() + deadline_s
+            while len(got) < wanted and time.monotonic() < end:
+                data = port.read(4096)
+                if not data:
+                    time.sleep(50e-6)
+                    continue
+                got += [x.message for x in decoder.feed(data) if isinstance(x, p.Packet) and isinstance(x.message, p.Ack)]
+            return got
+
+        time.sleep(0.3)
+        port.reset_input_buffer()
+        samples = []
+        for seq in range(1, repeats + 1):
+            frame = p.encode(p.Heartbeat(), seq)
+            start = time.monotonic()
+            port.write(frame)
+            if acks(0.5, 1):
+                samples.append(time.monotonic() - start - wire_s)
+        time.sleep(0.2)
+        port.reset_input_buffer()
+        burst = b"".join(p.encode(p.Heartbeat(), repeats + 1 + i) for i in range(50))
+        port.write(burst)
+        burst_acks = len(acks(2.0, 50))
+        time.sleep(0.3)
+        port.write(p.encode(p.Hello(), repeats + 60))
+        statuses = []
+        end = time.monotonic() + 1.0
+        while not statuses and time.monotonic() < end:
+            statuses = [x.message for x in decoder.feed(port.read(4096)) if isinstance(x, p.Packet)
+                        and isinstance(x.message, p.Status)]  # fmt: skip
+            time.sleep(0.01)
+        port.close()
+    samples_us = np.array(samples) * 1e6
+    return {"answers": len(samples), "round_trip_minus_wire_median_us": float(np.median(samples_us)),
+            "round_trip_minus_wire_p99_us": float(np.percentile(samples_us, 99)),
+            "share_over_5ms": float(np.mean(samples_us > 5000.0)), "load_1min": load_1min,
+            "burst_heartbeats": 50, "burst_acks": burst_acks,
+            "burst_replies_dropped": getattr(statuses[-1], "replies_dropped", None) if statuses else None}  # fmt: skip

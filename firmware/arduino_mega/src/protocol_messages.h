@@ -10,7 +10,7 @@
 #define CB_STATIC_ASSERT(cond, name) typedef char cb_static_assert_##name[(cond) ? 1 : -1]
 
 #define CB_PROTOCOL_VERSION 1
-#define CB_DEFINITIONS_HASH 0xEEEC856BUL
+#define CB_DEFINITIONS_HASH 0x19245368UL
 #define CB_HEADER_BYTES 4
 #define CB_CRC_BYTES 2
 #define CB_MAX_PAYLOAD_BYTES 64
@@ -43,6 +43,7 @@
 #define CB_CAPABILITY_STATIC 2
 #define CB_CAPABILITY_CONFIG_PERSIST 4
 #define CB_CAPABILITY_ISR_LOAD 8
+#define CB_CAPABILITY_FIELD_SAMPLE 16
 
 /* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */
 #define CB_DEFAULT_COIL_GAIN {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f}
@@ -70,6 +71,8 @@
 #define CB_SET_CONFIG_PAYLOAD_BYTES 43
 #define CB_MSG_SAVE_CONFIG 0x22
 #define CB_SAVE_CONFIG_PAYLOAD_BYTES 0
+#define CB_MSG_GET_FIELD_SAMPLE 0x30
+#define CB_GET_FIELD_SAMPLE_PAYLOAD_BYTES 0
 #define CB_MSG_INFO 0x81
 #define CB_INFO_PAYLOAD_BYTES 33
 #define CB_MSG_CONFIG 0x82
@@ -79,7 +82,9 @@
 #define CB_MSG_NACK 0x84
 #define CB_NACK_PAYLOAD_BYTES 4
 #define CB_MSG_STATUS 0x85
-#define CB_STATUS_PAYLOAD_BYTES 42
+#define CB_STATUS_PAYLOAD_BYTES 46
+#define CB_MSG_FIELD_SAMPLE 0x86
+#define CB_FIELD_SAMPLE_PAYLOAD_BYTES 37
 
 /* A float is finite when its exponent bits are not all ones (no math.h needed). */
 static inline int cb_f32_is_finite(float v)
@@ -262,13 +267,30 @@ typedef struct CB_PACKED {
     uint32_t rejected;  /* commands answered with NACK */
     uint32_t watchdog_trips;
     uint16_t isr_load_permille;  /* synthesis interrupt CPU share, 1/1000 */
+    uint32_t replies_dropped;  /* frames the driver could not send (transmit queue full) */
 } cb_status_t;
-CB_STATIC_ASSERT(sizeof(cb_status_t) == 42, status_size);
+CB_STATIC_ASSERT(sizeof(cb_status_t) == 46, status_size);
 static inline uint8_t cb_check_status(const cb_status_t *m)
 {
     if (!cb_f32_is_finite(m->frequency_hz)) return CB_ERROR_NOT_FINITE;
     if (!cb_f32_is_finite(m->heading_rad)) return CB_ERROR_NOT_FINITE;
     if (!cb_f32_is_finite(m->amplitude)) return CB_ERROR_NOT_FINITE;
+    return CB_ERROR_NONE;
+}
+
+/* Answer to GET_FIELD_SAMPLE: the phase accumulator and the coil duties of the newest synthesis tick. */
+typedef struct CB_PACKED {
+    uint32_t tick;  /* synthesis ticks since reset (this sample's tick) */
+    uint32_t phase;  /* phase accumulator after this tick (SPEC 7.3) */
+    uint32_t watchdog_trip_tick;  /* tick of the newest watchdog trip, its first tick with coils off (0: none yet) */
+    uint8_t driven_coils;  /* bit i: coil i's enables high */
+    float duty[6];  /* signed duty of this tick, coils +X -X +Y -Y +Z -Z */
+} cb_field_sample_t;
+CB_STATIC_ASSERT(sizeof(cb_field_sample_t) == 37, field_sample_size);
+static inline uint8_t cb_check_field_sample(const cb_field_sample_t *m)
+{
+    uint8_t i;
+    for (i = 0; i < 6; ++i) { if (!cb_f32_is_finite(m->duty[i])) return CB_ERROR_NOT_FINITE; }
     return CB_ERROR_NONE;
 }
 
@@ -284,11 +306,13 @@ static inline int cb_payload_bytes(uint8_t msg_id)
     case CB_MSG_GET_CONFIG: return 0;
     case CB_MSG_SET_CONFIG: return 43;
     case CB_MSG_SAVE_CONFIG: return 0;
+    case CB_MSG_GET_FIELD_SAMPLE: return 0;
     case CB_MSG_INFO: return 33;
     case CB_MSG_CONFIG: return 43;
     case CB_MSG_ACK: return 3;
     case CB_MSG_NACK: return 4;
-    case CB_MSG_STATUS: return 42;
+    case CB_MSG_STATUS: return 46;
+    case CB_MSG_FIELD_SAMPLE: return 37;
     default: return -1;
     }
 }
@@ -305,6 +329,7 @@ static inline int cb_is_host_to_driver(uint8_t msg_id)
     case CB_MSG_GET_CONFIG:
     case CB_MSG_SET_CONFIG:
     case CB_MSG_SAVE_CONFIG:
+    case CB_MSG_GET_FIELD_SAMPLE:
         return 1;
     default: return 0;
     }
@@ -323,11 +348,13 @@ static inline uint8_t cb_check_payload(uint8_t msg_id, const uint8_t *payload)
     case CB_MSG_GET_CONFIG: return CB_ERROR_NONE;
     case CB_MSG_SET_CONFIG: { cb_set_config_t m; memcpy(&m, payload, sizeof m); return cb_check_set_config(&m); }
     case CB_MSG_SAVE_CONFIG: return CB_ERROR_NONE;
+    case CB_MSG_GET_FIELD_SAMPLE: return CB_ERROR_NONE;
     case CB_MSG_INFO: { cb_info_t m; memcpy(&m, payload, sizeof m); return cb_check_info(&m); }
     case CB_MSG_CONFIG: { cb_config_t m; memcpy(&m, payload, sizeof m); return cb_check_config(&m); }
     case CB_MSG_ACK: { cb_ack_t m; memcpy(&m, payload, sizeof m); return cb_check_ack(&m); }
     case CB_MSG_NACK: { cb_nack_t m; memcpy(&m, payload, sizeof m); return cb_check_nack(&m); }
     case CB_MSG_STATUS: { cb_status_t m; memcpy(&m, payload, sizeof m); return cb_check_status(&m); }
+    case CB_MSG_FIELD_SAMPLE: { cb_field_sample_t m; memcpy(&m, payload, sizeof m); return cb_check_field_sample(&m); }
     default: return CB_ERROR_UNKNOWN_MESSAGE;
     }
 }

@@ -12,7 +12,7 @@ TEST(hello_answers_info_and_changes_nothing)
     CHECK(r.msg_id == CB_MSG_INFO);
     cb_info_t info = r.as<cb_info_t>();
     CHECK(info.protocol_version == 1 && info.definitions_hash == CB_DEFINITIONS_HASH && info.coil_count == 6);
-    CHECK(info.capabilities == (CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST));
+    CHECK(info.capabilities == (CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST | CB_CAPABILITY_FIELD_SAMPLE));
     CHECK(info.f_max_hz == DEFAULT_F_MAX_HZ && info.watchdog_timeout_ms == DEFAULT_WATCHDOG_TIMEOUT_MS);
     CHECK(info.synthesis_rate_hz == SYNTHESIS_RATE_HZ);
     CHECK(rig.driver.status().state == CB_STATE_IDLE && rig.driver.status().last_seq == rig.host_seq);
@@ -193,4 +193,78 @@ TEST(reset_by_hardware_watchdog_reports_fault_reset)
     TestRig rig(false);
     rig.driver.boot(true);
     CHECK(rig.driver.status().fault == CB_FAULT_RESET && rig.driver.status().state == CB_STATE_IDLE);
+}
+
+TEST(check_order_state_before_values_and_direction_before_length)
+{
+    TestRig rig;
+    rig.send(CB_MSG_SET_ROLLING, rolling(2.0f, 0.5f, 0.8f));
+    rig.replies();
+    cb_set_config_t bad = config_defaults();
+    bad.f_max_hz = 500.0f; /* out of range, and NaN below: BAD_STATE wins while ACTIVE */
+    rig.send(CB_MSG_SET_CONFIG, bad);
+    CHECK(rig.reply().as<cb_nack_t>().error == CB_ERROR_BAD_STATE);
+    bad.f_max_hz = NAN;
+    rig.send(CB_MSG_SET_CONFIG, bad);
+    CHECK(rig.reply().as<cb_nack_t>().error == CB_ERROR_BAD_STATE);
+    rig.send(CB_MSG_SAVE_CONFIG);
+    CHECK(rig.reply().as<cb_nack_t>().error == CB_ERROR_BAD_STATE && rig.storage.saves == 0);
+    rig.send(CB_MSG_SET_CONFIG, &bad, 8); /* a wrong length is BAD_LENGTH in any state */
+    CHECK(rig.reply().as<cb_nack_t>().error == CB_ERROR_BAD_LENGTH);
+    uint8_t short_ack[1] = {7};
+    rig.send(CB_MSG_ACK, short_ack, sizeof short_ack); /* a driver->host id is unknown whatever its length */
+    CHECK(rig.reply().as<cb_nack_t>().error == CB_ERROR_UNKNOWN_MESSAGE);
+}
+
+TEST(a_new_telemetry_period_takes_effect_at_once)
+{
+    TestRig rig;
+    cb_set_config_t config = config_defaults();
+    config.telemetry_period_ms = 1000;
+    rig.send(CB_MSG_SET_CONFIG, config);
+    rig.run_ms(1200);
+    rig.replies(false);
+    rig.run_ms(300); /* mid-period of 1000 ms */
+    config.telemetry_period_ms = 50;
+    rig.send(CB_MSG_SET_CONFIG, config);
+    rig.replies(false);
+    rig.run_ms(51);
+    std::vector<Reply> frames = rig.replies(false);
+    CHECK(frames.size() == 1 && frames[0].msg_id == CB_MSG_STATUS);
+}
+
+TEST(replies_that_do_not_fit_are_counted)
+{
+    TestRig rig;
+    for (int i = 0; i < 50; ++i) /* 50 HEARTBEATs with nothing draining the queue */
+        rig.send(CB_MSG_HEARTBEAT);
+    uint32_t dropped = rig.driver.status().replies_dropped;
+    std::vector<Reply> acks = rig.replies();
+    CHECK_MSG(acks.size() + dropped == 50 && dropped > 0, "%zu ACKs, %u dropped", acks.size(), (unsigned)dropped);
+    rig.run_ms(DEFAULT_TELEMETRY_PERIOD_MS);
+    std::vector<Reply> status = rig.replies(false);
+    CHECK(!status.empty() && status.back().as<cb_status_t>().replies_dropped == dropped);
+}
+
+TEST(field_sample_reports_the_tick_phase_duties_and_watchdog_trip)
+{
+    TestRig rig;
+    rig.send(CB_MSG_SET_ROLLING, rolling(2.0f, 0.0f, 0.5f));
+    rig.run_ms(10);
+    rig.replies();
+    rig.send(CB_MSG_GET_FIELD_SAMPLE);
+    cb_field_sample_t fed = rig.reply().as<cb_field_sample_t>();
+    CHECK(fed.tick == 10 * SYNTHESIS_TICKS_PER_MS && fed.driven_coils == 0x33 && fed.watchdog_trip_tick == 0);
+    CHECK(fed.phase == 80UL * phase_increment(2.0f, SYNTHESIS_RATE_HZ));
+    for (int i = 0; i < COIL_COUNT; ++i)
+        CHECK(fabsf(fed.duty[i] * PWM_TOP - rig.counts[i]) < 1e-3f);
+    rig.run_ms(DEFAULT_WATCHDOG_TIMEOUT_MS + 5);
+    rig.replies();
+    rig.send(CB_MSG_GET_FIELD_SAMPLE);
+    cb_field_sample_t tripped = rig.reply().as<cb_field_sample_t>();
+    CHECK_MSG(tripped.watchdog_trip_tick == fed.tick + DEFAULT_WATCHDOG_TIMEOUT_MS * SYNTHESIS_TICKS_PER_MS,
+              "trip at %u, fed at %u", (unsigned)tripped.watchdog_trip_tick, (unsigned)fed.tick);
+    CHECK(tripped.driven_coils == 0);
+    for (int i = 0; i < COIL_COUNT; ++i)
+        CHECK(tripped.duty[i] == 0.0f);
 }

@@ -1,6 +1,7 @@
 /* Every golden vector of protocol/vectors decodes as the vector says, through
    the firmware's own COBS, CRC and checks; and the driver answers each bad one
    as SPEC.md requires (counted, NACKed with the right code, or silent). */
+#include <math.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -20,6 +21,17 @@ struct ProtocolVector {
     uint8_t msg_id;
     uint16_t seq;
     bool (*fields)(const uint8_t *payload);
+};
+
+/* SPEC 7.6: from reset, a configuration and a SET_ROLLING, then `ticks` ticks. */
+struct SynthesisVector {
+    const char *name;
+    void (*fill)(cb_set_config_t &config, cb_set_rolling_t &command);
+    uint32_t synthesis_rate_hz;
+    uint32_t ticks;
+    uint32_t phase;
+    float duty[COIL_COUNT];
+    float duty_tolerance;
 };
 
 #include "vectors.inc"
@@ -51,6 +63,8 @@ TEST(every_vector_decodes_as_expected)
             } else if (r == FrameReceiver::kFrame) {
                 ++frames;
                 result = frame_check(receiver.raw(), receiver.raw_length(), view);
+                if (result == kFrameOk)
+                    result = frame_check_values(view);
             }
         }
         CHECK_MSG(frames + framing_failures == 1, "%s: %d frames, %d framing failures", v.name, frames,
@@ -106,4 +120,33 @@ TEST(cobs_round_trips_every_length)
     const uint8_t bad[] = {0x05, 0x01, 0x02};
     uint8_t out[8];
     CHECK(cobs_decode(bad, sizeof bad, out) == -1);
+}
+
+/* The driver itself, through FIELD_SAMPLE: exact accumulator, duties within the stated tolerance. */
+TEST(field_samples_match_the_synthesis_vectors)
+{
+    for (const SynthesisVector &v : kSynthesisVectors) {
+        CHECK_MSG(v.synthesis_rate_hz == SYNTHESIS_RATE_HZ, "%s: vector rate %u", v.name, (unsigned)v.synthesis_rate_hz);
+        TestRig rig;
+        cb_set_config_t config;
+        cb_set_rolling_t command;
+        v.fill(config, command);
+        rig.send(CB_MSG_SET_CONFIG, config);
+        rig.send(CB_MSG_SET_ROLLING, command);
+        for (uint32_t t = 1; t <= v.ticks; ++t) {
+            rig.tick();
+            if (t % 800 == 0)
+                rig.send(CB_MSG_HEARTBEAT); /* keeps the watchdog fed; the accumulator does not care */
+        }
+        rig.replies();
+        rig.send(CB_MSG_GET_FIELD_SAMPLE);
+        Reply reply = rig.reply();
+        CHECK_MSG(reply.msg_id == CB_MSG_FIELD_SAMPLE, "%s: reply 0x%02X", v.name, reply.msg_id);
+        cb_field_sample_t sample = reply.as<cb_field_sample_t>();
+        CHECK_MSG(sample.tick == v.ticks && sample.phase == v.phase, "%s: tick %u phase %u, expected %u %u", v.name,
+                  (unsigned)sample.tick, (unsigned)sample.phase, (unsigned)v.ticks, (unsigned)v.phase);
+        for (int i = 0; i < COIL_COUNT; ++i)
+            CHECK_MSG(fabsf(sample.duty[i] - v.duty[i]) <= v.duty_tolerance, "%s: coil %d duty %f, expected %f",
+                      v.name, i, (double)sample.duty[i], (double)v.duty[i]);
+    }
 }

@@ -28,6 +28,35 @@ def field_checks(fields):
     return checks
 
 
+def assignments(target, fields):
+    lines = []
+    for name, value in fields.items():
+        if isinstance(value, list):
+            lines += [f"    {target}.{name}[{i}] = {c_value(v)};" for i, v in enumerate(value)]
+        else:
+            lines.append(f"    {target}.{name} = {c_value(value)};")
+    return lines
+
+
+def synthesis_vectors(vectors):
+    """Config + SET_ROLLING + tick count -> phase and duties (SPEC 7.6), as SynthesisVector rows."""
+    out, rows = [], []
+    for i, vector in enumerate(vectors):
+        command, expect = vector["command"], vector["expect"]
+        out.append(f"static void synthesis_{i}(cb_set_config_t &config, cb_set_rolling_t &command)")
+        out.append("{")
+        out += assignments("config", vector["config"])
+        out += assignments("command", {k: v for k, v in command.items() if k != "message"})
+        out.append("}")
+        duty = ", ".join(c_value(d) for d in expect["duty"])
+        rows.append(f'{{"{vector["name"]}", synthesis_{i}, {vector["synthesis_rate_hz"]}UL, {vector["ticks"]}UL, '
+                    f'{expect["phase"]}UL, {{{duty}}}, {c_value(expect["duty_tolerance"])}}}')
+    out.append("static const SynthesisVector kSynthesisVectors[] = {")
+    out += [f"    {row}," for row in rows]
+    out.append("};")
+    return out
+
+
 def main(source, target):
     doc = json.load(open(source))
     out = [f"/* GENERATED from {source} by test/vectors_to_c.py */"]
@@ -59,6 +88,7 @@ def main(source, target):
     out.append("static const ProtocolVector kProtocolVectors[] = {")
     out += [f"    {row}," for row in rows]
     out.append("};")
+    out += synthesis_vectors(doc["synthesis"])
     out.append(f"static const uint16_t kCrcCheckExpected = {int(doc['crc_check']['crc16'])};")
     out.append(f"static const char kCrcCheckInput[] = {json.dumps(doc['crc_check']['input_ascii'])};")
     out.append(f"static const uint32_t kVectorsDefinitionsHash = {int(doc['definitions_hash'])}UL;")

@@ -5,7 +5,8 @@
 
 Driver::Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured)
     : synthesizer_(synthesizer), enables_(enables), storage_(storage), tx_(tx), config_(config_defaults()),
-      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_cycles_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0)
+      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_cycles_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0),
+      watchdog_trip_tick_(0), driven_coils_(0)
 {
     memset(&status_, 0, sizeof status_);
     status_.state = CB_STATE_IDLE;
@@ -25,17 +26,18 @@ void Driver::boot(bool reset_by_hardware_watchdog)
     next_status_tick_ = synthesizer_.ticks() + telemetry_period_ticks();
 }
 
-void Driver::receive(uint8_t byte)
+bool Driver::receive(uint8_t byte)
 {
     FrameReceiver::Result result = receiver_.push(byte);
     if (result == FrameReceiver::kNothing)
-        return;
+        return false;
     if (result == FrameReceiver::kFramingFailure) {
         ++status_.framing_errors;
-        return;
+        return true;
     }
     frame_end_tick_ = synthesizer_.ticks();
     handle_frame(receiver_.raw(), receiver_.raw_length());
+    return true;
 }
 
 void Driver::handle_frame(const uint8_t *raw, uint8_t length)
@@ -51,8 +53,13 @@ void Driver::handle_frame(const uint8_t *raw, uint8_t length)
         return;
     }
     ++status_.frames_ok;
-    if (check == CB_ERROR_NONE && !cb_is_host_to_driver(frame.msg_id))
+    /* SPEC 4's order: a driver->host id is unknown here whatever its length */
+    if ((check == CB_ERROR_NONE || check == CB_ERROR_BAD_LENGTH) && !cb_is_host_to_driver(frame.msg_id))
         check = CB_ERROR_UNKNOWN_MESSAGE;
+    if (check == CB_ERROR_NONE)
+        check = state_check(frame.msg_id);
+    if (check == CB_ERROR_NONE)
+        check = frame_check_values(frame);
     if (check == CB_ERROR_NONE)
         check = execute(frame);
     if (check != CB_ERROR_NONE) {
@@ -68,8 +75,17 @@ void Driver::handle_frame(const uint8_t *raw, uint8_t length)
         send_info();
     else if (frame.msg_id == CB_MSG_GET_CONFIG)
         send(CB_MSG_CONFIG, &config_, sizeof config_);
+    else if (frame.msg_id == CB_MSG_GET_FIELD_SAMPLE)
+        send_field_sample();
     else
         send_ack(frame);
+}
+
+/* SPEC 4's check 6: the configuration never changes, nor is written, under a running field. */
+uint8_t Driver::state_check(uint8_t msg_id) const
+{
+    bool config_command = msg_id == CB_MSG_SET_CONFIG || msg_id == CB_MSG_SAVE_CONFIG;
+    return config_command && status_.state == CB_STATE_ACTIVE ? (uint8_t)CB_ERROR_BAD_STATE : (uint8_t)CB_ERROR_NONE;
 }
 
 /* Command-specific checks and effects; CB_ERROR_NONE when accepted. */
@@ -100,7 +116,7 @@ uint8_t Driver::execute(const FrameView &frame)
         stop_field(CB_STATE_IDLE);
         status_.fault = CB_FAULT_NONE;
         return CB_ERROR_NONE;
-    default: /* HELLO, HEARTBEAT, GET_CONFIG change nothing */
+    default: /* HELLO, HEARTBEAT, GET_CONFIG, GET_FIELD_SAMPLE change nothing */
         return CB_ERROR_NONE;
     }
 }
@@ -135,12 +151,13 @@ uint8_t Driver::set_static(const cb_set_static_t &command)
 
 uint8_t Driver::set_config(const cb_set_config_t &config)
 {
-    if (status_.state == CB_STATE_ACTIVE)
-        return CB_ERROR_BAD_STATE;
-    uint8_t error = config_check(config);
+    uint8_t error = config_check(config); /* the chirality rule beside the limits already checked */
     if (error != CB_ERROR_NONE)
         return error;
+    bool new_period = config.telemetry_period_ms != config_.telemetry_period_ms;
     config_ = config;
+    if (new_period) /* at once: the next STATUS one new period from now */
+        next_status_tick_ = synthesizer_.ticks() + telemetry_period_ticks();
     return CB_ERROR_NONE;
 }
 
@@ -148,6 +165,7 @@ void Driver::apply_plan(uint8_t driven_mask)
 {
     /* enables first, so the coils the new plan drives are live when its first tick lands */
     enables_.set(driven_mask);
+    driven_coils_ = driven_mask;
     synthesizer_.publish(watchdog_ticks_left());
     status_.state = CB_STATE_ACTIVE;
     status_.fault = CB_FAULT_NONE;
@@ -157,6 +175,7 @@ void Driver::stop_field(uint8_t state)
 {
     synthesizer_.switch_off();
     enables_.set(0);
+    driven_coils_ = 0;
     status_.state = state;
     status_.frequency_hz = status_.heading_rad = status_.amplitude = 0.0f;
 }
@@ -180,6 +199,7 @@ void Driver::poll()
     if (trips != seen_trips_) {
         status_.watchdog_trips += (uint8_t)(trips - seen_trips_);
         seen_trips_ = trips;
+        watchdog_trip_tick_ = synthesizer_.deadline_tick(synthesizer_.ticks());
         if (!synthesizer_.is_on()) { /* no newer command was published since the trip */
             stop_field(CB_STATE_FAULT);
             status_.fault = CB_FAULT_WATCHDOG;
@@ -198,8 +218,10 @@ void Driver::send(uint8_t msg_id, const void *payload, uint8_t length)
 {
     uint8_t wire[FRAME_MAX_WIRE_BYTES];
     uint8_t n = frame_encode(msg_id, tx_seq_, payload, length, wire);
-    if (tx_.free_space() < n)
-        return; /* host not reading: drop whole frames, never parts */
+    if (tx_.free_space() < n) { /* host not reading: drop whole frames, never parts, and count them */
+        ++status_.replies_dropped;
+        return;
+    }
     for (uint8_t i = 0; i < n; ++i)
         tx_.push(wire[i]);
     ++tx_seq_;
@@ -232,7 +254,7 @@ void Driver::send_info()
     info.definitions_hash = CB_DEFINITIONS_HASH;
     info.rig_id = RIG_ID;
     info.capabilities = CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST |
-                        (isr_load_measured_ ? CB_CAPABILITY_ISR_LOAD : 0);
+                        CB_CAPABILITY_FIELD_SAMPLE | (isr_load_measured_ ? CB_CAPABILITY_ISR_LOAD : 0);
     info.coil_count = COIL_COUNT;
     info.f_max_hz = config_.f_max_hz;
     info.amplitude_max = config_.amplitude_max;
@@ -257,6 +279,22 @@ void Driver::send_status()
     s.framing_errors = status_.framing_errors;
     s.rejected = status_.rejected;
     s.watchdog_trips = status_.watchdog_trips;
-    s.isr_load_permille = (uint16_t)((uint32_t)isr_cycles_ * 1000UL / (CPU_HZ / SYNTHESIS_RATE_HZ));
+    s.isr_load_permille =
+        isr_load_measured_ ? (uint16_t)((uint32_t)isr_cycles_ * 1000UL / (CPU_HZ / SYNTHESIS_RATE_HZ)) : 0;
+    s.replies_dropped = status_.replies_dropped;
     send(CB_MSG_STATUS, &s, sizeof s);
+}
+
+void Driver::send_field_sample()
+{
+    Synthesizer::Sample sample;
+    synthesizer_.sample(sample);
+    cb_field_sample_t m;
+    m.tick = sample.tick;
+    m.phase = sample.phase;
+    m.watchdog_trip_tick = watchdog_trip_tick_;
+    m.driven_coils = driven_coils_;
+    for (uint8_t i = 0; i < COIL_COUNT; ++i)
+        m.duty[i] = (float)sample.counts[i] / PWM_TOP;
+    send(CB_MSG_FIELD_SAMPLE, &m, sizeof m);
 }

@@ -49,6 +49,7 @@ struct DriverStatus {
     uint32_t framing_errors;
     uint32_t rejected;
     uint32_t watchdog_trips;
+    uint32_t replies_dropped;
 };
 
 class Driver {
@@ -60,8 +61,9 @@ public:
     /* Once at start: load the configuration (defaults if the record is bad). */
     void boot(bool reset_by_hardware_watchdog);
 
-    /* One byte received from the host. */
-    void receive(uint8_t byte);
+    /* One byte received from the host; true when it ended a frame (which may
+       have queued a reply: the caller starts the transmitter). */
+    bool receive(uint8_t byte);
 
     /* Watchdog trips and telemetry; call often (every loop iteration). */
     void poll();
@@ -76,6 +78,7 @@ public:
 
 private:
     void handle_frame(const uint8_t *raw, uint8_t length);
+    uint8_t state_check(uint8_t msg_id) const;
     uint8_t execute(const FrameView &frame);
     uint8_t set_rolling(const cb_set_rolling_t &command);
     uint8_t set_static(const cb_set_static_t &command);
@@ -87,6 +90,7 @@ private:
     void send_nack(const FrameView &frame, uint8_t error);
     void send_info();
     void send_status();
+    void send_field_sample();
     uint16_t watchdog_ticks_left() const;
     uint32_t telemetry_period_ticks() const;
 
@@ -104,6 +108,8 @@ private:
     uint8_t seen_trips_;
     uint32_t frame_end_tick_;
     uint32_t next_status_tick_;
+    uint32_t watchdog_trip_tick_;
+    uint8_t driven_coils_;
 };
 
 #endif

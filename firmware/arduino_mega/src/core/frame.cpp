@@ -49,6 +49,11 @@ uint8_t frame_check(const uint8_t *raw, uint8_t length, FrameView &view)
         return CB_ERROR_UNKNOWN_MESSAGE;
     if (view.payload_length != expected)
         return CB_ERROR_BAD_LENGTH;
+    return kFrameOk;
+}
+
+uint8_t frame_check_values(const FrameView &view)
+{
     return cb_check_payload(view.msg_id, view.payload);
 }
 

@@ -44,11 +44,15 @@ private:
     uint8_t raw_length_;
 };
 
-/* Check a decoded frame: CRC (kFrameCrcError), then version, id, payload
-   length, finiteness, limits (the NACK code), or kFrameOk. `view` is filled
-   as far as the header could be read. Direction and command rules are the
-   driver's business, not this function's. */
+/* Check a decoded frame up to SPEC 4's check 5: CRC (kFrameCrcError), then
+   version, id, payload length (the NACK code), or kFrameOk. `view` is filled
+   as far as the header could be read. Direction and state are the driver's
+   business (checks 4 and 6), between this and frame_check_values. */
 uint8_t frame_check(const uint8_t *raw, uint8_t length, FrameView &view);
+
+/* SPEC 4's checks 7 and 8 on a frame that passed frame_check: every float
+   finite, then every field within its limits (the NACK code), or kFrameOk. */
+uint8_t frame_check_values(const FrameView &view);
 
 /* Longest wire frame: delimiter + COBS(raw) + delimiter. */
 #define FRAME_MAX_WIRE_BYTES (CB_MAX_ENCODED_FRAME_BYTES + 2)

@@ -175,7 +175,13 @@ public:
     {
         uint32_t phase = phase_ + plan.phase_increment;
         phase_ = phase;
-        /* nearest of 1024 steps: the top 10 bits (phase_ is the accumulator
+        return wave_at(plan, phase);
+    }
+
+    /* The rolling wave at a stored phase (accumulator + half a step). */
+    static inline Wave wave_at(const CoilPlan &plan, uint32_t phase) __attribute__((always_inline))
+    {
+        /* nearest of 1024 steps: the top 10 bits (phase is the accumulator
            plus half a step), from the top 16 (a 32-bit shift is a loop here);
            its top 2 bits are the quadrant */
         static_assert(SINE_TABLE_BITS == 10, "the step below is the top 10 of 16 bits");
@@ -210,13 +216,50 @@ public:
         uint8_t mode = advance();
         const CoilPlan &p = plan(mode & kSlotBit);
         Wave w = mode == kOff ? Wave{0, 0, 0} : (mode & kRollingBit) ? rolling_wave(p) : static_wave(p);
+        signed_counts(p, w, counts);
+    }
+
+    /* The newest tick as the interrupt computed it (SPEC 7.5's FIELD_SAMPLE):
+       its number, the accumulator after it, and every coil's signed counts,
+       recomputed from the published plan at that phase. */
+    struct Sample {
+        uint32_t tick;
+        uint32_t phase;
+        int16_t counts[COIL_COUNT];
+    };
+    void sample(Sample &out) const
+    {
+        uint8_t mode;
+        uint32_t phase;
+        CELLBOT_ATOMIC
+        {
+            out.tick = (uint32_t)ticks_high_ << 16 | (uint32_t)ticks_middle_ << 8 | ticks_low_;
+            phase = phase_;
+            mode = mode_;
+        }
+        out.phase = phase - kHalfStep;
+        const CoilPlan &p = plan(mode & kSlotBit);
+        Wave w = mode == kOff ? Wave{0, 0, 0} : (mode & kRollingBit) ? wave_at(p, phase) : static_wave(p);
+        signed_counts(p, w, out.counts);
+    }
+
+    /* The full tick number of the newest watchdog deadline, given the tick
+       count `now` at or after it (the deadline keeps its low 16 bits). */
+    uint32_t deadline_tick(uint32_t now) const
+    {
+        uint16_t deadline = (uint16_t)((uint16_t)deadline_high_ << 8 | deadline_low_);
+        return now - (uint16_t)((uint16_t)now - deadline);
+    }
+
+private:
+    static void signed_counts(const CoilPlan &p, const Wave &w, int16_t counts[COIL_COUNT])
+    {
         for (uint8_t i = 0; i < COIL_COUNT; ++i) {
             int16_t m = coil_magnitude(p.magnitude[i], i, w);
             counts[i] = coil_negative(i, w) ? (int16_t)-m : m;
         }
     }
 
-private:
     /* Half a table step, so the top 10 bits of phase_ are the nearest step. */
     static const uint32_t kHalfStep = 1UL << (31 - SINE_TABLE_BITS);
 

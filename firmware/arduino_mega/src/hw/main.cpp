@@ -110,7 +110,8 @@ int main()
         wdt_reset();
         uint8_t byte;
         while (uart_rx.pop(byte))
-            driver.receive(byte);
+            if (driver.receive(byte))
+                uart_kick(); /* answer each frame at once, also while more bytes stream in */
         driver.set_isr_cycles(synthesis_isr_cycles());
         driver.poll();
         uart_kick();
