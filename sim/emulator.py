@@ -30,27 +30,22 @@ from pathlib import Path
 import numpy as np
 
 from cellbot import protocol as p
+from cellbot.protocol import synthesis
+from cellbot.protocol.synthesis import phase_increment
 
 from .backend import DriverBackend
 
 COIL_COUNT = 6
-COIL_AXIS = np.array([0, 0, 1, 1, 2, 2])  # coils +X -X +Y -Y +Z -Z drive axes x x y y z z
-PHASE_BITS = 32
 FIRMWARE_VERSION = (0, 1, 0)
 DEFAULT_RATE_HZ = 8_000
-CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
+CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST | p.Capability.FIELD_SAMPLE
 DEFAULT_CONFIG = p.DEFAULT_CONFIG
 CONFIG_FILE_FORMAT = "cellbot-driver-config"
 CONFIG_FILE_VERSION = 1
 
-_PHASE_MASK = (1 << PHASE_BITS) - 1
-_RADIANS_PER_COUNT = 2.0 * math.pi / (1 << PHASE_BITS)
 _OFF = np.zeros(COIL_COUNT)
-
-
-def phase_increment(frequency_hz: float, rate_hz: int) -> int:
-    """Accumulator step per tick: round(f * 2^32 / R), half away from zero."""
-    return math.floor(frequency_hz * (1 << PHASE_BITS) / rate_hz + 0.5) & _PHASE_MASK
+# Messages a driver refuses with BAD_STATE while ACTIVE (SPEC 4 check 6): no config change under a field.
+_NOT_WHILE_ACTIVE = (p.SetConfig, p.SaveConfig)
 
 
 def check_config(config: p.SetConfig) -> None:
@@ -116,8 +111,9 @@ class FirmwareEmulator(DriverBackend):
         config_path: Path | None = None,
         boot_fault: p.Fault = p.Fault.NONE,
     ):
-        if int(rate_hz) != rate_hz or rate_hz < 1000:
-            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= 1000 Hz")
+        if int(rate_hz) != rate_hz or rate_hz < synthesis.MIN_SYNTHESIS_RATE_HZ:
+            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= "
+                             f"{synthesis.MIN_SYNTHESIS_RATE_HZ} Hz")
         if boot_fault not in (p.Fault.NONE, p.Fault.RESET):
             raise ValueError(f"boot_fault is {boot_fault!r}; a driver boots with fault NONE or RESET")
         super().__init__()
@@ -135,6 +131,7 @@ class FirmwareEmulator(DriverBackend):
         self.fault = p.Fault(boot_fault)
         self.last_seq = 0
         self.frames_ok = self.crc_errors = self.framing_errors = self.rejected = self.watchdog_trips = 0
+        self._watchdog_trip_tick = 0
         self._phase = 0
         self._field_off()
         self._duty = _OFF.copy()
@@ -152,7 +149,7 @@ class FirmwareEmulator(DriverBackend):
         while self._tick < end_tick:
             status_tick = self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
             stop = min(end_tick, status_tick)
-            watchdog_tick = self._last_feed_tick + self._ticks(self.config.watchdog_timeout_ms)
+            watchdog_tick = self._last_feed_tick + self._watchdog_ticks()
             trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
             if trips:
                 stop = watchdog_tick
@@ -190,7 +187,14 @@ class FirmwareEmulator(DriverBackend):
             rejected=self.rejected & 0xFFFFFFFF,
             watchdog_trips=self.watchdog_trips & 0xFFFFFFFF,
             isr_load_permille=0,
+            replies_dropped=0,  # the emulator's output is never full
         )
+
+    def field_sample(self) -> p.FieldSample:
+        """The FIELD_SAMPLE the driver would send now: the newest tick's accumulator and duties."""
+        return p.FieldSample(tick=self._tick & 0xFFFFFFFF, phase=self._phase, driven_coils=self._driven_coils(),
+                             watchdog_trip_tick=self._watchdog_trip_tick & 0xFFFFFFFF,
+                             duty=tuple(float(d) for d in self._duty))  # fmt: skip
 
     # ---- receiver ------------------------------------------------------------------
 
@@ -213,6 +217,9 @@ class FirmwareEmulator(DriverBackend):
         if msg.DEF.direction != "host_to_driver":
             self._nack(seq, msg.DEF.id, p.ErrorCode.UNKNOWN_MESSAGE)
             return
+        if isinstance(msg, _NOT_WHILE_ACTIVE) and self.state == p.State.ACTIVE:
+            self._nack(seq, msg.DEF.id, p.ErrorCode.BAD_STATE)
+            return
         try:
             p.validate(msg, seq)
         except p.ProtocolError as exc:
@@ -233,12 +240,14 @@ class FirmwareEmulator(DriverBackend):
             return self._info()
         if isinstance(msg, p.GetConfig):
             return p.Config(**asdict(cfg))
+        if isinstance(msg, p.GetFieldSample):
+            return self.field_sample()
         if isinstance(msg, p.SetRolling):
             if msg.frequency_hz > cfg.f_max_hz or msg.amplitude > cfg.amplitude_max:
                 return p.ErrorCode.OUT_OF_RANGE
             self._mode = "rolling"
             self._frequency_hz, self._heading_rad, self._amplitude = msg.frequency_hz, msg.heading_rad, msg.amplitude
-            self._increment = phase_increment(msg.frequency_hz, self.rate_hz)
+            self._increment = self._phase_increment(msg.frequency_hz)
             self._enter_active()
         elif isinstance(msg, p.SetStatic):
             if max(abs(msg.bx), abs(msg.by), abs(msg.bz)) > cfg.amplitude_max:
@@ -256,12 +265,12 @@ class FirmwareEmulator(DriverBackend):
             self._duty = _OFF.copy()
             self.state, self.fault = p.State.IDLE, p.Fault.NONE
         elif isinstance(msg, p.SetConfig):
-            if self.state == p.State.ACTIVE:
-                return p.ErrorCode.BAD_STATE
             try:
                 check_config(msg)
             except p.ProtocolError as exc:
                 return exc.error
+            if msg.telemetry_period_ms != cfg.telemetry_period_ms:  # at once: the period restarts now
+                self._next_status_ms = self._tick * 1000 // self.rate_hz + msg.telemetry_period_ms
             self.config = msg
         elif isinstance(msg, p.SaveConfig):
             try:
@@ -314,6 +323,25 @@ class FirmwareEmulator(DriverBackend):
         self._duty = _OFF.copy()
         self.state, self.fault = p.State.FAULT, p.Fault.WATCHDOG
         self.watchdog_trips += 1
+        self._watchdog_trip_tick = self._tick
+
+    def _watchdog_ticks(self) -> int:
+        return self._ticks(self.config.watchdog_timeout_ms)
+
+    def _phase_increment(self, frequency_hz: float) -> int:
+        return phase_increment(frequency_hz, self.rate_hz)
+
+    def _driven_coils(self) -> int:
+        """Bit i: coil i's enables high (ACTIVE, and the command gives it a non-zero peak duty)."""
+        if self.state != p.State.ACTIVE:
+            return 0
+        if self._mode == "rolling":
+            heading, amplitude = self._heading_rad, self._amplitude
+            peak = [abs(amplitude * math.cos(heading)), abs(amplitude * math.sin(heading)), amplitude]
+        else:
+            peak = np.abs(self._static_field)
+        duty = synthesis.coil_duties([peak], self.config.coil_gain, self.config.coil_sign)[0]
+        return sum(1 << i for i, d in enumerate(duty) if d != 0)
 
     def _ticks(self, ms: int) -> int:
         return -(-ms * self.rate_hz // 1000)  # ceil: never earlier than the configured time
@@ -327,7 +355,7 @@ class FirmwareEmulator(DriverBackend):
             return
         if self._mode == "rolling" and self._increment != 0:
             steps = np.arange(1, count + 1, dtype=np.uint64)
-            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(_PHASE_MASK)
+            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(synthesis.PHASE_MASK)
             self._phase = int(phases[-1])
             duty = self._coil_duties(self._field_at(phases))
             times.append((self._tick + np.arange(1, count + 1)) / self.rate_hz)
@@ -346,17 +374,10 @@ class FirmwareEmulator(DriverBackend):
             self._duty = duty.copy()
 
     def _field_at(self, phases: np.ndarray) -> np.ndarray:
-        """Rolling field B (k, 3) at accumulator values `phases`."""
-        phi = phases.astype(np.float64) * _RADIANS_PER_COUNT
-        roll = self.config.chirality * np.sin(phi) * self._amplitude
-        field = np.empty((len(phases), 3))
-        field[:, 0] = roll * math.cos(self._heading_rad)
-        field[:, 1] = roll * math.sin(self._heading_rad)
-        field[:, 2] = np.cos(phi) * self._amplitude
-        return field
+        """Rolling field B (k, 3) at accumulator values `phases` (SPEC 7.2)."""
+        return synthesis.rolling_field(phases, self._heading_rad, self._amplitude, self.config.chirality)
 
     def _coil_duties(self, field: np.ndarray) -> np.ndarray:
-        """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1)."""
-        scale = np.asarray(self.config.coil_sign, dtype=np.float64) * np.asarray(self.config.coil_gain)
-        return np.clip(field[:, COIL_AXIS] * scale, -1.0, 1.0)
+        """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1) (SPEC 7.4)."""
+        return synthesis.coil_duties(field, self.config.coil_gain, self.config.coil_sign)
 
