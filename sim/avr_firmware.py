@@ -71,6 +71,10 @@ def _require(path: Path, what: str) -> Path:
     return path
 
 
+def _eeprom_args(config_path: Path | str | None) -> list[str]:
+    return [] if config_path is None else ["--eeprom", str(Path(config_path))]
+
+
 def _records(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     records = np.frombuffer(data, dtype=DUTY_RECORD)
     return records["cycle"] / CPU_HZ, records["duty"].astype(float)
@@ -147,11 +151,13 @@ class AvrFirmware(DriverBackend):
     Duties are sampled at the end of every synthesis interrupt (one sample per
     change); host bytes enter the UART at the line rate from the moment they
     are written. `timeout_s` bounds every exchange with the harness.
+    `config_path`: the file the board's EEPROM lives in across runs (as the
+    emulator's saved configuration; None: erased at every start).
     """
 
     def __init__(self, *, elf_path: Path | str = FIRMWARE_PATH, harness_path: Path | str = HARNESS_PATH,
-                 timeout_s: float = 60.0):  # fmt: skip
-        args = [str(_require(Path(harness_path), "harness")), "--mode", "lockstep",
+                 timeout_s: float = 60.0, config_path: Path | str | None = None):  # fmt: skip
+        args = [str(_require(Path(harness_path), "harness")), "--mode", "lockstep", *_eeprom_args(config_path),
                 str(_require(Path(elf_path), "firmware"))]  # fmt: skip
         super().__init__()
         self._harness = _Harness(args, timeout_s)
@@ -199,10 +205,11 @@ class AvrFirmwarePty:
     """
 
     def __init__(self, *, realtime: bool = True, elf_path: Path | str = FIRMWARE_PATH,
-                 harness_path: Path | str = HARNESS_PATH, timeout_s: float = 10.0):  # fmt: skip
+                 harness_path: Path | str = HARNESS_PATH, timeout_s: float = 10.0,
+                 config_path: Path | str | None = None):  # fmt: skip
         read_fd, write_fd = os.pipe()
         args = [str(_require(Path(harness_path), "harness")), "--mode", "realtime" if realtime else "free",
-                "--duty-fd", str(write_fd), str(_require(Path(elf_path), "firmware"))]  # fmt: skip
+                "--duty-fd", str(write_fd), *_eeprom_args(config_path), str(_require(Path(elf_path), "firmware"))]
         try:
             self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,))
         finally:

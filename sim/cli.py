@@ -35,7 +35,8 @@ def register(sub) -> None:
     parser.add_argument("--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     parser.add_argument("--driver-config", type=Path,
-                        help="python firmware only: JSON file the emulated EEPROM lives in (default: memory)")
+                        help="file the driver's saved configuration lives in across runs: JSON for the python "
+                             "firmware, the 4 kB EEPROM image for avr (default: memory only)")
     parser.add_argument("--follow-driver", action="store_true",
                         help="no simulated firmware: the cellbot and camera follow the field the rig's real coil "
                              "driver reports on the bus (driver bring-up; `cellbot up --sim-camera` starts this)")
@@ -60,8 +61,6 @@ def run(args) -> int:
     firmware = args.firmware or rig_config.sim.firmware
     backend_options = {}
     if args.driver_config is not None:
-        if firmware != "python":
-            raise UserError("--driver-config applies to --firmware python only; the avr firmware has its own EEPROM")
         backend_options["config_path"] = args.driver_config
     scenario = _load_scenario(args.scenario or rig_config.sim.scenario or None)
     fps = args.fps or scenario.camera.frame_rate_hz

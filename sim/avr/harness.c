@@ -8,12 +8,15 @@
    - Interrupt cycles are measured for the synthesis and UART vectors.
    - free: as fast as possible; realtime: paced to the wall clock; lockstep:
      the parent says how far to run and gets that interval's duties and bytes.
+   - --eeprom FILE: the EEPROM lives in FILE across runs (read at start,
+     rewritten atomically whenever the firmware changed it).
 
    Usage: cellbot-avr-harness [--mode free|realtime|lockstep] [--duty-fd FD]
-                              [--cycles N] [--baud B] FIRMWARE.elf */
+                              [--cycles N] [--baud B] [--eeprom FILE] FIRMWARE.elf */
 #define _GNU_SOURCE
 #include <errno.h>
 #include <fcntl.h>
+#include <poll.h>
 #include <pty.h>
 #include <signal.h>
 #include <stdint.h>
@@ -24,6 +27,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <avr_eeprom.h>
 #include <avr_extint.h>
 #include <avr_uart.h>
 #include <sim_avr.h>
@@ -44,6 +48,11 @@
 #define ISR_UNCOUNTED_CYCLES 10
 #define COILS 6
 #define SLICE_CYCLES 1000 /* pty, pacing and stdin checks this often (62.5 us simulated) */
+#define EEPROM_BYTES 4096 /* ATmega2560 */
+/* Bridged modes: run this far between pty checks (250 us simulated, ~40 us of work), and let
+   simulated time lead the wall clock by at most this much before waiting on the pty. */
+#define BRIDGE_STEP_CYCLES (4 * SLICE_CYCLES)
+#define BRIDGE_MAX_AHEAD_S 0.0002
 
 /* ---- the pin map, as data-space addresses ------------------------------------ */
 
@@ -154,6 +163,57 @@ static float last_duty[COILS];
 static int have_last_duty;
 static isr_stats_t stats_synthesis, stats_rx, stats_udre;
 static volatile sig_atomic_t stop_requested;
+
+/* ---- the EEPROM in a file ------------------------------------------------------ */
+
+static const char *eeprom_path;
+static uint8_t eeprom_saved[EEPROM_BYTES];
+
+static uint8_t *eeprom_memory(void)
+{
+    avr_eeprom_desc_t d = {NULL, 0, EEPROM_BYTES};
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d);
+    return d.ee;
+}
+
+/* At start: the file's image, if there is one of the right size (else the erased 0xFF of a new part). */
+static int eeprom_load(void)
+{
+    memcpy(eeprom_saved, eeprom_memory(), EEPROM_BYTES);
+    FILE *f = fopen(eeprom_path, "rb");
+    if (!f)
+        return errno == ENOENT ? 0 : -1;
+    uint8_t image[EEPROM_BYTES];
+    size_t n = fread(image, 1, sizeof image, f);
+    fclose(f);
+    if (n != sizeof image) {
+        fprintf(stderr, "cellbot-avr-harness: %s is not a %d-byte EEPROM image; starting erased\n", eeprom_path,
+                EEPROM_BYTES);
+        return 0;
+    }
+    avr_eeprom_desc_t d = {image, 0, EEPROM_BYTES};
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+    memcpy(eeprom_saved, image, EEPROM_BYTES);
+    return 0;
+}
+
+/* Whenever the firmware wrote something new: temporary file, then rename, so a crash never leaves half. */
+static void eeprom_sync(void)
+{
+    if (!eeprom_path)
+        return;
+    const uint8_t *now = eeprom_memory();
+    if (memcmp(now, eeprom_saved, EEPROM_BYTES) == 0)
+        return;
+    char tmp[4096];
+    snprintf(tmp, sizeof tmp, "%s.tmp", eeprom_path);
+    FILE *f = fopen(tmp, "wb");
+    if (!f || fwrite(now, 1, EEPROM_BYTES, f) != EEPROM_BYTES || fclose(f) != 0 || rename(tmp, eeprom_path) != 0) {
+        fprintf(stderr, "cellbot-avr-harness: cannot write %s (%s)\n", eeprom_path, strerror(errno));
+        return;
+    }
+    memcpy(eeprom_saved, now, EEPROM_BYTES);
+}
 
 static void buffer_append(buffer_t *b, const void *data, size_t n)
 {
@@ -351,6 +411,7 @@ static int run_lockstep(FILE *out)
             duty_out.length = 0;
             sample_duties(1);
             int failed = run_until(target);
+            eeprom_sync();
             fprintf(out, "%s %llu %zu %zu\n", failed ? "crashed" : "ok", (unsigned long long)avr->cycle,
                     duty_out.length / sizeof(duty_record_t), uart_out.length);
             fwrite(duty_out.data, 1, duty_out.length, out);
@@ -422,7 +483,7 @@ static int run_bridged(FILE *out, int realtime, int duty_fd, uint64_t max_cycles
             break;
         if (c > 0 && command[0] == 's')
             print_stats(out);
-        uint64_t target = avr->cycle + 16 * SLICE_CYCLES;
+        uint64_t target = avr->cycle + BRIDGE_STEP_CYCLES;
         if (max_cycles && target > max_cycles)
             target = max_cycles;
         if (run_until(target) < 0) {
@@ -433,15 +494,18 @@ static int run_bridged(FILE *out, int realtime, int duty_fd, uint64_t max_cycles
             write_all(master, uart_out.data, uart_out.length);
             uart_out.length = 0;
         }
+        eeprom_sync();
         if (duty_out.length && duty_fd >= 0) {
             write_all(duty_fd, duty_out.data, duty_out.length);
         }
         duty_out.length = 0;
         if (realtime) {
+            /* ahead of the wall clock: wait, but wake at once for host bytes (they enter at the simulated now) */
             double ahead = (double)(avr->cycle - cycle_start) / CPU_FREQUENCY - (wall_seconds() - wall_start);
-            if (ahead > 0.0005) {
+            if (ahead > BRIDGE_MAX_AHEAD_S) {
+                struct pollfd host = {master, POLLIN, 0};
                 struct timespec ts = {0, (long)(ahead * 1e9)};
-                nanosleep(&ts, NULL);
+                ppoll(&host, 1, &ts, NULL);
             }
         }
     }
@@ -472,11 +536,13 @@ int main(int argc, char **argv)
             max_cycles = strtoull(argv[++i], NULL, 10);
         else if (!strcmp(argv[i], "--baud") && i + 1 < argc)
             baud = strtoul(argv[++i], NULL, 10);
+        else if (!strcmp(argv[i], "--eeprom") && i + 1 < argc)
+            eeprom_path = argv[++i];
         else if (argv[i][0] != '-' && !elf)
             elf = argv[i];
         else {
             fprintf(stderr, "usage: %s [--mode free|realtime|lockstep] [--duty-fd FD] [--cycles N] [--baud B] "
-                            "FIRMWARE.elf\n", argv[0]);
+                            "[--eeprom FILE] FIRMWARE.elf\n", argv[0]);
             return 2;
         }
     }
@@ -503,6 +569,10 @@ int main(int argc, char **argv)
         return 1;
     }
     avr_load_firmware(avr, &firmware);
+    if (eeprom_path && eeprom_load() != 0) {
+        fprintf(stderr, "cellbot-avr-harness: cannot read %s (%s)\n", eeprom_path, strerror(errno));
+        return 1;
+    }
     avr->frequency = CPU_FREQUENCY;
     avr->sleep = sleep_hook;
     avr->log = 0;

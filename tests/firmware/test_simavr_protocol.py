@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from dataclasses import replace
 
 import pytest
 from cobs import cobs
@@ -22,7 +23,7 @@ def test_hello_gets_info_with_these_definitions(firmware):
     assert (info.firmware_major, info.firmware_minor, info.firmware_patch) == (0, 1, 0)
     assert info.coil_count == 6 and info.synthesis_rate_hz >= 8000
     assert info.capabilities == (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
-                                 | p.Capability.ISR_LOAD)
+                                 | p.Capability.ISR_LOAD | p.Capability.FIELD_SAMPLE)
     assert (info.f_max_hz, info.amplitude_max, info.watchdog_timeout_ms, info.telemetry_period_ms) == (20.0, 1.0, 500, 100)
 
 
@@ -89,3 +90,25 @@ def test_set_config_round_trips_and_is_refused_while_active(firmware):
     assert isinstance(host.request(p.SetRolling(frequency_hz=6.0, heading_rad=0.0, amplitude=0.5)), p.Nack)
     host.request(p.SetRolling(frequency_hz=4.0, heading_rad=0.0, amplitude=0.5))
     assert host.request(DEFAULT_CONFIG).error == p.ErrorCode.BAD_STATE
+
+
+def test_a_saved_config_survives_a_restart_of_the_board_through_the_eeprom_file(tmp_path):
+    from cellbot.sim.avr_firmware import AvrFirmware
+
+    eeprom = tmp_path / "board.eeprom"
+    saved = replace(p.DEFAULT_CONFIG, telemetry_period_ms=40, watchdog_timeout_ms=1234, chirality=-1)
+    with AvrFirmware(config_path=eeprom) as board:
+        host = LockstepHost(board)
+        host.advance(0.01)
+        assert host.request(saved) == p.Ack(ack_seq=host.seq, ack_msg_id=p.SetConfig.DEF.id)
+        assert host.request(p.SaveConfig(), wait_s=0.5) == p.Ack(ack_seq=host.seq, ack_msg_id=p.SaveConfig.DEF.id)
+    assert eeprom.stat().st_size == 4096
+    with AvrFirmware(config_path=eeprom) as board:
+        host = LockstepHost(board)
+        host.advance(0.01)
+        config = host.request(p.GetConfig())
+        assert (config.telemetry_period_ms, config.watchdog_timeout_ms, config.chirality) == (40, 1234, -1)
+    with AvrFirmware(config_path=tmp_path / "fresh.eeprom") as board:  # no file yet: an erased EEPROM, defaults
+        host = LockstepHost(board)
+        host.advance(0.01)
+        assert host.request(p.GetConfig()).telemetry_period_ms == p.DEFAULT_CONFIG.telemetry_period_ms

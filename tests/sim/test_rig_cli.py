@@ -64,7 +64,6 @@ def test_cellbot_sim_serves_the_driver_on_the_printed_pty_and_publishes_frames_o
         (["--scenario", "/no/such/scenario.toml"], "/no/such/scenario.toml"),
         (["--fps", "0"], "--fps is 0.0; give a frame rate above 0"),
         (["--duration", "-1"], "--duration is -1.0"),
-        (["--firmware", "avr", "--driver-config", "x.json"], "--driver-config applies to --firmware python only"),
         (["--rig", "/no/such/rig.toml"], "/no/such/rig.toml"),
     ],
 )
