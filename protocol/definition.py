@@ -80,10 +80,14 @@ class Definitions:
         return {m.name: m for m in self.messages}
 
     @cached_property
+    def canonical_text(self) -> str:
+        """SPEC 9's canonical text of the definitions: any id, name, type, count or limit shows in it."""
+        return f"v{self.version};" + ";".join(m.canonical() for m in sorted(self.messages, key=lambda m: m.id))
+
+    @cached_property
     def hash(self) -> int:
-        """CRC-32 of the canonical text: changes with any id, name, type, count or limit."""
-        text = f"v{self.version};" + ";".join(m.canonical() for m in sorted(self.messages, key=lambda m: m.id))
-        return zlib.crc32(text.encode("ascii")) & 0xFFFFFFFF
+        """CRC-32 of the canonical text."""
+        return zlib.crc32(self.canonical_text.encode("ascii")) & 0xFFFFFFFF
 
     @property
     def crc_bytes(self) -> int:
@@ -139,3 +143,8 @@ def _check(defs: Definitions) -> None:
 
 
 DEFINITIONS = load()
+
+
+if __name__ == "__main__":  # SPEC 9: the canonical text and its hash, for anyone who recomputes it
+    print(DEFINITIONS.canonical_text)
+    print(f"0x{DEFINITIONS.hash:08X}")
