@@ -631,8 +631,7 @@ class ConformanceSuite:
                  for a, b in zip(samples, samples[1:])]  # fmt: skip
         self.check("7", names[2], not any(steps),
                    f"increment {increment}; phase residues {sorted(set(steps))[:3]} over {len(steps)} sample pairs")
-        span_ticks = (samples[-1].tick - samples[0].tick) & 0xFFFFFFFF
-        measured = span_ticks / (times[-1] - times[0])
+        measured = _tick_rate(samples, times)
         self.check("7", names[3], abs(measured - rate) <= TICK_RATE_TOLERANCE * rate,
                    f"{measured:.0f} ticks/s over {times[-1] - times[0]:.2f} s, INFO says {rate} Hz")
         second = self._rolling(heading_rad=-1.2, frequency_hz=first.frequency_hz / 2)
@@ -754,6 +753,16 @@ class ConformanceSuite:
         self.session.keepalive_s = None
         self.session.request(p.Stop())
         return self.report
+
+
+def _tick_rate(samples: list[p.FieldSample], times: list[float]) -> float:
+    """Ticks per host second: the median slope over sample pairs at least half the span apart,
+    so one answer delayed by a busy host moves it little."""
+    span = times[-1] - times[0]
+    slopes = [((b.tick - a.tick) & 0xFFFFFFFF) / (tb - ta)
+              for i, (a, ta) in enumerate(zip(samples, times)) for b, tb in zip(samples[i + 1 :], times[i + 1 :])
+              if tb - ta >= span / 2]  # fmt: skip
+    return float(np.median(slopes))
 
 
 def _host_figures() -> dict:

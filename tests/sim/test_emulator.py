@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -79,7 +80,8 @@ def test_boots_idle_with_coils_off_and_answers_hello_with_info():
     (info,) = host.send(p.Hello())
     assert info == p.Info(protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
                           definitions_hash=p.DEFINITIONS_HASH, rig_id=7,
-                          capabilities=int(p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST),
+                          capabilities=int(p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
+                                           | p.Capability.FIELD_SAMPLE),
                           coil_count=6, f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500,
                           telemetry_period_ms=100, synthesis_rate_hz=R)  # fmt: skip
     t, duties, _ = host.advance(0.05)
@@ -143,6 +145,8 @@ def test_every_protocol_vector_gets_the_drivers_answer(vector):
             assert isinstance(reply, p.Info)
         elif mdef.name == "GET_CONFIG":
             assert isinstance(reply, p.Config)
+        elif mdef.name == "GET_FIELD_SAMPLE":
+            assert isinstance(reply, p.FieldSample)
         else:
             assert reply == p.Ack(ack_seq=expect["seq"], ack_msg_id=mdef.id)
         assert s.frames_ok == 1
@@ -195,8 +199,6 @@ def test_a_frame_split_into_single_bytes_is_decoded_once():
     ],
 )
 def test_header_and_length_checks_nack_with_the_frames_seq_and_id(raw_body, error):
-    from cobs import cobs
-
     driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     driver.write(b"\x00" + cobs.encode(raw_body + p.crc16(raw_body).to_bytes(2, "little")) + b"\x00")
@@ -215,10 +217,11 @@ def test_header_and_length_checks_nack_with_the_frames_seq_and_id(raw_body, erro
         (p.SetRolling(frequency_hz=25.0, heading_rad=0.0, amplitude=0.5), p.ErrorCode.OUT_OF_RANGE),  # > f_max 20
         (p.SetStatic(bx=0.0, by=-1.5, bz=0.0), p.ErrorCode.OUT_OF_RANGE),
         (p.SetStatic(bx=0.0, by=0.0, bz=-math.nan), p.ErrorCode.NOT_FINITE),
-        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "chirality": 0}), p.ErrorCode.BAD_STATE),  # state before chirality
-        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_sign": (1, -1, 2, -1, 1, -1)}), p.ErrorCode.OUT_OF_RANGE),
-        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "watchdog_timeout_ms": 10}), p.ErrorCode.OUT_OF_RANGE),
-        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": (1.0, 1.0, 1.2, 1.0, 1.0, 1.0)}), p.ErrorCode.OUT_OF_RANGE),
+        # SET_CONFIG while ACTIVE: the state (check 6) before any value (checks 7-9)
+        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "chirality": 0}), p.ErrorCode.BAD_STATE),
+        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_sign": (1, -1, 2, -1, 1, -1)}), p.ErrorCode.BAD_STATE),
+        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "watchdog_timeout_ms": 10}), p.ErrorCode.BAD_STATE),
+        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": (1.0, 1.0, 1.2, 1.0, 1.0, 1.0)}), p.ErrorCode.BAD_STATE),
     ],
 )
 def test_refused_commands_are_nacked_counted_and_change_nothing(msg, error):
@@ -395,8 +398,53 @@ def test_set_config_only_outside_active_and_takes_effect_at_once():
     assert host.send(chirality_0)[0].error == p.ErrorCode.OUT_OF_RANGE
     assert host.send(new, seq=91) == [p.Ack(ack_seq=91, ack_msg_id=p.SetConfig.DEF.id)]
     assert host.send(p.GetConfig()) == [p.Config(**vars(new))]
-    _, _, msgs = host.advance(2.0)  # STATUS due at 1.1 s was scheduled with the old period; the new one follows
-    assert [m.uptime_ms for m in msgs if isinstance(m, p.Status)] == [1100, 1350, 1600, 1850]
+    _, _, msgs = host.advance(2.0)  # the new period restarts at the ACK (1.0 s): SPEC 5, "at once"
+    assert [m.uptime_ms for m in msgs if isinstance(m, p.Status)] == [1250, 1500, 1750, 2000]
+
+
+def test_state_is_checked_after_the_length_and_before_the_values():
+    driver = FirmwareEmulator(rate_hz=R)
+    host = Host(driver)
+    host.send(ROLL)
+    bad_values = p.SetConfig(**{**vars(DEFAULT_CONFIG), "f_max_hz": math.nan, "chirality": 0})
+    assert host.send(bad_values, seq=50) == [p.Nack(ack_seq=50, ack_msg_id=p.SetConfig.DEF.id,
+                                                    error=p.ErrorCode.BAD_STATE)]  # fmt: skip
+    assert host.send(p.SaveConfig(), seq=51) == [p.Nack(ack_seq=51, ack_msg_id=p.SaveConfig.DEF.id,
+                                                        error=p.ErrorCode.BAD_STATE)]  # fmt: skip
+    body = bytes([1, p.SetConfig.DEF.id, 52, 0, 7])  # SET_CONFIG with a 1-byte payload: BAD_LENGTH comes first
+    driver.write(b"\x00" + cobs.encode(body + p.crc16(body).to_bytes(2, "little")) + b"\x00")
+    assert host.messages() == [p.Nack(ack_seq=52, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_LENGTH)]
+    assert status(driver).state == p.State.ACTIVE
+
+
+@pytest.mark.parametrize("vector", json.loads(VECTORS.read_text())["synthesis"], ids=lambda v: v["name"])
+def test_field_samples_match_the_synthesis_vectors(vector):
+    driver = FirmwareEmulator(rate_hz=vector["synthesis_rate_hz"])
+    host = Host(driver)
+    config = p.SetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in vector["config"].items()})
+    command = p.SetRolling(**{k: v for k, v in vector["command"].items() if k != "message"})
+    host.send(config)
+    host.send(command)
+    for tick in range(800, vector["ticks"], 800):  # heartbeats keep the watchdog fed; the accumulator ignores them
+        host.advance(tick / driver.rate_hz)
+        host.send(p.Heartbeat())
+    host.advance(vector["ticks"] / driver.rate_hz)
+    sample = [m for m in host.send(p.GetFieldSample()) if isinstance(m, p.FieldSample)][0]
+    assert (sample.tick, sample.phase) == (vector["ticks"], vector["expect"]["phase"])
+    assert np.allclose(sample.duty, vector["expect"]["duty"], atol=1e-6)  # the emulator computes in float64
+    assert sample.driven_coils == sum(1 << i for i, s in enumerate(config.coil_sign) if s != 0)
+
+
+def test_field_sample_reports_the_watchdog_trip_tick():
+    driver = FirmwareEmulator(rate_hz=R)
+    host = Host(driver)
+    host.send(ROLL)
+    host.advance(0.01)
+    (fed,) = host.send(p.GetFieldSample())
+    host.advance(0.6)
+    (after,) = [m for m in host.send(p.GetFieldSample()) if isinstance(m, p.FieldSample)]
+    assert after.watchdog_trip_tick - fed.tick == 500 * R // 1000
+    assert after.driven_coils == 0 and not any(after.duty)
 
 
 def test_save_config_persists_to_the_file_the_next_boot_reads(tmp_path):
@@ -483,12 +531,12 @@ def test_the_drivers_seq_wraps_at_65536():
     driver = FirmwareEmulator(rate_hz=1000)
     host = Host(driver)
     host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 10}))  # seq 0
-    driver.advance_to(655.45)  # 65536 STATUS (at 0.1 s, then every 10 ms): seq 1 .. 65535, then 0
+    driver.advance_to(655.365)  # 65536 STATUS (every 10 ms from the new period at 0 s): seq 1 .. 65535, then 0
     frames = [f for f in driver.read().split(b"\x00") if f]  # COBS frames hold no zero byte
     assert len(frames) == 65536
     packets = [p.decode_frame(f) for f in frames[-3:]]
     assert [pk.seq for pk in packets] == [65534, 65535, 0]
-    assert packets[-1].message.uptime_ms == 655_450
+    assert packets[-1].message.uptime_ms == 655_360
 
 
 # ---- properties ----------------------------------------------------------------------------------
