@@ -164,6 +164,15 @@ SUITE: tuple[Benchmark, ...] = (
               "cellbot.sim.avr_benchmarks:bench_reply_latency", tuple(
                   Figure(f"{name} median", f"{name}_median_us", "<= 5000 us (SPEC)", limit_key="spec_deadline_us")
                   for name in ("HELLO", "SET_ROLLING", "HEARTBEAT", "SET_CONFIG", "STOP"))),
+    Benchmark("firmware_pty_reply", "Firmware in simavr in real time on a pty: HEARTBEAT -> ACK at the host, wire "
+              "time taken out (harness, pty and scheduling on top of the firmware's own ~0.24 ms)",
+              "cellbot.sim.avr_benchmarks:bench_pty_reply_latency", (
+                  Figure("median", "round_trip_minus_wire_median_us"),
+                  Figure("p99", "round_trip_minus_wire_p99_us", "<= 5000 us (SPEC)", 5000.0),
+                  Figure("share over 5 ms", "share_over_5ms"),
+                  Figure("host load, 1 min", "load_1min"),
+                  Figure("ACKs to 50 back-to-back HEARTBEATs", "burst_acks"),
+                  Figure("replies the firmware counted as dropped", "burst_replies_dropped"))),
     Benchmark("firmware_lockstep", "Firmware in simavr in lockstep, six coils rolling",
               "cellbot.sim.avr_benchmarks:bench_simulation_speed",
               (Figure("times faster than real time", "realtime_factor"),)),
