@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from . import codec as p
+from .definition import DEFINITIONS
 
 
 def register(sub) -> None:
@@ -41,6 +42,7 @@ def _info(args) -> int:
     print(json.dumps({
         "protocol_version": p.PROTOCOL_VERSION,
         "definitions_hash": f"0x{p.DEFINITIONS_HASH:08X}",
+        "definitions_text": DEFINITIONS.canonical_text,  # SPEC 9: what the hash is the CRC-32 of
         "max_payload_bytes": p.MAX_PAYLOAD_BYTES,
         "max_frame_bytes": p.MAX_FRAME_BYTES,
         "messages": {cls.DEF.name: f"0x{cls.DEF.id:02X}" for cls in p.MESSAGE_CLASSES.values()},

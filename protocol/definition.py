@@ -143,8 +143,3 @@ def _check(defs: Definitions) -> None:
 
 
 DEFINITIONS = load()
-
-
-if __name__ == "__main__":  # SPEC 9: the canonical text and its hash, for anyone who recomputes it
-    print(DEFINITIONS.canonical_text)
-    print(f"0x{DEFINITIONS.hash:08X}")

@@ -24,3 +24,23 @@ def test_worked_example_matches_codec():
 def test_spec_states_the_crc_and_hash():
     assert "0x29B1" in SPEC and f"0x{p.crc16(b'123456789'):04X}" == "0x29B1"
     assert f"`0x{p.DEFINITIONS_HASH:08X}`" in SPEC
+
+
+def test_spec_gives_the_canonical_text_the_hash_is_computed_from():
+    import zlib
+
+    from cellbot.protocol.definition import DEFINITIONS
+
+    example = re.search(r"starts `([^`]+)\.\.\.`", SPEC).group(1)
+    assert DEFINITIONS.canonical_text.startswith(example)
+    assert zlib.crc32(DEFINITIONS.canonical_text.encode("ascii")) == p.DEFINITIONS_HASH
+
+
+def test_spec_names_every_error_class_the_vectors_use():
+    import json
+
+    from cellbot.protocol.make_vectors import VECTOR_FILE
+
+    conformance = SPEC[SPEC.index("## 11. Conformance") : SPEC.index("## 12.")]
+    used = {v["expect"]["error"] for v in json.loads(VECTOR_FILE.read_text())["vectors"] if not v["expect"]["ok"]}
+    assert used and all(f"`{name}`" in conformance for name in used)
