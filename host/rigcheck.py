@@ -223,8 +223,9 @@ class _Session:
     never count as the answer to a request, and their answer times join `latencies`.
     """
 
-    def __init__(self, link: Link):
+    def __init__(self, link: Link, *, allowance_s: float = 0.0):
         self.link = link
+        self.allowance_s = allowance_s  # the host's allowance stretches every wait for an answer
         self.decoder = p.StreamDecoder()
         self.seq = 0
         self.statuses: list[tuple[float, p.Status]] = []
@@ -285,7 +286,7 @@ class _Session:
         """Send a frame and wait for its answer: ACK / NACK echoing `seq` (None: any), or another reply."""
         self.replies.clear()
         end = self.send_raw(frame)
-        deadline = end + timeout_s
+        deadline = end + timeout_s + self.allowance_s
 
         def answer():
             for arrived, driver_seq, msg in self.replies:
@@ -339,8 +340,9 @@ class ConformanceSuite:
     """All checks, in an order that leaves every later check a known state."""
 
     def __init__(self, link: Link, *, latency_allowance_s: float = 0.0):
-        self.session = _Session(link)
+        self.session = _Session(link, allowance_s=latency_allowance_s)
         self.allowance_s = latency_allowance_s
+        self.lost: list[str] = []  # requests whose answer did not come within 50 ms (plus the allowance)
         self.report = Report(host=_host_figures())
         self.info: p.Info | None = None
         self.config: p.SetConfig | None = None
@@ -359,9 +361,13 @@ class ConformanceSuite:
         self.report.checks.append(Check(section, name, NOT_APPLICABLE, reason))
 
     def _answer(self, msg: p.Message, label: str, timeout_s: float = REPLY_TIMEOUT_S) -> tuple[_Reply, int]:
+        """The answer to `msg`; a lost one is retried once with a new seq (SPEC 8) and counted."""
         reply, seq = self.session.request(msg, timeout_s)
         if reply.message is None:
-            raise SuiteAbort(f"no answer to {label} within {timeout_s * 1000:.0f} ms")
+            self.lost.append(label)
+            reply, seq = self.session.request(msg, timeout_s)
+        if reply.message is None:
+            raise SuiteAbort(f"no answer to {label} within {(timeout_s + self.allowance_s) * 1000:.0f} ms, twice")
         self.latencies.append((label, reply.latency_s))
         return reply, seq
 
@@ -704,9 +710,10 @@ class ConformanceSuite:
         worst_label, worst = max(self.latencies, key=lambda kv: kv[1])
         self.check("8", f"answers: p{TIMING_PERCENTILE} within {deadline * 1000:.1f} ms (5 ms + host allowance "
                    f"{self.allowance_s * 1000:.1f} ms), none lost",
-                   p99 <= deadline and p50 <= REPLY_DEADLINE_S,
+                   p99 <= deadline and p50 <= REPLY_DEADLINE_S and not self.lost,
                    f"p50 {p50 * 1000:.2f} ms, p{TIMING_PERCENTILE} {p99 * 1000:.2f} ms, worst {worst * 1000:.2f} ms "
-                   f"({worst_label}) over {len(values)} answers; host load {self.report.host.get('load_1min')}")
+                   f"({worst_label}) over {len(values)} answers, lost {len(self.lost)} {self.lost[:3]}; "
+                   f"host load {self.report.host.get('load_1min')}")
         self.report.host["answers"] = len(values)
         period_s = self.config.telemetry_period_ms / 1000
         s.statuses.clear()

@@ -201,17 +201,20 @@ class AvrFirmwarePty:
 
     `path` is the serial port to open (a fresh pty per instance, so runs can
     go in parallel); `read_duties()` returns the duty records streamed since
-    the last call, with simulated time.
+    the last call, with simulated time. The harness waits for its reader when
+    the duty pipe is full (a rolling field fills it in about a quarter of a
+    second), so a caller that never reads duties passes `duties=False`.
     """
 
     def __init__(self, *, realtime: bool = True, elf_path: Path | str = FIRMWARE_PATH,
                  harness_path: Path | str = HARNESS_PATH, timeout_s: float = 10.0,
-                 config_path: Path | str | None = None):  # fmt: skip
+                 config_path: Path | str | None = None, duties: bool = True):  # fmt: skip
         read_fd, write_fd = os.pipe()
+        duty_args = ["--duty-fd", str(write_fd)] if duties else []
         args = [str(_require(Path(harness_path), "harness")), "--mode", "realtime" if realtime else "free",
-                "--duty-fd", str(write_fd), *_eeprom_args(config_path), str(_require(Path(elf_path), "firmware"))]
+                *duty_args, *_eeprom_args(config_path), str(_require(Path(elf_path), "firmware"))]
         try:
-            self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,))
+            self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,) if duties else ())
         finally:
             os.close(write_fd)
         self._duty_fd = read_fd
