@@ -115,24 +115,32 @@ class SerialLink:
 class BackendLink:
     """A lockstep firmware back end (write / read / advance_to / time_s), timed in simulated time.
 
-    `step_s` is the resolution of every time the suite measures.
+    `step_s` is the resolution of the times the suite measures within `reply_window_s` of a send
+    (answers); `idle_step_s` that of the rest (STATUS, waits), where a millisecond is plenty.
     """
 
-    def __init__(self, backend, *, step_s: float = 0.00025, baud: int = 500_000):
+    def __init__(self, backend, *, step_s: float = 0.00025, idle_step_s: float = 0.001,
+                 reply_window_s: float = 0.01, baud: int = 500_000):  # fmt: skip
         self.backend = backend
         self.step_s = step_s
+        self.idle_step_s = idle_step_s
+        self.reply_window_s = reply_window_s
         self._baud = baud
+        self._sent_s = -math.inf
 
     def send(self, data: bytes) -> None:
         self.backend.write(data)
+        self._sent_s = self.backend.time_s
 
     def receive(self, timeout_s: float) -> bytes:
         deadline = self.backend.time_s + max(timeout_s, 0.0)
         while True:
             data = self.backend.read()
-            if data or self.backend.time_s >= deadline:
+            now = self.backend.time_s
+            if data or now >= deadline:
                 return data
-            self.backend.advance_to(min(deadline, self.backend.time_s + self.step_s))
+            step = self.step_s if now - self._sent_s < self.reply_window_s else self.idle_step_s
+            self.backend.advance_to(min(deadline, now + step))
 
     def now_s(self) -> float:
         return self.backend.time_s

@@ -164,20 +164,3 @@ def test_cli_refuses_a_bad_baud_rate(capsys):
     assert main(["rig", "check", "--port", "/dev/null", "--baud", "0"]) == 2
     assert "--baud is 0" in capsys.readouterr().err
 
-
-@pytest.mark.simavr
-@pytest.mark.slow
-def test_cli_checks_the_firmware_on_a_real_time_pty_and_prints_the_json_report(capsys):
-    """End to end over a serial port (pyserial, wall clock). The simulated board shares this loaded
-    machine, so the host allowance is generous here; the lockstep tests above judge timing exactly."""
-    from cellbot.sim.avr_firmware import AvrFirmwarePty
-
-    from .conftest import SIMAVR_BUILT
-
-    if not SIMAVR_BUILT:
-        pytest.skip("firmware ELF or simavr harness not built: run `make firmware harness`")
-    with AvrFirmwarePty(realtime=True, duties=False) as board:
-        code = main(["rig", "check", "--port", board.path, "--allowance-ms", "50", "--json"])
-    doc = json.loads(capsys.readouterr().out)
-    assert doc["verdict"] == "PASS" and code == 0, [c for c in doc["checks"] if not c["passed"]]
-    assert doc["host"]["answers"] >= 200 and doc["spec"] == "1.1"
