@@ -165,7 +165,7 @@ def bench_pty_reply_latency(quick: bool) -> dict:
     repeats = 200 if quick else 1000
     wire_s = (len(p.encode(p.Heartbeat(), 1)) + len(p.encode(p.Ack(ack_seq=1, ack_msg_id=0x13), 1))) * 11 / SPEC_BAUD
     load_1min = os.getloadavg()[0]
-    with AvrFirmwarePty(realtime=True) as fw:
+    with AvrFirmwarePty(realtime=True, duties=False) as fw:  # never reads duties
         port = serial.Serial(fw.path, SPEC_BAUD, timeout=0)
         decoder = p.StreamDecoder()
 
