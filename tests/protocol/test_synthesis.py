@@ -36,3 +36,18 @@ def test_duties_are_clamped_and_a_zero_sign_disables_the_coil():
     config = p.SetConfig(**{**vars(p.DEFAULT_CONFIG), "coil_sign": (1, -1, 0, -1, 1, -1)})
     duty = synthesis.static_duties(config, 1.0, 0.5, -1.0)
     assert list(duty) == [1.0, -1.0, 0.0, -0.5, -1.0, 1.0]
+
+
+def test_the_model_reproduces_every_synthesis_vector():
+    import json
+
+    from cellbot.protocol.make_vectors import VECTOR_FILE
+
+    for vector in json.loads(VECTOR_FILE.read_text())["synthesis"]:
+        config = p.SetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in vector["config"].items()})
+        command, expect = vector["command"], vector["expect"]
+        increment = synthesis.phase_increment(command["frequency_hz"], vector["synthesis_rate_hz"])
+        phase = synthesis.phase_after(vector["start_phase"], increment, vector["ticks"])
+        assert (increment, phase) == (expect["phase_increment"], expect["phase"]), vector["name"]
+        duty = synthesis.rolling_duties(config, phase, command["heading_rad"], command["amplitude"])
+        assert np.allclose(duty, expect["duty"], atol=1e-8), vector["name"]
