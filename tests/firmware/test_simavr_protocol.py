@@ -112,3 +112,15 @@ def test_a_saved_config_survives_a_restart_of_the_board_through_the_eeprom_file(
         host = LockstepHost(board)
         host.advance(0.01)
         assert host.request(p.GetConfig()).telemetry_period_ms == p.DEFAULT_CONFIG.telemetry_period_ms
+
+
+def test_fifty_back_to_back_heartbeats_get_fifty_acks(firmware):
+    """SPEC 8: frames at the full line rate are each answered (or the drop counted; here none is)."""
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    for _ in range(50):
+        host.send(p.Heartbeat())  # all written at once: they enter the UART back to back at the line rate
+    host.advance(0.15)
+    acks = [pk.message for pk in host.packets if isinstance(pk.message, p.Ack)]
+    assert [a.ack_seq for a in acks] == list(range(1, 51))
+    assert host.statuses()[-1].replies_dropped == 0 and not host.errors
