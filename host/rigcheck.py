@@ -195,8 +195,9 @@ class Report:
         for section, checks in self.sections().items():
             outcomes = {c.outcome for c in checks}
             state = "FAIL" if FAIL in outcomes else "NOT VERIFIED" if outcomes == {NOT_VERIFIED} else "PASS"
-            passed = sum(c.outcome == PASS for c in checks)
-            lines.append(f"SPEC {section} {SECTIONS[section]}: {state} ({passed}/{len(checks)} passed)")
+            counts = ", ".join(f"{sum(c.outcome == o for c in checks)} {o}" for o in (PASS, FAIL, NOT_APPLICABLE,
+                                                                                  NOT_VERIFIED) if o in outcomes)
+            lines.append(f"SPEC {section} {SECTIONS[section]}: {state} ({counts})")
             for c in checks:
                 detail = f": {c.detail}" if c.detail else ""
                 lines.append(f"  [{c.outcome if c.outcome != FAIL else 'FAIL'}] {c.name}{detail}")
