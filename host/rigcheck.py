@@ -9,9 +9,11 @@ the state machine and the command watchdog, field synthesis through
 FIELD_SAMPLE (section 7; a driver without it is reported "not verified", never
 fully conforming), the reply and telemetry timing and the limits, and reports
 every check as pass, fail, not applicable (with the reason) or not verified,
-per SPEC section. While a field may be on it sends HEARTBEAT every quarter of
-the driver's watchdog timeout (the SPEC asks for at least every third), so any
-allowed configuration can be checked. The suite is written
+per SPEC section. Throughout, except while it lets the watchdog trip, it sends
+HEARTBEAT every quarter of the driver's watchdog timeout (the SPEC asks for at
+least every third), so any allowed configuration can be checked. Timing is
+judged on percentiles over at least 200 answers against a stated host
+allowance, with the machine's load in the report. The suite is written
 against the SPEC's semantics, not against one firmware. It talks to the
 driver through a `Link` (bytes in, bytes out, a clock): `SerialLink` for a real
 port (wall clock), `BackendLink` for a simulated driver in lockstep (simulated
@@ -801,8 +803,10 @@ def register(sub) -> None:
     check.add_argument("--port", required=True, help="serial port of the driver, e.g. /dev/ttyACM0")
     check.add_argument("--baud", type=int, default=500_000, help="baud rate (SPEC: 500000)")
     check.add_argument("--allowance-ms", type=float, default=2.0,
-                       help="extra latency the host side adds (USB, OS) on top of the SPEC's 5 ms (default 2)")
-    check.add_argument("--json", action="store_true", help="print the report as JSON")
+                       help="latency the host side adds (USB, OS scheduling): added to the 5 ms the p99 of the "
+                            "answers is judged against and to the 50 ms after which an answer counts as lost "
+                            "(default 2)")
+    check.add_argument("--json", action="store_true", help="print the report as JSON (SPEC section 11)")
     check.set_defaults(func=run_check)
 
 
