@@ -43,6 +43,7 @@ REPLY_DEADLINE_S = 0.005  # SPEC 8: answers within 5 ms of the request's last de
 BOOT_WAIT_S = 3.0  # HELLO is repeated this long while the driver boots
 SAVE_DEADLINE_S = 0.5  # EEPROM writes take ~3.3 ms per byte; SAVE_CONFIG gets longer (see SECTIONS)
 TELEMETRY_TOLERANCE = 0.10  # SPEC 8: STATUS period within +-10 % on average
+STATUS_JITTER_MS = 10  # SPEC 8: each STATUS within 10 ms of its due time
 BITS_PER_BYTE = 10  # 8N1 on the wire
 TIMING_ANSWERS = 200  # SPEC 11: reply timing is judged on percentiles over at least this many answers
 TIMING_PERCENTILE = 99  # ... this one against the 5 ms deadline plus the host allowance
@@ -739,6 +740,12 @@ class ConformanceSuite:
             self.check("8", name, False, f"{len(times)} STATUS in {11 * period_s:.1f} s")
         uptimes = [m.uptime_ms for _, m in s.statuses]
         self.check("8", "STATUS uptime_ms increases", all(b > a for a, b in zip(uptimes, uptimes[1:])), f"{uptimes}")
+        # the driver's own clock, so the host's load does not enter: each STATUS on its due time, none extra
+        steps = [b - a for a, b in zip(uptimes, uptimes[1:])]
+        period_ms = self.config.telemetry_period_ms
+        self.check("8", f"STATUS one period apart by the driver's uptime (within {STATUS_JITTER_MS} ms), none extra",
+                   bool(steps) and all(abs(d - period_ms) <= STATUS_JITTER_MS for d in steps),
+                   f"uptime steps {sorted(set(steps))} ms, period {period_ms} ms")
         self._telemetry_period_at_once()
 
     def _telemetry_period_at_once(self) -> None:

@@ -120,6 +120,15 @@ class _LateWatchdog(FirmwareEmulator):
         return super()._watchdog_ticks() + self._ticks(50)
 
 
+class _ExtraStatus(FirmwareEmulator):
+    """Sends a STATUS after every ACK besides the periodic ones."""
+
+    def _send(self, msg) -> None:
+        super()._send(msg)
+        if isinstance(msg, p.Ack):
+            super()._send(self.status_message())
+
+
 class _NoFieldSample(FirmwareEmulator):
     """A conforming driver without the FIELD_SAMPLE capability."""
 
@@ -130,9 +139,9 @@ class _NoFieldSample(FirmwareEmulator):
 @pytest.mark.parametrize(
     "driver, failing_section",
     [(_NoWatchdog, "5"), (_AcceptsNaN, "4"), (_Silent, "9"), (_NoSynthesis, "7"), (_ChiralityFlip, "7"),
-     (_SwappedCoilPair, "7"), (_FrequencyError, "7"), (_LateWatchdog, "7")],
+     (_SwappedCoilPair, "7"), (_FrequencyError, "7"), (_LateWatchdog, "7"), (_ExtraStatus, "8")],
     ids=["no watchdog", "wrong NACK code", "silent", "no synthesis", "chirality flip", "swapped coil pair",
-         "1 % frequency error", "50 ms watchdog overrun"],
+         "1 % frequency error", "50 ms watchdog overrun", "extra STATUS"],
 )  # fmt: skip
 def test_suite_fails_the_section_a_broken_driver_breaks(driver, failing_section):
     report = run_suite(BackendLink(driver()))
