@@ -514,6 +514,52 @@ class ConformanceSuite:
         self.check("6", "driver seq increases by one per frame", steps <= {1}, f"steps seen {sorted(steps)}")
         self.check("6", "every frame from the driver decodes", not s.bad_frames, f"{s.bad_frames[:3]}")
 
+    def persistence(self) -> None:
+        """SPEC 5: a saved configuration is what a restart loads (RESET stands in for a power cycle)."""
+        names = ["RESET is ACKed and the driver answers HELLO again", "after RESET: IDLE, fault NONE, uptime from 0",
+                 "the saved configuration, not the one in RAM, is loaded after RESET"]
+        caps = self.info.capabilities
+        if not caps & p.Capability.CONFIG_PERSIST:
+            for name in names:
+                self.not_applicable("5", name, "no CONFIG_PERSIST: the driver keeps nothing across restarts")
+            return
+        if not caps & p.Capability.RESET:
+            for name in names:
+                self.report.checks.append(Check("5", name, NOT_VERIFIED, "the driver lacks capability RESET: "
+                                                "persistence is not verified (power-cycle it to check by hand)"))
+            return
+        config = self.config
+        period = config.telemetry_period_ms
+        saved = replace(config, telemetry_period_ms=period + 10 if period <= 990 else period - 10)
+        self._answer(saved, "SET_CONFIG")
+        reply, seq = self.session.request(p.SaveConfig(), SAVE_DEADLINE_S)
+        saved_ok = self._acked(reply, seq, p.SaveConfig.DEF.id)
+        self._answer(config, "SET_CONFIG")  # RAM differs from storage now
+        booted, status = self._restart()
+        self.check("5", names[0], booted, "" if booted else f"no INFO within {BOOT_WAIT_S} s of RESET's ACK")
+        self.check("5", names[1], status.state == p.State.IDLE and status.fault == p.Fault.NONE
+                   and status.uptime_ms <= BOOT_WAIT_S * 1000 + period, f"{status}")
+        reply, _ = self._answer(p.GetConfig(), "GET_CONFIG")
+        loaded = reply.message
+        self.check("5", names[2], saved_ok and isinstance(loaded, p.Config)
+                   and loaded.telemetry_period_ms == saved.telemetry_period_ms,
+                   f"saved telemetry_period_ms {saved.telemetry_period_ms}, RAM had {period}, loaded {loaded}")
+        self._answer(config, "SET_CONFIG (restore)")
+        self.session.request(p.SaveConfig(), SAVE_DEADLINE_S)
+        self._restart()
+
+    def _restart(self) -> tuple[bool, p.Status]:
+        """RESET, then HELLO until INFO; whether it came back, and its first STATUS."""
+        reply, seq = self._answer(p.Reset(), "RESET")
+        if not self._acked(reply, seq, p.Reset.DEF.id):
+            return False, self.session.status()
+        end = self.session.link.now_s() + BOOT_WAIT_S
+        info = None
+        while not isinstance(info, p.Info) and self.session.link.now_s() < end:
+            info = self.session.request(p.Hello())[0].message
+        self.session.statuses.clear()
+        return isinstance(info, p.Info), self.session.status(timeout_s=2.5)
+
     def receiver_checks(self) -> None:
         s = self.session
         seq = s.next_seq()
@@ -765,8 +811,9 @@ class ConformanceSuite:
         self._answer(config, "SET_CONFIG (restore)")
 
     def run(self) -> Report:
-        steps: list[Callable[[], None]] = [self.handshake, self.messages, self.receiver_checks, self.state_machine,
-                                           self.field_synthesis, self.limits, self.timing]  # fmt: skip
+        steps: list[Callable[[], None]] = [self.handshake, self.messages, self.persistence, self.receiver_checks,
+                                           self.state_machine, self.field_synthesis, self.limits,
+                                           self.timing]  # fmt: skip
         for i, step in enumerate(steps):
             try:
                 step()

@@ -32,13 +32,14 @@ EXAMPLES: dict[str, dict] = {
     "SET_STATIC": dict(bx=0.25, by=-0.5, bz=1.0),
     "STOP": {},
     "HEARTBEAT": {},
+    "RESET": {},
     "GET_CONFIG": {},
     "SET_CONFIG": DEFAULT_CONFIG,
     "SAVE_CONFIG": {},
     "GET_FIELD_SAMPLE": {},
     "INFO": dict(
         protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
-        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=31, coil_count=6,
+        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=63, coil_count=6,
         f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
         synthesis_rate_hz=8000,
     ),  # fmt: skip

@@ -13,10 +13,13 @@ ready at once, well inside the 5 ms the SPEC allows); a new field is applied
 from the next synthesis tick, while STOP and a watchdog trip turn the coils off
 at once. As on the reference firmware, the accumulator advances only while a
 rolling field is synthesised (it holds through STOP, trips and static fields),
-and a STATUS is due every telemetry period counted from the previous due time.
+and a STATUS is due every telemetry period counted from the previous due time
+(a new period restarts the count at once). RESET restarts the driver right
+after its ACK, as power-up does: uptime, seq, counters and the accumulator
+from 0, the saved configuration loaded, the rest of that write lost.
 Config persistence (the EEPROM): a JSON file when `config_path` is given
 (read at boot, written by SAVE_CONFIG; missing or corrupt means defaults, as on
-the reference driver), otherwise memory only.
+the reference driver), otherwise memory that lasts as long as the emulator.
 """
 
 from __future__ import annotations
@@ -38,7 +41,8 @@ from .backend import DriverBackend
 COIL_COUNT = 6
 FIRMWARE_VERSION = (0, 1, 0)
 DEFAULT_RATE_HZ = 8_000
-CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST | p.Capability.FIELD_SAMPLE
+CAPABILITIES = (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST | p.Capability.FIELD_SAMPLE
+                | p.Capability.RESET)
 DEFAULT_CONFIG = p.DEFAULT_CONFIG
 CONFIG_FILE_FORMAT = "cellbot-driver-config"
 CONFIG_FILE_VERSION = 1
@@ -95,11 +99,24 @@ class ConfigFile:
         tmp.replace(self.path)
 
 
+class MemoryStorage:
+    """The emulated EEPROM without a file: it survives RESET, not the emulator object."""
+
+    def __init__(self):
+        self._config: p.SetConfig | None = None
+
+    def load(self) -> p.SetConfig | None:
+        return self._config
+
+    def save(self, config: p.SetConfig) -> None:
+        self._config = config
+
+
 class FirmwareEmulator(DriverBackend):
     """The reference coil-driver firmware as a lockstep back end.
 
     Parameters: `rate_hz` synthesis rate R; `rig_id` reported in INFO;
-    `config_path` persistent storage (None: memory only); `boot_fault`
+    `config_path` persistent storage (None: in memory, across RESET); `boot_fault`
     Fault.RESET to emulate a boot after a hardware watchdog or brown-out reset.
     """
 
@@ -119,35 +136,44 @@ class FirmwareEmulator(DriverBackend):
         super().__init__()
         self.rate_hz = int(rate_hz)
         self.rig_id = int(rig_id)
-        self._storage = ConfigFile(config_path) if config_path is not None else None
-        saved = self._storage.load() if self._storage else None
+        self._storage = ConfigFile(config_path) if config_path is not None else MemoryStorage()
+        self._tick = 0
+        self._boot(p.Fault(boot_fault))
+
+    def _boot(self, fault: p.Fault) -> None:
+        """Power-up (or a requested RESET, at tick `self._tick`): everything but the storage starts over."""
+        saved = self._storage.load()
         self.config: p.SetConfig = saved or DEFAULT_CONFIG
         self._decoder = p.StreamDecoder(check=False)
         self._tx_seq = 0
-        self._tick = 0
-        self._last_feed_tick = 0
+        self._boot_tick = self._tick  # uptime, FIELD_SAMPLE ticks and the STATUS schedule count from here
+        self._last_feed_tick = self._tick
         self._next_status_ms = self.config.telemetry_period_ms
         self.state = p.State.IDLE
-        self.fault = p.Fault(boot_fault)
+        self.fault = fault
         self.last_seq = 0
         self.frames_ok = self.crc_errors = self.framing_errors = self.rejected = self.watchdog_trips = 0
         self._watchdog_trip_tick = 0
         self._phase = 0
         self._field_off()
         self._duty = _OFF.copy()
+        self._restart_pending = False
 
     # ---- back-end interface ----------------------------------------------------
 
     def write(self, data: bytes) -> None:
         for item in self._decoder.feed(data):
             self._receive(item)
+            if self._restart_pending:  # bytes after RESET's ACK arrive during the restart: lost
+                self._boot(p.Fault.NONE)
+                return
 
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         self._check_forward(t_s)
         times, duties = [np.array([self._time_s])], [self._duty[None, :]]
         end_tick = math.floor(t_s * self.rate_hz + 1e-6)
         while self._tick < end_tick:
-            status_tick = self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
+            status_tick = self._boot_tick + self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
             stop = min(end_tick, status_tick)
             watchdog_tick = self._last_feed_tick + self._watchdog_ticks()
             trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
@@ -177,7 +203,7 @@ class FirmwareEmulator(DriverBackend):
             state=int(self.state),
             fault=int(self.fault),
             last_seq=self.last_seq,
-            uptime_ms=(self._tick * 1000 // self.rate_hz) & 0xFFFFFFFF,
+            uptime_ms=self._uptime_ms() & 0xFFFFFFFF,
             frequency_hz=self._frequency_hz,
             heading_rad=self._heading_rad,
             amplitude=self._amplitude,
@@ -192,7 +218,7 @@ class FirmwareEmulator(DriverBackend):
 
     def field_sample(self) -> p.FieldSample:
         """The FIELD_SAMPLE the driver would send now: the newest tick's accumulator and duties."""
-        return p.FieldSample(tick=self._tick & 0xFFFFFFFF, phase=self._phase, driven_coils=self._driven_coils(),
+        return p.FieldSample(tick=(self._tick - self._boot_tick) & 0xFFFFFFFF, phase=self._phase, driven_coils=self._driven_coils(),
                              watchdog_trip_tick=self._watchdog_trip_tick & 0xFFFFFFFF,
                              duty=tuple(float(d) for d in self._duty))  # fmt: skip
 
@@ -264,18 +290,19 @@ class FirmwareEmulator(DriverBackend):
             self._field_off()
             self._duty = _OFF.copy()
             self.state, self.fault = p.State.IDLE, p.Fault.NONE
+        elif isinstance(msg, p.Reset):
+            self._restart_pending = True  # after the ACK is sent
         elif isinstance(msg, p.SetConfig):
             try:
                 check_config(msg)
             except p.ProtocolError as exc:
                 return exc.error
             if msg.telemetry_period_ms != cfg.telemetry_period_ms:  # at once: the period restarts now
-                self._next_status_ms = self._tick * 1000 // self.rate_hz + msg.telemetry_period_ms
+                self._next_status_ms = self._uptime_ms() + msg.telemetry_period_ms
             self.config = msg
         elif isinstance(msg, p.SaveConfig):
             try:
-                if self._storage is not None:
-                    self._storage.save(self.config)
+                self._storage.save(self.config)
             except OSError:
                 return p.ErrorCode.STORAGE_FAILED
         return None  # HEARTBEAT and the commands above: ACK
@@ -323,7 +350,10 @@ class FirmwareEmulator(DriverBackend):
         self._duty = _OFF.copy()
         self.state, self.fault = p.State.FAULT, p.Fault.WATCHDOG
         self.watchdog_trips += 1
-        self._watchdog_trip_tick = self._tick
+        self._watchdog_trip_tick = self._tick - self._boot_tick
+
+    def _uptime_ms(self) -> int:
+        return (self._tick - self._boot_tick) * 1000 // self.rate_hz
 
     def _watchdog_ticks(self) -> int:
         return self._ticks(self.config.watchdog_timeout_ms)

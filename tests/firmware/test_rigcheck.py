@@ -129,6 +129,14 @@ class _ExtraStatus(FirmwareEmulator):
             super()._send(self.status_message())
 
 
+class _ForgetsSavedConfig(FirmwareEmulator):
+    """ACKs SAVE_CONFIG but keeps nothing: a restart boots with the defaults."""
+
+    def __init__(self):
+        super().__init__()
+        self._storage.save = lambda config: None
+
+
 class _NoFieldSample(FirmwareEmulator):
     """A conforming driver without the FIELD_SAMPLE capability."""
 
@@ -139,9 +147,10 @@ class _NoFieldSample(FirmwareEmulator):
 @pytest.mark.parametrize(
     "driver, failing_section",
     [(_NoWatchdog, "5"), (_AcceptsNaN, "4"), (_Silent, "9"), (_NoSynthesis, "7"), (_ChiralityFlip, "7"),
-     (_SwappedCoilPair, "7"), (_FrequencyError, "7"), (_LateWatchdog, "7"), (_ExtraStatus, "8")],
+     (_SwappedCoilPair, "7"), (_FrequencyError, "7"), (_LateWatchdog, "7"), (_ExtraStatus, "8"),
+     (_ForgetsSavedConfig, "5")],
     ids=["no watchdog", "wrong NACK code", "silent", "no synthesis", "chirality flip", "swapped coil pair",
-         "1 % frequency error", "50 ms watchdog overrun", "extra STATUS"],
+         "1 % frequency error", "50 ms watchdog overrun", "extra STATUS", "forgets the saved config"],
 )  # fmt: skip
 def test_suite_fails_the_section_a_broken_driver_breaks(driver, failing_section):
     report = run_suite(BackendLink(driver()))

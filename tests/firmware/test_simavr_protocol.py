@@ -23,7 +23,7 @@ def test_hello_gets_info_with_these_definitions(firmware):
     assert (info.firmware_major, info.firmware_minor, info.firmware_patch) == (0, 1, 0)
     assert info.coil_count == 6 and info.synthesis_rate_hz >= 8000
     assert info.capabilities == (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
-                                 | p.Capability.ISR_LOAD | p.Capability.FIELD_SAMPLE)
+                                 | p.Capability.ISR_LOAD | p.Capability.FIELD_SAMPLE | p.Capability.RESET)
     assert (info.f_max_hz, info.amplitude_max, info.watchdog_timeout_ms, info.telemetry_period_ms) == (20.0, 1.0, 500, 100)
 
 
@@ -124,3 +124,23 @@ def test_fifty_back_to_back_heartbeats_get_fifty_acks(firmware):
     acks = [pk.message for pk in host.packets if isinstance(pk.message, p.Ack)]
     assert [a.ack_seq for a in acks] == list(range(1, 51))
     assert host.statuses()[-1].replies_dropped == 0 and not host.errors
+
+
+def test_reset_restarts_the_board_without_a_fault_and_loads_the_saved_config(firmware):
+    host = LockstepHost(firmware)
+    host.advance(0.01)
+    saved = replace(p.DEFAULT_CONFIG, telemetry_period_ms=30)
+    host.request(saved)
+    assert isinstance(host.request(p.SaveConfig(), wait_s=0.5), p.Ack)
+    host.request(p.DEFAULT_CONFIG)  # RAM differs from the EEPROM now
+    host.request(p.SetRolling(frequency_hz=2.0, heading_rad=0.5, amplitude=0.8))
+    assert host.request(p.Reset()) == p.Ack(ack_seq=host.seq, ack_msg_id=p.Reset.DEF.id)
+    start = len(host.packets)
+    host.advance(0.1)  # the ACK leaves, the 15 ms hardware watchdog restarts the MCU, it boots
+    statuses = [pk for pk in host.packets[start:] if isinstance(pk.message, p.Status)]
+    assert statuses and statuses[0].seq == 0  # a fresh boot: the driver's seq starts over
+    first = statuses[0].message
+    assert (first.state, first.fault, first.frames_ok) == (p.State.IDLE, p.Fault.NONE, 0) and first.uptime_ms == 30
+    assert host.request(p.GetConfig()).telemetry_period_ms == 30
+    _, duties = host.duty_samples()
+    assert not duties[-1].any()

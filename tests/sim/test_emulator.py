@@ -81,7 +81,7 @@ def test_boots_idle_with_coils_off_and_answers_hello_with_info():
     assert info == p.Info(protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
                           definitions_hash=p.DEFINITIONS_HASH, rig_id=7,
                           capabilities=int(p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
-                                           | p.Capability.FIELD_SAMPLE),
+                                           | p.Capability.FIELD_SAMPLE | p.Capability.RESET),
                           coil_count=6, f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500,
                           telemetry_period_ms=100, synthesis_rate_hz=R)  # fmt: skip
     t, duties, _ = host.advance(0.05)
@@ -149,7 +149,7 @@ def test_every_protocol_vector_gets_the_drivers_answer(vector):
             assert isinstance(reply, p.FieldSample)
         else:
             assert reply == p.Ack(ack_seq=expect["seq"], ack_msg_id=mdef.id)
-        assert s.frames_ok == 1
+        assert s.frames_ok == (0 if mdef.name == "RESET" else 1)  # RESET restarts the counters after its ACK
     elif expect["nack"] is None:
         assert replies == []
         counter = {"CrcError": "crc_errors", "FramingError": "framing_errors", "FrameTooLong": "framing_errors"}
@@ -588,3 +588,24 @@ def test_coils_are_bounded_and_off_whenever_the_driver_is_not_active(steps):
         if status(driver).state != p.State.ACTIVE:
             trip_or_stop = t_start if isinstance(command, p.Stop) else t[-1]
             assert not duties[t >= trip_or_stop].any()
+
+
+def test_reset_acks_then_restarts_with_the_saved_configuration(tmp_path):
+    driver = FirmwareEmulator(rate_hz=R, config_path=tmp_path / "driver.json")
+    host = Host(driver)
+    saved = p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 40})
+    host.send(saved)
+    host.send(p.SaveConfig())
+    host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 70}))  # in RAM only
+    host.send(ROLL)
+    host.advance(0.5)
+    assert host.send(p.Reset(), seq=60) == [p.Ack(ack_seq=60, ack_msg_id=p.Reset.DEF.id)]
+    after = status(driver)
+    assert (after.state, after.fault, after.uptime_ms, after.frames_ok, after.last_seq) == (p.State.IDLE, p.Fault.NONE,
+                                                                                              0, 0, 0)  # fmt: skip
+    assert host.send(p.GetConfig()) == [p.Config(**vars(saved))]
+    _, duties, msgs = host.advance(0.6)
+    assert not duties.any()
+    assert [m.uptime_ms for m in msgs if isinstance(m, p.Status)][:2] == [40, 80]
+    (sample,) = host.send(p.GetFieldSample())
+    assert sample.phase == 0 and sample.tick == round(0.1 * R)

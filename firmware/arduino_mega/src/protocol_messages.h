@@ -10,7 +10,7 @@
 #define CB_STATIC_ASSERT(cond, name) typedef char cb_static_assert_##name[(cond) ? 1 : -1]
 
 #define CB_PROTOCOL_VERSION 1
-#define CB_DEFINITIONS_HASH 0x19245368UL
+#define CB_DEFINITIONS_HASH 0x8F87854DUL
 #define CB_HEADER_BYTES 4
 #define CB_CRC_BYTES 2
 #define CB_MAX_PAYLOAD_BYTES 64
@@ -44,6 +44,7 @@
 #define CB_CAPABILITY_CONFIG_PERSIST 4
 #define CB_CAPABILITY_ISR_LOAD 8
 #define CB_CAPABILITY_FIELD_SAMPLE 16
+#define CB_CAPABILITY_RESET 32
 
 /* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */
 #define CB_DEFAULT_COIL_GAIN {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f}
@@ -65,6 +66,8 @@
 #define CB_STOP_PAYLOAD_BYTES 0
 #define CB_MSG_HEARTBEAT 0x13
 #define CB_HEARTBEAT_PAYLOAD_BYTES 0
+#define CB_MSG_RESET 0x14
+#define CB_RESET_PAYLOAD_BYTES 0
 #define CB_MSG_GET_CONFIG 0x20
 #define CB_GET_CONFIG_PAYLOAD_BYTES 0
 #define CB_MSG_SET_CONFIG 0x21
@@ -303,6 +306,7 @@ static inline int cb_payload_bytes(uint8_t msg_id)
     case CB_MSG_SET_STATIC: return 12;
     case CB_MSG_STOP: return 0;
     case CB_MSG_HEARTBEAT: return 0;
+    case CB_MSG_RESET: return 0;
     case CB_MSG_GET_CONFIG: return 0;
     case CB_MSG_SET_CONFIG: return 43;
     case CB_MSG_SAVE_CONFIG: return 0;
@@ -326,6 +330,7 @@ static inline int cb_is_host_to_driver(uint8_t msg_id)
     case CB_MSG_SET_STATIC:
     case CB_MSG_STOP:
     case CB_MSG_HEARTBEAT:
+    case CB_MSG_RESET:
     case CB_MSG_GET_CONFIG:
     case CB_MSG_SET_CONFIG:
     case CB_MSG_SAVE_CONFIG:
@@ -345,6 +350,7 @@ static inline uint8_t cb_check_payload(uint8_t msg_id, const uint8_t *payload)
     case CB_MSG_SET_STATIC: { cb_set_static_t m; memcpy(&m, payload, sizeof m); return cb_check_set_static(&m); }
     case CB_MSG_STOP: return CB_ERROR_NONE;
     case CB_MSG_HEARTBEAT: return CB_ERROR_NONE;
+    case CB_MSG_RESET: return CB_ERROR_NONE;
     case CB_MSG_GET_CONFIG: return CB_ERROR_NONE;
     case CB_MSG_SET_CONFIG: { cb_set_config_t m; memcpy(&m, payload, sizeof m); return cb_check_set_config(&m); }
     case CB_MSG_SAVE_CONFIG: return CB_ERROR_NONE;

@@ -54,7 +54,7 @@ struct TestRig {
     FakeEnables enables;
     FakeStorage storage;
     TxQueue tx;
-    Driver driver{synthesizer, enables, storage, tx, false};
+    Driver driver{synthesizer, enables, storage, tx, false, true};
     int16_t counts[COIL_COUNT] = {0, 0, 0, 0, 0, 0};
     uint16_t host_seq = 0;
     std::vector<uint8_t> sent;

@@ -12,7 +12,8 @@ TEST(hello_answers_info_and_changes_nothing)
     CHECK(r.msg_id == CB_MSG_INFO);
     cb_info_t info = r.as<cb_info_t>();
     CHECK(info.protocol_version == 1 && info.definitions_hash == CB_DEFINITIONS_HASH && info.coil_count == 6);
-    CHECK(info.capabilities == (CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST | CB_CAPABILITY_FIELD_SAMPLE));
+    CHECK(info.capabilities == (CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST | CB_CAPABILITY_FIELD_SAMPLE |
+                               CB_CAPABILITY_RESET));
     CHECK(info.f_max_hz == DEFAULT_F_MAX_HZ && info.watchdog_timeout_ms == DEFAULT_WATCHDOG_TIMEOUT_MS);
     CHECK(info.synthesis_rate_hz == SYNTHESIS_RATE_HZ);
     CHECK(rig.driver.status().state == CB_STATE_IDLE && rig.driver.status().last_seq == rig.host_seq);
@@ -267,4 +268,35 @@ TEST(field_sample_reports_the_tick_phase_duties_and_watchdog_trip)
     CHECK(tripped.driven_coils == 0);
     for (int i = 0; i < COIL_COUNT; ++i)
         CHECK(tripped.duty[i] == 0.0f);
+}
+
+TEST(reset_acks_switches_off_and_reads_no_more_frames)
+{
+    TestRig rig;
+    rig.send(CB_MSG_SET_ROLLING, rolling(2.0f, 0.5f, 0.8f));
+    rig.run_ms(5);
+    rig.replies();
+    rig.send(CB_MSG_RESET);
+    CHECK(rig.reply().msg_id == CB_MSG_ACK && rig.driver.restart_requested());
+    rig.tick();
+    CHECK(rig.driver.status().state == CB_STATE_IDLE && rig.enables.mask == 0);
+    for (int i = 0; i < COIL_COUNT; ++i)
+        CHECK(rig.counts[i] == 0);
+    rig.send(CB_MSG_HELLO);
+    CHECK(rig.replies().empty());
+}
+
+TEST(reset_is_unknown_to_a_driver_that_cannot_restart)
+{
+    Synthesizer synthesizer{SYNTHESIS_TICKS_PER_MS};
+    FakeEnables enables;
+    FakeStorage storage;
+    TxQueue tx;
+    Driver driver{synthesizer, enables, storage, tx, false, false};
+    driver.boot(false);
+    uint8_t wire[FRAME_MAX_WIRE_BYTES];
+    uint8_t n = frame_encode(CB_MSG_RESET, 1, nullptr, 0, wire);
+    for (uint8_t i = 0; i < n; ++i)
+        driver.receive(wire[i]);
+    CHECK(!driver.restart_requested() && driver.status().rejected == 1);
 }

@@ -3,9 +3,11 @@
 #include <math.h>
 #include <string.h>
 
-Driver::Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured)
+Driver::Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured,
+               bool restartable)
     : synthesizer_(synthesizer), enables_(enables), storage_(storage), tx_(tx), config_(config_defaults()),
-      tx_seq_(0), isr_load_measured_(isr_load_measured), isr_cycles_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0),
+      tx_seq_(0), isr_load_measured_(isr_load_measured), restartable_(restartable), restart_requested_(false),
+      isr_cycles_(0), seen_trips_(0), frame_end_tick_(0), next_status_tick_(0),
       watchdog_trip_tick_(0), driven_coils_(0)
 {
     memset(&status_, 0, sizeof status_);
@@ -28,6 +30,8 @@ void Driver::boot(bool reset_by_hardware_watchdog)
 
 bool Driver::receive(uint8_t byte)
 {
+    if (restart_requested_) /* the ACK of RESET was the last answer before the restart */
+        return false;
     FrameReceiver::Result result = receiver_.push(byte);
     if (result == FrameReceiver::kNothing)
         return false;
@@ -115,6 +119,12 @@ uint8_t Driver::execute(const FrameView &frame)
     case CB_MSG_STOP:
         stop_field(CB_STATE_IDLE);
         status_.fault = CB_FAULT_NONE;
+        return CB_ERROR_NONE;
+    case CB_MSG_RESET:
+        if (!restartable_)
+            return CB_ERROR_UNKNOWN_MESSAGE; /* without capability RESET the message is not this driver's */
+        stop_field(CB_STATE_IDLE);
+        restart_requested_ = true;
         return CB_ERROR_NONE;
     default: /* HELLO, HEARTBEAT, GET_CONFIG, GET_FIELD_SAMPLE change nothing */
         return CB_ERROR_NONE;
@@ -254,7 +264,8 @@ void Driver::send_info()
     info.definitions_hash = CB_DEFINITIONS_HASH;
     info.rig_id = RIG_ID;
     info.capabilities = CB_CAPABILITY_ROLLING | CB_CAPABILITY_STATIC | CB_CAPABILITY_CONFIG_PERSIST |
-                        CB_CAPABILITY_FIELD_SAMPLE | (isr_load_measured_ ? CB_CAPABILITY_ISR_LOAD : 0);
+                        CB_CAPABILITY_FIELD_SAMPLE | (restartable_ ? CB_CAPABILITY_RESET : 0) |
+                        (isr_load_measured_ ? CB_CAPABILITY_ISR_LOAD : 0);
     info.coil_count = COIL_COUNT;
     info.f_max_hz = config_.f_max_hz;
     info.amplitude_max = config_.amplitude_max;

@@ -55,8 +55,11 @@ struct DriverStatus {
 class Driver {
 public:
     /* `isr_load_measured`: the hardware reports the synthesis interrupt's
-       cycles (set_isr_cycles), advertised as capability ISR_LOAD. */
-    Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured);
+       cycles (set_isr_cycles), advertised as capability ISR_LOAD.
+       `restartable`: the main loop restarts the MCU when restart_requested()
+       (after the ACK has left), advertised as capability RESET. */
+    Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured,
+           bool restartable);
 
     /* Once at start: load the configuration (defaults if the record is bad). */
     void boot(bool reset_by_hardware_watchdog);
@@ -73,6 +76,8 @@ public:
     void set_isr_cycles(uint16_t cycles) { isr_cycles_ = cycles; }
 
     const DriverStatus &status() const { return status_; }
+    /* A RESET was ACKed: the field is off; restart once the ACK is sent, read no more frames. */
+    bool restart_requested() const { return restart_requested_; }
     const cb_set_config_t &config() const { return config_; }
     uint16_t tx_seq() const { return tx_seq_; }
 
@@ -104,6 +109,8 @@ private:
     PlanScale scale_;
     uint16_t tx_seq_;
     const bool isr_load_measured_;
+    const bool restartable_;
+    bool restart_requested_;
     uint16_t isr_cycles_;
     uint8_t seen_trips_;
     uint32_t frame_end_tick_;

@@ -8,6 +8,7 @@
 #include <avr/io.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
+#include <util/delay.h>
 
 #include "config.h"
 #include "core/driver.h"
@@ -19,7 +20,7 @@
 static Synthesizer synthesizer(SYNTHESIS_TICKS_PER_MS);
 static PinEnables enables;
 static EepromStorage storage;
-static Driver driver(synthesizer, enables, storage, uart_tx, true);
+static Driver driver(synthesizer, enables, storage, uart_tx, true, true);
 
 /* TCNT5 at the end of the last synthesis interrupt: its own duration in cycles
    (the timer counts CPU cycles from the compare match that raised it). */
@@ -28,6 +29,11 @@ static volatile uint16_t synthesis_end_count;
 /* MCUSR survives in .noinit; after a watchdog reset the watchdog stays armed
    at its shortest timeout, so it is read and stopped before C++ start-up. */
 static uint8_t reset_cause __attribute__((section(".noinit")));
+/* Set just before a requested restart (RESET), so the watchdog reset that
+   performs it is not reported as fault RESET; 32 bits, so that power-up
+   garbage matches it by chance only once in 4 billion boots. */
+static uint32_t restart_marker __attribute__((section(".noinit")));
+static const uint32_t kRestartRequested = 0x52455354UL; /* "REST" */
 extern "C" void read_reset_cause() __attribute__((naked, used, section(".init3")));
 extern "C" void read_reset_cause()
 {
@@ -88,6 +94,22 @@ ISR(TIMER5_COMPA_vect, __attribute__((optimize("O2"))))
     synthesis_end_count = TCNT5;
 }
 
+/* RESET: let the ACK leave (the queue, then the last byte's 20 us in the
+   shift register), then the shortest hardware watchdog restarts the MCU. */
+static void restart_after_reply() __attribute__((noreturn));
+static void restart_after_reply()
+{
+    while (!uart_tx.empty())
+        uart_kick();
+    _delay_us(100);
+    restart_marker = kRestartRequested;
+    cli();
+    wdt_enable(WDTO_15MS);
+    wdt_reset(); /* the new timeout counts from here */
+    for (;;) {
+    }
+}
+
 static uint16_t synthesis_isr_cycles()
 {
     uint16_t count;
@@ -102,7 +124,9 @@ int main()
     coil_outputs_init();
     uart_init();
     synthesis_timer_init();
-    driver.boot(reset_cause & (_BV(WDRF) | _BV(BORF)));
+    bool requested = (reset_cause & _BV(WDRF)) && !(reset_cause & _BV(BORF)) && restart_marker == kRestartRequested;
+    restart_marker = 0;
+    driver.boot(!requested && (reset_cause & (_BV(WDRF) | _BV(BORF))));
     wdt_enable(HARDWARE_WATCHDOG_TIMEOUT);
     set_sleep_mode(SLEEP_MODE_IDLE);
     sei();
@@ -112,6 +136,8 @@ int main()
         while (uart_rx.pop(byte))
             if (driver.receive(byte))
                 uart_kick(); /* answer each frame at once, also while more bytes stream in */
+        if (driver.restart_requested())
+            restart_after_reply();
         driver.set_isr_cycles(synthesis_isr_cycles());
         driver.poll();
         uart_kick();
