@@ -18,8 +18,9 @@ from tests.firmware.lockstep_host import BYTE_TIME_S, LockstepHost
 pytestmark = [pytest.mark.simavr, pytest.mark.slow]
 
 N_FRAMES = 10_000
-HOST_IDS = [i for i, m in p.MESSAGE_CLASSES.items() if m.DEF.direction == "host_to_driver"]
-ALL_IDS = list(p.MESSAGE_CLASSES)
+# every message but RESET, whose requested restart is not what "never resets" is about
+HOST_IDS = [i for i, m in p.MESSAGE_CLASSES.items() if m.DEF.direction == "host_to_driver" and m is not p.Reset]
+ALL_IDS = [i for i, m in p.MESSAGE_CLASSES.items() if m is not p.Reset]
 
 
 def _valid_raw(rng: np.random.Generator) -> bytes:

@@ -22,8 +22,10 @@ from cellbot import protocol as p
 from cellbot.protocol.definition import DEFINITIONS
 
 ALL_MESSAGES = DEFINITIONS.messages
-# Driver-bound messages that do not change the driver's configuration (its limits stay the defaults).
-COMMANDS = tuple(m for m in ALL_MESSAGES if m.direction == "host_to_driver" and m.name not in ("SET_CONFIG", "SAVE_CONFIG"))
+# Driver-bound messages that do not change the driver's configuration (its limits stay the defaults) nor
+# restart it (RESET: the bytes that follow its ACK are lost by design).
+COMMANDS = tuple(m for m in ALL_MESSAGES if m.direction == "host_to_driver"
+                 and m.name not in ("SET_CONFIG", "SAVE_CONFIG", "RESET"))  # fmt: skip
 DRIVER_F_MAX_HZ = 20.0  # the default configuration's f_max_hz (driver semantics)
 _INT_RANGES = {"u8": (0, 255), "u16": (0, 65535), "u32": (0, 2**32 - 1), "i8": (-128, 127), "i16": (-32768, 32767),
                "i32": (-(2**31), 2**31 - 1)}  # fmt: skip
