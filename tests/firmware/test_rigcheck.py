@@ -47,11 +47,25 @@ def test_suite_passes_in_full_against_the_real_firmware(firmware):
     _assert_full_pass(run_suite(BackendLink(firmware)))
 
 
+@pytest.fixture
+def makefile_firmware():
+    """The Makefile's ELF only: the configurations exercise behaviour, and the PlatformIO ELF (same
+    sources) already runs the whole suite in the default configuration above."""
+    from cellbot.sim.avr_firmware import AvrFirmware
+
+    from .conftest import SIMAVR_BUILT
+
+    if not SIMAVR_BUILT:
+        pytest.skip("firmware ELF or simavr harness not built: run `make firmware harness`")
+    with AvrFirmware() as fw:
+        yield fw
+
+
 @pytest.mark.simavr
 @pytest.mark.slow
 @pytest.mark.parametrize("config", CONFIGS.values(), ids=CONFIGS.keys())
-def test_suite_passes_in_full_against_the_real_firmware_configured(firmware, config):
-    _assert_full_pass(run_suite(_configured(firmware, config)))
+def test_suite_passes_in_full_against_the_real_firmware_configured(makefile_firmware, config):
+    _assert_full_pass(run_suite(_configured(makefile_firmware, config)))
 
 
 @pytest.mark.parametrize("config", [None, *CONFIGS.values()], ids=["default", *CONFIGS.keys()])
