@@ -36,7 +36,7 @@ def test_realtime_pty_answers_pyserial_and_streams_duties():
             port.write(p.encode(p.Hello(), 1))
             while not any(isinstance(m.message, p.Info) for m in got) and time.monotonic() < deadline:
                 got += [x for x in decoder.feed(port.read(256)) if isinstance(x, p.Packet)]
-                if not got:
+                if not any(isinstance(m.message, p.Info) for m in got):  # lost while booting: again, as the link does
                     port.write(p.encode(p.Hello(), 1))
             assert any(isinstance(m.message, p.Info) for m in got)
             port.write(p.encode(p.SetStatic(bx=0.5, by=0.0, bz=0.0), 2))
