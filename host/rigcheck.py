@@ -119,11 +119,12 @@ class BackendLink:
     """A lockstep firmware back end (write / read / advance_to / time_s), timed in simulated time.
 
     `step_s` is the resolution of the times the suite measures within `reply_window_s` of a send
-    (answers); `idle_step_s` that of the rest (STATUS, waits), where a millisecond is plenty.
+    (answers); `idle_step_s` that of the rest (STATUS, waits), where 5 ms is plenty (each step of a
+    simulated board is a round trip to its process).
     """
 
-    def __init__(self, backend, *, step_s: float = 0.00025, idle_step_s: float = 0.001,
-                 reply_window_s: float = 0.01, baud: int = 500_000):  # fmt: skip
+    def __init__(self, backend, *, step_s: float = 0.0005, idle_step_s: float = 0.005,
+                 reply_window_s: float = REPLY_DEADLINE_S + 0.001, baud: int = 500_000):  # fmt: skip
         self.backend = backend
         self.step_s = step_s
         self.idle_step_s = idle_step_s
@@ -805,9 +806,11 @@ class ConformanceSuite:
         changed_at = s.link.now_s()
         s.status(timeout_s=2.5)
         gap = s.statuses[-1][0] - changed_at
+        # one new period, the STATUS jitter bound (SPEC 8) and its transmission
+        limit_s = (fast + STATUS_JITTER_MS) / 1000 + REPLY_DEADLINE_S + self.allowance_s
         self.check("5", f"a new telemetry period takes effect at once ({slow} -> {fast} ms)",
-                   self._acked(reply, seq, p.SetConfig.DEF.id) and gap <= fast / 1000 + 0.005 + self.allowance_s,
-                   f"first STATUS {gap * 1000:.1f} ms after the change")
+                   self._acked(reply, seq, p.SetConfig.DEF.id) and gap <= limit_s,
+                   f"first STATUS {gap * 1000:.1f} ms after the change (at most {limit_s * 1000:.0f} ms)")
         self._answer(config, "SET_CONFIG (restore)")
 
     def run(self) -> Report:

@@ -33,6 +33,7 @@
 #include <sim_avr.h>
 #include <sim_elf.h>
 #include <sim_interrupts.h>
+#include <sim_io.h>
 #include <sim_irq.h>
 
 #include "config.h"
@@ -163,6 +164,39 @@ static float last_duty[COILS];
 static int have_last_duty;
 static isr_stats_t stats_synthesis, stats_rx, stats_udre;
 static volatile sig_atomic_t stop_requested;
+
+/* ---- external interrupts: never polled at every cycle ------------------------------ */
+
+/* A pin that can raise an external interrupt (D2, D3, D18-21) and reads low
+   in low-level mode makes simavr poll it every cycle (6x slower); D2/D3 carry
+   PWM. simavr's reset (a RESET request, the hardware watchdog) turns that
+   polling back on, so the extint module's reset hook turns it off again. */
+static void (*extint_reset)(struct avr_io_t *io);
+
+static void extint_lenient(void)
+{
+    for (int i = 0; i < 8; ++i)
+        avr_extint_set_strict_lvl_trig(avr, (uint8_t)i, 0);
+}
+
+static void extint_reset_lenient(struct avr_io_t *io)
+{
+    if (extint_reset)
+        extint_reset(io);
+    extint_lenient();
+}
+
+static void keep_extint_lenient(void)
+{
+    extint_lenient();
+    for (avr_io_t *io = avr->io_port; io; io = io->next)
+        if (io->kind && !strcmp(io->kind, "extint")) {
+            extint_reset = io->reset;
+            io->reset = extint_reset_lenient;
+            return;
+        }
+    fprintf(stderr, "cellbot-avr-harness: no extint module found; a reset makes the simulation slower\n");
+}
 
 /* ---- the EEPROM in a file ------------------------------------------------------ */
 
@@ -576,8 +610,7 @@ int main(int argc, char **argv)
     avr->frequency = CPU_FREQUENCY;
     avr->sleep = sleep_hook;
     avr->log = 0;
-    for (int i = 0; i < 8; ++i) /* else a low PWM pin on INT4/INT5 (D2, D3) is polled every cycle */
-        avr_extint_set_strict_lvl_trig(avr, (uint8_t)i, 0);
+    keep_extint_lenient();
     uint32_t uart_flags = 0; /* no stdio echo, no usleep when polling */
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &uart_flags);
     uart_input = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
