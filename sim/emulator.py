@@ -13,10 +13,13 @@ ready at once, well inside the 5 ms the SPEC allows); a new field is applied
 from the next synthesis tick, while STOP and a watchdog trip turn the coils off
 at once. As on the reference firmware, the accumulator advances only while a
 rolling field is synthesised (it holds through STOP, trips and static fields),
-and a STATUS is due every telemetry period counted from the previous due time.
+and a STATUS is due every telemetry period counted from the previous due time
+(a new period restarts the count at once). RESET restarts the driver right
+after its ACK, as power-up does: uptime, seq, counters and the accumulator
+from 0, the saved configuration loaded, the rest of that write lost.
 Config persistence (the EEPROM): a JSON file when `config_path` is given
 (read at boot, written by SAVE_CONFIG; missing or corrupt means defaults, as on
-the reference driver), otherwise memory only.
+the reference driver), otherwise memory that lasts as long as the emulator.
 """
 
 from __future__ import annotations
@@ -30,27 +33,23 @@ from pathlib import Path
 import numpy as np
 
 from cellbot import protocol as p
+from cellbot.protocol import synthesis
+from cellbot.protocol.synthesis import phase_increment
 
 from .backend import DriverBackend
 
 COIL_COUNT = 6
-COIL_AXIS = np.array([0, 0, 1, 1, 2, 2])  # coils +X -X +Y -Y +Z -Z drive axes x x y y z z
-PHASE_BITS = 32
 FIRMWARE_VERSION = (0, 1, 0)
 DEFAULT_RATE_HZ = 8_000
-CAPABILITIES = p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
+CAPABILITIES = (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST | p.Capability.FIELD_SAMPLE
+                | p.Capability.RESET)
 DEFAULT_CONFIG = p.DEFAULT_CONFIG
 CONFIG_FILE_FORMAT = "cellbot-driver-config"
 CONFIG_FILE_VERSION = 1
 
-_PHASE_MASK = (1 << PHASE_BITS) - 1
-_RADIANS_PER_COUNT = 2.0 * math.pi / (1 << PHASE_BITS)
 _OFF = np.zeros(COIL_COUNT)
-
-
-def phase_increment(frequency_hz: float, rate_hz: int) -> int:
-    """Accumulator step per tick: round(f * 2^32 / R), half away from zero."""
-    return math.floor(frequency_hz * (1 << PHASE_BITS) / rate_hz + 0.5) & _PHASE_MASK
+# Messages a driver refuses with BAD_STATE while ACTIVE (SPEC 4 check 6): no config change under a field.
+_NOT_WHILE_ACTIVE = (p.SetConfig, p.SaveConfig)
 
 
 def check_config(config: p.SetConfig) -> None:
@@ -100,11 +99,24 @@ class ConfigFile:
         tmp.replace(self.path)
 
 
+class MemoryStorage:
+    """The emulated EEPROM without a file: it survives RESET, not the emulator object."""
+
+    def __init__(self):
+        self._config: p.SetConfig | None = None
+
+    def load(self) -> p.SetConfig | None:
+        return self._config
+
+    def save(self, config: p.SetConfig) -> None:
+        self._config = config
+
+
 class FirmwareEmulator(DriverBackend):
     """The reference coil-driver firmware as a lockstep back end.
 
     Parameters: `rate_hz` synthesis rate R; `rig_id` reported in INFO;
-    `config_path` persistent storage (None: memory only); `boot_fault`
+    `config_path` persistent storage (None: in memory, across RESET); `boot_fault`
     Fault.RESET to emulate a boot after a hardware watchdog or brown-out reset.
     """
 
@@ -116,43 +128,54 @@ class FirmwareEmulator(DriverBackend):
         config_path: Path | None = None,
         boot_fault: p.Fault = p.Fault.NONE,
     ):
-        if int(rate_hz) != rate_hz or rate_hz < 1000:
-            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= 1000 Hz")
+        if int(rate_hz) != rate_hz or rate_hz < synthesis.MIN_SYNTHESIS_RATE_HZ:
+            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= "
+                             f"{synthesis.MIN_SYNTHESIS_RATE_HZ} Hz")
         if boot_fault not in (p.Fault.NONE, p.Fault.RESET):
             raise ValueError(f"boot_fault is {boot_fault!r}; a driver boots with fault NONE or RESET")
         super().__init__()
         self.rate_hz = int(rate_hz)
         self.rig_id = int(rig_id)
-        self._storage = ConfigFile(config_path) if config_path is not None else None
-        saved = self._storage.load() if self._storage else None
+        self._storage = ConfigFile(config_path) if config_path is not None else MemoryStorage()
+        self._tick = 0
+        self._boot(p.Fault(boot_fault))
+
+    def _boot(self, fault: p.Fault) -> None:
+        """Power-up (or a requested RESET, at tick `self._tick`): everything but the storage starts over."""
+        saved = self._storage.load()
         self.config: p.SetConfig = saved or DEFAULT_CONFIG
         self._decoder = p.StreamDecoder(check=False)
         self._tx_seq = 0
-        self._tick = 0
-        self._last_feed_tick = 0
+        self._boot_tick = self._tick  # uptime, FIELD_SAMPLE ticks and the STATUS schedule count from here
+        self._last_feed_tick = self._tick
         self._next_status_ms = self.config.telemetry_period_ms
         self.state = p.State.IDLE
-        self.fault = p.Fault(boot_fault)
+        self.fault = fault
         self.last_seq = 0
         self.frames_ok = self.crc_errors = self.framing_errors = self.rejected = self.watchdog_trips = 0
+        self._watchdog_trip_tick = 0
         self._phase = 0
         self._field_off()
         self._duty = _OFF.copy()
+        self._restart_pending = False
 
     # ---- back-end interface ----------------------------------------------------
 
     def write(self, data: bytes) -> None:
         for item in self._decoder.feed(data):
             self._receive(item)
+            if self._restart_pending:  # bytes after RESET's ACK arrive during the restart: lost
+                self._boot(p.Fault.NONE)
+                return
 
     def advance_to(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         self._check_forward(t_s)
         times, duties = [np.array([self._time_s])], [self._duty[None, :]]
         end_tick = math.floor(t_s * self.rate_hz + 1e-6)
         while self._tick < end_tick:
-            status_tick = self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
+            status_tick = self._boot_tick + self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
             stop = min(end_tick, status_tick)
-            watchdog_tick = self._last_feed_tick + self._ticks(self.config.watchdog_timeout_ms)
+            watchdog_tick = self._last_feed_tick + self._watchdog_ticks()
             trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
             if trips:
                 stop = watchdog_tick
@@ -180,7 +203,7 @@ class FirmwareEmulator(DriverBackend):
             state=int(self.state),
             fault=int(self.fault),
             last_seq=self.last_seq,
-            uptime_ms=(self._tick * 1000 // self.rate_hz) & 0xFFFFFFFF,
+            uptime_ms=self._uptime_ms() & 0xFFFFFFFF,
             frequency_hz=self._frequency_hz,
             heading_rad=self._heading_rad,
             amplitude=self._amplitude,
@@ -190,7 +213,14 @@ class FirmwareEmulator(DriverBackend):
             rejected=self.rejected & 0xFFFFFFFF,
             watchdog_trips=self.watchdog_trips & 0xFFFFFFFF,
             isr_load_permille=0,
+            replies_dropped=0,  # the emulator's output is never full
         )
+
+    def field_sample(self) -> p.FieldSample:
+        """The FIELD_SAMPLE the driver would send now: the newest tick's accumulator and duties."""
+        return p.FieldSample(tick=(self._tick - self._boot_tick) & 0xFFFFFFFF, phase=self._phase, driven_coils=self._driven_coils(),
+                             watchdog_trip_tick=self._watchdog_trip_tick & 0xFFFFFFFF,
+                             duty=tuple(float(d) for d in self._duty))  # fmt: skip
 
     # ---- receiver ------------------------------------------------------------------
 
@@ -213,6 +243,9 @@ class FirmwareEmulator(DriverBackend):
         if msg.DEF.direction != "host_to_driver":
             self._nack(seq, msg.DEF.id, p.ErrorCode.UNKNOWN_MESSAGE)
             return
+        if isinstance(msg, _NOT_WHILE_ACTIVE) and self.state == p.State.ACTIVE:
+            self._nack(seq, msg.DEF.id, p.ErrorCode.BAD_STATE)
+            return
         try:
             p.validate(msg, seq)
         except p.ProtocolError as exc:
@@ -233,12 +266,14 @@ class FirmwareEmulator(DriverBackend):
             return self._info()
         if isinstance(msg, p.GetConfig):
             return p.Config(**asdict(cfg))
+        if isinstance(msg, p.GetFieldSample):
+            return self.field_sample()
         if isinstance(msg, p.SetRolling):
             if msg.frequency_hz > cfg.f_max_hz or msg.amplitude > cfg.amplitude_max:
                 return p.ErrorCode.OUT_OF_RANGE
             self._mode = "rolling"
             self._frequency_hz, self._heading_rad, self._amplitude = msg.frequency_hz, msg.heading_rad, msg.amplitude
-            self._increment = phase_increment(msg.frequency_hz, self.rate_hz)
+            self._increment = self._phase_increment(msg.frequency_hz)
             self._enter_active()
         elif isinstance(msg, p.SetStatic):
             if max(abs(msg.bx), abs(msg.by), abs(msg.bz)) > cfg.amplitude_max:
@@ -255,18 +290,19 @@ class FirmwareEmulator(DriverBackend):
             self._field_off()
             self._duty = _OFF.copy()
             self.state, self.fault = p.State.IDLE, p.Fault.NONE
+        elif isinstance(msg, p.Reset):
+            self._restart_pending = True  # after the ACK is sent
         elif isinstance(msg, p.SetConfig):
-            if self.state == p.State.ACTIVE:
-                return p.ErrorCode.BAD_STATE
             try:
                 check_config(msg)
             except p.ProtocolError as exc:
                 return exc.error
+            if msg.telemetry_period_ms != cfg.telemetry_period_ms:  # at once: the period restarts now
+                self._next_status_ms = self._uptime_ms() + msg.telemetry_period_ms
             self.config = msg
         elif isinstance(msg, p.SaveConfig):
             try:
-                if self._storage is not None:
-                    self._storage.save(self.config)
+                self._storage.save(self.config)
             except OSError:
                 return p.ErrorCode.STORAGE_FAILED
         return None  # HEARTBEAT and the commands above: ACK
@@ -314,6 +350,28 @@ class FirmwareEmulator(DriverBackend):
         self._duty = _OFF.copy()
         self.state, self.fault = p.State.FAULT, p.Fault.WATCHDOG
         self.watchdog_trips += 1
+        self._watchdog_trip_tick = self._tick - self._boot_tick
+
+    def _uptime_ms(self) -> int:
+        return (self._tick - self._boot_tick) * 1000 // self.rate_hz
+
+    def _watchdog_ticks(self) -> int:
+        return self._ticks(self.config.watchdog_timeout_ms)
+
+    def _phase_increment(self, frequency_hz: float) -> int:
+        return phase_increment(frequency_hz, self.rate_hz)
+
+    def _driven_coils(self) -> int:
+        """Bit i: coil i's enables high (ACTIVE, and the command gives it a non-zero peak duty)."""
+        if self.state != p.State.ACTIVE:
+            return 0
+        if self._mode == "rolling":
+            heading, amplitude = self._heading_rad, self._amplitude
+            peak = [abs(amplitude * math.cos(heading)), abs(amplitude * math.sin(heading)), amplitude]
+        else:
+            peak = np.abs(self._static_field)
+        duty = synthesis.coil_duties([peak], self.config.coil_gain, self.config.coil_sign)[0]
+        return sum(1 << i for i, d in enumerate(duty) if d != 0)
 
     def _ticks(self, ms: int) -> int:
         return -(-ms * self.rate_hz // 1000)  # ceil: never earlier than the configured time
@@ -327,7 +385,7 @@ class FirmwareEmulator(DriverBackend):
             return
         if self._mode == "rolling" and self._increment != 0:
             steps = np.arange(1, count + 1, dtype=np.uint64)
-            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(_PHASE_MASK)
+            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(synthesis.PHASE_MASK)
             self._phase = int(phases[-1])
             duty = self._coil_duties(self._field_at(phases))
             times.append((self._tick + np.arange(1, count + 1)) / self.rate_hz)
@@ -346,17 +404,10 @@ class FirmwareEmulator(DriverBackend):
             self._duty = duty.copy()
 
     def _field_at(self, phases: np.ndarray) -> np.ndarray:
-        """Rolling field B (k, 3) at accumulator values `phases`."""
-        phi = phases.astype(np.float64) * _RADIANS_PER_COUNT
-        roll = self.config.chirality * np.sin(phi) * self._amplitude
-        field = np.empty((len(phases), 3))
-        field[:, 0] = roll * math.cos(self._heading_rad)
-        field[:, 1] = roll * math.sin(self._heading_rad)
-        field[:, 2] = np.cos(phi) * self._amplitude
-        return field
+        """Rolling field B (k, 3) at accumulator values `phases` (SPEC 7.2)."""
+        return synthesis.rolling_field(phases, self._heading_rad, self._amplitude, self.config.chirality)
 
     def _coil_duties(self, field: np.ndarray) -> np.ndarray:
-        """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1)."""
-        scale = np.asarray(self.config.coil_sign, dtype=np.float64) * np.asarray(self.config.coil_gain)
-        return np.clip(field[:, COIL_AXIS] * scale, -1.0, 1.0)
+        """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1) (SPEC 7.4)."""
+        return synthesis.coil_duties(field, self.config.coil_gain, self.config.coil_sign)
 

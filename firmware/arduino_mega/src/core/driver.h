@@ -49,19 +49,24 @@ struct DriverStatus {
     uint32_t framing_errors;
     uint32_t rejected;
     uint32_t watchdog_trips;
+    uint32_t replies_dropped;
 };
 
 class Driver {
 public:
     /* `isr_load_measured`: the hardware reports the synthesis interrupt's
-       cycles (set_isr_cycles), advertised as capability ISR_LOAD. */
-    Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured);
+       cycles (set_isr_cycles), advertised as capability ISR_LOAD.
+       `restartable`: the main loop restarts the MCU when restart_requested()
+       (after the ACK has left), advertised as capability RESET. */
+    Driver(Synthesizer &synthesizer, CoilEnables &enables, Storage &storage, TxQueue &tx, bool isr_load_measured,
+           bool restartable);
 
     /* Once at start: load the configuration (defaults if the record is bad). */
     void boot(bool reset_by_hardware_watchdog);
 
-    /* One byte received from the host. */
-    void receive(uint8_t byte);
+    /* One byte received from the host; true when it ended a frame (which may
+       have queued a reply: the caller starts the transmitter). */
+    bool receive(uint8_t byte);
 
     /* Watchdog trips and telemetry; call often (every loop iteration). */
     void poll();
@@ -71,11 +76,14 @@ public:
     void set_isr_cycles(uint16_t cycles) { isr_cycles_ = cycles; }
 
     const DriverStatus &status() const { return status_; }
+    /* A RESET was ACKed: the field is off; restart once the ACK is sent, read no more frames. */
+    bool restart_requested() const { return restart_requested_; }
     const cb_set_config_t &config() const { return config_; }
     uint16_t tx_seq() const { return tx_seq_; }
 
 private:
     void handle_frame(const uint8_t *raw, uint8_t length);
+    uint8_t state_check(uint8_t msg_id) const;
     uint8_t execute(const FrameView &frame);
     uint8_t set_rolling(const cb_set_rolling_t &command);
     uint8_t set_static(const cb_set_static_t &command);
@@ -87,6 +95,7 @@ private:
     void send_nack(const FrameView &frame, uint8_t error);
     void send_info();
     void send_status();
+    void send_field_sample();
     uint16_t watchdog_ticks_left() const;
     uint32_t telemetry_period_ticks() const;
 
@@ -100,10 +109,14 @@ private:
     PlanScale scale_;
     uint16_t tx_seq_;
     const bool isr_load_measured_;
+    const bool restartable_;
+    bool restart_requested_;
     uint16_t isr_cycles_;
     uint8_t seen_trips_;
     uint32_t frame_end_tick_;
     uint32_t next_status_tick_;
+    uint32_t watchdog_trip_tick_;
+    uint8_t driven_coils_;
 };
 
 #endif
