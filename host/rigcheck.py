@@ -871,10 +871,6 @@ def register(sub) -> None:
 def run_check(args: argparse.Namespace) -> int:
     from cellbot.errors import UserError
 
-    if args.baud <= 0:
-        raise UserError(f"--baud is {args.baud}; give the driver's baud rate (SPEC: 500000)")
-    if args.allowance_ms < 0:
-        raise UserError(f"--allowance-ms is {args.allowance_ms}; give 0 or more milliseconds")
     try:
         link = SerialLink(args.port, args.baud)
     except Exception as exc:  # pyserial raises SerialException / OSError / ValueError

@@ -193,6 +193,9 @@ def test_cli_refuses_a_missing_port_with_a_clear_error(capsys):
 
 
 def test_cli_refuses_a_bad_baud_rate(capsys):
-    assert main(["rig", "check", "--port", "/dev/null", "--baud", "0"]) == 2
-    assert "--baud is 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # argparse's exit for a bad option
+        main(["rig", "check", "--port", "/dev/null", "--baud", "0"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "--baud" in err and "0" in err and len(err.strip().splitlines()) == 1
 
