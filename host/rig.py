@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from .bus.zenoh_bus import BusConfig
+from .bus.config import BusConfig
 from .settings_file import SettingsError, from_table, read_toml
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
@@ -45,7 +45,7 @@ class CameraSettings:
     exposure_us: float = 0.0  # 0 keeps the camera's setting
     roi: list[int] = field(default_factory=list)  # [x, y, width, height] on the sensor, empty for all of it
     cti_file: str = ""  # genicam: the GenTL producer (.cti); empty: search $GENICAM_GENTL64_PATH
-    # Once vision tracks the cellbot, send only a window of this side around it (host/nodes/tracking_window.py;
+    # Once vision tracks the cellbot, send only a window of this side around it (host/vision/tracking_window.py;
     # also the simulator's frames): 0 always sends whole frames. At least vision.roi_px; 2 x roi_px leaves room.
     track_window_px: int = 0
     full_frame_every: int = 10  # with a track window: every this many frames a whole one (dashboard, overview)

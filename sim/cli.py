@@ -151,7 +151,7 @@ def _frame_publisher(bus, rig_config):
     """
     from cellbot.bus.messages import Detection, Frame
     from cellbot.cli import UserError
-    from cellbot.nodes.tracking_window import TrackingWindow
+    from cellbot.vision.tracking_window import TrackingWindow
 
     try:
         window = TrackingWindow.from_settings(rig_config.camera, rig_config.vision)

@@ -19,8 +19,6 @@ import json
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import zenoh
@@ -30,73 +28,31 @@ try:
 except ImportError:  # a zenoh build without shared memory: payloads go as plain copies
     _shm = None
 
+from .config import BusConfig, BusCredentialsError, BusUnavailable, read_setting_file
 from .messages import BusMessage, BusMessageError, Frame
 
 
-@dataclass
-class BusConfig:
-    """Where the bus lives. `router` is the endpoint every node meets at."""
-
-    rig: str = "sim"
-    router: str = "tcp/127.0.0.1:7447"
-    lease_ms: int = 1000  # a frozen (SIGSTOPped) node is declared dead after about this long
-    access_control_file: str = ""  # zenoh ACL (json5), applied by the router; see host/rigs/acl-example.json5
-    # usrpwd dictionary, one `name:password` per line, kept out of the repo (chmod 600): the router
-    # admits only these identities and every node logs in as its own name (docs/safety.md)
-    credentials_file: str = ""
-
-    def key(self, topic: str) -> str:
-        return f"cellbot/{self.rig}/{topic}"
-
-    def zenoh_config(self, as_router: bool, node: str = "") -> zenoh.Config:
-        cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps("router" if as_router else "client"))
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        cfg.insert_json5("scouting/gossip/enabled", "false")
-        cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
-        if as_router:
-            cfg.insert_json5("listen/endpoints", json.dumps([self.router]))
-            cfg.insert_json5("connect/endpoints", "[]")
-            if self.access_control_file:
-                if not self.credentials_file:
-                    raise BusCredentialsError(f"bus.access_control_file {self.access_control_file} names identities, "
-                                              "but bus.credentials_file is empty: set it (docs/safety.md)")  # fmt: skip
-                cfg.insert_json5("access_control", _read(self.access_control_file, "bus.access_control_file"))
-        else:
-            cfg.insert_json5("listen/endpoints", "[]")
-            cfg.insert_json5("connect/endpoints", json.dumps([self.router]))
-        if self.credentials_file:
-            cfg.insert_json5("transport/auth/usrpwd", json.dumps(self._login(node, as_router)))
-        return cfg
-
-    def _login(self, node: str, as_router: bool) -> dict:
-        """This node's usrpwd settings: its own name and password (the router also checks everyone's)."""
-        where = f"bus.credentials_file {self.credentials_file}"
-        passwords = {}
-        for number, line in enumerate(_read(self.credentials_file, "bus.credentials_file").splitlines(), 1):
-            name, sep, password = line.strip().partition(":")
-            if line.strip() and not (sep and name and password):
-                raise BusCredentialsError(f"{where} line {number}: expected `name:password`")
-            passwords[name] = password
-        if node not in passwords:
-            raise BusCredentialsError(f"{where} has no entry for node {node!r}; add a line `{node}:<password>`")
-        login = {"user": node, "password": passwords[node]}
-        return {**login, "dictionary_file": str(self.credentials_file)} if as_router else login
-
-
-class BusUnavailable(ConnectionError):
-    """No router answers at the rig's bus endpoint."""
-
-
-class BusCredentialsError(BusUnavailable):
-    """The bus's access-control or credentials file is missing or malformed."""
-
-
-def _read(path: str, setting: str) -> str:
-    try:
-        return Path(path).read_text()
-    except OSError as exc:
-        raise BusCredentialsError(f"{setting} {path}: cannot read it ({exc.strerror}); fix the path in the rig file") from None
+def zenoh_config(config: BusConfig, as_router: bool, node: str = "") -> zenoh.Config:
+    """The zenoh session settings of one node (or the router) for this bus."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("router" if as_router else "client"))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("transport/link/tx/lease", str(config.lease_ms))
+    if as_router:
+        cfg.insert_json5("listen/endpoints", json.dumps([config.router]))
+        cfg.insert_json5("connect/endpoints", "[]")
+        if config.access_control_file:
+            if not config.credentials_file:
+                raise BusCredentialsError(f"bus.access_control_file {config.access_control_file} names identities, "
+                                          "but bus.credentials_file is empty: set it (docs/safety.md)")  # fmt: skip
+            cfg.insert_json5("access_control", read_setting_file(config.access_control_file, "bus.access_control_file"))
+    else:
+        cfg.insert_json5("listen/endpoints", "[]")
+        cfg.insert_json5("connect/endpoints", json.dumps([config.router]))
+    if config.credentials_file:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(config.login(node, as_router)))
+    return cfg
 
 
 class Inbox:
@@ -311,7 +267,7 @@ def _open(config: BusConfig, node: str, as_router: bool, timeout_s: float) -> ze
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return zenoh.open(config.zenoh_config(as_router, node))
+            return zenoh.open(zenoh_config(config, as_router, node))
         except zenoh.ZError as exc:
             if as_router:
                 raise BusUnavailable(f"cannot listen on {config.router} ({exc}); is another router running there?") from None

@@ -207,7 +207,7 @@ def bench_frame_to_serial(quick: bool) -> dict:
     """
     from ..rig import CameraSettings, VisionSettings
     from ..vision.benchmarks import LAB_FRAME
-    from .tracking_window import TrackingWindow
+    from ..vision.tracking_window import TrackingWindow
 
     n = 30 if quick else 200
     camera = CameraSettings(track_window_px=2 * VisionSettings().roi_px)

@@ -13,7 +13,7 @@ their sensor offset (roi_x, roi_y) and the capture time.
 
 With [camera] track_window_px set, the node follows vision's newest Detection and
 sends only a window around the cellbot, with a whole frame every full_frame_every
-frames and while vision has lost it (host/nodes/tracking_window.py). The window
+frames and while vision has lost it (host/vision/tracking_window.py). The window
 is cut from the captured image here: what it saves is the bus and the vision
 node's copies of a 5 MB frame, which dominate the frame's latency (docs/bus.md).
 """
@@ -31,7 +31,7 @@ import numpy as np
 from ..bus.messages import Detection, Frame
 from ..cli import UserError
 from .base import Node
-from .tracking_window import TrackingWindow
+from ..vision.tracking_window import TrackingWindow
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 

@@ -11,7 +11,7 @@ import pytest
 
 from cellbot import protocol as p
 from cellbot.bus.messages import FieldCommand, ModelUpdate, SupervisorStatus
-from cellbot.bus.zenoh_bus import Bus, BusCredentialsError, BusUnavailable
+from cellbot.bus.zenoh_bus import Bus, BusCredentialsError, BusUnavailable, zenoh_config
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import RIGS_DIR, load_rig
 from tests.host.test_link_node import Board, free_port, never, wait_for
@@ -138,7 +138,7 @@ def test_bad_access_control_settings_are_one_clear_error(tmp_path, change, words
     if change.get("credentials_file") == "BADLINE":
         change = {"credentials_file": str(bad)}
     with pytest.raises(BusCredentialsError, match=words.replace("`", ".")):
-        _with(config, **change).zenoh_config(as_router=True, node="supervisor")
+        zenoh_config(_with(config, **change), as_router=True, node="supervisor")
 
 
 def _with(config, **changes):

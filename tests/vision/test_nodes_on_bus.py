@@ -18,7 +18,7 @@ from cellbot.bus.messages import Detection, Frame, RobotState, VisionPick, Visio
 from cellbot.bus.zenoh_bus import Bus, BusConfig
 from cellbot.nodes.camera import CameraNode
 from cellbot.nodes.estimator import EstimatorNode
-from cellbot.nodes.tracking_window import Region, TrackingWindow
+from cellbot.vision.tracking_window import Region, TrackingWindow
 from cellbot.nodes.vision import VisionNode, updated_settings
 from cellbot.rig import CalibrationSettings, CameraSettings, RigConfig, VisionSettings
 from cellbot.vision.synthetic import disc_coverage, microscope_frame
