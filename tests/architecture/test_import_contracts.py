@@ -71,3 +71,9 @@ def test_only_composition_roots_have_exceptions():
             for line in _lines(contracts[section]["ignore_imports"]):
                 importer = line.split("->")[0].strip()
                 assert importer in roots, f"{section}: {importer} is not a listed composition root"
+
+
+def test_reading_a_rig_file_does_not_load_the_bus():
+    """Lockstep commands read the rig file; they must not pay for (or depend on) zenoh."""
+    code = "import sys, cellbot.rig; sys.exit('zenoh' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
