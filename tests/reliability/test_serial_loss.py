@@ -134,7 +134,12 @@ def test_a_board_reset_is_detected_and_answered_with_a_new_handshake(rig_parts):
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field back on")
     received = board.driver.received
     hello = received.index("HELLO")
-    assert "SET_ROLLING" not in received[:hello] and received.index("STOP", hello) < received.index("SET_ROLLING")
+    # Until the reset shows (the new board's first STATUS), the host cannot know of it, and what it sends in
+    # that window (heartbeats; a fresh command if the controller's changed, say after a late period went
+    # stale) reaches the new board. Once it knows: HELLO, then STOP before any command.
+    assert received.index("STOP", hello) < received.index("SET_ROLLING", hello)
+    before = received[:hello]
     print(f"\nboard reset: detected after {1000 * detected_s:.0f} ms (STATUS uptime went back; telemetry 100 ms); "
-          f"{received[:hello].count('HEARTBEAT')} heartbeats reached the new board before the handshake, no command")  # fmt: skip
+          f"before the handshake the new board got {before.count('HEARTBEAT')} heartbeats and "
+          f"{len(before) - before.count('HEARTBEAT')} other frames")  # fmt: skip
     assert never(lambda: node.session.state != "connected", 0.3)
