@@ -19,7 +19,7 @@ the rig runs on.
 The children never outlive it: they run in its process group with SIGINT
 ignored (a Ctrl-C in the terminal reaches the supervisor alone, which stops
 them in order), and each follows it through CELLBOT_SUPERVISOR_PID
-(nodes/base.py: follow_supervisor): when the supervisor dies, even by SIGKILL,
+(supervised_process.py: follow_supervisor): when the supervisor dies, even by SIGKILL,
 the kernel sends each child SIGTERM and the link sends STOP on its way out.
 """
 
@@ -40,7 +40,7 @@ from pathlib import Path
 from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, OperatorStop, SupervisorStatus
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
-from .nodes.base import SUPERVISOR_PID_ENV
+from .supervised_process import SUPERVISOR_PID_ENV
 from .nodes.link import PORT_ENV
 from .rig import RigConfig, SafetySettings
 

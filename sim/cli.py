@@ -118,7 +118,7 @@ def _follow_driver(args, rig_config) -> int:
 def _serve(runner, duration_s) -> None:
     """Run until SIGTERM (a supervisor, also by dying: follow_supervisor), SIGHUP (a closed terminal),
     Ctrl-C or the duration."""
-    from cellbot.nodes.base import follow_supervisor
+    from cellbot.supervised_process import follow_supervisor
 
     previous = {sig: signal.signal(sig, lambda *_: runner.stop()) for sig in (signal.SIGTERM, signal.SIGHUP)}
     follow_supervisor()

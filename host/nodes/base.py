@@ -7,7 +7,7 @@ keeps going). `run_node` runs one until SIGTERM, SIGHUP or SIGINT, always
 closing the session so the interpreter can exit.
 
 A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
-Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG),
+Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),
 and every node checks its parent on each heartbeat as well (other systems, and
 a supervisor that died before the request). Either way it stops as on SIGTERM:
 teardown leaves its outputs safe (the link sends STOP).
@@ -15,11 +15,9 @@ teardown leaves its outputs safe (the link sends STOP).
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
 import signal
-import sys
 import threading
 import time
 from typing import ClassVar
@@ -27,25 +25,11 @@ from typing import ClassVar
 from ..bus.messages import NodeHeartbeat
 from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
+from ..supervised_process import follow_supervisor
 
 HEARTBEAT_PERIOD_S = 0.1
-SUPERVISOR_PID_ENV = "CELLBOT_SUPERVISOR_PID"
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 log = logging.getLogger("cellbot.node")
-
-
-def follow_supervisor() -> int | None:
-    """The supervisor's pid when this process is its child; asks the kernel for SIGTERM on its death
-    (Linux). A supervisor already gone by now raises SIGTERM at once."""
-    pid = os.environ.get(SUPERVISOR_PID_ENV, "")
-    if not pid.isdigit():
-        return None
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != int(pid):
-        os.kill(os.getpid(), signal.SIGTERM)
-    return int(pid)
 
 
 class Node:
