@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from .bus.zenoh_bus import BusConfig
+from .bus.config import BusConfig
 from .settings_file import SettingsError, from_table, read_toml, setting
 
 RIGS_DIR = Path(__file__).resolve().parent / "rigs"
@@ -44,7 +44,7 @@ class CameraSettings:
     roi: list[int] = setting([], "[x, y, width, height] on the sensor, empty for all of it")
     cti_file: str = setting("", "genicam: the GenTL producer (.cti); empty: search $GENICAM_GENTL64_PATH")
     track_window_px: int = setting(
-        0, "once vision tracks the cellbot, send only a window of this side around it (host/nodes/tracking_window.py; "
+        0, "once vision tracks the cellbot, send only a window of this side around it (host/vision/tracking_window.py; "
         "also the simulator's frames): 0 always sends whole frames; at least vision.roi_px, 2 x roi_px leaves room",
         minimum=0)
     full_frame_every: int = setting(10, "with a track window: every this many frames a whole one (dashboard, overview)",
