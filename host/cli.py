@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "cellbot.sim.cli",
     "cellbot.learning.cli",
     "cellbot.workflow.cli",
+    "cellbot.workflow.campaign_cli",
     "cellbot.rigcheck",
     "cellbot.bench_cli",
 ]

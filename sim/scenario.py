@@ -21,6 +21,7 @@ from cellbot.settings_file import setting as _param
 
 FORMAT_VERSION = 1
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
+NOT_SCENARIOS = ("distribution",)  # sim/scenarios/distribution.toml: the campaign's ranges (cellbot.sim.distribution)
 
 
 class ScenarioError(SettingsError):
@@ -249,4 +250,4 @@ def load_default() -> Scenario:
 
 def shipped() -> list[str]:
     """Names of the scenarios shipped in sim/scenarios."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml") if p.stem not in NOT_SCENARIOS)

@@ -34,6 +34,7 @@ def register(sub) -> None:
     demo.add_argument("--force", action="store_true", help="replace an earlier demo in the --out folder")
     demo.add_argument("--seed", type=SEED, default=None)
     demo.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s (default 15)")
+    demo.add_argument("--size", type=float, default=120.0, help="lemniscate half width, um (default 120)")
     demo.add_argument("--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)")
     demo.set_defaults(func=_demo)
 
@@ -170,7 +171,8 @@ def _demo(args) -> int:
         raise UserError(f"{rig.source} is a real rig; the demo runs on a simulated one (omit --rig)")
     check_output_folder(args.out, force=args.force)
     settings = DemoSettings(out=Path(args.out), scenario=args.scenario, firmware=args.firmware or rig.sim.firmware,
-                            seed=args.seed, path=_path_spec(speed_um_s=args.speed), sweeps=1 if args.quick else 3)
+                            seed=args.seed, path=_path_spec(size_um=args.size, speed_um_s=args.speed),
+                            sweeps=1 if args.quick else 3)
     with _progress() as stage:
         summary = run_demo(rig, settings, progress=stage)
     print(_headline(summary))

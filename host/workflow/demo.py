@@ -2,7 +2,8 @@
 
 circular training -> calibration + GP fit -> track the lemniscate with the
 naive MPC, the paper's GP-MPC and the GP-along-horizon MPC -> one round of
-iterative training -> track again -> the default controller learning online
+iterative training on the run of the rig file's controller (its "default
+controller") -> track again with it -> the default controller learning online
 for two laps (scored on the second) -> a held-out run -> report. Every artefact
 (datasets, models, run logs) is written into the output folder as soon as it
 exists. `run_workflow` takes the rig as an executor factory, so the same
@@ -29,6 +30,11 @@ from .report import ExperimentRecord, write_report
 CONTROLLERS = {"naive": "none", "gp_mpc": "gp_constant", "gp_along_horizon": "gp_along_horizon"}
 
 
+def default_controller(rig: RigConfig) -> str:
+    """The report label of the controller the rig file selects ([control] mode)."""
+    return next(label for label, mode in CONTROLLERS.items() if mode == rig.control.mode)
+
+
 @dataclass
 class DemoSettings:
     out: Path = Path("out/demo")
@@ -38,6 +44,7 @@ class DemoSettings:
     path: steps.PathSpec = field(default_factory=steps.PathSpec)
     sweeps: int = 3  # circular training: heading sweeps per frequency
     steps_per_sweep: int = 160
+    controllers: tuple[str, ...] = tuple(CONTROLLERS)  # labels of CONTROLLERS to track with
 
 
 # progress(stage_name) -> on_period(k, total) callback, or None for no progress display
@@ -83,8 +90,13 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
     model.save(out / "model_circular.npz")
     timings["fit_s"] = time.perf_counter() - started
 
+    default = default_controller(rig)
+    unknown = sorted(set(settings.controllers) - set(CONTROLLERS))
+    if unknown:
+        raise ValueError(f"unknown controller(s) {', '.join(unknown)}; choose from {', '.join(CONTROLLERS)}")
     runs = {}
-    for label, mode in CONTROLLERS.items():
+    for label in dict.fromkeys(("naive", *settings.controllers, default)):
+        mode = CONTROLLERS[label]
         started = time.perf_counter()
         with executor(1) as ex:
             runs[label], _ = steps.track(ex, out / "model_circular.npz", mode, settings.path, out / f"track_{label}.npz",
@@ -92,14 +104,14 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
         timings[f"track_{label}_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    iterative, added = steps.iterate(model, [runs["gp_mpc"]])
+    iterative, added = steps.iterate(model, [runs[default]])
     iterative.save(out / "model_iterative.npz")
     timings["iterate_s"] = time.perf_counter() - started
 
     with executor(1) as ex:
-        runs["gp_mpc_iterative"], _ = steps.track(ex, out / "model_iterative.npz", "gp_constant", settings.path,
-                                                  out / "track_gp_mpc_iterative.npz",
-                                                  on_period=progress("track: gp_mpc after iterative training"))
+        runs[f"{default}_iterative"], _ = steps.track(
+            ex, out / "model_iterative.npz", rig.control.mode, settings.path, out / f"track_{default}_iterative.npz",
+            on_period=progress(f"track: {default} after iterative training"))
     # The rig's default controller learning online, two laps from the circular model; reported on the second
     # lap (`tracking.online`), with the model it leaves (`model_error.gp_online`).
     started = time.perf_counter()
@@ -113,14 +125,14 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
 
     # Held-out data for every model: a run none of them was trained on.
     with executor(2) as ex:
-        held_out, _ = steps.track(ex, out / "model_iterative.npz", "gp_constant", settings.path, out / "heldout.npz",
-                                  on_period=progress("held-out run"))
+        held_out, _ = steps.track(ex, out / "model_iterative.npz", rig.control.mode, settings.path,
+                                  out / "heldout.npz", on_period=progress("held-out run"))
 
     record = ExperimentRecord(
         runs=runs,
         models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
-        context={**(context or {}), "rig": rig.name, "path": settings.path.name,
+        context={**(context or {}), "rig": rig.name, "default_controller": default, "path": settings.path.name,
                  "path_speed_um_s": settings.path.speed_um_s, "path_size_um": settings.path.size_um,
                  "circular_samples": len(circular), "circular_periods": len(circular_log),
                  "iterative_samples_added": added,
