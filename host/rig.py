@@ -122,6 +122,8 @@ class ControlSettings:
     f_max_hz: float = setting(5.0, "the rig's field rotation limit (Hz)", above=0.0, maximum=100.0)
     amplitude: float = setting(1.0, "field amplitude (fraction of full scale)", above=0.0, maximum=1.0)
     model: str = setting("", "model file; empty: no model yet (the controller refuses to run closed loop)")
+    fallback_lag_s: float = setting(0.1, "command-to-motion lag a fit uses when its data are too fragmented to "
+                                    "estimate it (s)", minimum=0.0, maximum=2.0)
     script: str = setting("", "play a command script instead of closed loop: \"circular\" or a script TOML "
                           "(no model needed)")
     online: bool = setting(False, "track/iterate learn the GP during the run (--online/--no-online override it)")

@@ -10,11 +10,15 @@ are held between frames, so it looks the command up, never interpolates it).
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ..errors import DataError
 from .calibration import ActuationCalibration
 from .dataset import Dataset
+
+log_warning = logging.getLogger(__name__).warning
 
 
 def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
@@ -36,20 +40,30 @@ def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
 def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None) -> float:
     """The lag in 0..max_lag_s minimising the linear calibration's squared residual.
 
-    All candidate lags are scored on the same samples (those at least max_lag_s
-    into their segment). step_s defaults to half the median frame interval. On a
-    pure constant-rate heading sweep a lag is nearly equivalent to a rotation; the
-    frequency steps and speed changes are what pin it down, so the minimum is
-    shallow there.
+    All candidate lags are scored on the same samples (those at least the largest
+    candidate into their segment), which must be at least half the samples. When
+    the segments are too short for that (a camera that drops frames splits the
+    recording), the search stops at the longest lag they allow, with a warning;
+    a dataset too fragmented for any lag raises DataError. step_s defaults to half
+    the median frame interval. On a pure constant-rate heading sweep a lag is nearly
+    equivalent to a rotation; the frequency steps and speed changes are what pin it
+    down, so the minimum is shallow there.
     """
     intervals = np.diff(dataset.time_s)[np.diff(dataset.segment) == 0]
     if len(intervals) == 0:
         raise DataError("the dataset has no two consecutive samples; cannot estimate a lag")
     step_s = step_s or float(np.median(intervals)) / 2
     lags = np.arange(0.0, max_lag_s + step_s / 2, step_s)
+    scored_counts = np.array([(_command_source(dataset, float(lag)) >= 0).sum() for lag in lags])
+    usable = lags[scored_counts >= max(len(dataset) // 2, 2)]
+    if len(usable) < 2:
+        raise DataError(f"the recording is split into pieces too short to estimate a lag (median "
+                        f"{_median_segment_s(dataset):.2f} s); give the lag (--lag-s) or record with fewer lost frames")
+    if usable[-1] < lags[-1]:
+        log_warning(f"lag searched only up to {usable[-1]:.2f} s, not {max_lag_s:g} s: the recording's pieces are "
+                    f"short (median {_median_segment_s(dataset):.2f} s, frames lost)")
+    lags = usable
     scored = _command_source(dataset, float(lags[-1])) >= 0
-    if scored.sum() < len(dataset) // 2:
-        raise DataError(f"segments are too short to look for a lag up to {max_lag_s} s; use a smaller max_lag_s")
     velocity = dataset.velocity[scored]
     costs = []
     for lag in lags:
@@ -58,6 +72,11 @@ def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None 
         fit = ActuationCalibration().fit(u, velocity)
         costs.append(np.mean((velocity - fit.predict(u)) ** 2))
     return float(lags[int(np.argmin(costs))])
+
+
+def _median_segment_s(dataset: Dataset) -> float:
+    spans = [np.ptp(dataset.time_s[dataset.segment == seg]) for seg in np.unique(dataset.segment)]
+    return float(np.median(spans)) if spans else 0.0
 
 
 def _command_source(dataset: Dataset, lag_s: float) -> np.ndarray:

@@ -19,6 +19,7 @@ bit-identical to the fitted model's.
 from __future__ import annotations
 
 import copy
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,7 @@ from .lag import align_commands, estimate_lag
 FORMAT = "cellbot-model"
 VERSION = 1
 AXES = ("x", "y")
+log_warning = logging.getLogger(__name__).warning
 
 
 class CellbotModel:
@@ -56,13 +58,14 @@ class CellbotModel:
     @classmethod
     def fit(cls, dataset: Dataset, *, gaussian_process: BinnedGaussianProcess | None = None,
             with_gp: bool = True, lag_s: float | None = None, max_lag_s: float = 2.0,
-            f_max_hz: float | None = None) -> CellbotModel:
+            f_max_hz: float | None = None, fallback_lag_s: float | None = None) -> CellbotModel:
         """Learn from a dataset: lag (estimated unless given), calibration, then per-axis GPs.
 
         gaussian_process: settings for both axes' GPs (default BinnedGaussianProcess()).
-        with_gp=False builds the linear baseline.
+        with_gp=False builds the linear baseline. fallback_lag_s: the lag to use, with a
+        warning, when the data are too fragmented to estimate one (None: raise DataError).
         """
-        lag = estimate_lag(dataset, max_lag_s) if lag_s is None else float(lag_s)
+        lag = float(lag_s) if lag_s is not None else _estimated_lag(dataset, max_lag_s, fallback_lag_s)
         aligned = align_commands(dataset, lag)
         metadata = {"rig": dataset.metadata.get("rig", ""), "sources": list(dataset.metadata.get("sources", []))}
         return cls.from_samples(aligned.command, aligned.velocity, aligned.velocity_unit,
@@ -159,6 +162,16 @@ class CellbotModel:
                        training_velocity=arrays["training_velocity"], metadata=header.get("metadata", {}))
         except KeyError as exc:
             raise DataError(f"{path}: model file lacks {exc}; refit it with `cellbot learn fit`") from None
+
+
+def _estimated_lag(dataset: Dataset, max_lag_s: float, fallback_lag_s: float | None) -> float:
+    try:
+        return estimate_lag(dataset, max_lag_s)
+    except DataError as exc:
+        if fallback_lag_s is None:
+            raise
+        log_warning(f"{exc}; using the rig's lag of {fallback_lag_s:g} s ([control] fallback_lag_s)")
+        return float(fallback_lag_s)
 
 
 def _load_process(hyperparameters: dict, arrays: dict, axis: str) -> BinnedGaussianProcess:

@@ -94,7 +94,7 @@ class RunLog:
             log._rows[key] = [tuple(v) for v in values] if width > 1 else list(values)
         return log
 
-    def to_dataset(self, min_segment: int = 20, *, with_recentring: bool = True) -> Dataset:
+    def to_dataset(self, min_segment: int = 5, *, with_recentring: bool = True) -> Dataset:
         """The periods where the cellbot was seen, as learning samples.
 
         Velocity is each period's displacement / dt, paired with the command
@@ -102,7 +102,8 @@ class RunLog:
         every period, and any smoothing across periods would mix the motion of
         several commands (Brownian motion makes it noisy instead; the GP learns
         that noise). A lost stretch splits the recording; pieces shorter than
-        `min_segment` periods are left out, and so is each piece's last period.
+        `min_segment` periods are left out, and so is each piece's last period (5: a camera that drops
+        one frame in ten still leaves nine samples in ten).
 
         Re-centring periods (circular training's closed-loop phases) are kept: they are valid
         (command, velocity) samples, and they lie where a controller fighting the same flow will

@@ -40,9 +40,11 @@ def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_pe
     kept = len(dataset) / max(len(log), 1)
     if kept < MIN_TRAINING_COVERAGE:
         top = float(dataset.frequency_hz.max()) if len(dataset) else 0.0
-        log_warning(f"circular training kept only {100 * kept:.0f} % of its periods (the cellbot was lost, e.g. "
-                    f"carried out of view); the data covers up to {top:g} Hz and the model extrapolates "
-                    "above that: re-centre the cellbot or shorten the run")  # fmt: skip
+        reach = ("" if top >= log.array("frequency_hz").max() - 1e-9 else
+                 f"; the data covers up to {top:g} Hz and the model extrapolates above that: re-centre the "
+                 "cellbot or shorten the run")
+        log_warning(f"circular training kept only {100 * kept:.0f} % of its periods (the cellbot was not seen in "
+                    f"the others: frames dropped, or carried out of view){reach}")  # fmt: skip
     return log, dataset
 
 
@@ -58,7 +60,8 @@ def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) 
     merged = datasets[0]
     for more in datasets[1:]:
         merged = merged.merge(more)
-    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz)
+    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz,
+                            fallback_lag_s=rig.control.fallback_lag_s)
 
 
 def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *, online: bool = False,
