@@ -70,6 +70,15 @@ def _step_figures(n: int, limit: float | None) -> tuple[Figure, ...]:
 SUITE: tuple[Benchmark, ...] = (
     Benchmark("controller_step", "Controller step (GP mean + QP + encoding), PIQP vs OSQP",
               "cellbot.control.benchmarks:bench_controller_step", _step_figures(4, 60.0) + _step_figures(50, None)),
+    Benchmark("shipped_controller_step", "Controller step of every mode and of the shipped default (the sim rig "
+              "file's mode), real GP fitted on the lab recording",
+              "cellbot.control.benchmarks:bench_shipped_controller_step", (
+                  Figure("default mode's step median", "default_median_us", "<= 1000 us", 1000.0),
+                  Figure("default mode's step p99", "default_p99_us"),
+                  Figure("naive (none) median", "none_median_us"),
+                  Figure("gp_constant median", "gp_constant_median_us"),
+                  Figure("gp_along_horizon median", "gp_along_horizon_median_us",
+                         ratio="gp_along_horizon_over_gp_constant_median", ratio_label="along horizon / constant"))),
     Benchmark("gp_fit", "GP fit of 2400 points and held-out MAE, ours vs scikit-learn (C*RBF + C*White, 10 restarts)",
               "cellbot.learning.benchmarks:bench_fit_and_heldout_mae", (
                   Figure("fit median, ours", "fit_ours_median_s", "<= 3 s", 3.0, ratio="fit_speedup",

@@ -40,7 +40,10 @@ class ActuationModel(Protocol):
     rig: str
 
     def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and std of the disturbance velocity at controls u (n, 2), each (n, 2)."""
+        """Mean and std of the disturbance velocity at controls u (n, 2), each (n, 2).
+
+        A model may also offer `disturbance_mean(u)`, the mean alone; the controller, which
+        needs only the mean, then calls that (a GP's std costs far more than its mean)."""
 
 
 @dataclass
@@ -97,6 +100,7 @@ class MpcController:
     def _install(self, model: ActuationModel) -> None:
         cfg = self.config
         self.model = model
+        self._mean_of = getattr(model, "disturbance_mean", None)
         self.f_max_hz = min(float(model.f_max_hz), cfg.f_max_hz or np.inf)
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._gain = np.asarray(model.gain_matrix, dtype=float)
@@ -251,7 +255,7 @@ class MpcController:
                 + np.einsum("mti,ij,mtj->m", controls, self.config.r, controls))
 
     def _disturbance_mean(self, u: np.ndarray) -> np.ndarray | None:
-        mean = np.asarray(self.model.disturbance(u)[0], dtype=float)
+        mean = np.asarray(self._mean_of(u) if self._mean_of else self.model.disturbance(u)[0], dtype=float)
         if mean.shape != u.shape:
             raise ValueError(f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}")
         return mean if _finite(mean) else None

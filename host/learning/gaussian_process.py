@@ -90,6 +90,10 @@ class BinnedGaussianProcess:
         variance = self.constant_ * (1.0 + self.noise_level_) - explained
         return mean, np.sqrt(np.maximum(variance, self.constant_ * self.noise_level_))
 
+    def predict_mean(self, x: np.ndarray) -> np.ndarray:
+        """The posterior mean alone: one product with the cached alpha, without the std's O(n^2) per point."""
+        return self._kernel(np.asarray(x, dtype=float), self.inputs_) @ self.alpha_
+
     def _kernel(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return self.constant_ * np.exp(cdist(a, b, "sqeuclidean") * (-0.5 / self.length_scale_**2))
 

@@ -123,6 +123,16 @@ class CellbotModel:
         mean = np.column_stack([p[0] for p in predictions]) + self.calibration.drift_
         return mean, np.column_stack([p[1] for p in predictions])
 
+    def disturbance_mean(self, u: np.ndarray) -> np.ndarray:
+        """The mean of `disturbance(u)` alone (what the controller needs, at a fraction of the cost)."""
+        u = np.asarray(u, dtype=float)
+        if u.ndim != 2 or u.shape[1] != 2:
+            raise ValueError(f"u must have shape (n, 2), got {u.shape}")
+        if self.processes is None:
+            return np.broadcast_to(self.calibration.drift_, u.shape).copy()
+        scaled = u / self.f_max_hz
+        return np.column_stack([gp.predict_mean(scaled) for gp in self.processes]) + self.calibration.drift_
+
     def predict_velocity(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) each (n, 2) of the stage velocity for commands u (n, 2)."""
         mean, std = self.disturbance(u)

@@ -245,6 +245,21 @@ def online_model_path(log_path: str | Path) -> Path:
     return path.with_name(f"{path.name.removesuffix('.npz')}.model.npz")
 
 
+def wait_until_seen(session: RigSession, timeout_s: float = 2.0) -> Observation:
+    """The first observation with the cellbot found, the field off meanwhile (a camera may drop the first
+    frames); DataError after `timeout_s` without it, since a job must start where the cellbot is."""
+    obs = session.observe()
+    waited = 0
+    while not obs.found:
+        if waited * session.dt_s >= timeout_s:
+            raise DataError(f"the cellbot was not seen for {timeout_s:g} s; bring it into view and focus, "
+                            "then start the job again")
+        session.apply(FieldCommand.field_off())
+        obs = session.tick()
+        waited += 1
+    return obs
+
+
 def run_experiment(session: RigSession, experiment: Experiment,
                    on_period: Callable[[int, int], None] | None = None) -> RunLog:  # fmt: skip
     """Play the experiment on the session; the field is off at the end, also on an exception or Ctrl-C.

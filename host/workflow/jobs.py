@@ -35,7 +35,8 @@ from ..learning.online import OnlineLearner
 from ..output_paths import check_output
 from ..rig import RigConfig
 from ..settings_file import check_bounds, setting
-from .experiment import Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment
+from .experiment import (Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment,
+                         wait_until_seen)
 from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
@@ -197,5 +198,5 @@ class LocalExecutor:
 
     def run(self, spec: JobSpec, on_period: Progress | None = None) -> RunLog:
         check_job(spec, self.rig)
-        experiment = build_experiment(spec, self.rig, self.session.observe().position_um)
+        experiment = build_experiment(spec, self.rig, wait_until_seen(self.session).position_um)
         return run_experiment(self.session, experiment, on_period)

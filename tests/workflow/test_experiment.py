@@ -64,3 +64,14 @@ def test_an_error_mid_run_still_turns_the_field_off_and_keeps_the_log(tmp_path):
         run_experiment(session, Experiment(script(20), RunLog(path=tmp_path / "r.npz"), vision_lost_frames=3))
     assert session.applied[-1] == FieldCommand.field_off()
     assert len(RunLog.load(tmp_path / "r.npz")) == 8
+
+
+def test_a_job_waits_with_the_field_off_for_a_camera_that_dropped_its_first_frames():
+    from cellbot.learning import DataError
+    from cellbot.workflow.experiment import wait_until_seen
+
+    session = FakeSession(lost=range(0, 3))
+    assert wait_until_seen(session).found and session.k == 3
+    assert len(session.applied) == 3 and all(c.is_field_off for c in session.applied)
+    with pytest.raises(DataError, match="not seen for 2 s; bring it into view"):
+        wait_until_seen(FakeSession(lost=range(0, 100)))

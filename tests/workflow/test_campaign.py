@@ -1,0 +1,74 @@
+"""`cellbot campaign` in CI: a quick campaign over drawn scenarios, in worker processes and on a dask cluster.
+
+The shipped default controller must beat the naive MPC on every scenario of the quick campaign
+(lockstep, fixed seed: the same figures every run); any scenario reruns alone from what the
+campaign saved, and a cluster gives the same figures as local workers.
+"""
+
+import json
+
+import pytest
+
+from cellbot.cli import main
+from cellbot.rig import load_rig
+from cellbot.sim.distribution import ScenarioDistribution
+from cellbot.sim.scenario import load
+from cellbot.workflow.campaign import CampaignSettings, run_campaign
+
+pytestmark = pytest.mark.slow
+SCENARIOS = 2
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign")
+    argv = ["campaign", "--scenarios", str(SCENARIOS), "--seed", "1", "--quick", "--jobs", "2",
+            "--controllers", "naive", "--out", str(out)]
+    assert main(argv) == 0
+    return out, json.loads((out / "campaign.json").read_text())
+
+
+def test_the_default_controller_beats_the_naive_mpc_on_every_scenario(campaign):
+    _, c = campaign
+    assert c["scenarios"] == SCENARIOS and c["failures"]["count"] == 0
+    default = c["default_controller"]
+    assert default == "gp_mpc"  # what the shipped rig files select
+    assert c["controllers"][default]["win_rate_vs_naive"] == 1.0
+    for entry in c["per_scenario"]:
+        assert entry["improvement_vs_naive"][default]["mean_error_pct"] < 0, entry["index"]
+        assert entry["context"]["default_controller"] == default
+
+
+def test_the_report_and_every_scenario_are_written(campaign):
+    out, c = campaign
+    report = (out / "report.md").read_text()
+    assert "| naive |" in report and "beats naive" in report
+    for name in ("change_vs_naive.png", "mean_error.png"):
+        assert (out / name).stat().st_size > 1000
+    stats = c["controllers"][c["default_controller"]]
+    assert set(stats["mean_error_um"]) >= {"median", "p90", "worst"}
+    assert 0 <= c["model"]["sigma_coverage"]["gp_circular"]["within_1sigma"]["median"] <= 1
+    distribution = ScenarioDistribution.load()
+    for entry in c["per_scenario"]:
+        draw = distribution.draw(1, entry["index"], load_rig().control.f_max_hz)
+        assert load(entry["scenario_file"]) == draw.scenario  # saved as drawn
+        assert f"--scenario {entry['scenario_file']}" in entry["rerun"] and "--quick" in entry["rerun"]
+        assert (out / "runs" / f"{entry['index']:03d}" / "report" / "summary.json").exists()
+
+
+def test_a_dask_cluster_runs_the_same_campaign(campaign, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    _, local = campaign
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        settings = CampaignSettings(out=tmp_path, scenarios=1, seed=1, controllers=("naive",), quick=True,
+                                    cluster=cluster.scheduler_address)
+        remote = run_campaign(settings, load_rig())
+    assert remote["per_scenario"][0]["tracking"] == local["per_scenario"][0]["tracking"]
+
+
+def test_bad_arguments_are_one_line_errors(capsys, tmp_path):
+    assert main(["campaign", "--scenarios", "0", "--out", str(tmp_path)]) == 2
+    assert "give at least 1" in capsys.readouterr().err
+    assert main(["campaign", "--distribution", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
+    assert "cannot be read" in capsys.readouterr().err
