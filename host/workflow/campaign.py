@@ -226,7 +226,7 @@ def _plot_change(entries: list[dict], labels: list[str], path: Path) -> None:
     for ax, key, title in zip(axes, ("mean_error_pct", "max_error_pct"), ("mean error", "max error")):
         data = [[e["improvement_vs_naive"][lab][key] for e in entries if lab in e["improvement_vs_naive"]]
                 for lab in labels]  # fmt: skip
-        ax.boxplot(data, vert=False, tick_labels=labels)
+        ax.boxplot(data, orientation="horizontal", tick_labels=labels)
         for row, values in enumerate(data, start=1):
             ax.scatter(values, np.full(len(values), row), s=12, color="tab:blue", alpha=0.6, zorder=3)
         ax.axvline(0, color="0.3", lw=1)
