@@ -16,7 +16,8 @@ lab's n ~ 2400, and its predict with std is O(n^2) per point. Here:
    batch predict is two matrix products.
 
 The reported std is that of a new measurement: it includes the white-noise term
-C * eta, which is what coverage of measured velocities needs.
+C * eta, which is what coverage of measured velocities needs, times `std_scale_`
+(1 unless a calibration on data the model did not see set it: CellbotModel.calibrate_sigma).
 """
 
 from __future__ import annotations
@@ -69,8 +70,10 @@ class BinnedGaussianProcess:
         self.set_hyperparameters(fitted.k1.constant_value, fitted.k2.k1.length_scale, fitted.k2.k2.noise_level)
         return self.condition(*bin_samples(x, y, self.bin_fraction * self.length_scale_))
 
-    def set_hyperparameters(self, constant: float, length_scale: float, noise_level: float) -> None:
+    def set_hyperparameters(self, constant: float, length_scale: float, noise_level: float,
+                            std_scale: float = 1.0) -> None:
         self.constant_, self.length_scale_, self.noise_level_ = float(constant), float(length_scale), float(noise_level)
+        self.std_scale_ = float(std_scale)
 
     def condition(self, inputs: np.ndarray, targets: np.ndarray, counts: np.ndarray) -> BinnedGaussianProcess:
         """Posterior on binned data (mean target and sample count per input), hyperparameters fixed."""
@@ -88,7 +91,7 @@ class BinnedGaussianProcess:
         mean = cross @ self.alpha_
         explained = ((cross @ self.inverse_) * cross).sum(axis=1)
         variance = self.constant_ * (1.0 + self.noise_level_) - explained
-        return mean, np.sqrt(np.maximum(variance, self.constant_ * self.noise_level_))
+        return mean, self.std_scale_ * np.sqrt(np.maximum(variance, self.constant_ * self.noise_level_))
 
     def predict_mean(self, x: np.ndarray) -> np.ndarray:
         """The posterior mean alone: one product with the cached alpha, without the std's O(n^2) per point."""

@@ -4,7 +4,10 @@ A circular training run covers only integer frequencies; the controller then
 drives the bot into commands in between, where the GP knows nothing. A sample of
 a new run is novel when no training command lies within `min_distance` of it in
 the GP's input space (u / f_max_hz); novel samples are added to the model's
-training samples and the model is refitted with the same lag and f_max.
+training samples and the model is refitted with the same lag and f_max. The
+run also calibrates the refitted model's sigma (CellbotModel.calibrate_sigma):
+it is the first data recorded the way the model is used, under closed-loop
+control.
 """
 
 from __future__ import annotations
@@ -39,4 +42,4 @@ def refine(model: CellbotModel, dataset: Dataset, *, min_distance: float = 0.05,
         np.concatenate([model.training_u, new.command]), np.concatenate([model.training_velocity, new.velocity]),
         model.velocity_unit, model.f_max_hz, lag_s=model.lag_s,
         gaussian_process=(gaussian_process or BinnedGaussianProcess()) if model.has_gp else None, metadata=metadata)
-    return refitted, len(new)
+    return refitted.calibrate_sigma(dataset), len(new)

@@ -35,6 +35,8 @@ from .lag import align_commands, estimate_lag
 FORMAT = "cellbot-model"
 VERSION = 1
 AXES = ("x", "y")
+ONE_SIGMA_SHARE = 0.6827  # share of a Gaussian within 1 sigma
+MIN_CALIBRATION_SAMPLES = 20
 log_warning = logging.getLogger(__name__).warning
 
 
@@ -95,6 +97,26 @@ class CellbotModel:
                             training_u=self.training_u, training_velocity=self.training_velocity,
                             metadata=self.metadata)
 
+    def calibrate_sigma(self, dataset: Dataset) -> CellbotModel:
+        """A copy whose GP std is scaled per axis so that 68.3 % of `dataset`'s errors (paired with the lag)
+        fall within 1 sigma, as for a Gaussian. The dataset must be one the model did not learn from as
+        such: a tracking run, whose rapidly changing commands meet transients that circular training's
+        slow sweeps do not show (the GP's own noise estimate is then over-confident by 1.2-6x)."""
+        aligned = align_commands(dataset, self.lag_s)
+        if not self.has_gp or len(aligned) < MIN_CALIBRATION_SAMPLES:
+            return self
+        processes = copy.deepcopy(self.processes)
+        for gp in processes:
+            gp.std_scale_ = 1.0
+        model = CellbotModel(self.calibration, self.velocity_unit, self.f_max_hz, lag_s=self.lag_s,
+                             processes=processes, training_u=self.training_u,
+                             training_velocity=self.training_velocity, metadata=self.metadata)
+        mean, std = model.predict_velocity(aligned.command)
+        z = np.abs(aligned.velocity - mean) / std
+        for axis, gp in enumerate(processes):
+            gp.std_scale_ = float(np.quantile(z[:, axis], ONE_SIGMA_SHARE))
+        return model
+
     # ---- the interface the controller uses -----------------------------------------
 
     @property
@@ -149,7 +171,7 @@ class CellbotModel:
             arrays.update({f"gp_{axis}_inputs": gp.inputs_, f"gp_{axis}_targets": gp.targets_,
                            f"gp_{axis}_counts": gp.counts_})
             hyperparameters[axis] = {"constant": gp.constant_, "length_scale": gp.length_scale_,
-                                     "noise_level": gp.noise_level_}
+                                     "noise_level": gp.noise_level_, "std_scale": gp.std_scale_}
         header = {"velocity_unit": self.velocity_unit, "f_max_hz": self.f_max_hz, "lag_s": self.lag_s,
                   "has_gp": self.has_gp, "kernel": "C * (RBF(length_scale) + noise_level * White)",
                   "gp_inputs": "u / f_max_hz", "hyperparameters": hyperparameters,
@@ -187,5 +209,5 @@ def _estimated_lag(dataset: Dataset, max_lag_s: float, fallback_lag_s: float | N
 def _load_process(hyperparameters: dict, arrays: dict, axis: str) -> BinnedGaussianProcess:
     gp = BinnedGaussianProcess()
     gp.set_hyperparameters(hyperparameters["constant"], hyperparameters["length_scale"],
-                           hyperparameters["noise_level"])
+                           hyperparameters["noise_level"], hyperparameters.get("std_scale", 1.0))  # added within v1
     return gp.condition(arrays[f"gp_{axis}_inputs"], arrays[f"gp_{axis}_targets"], arrays[f"gp_{axis}_counts"])

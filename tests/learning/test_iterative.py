@@ -37,3 +37,21 @@ def test_refine_refuses_another_unit():
                                   position_unit="px")
     with pytest.raises(DataError, match="px/s"):
         refine(model, other)
+
+
+def test_refine_calibrates_sigma_on_the_run_so_that_new_runs_like_it_are_covered(tmp_path):
+    """Trained on quiet sweeps, used where the noise is three times larger: the run sets sigma's scale."""
+    from cellbot.learning import evaluate
+
+    model = CellbotModel.fit(circular_run(GAIN, noise=0.5, disturbance=heading_bias, seed=1), lag_s=0.0)
+    noisy = [circular_run(GAIN, noise=1.5, disturbance=heading_bias, frequencies=(1.5, 2.5, 3.5), seed=s)
+             for s in (2, 3)]
+    assert evaluate(model, noisy[1])["within_1sigma"] < 0.45  # over-confident as fitted
+    refined, _ = refine(model, noisy[0])
+    refined.save(tmp_path / "m.npz")
+    loaded = CellbotModel.load(tmp_path / "m.npz")
+    assert [gp.std_scale_ for gp in loaded.processes] == [gp.std_scale_ for gp in refined.processes]
+    assert all(gp.std_scale_ > 1.1 for gp in loaded.processes)
+    score = evaluate(loaded, noisy[1])
+    assert 0.6 <= score["within_1sigma"] <= 0.76 and 0.9 <= score["within_2sigma"] <= 0.97
+    assert np.allclose(loaded.predict_velocity(noisy[1].command)[0], refined.predict_velocity(noisy[1].command)[0])
