@@ -72,7 +72,7 @@ SUITE: tuple[Benchmark, ...] = (
               "cellbot.control.benchmarks:bench_controller_step", _step_figures(4, 60.0) + _step_figures(50, None)),
     Benchmark("shipped_controller_step", "Controller step of every mode and of the shipped default (the sim rig "
               "file's mode), real GP fitted on the lab recording",
-              "cellbot.control.benchmarks:bench_shipped_controller_step", (
+              "cellbot.workflow.benchmarks:bench_shipped_controller_step", (
                   Figure("default mode's step median", "default_median_us", "<= 1000 us", 1000.0),
                   Figure("default mode's step p99", "default_p99_us"),
                   Figure("naive (none) median", "none_median_us"),

@@ -186,33 +186,3 @@ def _duration(function, *args) -> float:
     function(*args)
     return time.perf_counter() - start
 
-
-def bench_shipped_controller_step(quick: bool) -> dict:
-    """The step of every mode, and of the shipped default (the simulated rig file's [control] mode), with a real
-    model: calibration + GP fitted on the lab's circular-training recording, in its units (px, px/s)."""
-    from ..learning.legacy import import_legacy
-    from ..learning.model import CellbotModel
-    from ..rig import load_rig
-
-    lab_file = os.path.join(os.path.dirname(__file__), "..", "..", "tests", "data", "lab_circular_2400.npy")
-    model = CellbotModel.fit(import_legacy(lab_file, rig="lab"))
-    steps = 150 if quick else 600
-    path, rng = lemniscate(150.0, 25.0), np.random.default_rng(1)
-    out: dict = {"steps": steps, "gp_bins": [len(gp.inputs_) for gp in model.processes],
-                 "default_mode": load_rig().control.mode}
-    for mode in ("none", "gp_constant", "gp_along_horizon"):
-        config = MpcConfig(rig=model.rig, mode=mode, velocity_unit=model.velocity_unit)
-        controller = MpcController(config, model.linear_only() if mode == "none" else model)
-        p, times = path.position(0.0) + [10.0, -5.0], []
-        for k in range(steps):
-            start = time.perf_counter()
-            result = controller.step(p, path.horizon(0.1 * k, 0.1, 4))
-            protocol.encode(result.command.to_message(), k & 0xFFFF)
-            times.append(time.perf_counter() - start)
-            u = result.command.control
-            p = p + 0.1 * model.predict_velocity(u[None])[0][0] + rng.normal(scale=1.0, size=2)
-        out.update(_figures(mode, 1e6 * np.array(times), 0))
-    for key in ("median_us", "p99_us"):
-        out[f"default_{key}"] = out[f"{out['default_mode']}_{key}"]
-    out["gp_along_horizon_over_gp_constant_median"] = out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
-    return out
