@@ -185,4 +185,3 @@ def _duration(function, *args) -> float:
     start = time.perf_counter()
     function(*args)
     return time.perf_counter() - start
-
