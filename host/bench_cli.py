@@ -34,8 +34,6 @@ def _bench(args) -> int:
         chosen = bench.select(args.only)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    if args.blas_threads is not None and args.blas_threads < 1:
-        raise UserError(f"--blas-threads {args.blas_threads}: give a thread count of 1 or more")
     progress = Console(stderr=True)
     outcomes = []
     with threadpool_limits(args.blas_threads):  # None: no limit

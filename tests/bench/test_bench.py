@@ -98,8 +98,14 @@ def test_cli_runs_a_benchmark_and_prints_json(capfd):
     assert (rig["status"], rig["reason"]) == ("ok", "") and rig["results"]["realtime_factor"] > 0
 
 
-@pytest.mark.parametrize("argv, message", [(["--only", "nope"], "unknown benchmark nope; the suite has: "),
-                                           (["--blas-threads", "0"], "--blas-threads 0: give a thread count of 1")])
-def test_cli_refuses_bad_options_in_one_line(capfd, argv, message):
-    assert main(["bench", *argv]) == 2
-    assert capfd.readouterr().err.strip().startswith(f"cellbot bench: error: {message}")
+def test_cli_refuses_an_unknown_benchmark_in_one_line(capfd):
+    assert main(["bench", "--only", "nope"]) == 2
+    assert capfd.readouterr().err.strip().startswith("cellbot bench: error: unknown benchmark nope; the suite has: ")
+
+
+def test_cli_refuses_a_thread_count_below_one_in_one_line(capfd):
+    with pytest.raises(SystemExit) as exit_:  # argparse's exit for a bad option
+        main(["bench", "--blas-threads", "0"])
+    err = capfd.readouterr().err.strip()
+    assert exit_.value.code == 2 and err.startswith("cellbot bench: error: argument --blas-threads: 0 is below 1")
+    assert len(err.splitlines()) == 1
