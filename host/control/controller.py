@@ -170,19 +170,23 @@ class MpcController:
                 return self._field_off("model disturbance is not finite at the commands already sent")
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
-        if self.config.mode == "gp_constant":
-            # The paper's "GP mean at the current command": the current command is not known
-            # before the solve, so take the previous plan's control for now (its second
-            # entry), or the last applied control when there is no plan yet.
-            expected = self._plan[1] if self._plan is not None and len(self._plan) > 1 else self._applied
-            velocity = self._disturbance_mean(expected[None])
-            if velocity is None:
-                return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
-            velocity = velocity.repeat(n, axis=0)
-        else:
-            velocity = np.zeros((n, 2))
+        velocity, expected = self._held_disturbance()
+        if velocity is None:
+            return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
+        velocity = velocity.repeat(n, axis=0)
         solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
         return self._command(solution, velocity, solves=1, iterations=solution.iterations)
+
+    def _held_disturbance(self) -> tuple[np.ndarray | None, np.ndarray]:
+        """The disturbance (1, 2) held over the horizon (None if not finite) and the control it was taken at.
+
+        gp_constant: the paper's "GP mean at the current command": the current command is not known
+        before the solve, so take the previous plan's control for now (its second entry), or the
+        last applied control when there is no plan yet. none: zero."""
+        expected = self._plan[1] if self._plan is not None and len(self._plan) > 1 else self._applied
+        if self.config.mode == "none":
+            return np.zeros((1, 2)), expected
+        return self._disturbance_mean(expected[None]), expected
 
     def _after_dead_time(self, p0: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Where the commands already sent leave the bot (by this mode's model), and the reference from

@@ -52,6 +52,16 @@ class ArcLengthPath:
         arc = np.mod(arc, self.length_um) if self.closed else np.clip(arc, 0.0, self.length_um)
         return np.stack([np.interp(arc, self._arc_um, self.points_um[:, i]) for i in range(2)], axis=-1)
 
+    def at_arc(self, arc_um: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (n, 2) and unit tangents (n, 2) at arc lengths arc_um (n,): wrapped on a closed
+        path, held at the ends of an open one (the tangent of the first or last segment)."""
+        arc = np.asarray(arc_um, dtype=float)
+        arc = np.mod(arc, self.length_um) if self.closed else np.clip(arc, 0.0, self.length_um)
+        segment = np.clip(np.searchsorted(self._arc_um, arc, side="right") - 1, 0, len(self.points_um) - 2)
+        steps = self.points_um[segment + 1] - self.points_um[segment]
+        tangents = steps / np.hypot(*steps.T)[:, None]
+        return self.points_um[segment] + tangents * (arc - self._arc_um[segment])[:, None], tangents
+
     def horizon(self, t_s: float, dt_s: float, steps: int) -> np.ndarray:
         """r_1..r_N for a controller at time t_s: positions at t_s + dt_s * (1..steps), shape (steps, 2)."""
         return self.position(t_s + dt_s * np.arange(1, steps + 1))

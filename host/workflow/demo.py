@@ -1,10 +1,11 @@
 """The paper's whole workflow with a report; `cellbot demo` runs it on the simulated rig.
 
 circular training -> calibration + GP fit -> track the lemniscate with the
-naive MPC, the paper's GP-MPC and the GP-along-horizon MPC -> one round of
-iterative training on the run of the rig file's controller (its "default
-controller") -> track again with it -> the default controller learning online
-for two laps (scored on the second) -> a held-out run -> report. Every artefact
+naive MPC, the paper's GP-MPC, the GP-along-horizon MPC and path following
+(contouring) -> one round of iterative training on the run of the rig file's
+controller (its "default controller") -> track again with it -> the default
+controller learning online for two laps (scored on the second) -> a held-out
+run -> report. Every artefact
 (datasets, models, run logs) is written into the output folder as soon as it
 exists. `run_workflow` takes the rig as an executor factory, so the same
 sequence runs in lockstep (`run_demo`, the composition root where simulator
@@ -27,7 +28,8 @@ from .jobs import Executor, LocalExecutor
 from .report import ExperimentRecord, write_report
 
 # Controllers compared after circular training, by report label: MPC mode
-CONTROLLERS = {"naive": "none", "gp_mpc": "gp_constant", "gp_along_horizon": "gp_along_horizon"}
+CONTROLLERS = {"naive": "none", "gp_mpc": "gp_constant", "gp_along_horizon": "gp_along_horizon",
+               "contouring": "contouring"}  # path following: slows down instead of cutting across
 
 
 def default_controller(rig: RigConfig) -> str:

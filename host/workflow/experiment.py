@@ -23,6 +23,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from ..control.command import FieldCommand
+from ..control.contouring import ContouringController
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
 from ..control.runaway import RunawayGuard
@@ -181,6 +182,22 @@ class TrackingPolicy:
             if stop:
                 return Plan(FieldCommand.field_off(), reference, stop=stop)
         return Plan(result.command, reference)
+
+
+@dataclass
+class ContouringPolicy:
+    """Path following: the controller chooses its own progress along its path; the logged reference
+    is the schedule's point, so time-indexed errors compare with TrackingPolicy's."""
+
+    controller: ContouringController
+
+    @property
+    def periods(self) -> int:
+        return int(math.ceil(self.controller.path.duration_s / self.controller.config.dt_s))
+
+    def command(self, obs: Observation, k: int) -> Plan:
+        result = self.controller.step(obs.position_um)
+        return Plan(result.command, self.controller.path.position(k * self.controller.config.dt_s))
 
 
 class Experiment:

@@ -25,6 +25,7 @@ from typing import Callable, Literal, Protocol
 import numpy as np
 
 from ..control.config import MpcConfig
+from ..control.contouring import ContouringController
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.runaway import RunawayGuard
@@ -35,8 +36,8 @@ from ..learning.online import OnlineLearner
 from ..output_paths import check_output
 from ..rig import RigConfig
 from ..settings_file import check_bounds, setting
-from .experiment import (Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy, run_experiment,
-                         wait_until_seen)
+from .experiment import (ContouringPolicy, Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy,
+                         run_experiment, wait_until_seen)
 from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
@@ -44,6 +45,7 @@ from .session import RigSession
 Progress = Callable[[int, int], None]
 MAX_TRACK_S = 3600.0  # a tracking job longer than this is refused (a typo in --speed or --size)
 log_warning = logging.getLogger(__name__).warning
+CONTOURING = "contouring"  # track job mode: path following (cellbot.control.contouring) instead of an MPC mode
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ class JobSpec:
     steps_per_sweep: int = setting(160, "circular: control periods per heading sweep", minimum=8, maximum=10000)
     recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
-    mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration
+    mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration; CONTOURING
     online: bool = False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
@@ -166,15 +168,24 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         if spec.online and not model.has_gp:
             raise UserError("online learning needs a model with a GP; the naive MPC (--no-gp) has none: "
                             "track with --no-online")
+        if spec.online and spec.mode == CONTOURING:
+            raise UserError("online learning does not run with --mode contouring yet; track with --no-online")
         learner = OnlineLearner(model) if spec.online else None
-        config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
-        try:
-            controller = MpcController(config, learner.model if learner else model)
-        except ValueError as exc:
-            raise UserError(f"{spec.model_path}: {exc}") from None
-        guard = RunawayGuard(rig.safety.runaway_distance_um, rig.safety.runaway_away_s, cfg.dt_s)
-        policy = TrackingPolicy(controller, spec.path.build(start_um, rig.workspace), laps=spec.path.laps,
-                                guard=guard)
+        path = spec.path.build(start_um, rig.workspace)
+        if spec.mode == CONTOURING:  # path following, the disturbance held as in the paper's mode
+            config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode="gp_constant")
+            try:
+                policy = ContouringPolicy(ContouringController(config, model, path))
+            except ValueError as exc:
+                raise UserError(f"{spec.model_path}: {exc}") from None
+        else:
+            config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
+            try:
+                controller = MpcController(config, learner.model if learner else model)
+            except ValueError as exc:
+                raise UserError(f"{spec.model_path}: {exc}") from None
+            guard = RunawayGuard(rig.safety.runaway_distance_um, rig.safety.runaway_away_s, cfg.dt_s)
+            policy = TrackingPolicy(controller, path, laps=spec.path.laps, guard=guard)
         metadata.update(mode=spec.mode, path=spec.path.name, speed_um_s=spec.path.speed_um_s,
                         size_um=spec.path.size_um, laps=spec.path.laps, model=spec.model_path,
                         model_has_gp=model.has_gp, online=spec.online)  # fmt: skip

@@ -76,7 +76,8 @@ def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: 
 def metrics_of(log: RunLog, *, truth: bool = False) -> TrackingMetrics:
     """Tracking metrics of a run (measured positions; `truth` uses the simulator's ground truth)."""
     positions = log.array("true_position_um" if truth else "position_um")
-    return tracking_metrics(positions, log.array("reference_um"), log.control_u, log.metadata["dt_s"], TOLERANCE_UM)
+    return tracking_metrics(positions, log.array("reference_um"), log.control_u, log.metadata["dt_s"], TOLERANCE_UM,
+                            log.metadata.get("speed_um_s"))
 
 
 def iterate(model: CellbotModel, logs: list[RunLog]) -> tuple[CellbotModel, int]:

@@ -1,0 +1,176 @@
+"""Path following (model predictive contouring): follow the path's geometry, slow down when the cellbot cannot keep up.
+
+The tracking MPC chases the time-indexed point r(t); when the schedule is faster than the
+cellbot can roll, that point runs away and the plan cuts across the path towards it. Here
+the point on the path is a decision: a progress s (arc length, um) with rate v_t (um/s) per
+stage, s_{t+1} = s_t + dt v_t, 0 <= v_t <= v_max. Around the previous plan's progress
+s_bar_t the path is linearised, r(s_t) ~ r(s_bar_t) + tau_t (s_t - s_bar_t), and the error
+e_t = p_t - r(s_t) is split into its contour part (along the normal n_t) and its lag part
+(along the tangent tau_t). Cost per stage:
+
+    gamma^(t-1) (q_c (n_t' e_t)^2 + q_l (tau_t' e_t)^2) + u_t' R u_t + w_v (v_t - v_target)^2
+
+still one QP per step (PIQP, dense, 3N variables), with the frequency polygon on u. The
+target rate is the path speed plus a catch-up term towards the schedule, capped at
+v_max: when the cellbot can keep up, the progress follows the schedule and the mode
+tracks like the MPC; when it cannot, the progress falls behind, the contour weight keeps
+the cellbot on the path, and the progress weight w_v sets how hard it is pushed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+
+from .config import MpcConfig
+from .controller import ActuationModel, MpcController, StepResult
+from .frequency_disk import FrequencyDisk
+from .references import ArcLengthPath
+from .tracking_qp import QpSolution
+
+
+@dataclass(frozen=True)
+class ContouringSettings:
+    """Weights of the contouring cost and the progress limits.
+
+    contour_weight: q_c (1/um^2), distance across the path. lag_weight: q_l (1/um^2), along it.
+    progress_weight: w_v (1/(um/s)^2), pull of the progress rate towards its target.
+    catch_up_s: the target rate closes the gap to the schedule in about this time.
+    max_progress_ratio: v_max over the path speed (how fast the progress may catch up).
+    """
+
+    contour_weight: float = 1.0
+    lag_weight: float = 0.1
+    progress_weight: float = 0.03
+    catch_up_s: float = 0.5
+    max_progress_ratio: float = 1.2
+
+    def __post_init__(self) -> None:
+        for name in ("contour_weight", "lag_weight", "progress_weight", "catch_up_s"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"contouring {name} = {value!r}; it must be a positive number")
+        if not np.isfinite(self.max_progress_ratio) or self.max_progress_ratio < 1:
+            raise ValueError(f"contouring max_progress_ratio = {self.max_progress_ratio!r}; it must be >= 1")
+
+
+class ContouringQP:
+    """The contouring QP of one step over x = [u_0..u_{N-1}, v_0..v_{N-1}] (see the module docstring)."""
+
+    def __init__(self, gain: np.ndarray, config: MpcConfig, disk: FrequencyDisk, settings: ContouringSettings):
+        n, dt = config.horizon, config.dt_s
+        self.horizon, self.dt_s, self.settings = n, dt, settings
+        self._cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(2))
+        self._path_from_controls = self._cumulative @ np.kron(np.eye(n), dt * np.asarray(gain, dtype=float))
+        self._progress_from_rates = dt * np.tril(np.ones((n, n)))
+        self._discount = config.gamma ** np.arange(n)
+        self._fixed_hessian = np.zeros((3 * n, 3 * n))
+        self._fixed_hessian[: 2 * n, : 2 * n] = np.kron(np.eye(n), config.r)
+        self._fixed_hessian[2 * n :, 2 * n :] = settings.progress_weight * np.eye(n)
+        rows = disk.rows_per_step * n
+        faces = np.hstack([np.kron(np.eye(n), disk.face_normals), np.zeros((rows, n))]) if rows else None
+        limit = np.full(rows, disk.face_distance_hz) if rows else None
+        self._lower = np.concatenate([np.full(2 * n, -disk.face_distance_hz), np.zeros(n)])
+        self._upper = np.concatenate([np.full(2 * n, disk.face_distance_hz), np.zeros(n)])
+        self._solver = piqp.DenseSolver()
+        self._solver.setup(np.eye(3 * n), np.zeros(3 * n), None, None, None if faces is None else np.asfortranarray(faces),
+                           None if limit is None else -limit, limit, self._lower, self._upper)
+
+    def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, points_um: np.ndarray, tangents: np.ndarray,
+              progress_bar_um: np.ndarray, progress_um: float, target_rate_um_s: float,
+              max_rate_um_s: float) -> tuple[QpSolution, np.ndarray]:  # fmt: skip
+        """Plan from p0 with stage offsets o (N, 2) along the path linearised at s_bar (N,): points r(s_bar)
+        and unit tangents (N, 2). Returns the solution (controls, positions) and the progress rates (N,)."""
+        n, s = self.horizon, self.settings
+        stacked_tangents = np.zeros((2 * n, n))
+        stacked_tangents[2 * np.arange(n), np.arange(n)] = tangents[:, 0]
+        stacked_tangents[2 * np.arange(n) + 1, np.arange(n)] = tangents[:, 1]
+        error_matrix = np.hstack([self._path_from_controls, -stacked_tangents @ self._progress_from_rates])
+        base = (p0_um + (self._cumulative @ offsets_um.ravel()).reshape(n, 2) - points_um
+                + tangents * (progress_bar_um - progress_um)[:, None]).ravel()
+        normals = np.column_stack([-tangents[:, 1], tangents[:, 0]])
+        blocks = self._discount[:, None, None] * (
+            s.contour_weight * normals[:, :, None] * normals[:, None, :]
+            + s.lag_weight * tangents[:, :, None] * tangents[:, None, :])
+        weights = np.zeros((2 * n, 2 * n))
+        for t in range(n):
+            weights[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = blocks[t]
+        weighted = error_matrix.T @ weights
+        hessian = weighted @ error_matrix + self._fixed_hessian
+        linear = weighted @ base
+        linear[2 * n :] -= s.progress_weight * target_rate_um_s
+        self._upper[2 * n :] = max_rate_um_s
+        self._solver.update(P=np.asfortranarray(0.5 * (hessian + hessian.T)), c=linear, x_u=self._upper)
+        status = self._solver.solve()
+        result = self._solver.result
+        x = np.array(result.x)
+        controls = x[: 2 * n].reshape(n, 2)
+        path = (p0_um + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
+                + (self._path_from_controls @ x[: 2 * n]).reshape(n, 2))
+        solution = QpSolution(controls, path, status == piqp.PIQP_SOLVED, status.name, result.info.iter)
+        return solution, x[2 * n :]
+
+
+class ContouringController(MpcController):
+    """The MPC with a progress variable: `step(position_um)` follows `path` (the disturbance as
+    in gp_constant, or none when config.mode is "none")."""
+
+    def __init__(self, config: MpcConfig, model: ActuationModel, path: ArcLengthPath,
+                 settings: ContouringSettings | None = None):  # fmt: skip
+        self.path = path
+        self.settings = settings or ContouringSettings()
+        super().__init__(config, model)
+
+    def _install(self, model: ActuationModel) -> None:
+        super()._install(model)
+        self._contouring_qp = ContouringQP(self._gain, self.config, self.disk, self.settings)
+
+    def reset(self) -> None:
+        """Back to the path's start, with no plan (a new run)."""
+        super().reset()
+        self.progress_um = 0.0
+        self.periods = 0
+        self._rates: np.ndarray | None = None
+
+    def step(self, position_um: np.ndarray, reference_um: np.ndarray | None = None) -> StepResult:
+        """The command for now from the position p_0 (2,) in um; the reference comes from the path."""
+        result = super().step(position_um, reference_um)
+        self.periods += 1
+        return result
+
+    def _step(self, position_um, _reference_um) -> StepResult:
+        if self._refused:
+            return self._field_off(self._refused)
+        cfg = self.config
+        n, dt = cfg.horizon, cfg.dt_s
+        p0 = np.asarray(position_um, dtype=float)
+        if p0.shape != (2,):
+            return self._field_off(f"position has shape {p0.shape}, expected (2,) in um")
+        if not np.all(np.isfinite(p0)):
+            return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
+        if self.dead_time_periods:
+            p0, _ = self._after_dead_time(p0, np.zeros((n, 2)))
+            if p0 is None:
+                return self._field_off("model disturbance is not finite at the commands already sent")
+        velocity, expected = self._held_disturbance()
+        if velocity is None:
+            return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
+        speed = self.path.speed_um_s
+        max_rate = speed * self.settings.max_progress_ratio
+        if not self.path.closed:  # the progress stops at the end of an open path
+            max_rate = min(max_rate, max(0.0, self.path.length_um - self.progress_um) / (n * dt))
+        schedule = speed * (self.periods + self.dead_time_periods) * dt
+        target = float(np.clip(speed + (schedule - self.progress_um) / self.settings.catch_up_s, 0.0, max_rate))
+        rates = (np.concatenate([self._rates[1:], self._rates[-1:]]) if self._rates is not None
+                 else np.full(n, target))
+        progress_bar = self.progress_um + dt * np.cumsum(np.minimum(rates, max_rate))
+        points, tangents = self.path.at_arc(progress_bar)
+        solution, rates = self._contouring_qp.solve(p0, dt * velocity.repeat(n, axis=0), points, tangents,
+                                                    progress_bar, self.progress_um, target, max_rate)
+        result = self._command(solution, velocity.repeat(n, axis=0), solves=1, iterations=solution.iterations)
+        if result.ok:
+            self._rates = np.clip(rates, 0.0, max_rate)
+            self.progress_um += dt * float(self._rates[0])
+        return result
