@@ -6,12 +6,21 @@ needs velocity along e and none across it. A controller can mix commands over ti
 the mean velocities it can hold are the convex hull of the single commands' velocities.
 The top speed along e is therefore the largest a with the point (across = 0, along = a)
 in the hull of the points (e_perp . v(u), e . v(u) - k sigma_e(u)) over a polar grid of
-the disk, sigma_e(u) = the std of v(u) along e: each command's speed is lowered by k
-sigma, so the figure holds with the model's confidence (k = 2: about 98 % one-sided for
-a Gaussian). A direction that no mix of commands reaches has top speed 0.
+the disk, sigma_e(u) = the model's uncertainty of the mean velocity along e: each
+command's speed is lowered by k sigma, so the figure holds with the model's confidence
+(k = 2: about 98 % one-sided for a Gaussian). A direction that no mix of commands
+reaches has top speed 0.
+
+The model's std is that of one period's measured velocity: it has a floor, the
+per-period noise (Brownian motion, detection), which averages out over a path and
+does not lower what the cellbot can hold. Its uncertainty about the mean is the part
+above that floor, sqrt(std^2 - floor^2), the floor being the smallest std over the disk
+(where the training data is dense); a model without GP has a constant std, so its
+top speeds are those of its mean.
 
 A path at speed V is feasible when V <= margin * top speed along its tangent everywhere;
-`check_path` says where it is not (arc length, direction, needed against available).
+`check_path` says where it is not (arc length, direction, needed against available),
+and `fastest_feasible_speed` is the highest such V.
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 K_SIGMA = 2.0  # top speeds are the model's mean less this many sigma
-MARGIN = 0.8  # a path is feasible at up to this fraction of the top speed along it
+MARGIN = 0.8  # the fastest feasible speed is this fraction of the top speed along the path
 DIRECTIONS = 72  # 5 degree steps
 RADII = 12  # frequency rings of the disk grid (plus u = 0)
 HEADINGS = 72  # command headings per ring
@@ -67,6 +76,7 @@ def top_speeds(model, f_max_hz: float, *, k_sigma: float = K_SIGMA, directions: 
     mean, std = model.disturbance(u)
     velocity = u @ np.asarray(model.gain_matrix, dtype=float).T + np.asarray(mean, dtype=float)
     std = np.asarray(std, dtype=float)
+    std = np.sqrt(np.maximum(std**2 - std.min(axis=0) ** 2, 0.0))  # uncertainty of the mean, noise floor removed
     angles = 2 * np.pi * np.arange(directions) / directions
     speeds = np.array([_top_speed_along(velocity, std, angle, k_sigma) for angle in angles])
     return TopSpeeds(angles, speeds, float(k_sigma))
@@ -115,7 +125,7 @@ def tangents(points_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def check_path(points_um: np.ndarray, speed_um_s: float, speeds: TopSpeeds,
-               margin: float = MARGIN) -> Infeasibility | None:  # fmt: skip
+               margin: float = 1.0) -> Infeasibility | None:  # fmt: skip
     """None when `speed_um_s` is within `margin` of the top speed along the whole polyline, else where it is not."""
     arc, lengths, directions = tangents(points_um)
     available = margin * speeds.along(directions)

@@ -57,14 +57,20 @@ def register(sub) -> None:
     track = sub.add_parser("track", help="track a path with the MPC on a rig")
     _rig_args(track)
     track.add_argument("--path", default="lemniscate", help="lemniscate, circle, or a CSV of x_um,y_um waypoints")
-    track.add_argument("--size", type=float, default=120.0,
-                       help="lemniscate half width / circle radius, um")
-    track.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s")
+    track.add_argument("--size", type=float, default=120.0, help="lemniscate half width / circle radius, um")
+    track.add_argument("--speed", type=_speed, default=15.0,
+                       help="reference speed, um/s, or auto: the fastest the model says is feasible at --margin")  # fmt: skip
+    track.add_argument("--margin", type=float, default=0.8,
+                       help="--speed auto: this fraction of the model's top speed (mean less 2 sigma) along the "
+                            "path (default 0.8)")  # fmt: skip
+    track.add_argument("--allow-infeasible", action="store_true",
+                       help="track even when the model says the path is too fast for the cellbot")  # fmt: skip
     model = track.add_mutually_exclusive_group(required=True)
     model.add_argument("--model", help="model file from `cellbot learn fit`")
     model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
-    track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon"], default=None,
-                       help="GP use in the MPC (default: the rig file's [control] mode)")  # fmt: skip
+    track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon", "contouring"], default=None,
+                       help="GP use in the MPC, or contouring: follow the path and slow down when the cellbot "
+                            "cannot keep up (default: the rig file's [control] mode)")  # fmt: skip
     _online_arg(track)
     track.add_argument("--out", required=True, help="run log to write (.npz)")
     _force_arg(track)
@@ -267,10 +273,11 @@ def _track(args) -> int:
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model or args.no_gp).absolute()
-    _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
+    model = _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
     online = _online(args, rig, mode)
-    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=args.speed)
+    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=100.0 if args.speed == "auto" else args.speed)
+    spec = _feasible_path(spec, model, rig, args, contouring=mode == "contouring")
     out = Path(args.out).absolute()
     _outputs(args, out, inputs=[model_path])
     check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig)
@@ -285,6 +292,52 @@ def _track(args) -> int:
     if online:
         _print_online(log, out)
     return 0
+
+
+def _speed(text: str):
+    """--speed: a positive number of um/s, or auto."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a speed; give um/s, e.g. 15, or auto") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive finite speed in um/s, or auto")
+    return value
+
+
+def _feasible_path(spec, model, rig, args, *, contouring: bool):
+    """The path spec at a speed the model says the cellbot can hold (--speed auto picks it); an infeasible
+    one stops here, before the rig moves, unless contouring (which slows down) or --allow-infeasible."""
+    from dataclasses import replace
+
+    from ..control.feasibility import check_path, fastest_feasible_speed, top_speeds
+
+    if not 0 < args.margin <= 1:
+        raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
+    try:
+        points = spec.build((0.0, 0.0)).points_um
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    speeds = top_speeds(model, min(model.f_max_hz, rig.control.f_max_hz))
+    if args.speed == "auto":
+        speed = fastest_feasible_speed(points, speeds, args.margin)
+        if speed <= 0:
+            raise UserError("the model gives no speed the cellbot can hold along the whole path (top speed 0 "
+                            f"along {speeds.slowest_direction_deg:.0f} deg); relearn the model or change the path")
+        print(f"speed auto: {speed:.2f} um/s ({100 * args.margin:.0f} % of the slowest top speed along the path)")
+        return replace(spec, speed_um_s=speed)
+    problem = check_path(points, spec.speed_um_s, speeds)
+    if problem is None:
+        return spec
+    fastest = fastest_feasible_speed(points, speeds, args.margin)
+    if contouring or args.allow_infeasible:
+        print(f"warning: infeasible schedule: {problem.message()}; "
+              + ("contouring slows down where it must" if contouring else "tracking anyway (--allow-infeasible)"))
+        return spec
+    raise UserError(f"infeasible schedule: {problem.message()}; use --speed auto ({fastest:.1f} um/s at --margin "
+                    f"{args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible")
 
 
 def _iterate(args) -> int:

@@ -1,0 +1,60 @@
+"""`cellbot track` checks the schedule against the model before the rig moves; --speed auto; contouring."""
+
+import json
+
+import pytest
+
+from cellbot.cli import main
+from cellbot.workflow.runlog import RunLog
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    """A model of the simulated rig from a short circular training run (lockstep, default scenario)."""
+    folder = tmp_path_factory.mktemp("feasibility")
+    assert main(["collect", "circular", "--out", str(folder / "circ.npz"), "--sweeps", "1",
+                 "--steps-per-sweep", "24"]) == 0  # fmt: skip
+    assert main(["learn", "fit", str(folder / "circ.npz"), "--out", str(folder / "model.npz")]) == 0
+    return folder / "model.npz"
+
+
+def test_an_infeasible_schedule_is_refused_before_moving_with_where_and_why(model_file, tmp_path, capsys):
+    out = tmp_path / "fast.npz"
+    assert main(["track", "--model", str(model_file), "--speed", "80", "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.count("\n") == 0 and "infeasible schedule: the path needs 80.0 um/s along" in error
+    assert "um of arc, where the model's top speed is" in error and "--speed auto" in error
+    assert not out.exists()  # nothing ran
+
+
+def test_speed_auto_tracks_at_the_fastest_feasible_speed(model_file, tmp_path, capsys):
+    out = tmp_path / "auto.npz"
+    assert main(["track", "--model", str(model_file), "--speed", "auto", "--size", "20", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    speed = float(printed.split("speed auto: ")[1].split(" um/s")[0])
+    assert 5.0 < speed < 40.0 and RunLog.load(out).metadata["speed_um_s"] == pytest.approx(speed, abs=0.01)
+    metrics = json.loads(printed[printed.index("{"):])
+    assert metrics["max_contour_error_um"] <= metrics["max_error_um"]
+
+
+def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tmp_path, capsys):
+    out = tmp_path / "contour.npz"
+    assert main(["track", "--model", str(model_file), "--speed", "60", "--size", "20", "--mode", "contouring",
+                 "--out", str(out)]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "warning: infeasible schedule" in printed and "contouring slows down" in printed
+    metrics = json.loads(printed[printed.index("{"):])
+    assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 0.9
+
+
+@pytest.mark.parametrize("argv, match", [(["--speed", "fast"], "is not a speed"), (["--speed", "-3"], "positive"),
+                                         (["--speed", "auto", "--margin", "1.5"], "--margin")])
+def test_bad_speed_options_are_one_line_errors(model_file, tmp_path, capsys, argv, match):
+    code = None
+    try:
+        code = main(["track", "--model", str(model_file), "--out", str(tmp_path / "x.npz"), *argv])
+    except SystemExit as exc:  # argparse's own usage error
+        code = exc.code
+    assert code == 2 and match in capsys.readouterr().err
