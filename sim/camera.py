@@ -26,6 +26,7 @@ class MicroscopeRenderer:
 
     def __init__(self, scenario: Scenario, seed: int | None = None):
         self.camera: CameraParams = scenario.camera
+        self.obstacles = scenario.obstacles
         c = self.camera
         seed = scenario.seed if seed is None else seed
         self._frame_rng = np.random.default_rng([seed, CAMERA_STREAM, 1])
@@ -120,6 +121,12 @@ class MicroscopeRenderer:
             center = rng.uniform(0, size)
             self._multiply_static(center, cell_reach + _BLUR_REACH * c.blur_sigma_px + 2,
                                   lambda patch, at=center: self._cell_contrast(patch.distance_to(at)))
+        o = self.obstacles
+        for x_um, y_um, radius_um in zip(o.x_um, o.y_um, o.radius_um):  # obstacle cells, where the physics has them
+            center = self.stage_to_pixel((x_um, y_um))
+            reach = (radius_um + 3 * c.halo_width_um) / c.um_per_px + _BLUR_REACH * c.blur_sigma_px + 2
+            self._multiply_static(center, reach, lambda patch, at=center, r=radius_um:
+                                  self._cell_contrast(patch.distance_to(at), r))
 
     def _multiply_static(self, center, reach: float, contrast_of, extra_blur_px: float = 0.0) -> None:
         patch = _Patch(center, reach, 0, 0, self.shape)
@@ -129,9 +136,10 @@ class MicroscopeRenderer:
         transmission = 1.0 + _blurred(contrast_of(patch), sigma)
         self._background[patch.frame_rows, patch.frame_cols] *= patch.crop(transmission)
 
-    def _cell_contrast(self, distance_px: np.ndarray) -> np.ndarray:
+    def _cell_contrast(self, distance_px: np.ndarray, radius_um: float | None = None) -> np.ndarray:
+        """A cell's darker interior and bright halo; radius_um None: the cellbot's cell."""
         c = self.camera
-        radius = c.cell_diameter_um / 2 / c.um_per_px
+        radius = (c.cell_diameter_um / 2 if radius_um is None else radius_um) / c.um_per_px
         halo = c.halo_width_um / c.um_per_px
         return (c.cell_interior_contrast * _disc(distance_px, radius)
                 + c.halo_contrast * np.exp(-0.5 * ((distance_px - radius) / halo) ** 2))

@@ -147,7 +147,23 @@ class RigParams:
             raise ValueError(f"coil_wiring has {len(self.coil_wiring)} entries; give 6, for +X -X +Y -Y +Z -Z")
 
 
-SECTIONS = {"physics": PhysicsParams, "camera": CameraParams, "rig": RigParams}
+@dataclass(frozen=True)
+class ObstacleParams:
+    """Obstacle cells (other cells, debris) in the stage frame: rendered by the camera, solid for the physics."""
+
+    x_um: list[float] = _param([], "stage x of each obstacle's centre (um)")
+    y_um: list[float] = _param([], "stage y of each obstacle's centre (um), one per x_um")
+    radius_um: list[float] = _param([], "radius of each obstacle (um), one per x_um; the cellbot's outline "
+                                    "(the carrying cell) stops at it", above=0.0)
+
+    def check(self) -> None:
+        _check_bounds(self)
+        if not len(self.x_um) == len(self.y_um) == len(self.radius_um):
+            raise ValueError(f"x_um, y_um and radius_um have {len(self.x_um)}, {len(self.y_um)} and "
+                             f"{len(self.radius_um)} entries; give one of each per obstacle")
+
+
+SECTIONS = {"physics": PhysicsParams, "camera": CameraParams, "rig": RigParams, "obstacles": ObstacleParams}
 
 
 @dataclass(frozen=True)
@@ -161,6 +177,7 @@ class Scenario:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     camera: CameraParams = field(default_factory=CameraParams)
     rig: RigParams = field(default_factory=RigParams)
+    obstacles: ObstacleParams = field(default_factory=ObstacleParams)
 
     def to_toml(self) -> str:
         """The scenario as a complete, documented TOML text that `loads` reads back unchanged."""
@@ -218,7 +235,20 @@ def from_dict(table: dict, source: str = "<scenario>") -> Scenario:
             kwargs[name] = from_table(cls, table.get(name, {}), f"{source} [{name}]")
     except SettingsError as exc:
         raise ScenarioError(str(exc)) from None
-    return Scenario(**kwargs)
+    scenario = Scenario(**kwargs)
+    _check_start_clear(scenario, source)
+    return scenario
+
+
+def _check_start_clear(scenario: Scenario, source: str) -> None:
+    """The cellbot's outline (the carrying cell) must start outside every obstacle."""
+    p, c, o = scenario.physics, scenario.camera, scenario.obstacles
+    cell = (p.start_x_um - c.robot_offset_x_um, p.start_y_um - c.robot_offset_y_um)
+    for i, (x, y, r) in enumerate(zip(o.x_um, o.y_um, o.radius_um)):
+        gap = math.hypot(cell[0] - x, cell[1] - y) - r - c.cell_diameter_um / 2
+        if gap < 0:
+            raise ScenarioError(f"{source} [obstacles]: obstacle {i} at ({x:g}, {y:g}) um overlaps the cellbot's "
+                                f"start by {-gap:.1f} um; move it or the start ([physics] start_x_um, start_y_um)")
 
 
 def loads(text: str, source: str = "<scenario>") -> Scenario:

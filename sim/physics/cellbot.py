@@ -12,6 +12,7 @@ from cellbot.sim.physics.rotation import rolling_heading_and_rate, rotation_per_
 from cellbot.sim.scenario import Scenario
 
 PHYSICS_STREAM = 0  # random stream of the physics under the scenario seed (the camera uses another)
+CONTACT_RELEASE_UM = 0.5  # a new contact is counted only after the cellbot was this far clear of every obstacle
 
 
 class CellbotPhysics:
@@ -26,6 +27,11 @@ class CellbotPhysics:
     `position_um` (2,) is in the stage frame (x right, y up); `true_velocity_um_s`
     is the deterministic velocity of the last sub-step (Brownian motion has none).
     The random draws are one stream, so chunking a run at sub-step boundaries does not change it.
+
+    The scenario's obstacles are solid: the cellbot's outline (the carrying cell, of the camera's
+    cell diameter, around the robot less its offset) does not enter one; the motion into it is
+    removed, so the cellbot stops there or slides along it. `contacts` counts the times it touched
+    one after having been CONTACT_RELEASE_UM clear of all.
     """
 
     def __init__(self, scenario: Scenario, seed: int | None = None):
@@ -41,6 +47,12 @@ class CellbotPhysics:
         self.true_velocity_um_s = np.zeros(2)
         # rolling state per past sub-step, kept for the latency: end time, heading, rate, |B|
         self._history = np.zeros((1, 4))
+        o, c = scenario.obstacles, scenario.camera
+        self._obstacle_centers = np.column_stack([o.x_um, o.y_um]).reshape(-1, 2)
+        self._obstacle_reach = np.asarray(o.radius_um, dtype=float) + c.cell_diameter_um / 2
+        self._cell_offset = np.array([c.robot_offset_x_um, c.robot_offset_y_um])
+        self.contacts = 0
+        self._in_contact = False
 
     def advance(self, t_end_s: float, t_s=(), duties=None) -> None:
         if duties is None:
@@ -67,9 +79,47 @@ class CellbotPhysics:
         step = velocity * durations[:, None]
         if p.diffusion_um2_s > 0:
             step += self._rng.standard_normal(step.shape) * np.sqrt(2.0 * p.diffusion_um2_s * durations)[:, None]
-        self.position_um = self.position_um + step.sum(axis=0)
+        self.position_um = self._moved(step)
         self.true_velocity_um_s = velocity[-1]
         self.time_s = float(t_end_s)
+
+    def _moved(self, steps: np.ndarray) -> np.ndarray:
+        """The position after the sub-steps' displacements (k, 2), with the obstacles solid."""
+        if not len(self._obstacle_reach):
+            return self.position_um + steps.sum(axis=0)
+        cell = self.position_um - self._cell_offset
+        clearance = self._clearance(cell + np.cumsum(steps, axis=0)).min(axis=1)
+        if clearance.min() > 0:
+            self._in_contact &= not (clearance > CONTACT_RELEASE_UM).any()
+            return self.position_um + steps.sum(axis=0)
+        for step in steps:
+            cell = self._solid_step(cell, step)
+        return cell + self._cell_offset
+
+    def _solid_step(self, cell: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """One sub-step of the outline's centre: the component into an obstacle it would enter is removed."""
+        new = cell + step
+        clearance = self._clearance(new[None])[0]
+        if clearance.min() > 0:
+            self._in_contact &= clearance.min() <= CONTACT_RELEASE_UM
+            return new
+        for i in np.flatnonzero(clearance <= 0):
+            outward = cell - self._obstacle_centers[i]
+            outward /= np.hypot(*outward)
+            step = step - min(0.0, float(step @ outward)) * outward
+        new = cell + step
+        for i in np.flatnonzero(self._clearance(new[None])[0] < 0):  # on the boundary, not a hair inside
+            away = new - self._obstacle_centers[i]
+            new = self._obstacle_centers[i] + away * (self._obstacle_reach[i] / np.hypot(*away))
+        if not self._in_contact:
+            self.contacts += 1
+        self._in_contact = True
+        return new
+
+    def _clearance(self, cells: np.ndarray) -> np.ndarray:
+        """Gap (n, m) between the outline at centres (n, 2) and each obstacle's edge (um)."""
+        offset = cells[:, None, :] - self._obstacle_centers[None]
+        return np.hypot(offset[..., 0], offset[..., 1]) - self._obstacle_reach[None]
 
     def _delayed(self, new_state: np.ndarray) -> np.ndarray:
         """The rolling state in force `latency_s` before each new sub-step's end."""
