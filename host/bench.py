@@ -79,6 +79,15 @@ SUITE: tuple[Benchmark, ...] = (
                   Figure("gp_constant median", "gp_constant_median_us"),
                   Figure("gp_along_horizon median", "gp_along_horizon_median_us",
                          ratio="gp_along_horizon_over_gp_constant_median", ratio_label="along horizon / constant"))),
+    Benchmark("constrained_step", "Controller step with 10 keep-out circles (chance constraints) and path following",
+              "cellbot.control.benchmarks:bench_constrained_and_contouring_step", (
+                  Figure("tracking MPC step median", "tracking_median_us"),
+                  Figure("constrained step median, 10 obstacles", "constrained_median_us",
+                         ratio="constrained_over_tracking_median", ratio_label="constrained / tracking"),
+                  Figure("constrained step p99", "constrained_p99_us"),
+                  Figure("contouring step median", "contouring_median_us",
+                         ratio="contouring_over_tracking_median", ratio_label="contouring / tracking"),
+                  Figure("contouring step p99", "contouring_p99_us"))),
     Benchmark("gp_fit", "GP fit of 2400 points and held-out MAE, ours vs scikit-learn (C*RBF + C*White, 10 restarts)",
               "cellbot.learning.benchmarks:bench_fit_and_heldout_mae", (
                   Figure("fit median, ours", "fit_ours_median_s", "<= 3 s", 3.0, ratio="fit_speedup",

@@ -167,6 +167,39 @@ def bench_disk_polygon_sides(quick: bool) -> dict:
     return out
 
 
+def bench_constrained_and_contouring_step(quick: bool) -> dict:
+    """Step cost (N = 4, gp_constant disturbance) of the tracking MPC, the MPC with 10 keep-out circles and
+    a workspace in view (chance-constrained at 95 %), and path following (contouring), on one recorded run."""
+    from .constrained import ConstrainedController
+    from .constraints import KeepOutCircle, Workspace
+    from .contouring import ContouringController
+
+    steps, gp_points = (150 if quick else 1000), 300
+    run, model = _recorded_run(steps, gp_points), KernelMeanModel(gp_points)
+    path, rng = lemniscate(150.0, 25.0), np.random.default_rng(2)
+    # 10 obstacles beside the lemniscate (none on it, so every step has its full set of rows)
+    angles = 2 * np.pi * np.arange(10) / 10
+    circles = tuple(KeepOutCircle((float(260.0 * np.cos(a)), float(120.0 * np.sin(a))), float(rng.uniform(5, 15)))
+                    for a in angles)
+    workspace = Workspace((-400.0, -300.0, 400.0, 300.0), circles, robot_radius_um=8.0)
+    out: dict = {"steps": steps, "gp_points": gp_points, "obstacles": len(circles)}
+    out.update(_figures("tracking", *_timed_steps(MpcController(MpcConfig(rig="bench"), model), run, 4)))
+    out.update(_figures("constrained", *_timed_steps(ConstrainedController(MpcConfig(rig="bench"), model, workspace),
+                                                     run, 4)))
+    contouring = ContouringController(MpcConfig(rig="bench"), model, path)
+    times, failures = [], 0
+    for seq, (p, _) in enumerate(run):
+        start = time.perf_counter()
+        result = contouring.step(p)
+        protocol.encode(result.command.to_message(), seq & 0xFFFF)
+        times.append(time.perf_counter() - start)
+        failures += not result.ok
+    out.update(_figures("contouring", 1e6 * np.array(times), failures))
+    out["constrained_over_tracking_median"] = out["constrained_median_us"] / out["tracking_median_us"]
+    out["contouring_over_tracking_median"] = out["contouring_median_us"] / out["tracking_median_us"]
+    return out
+
+
 @contextlib.contextmanager
 def _c_stdout_silenced():
     """Send file descriptor 1 to /dev/null (C libraries print past sys.stdout)."""
