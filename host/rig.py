@@ -127,6 +127,11 @@ class ControlSettings:
     script: str = setting("", "play a command script instead of closed loop: \"circular\" or a script TOML "
                           "(no model needed)")
     online: bool = setting(False, "track/iterate learn the GP during the run (--online/--no-online override it)")
+    robot_radius_um: float = setting(10.0, "the cellbot's outline around the tracked robot (the carrying cell's "
+                                     "radius plus the robot's offset in it), kept clear of obstacles (um)",
+                                     minimum=0.0, maximum=1000.0)
+    keep_out_probability: float = setting(0.95, "chance constraints: each keep-out zone holds with this probability",
+                                          minimum=0.5, maximum=0.999)
 
 
 @dataclass

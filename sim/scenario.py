@@ -240,6 +240,21 @@ def from_dict(table: dict, source: str = "<scenario>") -> Scenario:
     return scenario
 
 
+def with_obstacle_cells(scenario: Scenario, circles, source: str = "the obstacles given") -> Scenario:
+    """The scenario with obstacle cells (x_um, y_um, radius_um) added to its own."""
+    if not circles:
+        return scenario
+    o = scenario.obstacles
+    x, y, r = (list(v) for v in zip(*circles))
+    added = dataclasses.replace(scenario, obstacles=ObstacleParams(o.x_um + x, o.y_um + y, o.radius_um + r))
+    try:
+        added.obstacles.check()
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    _check_start_clear(added, source)
+    return added
+
+
 def _check_start_clear(scenario: Scenario, source: str) -> None:
     """The cellbot's outline (the carrying cell) must start outside every obstacle."""
     p, c, o = scenario.physics, scenario.camera, scenario.obstacles

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -75,6 +76,18 @@ def register(sub) -> None:
     track.add_argument("--out", required=True, help="run log to write (.npz)")
     _force_arg(track)
     track.set_defaults(func=_track)
+
+    goto = sub.add_parser("goto", help="go to a point among obstacles: plan a path, track it with the "
+                                        "constrained MPC, replan when the cellbot strays")  # fmt: skip
+    _rig_args(goto)
+    goto.add_argument("--goal", required=True, type=_point, metavar="X_UM,Y_UM", help="where to, stage frame (um)")
+    goto.add_argument("--obstacles", default="", metavar="FILE",
+                      help="keep-out zones: CSV x_um,y_um,radius_um, or TOML [[circle]] / [[polygon]]")  # fmt: skip
+    goto.add_argument("--model", default="", help="model file (default: the rig file's [control] model)")
+    goto.add_argument("--speed", type=_speed, default=10.0, help="path speed, um/s (default 10)")
+    goto.add_argument("--out", required=True, help="run log to write (.npz)")
+    goto.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    goto.set_defaults(func=_goto)
 
     iterate = sub.add_parser("iterate", help="iterative training: track, add the new samples, refit")
     _rig_args(iterate)
@@ -151,15 +164,17 @@ def _progress():
 
 
 @contextmanager
-def _executor(args, rig):
-    """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node."""
+def _executor(args, rig, obstacle_circles=()):
+    """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node.
+    obstacle_circles (keep-out circles) are added to a simulated rig's scenario: solid, drawn, counted."""
     if rig.simulated and not args.live:
         from ..sim.lockstep import LockstepRig
-        from ..sim.scenario import load, load_default
+        from ..sim.scenario import load, load_default, with_obstacle_cells
         from .jobs import LocalExecutor
 
         name = args.scenario or rig.sim.scenario
-        scenario = load(name) if name else load_default()
+        scenario = with_obstacle_cells(load(name) if name else load_default(),
+                                       [(*c.center_um, c.radius_um) for c in obstacle_circles])
         with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
             yield LocalExecutor(session, rig)
     else:
@@ -338,6 +353,52 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
         return spec
     raise UserError(f"infeasible schedule: {problem.message()}; use --speed auto ({fastest:.1f} um/s at --margin "
                     f"{args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible")
+
+
+def _point(text: str) -> tuple[float, float]:
+    """--goal X_UM,Y_UM."""
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give X_UM,Y_UM, e.g. 120,-40") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"{text!r}: give finite X_UM,Y_UM")
+    return x, y
+
+
+def _goto(args) -> int:
+    from ..control.constraints import Workspace
+    from ..control.obstacle_files import load_obstacles
+    from .jobs import JobSpec
+    from .steps import PathSpec, goto_outcome
+
+    rig = _load_rig(args.rig)
+    if args.speed == "auto":
+        raise UserError("--speed auto is for `cellbot track`; give goto a speed in um/s, e.g. --speed 10")
+    model_path = args.model or rig.control.model
+    if not model_path:
+        raise UserError(f"no model: give --model or set [control] model in {rig.source}")
+    model_path = Path(model_path).absolute()
+    _load_model(model_path)
+    obstacles_file = str(Path(args.obstacles).absolute()) if args.obstacles else ""
+    try:
+        circles, polygons = load_obstacles(obstacles_file) if obstacles_file else ((), ())
+        workspace = Workspace(circles=circles, polygons=polygons, robot_radius_um=rig.control.robot_radius_um)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    spec = JobSpec("goto", str(Path(args.out).absolute()), model_path=str(model_path), mode=rig.control.mode,
+                   path=PathSpec(speed_um_s=args.speed), name=Path(args.out).stem, goal_um=args.goal,
+                   obstacles_file=obstacles_file)  # fmt: skip
+    with _executor(args, rig, circles) as executor, _progress() as stage:
+        try:
+            log = executor.run(spec, stage("goto"))
+        except ValueError as exc:  # no path (start or goal in an obstacle, closed off): nothing moved
+            raise UserError(str(exc)) from None
+    outcome = goto_outcome(log, workspace, args.goal)
+    print(json.dumps(outcome, indent=1) if args.json else
+          f"{'reached' if outcome['reached_goal'] else 'did not reach'} the goal; min clearance "
+          f"{outcome['min_clearance_um']:.1f} um")  # fmt: skip
+    return 0 if outcome["reached_goal"] else 1
 
 
 def _iterate(args) -> int:

@@ -23,7 +23,9 @@ from typing import Callable, Protocol
 import numpy as np
 
 from ..control.command import FieldCommand
+from ..control.constrained import ConstrainedController
 from ..control.contouring import ContouringController
+from ..control.planner import plan_path
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath
 from ..control.runaway import RunawayGuard
@@ -198,6 +200,42 @@ class ContouringPolicy:
     def command(self, obs: Observation, k: int) -> Plan:
         result = self.controller.step(obs.position_um)
         return Plan(result.command, self.controller.path.position(k * self.controller.config.dt_s))
+
+
+class GotoPolicy:
+    """To a goal among obstacles: plan a collision-free path from where the cellbot is, track it with
+    the constrained MPC at `speed_um_s`, plan again from where it is when it strays more than
+    `replan_um` from the path; done (field off) within `tolerance_um` of the goal, or after `max_s`."""
+
+    def __init__(self, controller: ConstrainedController, goal_um, start_um, speed_um_s: float, *,
+                 tolerance_um: float = 5.0, replan_um: float = 10.0, max_s: float = 300.0):  # fmt: skip
+        self.controller = controller
+        self.goal_um = np.asarray(goal_um, dtype=float)
+        self.speed_um_s = speed_um_s
+        self.tolerance_um, self.replan_um = tolerance_um, replan_um
+        self.periods = int(math.ceil(max_s / controller.config.dt_s))
+        self.replans = 0
+        self.reached_period: int | None = None
+        self._plan(np.asarray(start_um, dtype=float), 0)  # a PlanningError here: before anything moved
+
+    def _plan(self, position_um: np.ndarray, k: int) -> None:
+        self.path = ArcLengthPath(plan_path(position_um, self.goal_um, self.controller.workspace), self.speed_um_s)
+        self._since, self.replans = k, self.replans + (k > 0)
+
+    def command(self, obs: Observation, k: int) -> Plan:
+        if not obs.found:  # never drive blind; the vision-lost rule turns the field off if it lasts
+            return Plan(FieldCommand.field_off(), self.goal_um)
+        p = np.asarray(obs.position_um, dtype=float)
+        if np.hypot(*(p - self.goal_um)) <= self.tolerance_um:
+            self.reached_period, self.periods = k, k + 1
+            return Plan(FieldCommand.field_off(), self.goal_um)
+        dt = self.controller.config.dt_s
+        t_s = (k - self._since) * dt
+        if np.hypot(*(p - self.path.position(t_s))) > self.replan_um:
+            self._plan(p, k)
+            t_s = 0.0
+        result = self.controller.step(p, self.path.horizon(t_s, dt, self.controller.config.horizon))
+        return Plan(result.command, self.path.position(t_s))
 
 
 class Experiment:

@@ -25,7 +25,10 @@ from typing import Callable, Literal, Protocol
 import numpy as np
 
 from ..control.config import MpcConfig
+from ..control.constrained import ConstrainedController
+from ..control.constraints import Workspace
 from ..control.contouring import ContouringController
+from ..control.obstacle_files import load_obstacles
 from ..control.controller import MpcController
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.runaway import RunawayGuard
@@ -36,8 +39,8 @@ from ..learning.online import OnlineLearner
 from ..output_paths import check_output
 from ..rig import RigConfig
 from ..settings_file import check_bounds, setting
-from .experiment import (ContouringPolicy, Experiment, RecentringScriptPolicy, ScriptPolicy, TrackingPolicy,
-                         run_experiment, wait_until_seen)
+from .experiment import (ContouringPolicy, Experiment, GotoPolicy, RecentringScriptPolicy, ScriptPolicy,
+                         TrackingPolicy, run_experiment, wait_until_seen)
 from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
@@ -100,7 +103,7 @@ class PathSpec:
 
 @dataclass(frozen=True)
 class JobSpec:
-    kind: Literal["circular", "track"]
+    kind: Literal["circular", "track", "goto"]
     log_path: str
     sweeps: int = setting(3, "circular: heading sweeps per frequency (20 at 5 Hz f_max: 27 min)",
                           minimum=1, maximum=20)
@@ -112,6 +115,8 @@ class JobSpec:
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
+    goal_um: tuple[float, float] | None = None  # goto: where to, stage frame; path.speed_um_s is the speed
+    obstacles_file: str = ""  # goto: keep-out zones (cellbot.control.obstacle_files); empty: none
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -190,8 +195,19 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
                         size_um=spec.path.size_um, laps=spec.path.laps, model=spec.model_path,
                         model_has_gp=model.has_gp, online=spec.online)  # fmt: skip
         return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
+    elif spec.kind == "goto":
+        model = CellbotModel.load(spec.model_path)
+        circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
+        walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])
+        workspace = Workspace(walls, circles, polygons, robot_radius_um=cfg.robot_radius_um,
+                              probability=cfg.keep_out_probability)
+        config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
+        policy = GotoPolicy(ConstrainedController(config, model, workspace), spec.goal_um, start_um,
+                            spec.path.speed_um_s)
+        metadata.update(mode=spec.mode, goal_um=list(spec.goal_um), obstacles=spec.obstacles_file,
+                        speed_um_s=spec.path.speed_um_s, model=spec.model_path)  # fmt: skip
     else:
-        raise ValueError(f"unknown job kind {spec.kind!r}; use circular or track")
+        raise ValueError(f"unknown job kind {spec.kind!r}; use circular, track or goto")
     return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames)
 
 

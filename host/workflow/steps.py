@@ -10,6 +10,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import numpy as np
+
 from ..control.metrics import TrackingMetrics, tracking_metrics
 from ..learning.dataset import Dataset
 from ..learning.iterative import refine
@@ -23,8 +25,8 @@ TOLERANCE_UM = 10.0
 MIN_TRAINING_COVERAGE = 0.9  # below this share of periods with the cellbot seen, collect_circular warns
 log_warning = logging.getLogger(__name__).warning
 
-__all__ = ["collect_circular", "run_log_of", "fit_model", "track", "metrics_of", "iterate", "PathSpec",
-           "TOLERANCE_UM"]
+__all__ = ["collect_circular", "run_log_of", "fit_model", "track", "metrics_of", "goto_outcome", "iterate",
+           "PathSpec", "TOLERANCE_UM"]
 
 
 def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_per_sweep: int = 160,
@@ -78,6 +80,29 @@ def metrics_of(log: RunLog, *, truth: bool = False) -> TrackingMetrics:
     positions = log.array("true_position_um" if truth else "position_um")
     return tracking_metrics(positions, log.array("reference_um"), log.control_u, log.metadata["dt_s"], TOLERANCE_UM,
                             log.metadata.get("speed_um_s"))
+
+
+def goto_outcome(log: RunLog, workspace, goal_um, tolerance_um: float = 5.0) -> dict:
+    """Whether and when a goto run reached its goal, and how close the cellbot's outline came to an obstacle
+    edge (measured positions; the simulator's true ones when the log has them)."""
+    seen = log.array("found") > 0
+    positions, times = log.array("position_um")[seen], log.array("time_s")[seen]
+    distance = np.hypot(*(positions - np.asarray(goal_um, dtype=float)).T)
+    reached = np.flatnonzero(distance <= tolerance_um)
+    outcome = {"reached_goal": bool(len(reached)),
+               "time_to_goal_s": float(times[reached[0]] - log.array("time_s")[0]) if len(reached) else None,
+               "final_distance_um": float(distance[-1]) if len(distance) else None,
+               "min_clearance_um": _min_clearance(workspace, positions)}
+    truth = log.array("true_position_um")
+    if np.isfinite(truth).all():
+        outcome["min_true_clearance_um"] = _min_clearance(workspace, truth)
+    return outcome
+
+
+def _min_clearance(workspace, positions) -> float | None:
+    if not len(positions) or not (workspace.circles or workspace.polygons or workspace.bounds_um):
+        return None
+    return float(workspace.clearance_um(positions).min())
 
 
 def iterate(model: CellbotModel, logs: list[RunLog]) -> tuple[CellbotModel, int]:

@@ -1,4 +1,5 @@
-"""`cellbot track` checks the schedule against the model before the rig moves; --speed auto; contouring."""
+"""`cellbot track` checks the schedule against the model before the rig moves (--speed auto, contouring);
+`cellbot goto` plans around obstacles, with one-line errors for bad obstacle files and goals."""
 
 import json
 
@@ -13,7 +14,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
     """A model of the simulated rig from a short circular training run (lockstep, default scenario)."""
-    folder = tmp_path_factory.mktemp("feasibility")
+    folder = tmp_path_factory.mktemp("track_and_goto")
     assert main(["collect", "circular", "--out", str(folder / "circ.npz"), "--sweeps", "1",
                  "--steps-per-sweep", "24"]) == 0  # fmt: skip
     assert main(["learn", "fit", str(folder / "circ.npz"), "--out", str(folder / "model.npz")]) == 0
@@ -58,3 +59,32 @@ def test_bad_speed_options_are_one_line_errors(model_file, tmp_path, capsys, arg
     except SystemExit as exc:  # argparse's own usage error
         code = exc.code
     assert code == 2 and match in capsys.readouterr().err
+
+
+def test_goto_reports_reached_goal_time_and_clearances_as_json(model_file, tmp_path, capsys):
+    obstacles = tmp_path / "cells.csv"
+    obstacles.write_text("x_um,y_um,radius_um\n60,2,10\n")
+    assert main(["goto", "--goal", "120,0", "--obstacles", str(obstacles), "--model", str(model_file),
+                 "--out", str(tmp_path / "g.npz"), "--json"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    outcome = json.loads(printed[printed.index("{"):])
+    assert outcome["reached_goal"] and 0 < outcome["time_to_goal_s"] < 60
+    assert outcome["min_clearance_um"] > 0 and outcome["min_true_clearance_um"] > 0  # outline never touched
+
+
+@pytest.mark.parametrize("obstacles, goal, match", [
+    ("x_um,y_um\n60,0\n", "120,0", "missing radius_um"),
+    ("x_um,y_um,radius_um\n60,nan,5\n", "120,0", "not finite"),
+    ("x_um,y_um,radius_um\n60,0,-5\n", "120,0", "give a positive radius"),
+    ("x_um,y_um,radius_um\n120,0,10\n", "120,0", "the goal (120.0, 0.0) um is inside an obstacle"),
+    ("x_um,y_um,radius_um\n3,0,5\n", "120,0", "overlaps the cellbot's start"),
+])
+def test_bad_obstacles_or_goal_are_one_line_errors_and_nothing_moves(model_file, tmp_path, capsys, obstacles, goal,
+                                                                     match):  # fmt: skip
+    path = tmp_path / "cells.csv"
+    path.write_text(obstacles)
+    out = tmp_path / "g.npz"
+    assert main(["goto", "--goal", goal, "--obstacles", str(path), "--model", str(model_file), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert match in error and error.count("\n") == 0
+    assert not out.exists()
