@@ -51,11 +51,9 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         self.last_rows = (stages, normals, bounds)
         c = self.linear_term(p0_um, offsets_um, refs_um)
         base = self.predicted_path(p0_um, offsets_um, np.zeros(2 * n))  # positions with U = 0
-        path_from_controls = self._path_term[:, -2 * n :]
-        rows = np.zeros((len(stages), 2 * n))
-        for i, (t, a) in enumerate(zip(stages, normals)):
-            rows[i] = a @ path_from_controls[2 * t : 2 * t + 2]
-        upper = bounds - np.einsum("ij,ij->i", normals, base[stages]) if len(stages) else np.zeros(0)
+        path_from_controls = self._path_term[:, -2 * n :].reshape(n, 2, 2 * n)  # stage, axis, control
+        rows = np.einsum("ri,rik->rk", normals, path_from_controls[stages])
+        upper = bounds - np.einsum("ij,ij->i", normals, base[stages])
         faces = self.face_rows
         g = rows if faces is None else np.vstack([faces, rows])
         limit = self.disk.face_distance_hz

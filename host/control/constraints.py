@@ -20,9 +20,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from statistics import NormalDist
+
 import numpy as np
 import shapely
-from scipy.stats import norm
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ class Workspace:
     @property
     def z(self) -> float:
         """Standard normal quantile of the probability."""
-        return float(norm.ppf(self.probability))
+        return NormalDist().inv_cdf(self.probability)
 
     def clearance_um(self, points_um: np.ndarray) -> np.ndarray:
         """Signed gap (n,) from the cellbot's outline at points (n, 2) to the nearest wall or zone (< 0: inside)."""
@@ -92,29 +93,32 @@ class Workspace:
     def half_planes(self, predicted_um: np.ndarray, sigma_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows (stage t, normal a, bound b) meaning a' p_t <= b, at predicted positions p_bar (N, 2) and
         position std sigma_t (N,): every zone as one half-plane per stage, tightened by z sigma_t."""
-        stages, normals, bounds = [], [], []
+        predicted = np.asarray(predicted_um, dtype=float)
+        n = len(predicted)
         margin = self.robot_radius_um + self.z * np.asarray(sigma_um, dtype=float)
-
-        def add(t, a, b):
-            stages.append(t), normals.append(a), bounds.append(b)
-
-        for t, p in enumerate(np.asarray(predicted_um, dtype=float)):
-            if self.bounds_um is not None:
-                x0, y0, x1, y1 = self.bounds_um
-                for a, b in (((1.0, 0.0), x1), ((-1.0, 0.0), -x0), ((0.0, 1.0), y1), ((0.0, -1.0), -y0)):
-                    add(t, a, b - margin[t])
-            for c in self.circles:
-                away = p - c.center_um
-                length = np.hypot(*away)
-                outward = away / length if length > 0 else np.array([1.0, 0.0])
-                # outward' (p - c) >= r + margin  <=>  -outward' p <= -outward' c - r - margin
-                add(t, -outward, -outward @ c.center_um - c.radius_um - margin[t])
-            for face_normals, offsets in self._faces:
-                j = int(np.argmax(face_normals @ p - offsets))  # the face p_bar is farthest outside of
-                add(t, -face_normals[j], -offsets[j] - margin[t])
-        if not stages:
-            return np.zeros(0, int), np.zeros((0, 2)), np.zeros(0)
-        return np.array(stages), np.array(normals, dtype=float), np.array(bounds, dtype=float)
+        stages, normals, bounds = [np.zeros(0, int)], [np.zeros((0, 2))], [np.zeros(0)]
+        if self.bounds_um is not None:
+            x0, y0, x1, y1 = self.bounds_um
+            walls = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+            stages.append(np.repeat(np.arange(n), 4))
+            normals.append(np.tile(walls, (n, 1)))
+            bounds.append((np.array([x1, -x0, y1, -y0])[None] - margin[:, None]).ravel())
+        if self.circles:
+            centers = np.array([c.center_um for c in self.circles], dtype=float)
+            radii = np.array([c.radius_um for c in self.circles])
+            away = predicted[:, None, :] - centers[None]  # (N, m, 2)
+            length = np.hypot(away[..., 0], away[..., 1])[..., None]
+            outward = np.where(length > 0, away / np.where(length > 0, length, 1.0), [1.0, 0.0])
+            # outward' (p - c) >= r + margin  <=>  -outward' p <= -outward' c - r - margin
+            stages.append(np.repeat(np.arange(n), len(centers)))
+            normals.append(-outward.reshape(-1, 2))
+            bounds.append((-np.einsum("tmi,mi->tm", outward, centers) - radii[None] - margin[:, None]).ravel())
+        for face_normals, offsets in self._faces:
+            j = np.argmax(predicted @ face_normals.T - offsets, axis=1)  # the face p_bar is farthest outside of
+            stages.append(np.arange(n))
+            normals.append(-face_normals[j])
+            bounds.append(-offsets[j] - margin)
+        return np.concatenate(stages), np.concatenate(normals), np.concatenate(bounds)
 
 
 def _convex_faces(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
