@@ -157,7 +157,6 @@ class ObstacleParams:
                                     "(the carrying cell) stops at it", above=0.0)
 
     def check(self) -> None:
-        _check_bounds(self)
         if not len(self.x_um) == len(self.y_um) == len(self.radius_um):
             raise ValueError(f"x_um, y_um and radius_um have {len(self.x_um)}, {len(self.y_um)} and "
                              f"{len(self.radius_um)} entries; give one of each per obstacle")
