@@ -291,11 +291,14 @@ def _track(args) -> int:
     model = _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
     online = _online(args, rig, mode)
-    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=100.0 if args.speed == "auto" else args.speed)
-    spec = _feasible_path(spec, model, rig, args, contouring=mode == "contouring")
+    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=1.0 if args.speed == "auto" else args.speed)
     out = Path(args.out).absolute()
     _outputs(args, out, inputs=[model_path])
     check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig)
+    feasible = _feasible_path(spec, model, rig, args, contouring=mode == "contouring")
+    if feasible != spec:  # --speed auto: the chosen speed checked as a given one is
+        spec = feasible
+        check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig)
     with _executor(args, rig) as executor, _progress() as stage:
         try:
             log, metrics = track(executor, model_path, mode, spec, out, online=online,
@@ -317,8 +320,10 @@ def _speed(text: str):
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a speed; give um/s, e.g. 15, or auto") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a positive finite speed in um/s, or auto")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text} is not finite; give a speed in um/s, or auto")
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text}: give a positive speed in um/s, or auto")
     return value
 
 

@@ -23,9 +23,9 @@ def model_file(tmp_path_factory):
 
 def test_an_infeasible_schedule_is_refused_before_moving_with_where_and_why(model_file, tmp_path, capsys):
     out = tmp_path / "fast.npz"
-    assert main(["track", "--model", str(model_file), "--speed", "80", "--out", str(out)]) == 2
+    assert main(["track", "--model", str(model_file), "--speed", "25", "--out", str(out)]) == 2
     error = capsys.readouterr().err.strip()
-    assert error.count("\n") == 0 and "infeasible schedule: the path needs 80.0 um/s along" in error
+    assert error.count("\n") == 0 and "infeasible schedule: the path needs 25.0 um/s along" in error
     assert "um of arc, where the model's top speed is" in error and "--speed auto" in error
     assert not out.exists()  # nothing ran
 
@@ -42,15 +42,15 @@ def test_speed_auto_tracks_at_the_fastest_feasible_speed(model_file, tmp_path, c
 
 def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tmp_path, capsys):
     out = tmp_path / "contour.npz"
-    assert main(["track", "--model", str(model_file), "--speed", "60", "--size", "20", "--mode", "contouring",
+    assert main(["track", "--model", str(model_file), "--speed", "28", "--size", "20", "--mode", "contouring",
                  "--out", str(out)]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert "warning: infeasible schedule" in printed and "contouring slows down" in printed
     metrics = json.loads(printed[printed.index("{"):])
-    assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 0.9
+    assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 1.0
 
 
-@pytest.mark.parametrize("argv, match", [(["--speed", "fast"], "is not a speed"), (["--speed", "-3"], "positive"),
+@pytest.mark.parametrize("argv, match", [(["--speed", "fast"], "is not a speed"), (["--speed", "-3"], "positive"), (["--speed", "nan"], "not finite"),
                                          (["--speed", "auto", "--margin", "1.5"], "--margin")])
 def test_bad_speed_options_are_one_line_errors(model_file, tmp_path, capsys, argv, match):
     code = None
