@@ -51,6 +51,10 @@ def live_rig(tmp_path):
         "bus": {"router": router},
         "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [512.0, 512.0]},
         "control": {"f_max_hz": 2.0},
+        # Real time on a shared machine: simavr starved of CPU answers late, so the rig's own deadlines
+        # (not the SPEC's) are generous here; the workflow is the point, not the reply pace.
+        "serial": {"reply_timeout_ms": 250},
+        "safety": {"node_silent_ms": 2000},
         "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
         "recorder": {"directory": str(tmp_path / "runs")},
     }))  # fmt: skip
