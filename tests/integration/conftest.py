@@ -65,6 +65,17 @@ def wait_for(condition, timeout_s: float, what: str, poll_s: float = 0.02):
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
+def stop_up(up: subprocess.Popen) -> None:
+    """End a `cellbot up` started in its own session: SIGTERM to its group (a clean shutdown), SIGKILL after 20 s."""
+    if up.poll() is None:
+        os.killpg(up.pid, signal.SIGTERM)
+        try:
+            up.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+            up.wait(10)
+
+
 def child_pids(parent: int) -> dict[int, str]:
     """pid -> command line of the direct children of `parent` (from /proc)."""
     out = {}

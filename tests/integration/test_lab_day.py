@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from mcap.reader import make_reader
@@ -29,7 +28,7 @@ from cellbot.rig import RIGS_DIR, load_rig
 from cellbot.sim import scenario as scenarios
 from cellbot.sim.rig import RealTimeRunner, SimulatedRig
 
-from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, wait_for
+from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, stop_up, wait_for
 
 pytestmark = pytest.mark.slow
 CAMERA = dict(width_px=640, height_px=480, stage_origin_x_px=320.0, stage_origin_y_px=240.0)
@@ -62,13 +61,7 @@ def lab_day(tmp_path, monkeypatch):
         assert up.poll() is None, (tmp_path / "up.log").read_text()[-3000:]
         yield rig, up
     finally:
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGTERM)
-            try:
-                up.wait(20)
-            except subprocess.TimeoutExpired:
-                os.killpg(up.pid, signal.SIGKILL)
-                up.wait(10)
+        stop_up(up)
         log.close()
         board.close()
 

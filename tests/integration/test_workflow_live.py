@@ -10,7 +10,6 @@ deadlines generous.
 
 import dataclasses
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -23,7 +22,7 @@ from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
-from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, toml_text, wait_for
+from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, stop_up, toml_text, wait_for
 
 pytestmark = [
     pytest.mark.simavr,
@@ -66,12 +65,7 @@ def live_rig(tmp_path):
         wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
         yield load_rig(rig_file)
     finally:
-        os.killpg(up.pid, signal.SIGTERM)
-        try:
-            up.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
-            up.wait(10)
+        stop_up(up)
         log.close()
 
 
