@@ -86,8 +86,14 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
             return beat is not None and not beat.detail.startswith("idle") and not beat.warning
 
         wait_for(idle_without_model, STARTUP_TIMEOUT_S, "the controller idling without a model")
-        assert main(["status", "--rig", "lab1.toml"]) == 0
-        status = capsys.readouterr().out
+
+        def status_text() -> str:
+            assert main(["status", "--rig", "lab1.toml"]) == 0
+            return capsys.readouterr().out
+
+        # the nodes start one after another: the link may still be coming up when the controller idles
+        wait_for(lambda: "link connected" in status_text(), STARTUP_TIMEOUT_S, "the link to connect", poll_s=0.5)
+        status = status_text()
         assert "  camera " not in status  # the simulator stands in for the camera node
         assert "link connected" in status and NO_MODEL in status
 
