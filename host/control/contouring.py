@@ -28,32 +28,25 @@ from .config import MpcConfig
 from .controller import ActuationModel, MpcController, StepResult
 from .frequency_disk import FrequencyDisk
 from .references import ArcLengthPath
+from ..settings_file import check_bounds, setting
 from .tracking_qp import QpSolution
 
 
 @dataclass(frozen=True)
 class ContouringSettings:
-    """Weights of the contouring cost and the progress limits.
+    """Weights of the contouring cost and the progress limits (bounds checked as every setting's are)."""
 
-    contour_weight: q_c (1/um^2), distance across the path. lag_weight: q_l (1/um^2), along it.
-    progress_weight: w_v (1/(um/s)^2), pull of the progress rate towards its target.
-    catch_up_s: the target rate closes the gap to the schedule in about this time.
-    max_progress_ratio: v_max over the path speed (how fast the progress may catch up).
-    """
-
-    contour_weight: float = 1.0
-    lag_weight: float = 0.1
-    progress_weight: float = 0.03
-    catch_up_s: float = 0.5
-    max_progress_ratio: float = 1.2
+    contour_weight: float = setting(1.0, "q_c (1/um^2): distance across the path", above=0.0)
+    lag_weight: float = setting(0.1, "q_l (1/um^2): distance along the path", above=0.0)
+    progress_weight: float = setting(0.03, "w_v (1/(um/s)^2): pull of the progress rate towards its target",
+                                     above=0.0)
+    catch_up_s: float = setting(0.5, "the target rate closes the gap to the schedule in about this time (s)",
+                                above=0.0)
+    max_progress_ratio: float = setting(1.2, "v_max over the path speed (how fast the progress may catch up)",
+                                        minimum=1.0)
 
     def __post_init__(self) -> None:
-        for name in ("contour_weight", "lag_weight", "progress_weight", "catch_up_s"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"contouring {name} = {value!r}; it must be a positive number")
-        if not np.isfinite(self.max_progress_ratio) or self.max_progress_ratio < 1:
-            raise ValueError(f"contouring max_progress_ratio = {self.max_progress_ratio!r}; it must be >= 1")
+        check_bounds(self)
 
 
 class ContouringQP:
