@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make chromium
 PYTEST_ARGS ?=
 
-.PHONY: all deps apt venv firmware firmware-pio harness test test-firmware test-python bench-quick demo bench clean
+.PHONY: all deps apt venv firmware firmware-pio harness lint test test-firmware test-python bench-quick demo bench clean
 
 all: firmware harness
 
@@ -51,7 +51,12 @@ test-python: deps firmware firmware-pio harness
 bench-quick: deps firmware harness
 	$(VENV)/bin/cellbot bench --quick > /dev/null 2>&1 || $(VENV)/bin/cellbot bench --quick
 
-test: deps firmware firmware-pio harness test-firmware bench-quick test-python
+# The house's rules: ruff's lint and format (pyproject.toml [tool.ruff]).
+lint: deps
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: deps lint firmware firmware-pio harness test-firmware bench-quick test-python
 
 demo: deps firmware harness
 	$(VENV)/bin/cellbot demo --force $(ARGS)

@@ -26,8 +26,17 @@ from pathlib import Path
 from typing import Any
 
 FORMAT, VERSION = "cellbot-bench", 1
-PACKAGES = ("cellbot", "numpy", "scipy", "scikit-learn", "piqp", "osqp", "opencv-python-headless", "eclipse-zenoh",
-            "pyserial")  # fmt: skip
+PACKAGES = (
+    "cellbot",
+    "numpy",
+    "scipy",
+    "scikit-learn",
+    "piqp",
+    "osqp",
+    "opencv-python-headless",
+    "eclipse-zenoh",
+    "pyserial",
+)
 
 
 @dataclass(frozen=True)
@@ -60,149 +69,324 @@ class Benchmark:
 
 def _step_figures(n: int, limit: float | None) -> tuple[Figure, ...]:
     target = f"<= {limit:g} us" if limit else ""
-    return (Figure(f"N = {n}: PIQP step median", f"n{n}_piqp_condensed_median_us", target, limit,
-                   ratio=f"n{n}_osqp_over_piqp_median", ratio_label="OSQP at matched accuracy / PIQP"),
-            Figure(f"N = {n}: PIQP step p99", f"n{n}_piqp_condensed_p99_us"),
-            Figure(f"N = {n}: OSQP step median (eps as accurate as PIQP)", f"n{n}_osqp_condensed_median_us"),
-            Figure(f"N = {n}: OSQP eps matched to PIQP's error", f"n{n}_osqp_eps"))  # fmt: skip
+    return (
+        Figure(
+            f"N = {n}: PIQP step median",
+            f"n{n}_piqp_condensed_median_us",
+            target,
+            limit,
+            ratio=f"n{n}_osqp_over_piqp_median",
+            ratio_label="OSQP at matched accuracy / PIQP",
+        ),
+        Figure(f"N = {n}: PIQP step p99", f"n{n}_piqp_condensed_p99_us"),
+        Figure(f"N = {n}: OSQP step median (eps as accurate as PIQP)", f"n{n}_osqp_condensed_median_us"),
+        Figure(f"N = {n}: OSQP eps matched to PIQP's error", f"n{n}_osqp_eps"),
+    )
 
 
 SUITE: tuple[Benchmark, ...] = (
-    Benchmark("controller_step", "Controller step (GP mean + QP + encoding), PIQP vs OSQP",
-              "cellbot.control.benchmarks:bench_controller_step", _step_figures(4, 60.0) + _step_figures(50, None)),
-    Benchmark("shipped_controller_step", "Controller step of every mode and of the shipped default (the sim rig "
-              "file's mode), real GP fitted on the lab recording",
-              "cellbot.workflow.benchmarks:bench_shipped_controller_step", (
-                  Figure("default mode's step median", "default_median_us", "<= 1000 us", 1000.0),
-                  Figure("default mode's step p99", "default_p99_us"),
-                  Figure("naive (none) median", "none_median_us"),
-                  Figure("gp_constant median", "gp_constant_median_us"),
-                  Figure("gp_along_horizon median", "gp_along_horizon_median_us",
-                         ratio="gp_along_horizon_over_gp_constant_median", ratio_label="along horizon / constant"))),
-    Benchmark("constrained_step", "Controller step with 10 keep-out circles (chance constraints) and path following",
-              "cellbot.control.benchmarks:bench_constrained_and_contouring_step", (
-                  Figure("tracking MPC step median", "tracking_median_us"),
-                  Figure("constrained step median, 10 obstacles", "constrained_median_us",
-                         ratio="constrained_over_tracking_median", ratio_label="constrained / tracking"),
-                  Figure("constrained step p99", "constrained_p99_us"),
-                  Figure("contouring step median", "contouring_median_us",
-                         ratio="contouring_over_tracking_median", ratio_label="contouring / tracking"),
-                  Figure("contouring step p99", "contouring_p99_us"))),
-    Benchmark("gp_fit", "GP fit of 2400 points and held-out MAE, ours vs scikit-learn (C*RBF + C*White, 10 restarts)",
-              "cellbot.learning.benchmarks:bench_fit_and_heldout_mae", (
-                  Figure("fit median, ours", "fit_ours_median_s", "<= 3 s", 3.0, ratio="fit_speedup",
-                         ratio_label="scikit-learn / ours"),
-                  Figure("fit median, scikit-learn", "fit_sklearn_median_s"),
-                  Figure("fit of all 2400 (lag estimate included)", "fit_all_2400_s", "<= 3 s", 3.0),
-                  Figure("held-out MAE x, y, ours", "heldout_mae_ours_xy", "<= scikit-learn",
-                         limit_key="heldout_mae_sklearn_xy"),
-                  Figure("held-out MAE x, y, scikit-learn", "heldout_mae_sklearn_xy"),
-                  Figure("held-out MAE x, y, linear only", "heldout_mae_linear_xy")),
-              quick_skip="one scikit-learn optimiser start takes tens of seconds at 2400 points"),
-    Benchmark("gp_predict", "GP predict mean + std, one point, ours vs scikit-learn predict(return_std=True)",
-              "cellbot.learning.benchmarks:bench_predict", (
-                  Figure("one point median, ours", "single_median_us", "<= 100 us", 100.0, ratio="speedup_single",
-                         ratio_label="scikit-learn / ours"),
-                  Figure("one point p99, ours", "single_p99_us"),
-                  Figure("one point median, scikit-learn", "sklearn_single_median_us"),
-                  Figure("per point in batches of 1000, median (us)", "batch1000_median_us_per_point"),
-                  Figure("largest mean difference to scikit-learn on all points", "max_abs_mean_diff_vs_sklearn_full"))),
-    Benchmark("gp_online_update", "Online GP update during a run (both axes, guard included), lab model and "
-              "3 unseen sweep cycles streamed, against conditioning afresh per sample",
-              "cellbot.learning.benchmarks:bench_online_update", (
-                  Figure("guarded update median", "update_median_us", "<= 200 us", 200.0,
-                         ratio="refit_over_update_median", ratio_label="refit / online update"),
-                  Figure("guarded update p99", "update_p99_us"),
-                  Figure("guarded update max (a roll-back refactors)", "update_max_us"),
-                  Figure("refit of both axes' conditioning, median", "refit_both_axes_median_us"),
-                  Figure("bins x, y after the stream", "bins_after"))),
-    Benchmark("vision_full_frame", "Vision: acquisition on a full 2448 x 2048 frame",
-              "cellbot.vision.benchmarks:bench_vision_full_frame", (
-                  Figure("per frame median", "median_us", "<= 3000 us", 3000.0,
-                         ratio="speedup_vs_full_resolution_pass", ratio_label="one full-resolution pass / ours"),
-                  Figure("per frame p99", "p99_us"),
-                  Figure("connectedComponentsWithStats median", "connected_components_median_us",
-                         ratio="speedup_vs_connected_components", ratio_label="connected components / ours"),
-                  Figure("largest position error (px)", "max_position_error_px"))),
-    Benchmark("vision_roi", "Vision: ROI tracking around the last position",
-              "cellbot.vision.benchmarks:bench_vision_roi_tracking", (
-                  Figure("per frame median", "median_us", "<= 300 us", 300.0, ratio="speedup_vs_full_acquisition",
-                         ratio_label="full acquisition / ROI"),
-                  Figure("per frame p99", "p99_us"),
-                  Figure("largest position error (px)", "max_position_error_px"))),
-    Benchmark("vision_pick", "Vision: operator's click-pick on a full frame, against a full acquisition",
-              "cellbot.vision.benchmarks:bench_vision_pick", (
-                  Figure("pick median", "median_us", ratio="speedup_vs_full_acquisition",
-                         ratio_label="full acquisition / pick"),
-                  Figure("pick p99", "p99_us"))),
-    Benchmark("frame_to_serial", "Frame to serial bytes across the node processes over Zenoh (full frames, then "
-              "camera tracking windows)",
-              "cellbot.nodes.benchmarks:bench_frame_to_serial", (
-                  Figure("total p50 (includes the wait for the controller's tick)", "median_us"),
-                  Figure("total p99", "p99_us", "<= 3000 us", 3000.0),
-                  Figure("without the tick wait and MPC step, p50", "processing_median_us"),
-                  Figure("without the tick wait and MPC step, p99", "processing_p99_us", "<= 3000 us", 3000.0),
-                  Figure("part: frame -> state (vision, estimator) median", "frame_to_state_median_us"),
-                  Figure("part: state -> command (tick wait + MPC) median", "state_to_command_median_us"),
-                  Figure("part: command -> bytes on the pty (link) median", "command_to_serial_median_us"),
-                  Figure("frames matched to their bytes", "samples"),
-                  Figure("windows: frame -> state median", "window/windows/frame_to_state_median_us",
-                         ratio="window_over_full_frame_to_state_median", ratio_label="window / full frame"),
-                  Figure("windows: frame -> state p99", "window/windows/frame_to_state_p99_us"),
-                  Figure("windows: without the tick wait and MPC step, p99", "window/windows/processing_p99_us",
-                         "<= 3000 us", 3000.0))),
-    Benchmark("command_to_serial", "Command to serial bytes through the link process alone",
-              "cellbot.nodes.benchmarks:bench_command_to_serial",
-              (Figure("p50", "median_us"), Figure("p99", "p99_us")),
-              quick_skip="frame_to_serial reports this part"),
-    Benchmark("frame_to_state", "Frame (640 x 480) to state through the vision and estimator processes",
-              "cellbot.nodes.benchmarks:bench_frame_to_state",
-              (Figure("p50", "median_us"), Figure("p99", "p99_us")),
-              quick_skip="frame_to_serial reports this part"),
-    Benchmark("lockstep", "Lockstep simulation (physics + camera renderer), times faster than real time",
-              "cellbot.sim.benchmarks:bench_lockstep_with_frames", (
-                  Figure("no rendering", "no_frames/times_real_time"),
-                  Figure("rendering a 256 px ROI at the camera rate", "roi_frames/times_real_time",
-                         ratio="full_over_roi_wall_ratio", ratio_label="full frames' wall time / ROI's"),
-                  Figure("rendering full frames at the camera rate", "full_frames/times_real_time"),
-                  Figure("full frame render median", "full_frames/render/median_us"))),
-    Benchmark("rig_lockstep", "Simulated rig (Python firmware emulator + physics) at a 10 Hz control rate, no frames",
-              "cellbot.sim.emulator_benchmarks:bench_rig_lockstep", (
-                  Figure("times faster than real time", "realtime_factor"),
-                  Figure("0.1 s step median", "step_0.1s/median_us"))),
-    Benchmark("firmware_synthesis", "Firmware in simavr: synthesis interrupt, six coils rolling",
-              "cellbot.sim.avr_benchmarks:bench_synthesis_isr", (
-                  Figure("interrupt rate (Hz)", "rate_hz"),
-                  Figure("cycles per interrupt, mean", "cycles_mean"),
-                  Figure("cycles per interrupt, max", "cycles_max"),
-                  Figure("CPU share, mean", "cpu_share_mean", "<= 0.15 (firmware target)", limit_key="cpu_share_target"),
-                  Figure("CPU share, max", "cpu_share_max", "<= 0.15 (firmware target)", limit_key="cpu_share_target"),
-                  Figure("CPU share the firmware reports (permille)", "firmware_reported_permille"))),
-    Benchmark("firmware_uart", "Firmware in simavr: UART receive interrupt against one byte time",
-              "cellbot.sim.avr_benchmarks:bench_uart_rx_isr", (
-                  Figure("cycles per received byte, max", "cycles_max"),
-                  Figure("share of a byte time at 500 kbaud (352 cycles)", "ratio_max_to_byte_500k", "< 1", 1.0),
-                  Figure("share of a byte time at 1 Mbaud (176 cycles)", "ratio_max_to_byte_1M", "< 1", 1.0))),
-    Benchmark("firmware_size", "Firmware: flash and static RAM of the ELF",
-              "cellbot.sim.avr_benchmarks:bench_flash_ram", (
-                  Figure("flash (bytes)", "flash_bytes"), Figure("flash share of 256 kB", "flash_share"),
-                  Figure("static RAM (bytes)", "ram_static_bytes"), Figure("RAM share of 8 kB", "ram_share"))),
-    Benchmark("firmware_reply", "Firmware in simavr: reply latency, request's last byte to reply's end",
-              "cellbot.sim.avr_benchmarks:bench_reply_latency", tuple(
-                  Figure(f"{name} median", f"{name}_median_us", "<= 5000 us (SPEC)", limit_key="spec_deadline_us")
-                  for name in ("HELLO", "SET_ROLLING", "HEARTBEAT", "SET_CONFIG", "STOP"))),
-    Benchmark("firmware_pty_reply", "Firmware in simavr in real time on a pty: HEARTBEAT -> ACK at the host, wire "
-              "time taken out (harness, pty and scheduling on top of the firmware's own ~0.24 ms)",
-              "cellbot.sim.avr_benchmarks:bench_pty_reply_latency", (
-                  Figure("median", "round_trip_minus_wire_median_us"),
-                  Figure("p99", "round_trip_minus_wire_p99_us", "<= 5000 us (SPEC)", 5000.0),
-                  Figure("share over 5 ms", "share_over_5ms"),
-                  Figure("host load, 1 min", "load_1min"),
-                  Figure("ACKs to 50 back-to-back HEARTBEATs", "burst_acks"),
-                  Figure("replies the firmware counted as dropped", "burst_replies_dropped"))),
-    Benchmark("firmware_lockstep", "Firmware in simavr in lockstep, six coils rolling",
-              "cellbot.sim.avr_benchmarks:bench_simulation_speed",
-              (Figure("times faster than real time", "realtime_factor"),)),
+    Benchmark(
+        "controller_step",
+        "Controller step (GP mean + QP + encoding), PIQP vs OSQP",
+        "cellbot.control.benchmarks:bench_controller_step",
+        _step_figures(4, 60.0) + _step_figures(50, None),
+    ),
+    Benchmark(
+        "shipped_controller_step",
+        "Controller step of every mode and of the shipped default (the sim rig "
+        "file's mode), real GP fitted on the lab recording",
+        "cellbot.workflow.benchmarks:bench_shipped_controller_step",
+        (
+            Figure("default mode's step median", "default_median_us", "<= 1000 us", 1000.0),
+            Figure("default mode's step p99", "default_p99_us"),
+            Figure("naive (none) median", "none_median_us"),
+            Figure("gp_constant median", "gp_constant_median_us"),
+            Figure(
+                "gp_along_horizon median",
+                "gp_along_horizon_median_us",
+                ratio="gp_along_horizon_over_gp_constant_median",
+                ratio_label="along horizon / constant",
+            ),
+        ),
+    ),
+    Benchmark(
+        "constrained_step",
+        "Controller step with 10 keep-out circles (chance constraints) and path following",
+        "cellbot.control.benchmarks:bench_constrained_and_contouring_step",
+        (
+            Figure("tracking MPC step median", "tracking_median_us"),
+            Figure(
+                "constrained step median, 10 obstacles",
+                "constrained_median_us",
+                ratio="constrained_over_tracking_median",
+                ratio_label="constrained / tracking",
+            ),
+            Figure("constrained step p99", "constrained_p99_us"),
+            Figure(
+                "contouring step median",
+                "contouring_median_us",
+                ratio="contouring_over_tracking_median",
+                ratio_label="contouring / tracking",
+            ),
+            Figure("contouring step p99", "contouring_p99_us"),
+        ),
+    ),
+    Benchmark(
+        "gp_fit",
+        "GP fit of 2400 points and held-out MAE, ours vs scikit-learn (C*RBF + C*White, 10 restarts)",
+        "cellbot.learning.benchmarks:bench_fit_and_heldout_mae",
+        (
+            Figure(
+                "fit median, ours",
+                "fit_ours_median_s",
+                "<= 3 s",
+                3.0,
+                ratio="fit_speedup",
+                ratio_label="scikit-learn / ours",
+            ),
+            Figure("fit median, scikit-learn", "fit_sklearn_median_s"),
+            Figure("fit of all 2400 (lag estimate included)", "fit_all_2400_s", "<= 3 s", 3.0),
+            Figure(
+                "held-out MAE x, y, ours",
+                "heldout_mae_ours_xy",
+                "<= scikit-learn",
+                limit_key="heldout_mae_sklearn_xy",
+            ),
+            Figure("held-out MAE x, y, scikit-learn", "heldout_mae_sklearn_xy"),
+            Figure("held-out MAE x, y, linear only", "heldout_mae_linear_xy"),
+        ),
+        quick_skip="one scikit-learn optimiser start takes tens of seconds at 2400 points",
+    ),
+    Benchmark(
+        "gp_predict",
+        "GP predict mean + std, one point, ours vs scikit-learn predict(return_std=True)",
+        "cellbot.learning.benchmarks:bench_predict",
+        (
+            Figure(
+                "one point median, ours",
+                "single_median_us",
+                "<= 100 us",
+                100.0,
+                ratio="speedup_single",
+                ratio_label="scikit-learn / ours",
+            ),
+            Figure("one point p99, ours", "single_p99_us"),
+            Figure("one point median, scikit-learn", "sklearn_single_median_us"),
+            Figure("per point in batches of 1000, median (us)", "batch1000_median_us_per_point"),
+            Figure(
+                "largest mean difference to scikit-learn on all points", "max_abs_mean_diff_vs_sklearn_full"
+            ),
+        ),
+    ),
+    Benchmark(
+        "gp_online_update",
+        "Online GP update during a run (both axes, guard included), lab model and "
+        "3 unseen sweep cycles streamed, against conditioning afresh per sample",
+        "cellbot.learning.benchmarks:bench_online_update",
+        (
+            Figure(
+                "guarded update median",
+                "update_median_us",
+                "<= 200 us",
+                200.0,
+                ratio="refit_over_update_median",
+                ratio_label="refit / online update",
+            ),
+            Figure("guarded update p99", "update_p99_us"),
+            Figure("guarded update max (a roll-back refactors)", "update_max_us"),
+            Figure("refit of both axes' conditioning, median", "refit_both_axes_median_us"),
+            Figure("bins x, y after the stream", "bins_after"),
+        ),
+    ),
+    Benchmark(
+        "vision_full_frame",
+        "Vision: acquisition on a full 2448 x 2048 frame",
+        "cellbot.vision.benchmarks:bench_vision_full_frame",
+        (
+            Figure(
+                "per frame median",
+                "median_us",
+                "<= 3000 us",
+                3000.0,
+                ratio="speedup_vs_full_resolution_pass",
+                ratio_label="one full-resolution pass / ours",
+            ),
+            Figure("per frame p99", "p99_us"),
+            Figure(
+                "connectedComponentsWithStats median",
+                "connected_components_median_us",
+                ratio="speedup_vs_connected_components",
+                ratio_label="connected components / ours",
+            ),
+            Figure("largest position error (px)", "max_position_error_px"),
+        ),
+    ),
+    Benchmark(
+        "vision_roi",
+        "Vision: ROI tracking around the last position",
+        "cellbot.vision.benchmarks:bench_vision_roi_tracking",
+        (
+            Figure(
+                "per frame median",
+                "median_us",
+                "<= 300 us",
+                300.0,
+                ratio="speedup_vs_full_acquisition",
+                ratio_label="full acquisition / ROI",
+            ),
+            Figure("per frame p99", "p99_us"),
+            Figure("largest position error (px)", "max_position_error_px"),
+        ),
+    ),
+    Benchmark(
+        "vision_pick",
+        "Vision: operator's click-pick on a full frame, against a full acquisition",
+        "cellbot.vision.benchmarks:bench_vision_pick",
+        (
+            Figure(
+                "pick median",
+                "median_us",
+                ratio="speedup_vs_full_acquisition",
+                ratio_label="full acquisition / pick",
+            ),
+            Figure("pick p99", "p99_us"),
+        ),
+    ),
+    Benchmark(
+        "frame_to_serial",
+        "Frame to serial bytes across the node processes over Zenoh (full frames, then "
+        "camera tracking windows)",
+        "cellbot.nodes.benchmarks:bench_frame_to_serial",
+        (
+            Figure("total p50 (includes the wait for the controller's tick)", "median_us"),
+            Figure("total p99", "p99_us", "<= 3000 us", 3000.0),
+            Figure("without the tick wait and MPC step, p50", "processing_median_us"),
+            Figure("without the tick wait and MPC step, p99", "processing_p99_us", "<= 3000 us", 3000.0),
+            Figure("part: frame -> state (vision, estimator) median", "frame_to_state_median_us"),
+            Figure("part: state -> command (tick wait + MPC) median", "state_to_command_median_us"),
+            Figure("part: command -> bytes on the pty (link) median", "command_to_serial_median_us"),
+            Figure("frames matched to their bytes", "samples"),
+            Figure(
+                "windows: frame -> state median",
+                "window/windows/frame_to_state_median_us",
+                ratio="window_over_full_frame_to_state_median",
+                ratio_label="window / full frame",
+            ),
+            Figure("windows: frame -> state p99", "window/windows/frame_to_state_p99_us"),
+            Figure(
+                "windows: without the tick wait and MPC step, p99",
+                "window/windows/processing_p99_us",
+                "<= 3000 us",
+                3000.0,
+            ),
+        ),
+    ),
+    Benchmark(
+        "command_to_serial",
+        "Command to serial bytes through the link process alone",
+        "cellbot.nodes.benchmarks:bench_command_to_serial",
+        (Figure("p50", "median_us"), Figure("p99", "p99_us")),
+        quick_skip="frame_to_serial reports this part",
+    ),
+    Benchmark(
+        "frame_to_state",
+        "Frame (640 x 480) to state through the vision and estimator processes",
+        "cellbot.nodes.benchmarks:bench_frame_to_state",
+        (Figure("p50", "median_us"), Figure("p99", "p99_us")),
+        quick_skip="frame_to_serial reports this part",
+    ),
+    Benchmark(
+        "lockstep",
+        "Lockstep simulation (physics + camera renderer), times faster than real time",
+        "cellbot.sim.benchmarks:bench_lockstep_with_frames",
+        (
+            Figure("no rendering", "no_frames/times_real_time"),
+            Figure(
+                "rendering a 256 px ROI at the camera rate",
+                "roi_frames/times_real_time",
+                ratio="full_over_roi_wall_ratio",
+                ratio_label="full frames' wall time / ROI's",
+            ),
+            Figure("rendering full frames at the camera rate", "full_frames/times_real_time"),
+            Figure("full frame render median", "full_frames/render/median_us"),
+        ),
+    ),
+    Benchmark(
+        "rig_lockstep",
+        "Simulated rig (Python firmware emulator + physics) at a 10 Hz control rate, no frames",
+        "cellbot.sim.emulator_benchmarks:bench_rig_lockstep",
+        (
+            Figure("times faster than real time", "realtime_factor"),
+            Figure("0.1 s step median", "step_0.1s/median_us"),
+        ),
+    ),
+    Benchmark(
+        "firmware_synthesis",
+        "Firmware in simavr: synthesis interrupt, six coils rolling",
+        "cellbot.sim.avr_benchmarks:bench_synthesis_isr",
+        (
+            Figure("interrupt rate (Hz)", "rate_hz"),
+            Figure("cycles per interrupt, mean", "cycles_mean"),
+            Figure("cycles per interrupt, max", "cycles_max"),
+            Figure(
+                "CPU share, mean", "cpu_share_mean", "<= 0.15 (firmware target)", limit_key="cpu_share_target"
+            ),
+            Figure(
+                "CPU share, max", "cpu_share_max", "<= 0.15 (firmware target)", limit_key="cpu_share_target"
+            ),
+            Figure("CPU share the firmware reports (permille)", "firmware_reported_permille"),
+        ),
+    ),
+    Benchmark(
+        "firmware_uart",
+        "Firmware in simavr: UART receive interrupt against one byte time",
+        "cellbot.sim.avr_benchmarks:bench_uart_rx_isr",
+        (
+            Figure("cycles per received byte, max", "cycles_max"),
+            Figure("share of a byte time at 500 kbaud (352 cycles)", "ratio_max_to_byte_500k", "< 1", 1.0),
+            Figure("share of a byte time at 1 Mbaud (176 cycles)", "ratio_max_to_byte_1M", "< 1", 1.0),
+        ),
+    ),
+    Benchmark(
+        "firmware_size",
+        "Firmware: flash and static RAM of the ELF",
+        "cellbot.sim.avr_benchmarks:bench_flash_ram",
+        (
+            Figure("flash (bytes)", "flash_bytes"),
+            Figure("flash share of 256 kB", "flash_share"),
+            Figure("static RAM (bytes)", "ram_static_bytes"),
+            Figure("RAM share of 8 kB", "ram_share"),
+        ),
+    ),
+    Benchmark(
+        "firmware_reply",
+        "Firmware in simavr: reply latency, request's last byte to reply's end",
+        "cellbot.sim.avr_benchmarks:bench_reply_latency",
+        tuple(
+            Figure(f"{name} median", f"{name}_median_us", "<= 5000 us (SPEC)", limit_key="spec_deadline_us")
+            for name in ("HELLO", "SET_ROLLING", "HEARTBEAT", "SET_CONFIG", "STOP")
+        ),
+    ),
+    Benchmark(
+        "firmware_pty_reply",
+        "Firmware in simavr in real time on a pty: HEARTBEAT -> ACK at the host, wire "
+        "time taken out (harness, pty and scheduling on top of the firmware's own ~0.24 ms)",
+        "cellbot.sim.avr_benchmarks:bench_pty_reply_latency",
+        (
+            Figure("median", "round_trip_minus_wire_median_us"),
+            Figure("p99", "round_trip_minus_wire_p99_us", "<= 5000 us (SPEC)", 5000.0),
+            Figure("share over 5 ms", "share_over_5ms"),
+            Figure("host load, 1 min", "load_1min"),
+            Figure("ACKs to 50 back-to-back HEARTBEATs", "burst_acks"),
+            Figure("replies the firmware counted as dropped", "burst_replies_dropped"),
+        ),
+    ),
+    Benchmark(
+        "firmware_lockstep",
+        "Firmware in simavr in lockstep, six coils rolling",
+        "cellbot.sim.avr_benchmarks:bench_simulation_speed",
+        (Figure("times faster than real time", "realtime_factor"),),
+    ),
 )
 
 
@@ -274,11 +458,20 @@ def _lookup(results: dict, key: str) -> Any:
 def _row(figure: Figure, results: dict) -> dict[str, Any]:
     value = _lookup(results, figure.key)
     limit = _lookup(results, figure.limit_key) if figure.limit_key else figure.limit
-    pairs = list(zip(value, limit)) if isinstance(value, list) and isinstance(limit, list) else [(value, limit)]
+    pairs = (
+        list(zip(value, limit)) if isinstance(value, list) and isinstance(limit, list) else [(value, limit)]
+    )
     numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for pair in pairs for x in pair)
     meets = all(v <= bound for v, bound in pairs) if numeric else None
-    return {"label": figure.label, "key": figure.key, "value": value, "target": figure.target, "meets": meets,
-            "ratio": _lookup(results, figure.ratio) if figure.ratio else None, "ratio_label": figure.ratio_label}
+    return {
+        "label": figure.label,
+        "key": figure.key,
+        "value": value,
+        "target": figure.target,
+        "meets": meets,
+        "ratio": _lookup(results, figure.ratio) if figure.ratio else None,
+        "ratio_label": figure.ratio_label,
+    }
 
 
 def machine() -> dict[str, Any]:
@@ -289,12 +482,23 @@ def machine() -> dict[str, Any]:
             if line.startswith("model name"):
                 model = line.split(":", 1)[1].strip()
                 break
-    info = {"cpu": model, "cores": os.cpu_count(), "cores_usable": len(os.sched_getaffinity(0)),
-            "load_average_1min": round(os.getloadavg()[0], 2), "python": platform.python_version(),
-            "platform": platform.platform(), "thread_pools": _thread_pools()}  # fmt: skip
+    info = {
+        "cpu": model,
+        "cores": os.cpu_count(),
+        "cores_usable": len(os.sched_getaffinity(0)),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "thread_pools": _thread_pools(),
+    }
     with contextlib.suppress(OSError, subprocess.SubprocessError):
-        commit = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent,
-                                capture_output=True, text=True, timeout=5).stdout.strip()  # fmt: skip
+        commit = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
         if commit:
             info["git"] = commit
     return info
@@ -317,14 +521,30 @@ def versions() -> dict[str, str]:
     return found
 
 
-def report(outcomes: list[Outcome], quick: bool, machine_info: dict, package_versions: dict) -> dict[str, Any]:
+def report(
+    outcomes: list[Outcome], quick: bool, machine_info: dict, package_versions: dict
+) -> dict[str, Any]:
     """The run as a JSON-ready document (versioned, like every file users keep)."""
-    return {"format": FORMAT, "version": VERSION, "quick": quick, "machine": machine_info,
-            "versions": package_versions,
-            "benchmarks": [{"name": o.benchmark.name, "title": o.benchmark.title, "function": o.benchmark.function,
-                            "status": o.status, "reason": o.reason, "wall_s": round(o.wall_s, 2),
-                            "figures": o.rows() if o.status == "ok" else [], "results": _plain(o.results)}
-                           for o in outcomes]}  # fmt: skip
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "quick": quick,
+        "machine": machine_info,
+        "versions": package_versions,
+        "benchmarks": [
+            {
+                "name": o.benchmark.name,
+                "title": o.benchmark.title,
+                "function": o.benchmark.function,
+                "status": o.status,
+                "reason": o.reason,
+                "wall_s": round(o.wall_s, 2),
+                "figures": o.rows() if o.status == "ok" else [],
+                "results": _plain(o.results),
+            }
+            for o in outcomes
+        ],
+    }
 
 
 def _plain(value: Any) -> Any:
@@ -364,24 +584,35 @@ def print_report(doc: dict[str, Any], console) -> None:
     from rich.table import Table
 
     m = doc["machine"]
-    console.print(f"[bold]cellbot bench[/bold]{' --quick' if doc['quick'] else ''}: {m['cpu']}, {m['cores']} cores "
-                  f"({m['cores_usable']} usable), load {m['load_average_1min']} at start, Python {m['python']}, "
-                  f"{m['platform']}, threads {m['thread_pools']}{', git ' + m['git'] if 'git' in m else ''}")  # fmt: skip
+    console.print(
+        f"[bold]cellbot bench[/bold]{' --quick' if doc['quick'] else ''}: {m['cpu']}, {m['cores']} cores "
+        f"({m['cores_usable']} usable), load {m['load_average_1min']} at start, Python {m['python']}, "
+        f"{m['platform']}, threads {m['thread_pools']}{', git ' + m['git'] if 'git' in m else ''}"
+    )
     console.print("versions: " + ", ".join(f"{k} {v}" for k, v in doc["versions"].items()))
-    console.print("Wall-clock times on this machine: medians are the figures to compare between runs (they "
-                  "need a quiet machine); p99 shows its noise. Nothing is asserted.")
+    console.print(
+        "Wall-clock times on this machine: medians are the figures to compare between runs (they "
+        "need a quiet machine); p99 shows its noise. Nothing is asserted."
+    )
     for item in doc["benchmarks"]:
         title = f"{item['title']}  [dim]({item['name']}, {item['wall_s']:.1f} s)[/dim]"
         if item["status"] != "ok":
             console.print(f"\n[bold]{title}[/bold]\n  [yellow]skipped[/yellow]: {item['reason']}")
             continue
         table = Table(title=title, title_justify="left", expand=False)
-        for column, justify in (("figure", "left"), ("value", "right"), ("target", "left"), ("meets", "left"),
-                                ("ratio vs alternative", "left")):  # fmt: skip
+        for column, justify in (
+            ("figure", "left"),
+            ("value", "right"),
+            ("target", "left"),
+            ("meets", "left"),
+            ("ratio vs alternative", "left"),
+        ):
             table.add_column(column, justify=justify)
         for row in item["figures"]:
             meets = {True: "[green]yes[/green]", False: "[red]NO[/red]", None: ""}[row["meets"]]
-            ratio = f"{row['ratio']:.1f}x  {row['ratio_label']}" if isinstance(row["ratio"], (int, float)) else ""
+            ratio = (
+                f"{row['ratio']:.1f}x  {row['ratio_label']}" if isinstance(row["ratio"], (int, float)) else ""
+            )
             table.add_row(row["label"], format_value(row["key"], row["value"]), row["target"], meets, ratio)
         console.print()
         console.print(table)

@@ -8,15 +8,24 @@ from .settings_file import option
 
 
 def register(sub) -> None:
-    bench = sub.add_parser("bench", help="measure how fast the system is: every figure with its target, nothing asserted")
-    bench.add_argument("--quick", action="store_true",
-                       help="fewer repetitions, slow alternatives skipped (under a minute; CI's smoke run)")
+    bench = sub.add_parser(
+        "bench", help="measure how fast the system is: every figure with its target, nothing asserted"
+    )
+    bench.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer repetitions, slow alternatives skipped (under a minute; CI's smoke run)",
+    )
     bench.add_argument("--json", action="store_true", help="print the report as JSON instead of tables")
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benchmarks of the suite")
     bench.add_argument("--list", action="store_true", help="list the suite's benchmarks and exit")
-    bench.add_argument("--blas-threads", type=option(int, minimum=1), metavar="N",
-                       help="limit BLAS/OpenMP threads in this process (default: the libraries' own); 1 steadies a busy machine")
-    bench.set_defaults(func=_bench)  # fmt: skip
+    bench.add_argument(
+        "--blas-threads",
+        type=option(int, minimum=1),
+        metavar="N",
+        help="limit BLAS/OpenMP threads in this process (default: the libraries' own); 1 steadies a busy machine",
+    )
+    bench.set_defaults(func=_bench)
 
 
 def _bench(args) -> int:
@@ -41,8 +50,10 @@ def _bench(args) -> int:
         for item in chosen:
             with progress.status(f"{item.name}: {item.title}"):
                 outcome = bench.run(item, args.quick)
-            progress.print(f"{item.name}: {outcome.status} in {outcome.wall_s:.1f} s"
-                           + (f" ({outcome.reason})" if outcome.reason else ""))  # fmt: skip
+            progress.print(
+                f"{item.name}: {outcome.status} in {outcome.wall_s:.1f} s"
+                + (f" ({outcome.reason})" if outcome.reason else "")
+            )
             outcomes.append(outcome)
     doc = bench.report(outcomes, args.quick, machine_info, versions)
     if args.json:

@@ -61,8 +61,12 @@ def main(argv: list[str] | None = None) -> int:
         _say(args, "interrupted" + (f": {exc}" if str(exc) else ""), debug)
         return 130
     except Exception as exc:
-        _say(args, f"internal error: {type(exc).__name__}: {exc}; this is a bug: please report it with the "
-                   "traceback that CELLBOT_DEBUG=1 shows", debug)  # fmt: skip
+        _say(
+            args,
+            f"internal error: {type(exc).__name__}: {exc}; this is a bug: please report it with the "
+            "traceback that CELLBOT_DEBUG=1 shows",
+            debug,
+        )
         return 1
 
 

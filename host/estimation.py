@@ -48,7 +48,9 @@ class StateEstimator:
 
     def __init__(self, *, window: int = 7, polyorder: int = 2, max_gap_s: float = 1.0):
         if polyorder < 1 or window < polyorder + 2:
-            raise ValueError(f"window {window}, polyorder {polyorder}: need polyorder >= 1, window >= polyorder + 2")
+            raise ValueError(
+                f"window {window}, polyorder {polyorder}: need polyorder >= 1, window >= polyorder + 2"
+            )
         if not max_gap_s > 0:
             raise ValueError(f"max_gap_s is {max_gap_s}; give a positive number of seconds")
         self.window = window

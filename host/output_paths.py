@@ -22,7 +22,9 @@ def check_output(path: str | Path, *, inputs=(), force: bool = False, option: st
         raise UserError(f"{option} {path}: is a folder; give a file name inside it, e.g. {path / 'out.npz'}")
     for source in inputs:
         if Path(source).exists() and path.exists() and path.samefile(source):
-            raise UserError(f"{option} {path}: is also an input, which writing would destroy; write to another file")
+            raise UserError(
+                f"{option} {path}: is also an input, which writing would destroy; write to another file"
+            )
     if path.exists() and not force:
         raise UserError(f"{option} {path}: exists; pass --force to replace it, or choose another name")
     _check_writable(path.absolute().parent, f"{option} {path}")
@@ -35,7 +37,9 @@ def check_output_folder(path: str | Path, *, force: bool = False, option: str = 
     if path.exists() and not path.is_dir():
         raise UserError(f"{option} {path}: is a file; give a folder")
     if path.is_dir() and any(path.iterdir()) and not force:
-        raise UserError(f"{option} {path}: holds an earlier run; pass --force to replace it, or choose another folder")
+        raise UserError(
+            f"{option} {path}: holds an earlier run; pass --force to replace it, or choose another folder"
+        )
     _check_writable(path.absolute(), f"{option} {path}")
     return path
 
@@ -52,4 +56,6 @@ def _check_writable(folder: Path, what: str) -> None:
         probe.open("x").close()
         probe.unlink()
     except OSError as exc:
-        raise UserError(f"{what}: cannot write in {existing} ({exc.strerror}); choose a writable place") from None
+        raise UserError(
+            f"{what}: cannot write in {existing} ({exc.strerror}); choose a writable place"
+        ) from None

@@ -33,14 +33,24 @@ def rig_holders(rig, rig_file: str) -> list[Holder]:
     found: list[Holder] = []
     router_port = endpoint_port(rig.bus.router)
     if router_port is not None:
-        found += _socket_holders(router_port, listening=True, what=f"listens on the bus endpoint {rig.bus.router}")
-        found += _socket_holders(router_port, listening=False, what=f"is connected to the bus endpoint {rig.bus.router}",
-                                 nodes_only=True)  # fmt: skip
+        found += _socket_holders(
+            router_port, listening=True, what=f"listens on the bus endpoint {rig.bus.router}"
+        )
+        found += _socket_holders(
+            router_port,
+            listening=False,
+            what=f"is connected to the bus endpoint {rig.bus.router}",
+            nodes_only=True,
+        )
     if not rig.simulated and rig.serial.port:
         real = os.path.realpath(rig.serial.port)
-        found += _fd_holders(lambda target: target == real, f"has the serial port {rig.serial.port} open", nodes_only=True)
+        found += _fd_holders(
+            lambda target: target == real, f"has the serial port {rig.serial.port} open", nodes_only=True
+        )
     if rig.dashboard.enabled and rig.dashboard.port:
-        found += _socket_holders(rig.dashboard.port, listening=True, what=f"listens on the dashboard port {rig.dashboard.port}")
+        found += _socket_holders(
+            rig.dashboard.port, listening=True, what=f"listens on the dashboard port {rig.dashboard.port}"
+        )
     found += _nodes_of(rig_file)
     unique: dict[int, Holder] = {}
     for holder in found:

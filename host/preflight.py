@@ -29,11 +29,15 @@ def rig_problems(rig: RigConfig, nodes: list[str], *, sim_camera: bool = False) 
     problems = []
     unknown = [n for n in nodes if n not in NODES]
     if unknown:
-        problems.append(f"{src}: supervisor.nodes names unknown node(s) {', '.join(unknown)}; "
-                        f"known: {', '.join(sorted(NODES))}")  # fmt: skip
+        problems.append(
+            f"{src}: supervisor.nodes names unknown node(s) {', '.join(unknown)}; "
+            f"known: {', '.join(sorted(NODES))}"
+        )
     if sim_camera and rig.simulated:
-        problems.append(f"{src}: --sim-camera drives a real coil driver, but the rig file says simulated = true; "
-                        "omit --sim-camera (the simulated rig simulates the driver too) or set simulated = false")
+        problems.append(
+            f"{src}: --sim-camera drives a real coil driver, but the rig file says simulated = true; "
+            "omit --sim-camera (the simulated rig simulates the driver too) or set simulated = false"
+        )
     if "link" in nodes and not rig.simulated:
         problems += _serial_problems(rig, src)
     problems += _bus_problems(rig, src, nodes)
@@ -57,26 +61,37 @@ def _serial_problems(rig: RigConfig, src: str) -> list[str]:
     if not port:
         return [f"{src}: serial.port is empty; set the coil driver's port (e.g. /dev/ttyACM0)"]
     if "://" not in port and not Path(port).exists():
-        return [f"{src}: serial.port {port}: no such device; plug the board in and give its port "
-                "(ls /dev/ttyACM* /dev/ttyUSB*)"]  # fmt: skip
+        return [
+            f"{src}: serial.port {port}: no such device; plug the board in and give its port "
+            "(ls /dev/ttyACM* /dev/ttyUSB*)"
+        ]
     return []
 
 
 def _bus_problems(rig: RigConfig, src: str, nodes: list[str]) -> list[str]:
     match = ENDPOINT.match(rig.bus.router)
     if not match:
-        return [f"{src}: bus.router {rig.bus.router!r} is not an endpoint like tcp/127.0.0.1:7447; fix [bus] router"]
+        return [
+            f"{src}: bus.router {rig.bus.router!r} is not an endpoint like tcp/127.0.0.1:7447; fix [bus] router"
+        ]
     problems = []
-    for key, path in (("access_control_file", rig.bus.access_control_file), ("credentials_file", rig.bus.credentials_file)):
+    for key, path in (
+        ("access_control_file", rig.bus.access_control_file),
+        ("credentials_file", rig.bus.credentials_file),
+    ):
         if path and not Path(path).is_file():
             problems.append(f"{src}: bus.{key} {path}: no such file; fix the path (docs/safety.md)")
     kind, host, port = match.groups()
     if kind == "tcp" and _in_use(host.strip("[]"), int(port)):
-        problems.append(f"{src}: bus.router {rig.bus.router}: the port is in use (another `cellbot up`?); stop it "
-                        "or choose another port")  # fmt: skip
+        problems.append(
+            f"{src}: bus.router {rig.bus.router}: the port is in use (another `cellbot up`?); stop it "
+            "or choose another port"
+        )
     if "dashboard" in nodes and rig.dashboard.port and _in_use(rig.dashboard.bind, rig.dashboard.port):
-        problems.append(f"{src}: dashboard.port {rig.dashboard.port} on {rig.dashboard.bind} is in use; stop what "
-                        "serves it or choose another port")  # fmt: skip
+        problems.append(
+            f"{src}: dashboard.port {rig.dashboard.port} on {rig.dashboard.bind} is in use; stop what "
+            "serves it or choose another port"
+        )
     return problems
 
 
@@ -100,8 +115,10 @@ def _writable(directory: str, where: str) -> list[str]:
     path = Path(directory).absolute()
     existing = next(p for p in (path, *path.parents) if p.exists())
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
-        return [f"{where} {directory}: cannot write there ({existing} is not a writable folder); give a folder "
-                "you can write to"]  # fmt: skip
+        return [
+            f"{where} {directory}: cannot write there ({existing} is not a writable folder); give a folder "
+            "you can write to"
+        ]
     return []
 
 
@@ -120,8 +137,10 @@ def _control_problems(rig: RigConfig, src: str) -> list[str]:
 
         problem = model_problem_for(rig, cfg.model)
         if problem:
-            return [f"{src}: control.model: {problem}; learn a model on this rig (collect circular, learn fit) or "
-                    "fix the path"]  # fmt: skip
+            return [
+                f"{src}: control.model: {problem}; learn a model on this rig (collect circular, learn fit) or "
+                "fix the path"
+            ]
     elif cfg.model:
         problems = _writable(str(Path(cfg.model).parent), f"{src}: control.model's folder")
         return problems

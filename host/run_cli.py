@@ -15,20 +15,32 @@ HOLDERS_SHOWN = 6  # `cellbot up` names at most this many processes in its way
 
 
 def register(sub) -> None:
-    up = sub.add_parser("up", help="run the rig: bus router, simulator (simulated rigs) and every node, with safe stop")
+    up = sub.add_parser(
+        "up", help="run the rig: bus router, simulator (simulated rigs) and every node, with safe stop"
+    )
     up.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
-    up.add_argument("--sim-camera", action="store_true",
-                    help="driver bring-up: the real coil driver on the rig's serial port, a simulated camera and "
-                         "cellbot that follow the field it reports (no microscope needed)")
+    up.add_argument(
+        "--sim-camera",
+        action="store_true",
+        help="driver bring-up: the real coil driver on the rig's serial port, a simulated camera and "
+        "cellbot that follow the field it reports (no microscope needed)",
+    )
     up.add_argument("--scenario", default=None, help="with --sim-camera: scenario file or shipped name")
     up.set_defaults(func=_up)
 
     status = sub.add_parser("status", help="show node health, firmware state and counters of a running rig")
     status.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
-    status.add_argument("--seconds", type=option(float, above=0.0, maximum=3600.0), default=1.0,
-                        help="how long to listen (default: 1)")
-    status.add_argument("--json", action="store_true",
-                        help="print one JSON object (supervisor, nodes, firmware, job) for scripts")  # fmt: skip
+    status.add_argument(
+        "--seconds",
+        type=option(float, above=0.0, maximum=3600.0),
+        default=1.0,
+        help="how long to listen (default: 1)",
+    )
+    status.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (supervisor, nodes, firmware, job) for scripts",
+    )
     status.set_defaults(func=_status)
 
     abort = sub.add_parser("abort", help="abort the workflow job a running rig's controller runs (field off)")
@@ -37,14 +49,23 @@ def register(sub) -> None:
 
     replay = sub.add_parser("replay", help="publish a recorded MCAP log back onto the bus")
     replay.add_argument("log", help="an .mcap file written by the recorder")
-    replay.add_argument("--rig", default=None, help="rig file whose bus to publish on (default: the simulated rig)")
-    replay.add_argument("--speed", type=option(float, minimum=0.0, maximum=1000.0), default=1.0,
-                        help="time factor; 0: as fast as possible (default: 1)")
-    replay.add_argument("--include-commands", action="store_true",
-                        help="also replay cmd/* and supervisor/status (never next to a live rig: it drives the coils)")
+    replay.add_argument(
+        "--rig", default=None, help="rig file whose bus to publish on (default: the simulated rig)"
+    )
+    replay.add_argument(
+        "--speed",
+        type=option(float, minimum=0.0, maximum=1000.0),
+        default=1.0,
+        help="time factor; 0: as fast as possible (default: 1)",
+    )
+    replay.add_argument(
+        "--include-commands",
+        action="store_true",
+        help="also replay cmd/* and supervisor/status (never next to a live rig: it drives the coils)",
+    )
     replay.add_argument("--as-router", action="store_true", help="be the bus router (when no rig is running)")
     replay.add_argument("--list", action="store_true", help="only print the log's topics and message counts")
-    replay.set_defaults(func=_replay)  # fmt: skip
+    replay.set_defaults(func=_replay)
 
 
 def _rig(args):
@@ -76,13 +97,19 @@ def _up(args) -> int:
     from .supervisor import Supervisor, supervised_nodes
 
     if args.scenario is not None and not args.sim_camera:
-        raise UserError("--scenario goes with --sim-camera (a simulated rig takes its scenario from [sim] scenario)")
+        raise UserError(
+            "--scenario goes with --sim-camera (a simulated rig takes its scenario from [sim] scenario)"
+        )
     rig = _rig(args)
     holders = rig_holders(rig, rig.source)  # first: with another stack running, nothing else matters
     if holders:
-        shown = "; ".join(str(h) for h in holders[:HOLDERS_SHOWN]) + ("; ..." if len(holders) > HOLDERS_SHOWN else "")
-        raise UserError(f"another stack holds this rig: {shown}. Stop it first "
-                        f"(kill {' '.join(str(h.pid) for h in holders)}), or give this rig other ports")  # fmt: skip
+        shown = "; ".join(str(h) for h in holders[:HOLDERS_SHOWN]) + (
+            "; ..." if len(holders) > HOLDERS_SHOWN else ""
+        )
+        raise UserError(
+            f"another stack holds this rig: {shown}. Stop it first "
+            f"(kill {' '.join(str(h.pid) for h in holders)}), or give this rig other ports"
+        )
     problems = rig_problems(rig, supervised_nodes(rig, args.sim_camera), sim_camera=args.sim_camera)
     if problems:
         raise UserError(f"{len(problems)} problem(s), nothing started:\n" + "\n".join(problems))
@@ -125,17 +152,34 @@ def _status(args) -> int:
 def status_record(rig, sup, fw, job, beats: dict, alive: dict) -> dict:
     """What `cellbot status --json` prints: null where nothing was heard."""
     names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
-    nodes = {name: {"state": _node_state(name, sup, alive), "loop_hz": beats[name].loop_hz if name in beats else None,
-                    "detail": beats[name].detail if name in beats else ""} for name in names}  # fmt: skip
-    fields = ("link", "state", "fault", "uptime_ms", "frequency_hz", "heading_rad", "amplitude", "counters", "detail")
+    nodes = {
+        name: {
+            "state": _node_state(name, sup, alive),
+            "loop_hz": beats[name].loop_hz if name in beats else None,
+            "detail": beats[name].detail if name in beats else "",
+        }
+        for name in names
+    }
+    fields = (
+        "link",
+        "state",
+        "fault",
+        "uptime_ms",
+        "frequency_hz",
+        "heading_rad",
+        "amplitude",
+        "counters",
+        "detail",
+    )
     return {
         "rig": rig.name,
         "router": rig.bus.router,
         "supervisor": None if sup is None else {"safe": sup.safe, "reason": sup.reason},
         "nodes": nodes,
         "firmware": None if fw is None else {k: getattr(fw, k) for k in fields},
-        "job": None if job is None else {k: getattr(job, k) for k in ("job_id", "kind", "state", "k", "total",
-                                                                      "log_path", "error")},  # fmt: skip
+        "job": None
+        if job is None
+        else {k: getattr(job, k) for k in ("job_id", "kind", "state", "k", "total", "log_path", "error")},
     }
 
 
@@ -156,8 +200,10 @@ def _abort(args) -> int:
         except JobFailed as exc:
             raise UserError(str(exc)) from None
     if reply is None:
-        raise UserError("the controller took the abort but did not confirm the job's end in time; "
-                        "check with `cellbot status`")  # fmt: skip
+        raise UserError(
+            "the controller took the abort but did not confirm the job's end in time; "
+            "check with `cellbot status`"
+        )
     print(f"aborted job {reply.job_id}; field off" if reply.accepted else f"nothing to abort: {reply.error}")
     return 0
 
@@ -168,7 +214,10 @@ def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
     if sup is None:
         lines.append("supervisor: not seen (is `cellbot up` running with this rig file?)")
     else:
-        lines.append(f"supervisor: {'SAFE STOP' if sup.safe else 'running'}" + (f" ({sup.reason})" if sup.reason else ""))
+        lines.append(
+            f"supervisor: {'SAFE STOP' if sup.safe else 'running'}"
+            + (f" ({sup.reason})" if sup.reason else "")
+        )
         lines += [f"warning: {node}: {text}" for node, text in sup.warnings.items()]
     names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))
     for name in names:
@@ -177,15 +226,20 @@ def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
         extra = f"{beat.loop_hz:6.1f} Hz  {beat.detail}" if beat else "no heartbeat"
         lines.append(f"  {name:<12} {state:<9} {extra}")
     if job is not None:
-        lines.append(f"job: {job.kind} {job.job_id} {job.state}" + (f" {job.k}/{job.total}" if job.total else "")
-                     + (f" ({job.error})" if job.error else ""))  # fmt: skip
+        lines.append(
+            f"job: {job.kind} {job.job_id} {job.state}"
+            + (f" {job.k}/{job.total}" if job.total else "")
+            + (f" ({job.error})" if job.error else "")
+        )
     if fw is None and alive.get("link"):
         lines.append("firmware: the link node runs but has published no FirmwareStatus yet")
     elif fw is None:
         lines.append("firmware: no FirmwareStatus (is the link running?)")
     else:
-        lines.append(f"firmware: link {fw.link}, state {fw.state}, fault {fw.fault}, uptime {fw.uptime_ms / 1000:.1f} s, "
-                     f"f {fw.frequency_hz:.2f} Hz heading {fw.heading_rad:.2f} rad amplitude {fw.amplitude:.2f}")  # fmt: skip
+        lines.append(
+            f"firmware: link {fw.link}, state {fw.state}, fault {fw.fault}, uptime {fw.uptime_ms / 1000:.1f} s, "
+            f"f {fw.frequency_hz:.2f} Hz heading {fw.heading_rad:.2f} rad amplitude {fw.amplitude:.2f}"
+        )
         for group, counters in fw.counters.items():
             lines.append(f"  {group}: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
         if fw.detail:
@@ -210,8 +264,9 @@ def _replay(args) -> int:
         rig = _rig(args)
         with Bus(rig.bus, "replay", as_router=args.as_router) as bus:
             time.sleep(BUS_SETTLE_S)  # let the session learn who subscribes before the first put
-            counts = replay(args.log, bus.put_raw, rig=rig.name, speed=args.speed,
-                            include_commands=args.include_commands)  # fmt: skip
+            counts = replay(
+                args.log, bus.put_raw, rig=rig.name, speed=args.speed, include_commands=args.include_commands
+            )
             time.sleep(BUS_SETTLE_S)  # deliver the last puts before the session closes
     except LogError as exc:
         raise UserError(str(exc)) from None

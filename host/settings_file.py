@@ -68,7 +68,9 @@ def option(kind: type = float, **bounds):
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if kind is int else 'a number'}"
+            ) from None
         try:
             check_value("value", value, **bounds)
         except ValueError as exc:

@@ -37,12 +37,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .bus.messages import Detection, FieldCommand, FirmwareStatus, NodeHeartbeat, OperatorStop, SupervisorStatus
+from .bus.messages import (
+    Detection,
+    FieldCommand,
+    FirmwareStatus,
+    NodeHeartbeat,
+    OperatorStop,
+    SupervisorStatus,
+)
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
-from .supervised_process import SUPERVISOR_PID_ENV
 from .nodes.link import PORT_ENV
 from .rig import RigConfig, SafetySettings
+from .supervised_process import SUPERVISOR_PID_ENV
 
 log = logging.getLogger("cellbot.supervisor")
 
@@ -199,14 +206,18 @@ def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[l
     args = ["sim", "--rig", rig_file, "--bus", "peer"]
     if follow_scenario is None:
         return args, "serial port:"
-    return args + ["--follow-driver"] + (["--scenario", follow_scenario] if follow_scenario else []), "following:"
+    return args + ["--follow-driver"] + (
+        ["--scenario", follow_scenario] if follow_scenario else []
+    ), "following:"
 
 
 def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
     """A child that follows this process (env SUPERVISOR_PID_ENV) and ignores SIGINT: Python
     keeps an ignored SIGINT ignored, so a Ctrl-C in the terminal reaches the supervisor alone."""
     with _sigint_ignored():
-        return subprocess.Popen(cellbot_command(*args), env={**env, SUPERVISOR_PID_ENV: str(os.getpid())}, **popen)
+        return subprocess.Popen(
+            cellbot_command(*args), env={**env, SUPERVISOR_PID_ENV: str(os.getpid())}, **popen
+        )
 
 
 @contextlib.contextmanager
@@ -225,11 +236,15 @@ def _sigint_ignored():
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-def wait_for_simulator(proc: subprocess.Popen, ready: str, stopping: threading.Event, *, log_file=None) -> str | None:
+def wait_for_simulator(
+    proc: subprocess.Popen, ready: str, stopping: threading.Event, *, log_file=None
+) -> str | None:
     """What `cellbot sim` prints after `ready` (the pty path; its output goes on to the log), or
     None when `stopping` is set first. RuntimeError when it exits or stays silent."""
     lines: queue.Queue = queue.Queue()
-    threading.Thread(target=_copy_lines, args=(proc.stdout, lines, log_file or sys.stdout, ready), daemon=True).start()
+    threading.Thread(
+        target=_copy_lines, args=(proc.stdout, lines, log_file or sys.stdout, ready), daemon=True
+    ).start()
     deadline = time.monotonic() + SIM_START_TIMEOUT_S
     seen: list[str] = []
     while time.monotonic() < deadline and not stopping.is_set():
@@ -294,8 +309,12 @@ class Supervisor:
         with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
             self._events = Inbox(10_000)
             bus.watch_alive(lambda node, alive: self._events.put(("alive", node, alive)))
-            bus.subscribe(NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, m.warning)))
-            bus.subscribe(Detection, callback=lambda m: self._events.put(("detection", m.found, m.lost_frames)))
+            bus.subscribe(
+                NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, m.warning))
+            )
+            bus.subscribe(
+                Detection, callback=lambda m: self._events.put(("detection", m.found, m.lost_frames))
+            )
             bus.subscribe(FirmwareStatus, callback=lambda m: self._events.put(("firmware", m.link, m.detail)))
             bus.subscribe(OperatorStop, callback=lambda m: self._events.put(("operator", m.stop, m.source)))
             self._status = bus.publisher(SupervisorStatus)
@@ -313,8 +332,9 @@ class Supervisor:
         env = dict(os.environ)
         if self.sim_camera is not None or self.rig.simulated:
             args, ready = simulator_args(self.rig_file, self.sim_camera)
-            self.children["sim"] = start_child(args, env, stdout=subprocess.PIPE, stderr=self.log_file, text=True,
-                                               bufsize=1)  # fmt: skip
+            self.children["sim"] = start_child(
+                args, env, stdout=subprocess.PIPE, stderr=self.log_file, text=True, bufsize=1
+            )
             said = wait_for_simulator(self.children["sim"], ready, self.stopping, log_file=self.log_file)
             if said is None:
                 return
@@ -326,8 +346,9 @@ class Supervisor:
         for name in self.nodes:
             if self.stopping.is_set():
                 return
-            self.children[name] = start_child(["node", name, "--rig", self.rig_file], env,
-                                              stdout=self.log_file, stderr=self.log_file)  # fmt: skip
+            self.children[name] = start_child(
+                ["node", name, "--rig", self.rig_file], env, stdout=self.log_file, stderr=self.log_file
+            )
             log.info("started node %s (pid %d)", name, self.children[name].pid)
 
     def _watch(self) -> None:
@@ -344,7 +365,9 @@ class Supervisor:
                     self.monitor.exited(name, f"exit code {code}")
             verdict = self.monitor.evaluate(now)
             if verdict.safe != self.verdict.safe or verdict.reason != self.verdict.reason:
-                log.warning("%s: %s", "SAFE STOP" if verdict.safe else "running", verdict.reason or "all rules hold")
+                log.warning(
+                    "%s: %s", "SAFE STOP" if verdict.safe else "running", verdict.reason or "all rules hold"
+                )
                 self.verdict = verdict
                 self._publish(verdict)
                 next_status_s = now + period_s
@@ -374,7 +397,9 @@ class Supervisor:
         self._status.put(self._status_message(verdict))
 
     def _status_message(self, verdict: Verdict) -> SupervisorStatus:
-        return SupervisorStatus(safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes, warnings=self.monitor.warnings)
+        return SupervisorStatus(
+            safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes, warnings=self.monitor.warnings
+        )
 
     def _shutdown(self) -> None:
         self._publish(Verdict(True, "supervisor shutting down", self.verdict.nodes))

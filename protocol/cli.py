@@ -22,7 +22,9 @@ def _decode(args) -> int:
     try:
         data = bytes.fromhex("".join(args.hex))
     except ValueError as exc:
-        raise p.ProtocolError(f"not hex: {exc}; give the frame's bytes as hex, e.g. '00 04 01 10 07'") from None
+        raise p.ProtocolError(
+            f"not hex: {exc}; give the frame's bytes as hex, e.g. '00 04 01 10 07'"
+        ) from None
     if not data.endswith(b"\x00"):
         data += b"\x00"
     bad = 0
@@ -37,12 +39,17 @@ def _decode(args) -> int:
 
 
 def _info(args) -> int:
-    print(json.dumps({
-        "protocol_version": p.PROTOCOL_VERSION,
-        "definitions_hash": f"0x{p.DEFINITIONS_HASH:08X}",
-        "definitions_text": DEFINITIONS.canonical_text,  # SPEC 9: what the hash is the CRC-32 of
-        "max_payload_bytes": p.MAX_PAYLOAD_BYTES,
-        "max_frame_bytes": p.MAX_FRAME_BYTES,
-        "messages": {cls.DEF.name: f"0x{cls.DEF.id:02X}" for cls in p.MESSAGE_CLASSES.values()},
-    }, indent=1))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "protocol_version": p.PROTOCOL_VERSION,
+                "definitions_hash": f"0x{p.DEFINITIONS_HASH:08X}",
+                "definitions_text": DEFINITIONS.canonical_text,  # SPEC 9: what the hash is the CRC-32 of
+                "max_payload_bytes": p.MAX_PAYLOAD_BYTES,
+                "max_frame_bytes": p.MAX_FRAME_BYTES,
+                "messages": {cls.DEF.name: f"0x{cls.DEF.id:02X}" for cls in p.MESSAGE_CLASSES.values()},
+            },
+            indent=1,
+        )
+    )
     return 0

@@ -113,7 +113,9 @@ class Message:
 
 def _make_class(mdef: MessageDef) -> type[Message]:
     specs = [(f.name, tuple if f.count > 1 else (float if f.is_float else int)) for f in mdef.fields]
-    cls = make_dataclass(_class_name(mdef.name), specs, bases=(Message,), frozen=True, namespace={"DEF": mdef})
+    cls = make_dataclass(
+        _class_name(mdef.name), specs, bases=(Message,), frozen=True, namespace={"DEF": mdef}
+    )
     cls.__doc__ = mdef.doc
     cls.__module__ = __name__
     return cls
@@ -122,11 +124,35 @@ def _make_class(mdef: MessageDef) -> type[Message]:
 MESSAGE_CLASSES: dict[int, type[Message]] = {m.id: _make_class(m) for m in DEFINITIONS.messages}
 globals().update({cls.__name__: cls for cls in MESSAGE_CLASSES.values()})
 __all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
-    "Packet", "encode", "decode_frame", "StreamDecoder", "validate", "crc16", "ProtocolError",
-    "State", "ErrorCode", "Fault", "Capability", "PROTOCOL_VERSION", "DEFINITIONS_HASH",
-    "MAX_FRAME_BYTES", "MAX_PAYLOAD_BYTES", "DEFAULT_CONFIG", "raw_frame", "message_class", "Message", "MESSAGE_CLASSES",
-    "FramingError", "FrameTooLong", "CrcError", "BadVersion", "UnknownMessage", "BadLength", "NotFinite", "OutOfRange",
-]  # fmt: skip
+    "Packet",
+    "encode",
+    "decode_frame",
+    "StreamDecoder",
+    "validate",
+    "crc16",
+    "ProtocolError",
+    "State",
+    "ErrorCode",
+    "Fault",
+    "Capability",
+    "PROTOCOL_VERSION",
+    "DEFINITIONS_HASH",
+    "MAX_FRAME_BYTES",
+    "MAX_PAYLOAD_BYTES",
+    "DEFAULT_CONFIG",
+    "raw_frame",
+    "message_class",
+    "Message",
+    "MESSAGE_CLASSES",
+    "FramingError",
+    "FrameTooLong",
+    "CrcError",
+    "BadVersion",
+    "UnknownMessage",
+    "BadLength",
+    "NotFinite",
+    "OutOfRange",
+]
 
 
 def message_class(name: str) -> type[Message]:
@@ -155,7 +181,11 @@ def validate(msg: Message, seq: int | None = None) -> None:
     checks 6 then 7), so the error does not depend on the order of the fields.
     """
     mdef = msg.DEF
-    values = [(f, v) for f in mdef.fields for v in (getattr(msg, f.name) if f.count > 1 else (getattr(msg, f.name),))]
+    values = [
+        (f, v)
+        for f in mdef.fields
+        for v in (getattr(msg, f.name) if f.count > 1 else (getattr(msg, f.name),))
+    ]
     for f, v in values:
         if f.is_float and not math.isfinite(v):
             raise NotFinite(f"{mdef.name}.{f.name} is {v}, must be finite", seq, mdef.id)
@@ -209,7 +239,9 @@ def decode_frame(frame: bytes, *, check: bool = True) -> Packet:
     if mdef is None:
         raise UnknownMessage(f"unknown message id 0x{msg_id:02X}", seq, msg_id)
     if len(payload) != mdef.payload_size:
-        raise BadLength(f"{mdef.name} payload is {len(payload)} bytes, expected {mdef.payload_size}", seq, msg_id)
+        raise BadLength(
+            f"{mdef.name} payload is {len(payload)} bytes, expected {mdef.payload_size}", seq, msg_id
+        )
     msg = _parse(mdef, payload)
     if check:
         validate(msg, seq)

@@ -82,7 +82,9 @@ class Definitions:
     @cached_property
     def canonical_text(self) -> str:
         """SPEC 9's canonical text of the definitions: any id, name, type, count or limit shows in it."""
-        return f"v{self.version};" + ";".join(m.canonical() for m in sorted(self.messages, key=lambda m: m.id))
+        return f"v{self.version};" + ";".join(
+            m.canonical() for m in sorted(self.messages, key=lambda m: m.id)
+        )
 
     @cached_property
     def hash(self) -> int:
@@ -124,8 +126,9 @@ def load(path: Path = DEFINITION_FILE) -> Definitions:
         )
         messages.append(MessageDef(m["name"], m["id"], m["direction"], m.get("doc", ""), fields))
     defaults = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.get("default_config", {}).items()}
-    defs = Definitions(proto["version"], proto["max_payload_bytes"], proto["header_bytes"], tuple(messages), enums,
-                       defaults)
+    defs = Definitions(
+        proto["version"], proto["max_payload_bytes"], proto["header_bytes"], tuple(messages), enums, defaults
+    )
     _check(defs)
     return defs
 

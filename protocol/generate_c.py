@@ -18,10 +18,19 @@ from pathlib import Path
 
 from .definition import DEFINITIONS, Definitions, FieldDef, MessageDef
 
-HEADER_PATH = Path(__file__).resolve().parents[1] / "firmware" / "arduino_mega" / "src" / "protocol_messages.h"
+HEADER_PATH = (
+    Path(__file__).resolve().parents[1] / "firmware" / "arduino_mega" / "src" / "protocol_messages.h"
+)
 
-C_TYPES = {"u8": "uint8_t", "u16": "uint16_t", "u32": "uint32_t", "i8": "int8_t", "i16": "int16_t",
-           "i32": "int32_t", "f32": "float"}  # fmt: skip
+C_TYPES = {
+    "u8": "uint8_t",
+    "u16": "uint16_t",
+    "u32": "uint32_t",
+    "i8": "int8_t",
+    "i16": "int16_t",
+    "i32": "int32_t",
+    "f32": "float",
+}
 
 
 def _c_literal(f: FieldDef, value: float) -> str:
@@ -37,14 +46,18 @@ def _struct(m: MessageDef) -> list[str]:
         units = f"  /* {f.units} */" if f.units else ""
         lines.append(f"    {C_TYPES[f.type]} {f.name}{dims};{units}")
     lines.append(f"}} cb_{m.name.lower()}_t;")
-    lines.append(f"CB_STATIC_ASSERT(sizeof(cb_{m.name.lower()}_t) == {m.payload_size}, {m.name.lower()}_size);")
+    lines.append(
+        f"CB_STATIC_ASSERT(sizeof(cb_{m.name.lower()}_t) == {m.payload_size}, {m.name.lower()}_size);"
+    )
     return lines
 
 
 def _defaults(defs: Definitions) -> list[str]:
     """The driver's configuration after reset ([default_config], SPEC 7.4), one macro per SET_CONFIG field."""
     fields = {f.name: f for f in defs.by_name["SET_CONFIG"].fields}
-    lines = ["/* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */"]
+    lines = [
+        "/* Driver configuration after reset or with corrupt storage (messages.toml [default_config]) */"
+    ]
     for name, value in defs.default_config.items():
         f = fields[name]
         text = "{" + ", ".join(_c_literal(f, v) for v in value) + "}" if f.count > 1 else _c_literal(f, value)
@@ -80,7 +93,9 @@ def _check_function(m: MessageDef) -> list[str]:
         lines += _element_loops(m, f, "if (!cb_f32_is_finite({v})) return CB_ERROR_NOT_FINITE;")
     for f in limited:
         prefix = f"CB_{m.name}_{f.name.upper()}"
-        lines += _element_loops(m, f, f"if ({{v}} < {prefix}_MIN || {{v}} > {prefix}_MAX) return CB_ERROR_OUT_OF_RANGE;")
+        lines += _element_loops(
+            m, f, f"if ({{v}} < {prefix}_MIN || {{v}} > {prefix}_MAX) return CB_ERROR_OUT_OF_RANGE;"
+        )
     if not floats and not limited:
         lines.append("    (void)m;")
     lines += ["    return CB_ERROR_NONE;", "}"]
@@ -180,7 +195,9 @@ def render(defs: Definitions = DEFINITIONS) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--output", type=Path, default=HEADER_PATH, help="header to write (default: the firmware's)")
+    parser.add_argument(
+        "--output", type=Path, default=HEADER_PATH, help="header to write (default: the firmware's)"
+    )
     parser.add_argument("--check", action="store_true", help="only check that the header is up to date")
     args = parser.parse_args(argv)
     text = render()

@@ -38,23 +38,46 @@ EXAMPLES: dict[str, dict] = {
     "SAVE_CONFIG": {},
     "GET_FIELD_SAMPLE": {},
     "INFO": dict(
-        protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
-        definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=63, coil_count=6,
-        f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
+        protocol_version=1,
+        firmware_major=0,
+        firmware_minor=1,
+        firmware_patch=0,
+        definitions_hash=p.DEFINITIONS_HASH,
+        rig_id=0,
+        capabilities=63,
+        coil_count=6,
+        f_max_hz=20.0,
+        amplitude_max=1.0,
+        watchdog_timeout_ms=500,
+        telemetry_period_ms=100,
         synthesis_rate_hz=8000,
-    ),  # fmt: skip
+    ),
     "CONFIG": DEFAULT_CONFIG,
     "ACK": dict(ack_seq=41, ack_msg_id=0x10),
     "NACK": dict(ack_seq=42, ack_msg_id=0x10, error=int(p.ErrorCode.OUT_OF_RANGE)),
     "STATUS": dict(
-        state=1, fault=0, last_seq=41, uptime_ms=123456, frequency_hz=2.5, heading_rad=0.75,
-        amplitude=0.5, frames_ok=1000, crc_errors=2, framing_errors=3, rejected=4,
-        watchdog_trips=1, isr_load_permille=112, replies_dropped=0,
-    ),  # fmt: skip
+        state=1,
+        fault=0,
+        last_seq=41,
+        uptime_ms=123456,
+        frequency_hz=2.5,
+        heading_rad=0.75,
+        amplitude=0.5,
+        frames_ok=1000,
+        crc_errors=2,
+        framing_errors=3,
+        rejected=4,
+        watchdog_trips=1,
+        isr_load_permille=112,
+        replies_dropped=0,
+    ),
     "FIELD_SAMPLE": dict(
-        tick=80000, phase=0x40000000, watchdog_trip_tick=0, driven_coils=0x3F,
+        tick=80000,
+        phase=0x40000000,
+        watchdog_trip_tick=0,
+        driven_coils=0x3F,
         duty=(0.25, -0.25, 0.5, -0.5, 0.0, -0.0),
-    ),  # fmt: skip
+    ),
 }
 
 SYNTHESIS_RATE_HZ = 8000  # the reference firmware's R (SPEC 7.3)
@@ -64,13 +87,20 @@ SYNTHESIS_CASES = [
     ("default_quarter_turn", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 800),
     ("default_long", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 12345),
     ("chirality_minus", {"chirality": -1}, dict(frequency_hz=7.0, heading_rad=-2.0, amplitude=0.8), 3001),
-    ("gains_signs_and_a_disabled_coil",
-     {"coil_gain": (0.5, 0.75, 1.0, 0.25, 0.875, 0.625), "coil_sign": (-1, 1, 0, -1, 1, 1)},
-     dict(frequency_hz=3.25, heading_rad=1.25, amplitude=1.0), 2222),
-    ("f_max_100_wraps", {"f_max_hz": 100.0}, dict(frequency_hz=100.0, heading_rad=3.0, amplitude=0.375), 59999),
+    (
+        "gains_signs_and_a_disabled_coil",
+        {"coil_gain": (0.5, 0.75, 1.0, 0.25, 0.875, 0.625), "coil_sign": (-1, 1, 0, -1, 1, 1)},
+        dict(frequency_hz=3.25, heading_rad=1.25, amplitude=1.0),
+        2222,
+    ),
+    (
+        "f_max_100_wraps",
+        {"f_max_hz": 100.0},
+        dict(frequency_hz=100.0, heading_rad=3.0, amplitude=0.375),
+        59999,
+    ),
     ("slow_heading_pi", {}, dict(frequency_hz=0.125, heading_rad=3.140625, amplitude=0.625), 40000),
-]  # fmt: skip
-
+]
 
 
 def _fields(msg: p.Message) -> dict:
@@ -97,7 +127,12 @@ def _with_crc(body: bytes) -> bytes:
 def _bad(name: str, frame: bytes | str, error: type[p.ProtocolError], why: str) -> dict:
     hexed = frame if isinstance(frame, str) else frame.hex()
     nack = None if error.error is None else int(error.error)
-    return {"name": name, "why": why, "frame_hex": hexed, "expect": {"ok": False, "error": error.__name__, "nack": nack}}
+    return {
+        "name": name,
+        "why": why,
+        "frame_hex": hexed,
+        "expect": {"ok": False, "error": error.__name__, "nack": nack},
+    }
 
 
 def _malformed() -> list[dict]:
@@ -109,31 +144,74 @@ def _malformed() -> list[dict]:
     flipped[5] ^= 0x01
     too_long = bytes(range(1, 255)) * 2
     return [
-        _bad("bad_crc", _wire(bytes(flipped)), p.CrcError, "one payload bit flipped after the CRC was computed"),
-        _bad("truncated", _wire(good_raw[:-3]), p.CrcError, "last three bytes missing: CRC no longer matches"),
+        _bad(
+            "bad_crc", _wire(bytes(flipped)), p.CrcError, "one payload bit flipped after the CRC was computed"
+        ),
+        _bad(
+            "truncated", _wire(good_raw[:-3]), p.CrcError, "last three bytes missing: CRC no longer matches"
+        ),
         _bad("too_short", _wire(b"\x01\x10\x07"), p.FramingError, "three bytes: shorter than header + CRC"),
-        _bad("bad_cobs", "0005010203" + "00", p.FramingError, "COBS code byte promises more bytes than the frame has"),
-        _bad("oversize", _wire(too_long[: DEFINITIONS.max_raw_frame_bytes + 10]), p.FrameTooLong,
-             "longer than the longest valid frame"),
-        _bad("wrong_version", _wire(_with_crc(header.pack(2, roll_id, 7) + good_raw[4:-2])), p.BadVersion,
-             "protocol version 2 in the header"),
-        _bad("unknown_id", _wire(_with_crc(header.pack(1, 0x7F, 7))), p.UnknownMessage, "message id 0x7F is not defined"),
-        _bad("bad_length", _wire(_with_crc(header.pack(1, roll_id, 7) + good_raw[4:-6])), p.BadLength,
-             "SET_ROLLING with 8 payload bytes instead of 12"),
-        _bad("nan_frequency", _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", math.nan, 0.0, 0.5))),
-             p.NotFinite, "frequency_hz is NaN"),
-        _bad("inf_heading", _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, math.inf, 0.5))),
-             p.NotFinite, "heading_rad is +infinity"),
-        _bad("frequency_out_of_range",
-             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 150.0, 0.0, 0.5))),
-             p.OutOfRange, "frequency_hz 150 above the message limit 100"),
-        _bad("amplitude_out_of_range",
-             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, 0.0, 1.5))),
-             p.OutOfRange, "amplitude 1.5 above 1"),
-        _bad("negative_frequency",
-             _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", -1.0, 0.0, 0.5))),
-             p.OutOfRange, "frequency_hz below 0"),
-    ]  # fmt: skip
+        _bad(
+            "bad_cobs",
+            "0005010203" + "00",
+            p.FramingError,
+            "COBS code byte promises more bytes than the frame has",
+        ),
+        _bad(
+            "oversize",
+            _wire(too_long[: DEFINITIONS.max_raw_frame_bytes + 10]),
+            p.FrameTooLong,
+            "longer than the longest valid frame",
+        ),
+        _bad(
+            "wrong_version",
+            _wire(_with_crc(header.pack(2, roll_id, 7) + good_raw[4:-2])),
+            p.BadVersion,
+            "protocol version 2 in the header",
+        ),
+        _bad(
+            "unknown_id",
+            _wire(_with_crc(header.pack(1, 0x7F, 7))),
+            p.UnknownMessage,
+            "message id 0x7F is not defined",
+        ),
+        _bad(
+            "bad_length",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + good_raw[4:-6])),
+            p.BadLength,
+            "SET_ROLLING with 8 payload bytes instead of 12",
+        ),
+        _bad(
+            "nan_frequency",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", math.nan, 0.0, 0.5))),
+            p.NotFinite,
+            "frequency_hz is NaN",
+        ),
+        _bad(
+            "inf_heading",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, math.inf, 0.5))),
+            p.NotFinite,
+            "heading_rad is +infinity",
+        ),
+        _bad(
+            "frequency_out_of_range",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 150.0, 0.0, 0.5))),
+            p.OutOfRange,
+            "frequency_hz 150 above the message limit 100",
+        ),
+        _bad(
+            "amplitude_out_of_range",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", 1.0, 0.0, 1.5))),
+            p.OutOfRange,
+            "amplitude 1.5 above 1",
+        ),
+        _bad(
+            "negative_frequency",
+            _wire(_with_crc(header.pack(1, roll_id, 7) + struct.pack("<3f", -1.0, 0.0, 0.5))),
+            p.OutOfRange,
+            "frequency_hz below 0",
+        ),
+    ]
 
 
 def _synthesis(name: str, changes: dict, command: dict, ticks: int) -> dict:
@@ -143,11 +221,19 @@ def _synthesis(name: str, changes: dict, command: dict, ticks: int) -> dict:
     phase = synthesis.phase_after(0, increment, ticks)
     duty = synthesis.rolling_duties(cfg, phase, command["heading_rad"], command["amplitude"])
     return {
-        "name": name, "config": _fields(cfg), "command": {"message": "SET_ROLLING", **command},
-        "synthesis_rate_hz": SYNTHESIS_RATE_HZ, "start_phase": 0, "ticks": ticks,
-        "expect": {"phase_increment": increment, "phase": phase, "duty": [round(float(d), 9) for d in duty],
-                   "duty_tolerance": synthesis.DUTY_TOLERANCE},
-    }  # fmt: skip
+        "name": name,
+        "config": _fields(cfg),
+        "command": {"message": "SET_ROLLING", **command},
+        "synthesis_rate_hz": SYNTHESIS_RATE_HZ,
+        "start_phase": 0,
+        "ticks": ticks,
+        "expect": {
+            "phase_increment": increment,
+            "phase": phase,
+            "duty": [round(float(d), 9) for d in duty],
+            "duty_tolerance": synthesis.DUTY_TOLERANCE,
+        },
+    }
 
 
 def build() -> dict:

@@ -61,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     new = render_spec(text)
     if args.check:
         if new != text:
-            print(f"{SPEC_FILE}: tables are stale: run python -m cellbot.protocol.spec_tables", file=sys.stderr)
+            print(
+                f"{SPEC_FILE}: tables are stale: run python -m cellbot.protocol.spec_tables", file=sys.stderr
+            )
             return 1
         return 0
     SPEC_FILE.write_text(new)

@@ -60,7 +60,9 @@ def static_duties(config, bx: float, by: float, bz: float) -> np.ndarray:
     return coil_duties([[bx, by, bz]], config.coil_gain, config.coil_sign)[0]
 
 
-def ticks_taking_effect(before: int, after: int, ticks: int, old_increment: int, new_increment: int) -> int | None:
+def ticks_taking_effect(
+    before: int, after: int, ticks: int, old_increment: int, new_increment: int
+) -> int | None:
     """How many of `ticks` ran the old increment, if `after` follows `before` phase-continuously.
 
     A command change between two samples `ticks` apart leaves after = before + k*old + (ticks-k)*new

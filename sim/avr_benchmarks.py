@@ -34,7 +34,11 @@ def _rolling_firmware(duration_s: float, **paths) -> tuple[AvrFirmware, p.Status
         seq += 1
         fw.advance_to(t)
         fw.write(p.encode(p.Heartbeat(), seq))
-        statuses += [x.message for x in decoder.feed(fw.read()) if isinstance(x, p.Packet) and isinstance(x.message, p.Status)]
+        statuses += [
+            x.message
+            for x in decoder.feed(fw.read())
+            if isinstance(x, p.Packet) and isinstance(x.message, p.Status)
+        ]
     return fw, statuses[-1]
 
 
@@ -73,7 +77,9 @@ def bench_uart_rx_isr(quick: bool) -> dict:
         fw.advance_to(0.01)
         n = 50 if quick else 500
         for seq in range(n):
-            fw.write(p.encode(p.SetRolling(frequency_hz=2.0, heading_rad=(0.1 * seq) % 6.0, amplitude=0.5), seq))
+            fw.write(
+                p.encode(p.SetRolling(frequency_hz=2.0, heading_rad=(0.1 * seq) % 6.0, amplitude=0.5), seq)
+            )
             fw.advance_to(fw.time_s + 0.003)
             fw.read()
         rx = fw.stats().uart_rx
@@ -100,8 +106,13 @@ def bench_reply_latency(quick: bool) -> dict:
         fw.advance_to(0.02)
         from .emulator import DEFAULT_CONFIG
 
-        cases = {"HELLO": p.Hello(), "SET_ROLLING": p.SetRolling(frequency_hz=2.0, heading_rad=0.5, amplitude=0.5),
-                 "HEARTBEAT": p.Heartbeat(), "SET_CONFIG": DEFAULT_CONFIG, "STOP": p.Stop()}  # fmt: skip
+        cases = {
+            "HELLO": p.Hello(),
+            "SET_ROLLING": p.SetRolling(frequency_hz=2.0, heading_rad=0.5, amplitude=0.5),
+            "HEARTBEAT": p.Heartbeat(),
+            "SET_CONFIG": DEFAULT_CONFIG,
+            "STOP": p.Stop(),
+        }
         repeats = 5 if quick else 30
         seq = 0
         for name, msg in cases.items():
@@ -114,7 +125,11 @@ def bench_reply_latency(quick: bool) -> dict:
                 got, decoder = [], p.StreamDecoder()
                 while not got:
                     fw.advance_to(fw.time_s + 50e-6)
-                    got = [x for x in decoder.feed(fw.read()) if isinstance(x, p.Packet) and not isinstance(x.message, p.Status)]
+                    got = [
+                        x
+                        for x in decoder.feed(fw.read())
+                        if isinstance(x, p.Packet) and not isinstance(x.message, p.Status)
+                    ]
                 samples.append(fw.time_s - end)
                 if name == "SET_ROLLING":  # leave ACTIVE so SET_CONFIG is accepted
                     seq += 1
@@ -131,11 +146,18 @@ def bench_reply_latency(quick: bool) -> dict:
 
 def bench_flash_ram(quick: bool) -> dict:
     """Flash and static RAM of the ELF (avr-size)."""
-    text = subprocess.run(["avr-size", "-A", str(FIRMWARE_PATH)], capture_output=True, text=True, check=True).stdout
+    text = subprocess.run(
+        ["avr-size", "-A", str(FIRMWARE_PATH)], capture_output=True, text=True, check=True
+    ).stdout
     sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^\.(\w+)\s+(\d+)", text, re.M)}
     flash = sizes.get("text", 0) + sizes.get("data", 0)
     ram = sizes.get("data", 0) + sizes.get("bss", 0) + sizes.get("noinit", 0)
-    return {"flash_bytes": flash, "flash_share": flash / 262144, "ram_static_bytes": ram, "ram_share": ram / 8192}
+    return {
+        "flash_bytes": flash,
+        "flash_share": flash / 262144,
+        "ram_static_bytes": ram,
+        "ram_share": ram / 8192,
+    }
 
 
 def bench_simulation_speed(quick: bool) -> dict:
@@ -163,7 +185,11 @@ def bench_pty_reply_latency(quick: bool) -> dict:
     from .avr_firmware import AvrFirmwarePty
 
     repeats = 200 if quick else 1000
-    wire_s = (len(p.encode(p.Heartbeat(), 1)) + len(p.encode(p.Ack(ack_seq=1, ack_msg_id=0x13), 1))) * 11 / SPEC_BAUD
+    wire_s = (
+        (len(p.encode(p.Heartbeat(), 1)) + len(p.encode(p.Ack(ack_seq=1, ack_msg_id=0x13), 1)))
+        * 11
+        / SPEC_BAUD
+    )
     load_1min = os.getloadavg()[0]
     with AvrFirmwarePty(realtime=True, duties=False) as fw:  # never reads duties
         port = serial.Serial(fw.path, SPEC_BAUD, timeout=0)
@@ -177,7 +203,11 @@ def bench_pty_reply_latency(quick: bool) -> dict:
                 if not data:
                     time.sleep(50e-6)
                     continue
-                got += [x.message for x in decoder.feed(data) if isinstance(x, p.Packet) and isinstance(x.message, p.Ack)]
+                got += [
+                    x.message
+                    for x in decoder.feed(data)
+                    if isinstance(x, p.Packet) and isinstance(x.message, p.Ack)
+                ]
             return got
 
         time.sleep(0.3)
@@ -199,13 +229,21 @@ def bench_pty_reply_latency(quick: bool) -> dict:
         statuses = []
         end = time.monotonic() + 1.0
         while not statuses and time.monotonic() < end:
-            statuses = [x.message for x in decoder.feed(port.read(4096)) if isinstance(x, p.Packet)
-                        and isinstance(x.message, p.Status)]  # fmt: skip
+            statuses = [
+                x.message
+                for x in decoder.feed(port.read(4096))
+                if isinstance(x, p.Packet) and isinstance(x.message, p.Status)
+            ]
             time.sleep(0.01)
         port.close()
     samples_us = np.array(samples) * 1e6
-    return {"answers": len(samples), "round_trip_minus_wire_median_us": float(np.median(samples_us)),
-            "round_trip_minus_wire_p99_us": float(np.percentile(samples_us, 99)),
-            "share_over_5ms": float(np.mean(samples_us > 5000.0)), "load_1min": load_1min,
-            "burst_heartbeats": 50, "burst_acks": burst_acks,
-            "burst_replies_dropped": getattr(statuses[-1], "replies_dropped", None) if statuses else None}  # fmt: skip
+    return {
+        "answers": len(samples),
+        "round_trip_minus_wire_median_us": float(np.median(samples_us)),
+        "round_trip_minus_wire_p99_us": float(np.percentile(samples_us, 99)),
+        "share_over_5ms": float(np.mean(samples_us > 5000.0)),
+        "load_1min": load_1min,
+        "burst_heartbeats": 50,
+        "burst_acks": burst_acks,
+        "burst_replies_dropped": getattr(statuses[-1], "replies_dropped", None) if statuses else None,
+    }

@@ -58,11 +58,20 @@ def _parse_stats(line: str) -> HarnessStats:
     values = dict(item.split("=", 1) for item in line.split()[1:])
 
     def isr(name: str) -> IsrFigures:
-        return IsrFigures(int(values[f"{name}_count"]), int(values[f"{name}_min"]), int(values[f"{name}_max"]),
-                          float(values[f"{name}_mean"]))  # fmt: skip
+        return IsrFigures(
+            int(values[f"{name}_count"]),
+            int(values[f"{name}_min"]),
+            int(values[f"{name}_max"]),
+            float(values[f"{name}_mean"]),
+        )
 
-    return HarnessStats(int(values["cycle"]), int(values["synthesis_rate_hz"]), isr("synthesis"), isr("uart_rx"),
-                        isr("uart_udre"))  # fmt: skip
+    return HarnessStats(
+        int(values["cycle"]),
+        int(values["synthesis_rate_hz"]),
+        isr("synthesis"),
+        isr("uart_rx"),
+        isr("uart_udre"),
+    )
 
 
 def _require(path: Path, what: str) -> Path:
@@ -117,8 +126,9 @@ class _Harness:
 
     def __init__(self, args: list[str], timeout_s: float, pass_fds: tuple[int, ...] = ()):
         self._log = tempfile.TemporaryFile()
-        self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
-                                        pass_fds=pass_fds)  # fmt: skip
+        self.process = subprocess.Popen(
+            args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, pass_fds=pass_fds
+        )
         self.pipe = _Pipe(self.process.stdout.fileno(), timeout_s)
 
     def send(self, text: str) -> None:
@@ -155,10 +165,21 @@ class AvrFirmware(DriverBackend):
     emulator's saved configuration; None: erased at every start).
     """
 
-    def __init__(self, *, elf_path: Path | str = FIRMWARE_PATH, harness_path: Path | str = HARNESS_PATH,
-                 timeout_s: float = 60.0, config_path: Path | str | None = None):  # fmt: skip
-        args = [str(_require(Path(harness_path), "harness")), "--mode", "lockstep", *_eeprom_args(config_path),
-                str(_require(Path(elf_path), "firmware"))]  # fmt: skip
+    def __init__(
+        self,
+        *,
+        elf_path: Path | str = FIRMWARE_PATH,
+        harness_path: Path | str = HARNESS_PATH,
+        timeout_s: float = 60.0,
+        config_path: Path | str | None = None,
+    ):
+        args = [
+            str(_require(Path(harness_path), "harness")),
+            "--mode",
+            "lockstep",
+            *_eeprom_args(config_path),
+            str(_require(Path(elf_path), "firmware")),
+        ]
         super().__init__()
         self._harness = _Harness(args, timeout_s)
 
@@ -206,13 +227,26 @@ class AvrFirmwarePty:
     second), so a caller that never reads duties passes `duties=False`.
     """
 
-    def __init__(self, *, realtime: bool = True, elf_path: Path | str = FIRMWARE_PATH,
-                 harness_path: Path | str = HARNESS_PATH, timeout_s: float = 10.0,
-                 config_path: Path | str | None = None, duties: bool = True):  # fmt: skip
+    def __init__(
+        self,
+        *,
+        realtime: bool = True,
+        elf_path: Path | str = FIRMWARE_PATH,
+        harness_path: Path | str = HARNESS_PATH,
+        timeout_s: float = 10.0,
+        config_path: Path | str | None = None,
+        duties: bool = True,
+    ):
         read_fd, write_fd = os.pipe()
         duty_args = ["--duty-fd", str(write_fd)] if duties else []
-        args = [str(_require(Path(harness_path), "harness")), "--mode", "realtime" if realtime else "free",
-                *duty_args, *_eeprom_args(config_path), str(_require(Path(elf_path), "firmware"))]
+        args = [
+            str(_require(Path(harness_path), "harness")),
+            "--mode",
+            "realtime" if realtime else "free",
+            *duty_args,
+            *_eeprom_args(config_path),
+            str(_require(Path(elf_path), "firmware")),
+        ]
         try:
             self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,) if duties else ())
         finally:

@@ -26,4 +26,6 @@ class DriverBackend:
 
     def _check_forward(self, t_s: float) -> None:
         if not t_s >= self._time_s:
-            raise ValueError(f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward")
+            raise ValueError(
+                f"advance_to({t_s}) is before the driver's time {self._time_s}; time only moves forward"
+            )

@@ -46,8 +46,12 @@ def _lockstep(scenario: Scenario, duration_s: float, chunk_s: float, frame_roi=N
             roi = None
             if frame_roi:
                 x, y = renderer.stage_to_pixel(physics.position_um).astype(int) - frame_roi // 2
-                roi = (int(np.clip(x, 0, scenario.camera.width_px - frame_roi)),
-                       int(np.clip(y, 0, scenario.camera.height_px - frame_roi)), frame_roi, frame_roi)
+                roi = (
+                    int(np.clip(x, 0, scenario.camera.width_px - frame_roi)),
+                    int(np.clip(y, 0, scenario.camera.height_px - frame_roi)),
+                    frame_roi,
+                    frame_roi,
+                )
             renderer.render(physics.position_um, roi=roi)
             frame_times.append(time.perf_counter() - tick)
     return time.perf_counter() - start, np.array(advance_times), np.array(frame_times)
@@ -62,7 +66,11 @@ def bench_physics_lockstep(quick: bool) -> dict:
     scenario = Scenario()
     duration_s = 2.0 if quick else 10.0
     substeps = duration_s / scenario.physics.substep_s
-    figures = {"duty_rate_hz": DUTY_RATE_HZ, "substep_s": scenario.physics.substep_s, "simulated_s": duration_s}
+    figures = {
+        "duty_rate_hz": DUTY_RATE_HZ,
+        "substep_s": scenario.physics.substep_s,
+        "simulated_s": duration_s,
+    }
     for chunk_s in (0.001, 0.01, 0.1):
         wall_s, advances, _ = _lockstep(scenario, duration_s, chunk_s)
         name = f"chunk_{round(chunk_s * 1000)}ms"
@@ -79,18 +87,28 @@ def bench_lockstep_with_frames(quick: bool) -> dict:
     """Physics in 10 ms pieces plus a frame at the camera rate: no frames, ROI frames, full frames."""
     scenario = Scenario()
     duration_s = 2.0 if quick else 10.0
-    figures = {"frame_rate_hz": scenario.camera.frame_rate_hz, "roi_px": ROI_PX, "simulated_s": duration_s,
-               "frame_px": [scenario.camera.width_px, scenario.camera.height_px]}
-    runs = {"no_frames": dict(frames=False), "roi_frames": dict(frames=True, frame_roi=ROI_PX),
-            "full_frames": dict(frames=True)}
+    figures = {
+        "frame_rate_hz": scenario.camera.frame_rate_hz,
+        "roi_px": ROI_PX,
+        "simulated_s": duration_s,
+        "frame_px": [scenario.camera.width_px, scenario.camera.height_px],
+    }
+    runs = {
+        "no_frames": dict(frames=False),
+        "roi_frames": dict(frames=True, frame_roi=ROI_PX),
+        "full_frames": dict(frames=True),
+    }
     for name, options in runs.items():
         wall_s, _, frame_times = _lockstep(scenario, duration_s, 0.01, **options)
-        figures[name] = {"times_real_time": duration_s / wall_s,
-                         "substeps_per_s": duration_s / scenario.physics.substep_s / wall_s}
+        figures[name] = {
+            "times_real_time": duration_s / wall_s,
+            "substeps_per_s": duration_s / scenario.physics.substep_s / wall_s,
+        }
         if len(frame_times):
             figures[name]["render"] = _us(frame_times)
-    figures["full_over_roi_wall_ratio"] = (figures["roi_frames"]["times_real_time"]
-                                           / figures["full_frames"]["times_real_time"])
+    figures["full_over_roi_wall_ratio"] = (
+        figures["roi_frames"]["times_real_time"] / figures["full_frames"]["times_real_time"]
+    )
     return figures
 
 

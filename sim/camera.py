@@ -72,10 +72,18 @@ class MicroscopeRenderer:
         if roi is None:
             return 0, 0, self.camera.width_px, self.camera.height_px
         x0, y0, width, height = (int(v) for v in roi)
-        if width < 1 or height < 1 or x0 < 0 or y0 < 0 or x0 + width > self.camera.width_px \
-                or y0 + height > self.camera.height_px:
-            raise ValueError(f"roi {tuple(roi)} (x, y, width, height) is not inside the "
-                             f"{self.camera.width_px} x {self.camera.height_px} frame; clip it to the frame")
+        if (
+            width < 1
+            or height < 1
+            or x0 < 0
+            or y0 < 0
+            or x0 + width > self.camera.width_px
+            or y0 + height > self.camera.height_px
+        ):
+            raise ValueError(
+                f"roi {tuple(roi)} (x, y, width, height) is not inside the "
+                f"{self.camera.width_px} x {self.camera.height_px} frame; clip it to the frame"
+            )
         return x0, y0, width, height
 
     def _paste_cellbot(self, image, noise, x0: int, y0: int, robot_px: np.ndarray) -> None:
@@ -89,7 +97,9 @@ class MicroscopeRenderer:
         if patch.empty:
             return
         contrast = self._cell_contrast(patch.distance_to(cell_px))
-        contrast += c.robot_contrast * _disc(patch.distance_to(robot_px), c.robot_diameter_um / 2 / c.um_per_px)
+        contrast += c.robot_contrast * _disc(
+            patch.distance_to(robot_px), c.robot_diameter_um / 2 / c.um_per_px
+        )
         transmission = 1.0 + _blurred(contrast, c.blur_sigma_px)
         clean = self._background[patch.frame_rows, patch.frame_cols] * patch.crop(transmission)
         if noise is not None:
@@ -113,20 +123,31 @@ class MicroscopeRenderer:
             center = rng.uniform(0, size)
             radius = rng.uniform(0.3, 1.0) * c.debris_diameter_um / 2 / c.um_per_px
             strength = rng.uniform(0.3, 1.0) * c.debris_contrast
-            self._multiply_static(center, radius + _BLUR_REACH * (c.blur_sigma_px + radius / 2) + 2,
-                                  lambda patch, at=center, r=radius, s=strength: s * _disc(patch.distance_to(at), r),
-                                  extra_blur_px=radius / 2)
+            self._multiply_static(
+                center,
+                radius + _BLUR_REACH * (c.blur_sigma_px + radius / 2) + 2,
+                lambda patch, at=center, r=radius, s=strength: s * _disc(patch.distance_to(at), r),
+                extra_blur_px=radius / 2,
+            )
         cell_reach = c.cell_diameter_um / 2 / c.um_per_px + 3 * c.halo_width_um / c.um_per_px
         for _ in range(c.distractor_cell_count):
             center = rng.uniform(0, size)
-            self._multiply_static(center, cell_reach + _BLUR_REACH * c.blur_sigma_px + 2,
-                                  lambda patch, at=center: self._cell_contrast(patch.distance_to(at)))
+            self._multiply_static(
+                center,
+                cell_reach + _BLUR_REACH * c.blur_sigma_px + 2,
+                lambda patch, at=center: self._cell_contrast(patch.distance_to(at)),
+            )
         o = self.obstacles
-        for x_um, y_um, radius_um in zip(o.x_um, o.y_um, o.radius_um):  # obstacle cells, where the physics has them
+        for x_um, y_um, radius_um in zip(
+            o.x_um, o.y_um, o.radius_um
+        ):  # obstacle cells, where the physics has them
             center = self.stage_to_pixel((x_um, y_um))
             reach = (radius_um + 3 * c.halo_width_um) / c.um_per_px + _BLUR_REACH * c.blur_sigma_px + 2
-            self._multiply_static(center, reach, lambda patch, at=center, r=radius_um:
-                                  self._cell_contrast(patch.distance_to(at), r))
+            self._multiply_static(
+                center,
+                reach,
+                lambda patch, at=center, r=radius_um: self._cell_contrast(patch.distance_to(at), r),
+            )
 
     def _multiply_static(self, center, reach: float, contrast_of, extra_blur_px: float = 0.0) -> None:
         patch = _Patch(center, reach, 0, 0, self.shape)
@@ -141,8 +162,9 @@ class MicroscopeRenderer:
         c = self.camera
         radius = (c.cell_diameter_um / 2 if radius_um is None else radius_um) / c.um_per_px
         halo = c.halo_width_um / c.um_per_px
-        return (c.cell_interior_contrast * _disc(distance_px, radius)
-                + c.halo_contrast * np.exp(-0.5 * ((distance_px - radius) / halo) ** 2))
+        return c.cell_interior_contrast * _disc(distance_px, radius) + c.halo_contrast * np.exp(
+            -0.5 * ((distance_px - radius) / halo) ** 2
+        )
 
     def _noise_sigma(self, level: np.ndarray) -> np.ndarray | None:
         """Per-pixel noise std (grey levels) for clean `level`; None when the scenario has no noise."""

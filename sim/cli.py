@@ -27,23 +27,45 @@ BUS_MODES = ("router", "peer", "off")
 def register(sub) -> None:
     parser = sub.add_parser("sim", help="run a simulated rig (firmware on a pty, camera frames on the bus)")
     parser.add_argument("--rig", help="rig file (default: the simulated rig, host/rigs/sim.toml)")
-    parser.add_argument("--scenario", help="scenario TOML file or a shipped scenario's name (default: the rig file's)")
-    parser.add_argument("--firmware", choices=FIRMWARE_BACKENDS,
-                        help="python: fast emulator; avr: the real firmware in simavr (default: the rig file's)")
-    parser.add_argument("--bus", choices=BUS_MODES, default="router",
-                        help="router: be the bus router at the rig file's endpoint (running alone); peer: connect "
-                             "to it (started by a supervisor); off: publish no frames (default: router)")
-    parser.add_argument("--seed", type=option(int, minimum=0),
-                        help="seed of the physics and camera noise (default: the scenario's)")
-    parser.add_argument("--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
-    parser.add_argument("--driver-config", type=Path,
-                        help="file the driver's saved configuration lives in across runs: JSON for the python "
-                             "firmware, the 4 kB EEPROM image for avr (default: memory only)")
-    parser.add_argument("--follow-driver", action="store_true",
-                        help="no simulated firmware: the cellbot and camera follow the field the rig's real coil "
-                             "driver reports on the bus (driver bring-up; `cellbot up --sim-camera` starts this)")
-    parser.set_defaults(func=run)  # fmt: skip
+    parser.add_argument(
+        "--scenario", help="scenario TOML file or a shipped scenario's name (default: the rig file's)"
+    )
+    parser.add_argument(
+        "--firmware",
+        choices=FIRMWARE_BACKENDS,
+        help="python: fast emulator; avr: the real firmware in simavr (default: the rig file's)",
+    )
+    parser.add_argument(
+        "--bus",
+        choices=BUS_MODES,
+        default="router",
+        help="router: be the bus router at the rig file's endpoint (running alone); peer: connect "
+        "to it (started by a supervisor); off: publish no frames (default: router)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=option(int, minimum=0),
+        help="seed of the physics and camera noise (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--fps", type=float, help="camera frame rate (default: the scenario's camera.frame_rate_hz)"
+    )
+    parser.add_argument(
+        "--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)"
+    )
+    parser.add_argument(
+        "--driver-config",
+        type=Path,
+        help="file the driver's saved configuration lives in across runs: JSON for the python "
+        "firmware, the 4 kB EEPROM image for avr (default: memory only)",
+    )
+    parser.add_argument(
+        "--follow-driver",
+        action="store_true",
+        help="no simulated firmware: the cellbot and camera follow the field the rig's real coil "
+        "driver reports on the bus (driver bring-up; `cellbot up --sim-camera` starts this)",
+    )
+    parser.set_defaults(func=run)
 
 
 def run(args) -> int:
@@ -76,9 +98,13 @@ def run(args) -> int:
         stack.callback(rig.close)
         on_frame = None
         if args.bus != "off":
-            on_frame = _frame_publisher(stack.enter_context(_bus(rig_config, "sim", args.bus == "router")), rig_config)
+            on_frame = _frame_publisher(
+                stack.enter_context(_bus(rig_config, "sim", args.bus == "router")), rig_config
+            )
         runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
-        print(f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps")
+        print(
+            f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps"
+        )
         print(f"serial port: {runner.path}")
         if on_frame is None:
             print("camera frames: not published (--bus off)")
@@ -86,7 +112,9 @@ def run(args) -> int:
             print(f"camera frames: {frame_key} (bus {args.bus} at {rig_config.bus.router})")
         print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
         _serve(runner, args.duration)  # a supervisor stops it cleanly with SIGTERM
-        print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
+        print(
+            f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr
+        )
     return 0
 
 
@@ -96,24 +124,38 @@ def _follow_driver(args, rig_config) -> int:
     from cellbot.errors import UserError
 
     if args.bus == "off" or args.firmware or args.driver_config:
-        raise UserError("--follow-driver follows a real driver over the bus: leave out --bus off, --firmware and "
-                        "--driver-config")  # fmt: skip
+        raise UserError(
+            "--follow-driver follows a real driver over the bus: leave out --bus off, --firmware and "
+            "--driver-config"
+        )
     scenario = _load_scenario(args.scenario or rig_config.sim.scenario or None)
     fps = args.fps or scenario.camera.frame_rate_hz
     rig = SimulatedRig.following_driver(scenario, seed=args.seed)
     with contextlib.ExitStack() as stack:
         bus = stack.enter_context(_bus(rig_config, "sim", args.bus == "router"))
         on_frame = _frame_publisher(bus, rig_config)
-        bus.subscribe(FirmwareStatus, callback=lambda s: rig.backend.report(
-            s.link == "connected" and s.state == "ACTIVE", s.frequency_hz, s.heading_rad, s.amplitude))
-        runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame, serve_port=False, step_s=0.01)
-        print(f"cellbot sim: rig {rig_config.name!r}, following the coil driver on {rig_config.serial.port or '?'}, "
-              f"scenario {scenario.name!r}, {fps:g} fps")  # fmt: skip
+        bus.subscribe(
+            FirmwareStatus,
+            callback=lambda s: rig.backend.report(
+                s.link == "connected" and s.state == "ACTIVE", s.frequency_hz, s.heading_rad, s.amplitude
+            ),
+        )
+        runner = RealTimeRunner(
+            rig, frame_period_s=1.0 / fps, on_frame=on_frame, serve_port=False, step_s=0.01
+        )
+        print(
+            f"cellbot sim: rig {rig_config.name!r}, following the coil driver on {rig_config.serial.port or '?'}, "
+            f"scenario {scenario.name!r}, {fps:g} fps"
+        )
         print(f"following: {rig_config.bus.key(FirmwareStatus.TOPIC)}")
-        print(f"camera frames: {rig_config.bus.key('camera/frame')} (bus {args.bus} at {rig_config.bus.router})")
+        print(
+            f"camera frames: {rig_config.bus.key('camera/frame')} (bus {args.bus} at {rig_config.bus.router})"
+        )
         print("stop with Ctrl-C" if args.duration is None else f"running for {args.duration:g} s", flush=True)
         _serve(runner, args.duration)
-        print(f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr)
+        print(
+            f"cellbot sim: stopped after {rig.time_s:.1f} s, {runner.frames_rendered} frames", file=sys.stderr
+        )
     return 0
 
 

@@ -46,8 +46,17 @@ class Draw:
 class ScenarioDistribution:
     """Parameter ranges (section -> field -> spec) over a base scenario; see distribution.toml."""
 
-    def __init__(self, base: Scenario, ranges: dict[str, dict[str, dict]], relative: dict[str, dict], *,
-                 speed_fraction: float, lap_s: float, min_speed_um_s: float, name: str = "distribution"):
+    def __init__(
+        self,
+        base: Scenario,
+        ranges: dict[str, dict[str, dict]],
+        relative: dict[str, dict],
+        *,
+        speed_fraction: float,
+        lap_s: float,
+        min_speed_um_s: float,
+        name: str = "distribution",
+    ):
         self.base = base
         self.ranges = ranges
         self.relative = relative
@@ -62,14 +71,17 @@ class ScenarioDistribution:
         try:
             table = tomllib.loads(path.read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ScenarioError(f"{path}: cannot be read as a TOML distribution ({exc}); "
-                                f"start from {DEFAULT_DISTRIBUTION}") from None
+            raise ScenarioError(
+                f"{path}: cannot be read as a TOML distribution ({exc}); start from {DEFAULT_DISTRIBUTION}"
+            ) from None
         return cls.from_dict(table, str(path))
 
     @classmethod
     def from_dict(cls, table: dict, source: str = "<distribution>") -> ScenarioDistribution:
         if table.get("version") != FORMAT_VERSION:
-            raise ScenarioError(f"{source}: version = {table.get('version')!r}; set `version = {FORMAT_VERSION}`")
+            raise ScenarioError(
+                f"{source}: version = {table.get('version')!r}; set `version = {FORMAT_VERSION}`"
+            )
         unknown = sorted(set(table) - {"version", "name", "base", "relative", "path", *SECTIONS})
         if unknown:
             raise ScenarioError(f"{source}: unknown key(s) {', '.join(unknown)}; see {DEFAULT_DISTRIBUTION}")
@@ -78,8 +90,10 @@ class ScenarioDistribution:
             names = {f.name for f in dataclasses.fields(kind)}
             for key, spec in table.get(section, {}).items():
                 if key not in names:
-                    raise ScenarioError(f"{source}: [{section}] {key} is not a scenario parameter; "
-                                        "use a name from sim/scenarios/default.toml")
+                    raise ScenarioError(
+                        f"{source}: [{section}] {key} is not a scenario parameter; "
+                        "use a name from sim/scenarios/default.toml"
+                    )
                 _check_spec(spec, f"{source}: [{section}] {key}")
             ranges[section] = dict(table.get(section, {}))
         relative = dict(table.get("relative", {}))
@@ -91,8 +105,13 @@ class ScenarioDistribution:
         missing = [k for k in PATH_KEYS if not isinstance(path.get(k), (int, float)) or path.get(k) <= 0]
         if missing or set(path) - set(PATH_KEYS):
             raise ScenarioError(f"{source}: [path] needs positive {', '.join(PATH_KEYS)} (and nothing else)")
-        return cls(load(table.get("base", "default")), ranges, relative, name=str(table.get("name", source)),
-                   **{k: float(path[k]) for k in PATH_KEYS})
+        return cls(
+            load(table.get("base", "default")),
+            ranges,
+            relative,
+            name=str(table.get("name", source)),
+            **{k: float(path[k]) for k in PATH_KEYS},
+        )
 
     def draw(self, seed: int, index: int, f_max_hz: float) -> Draw:
         """Draw `index` of `seed`: redrawn (next attempt's stream) while its path would be slower than allowed."""
@@ -104,30 +123,42 @@ class ScenarioDistribution:
             if speed >= self.min_speed_um_s:
                 size = speed * self.lap_s / LEMNISCATE_LENGTH_PER_HALF_WIDTH
                 return Draw(index, scenario, speed, size, slowest)
-        raise ScenarioError(f"{MAX_ATTEMPTS} draws in a row were slower than min_speed_um_s = "
-                            f"{self.min_speed_um_s}; narrow the ranges or lower it")
+        raise ScenarioError(
+            f"{MAX_ATTEMPTS} draws in a row were slower than min_speed_um_s = "
+            f"{self.min_speed_um_s}; narrow the ranges or lower it"
+        )
 
     def _scenario(self, rng: np.random.Generator, seed: int, index: int, f_max_hz: float) -> Scenario:
-        sections = {name: {key: _sample(spec, rng) for key, spec in self.ranges.get(name, {}).items()}
-                    for name in SECTIONS}
+        sections = {
+            name: {key: _sample(spec, rng) for key, spec in self.ranges.get(name, {}).items()}
+            for name in SECTIONS
+        }
         relative = {key: _sample(spec, rng) for key, spec in self.relative.items()}
         physics = {**dataclasses.asdict(self.base.physics), **sections["physics"]}
         if "axis_gain_ratio" in relative:
             physics["gain_x"] = math.sqrt(relative["axis_gain_ratio"])
             physics["gain_y"] = 1.0 / physics["gain_x"]
         if "heading_bias_fraction" in relative:
-            physics["heading_bias_um_per_cycle"] = relative["heading_bias_fraction"] * physics["rolling_um_per_cycle"]
+            physics["heading_bias_um_per_cycle"] = (
+                relative["heading_bias_fraction"] * physics["rolling_um_per_cycle"]
+            )
         if "flow_fraction" in relative:
             top = physics["rolling_um_per_cycle"] * f_max_hz * min(physics["gain_x"], physics["gain_y"])
             direction = relative.get("flow_direction_rad", 0.0)
             flow = relative["flow_fraction"] * top
-            physics["flow_x_um_s"], physics["flow_y_um_s"] = flow * math.cos(direction), flow * math.sin(direction)
-        table = {"version": 1, "name": f"{self.name}-{seed}-{index:03d}",
-                 "description": f"draw {index} of seed {seed} from the {self.name} distribution",
-                 "seed": int(rng.integers(2**31)),
-                 "physics": physics,
-                 "camera": {**dataclasses.asdict(self.base.camera), **sections["camera"]},
-                 "rig": {**dataclasses.asdict(self.base.rig), **sections["rig"]}}
+            physics["flow_x_um_s"], physics["flow_y_um_s"] = (
+                flow * math.cos(direction),
+                flow * math.sin(direction),
+            )
+        table = {
+            "version": 1,
+            "name": f"{self.name}-{seed}-{index:03d}",
+            "description": f"draw {index} of seed {seed} from the {self.name} distribution",
+            "seed": int(rng.integers(2**31)),
+            "physics": physics,
+            "camera": {**dataclasses.asdict(self.base.camera), **sections["camera"]},
+            "rig": {**dataclasses.asdict(self.base.rig), **sections["rig"]},
+        }
         return from_dict(table, f"draw {index} of seed {seed}")
 
 
@@ -139,8 +170,9 @@ def top_speeds(scenario: Scenario, f_max_hz: float, directions: int = DIRECTIONS
     stays inside it. 0 where even the ray's start is outside (a flow the bot cannot overcome).
     """
     motion = RollingMotion(scenario.physics)
-    heading, frequency = np.meshgrid(np.linspace(0, 2 * np.pi, HEADINGS, endpoint=False),
-                                     np.linspace(0, f_max_hz, FREQUENCIES))
+    heading, frequency = np.meshgrid(
+        np.linspace(0, 2 * np.pi, HEADINGS, endpoint=False), np.linspace(0, f_max_hz, FREQUENCIES)
+    )
     tau = scenario.rig.coil_time_constant_s
     magnitude = 1.0 / np.sqrt(1.0 + (2 * np.pi * frequency.ravel() * tau) ** 2)
     velocity = motion.velocity(heading.ravel(), frequency.ravel(), magnitude)
@@ -157,10 +189,14 @@ def top_speeds(scenario: Scenario, f_max_hz: float, directions: int = DIRECTIONS
 
 def _check_spec(spec, where: str) -> None:
     if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in KINDS:
-        raise ScenarioError(f"{where} = {spec!r}; give one of {{ {' | '.join(f'{k} = [...]' for k in KINDS)} }}")
+        raise ScenarioError(
+            f"{where} = {spec!r}; give one of {{ {' | '.join(f'{k} = [...]' for k in KINDS)} }}"
+        )
     kind, values = next(iter(spec.items()))
     if not isinstance(values, list) or not values or (kind != "choice" and len(values) != 2):
-        raise ScenarioError(f"{where}: {kind} takes {'a list of values' if kind == 'choice' else '[low, high]'}")
+        raise ScenarioError(
+            f"{where}: {kind} takes {'a list of values' if kind == 'choice' else '[low, high]'}"
+        )
     if kind != "choice" and not values[0] <= values[1]:
         raise ScenarioError(f"{where}: {kind} = {values}; give [low, high] with low <= high")
     if kind == "log_uniform" and values[0] <= 0:

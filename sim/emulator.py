@@ -41,8 +41,13 @@ from .backend import DriverBackend
 COIL_COUNT = 6
 FIRMWARE_VERSION = (0, 1, 0)
 DEFAULT_RATE_HZ = 8_000
-CAPABILITIES = (p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST | p.Capability.FIELD_SAMPLE
-                | p.Capability.RESET)
+CAPABILITIES = (
+    p.Capability.ROLLING
+    | p.Capability.STATIC
+    | p.Capability.CONFIG_PERSIST
+    | p.Capability.FIELD_SAMPLE
+    | p.Capability.RESET
+)
 DEFAULT_CONFIG = p.DEFAULT_CONFIG
 CONFIG_FILE_FORMAT = "cellbot-driver-config"
 CONFIG_FILE_VERSION = 1
@@ -79,7 +84,9 @@ class ConfigFile:
     def _parse(self, raw) -> p.SetConfig:
         header = (raw.get("format"), raw.get("version")) if isinstance(raw, dict) else None
         if header != (CONFIG_FILE_FORMAT, CONFIG_FILE_VERSION):
-            raise ValueError(f"expected format {CONFIG_FILE_FORMAT!r} version {CONFIG_FILE_VERSION}, found {header}")
+            raise ValueError(
+                f"expected format {CONFIG_FILE_FORMAT!r} version {CONFIG_FILE_VERSION}, found {header}"
+            )
         fields = {f.name: raw.get(f.name) for f in p.SetConfig.DEF.fields}
         missing = [name for name, value in fields.items() if value is None]
         if missing:
@@ -129,8 +136,10 @@ class FirmwareEmulator(DriverBackend):
         boot_fault: p.Fault = p.Fault.NONE,
     ):
         if int(rate_hz) != rate_hz or rate_hz < synthesis.MIN_SYNTHESIS_RATE_HZ:
-            raise ValueError(f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= "
-                             f"{synthesis.MIN_SYNTHESIS_RATE_HZ} Hz")
+            raise ValueError(
+                f"rate_hz is {rate_hz}; the synthesis rate must be an integer >= "
+                f"{synthesis.MIN_SYNTHESIS_RATE_HZ} Hz"
+            )
         if boot_fault not in (p.Fault.NONE, p.Fault.RESET):
             raise ValueError(f"boot_fault is {boot_fault!r}; a driver boots with fault NONE or RESET")
         super().__init__()
@@ -173,7 +182,9 @@ class FirmwareEmulator(DriverBackend):
         times, duties = [np.array([self._time_s])], [self._duty[None, :]]
         end_tick = math.floor(t_s * self.rate_hz + 1e-6)
         while self._tick < end_tick:
-            status_tick = self._boot_tick + self._ticks(self._next_status_ms)  # first tick whose uptime reaches it
+            status_tick = self._boot_tick + self._ticks(
+                self._next_status_ms
+            )  # first tick whose uptime reaches it
             stop = min(end_tick, status_tick)
             watchdog_tick = self._last_feed_tick + self._watchdog_ticks()
             trips = self.state == p.State.ACTIVE and watchdog_tick <= stop
@@ -186,7 +197,9 @@ class FirmwareEmulator(DriverBackend):
                 times.append(np.array([stop / self.rate_hz]))
                 duties.append(self._duty[None, :])
             if stop == status_tick:
-                self._next_status_ms += self.config.telemetry_period_ms  # a new period counts from the next one
+                self._next_status_ms += (
+                    self.config.telemetry_period_ms
+                )  # a new period counts from the next one
                 self._send(self.status_message())
         self._time_s = float(t_s)
         # a tick within rounding of t_s ran in this call; its time must not pass t_s (samples never go backwards)
@@ -218,9 +231,13 @@ class FirmwareEmulator(DriverBackend):
 
     def field_sample(self) -> p.FieldSample:
         """The FIELD_SAMPLE the driver would send now: the newest tick's accumulator and duties."""
-        return p.FieldSample(tick=(self._tick - self._boot_tick) & 0xFFFFFFFF, phase=self._phase, driven_coils=self._driven_coils(),
-                             watchdog_trip_tick=self._watchdog_trip_tick & 0xFFFFFFFF,
-                             duty=tuple(float(d) for d in self._duty))  # fmt: skip
+        return p.FieldSample(
+            tick=(self._tick - self._boot_tick) & 0xFFFFFFFF,
+            phase=self._phase,
+            driven_coils=self._driven_coils(),
+            watchdog_trip_tick=self._watchdog_trip_tick & 0xFFFFFFFF,
+            duty=tuple(float(d) for d in self._duty),
+        )
 
     # ---- receiver ------------------------------------------------------------------
 
@@ -235,7 +252,11 @@ class FirmwareEmulator(DriverBackend):
         if isinstance(item, p.ProtocolError):
             error = item.error
             known = p.MESSAGE_CLASSES.get(item.msg_id)
-            if isinstance(item, p.BadLength) and known is not None and known.DEF.direction != "host_to_driver":
+            if (
+                isinstance(item, p.BadLength)
+                and known is not None
+                and known.DEF.direction != "host_to_driver"
+            ):
                 error = p.ErrorCode.UNKNOWN_MESSAGE  # unknown to the driver, whatever its length
             self._nack(item.seq, item.msg_id, error)
             return
@@ -272,7 +293,11 @@ class FirmwareEmulator(DriverBackend):
             if msg.frequency_hz > cfg.f_max_hz or msg.amplitude > cfg.amplitude_max:
                 return p.ErrorCode.OUT_OF_RANGE
             self._mode = "rolling"
-            self._frequency_hz, self._heading_rad, self._amplitude = msg.frequency_hz, msg.heading_rad, msg.amplitude
+            self._frequency_hz, self._heading_rad, self._amplitude = (
+                msg.frequency_hz,
+                msg.heading_rad,
+                msg.amplitude,
+            )
             self._increment = self._phase_increment(msg.frequency_hz)
             self._enter_active()
         elif isinstance(msg, p.SetStatic):
@@ -385,7 +410,9 @@ class FirmwareEmulator(DriverBackend):
             return
         if self._mode == "rolling" and self._increment != 0:
             steps = np.arange(1, count + 1, dtype=np.uint64)
-            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(synthesis.PHASE_MASK)
+            phases = (np.uint64(self._phase) + np.uint64(self._increment) * steps) & np.uint64(
+                synthesis.PHASE_MASK
+            )
             self._phase = int(phases[-1])
             duty = self._coil_duties(self._field_at(phases))
             times.append((self._tick + np.arange(1, count + 1)) / self.rate_hz)
@@ -410,4 +437,3 @@ class FirmwareEmulator(DriverBackend):
     def _coil_duties(self, field: np.ndarray) -> np.ndarray:
         """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1) (SPEC 7.4)."""
         return synthesis.coil_duties(field, self.config.coil_gain, self.config.coil_sign)
-

@@ -70,7 +70,11 @@ def bench_emulator_synthesis(quick: bool) -> dict:
 def bench_emulator_reply(quick: bool) -> dict:
     """In-process time from a host frame written to its answer read (SPEC allows 5 ms on the wire)."""
     driver = FirmwareEmulator()
-    frames = {"hello": p.encode(p.Hello(), 1), "set_rolling": p.encode(ROLL, 2), "heartbeat": p.encode(p.Heartbeat(), 3)}
+    frames = {
+        "hello": p.encode(p.Hello(), 1),
+        "set_rolling": p.encode(ROLL, 2),
+        "heartbeat": p.encode(p.Heartbeat(), 3),
+    }
     figures = {}
     for name, frame in frames.items():
         times = []
@@ -119,8 +123,10 @@ def bench_pty_round_trip(quick: bool) -> dict:
                     port.reset_input_buffer()
                     t0 = time.perf_counter()
                     port.write(p.encode(p.Hello(), k))
-                    while not any(isinstance(i, p.Packet) and isinstance(i.message, p.Info)
-                                  for i in decoder.feed(port.read(port.in_waiting or 1))):  # fmt: skip
+                    while not any(
+                        isinstance(i, p.Packet) and isinstance(i.message, p.Info)
+                        for i in decoder.feed(port.read(port.in_waiting or 1))
+                    ):
                         if time.perf_counter() - t0 > 1.0:
                             break
                     times.append(time.perf_counter() - t0)

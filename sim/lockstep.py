@@ -12,6 +12,7 @@ once the cellbot is acquired, which makes a period cost about a millisecond.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from cellbot import protocol as p
@@ -64,8 +65,11 @@ class LockstepRig:
         if command.is_field_off or not math.isfinite(command.frequency_hz):
             message = p.Stop()
         else:
-            message = p.SetRolling(frequency_hz=command.frequency_hz, heading_rad=command.heading_rad,
-                                   amplitude=command.amplitude)  # fmt: skip
+            message = p.SetRolling(
+                frequency_hz=command.frequency_hz,
+                heading_rad=command.heading_rad,
+                amplitude=command.amplitude,
+            )
         self.sim.write(self.session.send(message, self.time_s))
 
     def tick(self) -> Observation:

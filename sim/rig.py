@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import queue
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -36,7 +36,9 @@ def make_backend(firmware: str, **options):
         try:
             from .avr_firmware import AvrFirmware, HarnessError
         except ImportError as exc:
-            raise BackendUnavailable(f"the avr back end is not available ({exc}); use --firmware python") from None
+            raise BackendUnavailable(
+                f"the avr back end is not available ({exc}); use --firmware python"
+            ) from None
         try:
             return AvrFirmware(**options)
         except HarnessError as exc:  # says what to build
@@ -149,10 +151,13 @@ class RealTimeRunner:
         self._stop = threading.Event()
         self._positions: queue.Queue = queue.Queue(maxsize=1)
         self._errors: list[BaseException] = []
-        self._threads = [threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True)
+        ]
         if on_frame is not None:
-            self._threads.append(threading.Thread(target=self._guard, args=(self._render,), name="sim-camera",
-                                                  daemon=True))  # fmt: skip
+            self._threads.append(
+                threading.Thread(target=self._guard, args=(self._render,), name="sim-camera", daemon=True)
+            )
 
     @property
     def path(self) -> str:

@@ -21,7 +21,9 @@ from cellbot.settings_file import setting as _param
 
 FORMAT_VERSION = 1
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
-NOT_SCENARIOS = ("distribution",)  # sim/scenarios/distribution.toml: the campaign's ranges (cellbot.sim.distribution)
+NOT_SCENARIOS = (
+    "distribution",
+)  # sim/scenarios/distribution.toml: the campaign's ranges (cellbot.sim.distribution)
 
 
 class ScenarioError(SettingsError):
@@ -33,51 +35,82 @@ class PhysicsParams:
     """The cellbot's motion: p_dot = a0 f g(f) dir(heading) + disturbances (stage frame, um, s)."""
 
     rolling_um_per_cycle: float = _param(
-        5.2, "a0: distance rolled per field turn (um/cycle); with the axis gains and 0.345 um/px it gives the lab "
+        5.2,
+        "a0: distance rolled per field turn (um/cycle); with the axis gains and 0.345 um/px it gives the lab "
         "data's 13-16 px/s per Hz",
-        minimum=0.0)
+        minimum=0.0,
+    )
     chirality: int = _param(
-        1, "+1: the bot rolls along unit(omega x z) for field rotation vector omega; -1: the opposite way",
-        choices=(-1, 1))
+        1,
+        "+1: the bot rolls along unit(omega x z) for field rotation vector omega; -1: the opposite way",
+        choices=(-1, 1),
+    )
     coil_to_stage_rotation_rad: float = _param(
-        math.radians(95.0), "rotation from the coil-frame rolling direction to the stage-frame motion (rad); "
-        "calibration must learn it", minimum=-2 * math.pi, maximum=2 * math.pi)
+        math.radians(95.0),
+        "rotation from the coil-frame rolling direction to the stage-frame motion (rad); "
+        "calibration must learn it",
+        minimum=-2 * math.pi,
+        maximum=2 * math.pi,
+    )
     coil_to_stage_handedness: int = _param(
-        1, "+1: coil and stage frames have the same handedness; -1: mirrored (coil y flipped before the rotation)",
-        choices=(-1, 1))
-    gain_x: float = _param(1.1, "relative speed gain along stage x (the lab data's axis gains differ ~25 %)",
-                           minimum=0.0)
+        1,
+        "+1: coil and stage frames have the same handedness; -1: mirrored (coil y flipped before the rotation)",
+        choices=(-1, 1),
+    )
+    gain_x: float = _param(
+        1.1, "relative speed gain along stage x (the lab data's axis gains differ ~25 %)", minimum=0.0
+    )
     gain_y: float = _param(0.9, "relative speed gain along stage y", minimum=0.0)
     gain_slope_per_hz: float = _param(
-        -0.05, "frequency-dependent gain g(f) = max(0, 1 + slope (f - reference)) (1/Hz)", minimum=-10.0, maximum=10.0)
+        -0.05,
+        "frequency-dependent gain g(f) = max(0, 1 + slope (f - reference)) (1/Hz)",
+        minimum=-10.0,
+        maximum=10.0,
+    )
     gain_reference_hz: float = _param(3.0, "frequency at which g(f) = 1 (Hz)", minimum=0.0)
     stepout_hz_at_full_field: float = _param(
-        8.0, "step-out cut-off at |B| = 1 (Hz), proportional to |B|; above it the bot slips and its mean rotation "
-        "rate falls to f - sqrt(f^2 - f_cut^2)", above=0.0)
+        8.0,
+        "step-out cut-off at |B| = 1 (Hz), proportional to |B|; above it the bot slips and its mean rotation "
+        "rate falls to f - sqrt(f^2 - f_cut^2)",
+        above=0.0,
+    )
     adhesion_below_hz: float = _param(
-        0.2, "below this field rotation rate the bot sticks to the surface and does not roll (Hz)", minimum=0.0)
+        0.2,
+        "below this field rotation rate the bot sticks to the surface and does not roll (Hz)",
+        minimum=0.0,
+    )
     flow_x_um_s: float = _param(0.3, "constant drift (flow) along stage x (um/s)")
     flow_y_um_s: float = _param(-0.7, "constant drift (flow) along stage y (um/s)")
     heading_bias_um_per_cycle: float = _param(
-        1.4, "heading-dependent bias: f_roll * b * [cos(n h + phase), sin(n h + phase)] with h the coil-frame "
-        "heading (um/cycle)", minimum=0.0)
+        1.4,
+        "heading-dependent bias: f_roll * b * [cos(n h + phase), sin(n h + phase)] with h the coil-frame "
+        "heading (um/cycle)",
+        minimum=0.0,
+    )
     heading_bias_harmonic: int = _param(2, "n, the bias's harmonic of the heading", minimum=0, maximum=16)
     heading_bias_phase_rad: float = _param(0.6, "phase of the heading-dependent bias (rad)")
     diffusion_um2_s: float = _param(
-        0.25, "Brownian translational diffusion coefficient D: variance 2 D t per axis (um^2/s)", minimum=0.0)
-    latency_s: float = _param(0.05, "actuation latency between the field and the bot's response (s)",
-                              minimum=0.0, maximum=10.0)
+        0.25, "Brownian translational diffusion coefficient D: variance 2 D t per axis (um^2/s)", minimum=0.0
+    )
+    latency_s: float = _param(
+        0.05, "actuation latency between the field and the bot's response (s)", minimum=0.0, maximum=10.0
+    )
     substep_s: float = _param(1e-3, "motion integration sub-step (s)", above=0.0, maximum=0.1)
     field_sample_s: float = _param(
-        1e-4, "resolution at which the coil field is sampled to measure its rotation (s); <= substep_s",
-        above=0.0, maximum=0.1)
+        1e-4,
+        "resolution at which the coil field is sampled to measure its rotation (s); <= substep_s",
+        above=0.0,
+        maximum=0.1,
+    )
     start_x_um: float = _param(0.0, "initial stage x of the bot (um)")
     start_y_um: float = _param(0.0, "initial stage y of the bot (um)")
 
     def check(self) -> None:
         if self.field_sample_s > self.substep_s:
-            raise ValueError(f"field_sample_s = {self.field_sample_s} exceeds substep_s = {self.substep_s}; "
-                             "make it <= substep_s")
+            raise ValueError(
+                f"field_sample_s = {self.field_sample_s} exceeds substep_s = {self.substep_s}; "
+                "make it <= substep_s"
+            )
 
 
 @dataclass(frozen=True)
@@ -88,46 +121,71 @@ class CameraParams:
     height_px: int = _param(2048, "frame height (px)", minimum=16)
     frame_rate_hz: float = _param(10.0, "frame rate (Hz); the lab ran its camera near 10 fps", above=0.0)
     um_per_px: float = _param(
-        0.345, "pixel scale (um/px): 3.45 um pixels at 10x, matching the lab screenshot's 100 um scale bar",
-        above=0.0)
+        0.345,
+        "pixel scale (um/px): 3.45 um pixels at 10x, matching the lab screenshot's 100 um scale bar",
+        above=0.0,
+    )
     stage_origin_x_px: float = _param(1224.0, "image x of the stage origin (px)")
     stage_origin_y_px: float = _param(1024.0, "image y of the stage origin (px)")
     stage_to_image_rotation_rad: float = _param(
-        0.0, "camera rotation about the optical axis (rad); the image y axis always points down (stage y up)",
-        minimum=-2 * math.pi, maximum=2 * math.pi)
-    background_level: float = _param(165.0, "mean bright-field level (grey levels of 255)", above=0.0,
-                                     maximum=255.0)
-    gradient_x: float = _param(0.06, "illumination change from the frame centre to its right edge (fraction)",
-                               minimum=-0.9, maximum=0.9)
-    gradient_y: float = _param(-0.04, "illumination change from the frame centre to its bottom edge (fraction)",
-                               minimum=-0.9, maximum=0.9)
-    vignetting: float = _param(0.08, "illumination loss in the frame corners (fraction)", minimum=0.0,
-                               maximum=0.9)
+        0.0,
+        "camera rotation about the optical axis (rad); the image y axis always points down (stage y up)",
+        minimum=-2 * math.pi,
+        maximum=2 * math.pi,
+    )
+    background_level: float = _param(
+        165.0, "mean bright-field level (grey levels of 255)", above=0.0, maximum=255.0
+    )
+    gradient_x: float = _param(
+        0.06,
+        "illumination change from the frame centre to its right edge (fraction)",
+        minimum=-0.9,
+        maximum=0.9,
+    )
+    gradient_y: float = _param(
+        -0.04,
+        "illumination change from the frame centre to its bottom edge (fraction)",
+        minimum=-0.9,
+        maximum=0.9,
+    )
+    vignetting: float = _param(
+        0.08, "illumination loss in the frame corners (fraction)", minimum=0.0, maximum=0.9
+    )
     blur_sigma_px: float = _param(1.2, "Gaussian defocus blur (px)", minimum=0.0, maximum=20.0)
     electrons_per_level: float = _param(
-        12.0, "photo-electrons per grey level; shot noise std is sqrt(level / this) levels", above=0.0)
-    shot_noise: bool = _param(True, "photon shot noise on (false and read_noise_levels = 0 give clean frames)")
+        12.0, "photo-electrons per grey level; shot noise std is sqrt(level / this) levels", above=0.0
+    )
+    shot_noise: bool = _param(
+        True, "photon shot noise on (false and read_noise_levels = 0 give clean frames)"
+    )
     read_noise_levels: float = _param(1.0, "read noise std (grey levels)", minimum=0.0)
     cell_diameter_um: float = _param(16.0, "diameter of the cell carrying the bot (um)", above=0.0)
-    cell_interior_contrast: float = _param(-0.2, "relative brightness change inside the cell",
-                                           minimum=-1.0, maximum=1.0)
-    halo_contrast: float = _param(0.25, "relative brightness of the bright halo at the cell edge",
-                                  minimum=-1.0, maximum=2.0)
+    cell_interior_contrast: float = _param(
+        -0.2, "relative brightness change inside the cell", minimum=-1.0, maximum=1.0
+    )
+    halo_contrast: float = _param(
+        0.25, "relative brightness of the bright halo at the cell edge", minimum=-1.0, maximum=2.0
+    )
     halo_width_um: float = _param(0.8, "width (std) of the halo ring (um)", above=0.0)
     robot_diameter_um: float = _param(3.5, "diameter of the dark robot (um)", above=0.0)
-    robot_contrast: float = _param(-0.6, "relative brightness change of the robot (dark: negative)",
-                                   minimum=-1.0, maximum=1.0)
+    robot_contrast: float = _param(
+        -0.6, "relative brightness change of the robot (dark: negative)", minimum=-1.0, maximum=1.0
+    )
     robot_offset_x_um: float = _param(1.5, "robot position relative to the cell centre, stage x (um)")
     robot_offset_y_um: float = _param(-1.0, "robot position relative to the cell centre, stage y (um)")
     debris_count: int = _param(60, "static dark debris specks in the full frame", minimum=0, maximum=100000)
-    debris_diameter_um: float = _param(6.0, "largest debris diameter (um); each speck is 0.3..1 of it",
-                                       above=0.0)
-    debris_contrast: float = _param(-0.15, "strongest debris contrast; each speck is 0.3..1 of it",
-                                    minimum=-1.0, maximum=1.0)
-    distractor_cell_count: int = _param(3, "static empty cells (halo discs without a robot) in the full frame",
-                                        minimum=0, maximum=10000)
-    drop_probability: float = _param(0.0, "probability that a frame is dropped (render returns None)",
-                                     minimum=0.0, maximum=1.0)
+    debris_diameter_um: float = _param(
+        6.0, "largest debris diameter (um); each speck is 0.3..1 of it", above=0.0
+    )
+    debris_contrast: float = _param(
+        -0.15, "strongest debris contrast; each speck is 0.3..1 of it", minimum=-1.0, maximum=1.0
+    )
+    distractor_cell_count: int = _param(
+        3, "static empty cells (halo discs without a robot) in the full frame", minimum=0, maximum=10000
+    )
+    drop_probability: float = _param(
+        0.0, "probability that a frame is dropped (render returns None)", minimum=0.0, maximum=1.0
+    )
 
 
 @dataclass(frozen=True)
@@ -135,16 +193,24 @@ class RigParams:
     """The simulated coil rig: how duties become field."""
 
     coil_wiring: list[float] = _param(
-        [1.0, -1.0, 1.0, -1.0, 1.0, -1.0], "per-coil field per unit duty, coils +X -X +Y -Y +Z -Z: "
-        "B_axis = 0.5 (w_plus duty_plus + w_minus duty_minus); a sign error here is a miswired coil")
-    coil_time_constant_s: float = _param(5e-4, "first-order lag of coil current behind duty, L/R (s); 0: none",
-                                         minimum=0.0, maximum=1.0)
-    field_update_hz: float = _param(8000.0, "rate of the emulated firmware's field synthesis (Hz); the real one's is 8 kHz",
-                                    minimum=1000.0)
+        [1.0, -1.0, 1.0, -1.0, 1.0, -1.0],
+        "per-coil field per unit duty, coils +X -X +Y -Y +Z -Z: "
+        "B_axis = 0.5 (w_plus duty_plus + w_minus duty_minus); a sign error here is a miswired coil",
+    )
+    coil_time_constant_s: float = _param(
+        5e-4, "first-order lag of coil current behind duty, L/R (s); 0: none", minimum=0.0, maximum=1.0
+    )
+    field_update_hz: float = _param(
+        8000.0,
+        "rate of the emulated firmware's field synthesis (Hz); the real one's is 8 kHz",
+        minimum=1000.0,
+    )
 
     def check(self) -> None:
         if len(self.coil_wiring) != 6:
-            raise ValueError(f"coil_wiring has {len(self.coil_wiring)} entries; give 6, for +X -X +Y -Y +Z -Z")
+            raise ValueError(
+                f"coil_wiring has {len(self.coil_wiring)} entries; give 6, for +X -X +Y -Y +Z -Z"
+            )
 
 
 @dataclass(frozen=True)
@@ -153,13 +219,18 @@ class ObstacleParams:
 
     x_um: list[float] = _param([], "stage x of each obstacle's centre (um)")
     y_um: list[float] = _param([], "stage y of each obstacle's centre (um), one per x_um")
-    radius_um: list[float] = _param([], "radius of each obstacle (um), one per x_um; the cellbot's outline "
-                                    "(the carrying cell) stops at it", above=0.0)
+    radius_um: list[float] = _param(
+        [],
+        "radius of each obstacle (um), one per x_um; the cellbot's outline (the carrying cell) stops at it",
+        above=0.0,
+    )
 
     def check(self) -> None:
         if not len(self.x_um) == len(self.y_um) == len(self.radius_um):
-            raise ValueError(f"x_um, y_um and radius_um have {len(self.x_um)}, {len(self.y_um)} and "
-                             f"{len(self.radius_um)} entries; give one of each per obstacle")
+            raise ValueError(
+                f"x_um, y_um and radius_um have {len(self.x_um)}, {len(self.y_um)} and "
+                f"{len(self.radius_um)} entries; give one of each per obstacle"
+            )
 
 
 SECTIONS = {"physics": PhysicsParams, "camera": CameraParams, "rig": RigParams, "obstacles": ObstacleParams}
@@ -170,8 +241,10 @@ class Scenario:
     """One simulated run's world; `seed` makes every random draw in it reproducible."""
 
     name: str = "default"
-    description: str = ("Resembles the lab's 10x data: 13-16 px/s per Hz, axis gains 20 % apart, motion 95 deg from "
-                        "the command, mirrored in the image (y down) as in the lab recording.")
+    description: str = (
+        "Resembles the lab's 10x data: 13-16 px/s per Hz, axis gains 20 % apart, motion 95 deg from "
+        "the command, mirrored in the image (y down) as in the lab recording."
+    )
     seed: int = 1
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     camera: CameraParams = field(default_factory=CameraParams)
@@ -216,18 +289,24 @@ def from_dict(table: dict, source: str = "<scenario>") -> Scenario:
     top = {"version", "name", "description", "seed", *SECTIONS}
     unknown = sorted(set(table) - top)
     if unknown:
-        raise ScenarioError(f"{source}: unknown key(s) {', '.join(unknown)}; the top level takes "
-                            f"{', '.join(sorted(top))} (see sim/scenarios/default.toml)")
+        raise ScenarioError(
+            f"{source}: unknown key(s) {', '.join(unknown)}; the top level takes "
+            f"{', '.join(sorted(top))} (see sim/scenarios/default.toml)"
+        )
     version = table.get("version")
     if version != FORMAT_VERSION:
-        raise ScenarioError(f"{source}: version = {version!r}; this simulator reads scenario format "
-                            f"version {FORMAT_VERSION}: set `version = {FORMAT_VERSION}` at the top")
+        raise ScenarioError(
+            f"{source}: version = {version!r}; this simulator reads scenario format "
+            f"version {FORMAT_VERSION}: set `version = {FORMAT_VERSION}` at the top"
+        )
     kwargs = {}
     for key, kind in (("name", str), ("description", str), ("seed", int)):
         if key in table:
             if type(table[key]) is not kind or (kind is int and table[key] < 0):
-                raise ScenarioError(f"{source}: {key} = {table[key]!r}; give a "
-                                    f"{'non-negative integer' if kind is int else 'string'}")
+                raise ScenarioError(
+                    f"{source}: {key} = {table[key]!r}; give a "
+                    f"{'non-negative integer' if kind is int else 'string'}"
+                )
             kwargs[key] = table[key]
     try:
         for name, cls in SECTIONS.items():
@@ -261,8 +340,10 @@ def _check_start_clear(scenario: Scenario, source: str) -> None:
     for i, (x, y, r) in enumerate(zip(o.x_um, o.y_um, o.radius_um)):
         gap = math.hypot(cell[0] - x, cell[1] - y) - r - c.cell_diameter_um / 2
         if gap < 0:
-            raise ScenarioError(f"{source} [obstacles]: obstacle {i} at ({x:g}, {y:g}) um overlaps the cellbot's "
-                                f"start by {-gap:.1f} um; move it or the start ([physics] start_x_um, start_y_um)")
+            raise ScenarioError(
+                f"{source} [obstacles]: obstacle {i} at ({x:g}, {y:g}) um overlaps the cellbot's "
+                f"start by {-gap:.1f} um; move it or the start ([physics] start_x_um, start_y_um)"
+            )
 
 
 def loads(text: str, source: str = "<scenario>") -> Scenario:
@@ -279,8 +360,10 @@ def load(path: str | Path) -> Scenario:
     if not path.exists() and path.parent == Path(".") and (SCENARIO_DIR / f"{path.stem}.toml").exists():
         path = SCENARIO_DIR / f"{path.stem}.toml"
     if not path.is_file():
-        raise ScenarioError(f"{path}: no such file; give a scenario file or one of the shipped scenarios: "
-                            f"{', '.join(shipped())}")
+        raise ScenarioError(
+            f"{path}: no such file; give a scenario file or one of the shipped scenarios: "
+            f"{', '.join(shipped())}"
+        )
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:

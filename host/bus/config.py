@@ -30,13 +30,17 @@ class BusConfig:
         """This node's usrpwd settings: its own name and password (the router also checks everyone's)."""
         where = f"bus.credentials_file {self.credentials_file}"
         passwords = {}
-        for number, line in enumerate(read_setting_file(self.credentials_file, "bus.credentials_file").splitlines(), 1):
+        for number, line in enumerate(
+            read_setting_file(self.credentials_file, "bus.credentials_file").splitlines(), 1
+        ):
             name, sep, password = line.strip().partition(":")
             if line.strip() and not (sep and name and password):
                 raise BusCredentialsError(f"{where} line {number}: expected `name:password`")
             passwords[name] = password
         if node not in passwords:
-            raise BusCredentialsError(f"{where} has no entry for node {node!r}; add a line `{node}:<password>`")
+            raise BusCredentialsError(
+                f"{where} has no entry for node {node!r}; add a line `{node}:<password>`"
+            )
         login = {"user": node, "password": passwords[node]}
         return {**login, "dictionary_file": str(self.credentials_file)} if as_router else login
 
@@ -54,4 +58,6 @@ def read_setting_file(path: str, setting: str) -> str:
     try:
         return Path(path).read_text()
     except OSError as exc:
-        raise BusCredentialsError(f"{setting} {path}: cannot read it ({exc.strerror}); fix the path in the rig file") from None
+        raise BusCredentialsError(
+            f"{setting} {path}: cannot read it ({exc.strerror}); fix the path in the rig file"
+        ) from None

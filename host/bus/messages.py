@@ -49,8 +49,13 @@ class BusMessage:
             if data.pop("v", None) != SCHEMA_VERSION:
                 raise BusMessageError(f"{cls.__name__}: schema version is not {SCHEMA_VERSION}")
             floats = _float_fields(cls)
-            return cls(**{k: math.nan if v is None and k in floats else v
-                          for k, v in data.items() if k in _field_names(cls)})  # fmt: skip
+            return cls(
+                **{
+                    k: math.nan if v is None and k in floats else v
+                    for k, v in data.items()
+                    if k in _field_names(cls)
+                }
+            )
         except (ValueError, TypeError, AttributeError) as exc:
             raise BusMessageError(f"{cls.__name__}: bad payload ({exc})") from None
 
@@ -270,13 +275,16 @@ class Frame:
         right size (a publisher reuses its buffer: a fresh 5 MB one costs ~0.5 ms more to fault in).
         `header + pixels.tobytes()` copied twice: 1.5-7 ms for a 5 MB frame on a busy machine."""
         if self.pixels.ndim != 2 or self.pixels.dtype != np.uint8:
-            raise BusMessageError(f"Frame: pixels are {self.pixels.dtype} of shape {self.pixels.shape}; a frame "
-                                  "is 8-bit grayscale, a 2-D uint8 array (convert with cv2.cvtColor / astype)")
+            raise BusMessageError(
+                f"Frame: pixels are {self.pixels.dtype} of shape {self.pixels.shape}; a frame "
+                "is 8-bit grayscale, a 2-D uint8 array (convert with cv2.cvtColor / astype)"
+            )
         h, w = self.pixels.shape
         n = self._HEADER.size
         payload = into if into is not None and len(into) == n + w * h else bytearray(n + w * h)
-        self._HEADER.pack_into(payload, 0, self._MAGIC, SCHEMA_VERSION, self.t_ns, self.seq, w, h, self.roi_x,
-                               self.roi_y)  # fmt: skip
+        self._HEADER.pack_into(
+            payload, 0, self._MAGIC, SCHEMA_VERSION, self.t_ns, self.seq, w, h, self.roi_x, self.roi_y
+        )
         np.frombuffer(payload, dtype=np.uint8, offset=n).reshape(h, w)[:] = self.pixels
         return payload
 
@@ -295,5 +303,19 @@ class Frame:
         return cls(t_ns, seq, pixels, x, y)
 
 
-ALL_TYPES = (Frame, Detection, VisionPick, VisionSettingsUpdate, VisionStatus, RobotState, ReferencePoint,
-             FieldCommand, OperatorStop, FirmwareStatus, NodeHeartbeat, SupervisorStatus, ModelUpdate, JobStatus)  # fmt: skip
+ALL_TYPES = (
+    Frame,
+    Detection,
+    VisionPick,
+    VisionSettingsUpdate,
+    VisionStatus,
+    RobotState,
+    ReferencePoint,
+    FieldCommand,
+    OperatorStop,
+    FirmwareStatus,
+    NodeHeartbeat,
+    SupervisorStatus,
+    ModelUpdate,
+    JobStatus,
+)

@@ -19,7 +19,7 @@ import json
 import threading
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 import zenoh
 
@@ -44,9 +44,13 @@ def zenoh_config(config: BusConfig, as_router: bool, node: str = "") -> zenoh.Co
         cfg.insert_json5("connect/endpoints", "[]")
         if config.access_control_file:
             if not config.credentials_file:
-                raise BusCredentialsError(f"bus.access_control_file {config.access_control_file} names identities, "
-                                          "but bus.credentials_file is empty: set it (docs/safety.md)")  # fmt: skip
-            cfg.insert_json5("access_control", read_setting_file(config.access_control_file, "bus.access_control_file"))
+                raise BusCredentialsError(
+                    f"bus.access_control_file {config.access_control_file} names identities, "
+                    "but bus.credentials_file is empty: set it (docs/safety.md)"
+                )
+            cfg.insert_json5(
+                "access_control", read_setting_file(config.access_control_file, "bus.access_control_file")
+            )
     else:
         cfg.insert_json5("listen/endpoints", "[]")
         cfg.insert_json5("connect/endpoints", json.dumps([config.router]))
@@ -132,7 +136,9 @@ class Publisher:
         self._pub = bus.session.declare_publisher(key)
         self._clock_ns = clock_ns
         self._shared_memory = SharedMemoryPool()
-        self._frame_buffer: bytearray | None = None  # the last large frame's, reused: zenoh copies before put returns
+        self._frame_buffer: bytearray | None = (
+            None  # the last large frame's, reused: zenoh copies before put returns
+        )
         self.key = key
         self.seq = 0
 
@@ -143,7 +149,9 @@ class Publisher:
             msg.t_ns = self._clock_ns()
         if isinstance(msg, Frame):
             payload = msg.encode(into=self._frame_buffer)
-            if len(payload) >= SharedMemoryPool.MIN_BYTES:  # small ones (tracking windows) are cheap to allocate
+            if (
+                len(payload) >= SharedMemoryPool.MIN_BYTES
+            ):  # small ones (tracking windows) are cheap to allocate
                 self._frame_buffer = payload
         else:
             payload = msg.encode()
@@ -165,8 +173,15 @@ class Publisher:
 class Bus:
     """One node's session on the bus. Use as a context manager: it always closes."""
 
-    def __init__(self, config: BusConfig, node: str, *, as_router: bool = False,
-                 clock_ns: Callable[[], int] = time.monotonic_ns, connect_timeout_s: float = 5.0):  # fmt: skip
+    def __init__(
+        self,
+        config: BusConfig,
+        node: str,
+        *,
+        as_router: bool = False,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        connect_timeout_s: float = 5.0,
+    ):
         self.config = config
         self.node = node
         self.clock_ns = clock_ns
@@ -181,8 +196,15 @@ class Bus:
         self._closables.append(pub)
         return pub
 
-    def subscribe(self, msg_type: type, *, suffix: str = "", newest_only: bool = False, depth: int = 256,
-                  callback: Callable | None = None) -> Inbox:  # fmt: skip
+    def subscribe(
+        self,
+        msg_type: type,
+        *,
+        suffix: str = "",
+        newest_only: bool = False,
+        depth: int = 256,
+        callback: Callable | None = None,
+    ) -> Inbox:
         """Subscribe to a typed topic; messages arrive decoded in the returned Inbox
         (or are handed to `callback` on zenoh's thread, which must be quick)."""
         inbox = Inbox(1 if newest_only else depth)
@@ -201,7 +223,10 @@ class Bus:
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
         """Every sample under a key expression, undecoded (the recorder's view)."""
         sub = self.session.declare_subscriber(
-            key_expr, lambda s: callback(str(s.key_expr), s.payload.to_bytes()) if s.kind == zenoh.SampleKind.PUT else None
+            key_expr,
+            lambda s: (
+                callback(str(s.key_expr), s.payload.to_bytes()) if s.kind == zenoh.SampleKind.PUT else None
+            ),
         )
         self._closables.append(sub)
 
@@ -270,7 +295,9 @@ def _open(config: BusConfig, node: str, as_router: bool, timeout_s: float) -> ze
             return zenoh.open(zenoh_config(config, as_router, node))
         except zenoh.ZError as exc:
             if as_router:
-                raise BusUnavailable(f"cannot listen on {config.router} ({exc}); is another router running there?") from None
+                raise BusUnavailable(
+                    f"cannot listen on {config.router} ({exc}); is another router running there?"
+                ) from None
             if time.monotonic() >= deadline:
                 raise BusUnavailable(
                     f"no bus router at {config.router}: start `cellbot up --rig FILE` (or `cellbot sim`) first, "

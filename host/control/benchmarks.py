@@ -55,16 +55,34 @@ class OsqpCondensedQP:
         rows = sp.vstack([sp.identity(n), sp.csc_matrix(faces)]) if faces is not None else sp.identity(n)
         limit = np.full(rows.shape[0], template.disk.face_distance_hz)
         self._solver = osqp.OSQP()
-        self._solver.setup(sp.csc_matrix(np.triu(template.hessian)), np.zeros(n), sp.csc_matrix(rows), -limit, limit,
-                           eps_abs=eps, eps_rel=eps, polishing=polishing, verbose=False, max_iter=100000)
+        self._solver.setup(
+            sp.csc_matrix(np.triu(template.hessian)),
+            np.zeros(n),
+            sp.csc_matrix(rows),
+            -limit,
+            limit,
+            eps_abs=eps,
+            eps_rel=eps,
+            polishing=polishing,
+            verbose=False,
+            max_iter=100000,
+        )
 
     def solve(self, p0_um, offsets_um, refs_um) -> QpSolution:
         self._solver.update(q=self._template.linear_term(p0_um, offsets_um, refs_um))
         result = self._solver.solve(raise_error=False)
-        solved = result.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+        solved = result.info.status_val in (
+            osqp.SolverStatus.OSQP_SOLVED,
+            osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
+        )
         controls = result.x
-        return QpSolution(controls.reshape(-1, 2), self._template.predicted_path(p0_um, offsets_um, controls),
-                          bool(solved), result.info.status, result.info.iter)
+        return QpSolution(
+            controls.reshape(-1, 2),
+            self._template.predicted_path(p0_um, offsets_um, controls),
+            bool(solved),
+            result.info.status,
+            result.info.iter,
+        )
 
 
 def _recorded_run(steps: int, gp_points: int) -> list[tuple[np.ndarray, float]]:
@@ -94,13 +112,18 @@ def _timed_steps(controller: MpcController, run, horizon: int) -> tuple[np.ndarr
 
 
 def _figures(prefix: str, times_us: np.ndarray, failures: int) -> dict:
-    return {f"{prefix}_median_us": float(np.median(times_us)), f"{prefix}_p99_us": float(np.percentile(times_us, 99)),
-            f"{prefix}_failures": failures}
+    return {
+        f"{prefix}_median_us": float(np.median(times_us)),
+        f"{prefix}_p99_us": float(np.percentile(times_us, 99)),
+        f"{prefix}_failures": failures,
+    }
 
 
 def _accuracy(qp, problems, reference) -> float:
     """Largest |u - u_ref| (Hz) over the problems."""
-    return max(float(np.abs(qp.solve(*problem).controls - ref).max()) for problem, ref in zip(problems, reference))
+    return max(
+        float(np.abs(qp.solve(*problem).controls - ref).max()) for problem, ref in zip(problems, reference)
+    )
 
 
 def bench_controller_step(quick: bool) -> dict:
@@ -111,36 +134,55 @@ def bench_controller_step(quick: bool) -> dict:
     path = lemniscate(150.0, 25.0)
     out: dict = {"steps": steps, "gp_points": gp_points, "disk_sides": 16}
     u = np.array([[1.0, 2.0]])
-    out["gp_mean_us"] = float(np.median(1e6 * np.array([_duration(model.disturbance, u) for _ in range(500)])))
+    out["gp_mean_us"] = float(
+        np.median(1e6 * np.array([_duration(model.disturbance, u) for _ in range(500)]))
+    )
     command = protocol.SetRolling(frequency_hz=3.0, heading_rad=1.0, amplitude=1.0)
-    out["encode_us"] = float(np.median(1e6 * np.array([_duration(protocol.encode, command, 1) for _ in range(500)])))
+    out["encode_us"] = float(
+        np.median(1e6 * np.array([_duration(protocol.encode, command, 1) for _ in range(500)]))
+    )
     for horizon in (4, 50):
         tag = f"n{horizon}"
         config = MpcConfig(rig="bench", horizon=horizon)
         condensed = MpcController(config, model)
         # Accuracy on the run's QPs, against OSQP at 1e-12 with polishing (an exact active-set solve).
-        problems = [(p, 0.1 * np.repeat(model.disturbance(np.zeros((1, 2)))[0], horizon, axis=0),
-                     path.horizon(t, 0.1, horizon)) for p, t in run[:: max(1, len(run) // 40)]]
+        problems = [
+            (
+                p,
+                0.1 * np.repeat(model.disturbance(np.zeros((1, 2)))[0], horizon, axis=0),
+                path.horizon(t, 0.1, horizon),
+            )
+            for p, t in run[:: max(1, len(run) // 40)]
+        ]
         with _c_stdout_silenced():  # OSQP's polishing prints even when not verbose
             exact = OsqpCondensedQP(condensed._qp, 1e-12, polishing=True)
             reference = [exact.solve(*problem).controls for problem in problems]
         piqp_error = _accuracy(condensed._qp, problems, reference)
         out[f"{tag}_piqp_max_error_hz"] = piqp_error
         # The loosest OSQP tolerance (no polishing, so nothing printed while timed) as accurate as PIQP.
-        errors = {eps: _accuracy(OsqpCondensedQP(condensed._qp, eps, polishing=False), problems, reference)
-                  for eps in OSQP_TOLERANCES}
+        errors = {
+            eps: _accuracy(OsqpCondensedQP(condensed._qp, eps, polishing=False), problems, reference)
+            for eps in OSQP_TOLERANCES
+        }
         matched = next((eps for eps in OSQP_TOLERANCES if errors[eps] <= piqp_error), OSQP_TOLERANCES[-1])
         out[f"{tag}_osqp_eps"] = matched
         out[f"{tag}_osqp_max_error_hz"] = errors[matched]
-        backends = {"piqp_condensed": condensed,
-                    "piqp_sparse": MpcController(MpcConfig(rig="bench", horizon=horizon, formulation="sparse"), model),
-                    "osqp_condensed": MpcController(config, model)}
+        backends = {
+            "piqp_condensed": condensed,
+            "piqp_sparse": MpcController(
+                MpcConfig(rig="bench", horizon=horizon, formulation="sparse"), model
+            ),
+            "osqp_condensed": MpcController(config, model),
+        }
         backends["osqp_condensed"]._qp = OsqpCondensedQP(condensed._qp, matched, polishing=False)
         for name, controller in backends.items():
             out.update(_figures(f"{tag}_{name}", *_timed_steps(controller, run, horizon)))
-        out[f"{tag}_osqp_over_piqp_median"] = out[f"{tag}_osqp_condensed_median_us"] / out[f"{tag}_piqp_condensed_median_us"]
-        out[f"{tag}_sparse_over_condensed_median"] = (out[f"{tag}_piqp_sparse_median_us"]
-                                                      / out[f"{tag}_piqp_condensed_median_us"])
+        out[f"{tag}_osqp_over_piqp_median"] = (
+            out[f"{tag}_osqp_condensed_median_us"] / out[f"{tag}_piqp_condensed_median_us"]
+        )
+        out[f"{tag}_sparse_over_condensed_median"] = (
+            out[f"{tag}_piqp_sparse_median_us"] / out[f"{tag}_piqp_condensed_median_us"]
+        )
     return out
 
 
@@ -150,8 +192,12 @@ def bench_disturbance_modes(quick: bool) -> dict:
     run, model = _recorded_run(steps, gp_points), KernelMeanModel(gp_points)
     out: dict = {"steps": steps, "gp_points": gp_points}
     for mode in ("none", "gp_constant", "gp_along_horizon"):
-        out.update(_figures(mode, *_timed_steps(MpcController(MpcConfig(rig="bench", mode=mode), model), run, 4)))
-    out["gp_along_horizon_over_gp_constant_median"] = out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
+        out.update(
+            _figures(mode, *_timed_steps(MpcController(MpcConfig(rig="bench", mode=mode), model), run, 4))
+        )
+    out["gp_along_horizon_over_gp_constant_median"] = (
+        out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
+    )
     return out
 
 
@@ -163,7 +209,9 @@ def bench_disk_polygon_sides(quick: bool) -> dict:
     for sides in (4, 8, 16, 32):
         controller = MpcController(MpcConfig(rig="bench", disk_sides=sides), model)
         out.update(_figures(f"sides{sides}", *_timed_steps(controller, run, 4)))
-        out[f"sides{sides}_worst_direction_f_max_fraction"] = float(FrequencyDisk(5.0, sides).face_distance_hz / 5.0)
+        out[f"sides{sides}_worst_direction_f_max_fraction"] = float(
+            FrequencyDisk(5.0, sides).face_distance_hz / 5.0
+        )
     return out
 
 
@@ -179,13 +227,19 @@ def bench_constrained_and_contouring_step(quick: bool) -> dict:
     path, rng = lemniscate(150.0, 25.0), np.random.default_rng(2)
     # 10 obstacles beside the lemniscate (none on it, so every step has its full set of rows)
     angles = 2 * np.pi * np.arange(10) / 10
-    circles = tuple(KeepOutCircle((float(260.0 * np.cos(a)), float(120.0 * np.sin(a))), float(rng.uniform(5, 15)))
-                    for a in angles)
+    circles = tuple(
+        KeepOutCircle((float(260.0 * np.cos(a)), float(120.0 * np.sin(a))), float(rng.uniform(5, 15)))
+        for a in angles
+    )
     workspace = Workspace((-400.0, -300.0, 400.0, 300.0), circles, robot_radius_um=8.0)
     out: dict = {"steps": steps, "gp_points": gp_points, "obstacles": len(circles)}
     out.update(_figures("tracking", *_timed_steps(MpcController(MpcConfig(rig="bench"), model), run, 4)))
-    out.update(_figures("constrained", *_timed_steps(ConstrainedController(MpcConfig(rig="bench"), model, workspace),
-                                                     run, 4)))
+    out.update(
+        _figures(
+            "constrained",
+            *_timed_steps(ConstrainedController(MpcConfig(rig="bench"), model, workspace), run, 4),
+        )
+    )
     contouring = ContouringController(MpcConfig(rig="bench"), model, path)
     times, failures = [], 0
     for seq, (p, _) in enumerate(run):

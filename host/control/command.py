@@ -59,5 +59,6 @@ class FieldCommand:
         """The protocol message: STOP for field off, SET_ROLLING otherwise."""
         if self.is_field_off:
             return protocol.Stop()
-        return protocol.SetRolling(frequency_hz=self.frequency_hz, heading_rad=self.heading_rad,
-                                   amplitude=self.amplitude)
+        return protocol.SetRolling(
+            frequency_hz=self.frequency_hz, heading_rad=self.heading_rad, amplitude=self.amplitude
+        )

@@ -28,13 +28,17 @@ def _weight_matrix(value: Any, key: str, source: str) -> np.ndarray:
     elif arr.shape == (2,):
         arr = np.diag(arr)
     if arr.shape != (2, 2):
-        raise ValueError(f"{source}: {key} has shape {arr.shape}; give a scalar, a pair [qx, qy] or a 2x2 list")
+        raise ValueError(
+            f"{source}: {key} has shape {arr.shape}; give a scalar, a pair [qx, qy] or a 2x2 list"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{source}: {key} = {arr.tolist()} has a non-finite entry")
     if not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, np.abs(arr).max())):
         raise ValueError(f"{source}: {key} = {arr.tolist()} is not symmetric")
     if np.linalg.eigvalsh(arr).min() < -1e-12 * max(1.0, np.abs(arr).max()):
-        raise ValueError(f"{source}: {key} = {arr.tolist()} is not positive semidefinite (a negative weight rewards error)")
+        raise ValueError(
+            f"{source}: {key} = {arr.tolist()} is not positive semidefinite (a negative weight rewards error)"
+        )
     return arr
 
 
@@ -94,38 +98,68 @@ class MpcConfig:
         if not isinstance(self.rig, str) or not self.rig:
             raise ValueError(f"{src}: rig must be the rig's name (a non-empty string), got {self.rig!r}")
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ValueError(f"{src}: horizon = {self.horizon!r}; it must be an integer >= 1 (the paper uses 4)")
+            raise ValueError(
+                f"{src}: horizon = {self.horizon!r}; it must be an integer >= 1 (the paper uses 4)"
+            )
         if not _finite_number(self.dt_s) or self.dt_s <= 0:
-            raise ValueError(f"{src}: dt_s = {self.dt_s!r}; it must be a positive number of seconds (the paper uses 0.1)")
+            raise ValueError(
+                f"{src}: dt_s = {self.dt_s!r}; it must be a positive number of seconds (the paper uses 0.1)"
+            )
         if not _finite_number(self.gamma) or not 0 < self.gamma <= 1:
             raise ValueError(f"{src}: gamma = {self.gamma!r}; it must be in (0, 1] (the paper uses 0.85)")
         object.__setattr__(self, "q", _weight_matrix(self.q, "q", src))
         object.__setattr__(self, "r", _weight_matrix(self.r, "r", src))
         if self.mode not in MODES:
             raise ValueError(f"{src}: mode = {self.mode!r}; choose one of {', '.join(MODES)}")
-        if (isinstance(self.sequential_iterations, bool) or not isinstance(self.sequential_iterations, int)
-                or self.sequential_iterations < 1):
-            raise ValueError(f"{src}: sequential_iterations = {self.sequential_iterations!r}; it must be an integer >= 1")
-        if (isinstance(self.linearisation_starts, bool) or not isinstance(self.linearisation_starts, int)
-                or self.linearisation_starts < 0):
-            raise ValueError(f"{src}: linearisation_starts = {self.linearisation_starts!r}; it must be an integer >= 0 "
-                             "(0: linearise at the previous plan only)")
+        if (
+            isinstance(self.sequential_iterations, bool)
+            or not isinstance(self.sequential_iterations, int)
+            or self.sequential_iterations < 1
+        ):
+            raise ValueError(
+                f"{src}: sequential_iterations = {self.sequential_iterations!r}; it must be an integer >= 1"
+            )
+        if (
+            isinstance(self.linearisation_starts, bool)
+            or not isinstance(self.linearisation_starts, int)
+            or self.linearisation_starts < 0
+        ):
+            raise ValueError(
+                f"{src}: linearisation_starts = {self.linearisation_starts!r}; it must be an integer >= 0 "
+                "(0: linearise at the previous plan only)"
+            )
         if self.dead_time_periods is not None and (
-                isinstance(self.dead_time_periods, bool) or not isinstance(self.dead_time_periods, int)
-                or not 0 <= self.dead_time_periods < self.horizon):
-            raise ValueError(f"{src}: dead_time_periods = {self.dead_time_periods!r}; it must be an integer in "
-                             f"0..horizon-1 ({self.horizon - 1}), or left out to use the model's lag")
-        if (isinstance(self.disk_sides, bool) or not isinstance(self.disk_sides, int)
-                or self.disk_sides < 4 or self.disk_sides % 4):
-            raise ValueError(f"{src}: disk_sides = {self.disk_sides!r}; it must be a multiple of 4 (16 keeps 98 % of f_max)")
+            isinstance(self.dead_time_periods, bool)
+            or not isinstance(self.dead_time_periods, int)
+            or not 0 <= self.dead_time_periods < self.horizon
+        ):
+            raise ValueError(
+                f"{src}: dead_time_periods = {self.dead_time_periods!r}; it must be an integer in "
+                f"0..horizon-1 ({self.horizon - 1}), or left out to use the model's lag"
+            )
+        if (
+            isinstance(self.disk_sides, bool)
+            or not isinstance(self.disk_sides, int)
+            or self.disk_sides < 4
+            or self.disk_sides % 4
+        ):
+            raise ValueError(
+                f"{src}: disk_sides = {self.disk_sides!r}; it must be a multiple of 4 (16 keeps 98 % of f_max)"
+            )
         if self.formulation not in FORMULATIONS:
-            raise ValueError(f"{src}: formulation = {self.formulation!r}; choose one of {', '.join(FORMULATIONS)}")
+            raise ValueError(
+                f"{src}: formulation = {self.formulation!r}; choose one of {', '.join(FORMULATIONS)}"
+            )
         if self.f_max_hz is not None and (not _finite_number(self.f_max_hz) or self.f_max_hz <= 0):
-            raise ValueError(f"{src}: f_max_hz = {self.f_max_hz!r}; it must be a positive frequency in Hz, or left out")
+            raise ValueError(
+                f"{src}: f_max_hz = {self.f_max_hz!r}; it must be a positive frequency in Hz, or left out"
+            )
         if not _finite_number(self.amplitude) or not 0 < self.amplitude <= 1:
-            raise ValueError(f"{src}: amplitude = {self.amplitude!r}; it must be in (0, 1] (fraction of full scale)")
+            raise ValueError(
+                f"{src}: amplitude = {self.amplitude!r}; it must be in (0, 1] (fraction of full scale)"
+            )
         if not isinstance(self.velocity_unit, str) or not self.velocity_unit:
-            raise ValueError(f"{src}: velocity_unit = {self.velocity_unit!r}; give the unit, e.g. \"um/s\"")
+            raise ValueError(f'{src}: velocity_unit = {self.velocity_unit!r}; give the unit, e.g. "um/s"')
 
     @classmethod
     def from_settings(cls, settings: object, *, rig: str, source: str = "rig file [control]") -> MpcConfig:

@@ -10,7 +10,7 @@ that crosses a tightened constraint.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import piqp
@@ -26,8 +26,17 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
     """The condensed tracking QP plus per-stage half-planes on the positions (a new dense PIQP problem per
     step: the rows change with the linearisation)."""
 
-    def __init__(self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray, gamma: float,
-                 disk: FrequencyDisk, workspace: Workspace, std_of: Callable[[np.ndarray], np.ndarray]):
+    def __init__(
+        self,
+        gains: np.ndarray,
+        dt_s: float,
+        q: np.ndarray,
+        r: np.ndarray,
+        gamma: float,
+        disk: FrequencyDisk,
+        workspace: Workspace,
+        std_of: Callable[[np.ndarray], np.ndarray],
+    ):
         super().__init__(gains, dt_s, q, r, gamma, disk)
         self.workspace = workspace
         self._std_of = std_of  # velocity std (N, 2) at planned controls (N, 2)
@@ -57,19 +66,37 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         faces = self.face_rows
         g = rows if faces is None else np.vstack([faces, rows])
         limit = self.disk.face_distance_hz
-        lower = np.concatenate([np.full(0 if faces is None else len(faces), -limit), np.full(len(rows), -np.inf)])
+        lower = np.concatenate(
+            [np.full(0 if faces is None else len(faces), -limit), np.full(len(rows), -np.inf)]
+        )
         upper = np.concatenate([np.full(0 if faces is None else len(faces), limit), upper])
         bound = np.full(2 * n, limit)
         solver = piqp.DenseSolver()
-        solver.setup(np.asfortranarray(self.hessian), c, None, None, np.asfortranarray(g) if len(g) else None,
-                     lower if len(g) else None, upper if len(g) else None, -bound, bound)
+        solver.setup(
+            np.asfortranarray(self.hessian),
+            c,
+            None,
+            None,
+            np.asfortranarray(g) if len(g) else None,
+            lower if len(g) else None,
+            upper if len(g) else None,
+            -bound,
+            bound,
+        )
         status = solver.solve()
         controls = np.array(solver.result.x)
         solved = status == piqp.PIQP_SOLVED
-        name = status.name if solved or status != piqp.PIQP_PRIMAL_INFEASIBLE else (
-            f"infeasible: no plan keeps the cellbot inside the workspace and out of the keep-out zones with "
-            f"{100 * self.workspace.probability:g} % probability")
-        solution = QpSolution(controls.reshape(-1, 2), self._path(controls), solved, name, solver.result.info.iter)
+        name = (
+            status.name
+            if solved or status != piqp.PIQP_PRIMAL_INFEASIBLE
+            else (
+                f"infeasible: no plan keeps the cellbot inside the workspace and out of the keep-out zones with "
+                f"{100 * self.workspace.probability:g} % probability"
+            )
+        )
+        solution = QpSolution(
+            controls.reshape(-1, 2), self._path(controls), solved, name, solver.result.info.iter
+        )
         self._previous = solution if solved else None
         return solution
 
@@ -85,8 +112,16 @@ class ConstrainedController(MpcController):
         super()._install(model)
         gains = np.repeat(self._gain[None], self.config.horizon, axis=0)
         cfg = self.config
-        self._qp = ConstrainedTrackingQP(gains, cfg.dt_s, cfg.q, cfg.r, cfg.gamma, self.disk, self.workspace,
-                                         lambda u: np.asarray(self.model.disturbance(u)[1], dtype=float))
+        self._qp = ConstrainedTrackingQP(
+            gains,
+            cfg.dt_s,
+            cfg.q,
+            cfg.r,
+            cfg.gamma,
+            self.disk,
+            self.workspace,
+            lambda u: np.asarray(self.model.disturbance(u)[1], dtype=float),
+        )
 
     def reset(self) -> None:
         super().reset()

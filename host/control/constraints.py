@@ -19,7 +19,6 @@ every stage: a tube-style MPC.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
 from statistics import NormalDist
 
 import numpy as np
@@ -57,13 +56,24 @@ class Workspace:
             raise ValueError(f"robot_radius_um = {self.robot_radius_um!r}; give a non-negative radius in um")
         if self.bounds_um is not None:
             x0, y0, x1, y1 = self.bounds_um
-            if not (np.all(np.isfinite(self.bounds_um)) and x1 - x0 > 2 * self.robot_radius_um
-                    and y1 - y0 > 2 * self.robot_radius_um):
-                raise ValueError(f"workspace {self.bounds_um}: give finite x_min, y_min, x_max, y_max with room "
-                                 "for the cellbot")
+            if not (
+                np.all(np.isfinite(self.bounds_um))
+                and x1 - x0 > 2 * self.robot_radius_um
+                and y1 - y0 > 2 * self.robot_radius_um
+            ):
+                raise ValueError(
+                    f"workspace {self.bounds_um}: give finite x_min, y_min, x_max, y_max with room "
+                    "for the cellbot"
+                )
         for circle in self.circles:
-            if not (np.all(np.isfinite(circle.center_um)) and np.isfinite(circle.radius_um) and circle.radius_um > 0):
-                raise ValueError(f"keep-out circle {circle}: give a finite centre and a positive radius in um")
+            if not (
+                np.all(np.isfinite(circle.center_um))
+                and np.isfinite(circle.radius_um)
+                and circle.radius_um > 0
+            ):
+                raise ValueError(
+                    f"keep-out circle {circle}: give a finite centre and a positive radius in um"
+                )
         for polygon in self.polygons:
             self._faces.append(_convex_faces(np.asarray(polygon.vertices_um, dtype=float)))
 
@@ -78,7 +88,9 @@ class Workspace:
         gaps = [np.full(len(points), np.inf)]
         if self.bounds_um is not None:
             x0, y0, x1, y1 = self.bounds_um
-            gaps.append(np.min([points[:, 0] - x0, x1 - points[:, 0], points[:, 1] - y0, y1 - points[:, 1]], axis=0))
+            gaps.append(
+                np.min([points[:, 0] - x0, x1 - points[:, 0], points[:, 1] - y0, y1 - points[:, 1]], axis=0)
+            )
         for c in self.circles:
             gaps.append(np.hypot(*(points - c.center_um).T) - c.radius_um)
         if self.polygons:
@@ -90,7 +102,9 @@ class Workspace:
                 gaps.append(np.where(inside, -shapely.distance(shapes, zone.exterior), gap))
         return np.min(gaps, axis=0) - self.robot_radius_um
 
-    def half_planes(self, predicted_um: np.ndarray, sigma_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def half_planes(
+        self, predicted_um: np.ndarray, sigma_um: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rows (stage t, normal a, bound b) meaning a' p_t <= b, at predicted positions p_bar (N, 2) and
         position std sigma_t (N,): every zone as one half-plane per stage, tightened by z sigma_t."""
         predicted = np.asarray(predicted_um, dtype=float)
@@ -112,9 +126,13 @@ class Workspace:
             # outward' (p - c) >= r + margin  <=>  -outward' p <= -outward' c - r - margin
             stages.append(np.repeat(np.arange(n), len(centers)))
             normals.append(-outward.reshape(-1, 2))
-            bounds.append((-np.einsum("tmi,mi->tm", outward, centers) - radii[None] - margin[:, None]).ravel())
+            bounds.append(
+                (-np.einsum("tmi,mi->tm", outward, centers) - radii[None] - margin[:, None]).ravel()
+            )
         for face_normals, offsets in self._faces:
-            j = np.argmax(predicted @ face_normals.T - offsets, axis=1)  # the face p_bar is farthest outside of
+            j = np.argmax(
+                predicted @ face_normals.T - offsets, axis=1
+            )  # the face p_bar is farthest outside of
             stages.append(np.arange(n))
             normals.append(-face_normals[j])
             bounds.append(-offsets[j] - margin)
@@ -124,12 +142,16 @@ class Workspace:
 def _convex_faces(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Outward unit normals n_j and offsets d_j of a convex polygon: inside is n_j' p <= d_j for all j."""
     if vertices.ndim != 2 or vertices.shape[1] != 2 or len(vertices) < 3 or not np.all(np.isfinite(vertices)):
-        raise ValueError(f"keep-out polygon {vertices.tolist()}: give at least 3 finite (x_um, y_um) vertices")
+        raise ValueError(
+            f"keep-out polygon {vertices.tolist()}: give at least 3 finite (x_um, y_um) vertices"
+        )
     edges = np.roll(vertices, -1, axis=0) - vertices
     cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
     if not (np.all(cross > 0) or np.all(cross < 0)):
-        raise ValueError(f"keep-out polygon {vertices.tolist()} is not convex (or has repeated vertices); "
-                         "split it into convex polygons")
+        raise ValueError(
+            f"keep-out polygon {vertices.tolist()} is not convex (or has repeated vertices); "
+            "split it into convex polygons"
+        )
     sign = 1.0 if cross[0] > 0 else -1.0  # counter-clockwise: the outward normal is the edge turned clockwise
     normals = sign * np.column_stack([edges[:, 1], -edges[:, 0]])
     normals /= np.hypot(*normals.T)[:, None]

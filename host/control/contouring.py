@@ -24,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 import piqp
 
+from ..settings_file import check_bounds, setting
 from .config import MpcConfig
 from .controller import ActuationModel, MpcController, StepResult
 from .frequency_disk import FrequencyDisk
 from .references import ArcLengthPath
-from ..settings_file import check_bounds, setting
 from .tracking_qp import QpSolution
 
 
@@ -38,12 +38,15 @@ class ContouringSettings:
 
     contour_weight: float = setting(1.0, "q_c (1/um^2): distance across the path", above=0.0)
     lag_weight: float = setting(0.1, "q_l (1/um^2): distance along the path", above=0.0)
-    progress_weight: float = setting(0.03, "w_v (1/(um/s)^2): pull of the progress rate towards its target",
-                                     above=0.0)
-    catch_up_s: float = setting(0.5, "the target rate closes the gap to the schedule in about this time (s)",
-                                above=0.0)
-    max_progress_ratio: float = setting(1.2, "v_max over the path speed (how fast the progress may catch up)",
-                                        minimum=1.0)
+    progress_weight: float = setting(
+        0.03, "w_v (1/(um/s)^2): pull of the progress rate towards its target", above=0.0
+    )
+    catch_up_s: float = setting(
+        0.5, "the target rate closes the gap to the schedule in about this time (s)", above=0.0
+    )
+    max_progress_ratio: float = setting(
+        1.2, "v_max over the path speed (how fast the progress may catch up)", minimum=1.0
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -52,7 +55,9 @@ class ContouringSettings:
 class ContouringQP:
     """The contouring QP of one step over x = [u_0..u_{N-1}, v_0..v_{N-1}] (see the module docstring)."""
 
-    def __init__(self, gain: np.ndarray, config: MpcConfig, disk: FrequencyDisk, settings: ContouringSettings):
+    def __init__(
+        self, gain: np.ndarray, config: MpcConfig, disk: FrequencyDisk, settings: ContouringSettings
+    ):
         n, dt = config.horizon, config.dt_s
         self.horizon, self.dt_s, self.settings = n, dt, settings
         self._cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(2))
@@ -68,12 +73,29 @@ class ContouringQP:
         self._lower = np.concatenate([np.full(2 * n, -disk.face_distance_hz), np.zeros(n)])
         self._upper = np.concatenate([np.full(2 * n, disk.face_distance_hz), np.zeros(n)])
         self._solver = piqp.DenseSolver()
-        self._solver.setup(np.eye(3 * n), np.zeros(3 * n), None, None, None if faces is None else np.asfortranarray(faces),
-                           None if limit is None else -limit, limit, self._lower, self._upper)
+        self._solver.setup(
+            np.eye(3 * n),
+            np.zeros(3 * n),
+            None,
+            None,
+            None if faces is None else np.asfortranarray(faces),
+            None if limit is None else -limit,
+            limit,
+            self._lower,
+            self._upper,
+        )
 
-    def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, points_um: np.ndarray, tangents: np.ndarray,
-              progress_bar_um: np.ndarray, progress_um: float, target_rate_um_s: float,
-              max_rate_um_s: float) -> tuple[QpSolution, np.ndarray]:  # fmt: skip
+    def solve(
+        self,
+        p0_um: np.ndarray,
+        offsets_um: np.ndarray,
+        points_um: np.ndarray,
+        tangents: np.ndarray,
+        progress_bar_um: np.ndarray,
+        progress_um: float,
+        target_rate_um_s: float,
+        max_rate_um_s: float,
+    ) -> tuple[QpSolution, np.ndarray]:
         """Plan from p0 with stage offsets o (N, 2) along the path linearised at s_bar (N,): points r(s_bar)
         and unit tangents (N, 2). Returns the solution (controls, positions) and the progress rates (N,)."""
         n, s = self.horizon, self.settings
@@ -81,12 +103,17 @@ class ContouringQP:
         stacked_tangents[2 * np.arange(n), np.arange(n)] = tangents[:, 0]
         stacked_tangents[2 * np.arange(n) + 1, np.arange(n)] = tangents[:, 1]
         error_matrix = np.hstack([self._path_from_controls, -stacked_tangents @ self._progress_from_rates])
-        base = (p0_um + (self._cumulative @ offsets_um.ravel()).reshape(n, 2) - points_um
-                + tangents * (progress_bar_um - progress_um)[:, None]).ravel()
+        base = (
+            p0_um
+            + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
+            - points_um
+            + tangents * (progress_bar_um - progress_um)[:, None]
+        ).ravel()
         normals = np.column_stack([-tangents[:, 1], tangents[:, 0]])
         blocks = self._discount[:, None, None] * (
             s.contour_weight * normals[:, :, None] * normals[:, None, :]
-            + s.lag_weight * tangents[:, :, None] * tangents[:, None, :])
+            + s.lag_weight * tangents[:, :, None] * tangents[:, None, :]
+        )
         weights = np.zeros((2 * n, 2 * n))
         for t in range(n):
             weights[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = blocks[t]
@@ -100,8 +127,11 @@ class ContouringQP:
         result = self._solver.result
         x = np.array(result.x)
         controls = x[: 2 * n].reshape(n, 2)
-        path = (p0_um + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
-                + (self._path_from_controls @ x[: 2 * n]).reshape(n, 2))
+        path = (
+            p0_um
+            + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
+            + (self._path_from_controls @ x[: 2 * n]).reshape(n, 2)
+        )
         solution = QpSolution(controls, path, status == piqp.PIQP_SOLVED, status.name, result.info.iter)
         return solution, x[2 * n :]
 
@@ -110,8 +140,13 @@ class ContouringController(MpcController):
     """The MPC with a progress variable: `step(position_um)` follows `path` (the disturbance as
     in gp_constant, or none when config.mode is "none")."""
 
-    def __init__(self, config: MpcConfig, model: ActuationModel, path: ArcLengthPath,
-                 settings: ContouringSettings | None = None):  # fmt: skip
+    def __init__(
+        self,
+        config: MpcConfig,
+        model: ActuationModel,
+        path: ArcLengthPath,
+        settings: ContouringSettings | None = None,
+    ):
         self.path = path
         self.settings = settings or ContouringSettings()
         super().__init__(config, model)
@@ -155,13 +190,26 @@ class ContouringController(MpcController):
         if not self.path.closed:  # the progress stops at the end of an open path
             max_rate = min(max_rate, max(0.0, self.path.length_um - self.progress_um) / (n * dt))
         schedule = speed * (self.periods + self.dead_time_periods) * dt
-        target = float(np.clip(speed + (schedule - self.progress_um) / self.settings.catch_up_s, 0.0, max_rate))
-        rates = (np.concatenate([self._rates[1:], self._rates[-1:]]) if self._rates is not None
-                 else np.full(n, target))
+        target = float(
+            np.clip(speed + (schedule - self.progress_um) / self.settings.catch_up_s, 0.0, max_rate)
+        )
+        rates = (
+            np.concatenate([self._rates[1:], self._rates[-1:]])
+            if self._rates is not None
+            else np.full(n, target)
+        )
         progress_bar = self.progress_um + dt * np.cumsum(np.minimum(rates, max_rate))
         points, tangents = self.path.at_arc(progress_bar)
-        solution, rates = self._contouring_qp.solve(p0, dt * velocity.repeat(n, axis=0), points, tangents,
-                                                    progress_bar, self.progress_um, target, max_rate)
+        solution, rates = self._contouring_qp.solve(
+            p0,
+            dt * velocity.repeat(n, axis=0),
+            points,
+            tangents,
+            progress_bar,
+            self.progress_um,
+            target,
+            max_rate,
+        )
         result = self._command(solution, velocity.repeat(n, axis=0), solves=1, iterations=solution.iterations)
         if result.ok:
             self._rates = np.clip(rates, 0.0, max_rate)

@@ -112,8 +112,11 @@ class MpcController:
         starts = self.disk.face_distance_hz * np.column_stack([np.cos(headings), np.sin(headings)])
         self._start_plans = np.repeat(starts[:, None, :], cfg.horizon, axis=1)
         lag_periods = math.ceil(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s - 1e-6)
-        self.dead_time_periods = min(max(0, lag_periods), cfg.horizon - 1) if cfg.dead_time_periods is None \
+        self.dead_time_periods = (
+            min(max(0, lag_periods), cfg.horizon - 1)
+            if cfg.dead_time_periods is None
             else cfg.dead_time_periods
+        )
         self._refused: str | None = None
         self.reset()
 
@@ -158,7 +161,9 @@ class MpcController:
             return self._field_off(f"position has shape {p0.shape}, expected (2,) in um")
         if refs.shape != (n, 2):
             if refs.ndim == 2 and refs.shape[1] == 2:
-                return self._field_off(f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)")
+                return self._field_off(
+                    f"reference has {refs.shape[0]} point(s), the horizon needs {n} (r_1..r_N)"
+                )
             return self._field_off(f"reference has shape {refs.shape}, expected ({n}, 2) in um")
         if not _finite(p0):
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
@@ -208,8 +213,11 @@ class MpcController:
         the start plans together (one batched model call per round of QPs); the plan of least
         cost under the model itself wins, the previous plan's on a tie."""
         n, dt = self.config.horizon, self.config.dt_s
-        warm = (np.vstack([self._plan[1:], self._plan[-1:]]) if self._plan is not None
-                else np.repeat(self._applied[None], n, axis=0))
+        warm = (
+            np.vstack([self._plan[1:], self._plan[-1:]])
+            if self._plan is not None
+            else np.repeat(self._applied[None], n, axis=0)
+        )
         plans = np.concatenate([warm[None], self._start_plans])
         step_hz = 1e-4 * self.f_max_hz
         solutions: list[QpSolution | None] = [None] * len(plans)
@@ -230,7 +238,9 @@ class MpcController:
                 velocity = mean[0, j]
                 jacobian = np.stack([mean[1, j] - velocity, mean[2, j] - velocity], axis=-1) / step_hz
                 self._qp.set_gains(self._gain + jacobian)
-                solution = self._qp.solve(p0, dt * (velocity - np.einsum("tij,tj->ti", jacobian, plans[i])), refs)
+                solution = self._qp.solve(
+                    p0, dt * (velocity - np.einsum("tij,tj->ti", jacobian, plans[i])), refs
+                )
                 solutions[i], velocities[i] = solution, velocity
                 solves, iterations = solves + 1, iterations + solution.iterations
                 if not solution.solved:
@@ -255,16 +265,21 @@ class MpcController:
             return None
         velocity = controls @ self._gain.T + mean.reshape(controls.shape)
         error = p0 + self.config.dt_s * np.cumsum(velocity, axis=1) - refs
-        return (np.einsum("mti,tij,mtj->m", error, self._weights, error)
-                + np.einsum("mti,ij,mtj->m", controls, self.config.r, controls))
+        return np.einsum("mti,tij,mtj->m", error, self._weights, error) + np.einsum(
+            "mti,ij,mtj->m", controls, self.config.r, controls
+        )
 
     def _disturbance_mean(self, u: np.ndarray) -> np.ndarray | None:
         mean = np.asarray(self._mean_of(u) if self._mean_of else self.model.disturbance(u)[0], dtype=float)
         if mean.shape != u.shape:
-            raise ValueError(f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}")
+            raise ValueError(
+                f"model.disturbance returned mean of shape {mean.shape} for controls of shape {u.shape}"
+            )
         return mean if _finite(mean) else None
 
-    def _command(self, solution: QpSolution, velocity: np.ndarray, solves: int, iterations: int) -> StepResult:
+    def _command(
+        self, solution: QpSolution, velocity: np.ndarray, solves: int, iterations: int
+    ) -> StepResult:
         if not solution.solved:
             return self._field_off(f"QP not solved (PIQP status {solution.status})")
         if not _finite(solution.controls):  # the path is finite when the controls are
@@ -273,8 +288,9 @@ class MpcController:
         command = FieldCommand.from_control(u0, self.config.amplitude)
         self._sent(u0)
         self._plan = solution.controls
-        return StepResult(command, None, solution.status, solution.controls, solution.path_um, velocity,
-                          solves, iterations)
+        return StepResult(
+            command, None, solution.status, solution.controls, solution.path_um, velocity, solves, iterations
+        )
 
     def _sent(self, u: np.ndarray) -> None:
         self._applied = u

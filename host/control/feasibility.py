@@ -63,7 +63,9 @@ class TopSpeeds:
         return float(np.degrees(self.angles_rad[int(np.argmin(self.speeds_um_s))]))
 
 
-def top_speeds(model, f_max_hz: float, *, k_sigma: float = K_SIGMA, directions: int = DIRECTIONS) -> TopSpeeds:
+def top_speeds(
+    model, f_max_hz: float, *, k_sigma: float = K_SIGMA, directions: int = DIRECTIONS
+) -> TopSpeeds:
     """Top speed per direction of travel of `model` (gain_matrix, disturbance) on the disk |u| <= f_max_hz."""
     if not np.isfinite(f_max_hz) or f_max_hz <= 0:
         raise ValueError(f"f_max_hz = {f_max_hz!r}; it must be a positive frequency in Hz")
@@ -71,12 +73,18 @@ def top_speeds(model, f_max_hz: float, *, k_sigma: float = K_SIGMA, directions: 
         raise ValueError(f"k_sigma = {k_sigma!r}; it must be a non-negative number of standard deviations")
     radii = f_max_hz * np.arange(1, RADII + 1) / RADII
     headings = 2 * np.pi * np.arange(HEADINGS) / HEADINGS
-    u = np.vstack([[0.0, 0.0], (radii[:, None, None] * np.stack([np.cos(headings), np.sin(headings)], -1)[None])
-                   .reshape(-1, 2)])
+    u = np.vstack(
+        [
+            [0.0, 0.0],
+            (radii[:, None, None] * np.stack([np.cos(headings), np.sin(headings)], -1)[None]).reshape(-1, 2),
+        ]
+    )
     mean, std = model.disturbance(u)
     velocity = u @ np.asarray(model.gain_matrix, dtype=float).T + np.asarray(mean, dtype=float)
     std = np.asarray(std, dtype=float)
-    std = np.sqrt(np.maximum(std**2 - std.min(axis=0) ** 2, 0.0))  # uncertainty of the mean, noise floor removed
+    std = np.sqrt(
+        np.maximum(std**2 - std.min(axis=0) ** 2, 0.0)
+    )  # uncertainty of the mean, noise floor removed
     angles = 2 * np.pi * np.arange(directions) / directions
     speeds = np.array([_top_speed_along(velocity, std, angle, k_sigma) for angle in angles])
     return TopSpeeds(angles, speeds, float(k_sigma))
@@ -110,9 +118,11 @@ class Infeasibility:
     fraction_of_path: float
 
     def message(self) -> str:
-        return (f"the path needs {self.needed_um_s:.1f} um/s along {self.direction_deg:.0f} deg from "
-                f"{self.start_arc_um:.0f} to {self.end_arc_um:.0f} um of arc, where the model's top speed is "
-                f"{self.available_um_s:.1f} um/s ({100 * self.fraction_of_path:.0f} % of the path is too fast)")
+        return (
+            f"the path needs {self.needed_um_s:.1f} um/s along {self.direction_deg:.0f} deg from "
+            f"{self.start_arc_um:.0f} to {self.end_arc_um:.0f} um of arc, where the model's top speed is "
+            f"{self.available_um_s:.1f} um/s ({100 * self.fraction_of_path:.0f} % of the path is too fast)"
+        )
 
 
 def tangents(points_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -124,8 +134,9 @@ def tangents(points_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return arc[keep], lengths[keep], steps[keep] / lengths[keep, None]
 
 
-def check_path(points_um: np.ndarray, speed_um_s: float, speeds: TopSpeeds,
-               margin: float = 1.0) -> Infeasibility | None:  # fmt: skip
+def check_path(
+    points_um: np.ndarray, speed_um_s: float, speeds: TopSpeeds, margin: float = 1.0
+) -> Infeasibility | None:
     """None when `speed_um_s` is within `margin` of the top speed along the whole polyline, else where it is not."""
     arc, lengths, directions = tangents(points_um)
     available = margin * speeds.along(directions)
@@ -137,9 +148,14 @@ def check_path(points_um: np.ndarray, speed_um_s: float, speeds: TopSpeeds,
     last = first + (int(after[0]) if len(after) else len(short) - first) - 1
     worst = first + int(np.argmin(available[first : last + 1]))
     d = directions[worst]
-    return Infeasibility(float(arc[first]), float(arc[last] + lengths[last]),
-                         float(np.degrees(math.atan2(d[1], d[0])) % 360), float(speed_um_s),
-                         float(available[worst] / margin), float(lengths[short].sum() / lengths.sum()))
+    return Infeasibility(
+        float(arc[first]),
+        float(arc[last] + lengths[last]),
+        float(np.degrees(math.atan2(d[1], d[0])) % 360),
+        float(speed_um_s),
+        float(available[worst] / margin),
+        float(lengths[short].sum() / lengths.sum()),
+    )
 
 
 def fastest_feasible_speed(points_um: np.ndarray, speeds: TopSpeeds, margin: float = MARGIN) -> float:

@@ -37,8 +37,14 @@ class TrackingMetrics:
         return asdict(self)
 
 
-def tracking_metrics(positions_um: np.ndarray, references_um: np.ndarray, controls_hz: np.ndarray,
-                     dt_s: float, tolerance_um: float, path_speed_um_s: float | None = None) -> TrackingMetrics:
+def tracking_metrics(
+    positions_um: np.ndarray,
+    references_um: np.ndarray,
+    controls_hz: np.ndarray,
+    dt_s: float,
+    tolerance_um: float,
+    path_speed_um_s: float | None = None,
+) -> TrackingMetrics:
     """Metrics from positions p_k and references r_k (n, 2) sampled at dt_s, and the controls u_k (m, 2).
 
     path_speed_um_s: the reference's speed along the path (None: its arc length over the run's time)."""
@@ -46,7 +52,9 @@ def tracking_metrics(positions_um: np.ndarray, references_um: np.ndarray, contro
     references = np.asarray(references_um, dtype=float)
     controls = np.asarray(controls_hz, dtype=float)
     if positions.ndim != 2 or positions.shape[1] != 2 or positions.shape != references.shape:
-        raise ValueError(f"positions {positions.shape} and references {references.shape} must be equal (n, 2) arrays")
+        raise ValueError(
+            f"positions {positions.shape} and references {references.shape} must be equal (n, 2) arrays"
+        )
     if len(positions) == 0:
         raise ValueError("no samples: a run needs at least one position")
     if controls.ndim != 2 or controls.shape[1] != 2:
@@ -55,8 +63,12 @@ def tracking_metrics(positions_um: np.ndarray, references_um: np.ndarray, contro
         raise ValueError(f"dt_s = {dt_s!r}; it must be a positive period in s")
     if not np.isfinite(tolerance_um) or tolerance_um < 0:
         raise ValueError(f"tolerance_um = {tolerance_um!r}; it must be a non-negative distance in um")
-    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(references)) and np.all(np.isfinite(controls))):
-        raise ValueError("positions, references or controls contain a non-finite value (drop lost-track samples first)")
+    if not (
+        np.all(np.isfinite(positions)) and np.all(np.isfinite(references)) and np.all(np.isfinite(controls))
+    ):
+        raise ValueError(
+            "positions, references or controls contain a non-finite value (drop lost-track samples first)"
+        )
     error = np.hypot(*(positions - references).T)
     contour = contour_errors(positions, references)
     within = float(np.mean(error <= tolerance_um))
@@ -99,14 +111,23 @@ def contour_errors(positions_um: np.ndarray, path_um: np.ndarray) -> np.ndarray:
     return _projections(positions_um, starts, steps)[0].min(axis=1)
 
 
-def progress_rate(positions_um: np.ndarray, path_um: np.ndarray, dt_s: float,
-                  path_speed_um_s: float | None = None, window_um: float = 30.0) -> float:  # fmt: skip
+def progress_rate(
+    positions_um: np.ndarray,
+    path_um: np.ndarray,
+    dt_s: float,
+    path_speed_um_s: float | None = None,
+    window_um: float = 30.0,
+) -> float:
     """Path length covered per second over the path speed. Each position is projected onto the
     segments within window_um of arc of the previous projection, so a path that crosses itself
     (the lemniscate's centre) is not jumped across; NaN for a reference that does not move."""
     starts, steps, arc = _segments(np.asarray(path_um, dtype=float))
     duration = dt_s * (len(positions_um) - 1)
-    speed = (arc[-1] + np.hypot(*steps[-1])) / duration if path_speed_um_s is None and len(steps) else path_speed_um_s
+    speed = (
+        (arc[-1] + np.hypot(*steps[-1])) / duration
+        if path_speed_um_s is None and len(steps)
+        else path_speed_um_s
+    )
     if not len(steps) or duration <= 0 or not speed:
         return float("nan")
     distance, fraction = _projections(positions_um, starts, steps)

@@ -38,21 +38,30 @@ def load_obstacles(path: str | Path) -> tuple[tuple[KeepOutCircle, ...], tuple[K
 
 
 def _circles_from_csv(text: str, path: Path) -> tuple[KeepOutCircle, ...]:
-    rows = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
-            if line.strip() and not line.lstrip().startswith("#")]
+    rows = [
+        (number, line)
+        for number, line in enumerate(text.splitlines(), start=1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
     if not rows:
-        raise ValueError(f"{path}: no obstacles; write a header line `x_um,y_um,radius_um` and one line per circle")
+        raise ValueError(
+            f"{path}: no obstacles; write a header line `x_um,y_um,radius_um` and one line per circle"
+        )
     header = tuple(cell.strip() for cell in next(csv.reader([rows[0][1]])))
     if header != CIRCLE_COLUMNS:
         missing = [c for c in CIRCLE_COLUMNS if c not in header]
-        raise ValueError(f"{path}, line {rows[0][0]}: header is {','.join(header)!r}"
-                         + (f", missing {', '.join(missing)}" if missing else "")
-                         + "; it must be `x_um,y_um,radius_um`")
+        raise ValueError(
+            f"{path}, line {rows[0][0]}: header is {','.join(header)!r}"
+            + (f", missing {', '.join(missing)}" if missing else "")
+            + "; it must be `x_um,y_um,radius_um`"
+        )
     circles = []
     for number, line in rows[1:]:
         cells = next(csv.reader([line]))
         if len(cells) != 3:
-            raise ValueError(f"{path}, line {number}: {len(cells)} values; give three numbers `x_um,y_um,radius_um`")
+            raise ValueError(
+                f"{path}, line {number}: {len(cells)} values; give three numbers `x_um,y_um,radius_um`"
+            )
         try:
             x, y, radius = (float(cell) for cell in cells)
         except ValueError:
@@ -68,17 +77,22 @@ def _from_toml(text: str, path: Path) -> tuple[tuple[KeepOutCircle, ...], tuple[
         raise ValueError(f"{path}: not valid TOML ({exc}); fix the syntax there") from None
     unknown = sorted(set(table) - {"circle", "polygon"})
     if unknown:
-        raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; an obstacle file has [[circle]] and [[polygon]]")
+        raise ValueError(
+            f"{path}: unknown key(s) {', '.join(unknown)}; an obstacle file has [[circle]] and [[polygon]]"
+        )
     circles = []
     for i, entry in enumerate(table.get("circle", [])):
         where = f"{path}, circle {i + 1}"
         if not isinstance(entry, dict) or set(entry) != set(CIRCLE_COLUMNS):
             raise ValueError(f"{where}: give exactly x_um, y_um and radius_um")
         try:
-            circles.append(_circle(float(entry["x_um"]), float(entry["y_um"]), float(entry["radius_um"]), where))
+            circles.append(
+                _circle(float(entry["x_um"]), float(entry["y_um"]), float(entry["radius_um"]), where)
+            )
         except (TypeError, ValueError) as exc:
-            raise ValueError(str(exc) if str(exc).startswith(where) else f"{where}: x_um, y_um, radius_um must be "
-                             "numbers") from None
+            raise ValueError(
+                str(exc) if str(exc).startswith(where) else f"{where}: x_um, y_um, radius_um must be numbers"
+            ) from None
     polygons = []
     for i, entry in enumerate(table.get("polygon", [])):
         where = f"{path}, polygon {i + 1}"
@@ -97,7 +111,9 @@ def _from_toml(text: str, path: Path) -> tuple[tuple[KeepOutCircle, ...], tuple[
 
 def _circle(x: float, y: float, radius: float, where: str) -> KeepOutCircle:
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)):
-        raise ValueError(f"{where}: ({x}, {y}, {radius}) is not finite; give finite positions and radius in um")
+        raise ValueError(
+            f"{where}: ({x}, {y}, {radius}) is not finite; give finite positions and radius in um"
+        )
     if radius <= 0:
         raise ValueError(f"{where}: radius_um = {radius:g}; give a positive radius in um")
     return KeepOutCircle((x, y), radius)

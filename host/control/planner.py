@@ -32,28 +32,43 @@ class PlanningError(ValueError):
     """No path: start or goal in a zone or outside the workspace, or the goal not reachable."""
 
 
-def plan_path(start_um, goal_um, workspace: Workspace, *, clearance_um: float = CLEARANCE_UM,
-              circle_sides: int = CIRCLE_SIDES) -> np.ndarray:  # fmt: skip
+def plan_path(
+    start_um,
+    goal_um,
+    workspace: Workspace,
+    *,
+    clearance_um: float = CLEARANCE_UM,
+    circle_sides: int = CIRCLE_SIDES,
+) -> np.ndarray:
     """The shortest collision-free polyline (n, 2) from start to goal, start and goal included."""
     start, goal = (np.asarray(p, dtype=float) for p in (start_um, goal_um))
     if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
-        raise PlanningError(f"start {start.tolist()} or goal {goal.tolist()} is not finite; give positions in um")
+        raise PlanningError(
+            f"start {start.tolist()} or goal {goal.tolist()} is not finite; give positions in um"
+        )
     grow = workspace.robot_radius_um + clearance_um
     zones = _grown_zones(workspace, grow, circle_sides)
     nodes = [tuple(start), tuple(goal)]
     for label, point in (("start", start), ("goal", goal)):
         if zones is not None and zones.contains(shapely.Point(point)):
-            raise PlanningError(f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is inside an obstacle (grown by the "
-                                f"cellbot's radius and {clearance_um:g} um clearance); choose a free {label}")
+            raise PlanningError(
+                f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is inside an obstacle (grown by the "
+                f"cellbot's radius and {clearance_um:g} um clearance); choose a free {label}"
+            )
         if workspace.bounds_um is not None and not _inside_bounds(point, workspace.bounds_um, grow):
-            raise PlanningError(f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is outside the workspace "
-                                f"{workspace.bounds_um} less the cellbot's radius; choose a {label} inside it")
+            raise PlanningError(
+                f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is outside the workspace "
+                f"{workspace.bounds_um} less the cellbot's radius; choose a {label} inside it"
+            )
     if zones is not None:
         slack = _grown_zones(workspace, grow + VERTEX_SLACK_UM, circle_sides)
         for polygon in getattr(slack, "geoms", [slack]):
             for ring in [polygon.exterior, *polygon.interiors]:
-                nodes += [p for p in ring.coords[:-1]
-                          if workspace.bounds_um is None or _inside_bounds(p, workspace.bounds_um, grow)]
+                nodes += [
+                    p
+                    for p in ring.coords[:-1]
+                    if workspace.bounds_um is None or _inside_bounds(p, workspace.bounds_um, grow)
+                ]
     graph = nx.Graph()
     graph.add_nodes_from(range(len(nodes)))
     points = np.array(nodes)
@@ -61,16 +76,21 @@ def plan_path(start_um, goal_um, workspace: Workspace, *, clearance_um: float = 
         others = np.arange(i + 1, len(nodes))
         if not len(others):
             continue
-        segments = shapely.linestrings(np.stack([np.repeat(points[i][None], len(others), 0), points[others]], 1))
+        segments = shapely.linestrings(
+            np.stack([np.repeat(points[i][None], len(others), 0), points[others]], 1)
+        )
         visible = np.ones(len(others), bool) if zones is None else ~shapely.intersects(segments, zones)
         for j in others[visible]:
             graph.add_edge(i, int(j), weight=float(np.hypot(*(points[i] - points[j]))))
     try:
-        route = nx.astar_path(graph, 0, 1, heuristic=lambda a, b: float(np.hypot(*(points[a] - points[b]))),
-                              weight="weight")
+        route = nx.astar_path(
+            graph, 0, 1, heuristic=lambda a, b: float(np.hypot(*(points[a] - points[b]))), weight="weight"
+        )
     except nx.NetworkXNoPath:
-        raise PlanningError(f"no collision-free path from ({start[0]:.1f}, {start[1]:.1f}) to ({goal[0]:.1f}, "
-                            f"{goal[1]:.1f}) um: the obstacles close it off; remove a keep-out zone or move the goal") from None
+        raise PlanningError(
+            f"no collision-free path from ({start[0]:.1f}, {start[1]:.1f}) to ({goal[0]:.1f}, "
+            f"{goal[1]:.1f}) um: the obstacles close it off; remove a keep-out zone or move the goal"
+        ) from None
     return points[route]
 
 
@@ -78,10 +98,14 @@ def _grown_zones(workspace: Workspace, grow_um: float, sides: int):
     """The union of every keep-out zone grown by grow_um, or None when there are none."""
     quarter = max(1, sides // 4)
     circumscribe = 1.0 / math.cos(math.pi / (4 * quarter))  # buffer polygons lie inside the true circle
-    shapes = [shapely.Point(c.center_um).buffer((c.radius_um + grow_um) * circumscribe, quad_segs=quarter)
-              for c in workspace.circles]
-    shapes += [shapely.Polygon(p.vertices_um).buffer(grow_um * circumscribe, quad_segs=quarter)
-               for p in workspace.polygons]
+    shapes = [
+        shapely.Point(c.center_um).buffer((c.radius_um + grow_um) * circumscribe, quad_segs=quarter)
+        for c in workspace.circles
+    ]
+    shapes += [
+        shapely.Polygon(p.vertices_um).buffer(grow_um * circumscribe, quad_segs=quarter)
+        for p in workspace.polygons
+    ]
     return shapely.unary_union(shapes) if shapes else None
 
 

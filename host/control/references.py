@@ -72,7 +72,9 @@ class ArcLengthPath:
         return times, self.position(times)
 
 
-def lemniscate(half_width_um: float, speed_um_s: float, center_um=(0.0, 0.0), points: int = 2001) -> ArcLengthPath:
+def lemniscate(
+    half_width_um: float, speed_um_s: float, center_um=(0.0, 0.0), points: int = 2001
+) -> ArcLengthPath:
     """Lemniscate of Bernoulli (the paper's reference): x = a cos s / (1 + sin^2 s),
     y = a sin s cos s / (1 + sin^2 s), a = half_width_um; starts at its right tip."""
     _check_size(half_width_um, "half_width_um")
@@ -103,14 +105,21 @@ def waypoints_from_csv(path: str | Path, speed_um_s: float, *, closed: bool = Fa
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: cannot read waypoints ({exc})") from None
-    rows = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
-            if line.strip() and not line.lstrip().startswith("#")]
+    rows = [
+        (number, line)
+        for number, line in enumerate(text.splitlines(), start=1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
     if not rows:
-        raise ValueError(f"{path}: no waypoints; write a header line `x_um,y_um` and one `x,y` line per waypoint")
+        raise ValueError(
+            f"{path}: no waypoints; write a header line `x_um,y_um` and one `x,y` line per waypoint"
+        )
     header_line, header = rows[0][0], [cell.strip() for cell in next(csv.reader([rows[0][1]]))]
     if tuple(header) != WAYPOINT_COLUMNS:
-        raise ValueError(f"{path}, line {header_line}: header is {','.join(header)!r}; "
-                         f"it must be `x_um,y_um` (positions in um, stage frame)")
+        raise ValueError(
+            f"{path}, line {header_line}: header is {','.join(header)!r}; "
+            f"it must be `x_um,y_um` (positions in um, stage frame)"
+        )
     points = []
     for number, text_line in rows[1:]:
         cells = next(csv.reader([text_line]))
@@ -119,9 +128,13 @@ def waypoints_from_csv(path: str | Path, speed_um_s: float, *, closed: bool = Fa
         try:
             point = [float(cell) for cell in cells]
         except ValueError:
-            raise ValueError(f"{path}, line {number}: {text_line.strip()!r} is not two numbers `x_um,y_um`") from None
+            raise ValueError(
+                f"{path}, line {number}: {text_line.strip()!r} is not two numbers `x_um,y_um`"
+            ) from None
         if not np.all(np.isfinite(point)):
-            raise ValueError(f"{path}, line {number}: {text_line.strip()!r} is not finite; give finite positions in um")
+            raise ValueError(
+                f"{path}, line {number}: {text_line.strip()!r} is not finite; give finite positions in um"
+            )
         points.append(point)
     try:
         return ArcLengthPath(np.array(points).reshape(-1, 2), speed_um_s, closed=closed)

@@ -13,9 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-CAUSE = ("the model does not match this rig: a model from another rig or scenario, a wrong camera "
-         "calibration, or the other coil handedness; collect circular training on this rig and fit a new model")
-AWAY_FROM_FRACTION = 0.2  # moving away counts only beyond this share of distance_um (noise dominates closer in)
+CAUSE = (
+    "the model does not match this rig: a model from another rig or scenario, a wrong camera "
+    "calibration, or the other coil handedness; collect circular training on this rig and fit a new model"
+)
+AWAY_FROM_FRACTION = (
+    0.2  # moving away counts only beyond this share of distance_um (noise dominates closer in)
+)
 
 
 class RunawayGuard:
@@ -23,16 +27,18 @@ class RunawayGuard:
 
     def __init__(self, distance_um: float, away_s: float, dt_s: float):
         if not (distance_um > 0 and away_s > 0 and dt_s > 0):
-            raise ValueError(f"runaway guard: need distance_um, away_s and dt_s > 0, got {distance_um}, "
-                             f"{away_s}, {dt_s}")  # fmt: skip
+            raise ValueError(
+                f"runaway guard: need distance_um, away_s and dt_s > 0, got {distance_um}, {away_s}, {dt_s}"
+            )
         self.distance_um = distance_um
         self.away_s = away_s
         self.dt_s = dt_s
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._away_for_s = 0.0
 
-    def check(self, position_um: np.ndarray | None, reference_um: np.ndarray,
-              predicted_velocity_um_s: np.ndarray) -> str:  # fmt: skip
+    def check(
+        self, position_um: np.ndarray | None, reference_um: np.ndarray, predicted_velocity_um_s: np.ndarray
+    ) -> str:
         """The cellbot's measured position now (None when not seen), the reference now, and the
         model's velocity for the command applied from now on."""
         if position_um is None:
@@ -41,14 +47,18 @@ class RunawayGuard:
         position, reference = np.asarray(position_um, float), np.asarray(reference_um, float)
         distance = float(np.linalg.norm(reference - position))
         if distance > self.distance_um:
-            return (f"runaway: the cellbot is {distance:.0f} um from the reference, more than "
-                    f"runaway_distance_um = {self.distance_um:g}; field off. Likely cause: {CAUSE}")
+            return (
+                f"runaway: the cellbot is {distance:.0f} um from the reference, more than "
+                f"runaway_distance_um = {self.distance_um:g}; field off. Likely cause: {CAUSE}"
+            )
         if self._previous is not None:
             self._away_for_s = self._away_for_s + self.dt_s if self._moved_away(position) else 0.0
             if self._away_for_s >= self.away_s:
-                return (f"runaway: the cellbot moved away from the reference for {self._away_for_s:.1f} s "
-                        f"(runaway_away_s = {self.away_s:g}) while the model predicted it would approach; "
-                        f"field off. Likely cause: {CAUSE}")
+                return (
+                    f"runaway: the cellbot moved away from the reference for {self._away_for_s:.1f} s "
+                    f"(runaway_away_s = {self.away_s:g}) while the model predicted it would approach; "
+                    f"field off. Likely cause: {CAUSE}"
+                )
         self._previous = (position, reference, np.asarray(predicted_velocity_um_s, float))
         return ""
 

@@ -59,16 +59,21 @@ class CommandScript:
         return self.steps[index] if 0 <= t_s and index < len(self.steps) else None
 
     @classmethod
-    def circular(cls, f_max_hz: float, amplitude: float, step_s: float, steps_per_sweep: int = 160,
-                 sweeps: int = 3) -> CommandScript:  # fmt: skip
+    def circular(
+        cls, f_max_hz: float, amplitude: float, step_s: float, steps_per_sweep: int = 160, sweeps: int = 3
+    ) -> CommandScript:
         """Circular training: each f = 1 .. floor(f_max) Hz, heading swept 0 .. 2 pi `sweeps` times;
         a break between every two sweeps."""
         frequencies = range(1, int(math.floor(f_max_hz)) + 1)
         if not frequencies:
             raise ValueError(f"f_max_hz is {f_max_hz}; circular training needs f_max_hz >= 1")
         headings = 2 * math.pi * np.arange(steps_per_sweep) / steps_per_sweep
-        steps = [ScriptStep(step_s, float(f), float(h), amplitude)
-                 for f in frequencies for _ in range(sweeps) for h in headings]  # fmt: skip
+        steps = [
+            ScriptStep(step_s, float(f), float(h), amplitude)
+            for f in frequencies
+            for _ in range(sweeps)
+            for h in headings
+        ]
         return cls(steps, breaks=tuple(range(steps_per_sweep, len(steps), steps_per_sweep)))
 
     @classmethod
@@ -81,11 +86,15 @@ class CommandScript:
         except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"{path}: cannot read the command script ({exc})") from None
         if (table.get("format"), table.get("version")) != (SCRIPT_FORMAT, SCRIPT_VERSION):
-            raise ValueError(f"{path}: not a command script; it must start with format = \"{SCRIPT_FORMAT}\" "
-                             f"and version = {SCRIPT_VERSION}")  # fmt: skip
+            raise ValueError(
+                f'{path}: not a command script; it must start with format = "{SCRIPT_FORMAT}" '
+                f"and version = {SCRIPT_VERSION}"
+            )
         raw_steps = table.get("step")
         if not isinstance(raw_steps, list) or not raw_steps:
-            raise ValueError(f"{path}: no [[step]] tables; add at least one with duration_s, frequency_hz, heading_rad")
+            raise ValueError(
+                f"{path}: no [[step]] tables; add at least one with duration_s, frequency_hz, heading_rad"
+            )
         steps = []
         for i, raw in enumerate(raw_steps):
             where = f"{path}: step {i + 1}"
@@ -93,15 +102,27 @@ class CommandScript:
             if unknown:
                 raise ValueError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
             try:
-                step = ScriptStep(float(raw["duration_s"]), float(raw["frequency_hz"]), float(raw["heading_rad"]),
-                                  float(raw.get("amplitude", default_amplitude)))  # fmt: skip
+                step = ScriptStep(
+                    float(raw["duration_s"]),
+                    float(raw["frequency_hz"]),
+                    float(raw["heading_rad"]),
+                    float(raw.get("amplitude", default_amplitude)),
+                )
             except KeyError as exc:
                 raise ValueError(f"{where}: missing {exc.args[0]}") from None
             except (TypeError, ValueError):
-                raise ValueError(f"{where}: duration_s, frequency_hz, heading_rad, amplitude must be numbers") from None
-            if not (step.duration_s > 0 and 0 <= step.frequency_hz <= 100 and 0 <= step.amplitude <= 1
-                    and math.isfinite(step.heading_rad)):  # fmt: skip
-                raise ValueError(f"{where}: need duration_s > 0, 0 <= frequency_hz <= 100, 0 <= amplitude <= 1")
+                raise ValueError(
+                    f"{where}: duration_s, frequency_hz, heading_rad, amplitude must be numbers"
+                ) from None
+            if not (
+                step.duration_s > 0
+                and 0 <= step.frequency_hz <= 100
+                and 0 <= step.amplitude <= 1
+                and math.isfinite(step.heading_rad)
+            ):
+                raise ValueError(
+                    f"{where}: need duration_s > 0, 0 <= frequency_hz <= 100, 0 <= amplitude <= 1"
+                )
             steps.append(step)
         return cls(steps)
 

@@ -66,8 +66,9 @@ def _solution(result, controls: np.ndarray, path_um: np.ndarray, status) -> QpSo
 class CondensedTrackingQP:
     """Controls-only QP: minimise U' H U + 2 U' F e with e = stacked (p0 + cumsum o - r)."""
 
-    def __init__(self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray,
-                 gamma: float, disk: FrequencyDisk):
+    def __init__(
+        self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray, gamma: float, disk: FrequencyDisk
+    ):
         self.horizon = len(gains)
         self.dt_s = dt_s
         self.disk = disk
@@ -92,8 +93,17 @@ class CondensedTrackingQP:
         self._c = np.zeros(2 * n)
         self._set_gain_matrices(gains)
         self._solver = piqp.DenseSolver()
-        self._solver.setup(np.asfortranarray(self._hessian), np.zeros(2 * n), None, None,
-                           self._constraints, None if limit is None else -limit, limit, -bound, bound)
+        self._solver.setup(
+            np.asfortranarray(self._hessian),
+            np.zeros(2 * n),
+            None,
+            None,
+            self._constraints,
+            None if limit is None else -limit,
+            limit,
+            -bound,
+            bound,
+        )
 
     def _set_gain_matrices(self, gains: np.ndarray) -> None:
         gains = _checked_gains(gains, self.horizon)
@@ -102,8 +112,13 @@ class CondensedTrackingQP:
         hessian = linear_from_error @ path_from_controls + self._control_weights
         self._hessian = 0.5 * (hessian + hessian.T)
         # c = F (E p0 + S o - r) and the path, each as one product with the stacked inputs (columns in their order).
-        self._linear_term = np.hstack([-linear_from_error, linear_from_error @ self._stacked_identity,
-                                       linear_from_error @ self._cumulative])
+        self._linear_term = np.hstack(
+            [
+                -linear_from_error,
+                linear_from_error @ self._stacked_identity,
+                linear_from_error @ self._cumulative,
+            ]
+        )
         self._path_term = np.hstack([self._stacked_identity, self._cumulative, path_from_controls])
 
     def set_gains(self, gains: np.ndarray) -> None:
@@ -153,8 +168,9 @@ class CondensedTrackingQP:
 class SparseTrackingQP:
     """QP over x = [u_0, p_1, u_1, p_2, ...] with the dynamics as equality constraints."""
 
-    def __init__(self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray,
-                 gamma: float, disk: FrequencyDisk):
+    def __init__(
+        self, gains: np.ndarray, dt_s: float, q: np.ndarray, r: np.ndarray, gamma: float, disk: FrequencyDisk
+    ):
         self.horizon = n = len(gains)
         self.dt_s = dt_s
         self.disk = disk
@@ -174,9 +190,17 @@ class SparseTrackingQP:
         x_bound = np.full(4 * n, np.inf)
         x_bound[u_index.ravel()] = disk.face_distance_hz
         self._solver = piqp.SparseSolver()
-        self._solver.setup(sp.csc_matrix(np.triu(hessian)), np.zeros(4 * n), self._dynamics(gains), np.zeros(2 * n),
-                           sp.csc_matrix(constraints) if rows else None, -limit if rows else None,
-                           limit if rows else None, -x_bound, x_bound)
+        self._solver.setup(
+            sp.csc_matrix(np.triu(hessian)),
+            np.zeros(4 * n),
+            self._dynamics(gains),
+            np.zeros(2 * n),
+            sp.csc_matrix(constraints) if rows else None,
+            -limit if rows else None,
+            limit if rows else None,
+            -x_bound,
+            x_bound,
+        )
 
     def _dynamics(self, gains: np.ndarray) -> sp.csc_matrix:
         """Rows of p_{t+1} - p_t - dt K_t u_t = o_t; every K_t entry is stored, even a zero, so update keeps the pattern."""
@@ -195,8 +219,10 @@ class SparseTrackingQP:
                 rows.append(eq)
                 cols.append(np.full(2, self._u_index[t][j]))
                 vals.append(-self.dt_s * gains[t][:, j])
-        matrix = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                               shape=(2 * self.horizon, 4 * self.horizon))
+        matrix = sp.coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(2 * self.horizon, 4 * self.horizon),
+        )
         return matrix.tocsc()
 
     def set_gains(self, gains: np.ndarray) -> None:

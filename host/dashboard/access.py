@@ -70,13 +70,17 @@ class AccessPolicy:
 
     def refusal(self, peer: str | None, presented: str | None, host: str | None) -> str:
         if host_name(host) not in self.hosts:
-            return (f"Host {host!r} does not name this dashboard (one of {', '.join(sorted(self.hosts))}); "
-                    "open it by one of those, or add the name to [dashboard] allowed_hosts in the rig file")  # fmt: skip
+            return (
+                f"Host {host!r} does not name this dashboard (one of {', '.join(sorted(self.hosts))}); "
+                "open it by one of those, or add the name to [dashboard] allowed_hosts in the rig file"
+            )
         if is_local(peer):
             return ""
         if not self.token:
-            return (f"the dashboard serves only 127.0.0.1 and ::1 (you are {peer}); "
-                    "set [dashboard] token in the rig file to allow other machines")  # fmt: skip
+            return (
+                f"the dashboard serves only 127.0.0.1 and ::1 (you are {peer}); "
+                "set [dashboard] token in the rig file to allow other machines"
+            )
         if presented and hmac.compare_digest(presented.encode(), self.token.encode()):
             return ""
         return f"access token missing or wrong for {peer}: open the page as /?{TOKEN_QUERY}=<the rig's token>"

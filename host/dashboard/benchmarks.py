@@ -39,8 +39,10 @@ def _timed_us(call, repeats: int) -> np.ndarray:
 
 
 def _stats(prefix: str, t_us: np.ndarray) -> dict:
-    return {f"{prefix}median_us": round(float(np.median(t_us)), 1),
-            f"{prefix}p99_us": round(float(np.percentile(t_us, 99)), 1)}
+    return {
+        f"{prefix}median_us": round(float(np.median(t_us)), 1),
+        f"{prefix}p99_us": round(float(np.percentile(t_us, 99)), 1),
+    }
 
 
 def _lab_frame() -> np.ndarray:
@@ -59,13 +61,26 @@ def bench_frame_update(quick: bool) -> dict:
     png = cv2.imencode(".png", small)[1]
     window = Window.around(pixels.shape, (1224.0, 1024.0), 128)
     figures = {
-        "overview_jpeg_bytes": len(full), "zoom_jpeg_bytes": len(zoom), "overview_png_bytes": int(png.size),
+        "overview_jpeg_bytes": len(full),
+        "zoom_jpeg_bytes": len(zoom),
+        "overview_png_bytes": int(png.size),
         "raw_frame_bytes": int(pixels.size),
-    }  # fmt: skip
-    figures.update(_stats("encode_jpeg_", _timed_us(lambda: encoder.encode(pixels, (1224.0, 1024.0)), repeats)))
-    figures.update(_stats("encode_png_overview_", _timed_us(
-        lambda: cv2.imencode(".png", cv2.resize(pixels, (640, 535), interpolation=cv2.INTER_AREA)), repeats)))
-    figures.update(_stats("mask_preview_", _timed_us(lambda: mask_preview(pixels, window, detector), repeats)))
+    }
+    figures.update(
+        _stats("encode_jpeg_", _timed_us(lambda: encoder.encode(pixels, (1224.0, 1024.0)), repeats))
+    )
+    figures.update(
+        _stats(
+            "encode_png_overview_",
+            _timed_us(
+                lambda: cv2.imencode(".png", cv2.resize(pixels, (640, 535), interpolation=cv2.INTER_AREA)),
+                repeats,
+            ),
+        )
+    )
+    figures.update(
+        _stats("mask_preview_", _timed_us(lambda: mask_preview(pixels, window, detector), repeats))
+    )
     figures.update(_stats("candidates_", _timed_us(lambda: candidates(pixels, detector), repeats)))
     figures["png_over_jpeg_bytes"] = round(figures["overview_png_bytes"] / figures["overview_jpeg_bytes"], 2)
     return figures
@@ -73,7 +88,9 @@ def bench_frame_update(quick: bool) -> dict:
 
 def bench_state_json(quick: bool) -> dict:
     """The state snapshot with a full trail and error history (600 points each) as JSON."""
-    live = LiveState(StageToPixel(PixelToStage(um_per_px=0.345, origin_px=(1224.0, 1024.0))), trail_points=600)
+    live = LiveState(
+        StageToPixel(PixelToStage(um_per_px=0.345, origin_px=(1224.0, 1024.0))), trail_points=600
+    )
     for i in range(600):
         live.feed(Detection(found=True, x_px=1000.0 + i * 0.3, y_px=900.0), i * 0.1)
         live.feed(ReferencePoint(x_um=i * 0.1, y_um=0.0), i * 0.1)
@@ -82,7 +99,10 @@ def bench_state_json(quick: bool) -> dict:
     def snapshot() -> str:
         return json.dumps(live.snapshot(60.0), separators=(",", ":"))
 
-    return {"state_bytes": len(snapshot()), **_stats("snapshot_json_", _timed_us(snapshot, 50 if quick else 500))}
+    return {
+        "state_bytes": len(snapshot()),
+        **_stats("snapshot_json_", _timed_us(snapshot, 50 if quick else 500)),
+    }
 
 
 def bench_websocket_round_trip(quick: bool) -> dict:

@@ -51,11 +51,18 @@ class FrameEncoder:
     def encode(self, pixels: np.ndarray, center_px=None) -> tuple[bytes, bytes, dict]:
         h, w = pixels.shape
         scale = min(1.0, self.width_px / w)
-        small = pixels if scale == 1.0 else cv2.resize(pixels, (round(w * scale), round(h * scale)),
-                                                       interpolation=cv2.INTER_AREA)  # fmt: skip
+        small = (
+            pixels
+            if scale == 1.0
+            else cv2.resize(pixels, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+        )
         window = Window.around(pixels.shape, center_px, self.zoom_px)
-        meta = {"width_px": w, "height_px": h, "scale": scale,
-                "zoom": {"x0": window.x0, "y0": window.y0, "side": window.side}}  # fmt: skip
+        meta = {
+            "width_px": w,
+            "height_px": h,
+            "scale": scale,
+            "zoom": {"x0": window.x0, "y0": window.y0, "side": window.side},
+        }
         return self.jpeg(small), self.jpeg(window.cut(pixels)), meta
 
     def jpeg(self, image: np.ndarray) -> bytes:
@@ -81,12 +88,25 @@ def mask_preview(pixels: np.ndarray, window: Window, detector: DarkBlobDetector)
 def candidates(pixels: np.ndarray, detector: DarkBlobDetector, *, downscale: int = 4) -> list[dict]:
     """Every plausible cellbot in the whole frame (sensor px), for the operator to pick one."""
     k = max(1, downscale)
-    small = pixels if k == 1 else cv2.resize(pixels, (pixels.shape[1] // k, pixels.shape[0] // k),
-                                             interpolation=cv2.INTER_AREA)  # fmt: skip
-    coarse = DarkBlobDetector(threshold=detector.threshold, dark_contrast=detector.dark_contrast, blur_px=0,
-                              min_area_px=max(detector.min_area_px / k**2, 0.5),
-                              max_area_px=detector.max_area_px / k**2)  # fmt: skip
+    small = (
+        pixels
+        if k == 1
+        else cv2.resize(pixels, (pixels.shape[1] // k, pixels.shape[0] // k), interpolation=cv2.INTER_AREA)
+    )
+    coarse = DarkBlobDetector(
+        threshold=detector.threshold,
+        dark_contrast=detector.dark_contrast,
+        blur_px=0,
+        min_area_px=max(detector.min_area_px / k**2, 0.5),
+        max_area_px=detector.max_area_px / k**2,
+    )
     sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
-    return [{"x_px": round((b.x_px + 0.5) * sx - 0.5, 1), "y_px": round((b.y_px + 0.5) * sy - 0.5, 1),
-             "area_px": int(b.area_px * k * k), "quality": round(b.quality, 2)}
-            for b in coarse.detect(small)]  # fmt: skip
+    return [
+        {
+            "x_px": round((b.x_px + 0.5) * sx - 0.5, 1),
+            "y_px": round((b.y_px + 0.5) * sy - 0.5, 1),
+            "area_px": int(b.area_px * k * k),
+            "quality": round(b.quality, 2),
+        }
+        for b in coarse.detect(small)
+    ]

@@ -9,9 +9,9 @@ dashboard's loop, its STOP button included, behind the interpreter lock.
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,9 @@ class Refitter:
             try:
                 result = Refit(job.model_path, job.log_path, job.out_path, added=f.result())
             except Exception as exc:  # reported to the page: the refit failed, the rig goes on
-                result = Refit(job.model_path, job.log_path, job.out_path, error=f"{type(exc).__name__}: {exc}")
+                result = Refit(
+                    job.model_path, job.log_path, job.out_path, error=f"{type(exc).__name__}: {exc}"
+                )
             done(result)
 
         future.add_done_callback(finished)

@@ -15,8 +15,17 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, ReferencePoint,
-                            RobotState, SupervisorStatus, VisionStatus)  # fmt: skip
+from ..bus.messages import (
+    Detection,
+    FieldCommand,
+    FirmwareStatus,
+    JobStatus,
+    NodeHeartbeat,
+    ReferencePoint,
+    RobotState,
+    SupervisorStatus,
+    VisionStatus,
+)
 
 FIELD_ON_STATES = ("ACTIVE",)
 

@@ -29,9 +29,22 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bus.messages import (Detection, FieldCommand, FirmwareStatus, Frame, JobStatus, ModelUpdate, NodeHeartbeat,
-                            OperatorStop, ReferencePoint, RobotState, SupervisorStatus, VisionPick,
-                            VisionSettingsUpdate, VisionStatus)  # fmt: skip
+from ..bus.messages import (
+    Detection,
+    FieldCommand,
+    FirmwareStatus,
+    Frame,
+    JobStatus,
+    ModelUpdate,
+    NodeHeartbeat,
+    OperatorStop,
+    ReferencePoint,
+    RobotState,
+    SupervisorStatus,
+    VisionPick,
+    VisionSettingsUpdate,
+    VisionStatus,
+)
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
@@ -40,8 +53,8 @@ from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
 from ..workflow.jobs import JobSpec, PathSpec
 from .access import AccessPolicy, dashboard_names
-from .iteration import Refit, Refitter
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
+from .iteration import Refit, Refitter
 from .live_state import LiveState, StageToPixel
 from .path_player import SHAPES, PathPlayer, shape_path
 from .server import DashboardServer
@@ -49,14 +62,22 @@ from .session_video import SessionVideo
 
 log = logging.getLogger("cellbot.dashboard")
 
-WATCHED = (Detection, RobotState, ReferencePoint, FieldCommand, FirmwareStatus, SupervisorStatus, JobStatus,
-           VisionStatus, ModelUpdate)  # fmt: skip
+WATCHED = (
+    Detection,
+    RobotState,
+    ReferencePoint,
+    FieldCommand,
+    FirmwareStatus,
+    SupervisorStatus,
+    JobStatus,
+    VisionStatus,
+    ModelUpdate,
+)
 MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
-
 
 
 class DashboardNode(Node):
@@ -68,7 +89,9 @@ class DashboardNode(Node):
         cfg = rig.dashboard
         self.calibration = PixelToStage.from_settings(rig.calibration)
         self.live = LiveState(StageToPixel(self.calibration), trail_points=cfg.trail_points)
-        self.encoder = FrameEncoder(width_px=cfg.stream_width_px, jpeg_quality=cfg.jpeg_quality, zoom_px=cfg.zoom_px)
+        self.encoder = FrameEncoder(
+            width_px=cfg.stream_width_px, jpeg_quality=cfg.jpeg_quality, zoom_px=cfg.zoom_px
+        )
         self.detector_settings = {name: getattr(rig.vision, name) for name in DETECTOR_FIELDS}
         self.detector = DarkBlobDetector(**self.detector_settings)
         self.video = SessionVideo(cfg.directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
@@ -96,8 +119,9 @@ class DashboardNode(Node):
         self.vision_updates = self.bus.publisher(VisionSettingsUpdate)
         cfg = self.rig.dashboard
         policy = AccessPolicy(cfg.token, dashboard_names(cfg.bind, cfg.allowed_hosts))
-        self.server = DashboardServer(policy=policy, hello=self._hello(), host=cfg.bind,
-                                      port=cfg.port, on_request=self._queue_request)  # fmt: skip
+        self.server = DashboardServer(
+            policy=policy, hello=self._hello(), host=cfg.bind, port=cfg.port, on_request=self._queue_request
+        )
         self.server.start()
         self.detail = f"serving {self.server.url}"
         log.info("dashboard on %s", self.server.url)
@@ -234,8 +258,14 @@ class DashboardNode(Node):
         """A new answer of the vision node (its count grew) goes to every page as a notice."""
         seen, self._vision_answered = self._vision_answered, status.answered
         if seen is not None and status.answered > seen and status.request:
-            self.server.notice({"type": "notice", "op": ANSWERED_OPS.get(status.request, status.request),
-                                "ok": status.ok, "text": f"vision node: {status.text}"})  # fmt: skip
+            self.server.notice(
+                {
+                    "type": "notice",
+                    "op": ANSWERED_OPS.get(status.request, status.request),
+                    "ok": status.ok,
+                    "text": f"vision node: {status.text}",
+                }
+            )
 
     def _op_record(self, req, peer, now) -> str:
         if not req.get("on"):
@@ -250,7 +280,9 @@ class DashboardNode(Node):
         step = req.get("step")
         stamp = time.strftime("%Y%m%d-%H%M%S")
         if step == "circular":
-            spec = JobSpec("circular", str(self.directory / f"{stamp}-circular.run.npz"), name=f"{stamp}-circular")
+            spec = JobSpec(
+                "circular", str(self.directory / f"{stamp}-circular.run.npz"), name=f"{stamp}-circular"
+            )
         elif step in ("track", "iterate"):
             if step == "iterate" and (self._iterations or self.refitter.busy):
                 raise ValueError("an iteration is already running: wait for its refit")
@@ -275,16 +307,27 @@ class DashboardNode(Node):
     def _track_spec(self, req, name: str) -> JobSpec:
         model = str(req.get("model") or self.model_path)
         if not model:
-            raise ValueError("tracking needs a learned model: set [control] model in the rig file "
-                             "(circular training, then `cellbot fit`)")  # fmt: skip
+            raise ValueError(
+                "tracking needs a learned model: set [control] model in the rig file "
+                "(circular training, then `cellbot fit`)"
+            )
         mode = str(req.get("mode", "gp_constant"))
         if mode not in MPC_MODES:
             raise ValueError(f"controller {mode!r} is not one of {', '.join(MPC_MODES)}")
-        path = PathSpec(str(req.get("shape", "lemniscate")), float(req.get("size_um", 40.0)),
-                        float(req.get("speed_um_s", 15.0)))  # fmt: skip
+        path = PathSpec(
+            str(req.get("shape", "lemniscate")),
+            float(req.get("size_um", 40.0)),
+            float(req.get("speed_um_s", 15.0)),
+        )
         shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
-        return JobSpec("track", str(self.directory / f"{name}-{mode}.run.npz"), model_path=model,
-                       mode=mode, path=path, name=f"{name}-{mode}")  # fmt: skip
+        return JobSpec(
+            "track",
+            str(self.directory / f"{name}-{mode}.run.npz"),
+            model_path=model,
+            mode=mode,
+            path=path,
+            name=f"{name}-{mode}",
+        )
 
     def _follow_iteration(self, status: JobStatus) -> None:
         """An iteration's tracking job ended: refit on its run log (done), or give up (failed)."""
@@ -293,24 +336,49 @@ class DashboardNode(Node):
             return
         del self._iterations[status.log_path]
         if status.state == "failed":
-            self.server.notice({"type": "notice", "op": "iterate", "ok": False,
-                                "text": f"the tracking run failed ({status.error}); no refit"})  # fmt: skip
+            self.server.notice(
+                {
+                    "type": "notice",
+                    "op": "iterate",
+                    "ok": False,
+                    "text": f"the tracking run failed ({status.error}); no refit",
+                }
+            )
             return
         self.refitter.start(job, self.inbox.put)  # the result comes back through the inbox
-        self.server.notice({"type": "notice", "op": "iterate", "ok": True,
-                            "text": f"tracking run done ({status.log_path}); refitting the model"})  # fmt: skip
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "iterate",
+                "ok": True,
+                "text": f"tracking run done ({status.log_path}); refitting the model",
+            }
+        )
 
     def _refitted(self, result: Refit) -> None:
         if result.error:
-            self.server.notice({"type": "notice", "op": "iterate", "ok": False,
-                                "text": f"refit failed: {result.error}; the model stays {self.model_path}"})
+            self.server.notice(
+                {
+                    "type": "notice",
+                    "op": "iterate",
+                    "ok": False,
+                    "text": f"refit failed: {result.error}; the model stays {self.model_path}",
+                }
+            )
             return
         self.model_path = result.out_path
         self.model, self.model_problem = _load_model(self.model_path)
-        self.server.notice({"type": "notice", "op": "iterate", "ok": True, "model": result.out_path,
-                            "text": f"refitted model ({result.added} new samples): {result.out_path}; Track and "
-                                    "Iterate use it from now on (to keep it, set [control] model in the rig "
-                                    "file)"})  # fmt: skip
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "iterate",
+                "ok": True,
+                "model": result.out_path,
+                "text": f"refitted model ({result.added} new samples): {result.out_path}; Track and "
+                "Iterate use it from now on (to keep it, set [control] model in the rig "
+                "file)",
+            }
+        )
 
     def _drive_to(self, req, now) -> str:
         """A straight line from the cellbot to the picked start point, played like any path."""
@@ -334,8 +402,12 @@ class DashboardNode(Node):
             notice = {"ok": answer.accepted, "text": "abort requested" if answer.accepted else answer.error}
         else:
             answer = JobReply.decode(reply)
-            notice = {"ok": answer.accepted, "text": f"job {answer.job_id} accepted" if answer.accepted
-                      else f"the controller refused the job: {answer.error}"}  # fmt: skip
+            notice = {
+                "ok": answer.accepted,
+                "text": f"job {answer.job_id} accepted"
+                if answer.accepted
+                else f"the controller refused the job: {answer.error}",
+            }
         self.server.notice({"type": "notice", "op": op, **notice})
 
     def _play(self, now: float) -> None:
@@ -353,8 +425,11 @@ class DashboardNode(Node):
         self._update_disturbance()
         snapshot = self.live.snapshot(now)
         snapshot["path"] = self.player.progress(now)
-        snapshot["recording"] = {"on": self.video.recording, "files": [str(f) for f in self.video.files],
-                                 "frames": self.video.frames}  # fmt: skip
+        snapshot["recording"] = {
+            "on": self.video.recording,
+            "files": [str(f) for f in self.video.files],
+            "frames": self.video.frames,
+        }
         snapshot["detector"] = self.detector_settings
         snapshot["model"] = self.model_path or None
         snapshot["iterating"] = bool(self._iterations) or self.refitter.busy
@@ -367,11 +442,18 @@ class DashboardNode(Node):
             window = Window(**meta["zoom"])
             preview, blobs = mask_preview(frame.pixels, window, self.detector)
             snapshot["image"] = meta
-            snapshot["mask_blobs"] = [{"x_px": round(b.x_px + window.x0 + frame.roi_x, 1),
-                                       "y_px": round(b.y_px + window.y0 + frame.roi_y, 1), "area_px": b.area_px}
-                                      for b in blobs]  # fmt: skip
-            snapshot["candidates"] = [{**c, "x_px": c["x_px"] + frame.roi_x, "y_px": c["y_px"] + frame.roi_y}
-                                      for c in candidates(frame.pixels, self.detector)]  # fmt: skip
+            snapshot["mask_blobs"] = [
+                {
+                    "x_px": round(b.x_px + window.x0 + frame.roi_x, 1),
+                    "y_px": round(b.y_px + window.y0 + frame.roi_y, 1),
+                    "area_px": b.area_px,
+                }
+                for b in blobs
+            ]
+            snapshot["candidates"] = [
+                {**c, "x_px": c["x_px"] + frame.roi_x, "y_px": c["y_px"] + frame.roi_y}
+                for c in candidates(frame.pixels, self.detector)
+            ]
             images = {KIND_FULL: full, KIND_ZOOM: zoom, KIND_MASK: self.encoder.jpeg(preview)}
         self.server.publish(snapshot, images)
 
@@ -392,9 +474,12 @@ class DashboardNode(Node):
         else:
             u = cmd.frequency_hz * np.array([[math.cos(cmd.heading_rad), math.sin(cmd.heading_rad)]])
             mean, std = self.model.disturbance(u)
-            self.live.disturbance = {"unit": self.model.velocity_unit, "gp": self.model.has_gp,
-                                     "mean": np.round(mean[0], 3).tolist(),
-                                     "std": np.round(std[0], 3).tolist()}  # fmt: skip
+            self.live.disturbance = {
+                "unit": self.model.velocity_unit,
+                "gp": self.model.has_gp,
+                "mean": np.round(mean[0], 3).tolist(),
+                "std": np.round(std[0], 3).tolist(),
+            }
 
     def _hello(self) -> dict:
         control = self.rig.control

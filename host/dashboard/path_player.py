@@ -52,5 +52,9 @@ class PathPlayer:
         if self.path is None:
             return None
         t_s = now_s - self._start_s
-        return {"name": self.name, "t_s": round(t_s, 1), "lap_s": round(self.path.duration_s, 1),
-                "closed": self.path.closed}  # fmt: skip
+        return {
+            "name": self.name,
+            "t_s": round(t_s, 1),
+            "lap_s": round(self.path.duration_s, 1),
+            "closed": self.path.closed,
+        }

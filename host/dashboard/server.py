@@ -18,8 +18,8 @@ import json
 import logging
 import threading
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
@@ -44,8 +44,16 @@ class _Client:
 
 
 class DashboardServer:
-    def __init__(self, *, policy: AccessPolicy, on_request: Callable[[dict, str], None], hello: dict,
-                 host: str = "127.0.0.1", port: int = 0, static_dir: Path = STATIC_DIR):  # fmt: skip
+    def __init__(
+        self,
+        *,
+        policy: AccessPolicy,
+        on_request: Callable[[dict, str], None],
+        hello: dict,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        static_dir: Path = STATIC_DIR,
+    ):
         self.policy = policy
         self.on_request = on_request
         self.hello = hello
@@ -81,8 +89,10 @@ class DashboardServer:
         if not started.wait(START_TIMEOUT_S):
             raise OSError(f"dashboard server did not start within {START_TIMEOUT_S:.0f} s")
         if failure:
-            raise OSError(f"dashboard cannot listen on {self.host}:{self.port} ({failure[0]}); "
-                          "choose another [dashboard] port in the rig file") from None  # fmt: skip
+            raise OSError(
+                f"dashboard cannot listen on {self.host}:{self.port} ({failure[0]}); "
+                "choose another [dashboard] port in the rig file"
+            ) from None
         return self.host, self.port
 
     def stop(self) -> None:
@@ -133,8 +143,11 @@ class DashboardServer:
 
     @web.middleware
     async def _access(self, request: web.Request, handler):
-        presented = (request.query.get(TOKEN_QUERY) or request.headers.get(TOKEN_HEADER)
-                     or request.cookies.get(TOKEN_COOKIE))  # fmt: skip
+        presented = (
+            request.query.get(TOKEN_QUERY)
+            or request.headers.get(TOKEN_HEADER)
+            or request.cookies.get(TOKEN_COOKIE)
+        )
         refusal = self.policy.refusal(request.remote, presented, request.headers.get("Host"))
         if refusal:
             log.warning("refused %s %s from %s: %s", request.method, request.path, request.remote, refusal)
@@ -143,7 +156,9 @@ class DashboardServer:
 
     async def _index(self, request: web.Request) -> web.StreamResponse:
         response = web.FileResponse(self.static_dir / "index.html")
-        if request.query.get(TOKEN_QUERY):  # valid (the middleware checked it): the WebSocket presents it again
+        if request.query.get(
+            TOKEN_QUERY
+        ):  # valid (the middleware checked it): the WebSocket presents it again
             response.set_cookie(TOKEN_COOKIE, request.query[TOKEN_QUERY], httponly=True, samesite="Strict")
         return response
 
@@ -153,7 +168,9 @@ class DashboardServer:
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
         origin = request.headers.get("Origin")
         if origin and urlsplit(origin).netloc != request.host:
-            return web.Response(status=403, text=f"WebSocket from a page of {origin} refused: open {request.host}\n")
+            return web.Response(
+                status=403, text=f"WebSocket from a page of {origin} refused: open {request.host}\n"
+            )
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_REQUEST_BYTES)
         await ws.prepare(request)
         client = _Client(ws, request.remote or "?")
@@ -168,9 +185,11 @@ class DashboardServer:
                 try:
                     req = json.loads(msg.data)
                     if not isinstance(req, dict) or not isinstance(req.get("op"), str):
-                        raise ValueError("a request is a JSON object with an \"op\"")
+                        raise ValueError('a request is a JSON object with an "op"')
                 except ValueError as exc:
-                    client.notices.append(json.dumps({"type": "notice", "ok": False, "text": f"bad request: {exc}"}))
+                    client.notices.append(
+                        json.dumps({"type": "notice", "ok": False, "text": f"bad request: {exc}"})
+                    )
                     client.wake.set()
                     continue
                 self.on_request(req, client.peer)

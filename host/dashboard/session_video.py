@@ -46,7 +46,9 @@ class SessionVideo:
         self._crop = cv2.VideoWriter(str(self.files[1]), FOURCC, self.fps, (side, side), isColor=False)
         if not (self._full.isOpened() and self._crop.isOpened()):
             self.stop()
-            raise OSError(f"OpenCV cannot write MJPG video in {self.directory} (check the folder is writable)")
+            raise OSError(
+                f"OpenCV cannot write MJPG video in {self.directory} (check the folder is writable)"
+            )
         self._shape, self.frames = (h, w), 0
         return self.files
 
@@ -56,7 +58,9 @@ class SessionVideo:
         if pixels.shape != self._shape:  # a new camera ROI: the file's size is fixed, so skip
             return
         self._full.write(pixels)
-        self._crop.write(np.ascontiguousarray(Window.around(pixels.shape, center_px, self.crop_px).cut(pixels)))
+        self._crop.write(
+            np.ascontiguousarray(Window.around(pixels.shape, center_px, self.crop_px).cut(pixels))
+        )
         self.frames += 1
 
     def stop(self) -> list[Path]:

@@ -17,6 +17,19 @@ from .legacy import import_legacy
 from .model import CellbotModel
 from .velocity import SavitzkyGolayVelocity
 
-__all__ = ["ActuationCalibration", "BinnedGaussianProcess", "CellbotModel", "DataError", "Dataset",
-           "SavitzkyGolayVelocity", "align_commands", "cross_validate", "estimate_lag", "evaluate",
-           "import_legacy", "novel_samples", "refine", "sweep_cycles"]
+__all__ = [
+    "ActuationCalibration",
+    "BinnedGaussianProcess",
+    "CellbotModel",
+    "DataError",
+    "Dataset",
+    "SavitzkyGolayVelocity",
+    "align_commands",
+    "cross_validate",
+    "estimate_lag",
+    "evaluate",
+    "import_legacy",
+    "novel_samples",
+    "refine",
+    "sweep_cycles",
+]

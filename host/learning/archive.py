@@ -17,8 +17,9 @@ import numpy as np
 from ..errors import DataError
 
 
-def write_archive(path: str | Path, fmt: str, version: int, header: dict[str, Any],
-                  arrays: dict[str, np.ndarray]) -> None:
+def write_archive(
+    path: str | Path, fmt: str, version: int, header: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> None:
     """Write `arrays` and `header` (plus format and version) to `path` exactly as named."""
     text = json.dumps({"format": fmt, "version": version, **header})
     Path(path).parent.mkdir(parents=True, exist_ok=True)  # models/ on a lab's first day
@@ -26,14 +27,18 @@ def write_archive(path: str | Path, fmt: str, version: int, header: dict[str, An
         np.savez(out, header=np.array(text), **arrays)
 
 
-def read_archive(path: str | Path, fmt: str, version: int, fix: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def read_archive(
+    path: str | Path, fmt: str, version: int, fix: str
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """(header, arrays) of a file written by `write_archive`; `fix` tells the user what to do on a mismatch."""
     what = fmt.removeprefix("cellbot-")
     try:
         loaded = np.load(path, allow_pickle=False)
         if not isinstance(loaded, np.lib.npyio.NpzFile):
-            raise DataError(f"{path}: is a bare numpy array, not a cellbot {what} file (a legacy recording? "
-                            "import it with `cellbot data import-legacy`)")
+            raise DataError(
+                f"{path}: is a bare numpy array, not a cellbot {what} file (a legacy recording? "
+                "import it with `cellbot data import-legacy`)"
+            )
         with loaded as npz:
             arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
@@ -50,8 +55,10 @@ def read_archive(path: str | Path, fmt: str, version: int, fix: str) -> tuple[di
     if found != fmt:
         raise DataError(f"{path}: is a {found!r} file, expected a {fmt!r} file")
     if header.get("version") != version:
-        raise DataError(f"{path}: {what} format version {header.get('version')!r}, but this cellbot reads "
-                        f"version {version}; {fix}")
+        raise DataError(
+            f"{path}: {what} format version {header.get('version')!r}, but this cellbot reads "
+            f"version {version}; {fix}"
+        )
     return header, arrays
 
 

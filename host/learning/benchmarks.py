@@ -69,13 +69,19 @@ def bench_fit_and_heldout_mae(quick: bool) -> dict:
         errors["sklearn"].append(np.abs(sk_mean - test.velocity))
         errors["linear"].append(np.abs(linear - test.velocity))
     mae = {name: np.concatenate(e).mean(axis=0).round(3).tolist() for name, e in errors.items()}
-    return {"n_train": len(u_train), "held_out_cycles": held_out_cycles, "sklearn_restarts": restarts,
-            "fit_all_2400_s": round(full_fit_s, 3),
-            "fit_ours_median_s": round(float(np.median(ours_s)), 3),
-            "fit_sklearn_median_s": round(float(np.median(theirs_s)), 2),
-            "fit_speedup": round(float(np.median(theirs_s) / np.median(ours_s)), 1),
-            "heldout_mae_ours_xy": mae["ours"], "heldout_mae_sklearn_xy": mae["sklearn"],
-            "heldout_mae_linear_xy": mae["linear"], "velocity_unit": dataset.velocity_unit}
+    return {
+        "n_train": len(u_train),
+        "held_out_cycles": held_out_cycles,
+        "sklearn_restarts": restarts,
+        "fit_all_2400_s": round(full_fit_s, 3),
+        "fit_ours_median_s": round(float(np.median(ours_s)), 3),
+        "fit_sklearn_median_s": round(float(np.median(theirs_s)), 2),
+        "fit_speedup": round(float(np.median(theirs_s) / np.median(ours_s)), 1),
+        "heldout_mae_ours_xy": mae["ours"],
+        "heldout_mae_sklearn_xy": mae["sklearn"],
+        "heldout_mae_linear_xy": mae["linear"],
+        "velocity_unit": dataset.velocity_unit,
+    }
 
 
 def bench_predict(quick: bool) -> dict:
@@ -92,7 +98,7 @@ def bench_predict(quick: bool) -> dict:
     def per_call_us(predict, batch: int, repeats: int) -> np.ndarray:
         times = np.empty(repeats)
         for i in range(repeats):
-            rows = u[(i * batch) % (len(u) - batch):][:batch]
+            rows = u[(i * batch) % (len(u) - batch) :][:batch]
             start = time.perf_counter()
             predict(rows)
             times[i] = (time.perf_counter() - start) / batch * 1e6
@@ -105,8 +111,11 @@ def bench_predict(quick: bool) -> dict:
     reference = []
     for axis, gp in enumerate(model.processes):
         kernel = ConstantKernel(gp.constant_) * (RBF(gp.length_scale_) + WhiteKernel(gp.noise_level_))
-        reference.append(GaussianProcessRegressor(kernel, optimizer=None).fit(model.training_u / model.f_max_hz,
-                                                                               residual[:, axis]))
+        reference.append(
+            GaussianProcessRegressor(kernel, optimizer=None).fit(
+                model.training_u / model.f_max_hz, residual[:, axis]
+            )
+        )
 
     def sk(rows: np.ndarray) -> list:
         return [r.predict(rows / model.f_max_hz, return_std=True) for r in reference]
@@ -116,16 +125,19 @@ def bench_predict(quick: bool) -> dict:
     sk_out = sk(u[:500])
     sk_mean = np.column_stack([m for m, _ in sk_out]) + model.calibration.drift_
     sk_std = np.column_stack([s for _, s in sk_out])
-    return {"n_train": len(model.training_u), "n_conditioning": [len(gp.inputs_) for gp in model.processes],
-            "single_median_us": round(float(np.median(single)), 1),
-            "single_p99_us": round(float(np.percentile(single, 99)), 1),
-            "batch1000_median_us_per_point": round(float(np.median(batch)), 1),
-            "sklearn_single_median_us": round(float(np.median(sk_single)), 1),
-            "sklearn_single_p99_us": round(float(np.percentile(sk_single, 99)), 1),
-            "speedup_single": round(float(np.median(sk_single) / np.median(single)), 1),
-            "max_abs_mean_diff_vs_sklearn_full": float(np.max(np.abs(ours_mean - sk_mean))),
-            "max_abs_std_diff_vs_sklearn_full": float(np.max(np.abs(ours_std - sk_std))),
-            "velocity_unit": dataset.velocity_unit}
+    return {
+        "n_train": len(model.training_u),
+        "n_conditioning": [len(gp.inputs_) for gp in model.processes],
+        "single_median_us": round(float(np.median(single)), 1),
+        "single_p99_us": round(float(np.percentile(single, 99)), 1),
+        "batch1000_median_us_per_point": round(float(np.median(batch)), 1),
+        "sklearn_single_median_us": round(float(np.median(sk_single)), 1),
+        "sklearn_single_p99_us": round(float(np.percentile(sk_single, 99)), 1),
+        "speedup_single": round(float(np.median(sk_single) / np.median(single)), 1),
+        "max_abs_mean_diff_vs_sklearn_full": float(np.max(np.abs(ours_mean - sk_mean))),
+        "max_abs_std_diff_vs_sklearn_full": float(np.max(np.abs(ours_std - sk_std))),
+        "velocity_unit": dataset.velocity_unit,
+    }
 
 
 def bench_online_update(quick: bool) -> dict:
@@ -156,9 +168,13 @@ def bench_online_update(quick: bool) -> dict:
             gp.condition(*state)
             refits.append(time.perf_counter() - start)
     refit_us = 2 * float(np.median(refits)) * 1e6  # both axes
-    return {"samples": len(stream), "bins_after": [o.size for o in learner.online], "outcomes": dict(learner.counts),
-            "update_median_us": round(float(np.median(times)) * 1e6, 1),
-            "update_p99_us": round(float(np.percentile(times, 99)) * 1e6, 1),
-            "update_max_us": round(float(times.max()) * 1e6, 1),
-            "refit_both_axes_median_us": round(refit_us, 1),
-            "refit_over_update_median": round(refit_us / (float(np.median(times)) * 1e6), 1)}
+    return {
+        "samples": len(stream),
+        "bins_after": [o.size for o in learner.online],
+        "outcomes": dict(learner.counts),
+        "update_median_us": round(float(np.median(times)) * 1e6, 1),
+        "update_p99_us": round(float(np.percentile(times, 99)) * 1e6, 1),
+        "update_max_us": round(float(times.max()) * 1e6, 1),
+        "refit_both_axes_median_us": round(refit_us, 1),
+        "refit_over_update_median": round(refit_us / (float(np.median(times)) * 1e6), 1),
+    }

@@ -27,9 +27,11 @@ class ActuationCalibration:
         velocity = np.asarray(velocity, dtype=float)
         frequencies = np.unique(np.round(np.hypot(u[:, 0], u[:, 1]), 6))
         if len(frequencies[frequencies > 0]) < 2:
-            raise DataError(f"the data has {len(frequencies[frequencies > 0])} distinct nonzero command "
-                            "frequencies; record at least two (circular training sweeps 1..f_max Hz) so gain "
-                            "and frequency-dependent disturbance can be told apart")
+            raise DataError(
+                f"the data has {len(frequencies[frequencies > 0])} distinct nonzero command "
+                "frequencies; record at least two (circular training sweeps 1..f_max Hz) so gain "
+                "and frequency-dependent disturbance can be told apart"
+            )
         design = np.column_stack([u, np.ones(len(u))])
         if np.linalg.matrix_rank(design) < 3:
             raise DataError("the commands do not span two directions; sweep the heading through a full turn")
@@ -60,7 +62,13 @@ class ActuationCalibration:
 
     def summary(self) -> dict:
         """The calibration as a JSON-able dict (degrees for people, radians for programs)."""
-        return {"gain_matrix": self.gain_matrix_.tolist(), "drift": self.drift_.tolist(),
-                "rotation_rad": self.rotation_rad, "rotation_deg": float(np.degrees(self.rotation_rad)),
-                "handedness": self.handedness, "axis_gains": self.axis_gains.tolist(),
-                "a0_hat": self.a0_hat, "residual_std": self.residual_std_.tolist()}
+        return {
+            "gain_matrix": self.gain_matrix_.tolist(),
+            "drift": self.drift_.tolist(),
+            "rotation_rad": self.rotation_rad,
+            "rotation_deg": float(np.degrees(self.rotation_rad)),
+            "handedness": self.handedness,
+            "axis_gains": self.axis_gains.tolist(),
+            "a0_hat": self.a0_hat,
+            "residual_std": self.residual_std_.tolist(),
+        }

@@ -48,36 +48,64 @@ class Dataset:
 
     def __post_init__(self) -> None:
         n = len(self.time_s)
-        shapes = {"time_s": (n,), "position": (n, 2), "frequency_hz": (n,),
-                  "heading_rad": (n,), "velocity": (n, 2), "segment": (n,)}
+        shapes = {
+            "time_s": (n,),
+            "position": (n, 2),
+            "frequency_hz": (n,),
+            "heading_rad": (n,),
+            "velocity": (n, 2),
+            "segment": (n,),
+        }
         for name, shape in shapes.items():
             value = getattr(self, name)
             if value.shape != shape:
-                raise DataError(f"field {name} has shape {value.shape}, expected {shape} "
-                                f"(one row per sample, {n} samples)")
+                raise DataError(
+                    f"field {name} has shape {value.shape}, expected {shape} "
+                    f"(one row per sample, {n} samples)"
+                )
             if name != "segment" and not np.all(np.isfinite(value)):
                 rows = np.flatnonzero(~np.isfinite(value.reshape(n, -1)).all(axis=1))
-                raise DataError(f"field {name} has NaN or infinite values in {len(rows)} rows "
-                                f"(first: {rows[:5].tolist()}); drop those samples first")
+                raise DataError(
+                    f"field {name} has NaN or infinite values in {len(rows)} rows "
+                    f"(first: {rows[:5].tolist()}); drop those samples first"
+                )
         if np.any(self.frequency_hz < 0):
             raise DataError("field frequency_hz has negative values; frequencies are >= 0 Hz")
         if self.velocity_unit != f"{self.position_unit}/s":
-            raise DataError(f"velocity_unit {self.velocity_unit!r} does not match position_unit "
-                            f"{self.position_unit!r}; expected {self.position_unit}/s")
+            raise DataError(
+                f"velocity_unit {self.velocity_unit!r} does not match position_unit "
+                f"{self.position_unit!r}; expected {self.position_unit}/s"
+            )
 
     @classmethod
-    def from_arrays(cls, time_s, position, frequency_hz, heading_rad, velocity, *,
-                    segment=None, position_unit: str = "um",
-                    metadata: dict[str, Any] | None = None) -> Dataset:
+    def from_arrays(
+        cls,
+        time_s,
+        position,
+        frequency_hz,
+        heading_rad,
+        velocity,
+        *,
+        segment=None,
+        position_unit: str = "um",
+        metadata: dict[str, Any] | None = None,
+    ) -> Dataset:
         """Build a dataset from array-likes; `segment` defaults to one recording."""
         time_s = np.asarray(time_s, dtype=float)
-        seg = np.zeros(len(time_s), dtype=np.int64) if segment is None else np.asarray(segment, dtype=np.int64)
-        return cls(time_s=time_s, position=np.asarray(position, dtype=float),
-                   frequency_hz=np.asarray(frequency_hz, dtype=float),
-                   heading_rad=np.asarray(heading_rad, dtype=float),
-                   velocity=np.asarray(velocity, dtype=float), segment=seg,
-                   position_unit=position_unit, velocity_unit=f"{position_unit}/s",
-                   metadata=dict(metadata or {}))
+        seg = (
+            np.zeros(len(time_s), dtype=np.int64) if segment is None else np.asarray(segment, dtype=np.int64)
+        )
+        return cls(
+            time_s=time_s,
+            position=np.asarray(position, dtype=float),
+            frequency_hz=np.asarray(frequency_hz, dtype=float),
+            heading_rad=np.asarray(heading_rad, dtype=float),
+            velocity=np.asarray(velocity, dtype=float),
+            segment=seg,
+            position_unit=position_unit,
+            velocity_unit=f"{position_unit}/s",
+            metadata=dict(metadata or {}),
+        )
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -85,7 +113,9 @@ class Dataset:
     @property
     def command(self) -> np.ndarray:
         """(n, 2) command vectors u = f [cos heading, sin heading]."""
-        return self.frequency_hz[:, None] * np.column_stack([np.cos(self.heading_rad), np.sin(self.heading_rad)])
+        return self.frequency_hz[:, None] * np.column_stack(
+            [np.cos(self.heading_rad), np.sin(self.heading_rad)]
+        )
 
     def subset(self, keep: np.ndarray) -> Dataset:
         """Samples where `keep` (bool mask) holds; a gap starts a new segment."""
@@ -100,14 +130,22 @@ class Dataset:
     def merge(self, other: Dataset) -> Dataset:
         """Both datasets' samples; `other`'s segments stay separate from ours."""
         if other.position_unit != self.position_unit:
-            raise DataError(f"cannot merge datasets in {self.position_unit} and {other.position_unit}; "
-                            "import both with the same scale (--um-per-px)")
+            raise DataError(
+                f"cannot merge datasets in {self.position_unit} and {other.position_unit}; "
+                "import both with the same scale (--um-per-px)"
+            )
         offset = (self.segment.max() + 1) if len(self) else 0
         sources = _sources(self) + [s for s in _sources(other) if s not in _sources(self)]
         metadata = {**other.metadata, **self.metadata, "sources": sources}
-        return Dataset(*(np.concatenate([getattr(self, a), getattr(other, a) + (offset if a == "segment" else 0)])
-                         for a in _ARRAYS),
-                       position_unit=self.position_unit, velocity_unit=self.velocity_unit, metadata=metadata)
+        return Dataset(
+            *(
+                np.concatenate([getattr(self, a), getattr(other, a) + (offset if a == "segment" else 0)])
+                for a in _ARRAYS
+            ),
+            position_unit=self.position_unit,
+            velocity_unit=self.velocity_unit,
+            metadata=metadata,
+        )
 
     def with_velocity(self, velocity: np.ndarray) -> Dataset:
         """The same samples with another velocity estimate."""
@@ -119,8 +157,11 @@ class Dataset:
 
     def save(self, path: str | Path) -> None:
         """Write an .npz (plain arrays + JSON header); the path is used as given."""
-        header = {"position_unit": self.position_unit, "velocity_unit": self.velocity_unit,
-                  "metadata": self.metadata}
+        header = {
+            "position_unit": self.position_unit,
+            "velocity_unit": self.velocity_unit,
+            "metadata": self.metadata,
+        }
         write_archive(path, FORMAT, VERSION, header, {a: getattr(self, a) for a in _ARRAYS})
 
     @classmethod
@@ -131,8 +172,12 @@ class Dataset:
         if missing:
             raise DataError(f"{path}: dataset is missing arrays {missing}; re-import or re-record it")
         try:
-            return cls(**{a: arrays[a] for a in _ARRAYS}, position_unit=str(header.get("position_unit")),
-                       velocity_unit=str(header.get("velocity_unit")), metadata=header.get("metadata", {}))
+            return cls(
+                **{a: arrays[a] for a in _ARRAYS},
+                position_unit=str(header.get("position_unit")),
+                velocity_unit=str(header.get("velocity_unit")),
+                metadata=header.get("metadata", {}),
+            )
         except DataError as exc:
             raise DataError(f"{path}: {exc}") from None
 

@@ -30,8 +30,10 @@ def sweep_cycles(dataset: Dataset) -> np.ndarray:
 def evaluate(model: CellbotModel, dataset: Dataset) -> dict:
     """Metrics of `model` on `dataset`, in the dataset's velocity unit (see `score`)."""
     if dataset.velocity_unit != model.velocity_unit:
-        raise DataError(f"the dataset's velocity is in {dataset.velocity_unit} but the model's in "
-                        f"{model.velocity_unit}; import the data with the scale the model was trained on")
+        raise DataError(
+            f"the dataset's velocity is in {dataset.velocity_unit} but the model's in "
+            f"{model.velocity_unit}; import the data with the scale the model was trained on"
+        )
     aligned = align_commands(dataset, model.lag_s)
     if len(aligned) == 0:
         raise DataError(f"no samples left after pairing with the model's lag of {model.lag_s} s")
@@ -40,7 +42,9 @@ def evaluate(model: CellbotModel, dataset: Dataset) -> dict:
     return score(aligned.velocity, mean, std, model.linear_only().predict_velocity(u)[0], model.velocity_unit)
 
 
-def score(velocity: np.ndarray, mean: np.ndarray, std: np.ndarray, linear_mean: np.ndarray, unit: str) -> dict:
+def score(
+    velocity: np.ndarray, mean: np.ndarray, std: np.ndarray, linear_mean: np.ndarray, unit: str
+) -> dict:
     """n, mae / linear_mae per axis, and the fraction of errors within 1 and 2 predicted std.
 
     within_Nsigma pools both axes (each sample contributes its x and y error).
@@ -51,10 +55,16 @@ def score(velocity: np.ndarray, mean: np.ndarray, std: np.ndarray, linear_mean: 
     def per_axis(values: np.ndarray) -> dict[str, float]:
         return {axis: float(values[:, i].mean()) for i, axis in enumerate(AXES)}
 
-    return {"n": int(len(velocity)), "velocity_unit": unit, "mae": per_axis(error),
-            "linear_mae": per_axis(np.abs(velocity - linear_mean)),
-            "within_1sigma": float(np.mean(z <= 1)), "within_2sigma": float(np.mean(z <= 2)),
-            "within_1sigma_axis": per_axis(z <= 1), "within_2sigma_axis": per_axis(z <= 2)}
+    return {
+        "n": int(len(velocity)),
+        "velocity_unit": unit,
+        "mae": per_axis(error),
+        "linear_mae": per_axis(np.abs(velocity - linear_mean)),
+        "within_1sigma": float(np.mean(z <= 1)),
+        "within_2sigma": float(np.mean(z <= 2)),
+        "within_1sigma_axis": per_axis(z <= 1),
+        "within_2sigma_axis": per_axis(z <= 2),
+    }
 
 
 def cross_validate(dataset: Dataset, groups: np.ndarray, fit: Callable[[Dataset], CellbotModel]) -> dict:

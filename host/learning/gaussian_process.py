@@ -45,9 +45,14 @@ class BinnedGaussianProcess:
     random_state: seed of the subsample and the restarts.
     """
 
-    def __init__(self, optimizer_points: int = 300, n_restarts: int = 0,
-                 length_scale_bounds: tuple[float, float] = (0.05, 10.0),
-                 bin_fraction: float = 0.3, random_state: int = 0):
+    def __init__(
+        self,
+        optimizer_points: int = 300,
+        n_restarts: int = 0,
+        length_scale_bounds: tuple[float, float] = (0.05, 10.0),
+        bin_fraction: float = 0.3,
+        random_state: int = 0,
+    ):
         self.optimizer_points = optimizer_points
         self.n_restarts = n_restarts
         self.length_scale_bounds = length_scale_bounds
@@ -62,17 +67,30 @@ class BinnedGaussianProcess:
         pick = rng.choice(len(x), size=min(self.optimizer_points, len(x)), replace=False)
         scale = float(np.var(y[pick])) or 1.0
         kernel = ConstantKernel(scale, (scale * 1e-4, scale * 1e4)) * (
-            RBF(0.3, self.length_scale_bounds) + WhiteKernel(0.1, (1e-4, 1e2)))
+            RBF(0.3, self.length_scale_bounds) + WhiteKernel(0.1, (1e-4, 1e2))
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            fitted = GaussianProcessRegressor(kernel, n_restarts_optimizer=self.n_restarts,
-                                              random_state=self.random_state).fit(x[pick], y[pick]).kernel_
-        self.set_hyperparameters(fitted.k1.constant_value, fitted.k2.k1.length_scale, fitted.k2.k2.noise_level)
+            fitted = (
+                GaussianProcessRegressor(
+                    kernel, n_restarts_optimizer=self.n_restarts, random_state=self.random_state
+                )
+                .fit(x[pick], y[pick])
+                .kernel_
+            )
+        self.set_hyperparameters(
+            fitted.k1.constant_value, fitted.k2.k1.length_scale, fitted.k2.k2.noise_level
+        )
         return self.condition(*bin_samples(x, y, self.bin_fraction * self.length_scale_))
 
-    def set_hyperparameters(self, constant: float, length_scale: float, noise_level: float,
-                            std_scale: float = 1.0) -> None:
-        self.constant_, self.length_scale_, self.noise_level_ = float(constant), float(length_scale), float(noise_level)
+    def set_hyperparameters(
+        self, constant: float, length_scale: float, noise_level: float, std_scale: float = 1.0
+    ) -> None:
+        self.constant_, self.length_scale_, self.noise_level_ = (
+            float(constant),
+            float(length_scale),
+            float(noise_level),
+        )
         self.std_scale_ = float(std_scale)
 
     def condition(self, inputs: np.ndarray, targets: np.ndarray, counts: np.ndarray) -> BinnedGaussianProcess:
@@ -106,5 +124,7 @@ def bin_samples(x: np.ndarray, y: np.ndarray, width: float) -> tuple[np.ndarray,
     cells = np.floor(x / width).astype(np.int64)
     _, cell_of, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     cell_of = cell_of.ravel()
-    inputs = np.stack([np.bincount(cell_of, weights=x[:, d]) for d in range(x.shape[1])], axis=1) / counts[:, None]
+    inputs = (
+        np.stack([np.bincount(cell_of, weights=x[:, d]) for d in range(x.shape[1])], axis=1) / counts[:, None]
+    )
     return inputs, np.bincount(cell_of, weights=y) / counts, counts.astype(float)

@@ -25,21 +25,36 @@ from .model import CellbotModel
 def novel_samples(model: CellbotModel, dataset: Dataset, min_distance: float = 0.05) -> Dataset:
     """The samples of `dataset` (paired with the model's lag) whose command the model was not trained near."""
     if dataset.velocity_unit != model.velocity_unit:
-        raise DataError(f"the run's velocity is in {dataset.velocity_unit} but the model's in {model.velocity_unit}")
+        raise DataError(
+            f"the run's velocity is in {dataset.velocity_unit} but the model's in {model.velocity_unit}"
+        )
     aligned = align_commands(dataset, model.lag_s)
     tree = cKDTree(model.training_u / model.f_max_hz)
     distance, _ = tree.query(aligned.command / model.f_max_hz)
     return aligned.subset(distance > min_distance)
 
 
-def refine(model: CellbotModel, dataset: Dataset, *, min_distance: float = 0.05,
-           gaussian_process: BinnedGaussianProcess | None = None) -> tuple[CellbotModel, int]:
+def refine(
+    model: CellbotModel,
+    dataset: Dataset,
+    *,
+    min_distance: float = 0.05,
+    gaussian_process: BinnedGaussianProcess | None = None,
+) -> tuple[CellbotModel, int]:
     """(refitted model, number of samples added) from the model's data plus the run's novel samples."""
     new = novel_samples(model, dataset, min_distance)
-    metadata = {**model.metadata, "sources": list(model.metadata.get("sources", []))
-                + [s for s in dataset.metadata.get("sources", []) if s not in model.metadata.get("sources", [])]}
+    metadata = {
+        **model.metadata,
+        "sources": list(model.metadata.get("sources", []))
+        + [s for s in dataset.metadata.get("sources", []) if s not in model.metadata.get("sources", [])],
+    }
     refitted = CellbotModel.from_samples(
-        np.concatenate([model.training_u, new.command]), np.concatenate([model.training_velocity, new.velocity]),
-        model.velocity_unit, model.f_max_hz, lag_s=model.lag_s,
-        gaussian_process=(gaussian_process or BinnedGaussianProcess()) if model.has_gp else None, metadata=metadata)
+        np.concatenate([model.training_u, new.command]),
+        np.concatenate([model.training_velocity, new.velocity]),
+        model.velocity_unit,
+        model.f_max_hz,
+        lag_s=model.lag_s,
+        gaussian_process=(gaussian_process or BinnedGaussianProcess()) if model.has_gp else None,
+        metadata=metadata,
+    )
     return refitted.calibrate_sigma(dataset), len(new)

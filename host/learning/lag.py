@@ -32,9 +32,17 @@ def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
     source = _command_source(dataset, lag_s)
     keep = source >= 0
     shifted = dataset.subset(keep)
-    return Dataset(shifted.time_s, shifted.position, dataset.frequency_hz[source[keep]],
-                   dataset.heading_rad[source[keep]], shifted.velocity, shifted.segment,
-                   dataset.position_unit, dataset.velocity_unit, dict(dataset.metadata))
+    return Dataset(
+        shifted.time_s,
+        shifted.position,
+        dataset.frequency_hz[source[keep]],
+        dataset.heading_rad[source[keep]],
+        shifted.velocity,
+        shifted.segment,
+        dataset.position_unit,
+        dataset.velocity_unit,
+        dict(dataset.metadata),
+    )
 
 
 def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None) -> float:
@@ -57,11 +65,15 @@ def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None 
     scored_counts = np.array([(_command_source(dataset, float(lag)) >= 0).sum() for lag in lags])
     usable = lags[scored_counts >= max(len(dataset) // 2, 2)]
     if len(usable) < 2:
-        raise DataError(f"the recording is split into pieces too short to estimate a lag (median "
-                        f"{_median_segment_s(dataset):.2f} s); give the lag (--lag-s) or record with fewer lost frames")
+        raise DataError(
+            f"the recording is split into pieces too short to estimate a lag (median "
+            f"{_median_segment_s(dataset):.2f} s); give the lag (--lag-s) or record with fewer lost frames"
+        )
     if usable[-1] < lags[-1]:
-        log_warning(f"lag searched only up to {usable[-1]:.2f} s, not {max_lag_s:g} s: the recording's pieces are "
-                    f"short (median {_median_segment_s(dataset):.2f} s, frames lost)")
+        log_warning(
+            f"lag searched only up to {usable[-1]:.2f} s, not {max_lag_s:g} s: the recording's pieces are "
+            f"short (median {_median_segment_s(dataset):.2f} s, frames lost)"
+        )
     lags = usable
     scored = _command_source(dataset, float(lags[-1])) >= 0
     velocity = dataset.velocity[scored]

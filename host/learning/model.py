@@ -43,9 +43,18 @@ log_warning = logging.getLogger(__name__).warning
 class CellbotModel:
     """Velocity model v = gain_matrix @ u + disturbance(u), mean and std, in velocity_unit."""
 
-    def __init__(self, calibration: ActuationCalibration, velocity_unit: str, f_max_hz: float, *,
-                 lag_s: float = 0.0, processes: tuple[BinnedGaussianProcess, BinnedGaussianProcess] | None = None,
-                 training_u: np.ndarray, training_velocity: np.ndarray, metadata: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        calibration: ActuationCalibration,
+        velocity_unit: str,
+        f_max_hz: float,
+        *,
+        lag_s: float = 0.0,
+        processes: tuple[BinnedGaussianProcess, BinnedGaussianProcess] | None = None,
+        training_u: np.ndarray,
+        training_velocity: np.ndarray,
+        metadata: dict[str, Any] | None = None,
+    ):
         self.calibration = calibration
         self.velocity_unit = velocity_unit
         self.f_max_hz = float(f_max_hz)
@@ -58,9 +67,17 @@ class CellbotModel:
     # ---- building ----------------------------------------------------------------
 
     @classmethod
-    def fit(cls, dataset: Dataset, *, gaussian_process: BinnedGaussianProcess | None = None,
-            with_gp: bool = True, lag_s: float | None = None, max_lag_s: float = 2.0,
-            f_max_hz: float | None = None, fallback_lag_s: float | None = None) -> CellbotModel:
+    def fit(
+        cls,
+        dataset: Dataset,
+        *,
+        gaussian_process: BinnedGaussianProcess | None = None,
+        with_gp: bool = True,
+        lag_s: float | None = None,
+        max_lag_s: float = 2.0,
+        f_max_hz: float | None = None,
+        fallback_lag_s: float | None = None,
+    ) -> CellbotModel:
         """Learn from a dataset: lag (estimated unless given), calibration, then per-axis GPs.
 
         gaussian_process: settings for both axes' GPs (default BinnedGaussianProcess()).
@@ -69,16 +86,32 @@ class CellbotModel:
         """
         lag = float(lag_s) if lag_s is not None else _estimated_lag(dataset, max_lag_s, fallback_lag_s)
         aligned = align_commands(dataset, lag)
-        metadata = {"rig": dataset.metadata.get("rig", ""), "sources": list(dataset.metadata.get("sources", []))}
-        return cls.from_samples(aligned.command, aligned.velocity, aligned.velocity_unit,
-                                f_max_hz or float(dataset.frequency_hz.max()), lag_s=lag,
-                                gaussian_process=(gaussian_process or BinnedGaussianProcess()) if with_gp else None,
-                                metadata=metadata)
+        metadata = {
+            "rig": dataset.metadata.get("rig", ""),
+            "sources": list(dataset.metadata.get("sources", [])),
+        }
+        return cls.from_samples(
+            aligned.command,
+            aligned.velocity,
+            aligned.velocity_unit,
+            f_max_hz or float(dataset.frequency_hz.max()),
+            lag_s=lag,
+            gaussian_process=(gaussian_process or BinnedGaussianProcess()) if with_gp else None,
+            metadata=metadata,
+        )
 
     @classmethod
-    def from_samples(cls, u: np.ndarray, velocity: np.ndarray, velocity_unit: str, f_max_hz: float, *,
-                     lag_s: float = 0.0, gaussian_process: BinnedGaussianProcess | None = None,
-                     metadata: dict[str, Any] | None = None) -> CellbotModel:
+    def from_samples(
+        cls,
+        u: np.ndarray,
+        velocity: np.ndarray,
+        velocity_unit: str,
+        f_max_hz: float,
+        *,
+        lag_s: float = 0.0,
+        gaussian_process: BinnedGaussianProcess | None = None,
+        metadata: dict[str, Any] | None = None,
+    ) -> CellbotModel:
         """Learn from aligned (command, velocity) pairs; no GP when gaussian_process is None."""
         if f_max_hz <= 0:
             raise DataError(f"f_max_hz must be > 0 (got {f_max_hz})")
@@ -86,16 +119,31 @@ class CellbotModel:
         processes = None
         if gaussian_process is not None:
             residual = velocity - calibration.predict(u)
-            processes = tuple(copy.deepcopy(gaussian_process).fit(u / f_max_hz, residual[:, axis]) for axis in range(2))
-        return cls(calibration, velocity_unit, f_max_hz, lag_s=lag_s, processes=processes,
-                   training_u=np.asarray(u, dtype=float), training_velocity=np.asarray(velocity, dtype=float),
-                   metadata=metadata)
+            processes = tuple(
+                copy.deepcopy(gaussian_process).fit(u / f_max_hz, residual[:, axis]) for axis in range(2)
+            )
+        return cls(
+            calibration,
+            velocity_unit,
+            f_max_hz,
+            lag_s=lag_s,
+            processes=processes,
+            training_u=np.asarray(u, dtype=float),
+            training_velocity=np.asarray(velocity, dtype=float),
+            metadata=metadata,
+        )
 
     def linear_only(self) -> CellbotModel:
         """The same calibration without GP: the naive baseline."""
-        return CellbotModel(self.calibration, self.velocity_unit, self.f_max_hz, lag_s=self.lag_s,
-                            training_u=self.training_u, training_velocity=self.training_velocity,
-                            metadata=self.metadata)
+        return CellbotModel(
+            self.calibration,
+            self.velocity_unit,
+            self.f_max_hz,
+            lag_s=self.lag_s,
+            training_u=self.training_u,
+            training_velocity=self.training_velocity,
+            metadata=self.metadata,
+        )
 
     def calibrate_sigma(self, dataset: Dataset) -> CellbotModel:
         """A copy whose GP std is scaled per axis so that 68.3 % of `dataset`'s errors (paired with the lag)
@@ -108,9 +156,16 @@ class CellbotModel:
         processes = copy.deepcopy(self.processes)
         for gp in processes:
             gp.std_scale_ = 1.0
-        model = CellbotModel(self.calibration, self.velocity_unit, self.f_max_hz, lag_s=self.lag_s,
-                             processes=processes, training_u=self.training_u,
-                             training_velocity=self.training_velocity, metadata=self.metadata)
+        model = CellbotModel(
+            self.calibration,
+            self.velocity_unit,
+            self.f_max_hz,
+            lag_s=self.lag_s,
+            processes=processes,
+            training_u=self.training_u,
+            training_velocity=self.training_velocity,
+            metadata=self.metadata,
+        )
         mean, std = model.predict_velocity(aligned.command)
         z = np.abs(aligned.velocity - mean) / std
         for axis, gp in enumerate(processes):
@@ -139,8 +194,10 @@ class CellbotModel:
         if u.ndim != 2 or u.shape[1] != 2:
             raise ValueError(f"u must have shape (n, 2), got {u.shape}")
         if self.processes is None:
-            return (np.broadcast_to(self.calibration.drift_, u.shape).copy(),
-                    np.broadcast_to(self.calibration.residual_std_, u.shape).copy())
+            return (
+                np.broadcast_to(self.calibration.drift_, u.shape).copy(),
+                np.broadcast_to(self.calibration.residual_std_, u.shape).copy(),
+            )
         predictions = [gp.predict(u / self.f_max_hz) for gp in self.processes]
         mean = np.column_stack([p[0] for p in predictions]) + self.calibration.drift_
         return mean, np.column_stack([p[1] for p in predictions])
@@ -163,19 +220,39 @@ class CellbotModel:
     # ---- files -------------------------------------------------------------------------
 
     def save(self, path: str | Path) -> None:
-        arrays = {"gain_matrix": self.gain_matrix, "drift": self.calibration.drift_,
-                  "residual_std": self.calibration.residual_std_,
-                  "training_u": self.training_u, "training_velocity": self.training_velocity}
+        arrays = {
+            "gain_matrix": self.gain_matrix,
+            "drift": self.calibration.drift_,
+            "residual_std": self.calibration.residual_std_,
+            "training_u": self.training_u,
+            "training_velocity": self.training_velocity,
+        }
         hyperparameters = {}
         for axis, gp in zip(AXES, self.processes or ()):
-            arrays.update({f"gp_{axis}_inputs": gp.inputs_, f"gp_{axis}_targets": gp.targets_,
-                           f"gp_{axis}_counts": gp.counts_})
-            hyperparameters[axis] = {"constant": gp.constant_, "length_scale": gp.length_scale_,
-                                     "noise_level": gp.noise_level_, "std_scale": gp.std_scale_}
-        header = {"velocity_unit": self.velocity_unit, "f_max_hz": self.f_max_hz, "lag_s": self.lag_s,
-                  "has_gp": self.has_gp, "kernel": "C * (RBF(length_scale) + noise_level * White)",
-                  "gp_inputs": "u / f_max_hz", "hyperparameters": hyperparameters,
-                  "calibration": self.calibration.summary(), "metadata": self.metadata}
+            arrays.update(
+                {
+                    f"gp_{axis}_inputs": gp.inputs_,
+                    f"gp_{axis}_targets": gp.targets_,
+                    f"gp_{axis}_counts": gp.counts_,
+                }
+            )
+            hyperparameters[axis] = {
+                "constant": gp.constant_,
+                "length_scale": gp.length_scale_,
+                "noise_level": gp.noise_level_,
+                "std_scale": gp.std_scale_,
+            }
+        header = {
+            "velocity_unit": self.velocity_unit,
+            "f_max_hz": self.f_max_hz,
+            "lag_s": self.lag_s,
+            "has_gp": self.has_gp,
+            "kernel": "C * (RBF(length_scale) + noise_level * White)",
+            "gp_inputs": "u / f_max_hz",
+            "hyperparameters": hyperparameters,
+            "calibration": self.calibration.summary(),
+            "metadata": self.metadata,
+        }
         write_archive(path, FORMAT, VERSION, header, arrays)
 
     @classmethod
@@ -188,10 +265,19 @@ class CellbotModel:
             calibration.residual_std_ = arrays["residual_std"]
             processes = None
             if header["has_gp"]:
-                processes = tuple(_load_process(header["hyperparameters"][axis], arrays, axis) for axis in AXES)
-            return cls(calibration, header["velocity_unit"], header["f_max_hz"], lag_s=header["lag_s"],
-                       processes=processes, training_u=arrays["training_u"],
-                       training_velocity=arrays["training_velocity"], metadata=header.get("metadata", {}))
+                processes = tuple(
+                    _load_process(header["hyperparameters"][axis], arrays, axis) for axis in AXES
+                )
+            return cls(
+                calibration,
+                header["velocity_unit"],
+                header["f_max_hz"],
+                lag_s=header["lag_s"],
+                processes=processes,
+                training_u=arrays["training_u"],
+                training_velocity=arrays["training_velocity"],
+                metadata=header.get("metadata", {}),
+            )
         except KeyError as exc:
             raise DataError(f"{path}: model file lacks {exc}; refit it with `cellbot learn fit`") from None
 
@@ -208,6 +294,12 @@ def _estimated_lag(dataset: Dataset, max_lag_s: float, fallback_lag_s: float | N
 
 def _load_process(hyperparameters: dict, arrays: dict, axis: str) -> BinnedGaussianProcess:
     gp = BinnedGaussianProcess()
-    gp.set_hyperparameters(hyperparameters["constant"], hyperparameters["length_scale"],
-                           hyperparameters["noise_level"], hyperparameters.get("std_scale", 1.0))  # added within v1
-    return gp.condition(arrays[f"gp_{axis}_inputs"], arrays[f"gp_{axis}_targets"], arrays[f"gp_{axis}_counts"])
+    gp.set_hyperparameters(
+        hyperparameters["constant"],
+        hyperparameters["length_scale"],
+        hyperparameters["noise_level"],
+        hyperparameters.get("std_scale", 1.0),
+    )  # added within v1
+    return gp.condition(
+        arrays[f"gp_{axis}_inputs"], arrays[f"gp_{axis}_targets"], arrays[f"gp_{axis}_counts"]
+    )

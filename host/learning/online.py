@@ -180,15 +180,26 @@ class OnlineSettings:
     tolerance: float = 0.02  # relative rise of the held-back error that rolls back
     max_bins: int = 600
     max_count: int = 30
-    max_command_step_hz: float = 1.5  # a sample whose command changed more than this next to it mixes two commands
+    max_command_step_hz: float = (
+        1.5  # a sample whose command changed more than this next to it mixes two commands
+    )
 
     def __post_init__(self) -> None:
-        for name in ("outlier_memory", "holdout_every", "holdout_window", "check_every", "min_holdout",
-                     "max_bins", "max_count"):
+        for name in (
+            "outlier_memory",
+            "holdout_every",
+            "holdout_window",
+            "check_every",
+            "min_holdout",
+            "max_bins",
+            "max_count",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"online learning: {name} = {getattr(self, name)!r}; it must be >= 1")
         if not self.outlier_sigma > 0 or not self.tolerance >= 0 or not self.max_command_step_hz > 0:
-            raise ValueError("online learning: outlier_sigma and max_command_step_hz must be > 0, tolerance >= 0")
+            raise ValueError(
+                "online learning: outlier_sigma and max_command_step_hz must be > 0, tolerance >= 0"
+            )
         if self.min_holdout > self.holdout_window:
             raise ValueError("online learning: min_holdout must not exceed holdout_window")
 
@@ -198,21 +209,37 @@ class OnlineLearner:
 
     def __init__(self, model: CellbotModel, settings: OnlineSettings | None = None):
         if not model.has_gp:
-            raise ValueError("online learning needs a model with a GP (the naive MPC's linear model has none)")
+            raise ValueError(
+                "online learning needs a model with a GP (the naive MPC's linear model has none)"
+            )
         self.settings = settings or OnlineSettings()
         s = self.settings
-        self.online = tuple(OnlineGaussianProcess(gp, max_bins=s.max_bins, max_count=s.max_count)
-                            for gp in model.processes)
-        self.model = CellbotModel(model.calibration, model.velocity_unit, model.f_max_hz, lag_s=model.lag_s,
-                                  processes=tuple(o.gp for o in self.online), training_u=model.training_u,
-                                  training_velocity=model.training_velocity, metadata=dict(model.metadata))
-        self._history: deque = deque(maxlen=int(math.ceil(model.lag_s / MIN_PERIOD_S)) + 3)  # + the cause's neighbours
+        self.online = tuple(
+            OnlineGaussianProcess(gp, max_bins=s.max_bins, max_count=s.max_count) for gp in model.processes
+        )
+        self.model = CellbotModel(
+            model.calibration,
+            model.velocity_unit,
+            model.f_max_hz,
+            lag_s=model.lag_s,
+            processes=tuple(o.gp for o in self.online),
+            training_u=model.training_u,
+            training_velocity=model.training_velocity,
+            metadata=dict(model.metadata),
+        )
+        self._history: deque = deque(
+            maxlen=int(math.ceil(model.lag_s / MIN_PERIOD_S)) + 3
+        )  # + the cause's neighbours
         self._residuals: deque = deque(maxlen=s.outlier_memory)  # the model's recent misses, refused ones too
         self._holdout: deque = deque(maxlen=s.holdout_window)
         self._learned: list[tuple[np.ndarray, np.ndarray]] = []
         self._seen = self._passed = 0
-        self._noise_std = np.array([math.sqrt(gp.constant_ * gp.noise_level_) * getattr(gp, "std_scale_", 1.0)
-                                    for gp in model.processes])  # the least predictive std there is
+        self._noise_std = np.array(
+            [
+                math.sqrt(gp.constant_ * gp.noise_level_) * getattr(gp, "std_scale_", 1.0)
+                for gp in model.processes
+            ]
+        )  # the least predictive std there is
         self._checkpoint = self._snapshot()
         self.counts: Counter = Counter()
         self.events: list[dict[str, Any]] = []
@@ -263,11 +290,16 @@ class OnlineLearner:
         if not (np.isfinite(u).all() and np.isfinite(velocity).all()):
             return self._refuse("not finite", f"non-finite sample u = {u.tolist()}, v = {velocity.tolist()}")
         if velocity[0] == 0.0 and velocity[1] == 0.0 and np.any(u != 0.0):
-            return self._refuse("frozen camera", f"the position repeated exactly under a {np.hypot(*u):.2f} Hz "
-                                                 "field (frozen camera?)")
+            return self._refuse(
+                "frozen camera",
+                f"the position repeated exactly under a {np.hypot(*u):.2f} Hz field (frozen camera?)",
+            )
         if command_step_hz > s.max_command_step_hz:
-            return self._refuse("command not steady", f"the command changed by {command_step_hz:.2f} Hz around the "
-                                                      "sample's cause: its motion mixes two commands")
+            return self._refuse(
+                "command not steady",
+                f"the command changed by {command_step_hz:.2f} Hz around the "
+                "sample's cause: its motion mixes two commands",
+            )
         x = u / self.model.f_max_hz
         residual = velocity - self._mean_velocity(u[None], self._bins())[0]
         offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
@@ -276,16 +308,22 @@ class OnlineLearner:
         if np.max(miss / self._noise_std) > s.outlier_sigma:  # perhaps: judge by the full predictive std
             z = float(np.max(miss / self.model.predict_velocity(u[None])[1][0]))
             if z > s.outlier_sigma:
-                return self._refuse("outlier", f"velocity {z:.1f} sigma from the model and the recent samples "
-                                               "(a lost or misdetected frame?)")
+                return self._refuse(
+                    "outlier",
+                    f"velocity {z:.1f} sigma from the model and the recent samples "
+                    "(a lost or misdetected frame?)",
+                )
         self._passed += 1
         if self._passed % s.holdout_every == 0:
             self._holdout.append((u, velocity))
             self.counts["held back"] += 1
             return "held back"
         if not all(online.fits(x) for online in self.online):
-            return self._refuse("buffer full", f"buffer full ({s.max_bins} bins) and u = {u.round(2).tolist()} "
-                                               "is in a new cell: the model keeps what it has")
+            return self._refuse(
+                "buffer full",
+                f"buffer full ({s.max_bins} bins) and u = {u.round(2).tolist()} "
+                "is in a new cell: the model keeps what it has",
+            )
         residual = velocity - self.model.calibration.gain_matrix_ @ u - self.model.calibration.drift_
         for online, target in zip(self.online, residual):
             online.add(x, float(target))
@@ -301,7 +339,9 @@ class OnlineLearner:
         velocity = np.array([h[1] for h in self._holdout])
         now = float(np.abs(self._mean_velocity(u, self._bins()) - velocity).mean())
         kept, states, alphas = self._checkpoint
-        before = float(np.abs(self._mean_velocity(u, [(st[0], a) for st, a in zip(states, alphas)]) - velocity).mean())
+        before = float(
+            np.abs(self._mean_velocity(u, [(st[0], a) for st, a in zip(states, alphas)]) - velocity).mean()
+        )
         if now > before * (1 + self.settings.tolerance):
             dropped = len(self._learned) - kept
             del self._learned[kept:]
@@ -309,8 +349,11 @@ class OnlineLearner:
             for online, state in zip(self.online, states):
                 online.restore(state)
             self.holdout_mae.append(before)
-            return self._refuse("rolled back", f"the last {dropped} samples raised the held-back error from "
-                                                f"{before:.3g} to {now:.3g} {self.model.velocity_unit}")
+            return self._refuse(
+                "rolled back",
+                f"the last {dropped} samples raised the held-back error from "
+                f"{before:.3g} to {now:.3g} {self.model.velocity_unit}",
+            )
         for online in self.online:  # rounding errors of the updates never pile up: refactor now and then
             if online.updates >= REFACTOR_EVERY:
                 online.restore(online.state())
@@ -329,8 +372,11 @@ class OnlineLearner:
 
     def _snapshot(self) -> tuple[int, tuple, tuple]:
         """(samples learned, per-axis (inputs, targets, counts), per-axis alpha): what a roll-back returns to."""
-        return (len(getattr(self, "_learned", ())), tuple(o.state() for o in self.online),
-                tuple(o.gp.alpha_.copy() for o in self.online))
+        return (
+            len(getattr(self, "_learned", ())),
+            tuple(o.state() for o in self.online),
+            tuple(o.gp.alpha_.copy() for o in self.online),
+        )
 
     def _refuse(self, kind: str, reason: str) -> str:
         self.counts[kind] += 1
@@ -342,25 +388,41 @@ class OnlineLearner:
 
     def learned_samples(self) -> tuple[np.ndarray, np.ndarray]:
         """(u, velocity) of the samples the model holds from this run (rolled-back ones left out)."""
-        return (np.array([u for u, _ in self._learned]).reshape(-1, 2),
-                np.array([v for _, v in self._learned]).reshape(-1, 2))
+        return (
+            np.array([u for u, _ in self._learned]).reshape(-1, 2),
+            np.array([v for _, v in self._learned]).reshape(-1, 2),
+        )
 
     def updated_model(self, source: str) -> CellbotModel:
         """The model as learned so far, for a file: its training samples gain the run's learned samples
         (so a later refit or `cellbot iterate` starts from them), its metadata names the run."""
         u, velocity = self.learned_samples()
         m = self.model
-        metadata = {**m.metadata, "sources": [*m.metadata.get("sources", []), source],
-                    "online": {"samples_learned": len(u), "counts": dict(self.counts)}}
-        return CellbotModel(m.calibration, m.velocity_unit, m.f_max_hz, lag_s=m.lag_s, processes=m.processes,
-                            training_u=np.concatenate([m.training_u, u]),
-                            training_velocity=np.concatenate([m.training_velocity, velocity]), metadata=metadata)
+        metadata = {
+            **m.metadata,
+            "sources": [*m.metadata.get("sources", []), source],
+            "online": {"samples_learned": len(u), "counts": dict(self.counts)},
+        }
+        return CellbotModel(
+            m.calibration,
+            m.velocity_unit,
+            m.f_max_hz,
+            lag_s=m.lag_s,
+            processes=m.processes,
+            training_u=np.concatenate([m.training_u, u]),
+            training_velocity=np.concatenate([m.training_velocity, velocity]),
+            metadata=metadata,
+        )
 
     def report(self) -> dict[str, Any]:
         """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""
-        return {"settings": asdict(self.settings), "counts": dict(self.counts),
-                "bins": [o.size for o in self.online], "holdout_mae": [round(e, 4) for e in self.holdout_mae],
-                "events": self.events}
+        return {
+            "settings": asdict(self.settings),
+            "counts": dict(self.counts),
+            "bins": [o.size for o in self.online],
+            "holdout_mae": [round(e, 4) for e in self.holdout_mae],
+            "events": self.events,
+        }
 
 
 def _median(vectors) -> np.ndarray:

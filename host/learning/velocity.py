@@ -45,8 +45,12 @@ class SavitzkyGolayVelocity:
         grid = np.arange(time_s[0], time_s[-1] + step_s / 2, step_s)
         window = int(round(self.window_s / step_s)) | 1  # odd number of samples
         if window <= self.polyorder or len(grid) < window:
-            raise DataError(f"a segment of {len(time_s)} samples at {step_s:.3g} s is too short for a "
-                            f"{self.window_s} s window of order {self.polyorder}; use a shorter window_s")
+            raise DataError(
+                f"a segment of {len(time_s)} samples at {step_s:.3g} s is too short for a "
+                f"{self.window_s} s window of order {self.polyorder}; use a shorter window_s"
+            )
         resampled = np.column_stack([np.interp(grid, time_s, position[:, axis]) for axis in range(2)])
-        derivative = savgol_filter(resampled, window, self.polyorder, deriv=1, delta=step_s, axis=0, mode="interp")
+        derivative = savgol_filter(
+            resampled, window, self.polyorder, deriv=1, delta=step_s, axis=0, mode="interp"
+        )
         return np.column_stack([np.interp(time_s, grid, derivative[:, axis]) for axis in range(2)])

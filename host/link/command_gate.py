@@ -54,8 +54,15 @@ class CommandGate:
         self.f_max_hz = min(float(f_max_hz), _ROLLING["frequency_hz"].max)
         self.amplitude_max = min(float(amplitude_max), _ROLLING["amplitude"].max)
 
-    def offer(self, stop: bool, frequency_hz: float, heading_rad: float, amplitude: float, now_s: float,
-              reason: str = "") -> str:  # fmt: skip
+    def offer(
+        self,
+        stop: bool,
+        frequency_hz: float,
+        heading_rad: float,
+        amplitude: float,
+        now_s: float,
+        reason: str = "",
+    ) -> str:
         """A controller command arrived. Returns "" if accepted, else why it was refused."""
         if stop or amplitude == 0.0:
             self._command, self._command_s, self._refusal = None, now_s, ""
@@ -66,8 +73,9 @@ class CommandGate:
             self.refused += 1
             self._command, self._command_s, self._refusal = None, now_s, f"refused command: {problem}"
             return problem
-        self._command = p.SetRolling(frequency_hz=float(frequency_hz), heading_rad=float(heading_rad),
-                                     amplitude=float(amplitude))  # fmt: skip
+        self._command = p.SetRolling(
+            frequency_hz=float(frequency_hz), heading_rad=float(heading_rad), amplitude=float(amplitude)
+        )
         self._command_s, self._refusal = now_s, ""
         return ""
 

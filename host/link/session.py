@@ -177,8 +177,10 @@ class DriverSession:
         if self._heard["echoed"]:
             return f"{waited}: the port sends our own frames back (an echo or loopback, not a coil driver)"
         if self._heard["bad"] or self._heard["bytes"]:
-            return (f"{waited}: the port sends {self._heard['bytes']} bytes that are not cellbot frames "
-                    "(another device, or the wrong baud rate)")  # fmt: skip
+            return (
+                f"{waited}: the port sends {self._heard['bytes']} bytes that are not cellbot frames "
+                "(another device, or the wrong baud rate)"
+            )
         return f"{waited}: the port is silent (not a coil driver, not powered, or not flashed)"
 
     def receive(self, data: bytes, now_s: float) -> tuple[bytes, list]:
@@ -228,22 +230,28 @@ class DriverSession:
         previous, self.last_status = self.last_status, status
         events: list = [Telemetry(status)]
         if self.connected and previous is not None and _went_backwards(previous.uptime_ms, status.uptime_ms):
-            hello, event = self._resync(f"driver uptime went back from {previous.uptime_ms} to {status.uptime_ms} ms "
-                                        "(it restarted)", now_s)  # fmt: skip
+            hello, event = self._resync(
+                f"driver uptime went back from {previous.uptime_ms} to {status.uptime_ms} ms (it restarted)",
+                now_s,
+            )
             return hello, events + [event]
         return b"", events
 
     def _check_info(self, info: p.Info):
         if info.protocol_version != p.PROTOCOL_VERSION:
             self.state, self.info = "refused", info
-            self.detail = (f"driver speaks protocol version {info.protocol_version}, this host {p.PROTOCOL_VERSION}; "
-                           "flash a matching firmware or update the host")  # fmt: skip
+            self.detail = (
+                f"driver speaks protocol version {info.protocol_version}, this host {p.PROTOCOL_VERSION}; "
+                "flash a matching firmware or update the host"
+            )
             return Refused(self.detail)
         if info.definitions_hash != p.DEFINITIONS_HASH and not self.allow_definitions_mismatch:
             self.state, self.info = "refused", info
-            self.detail = (f"driver definitions hash 0x{info.definitions_hash:08X} differs from the host's "
-                           f"0x{p.DEFINITIONS_HASH:08X}: built from other message definitions; reflash the firmware "
-                           "(or set serial.allow_definitions_mismatch = true to drive it anyway)")  # fmt: skip
+            self.detail = (
+                f"driver definitions hash 0x{info.definitions_hash:08X} differs from the host's "
+                f"0x{p.DEFINITIONS_HASH:08X}: built from other message definitions; reflash the firmware "
+                "(or set serial.allow_definitions_mismatch = true to drive it anyway)"
+            )
             return Refused(self.detail)
         self.state, self.info, self.detail = "connected", info, ""
         self._lost_in_row = 0

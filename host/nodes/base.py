@@ -75,7 +75,9 @@ class Node:
                 log.warning("%s: the supervisor (pid %d) is gone; stopping", self.NAME, self.supervisor_pid)
                 self.stopping.set()
             rate = (self.steps - self._beat_steps) / (now - self._last_beat) if self._last_beat else 0.0
-            self._heartbeat.put(NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail, warning=self.warning))
+            self._heartbeat.put(
+                NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail, warning=self.warning)
+            )
             self._last_beat, self._beat_steps = now, self.steps
 
 

@@ -44,8 +44,13 @@ def _free_port() -> int:
 
 def _figures(latencies_s: list[float], sent: int) -> dict:
     us = np.array(latencies_s) * 1e6
-    return {"samples": len(us), "lost": sent - len(us), "median_us": float(np.median(us)),
-            "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max())}  # fmt: skip
+    return {
+        "samples": len(us),
+        "lost": sent - len(us),
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+    }
 
 
 class _StandInDriver:
@@ -65,10 +70,21 @@ class _StandInDriver:
 
     def _serve(self) -> None:
         decoder, seq = p.StreamDecoder(), 0
-        info = p.Info(protocol_version=p.PROTOCOL_VERSION, firmware_major=0, firmware_minor=0, firmware_patch=0,
-                      definitions_hash=p.DEFINITIONS_HASH, rig_id=0, capabilities=1, coil_count=6, f_max_hz=20.0,
-                      amplitude_max=1.0, watchdog_timeout_ms=500, telemetry_period_ms=100,
-                      synthesis_rate_hz=10000)  # fmt: skip
+        info = p.Info(
+            protocol_version=p.PROTOCOL_VERSION,
+            firmware_major=0,
+            firmware_minor=0,
+            firmware_patch=0,
+            definitions_hash=p.DEFINITIONS_HASH,
+            rig_id=0,
+            capabilities=1,
+            coil_count=6,
+            f_max_hz=20.0,
+            amplitude_max=1.0,
+            watchdog_timeout_ms=500,
+            telemetry_period_ms=100,
+            synthesis_rate_hz=10000,
+        )
         while not self._stop.is_set():
             try:
                 data = os.read(self.master, 4096)
@@ -98,17 +114,23 @@ class _Rig:
     def __init__(self, folder: Path, serial_port: str = "", more_toml: str = ""):
         port = _free_port()
         self.file = folder / "rig.toml"
-        self.file.write_text(f'name = "bench{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
-                             f'[serial]\nport = "{serial_port}"\n[safety]\ncommand_stale_ms = 1000\n'
-                             '[calibration]\num_per_px = 1.0\n' + more_toml)  # fmt: skip
+        self.file.write_text(
+            f'name = "bench{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
+            f'[serial]\nport = "{serial_port}"\n[safety]\ncommand_stale_ms = 1000\n'
+            "[calibration]\num_per_px = 1.0\n" + more_toml
+        )
         self.rig = load_rig(self.file)
         self.children: list[subprocess.Popen] = []
 
     def start(self, bus: Bus, *nodes: str) -> None:
         beats = {n: bus.subscribe(NodeHeartbeat, suffix=n) for n in nodes}
         for node in nodes:
-            self.children.append(subprocess.Popen([sys.executable, "-m", "cellbot.cli", "node", node, "--rig",
-                                                   str(self.file)], stdout=subprocess.DEVNULL))  # fmt: skip
+            self.children.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "cellbot.cli", "node", node, "--rig", str(self.file)],
+                    stdout=subprocess.DEVNULL,
+                )
+            )
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         for node, inbox in beats.items():
             while inbox.get(0.2) is None:
@@ -139,8 +161,11 @@ def bench_command_to_serial(quick: bool) -> dict:
                 for i in range(n):
                     heading = round(0.001 * (i + 1), 4)
                     sent_at[heading] = time.monotonic()
-                    pub.put(FieldCommand(frequency_hz=1.0, heading_rad=heading, amplitude=0.5, stop=False,
-                                         source="bench"))  # fmt: skip
+                    pub.put(
+                        FieldCommand(
+                            frequency_hz=1.0, heading_rad=heading, amplitude=0.5, stop=False, source="bench"
+                        )
+                    )
                     time.sleep(0.02)
                 time.sleep(0.5)
                 latencies = [driver.arrivals[h] - t for h, t in sent_at.items() if h in driver.arrivals]
@@ -213,10 +238,17 @@ def bench_frame_to_serial(quick: bool) -> dict:
     camera = CameraSettings(track_window_px=2 * VisionSettings().roi_px)
     full = _frame_chain(n, None)
     window = _frame_chain(n, TrackingWindow.from_settings(camera, VisionSettings()))
-    return {"frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}", **full,
-            "window": {"window_px": camera.track_window_px, "full_frame_every": camera.full_frame_every, **window},
-            "window_over_full_frame_to_state_median": window["frame_to_state_median_us"]
-            / full["frame_to_state_median_us"]}  # fmt: skip
+    return {
+        "frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
+        **full,
+        "window": {
+            "window_px": camera.track_window_px,
+            "full_frame_every": camera.full_frame_every,
+            **window,
+        },
+        "window_over_full_frame_to_state_median": window["frame_to_state_median_us"]
+        / full["frame_to_state_median_us"],
+    }
 
 
 def _frame_chain(n: int, window) -> dict:
@@ -265,13 +297,27 @@ def _frame_chain(n: int, window) -> dict:
     figures = _chain_figures(sent_ns, states, commands, driver.rolling, period_s)
     if window is None:
         return figures
-    parts = {"windows": [t for t, w in zip(sent_ns, whole) if not w], "full": [t for t, w in zip(sent_ns, whole) if w]}
-    return {**figures, **{name: _chain_figures(part, states, commands, driver.rolling, period_s)
-                          for name, part in parts.items() if part}}  # fmt: skip
+    parts = {
+        "windows": [t for t, w in zip(sent_ns, whole) if not w],
+        "full": [t for t, w in zip(sent_ns, whole) if w],
+    }
+    return {
+        **figures,
+        **{
+            name: _chain_figures(part, states, commands, driver.rolling, period_s)
+            for name, part in parts.items()
+            if part
+        },
+    }
 
 
-def _chain_figures(sent_ns: list[int], states: dict[int, int], commands: list[FieldCommand],
-                   rolling: list[tuple[float, float]], period_s: float) -> dict:  # fmt: skip
+def _chain_figures(
+    sent_ns: list[int],
+    states: dict[int, int],
+    commands: list[FieldCommand],
+    rolling: list[tuple[float, float]],
+    period_s: float,
+) -> dict:
     """Match each frame to the first command after its state, and that command to its bytes."""
     commands = sorted(commands, key=lambda c: c.t_ns)
     stamps = np.array([c.t_ns for c in commands])
@@ -301,9 +347,15 @@ def _chain_figures(sent_ns: list[int], states: dict[int, int], commands: list[Fi
     if not totals:
         raise RuntimeError(f"no frame reached the serial port as a command ({lost})")
     processing = np.array(to_state) + np.array(to_serial)
-    return {"frames": len(sent_ns), "samples": len(totals), **{f"lost_{k}": v for k, v in lost.items()},
-            "control_period_s": period_s,
-            **_percentiles(totals, ""), "max_us": float(np.max(totals) * 1e6),
-            **_percentiles(list(processing), "processing_"),
-            **_percentiles(to_state, "frame_to_state_"), **_percentiles(waits, "state_to_command_"),
-            **_percentiles(to_serial, "command_to_serial_")}  # fmt: skip
+    return {
+        "frames": len(sent_ns),
+        "samples": len(totals),
+        **{f"lost_{k}": v for k, v in lost.items()},
+        "control_period_s": period_s,
+        **_percentiles(totals, ""),
+        "max_us": float(np.max(totals) * 1e6),
+        **_percentiles(list(processing), "processing_"),
+        **_percentiles(to_state, "frame_to_state_"),
+        **_percentiles(waits, "state_to_command_"),
+        **_percentiles(to_serial, "command_to_serial_"),
+    }

@@ -30,8 +30,8 @@ import numpy as np
 
 from ..bus.messages import Detection, Frame
 from ..errors import DeviceError
-from .base import Node
 from ..vision.tracking_window import TrackingWindow
+from .base import Node
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 
@@ -47,14 +47,18 @@ class OpenCvSource:
         self.name = f"opencv:{device}"
         log = cv2.utils.logging
         previous = log.getLogLevel()
-        log.setLogLevel(log.LOG_LEVEL_ERROR)  # our one-line error says it; OpenCV's back-end warnings add noise
+        log.setLogLevel(
+            log.LOG_LEVEL_ERROR
+        )  # our one-line error says it; OpenCV's back-end warnings add noise
         try:
             self._cap = cv2.VideoCapture(int(device) if device.isdigit() else device)
         finally:
             log.setLogLevel(previous)
         if not self._cap.isOpened():
-            raise CameraError(f"camera source {self.name!r}: cannot open it; check that the camera is connected "
-                              "(ls /dev/video*) and not in use, or set [camera] source in the rig file")  # fmt: skip
+            raise CameraError(
+                f"camera source {self.name!r}: cannot open it; check that the camera is connected "
+                "(ls /dev/video*) and not in use, or set [camera] source in the rig file"
+            )
         self._cap.set(cv2.CAP_PROP_FPS, fps)
         if exposure_us:
             self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)  # V4L2: manual exposure
@@ -64,7 +68,9 @@ class OpenCvSource:
     def read(self) -> tuple[np.ndarray, int, int] | None:
         ok, image = self._cap.read()
         if not ok:
-            raise CameraError(f"camera source {self.name!r}: stopped delivering frames; check its cable and restart")
+            raise CameraError(
+                f"camera source {self.name!r}: stopped delivering frames; check its cable and restart"
+            )
         return crop(to_gray(image), self._roi)
 
     def close(self) -> None:
@@ -83,20 +89,28 @@ class FileSource:
         if any(ch in pattern for ch in "*?["):
             self._images = sorted(glob.glob(pattern))
             if not self._images:
-                raise CameraError(f"camera source {self.name!r}: no file matches; give a video file or a glob "
-                                  "of image files (e.g. file:run1/*.png)")  # fmt: skip
+                raise CameraError(
+                    f"camera source {self.name!r}: no file matches; give a video file or a glob "
+                    "of image files (e.g. file:run1/*.png)"
+                )
         else:
             if not Path(pattern).is_file():
-                raise CameraError(f"camera source {self.name!r}: no such file; give an existing video file or a "
-                                  "glob of image files")  # fmt: skip
+                raise CameraError(
+                    f"camera source {self.name!r}: no such file; give an existing video file or a "
+                    "glob of image files"
+                )
             if cv2.haveImageReader(pattern):
-                raise CameraError(f"camera source {self.name!r}: is a single image, not a recording; give a video "
-                                  f"file or a glob of images (e.g. file:{Path(pattern).parent / '*.png'})")  # fmt: skip
+                raise CameraError(
+                    f"camera source {self.name!r}: is a single image, not a recording; give a video "
+                    f"file or a glob of images (e.g. file:{Path(pattern).parent / '*.png'})"
+                )
             self._images = []
             self._cap = cv2.VideoCapture(pattern)
             if not self._cap.isOpened() or not self._cap.grab():
-                raise CameraError(f"camera source {self.name!r}: OpenCV cannot decode it; convert it to an .avi "
-                                  "or .mp4 video, or export the frames as images")  # fmt: skip
+                raise CameraError(
+                    f"camera source {self.name!r}: OpenCV cannot decode it; convert it to an .avi "
+                    "or .mp4 video, or export the frames as images"
+                )
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)  # the grab above only proved a frame is there
 
     def read(self) -> tuple[np.ndarray, int, int] | None:
@@ -128,40 +142,56 @@ class GenicamSource:
         try:
             from harvesters.core import Harvester
         except ImportError:
-            raise CameraError(f"camera source {self.name!r} needs the harvesters package: pip install "
-                              "'cellbot[genicam]', and the camera maker's GenTL producer") from None  # fmt: skip
+            raise CameraError(
+                f"camera source {self.name!r} needs the harvesters package: pip install "
+                "'cellbot[genicam]', and the camera maker's GenTL producer"
+            ) from None
         producers = [cti_file] if cti_file else gentl_producers()
         if not producers or not all(Path(p).is_file() for p in producers):
-            raise CameraError(f"camera source {self.name!r}: no GenTL producer (.cti) found; install the camera "
-                              "maker's SDK (FLIR: Spinnaker), set [camera] cti_file or $GENICAM_GENTL64_PATH")
+            raise CameraError(
+                f"camera source {self.name!r}: no GenTL producer (.cti) found; install the camera "
+                "maker's SDK (FLIR: Spinnaker), set [camera] cti_file or $GENICAM_GENTL64_PATH"
+            )
         self._harvester = Harvester()
         for path in producers:
             self._harvester.add_file(path)
         self._harvester.update()
         if not self._harvester.device_info_list:
             self._harvester.reset()
-            raise CameraError(f"camera source {self.name!r}: no camera found; check the USB3 cable and that no "
-                              "other program holds the camera")  # fmt: skip
+            raise CameraError(
+                f"camera source {self.name!r}: no camera found; check the USB3 cable and that no "
+                "other program holds the camera"
+            )
         try:
             self._acquirer = self._harvester.create({"serial_number": serial} if serial else 0)
         except (ValueError, IndexError) as exc:
             self._harvester.reset()
-            raise CameraError(f"camera source {self.name!r}: {exc}; give the serial as genicam:<serial>") from None
+            raise CameraError(
+                f"camera source {self.name!r}: {exc}; give the serial as genicam:<serial>"
+            ) from None
         nodes = self._acquirer.remote_device.node_map
         settings = [("PixelFormat", "Mono8")]
         if exposure_us:
             settings += [("ExposureAuto", "Off"), ("ExposureTime", float(exposure_us))]
         settings += [("AcquisitionFrameRateEnable", True), ("AcquisitionFrameRate", float(fps))]
         if roi:
-            settings += [("OffsetX", 0), ("OffsetY", 0), ("Width", roi[2]), ("Height", roi[3]),
-                         ("OffsetX", roi[0]), ("OffsetY", roi[1])]  # fmt: skip
+            settings += [
+                ("OffsetX", 0),
+                ("OffsetY", 0),
+                ("Width", roi[2]),
+                ("Height", roi[3]),
+                ("OffsetX", roi[0]),
+                ("OffsetY", roi[1]),
+            ]
         for feature, value in settings:
             try:
                 getattr(nodes, feature).value = value
             except Exception as exc:  # genicam raises its own types for absent or read-only features
                 self.close()
-                raise CameraError(f"camera source {self.name!r}: cannot set {feature} = {value!r} ({exc}); "
-                                  "change [camera] in the rig file") from None  # fmt: skip
+                raise CameraError(
+                    f"camera source {self.name!r}: cannot set {feature} = {value!r} ({exc}); "
+                    "change [camera] in the rig file"
+                ) from None
         self._offset = (roi[0], roi[1]) if roi else (0, 0)
         self._acquirer.start()
 
@@ -171,7 +201,9 @@ class GenicamSource:
                 component = buffer.payload.components[0]
                 pixels = component.data.reshape(component.height, component.width).copy()
         except Exception as exc:  # harvesters' timeout and transport errors
-            raise CameraError(f"camera source {self.name!r}: no frame ({exc}); check the camera and restart") from None
+            raise CameraError(
+                f"camera source {self.name!r}: no frame ({exc}); check the camera and restart"
+            ) from None
         return pixels, *self._offset
 
     def close(self) -> None:
@@ -192,8 +224,10 @@ def source_problem(camera) -> str:
     """Why the [camera] source cannot be reached, checked without opening the device ("" if it can)."""
     kind, _, arg = camera.source.partition(":")
     if kind == "sim":
-        return ("'sim' on a real rig: no node publishes frames; set the real source, or run "
-                "`cellbot up --sim-camera` for a simulated camera")
+        return (
+            "'sim' on a real rig: no node publishes frames; set the real source, or run "
+            "`cellbot up --sim-camera` for a simulated camera"
+        )
     if kind == "opencv":
         device = arg or "0"
         if device.isdigit() and not Path(f"/dev/video{device}").exists():
@@ -209,27 +243,35 @@ def source_problem(camera) -> str:
             return "genicam needs the harvesters package: pip install 'cellbot[genicam]'"
         producers = [camera.cti_file] if camera.cti_file else gentl_producers()
         if not producers or not all(Path(p).is_file() for p in producers):
-            return ("genicam: no GenTL producer (.cti) found; install the camera maker's SDK (FLIR: Spinnaker), "
-                    "set [camera] cti_file or $GENICAM_GENTL64_PATH")
+            return (
+                "genicam: no GenTL producer (.cti) found; install the camera maker's SDK (FLIR: Spinnaker), "
+                "set [camera] cti_file or $GENICAM_GENTL64_PATH"
+            )
         return ""
-    return (f"{camera.source!r} is not one of sim, opencv:<index or url>, genicam[:<serial>], "
-            "file:<video or image glob>")
+    return (
+        f"{camera.source!r} is not one of sim, opencv:<index or url>, genicam[:<serial>], "
+        "file:<video or image glob>"
+    )
 
 
 def open_source(camera):
     """The frame source named by a [camera] section (cellbot.rig.CameraSettings)."""
     kind, _, arg = camera.source.partition(":")
     if kind == "sim":
-        raise CameraError("camera source 'sim': the simulator publishes frames on camera/frame itself, so the camera "
-                          "node does not run on a simulated rig; for a real camera set [camera] source")  # fmt: skip
+        raise CameraError(
+            "camera source 'sim': the simulator publishes frames on camera/frame itself, so the camera "
+            "node does not run on a simulated rig; for a real camera set [camera] source"
+        )
     if kind == "opencv":
         return OpenCvSource(arg or "0", camera.fps, camera.exposure_us, camera.roi)
     if kind == "file" and arg:
         return FileSource(arg, camera.fps, camera.roi)
     if kind == "genicam":
         return GenicamSource(arg, camera.fps, camera.exposure_us, camera.roi, camera.cti_file)
-    raise CameraError(f"camera source {camera.source!r} is not one of sim, opencv:<index or url>, "
-                      "genicam[:<serial>], file:<video or image glob>; fix [camera] source in the rig file")
+    raise CameraError(
+        f"camera source {camera.source!r} is not one of sim, opencv:<index or url>, "
+        "genicam[:<serial>], file:<video or image glob>; fix [camera] source in the rig file"
+    )
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -242,8 +284,10 @@ def crop(image: np.ndarray, roi: list[int]) -> tuple[np.ndarray, int, int]:
         return image, 0, 0
     x, y, w, h = roi
     if x + w > image.shape[1] or y + h > image.shape[0]:
-        raise CameraError(f"camera roi {roi} does not fit the {image.shape[1]} x {image.shape[0]} frame; "
-                          "fix [camera] roi in the rig file")  # fmt: skip
+        raise CameraError(
+            f"camera roi {roi} does not fit the {image.shape[1]} x {image.shape[0]} frame; "
+            "fix [camera] roi in the rig file"
+        )
     return image[y : y + h, x : x + w], x, y
 
 

@@ -108,7 +108,9 @@ class ControllerNode(Node):
         """One control period, started by a new RobotState (so a frame's command leaves at once),
         or by the clock when no state comes (then the stale state counts as lost)."""
         self.stopping.wait(max(0.0, self._next_s - EARLY_FRACTION * self.period_s - self.clock()))
-        fresh = self.states.get(timeout_s=max(0.0, self._next_s + LATE_FRACTION * self.period_s - self.clock()))
+        fresh = self.states.get(
+            timeout_s=max(0.0, self._next_s + LATE_FRACTION * self.period_s - self.clock())
+        )
         now = self.clock()
         self._next_s = max(self._next_s + self.period_s, now)
         status = self.supervisor.get(0)
@@ -131,7 +133,9 @@ class ControllerNode(Node):
             self.commands.put(self._closed_loop(time.monotonic_ns()))
         else:
             self.detail = f"idle: {self.idle_reason}"
-            self.commands.put(FieldCommand(stop=True, source=self.NAME, reason=f"controller idle: {self.idle_reason}"))
+            self.commands.put(
+                FieldCommand(stop=True, source=self.NAME, reason=f"controller idle: {self.idle_reason}")
+            )
 
     def teardown(self) -> None:
         if self._job is not None:
@@ -165,7 +169,9 @@ class ControllerNode(Node):
             return JobReply(False, error=str(exc)).encode()
         with self._lock:
             if self._job is not None or self._pending is not None:
-                return JobReply(False, error="a job is already running; abort it first (`cellbot abort`)").encode()
+                return JobReply(
+                    False, error="a job is already running; abort it first (`cellbot abort`)"
+                ).encode()
             job_id = uuid.uuid4().hex[:12]
             self._pending = (job_id, spec)
         return JobReply(True, job_id=job_id).encode()
@@ -209,8 +215,11 @@ class ControllerNode(Node):
         obs = observation_from_state(self._state, time.monotonic_ns())
         if experiment is None:  # waiting for the supervisor's all-clear and a first state
             if now - started > JOB_START_TIMEOUT_S:
-                return self._end_job("failed", f"the rig did not become ready within {JOB_START_TIMEOUT_S:.0f} s "
-                                               f"(supervisor: {self._reason_held or 'no status'})")  # fmt: skip
+                return self._end_job(
+                    "failed",
+                    f"the rig did not become ready within {JOB_START_TIMEOUT_S:.0f} s "
+                    f"(supervisor: {self._reason_held or 'no status'})",
+                )
             if self._held or not obs.found:
                 self._publish_job("waiting")
                 return FieldCommand(stop=True, source=self.NAME, reason="job waiting for the rig")
@@ -235,19 +244,32 @@ class ControllerNode(Node):
                 experiment.finish()
             except Exception as exc:  # the job fails, the node stays up
                 state = "failed"
-                error = "; ".join(filter(None, [error, _failure(f"run log not written to {spec.log_path}", exc)]))
+                error = "; ".join(
+                    filter(None, [error, _failure(f"run log not written to {spec.log_path}", exc)])
+                )
         self._publish_job(state, error)
         with self._lock:
             self._job = None
-        return FieldCommand(stop=True, source=self.NAME, reason=f"job {state}" + (f": {error}" if error else ""))
+        return FieldCommand(
+            stop=True, source=self.NAME, reason=f"job {state}" + (f": {error}" if error else "")
+        )
 
     def _publish_job(self, state: str, error: str = "") -> None:
         job_id, spec, experiment, _ = self._job
         reference = experiment.reference_um if experiment else (math.nan, math.nan)
-        self.job_status.put(JobStatus(job_id=job_id, state=state, kind=spec.kind, log_path=spec.log_path,
-                                      k=experiment.k if experiment else 0,
-                                      total=experiment.periods if experiment else 0, error=error,
-                                      reference_x_um=float(reference[0]), reference_y_um=float(reference[1])))  # fmt: skip
+        self.job_status.put(
+            JobStatus(
+                job_id=job_id,
+                state=state,
+                kind=spec.kind,
+                log_path=spec.log_path,
+                k=experiment.k if experiment else 0,
+                total=experiment.periods if experiment else 0,
+                error=error,
+                reference_x_um=float(reference[0]),
+                reference_y_um=float(reference[1]),
+            )
+        )
 
     # ---- rig-file modes ------------------------------------------------------------
 
@@ -257,8 +279,14 @@ class ControllerNode(Node):
             self.detail = "script finished"
             return FieldCommand(stop=True, source=self.NAME, reason="script finished")
         self.detail = f"script {self._script_s:.1f} / {self.script.duration_s:.1f} s"
-        return FieldCommand(frequency_hz=step.frequency_hz, heading_rad=step.heading_rad, amplitude=step.amplitude,
-                            stop=False, source=self.NAME, reason="script")  # fmt: skip
+        return FieldCommand(
+            frequency_hz=step.frequency_hz,
+            heading_rad=step.heading_rad,
+            amplitude=step.amplitude,
+            stop=False,
+            source=self.NAME,
+            reason="script",
+        )
 
     def _closed_loop(self, now_ns: int) -> FieldCommand:
         state, reference = self._state, self._reference
@@ -287,12 +315,20 @@ def _failure(what: str, exc: Exception) -> str:
     return line
 
 
-def _bus_command(command: CoilCommand, source: str, reason: str, off_reason: str | None = None) -> FieldCommand:
+def _bus_command(
+    command: CoilCommand, source: str, reason: str, off_reason: str | None = None
+) -> FieldCommand:
     """The control core's command as a bus message (field off as stop)."""
     if command.is_field_off:
         return FieldCommand(stop=True, source=source, reason=off_reason or f"{reason}: field off")
-    return FieldCommand(frequency_hz=command.frequency_hz, heading_rad=command.heading_rad,
-                        amplitude=command.amplitude, stop=False, source=source, reason=reason)  # fmt: skip
+    return FieldCommand(
+        frequency_hz=command.frequency_hz,
+        heading_rad=command.heading_rad,
+        amplitude=command.amplitude,
+        stop=False,
+        source=source,
+        reason=reason,
+    )
 
 
 def model_problem_for(rig, path: str) -> str:
@@ -313,7 +349,9 @@ def _closed_loop_controller(rig, path: str):
         model = CellbotModel.load(path)
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot load model {path} ({exc})") from None
-    config = MpcConfig.from_settings(rig.control, rig=rig.name, source=f"{rig.source or 'rig file'} [control]")
+    config = MpcConfig.from_settings(
+        rig.control, rig=rig.name, source=f"{rig.source or 'rig file'} [control]"
+    )
     try:
         return MpcController(config, model)
     except ValueError as exc:

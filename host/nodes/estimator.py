@@ -25,6 +25,14 @@ class EstimatorNode(Node):
             return
         position = (detection.x_um, detection.y_um) if detection.found else None
         state = self.estimator.update(detection.t_ns * 1e-9, position)
-        self.publisher.put(RobotState(t_ns=detection.t_ns, x_um=state.x_um, y_um=state.y_um, vx_um_s=state.vx_um_s,
-                                      vy_um_s=state.vy_um_s, valid=state.valid))  # fmt: skip
+        self.publisher.put(
+            RobotState(
+                t_ns=detection.t_ns,
+                x_um=state.x_um,
+                y_um=state.y_um,
+                vx_um_s=state.vx_um_s,
+                vy_um_s=state.vy_um_s,
+                valid=state.valid,
+            )
+        )
         self.detail = f"{self.estimator.out_of_order} out of order" if self.estimator.out_of_order else ""

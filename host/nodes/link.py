@@ -51,11 +51,15 @@ class LinkNode(Node):
         if not self.port_name:
             from ..errors import UserError
 
-            raise UserError(f"{rig.source or 'rig file'}: serial.port is empty; set it to the driver's port "
-                            f"(e.g. /dev/ttyACM0), set {PORT_ENV}, or start the rig with `cellbot up`")  # fmt: skip
+            raise UserError(
+                f"{rig.source or 'rig file'}: serial.port is empty; set it to the driver's port "
+                f"(e.g. /dev/ttyACM0), set {PORT_ENV}, or start the rig with `cellbot up`"
+            )
         cfg = rig.serial
-        self.session = DriverSession(reply_timeout_s=cfg.reply_timeout_ms / 1000,
-                                     allow_definitions_mismatch=cfg.allow_definitions_mismatch)  # fmt: skip
+        self.session = DriverSession(
+            reply_timeout_s=cfg.reply_timeout_ms / 1000,
+            allow_definitions_mismatch=cfg.allow_definitions_mismatch,
+        )
         self.gate = CommandGate(stale_s=rig.safety.command_stale_ms / 1000)
         self.port: serial.SerialBase | None = None
         self._sent: p.Message | None = None
@@ -121,7 +125,9 @@ class LinkNode(Node):
             return  # only SupervisorStatus(safe=False) clears a supervisor stop
         problem = self.gate.offer(msg.stop, msg.frequency_hz, msg.heading_rad, msg.amplitude, now, msg.reason)
         if problem:
-            log.warning("refused command from %s (seq %d): %s; sending STOP", msg.source or "?", msg.seq, problem)
+            log.warning(
+                "refused command from %s (seq %d): %s; sending STOP", msg.source or "?", msg.seq, problem
+            )
         self._force_send = True
 
     def _check_supervisor(self, now: float) -> None:
@@ -135,8 +141,9 @@ class LinkNode(Node):
     def _open(self, now: float) -> None:
         self._open_tried_s = now
         try:
-            self.port = serial.serial_for_url(self.port_name, baudrate=self.rig.serial.baud, timeout=0,
-                                              write_timeout=0.5)  # fmt: skip
+            self.port = serial.serial_for_url(
+                self.port_name, baudrate=self.rig.serial.baud, timeout=0, write_timeout=0.5
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             self.session.detail = f"cannot open {self.port_name}: {exc}"
             return
@@ -200,8 +207,14 @@ class LinkNode(Node):
             self._publish_status()
         elif isinstance(event, Connected):
             info = event.info
-            log.info("connected: firmware %d.%d.%d, f_max %.1f Hz, watchdog %d ms", info.firmware_major,
-                     info.firmware_minor, info.firmware_patch, info.f_max_hz, info.watchdog_timeout_ms)  # fmt: skip
+            log.info(
+                "connected: firmware %d.%d.%d, f_max %.1f Hz, watchdog %d ms",
+                info.firmware_major,
+                info.firmware_minor,
+                info.firmware_patch,
+                info.f_max_hz,
+                info.watchdog_timeout_ms,
+            )
             self.gate.set_driver_limits(info.f_max_hz, info.amplitude_max)
             self.gate.forget(now)
             self._sent, self._force_send = None, True  # STOP first: a known state before any command
@@ -217,7 +230,9 @@ class LinkNode(Node):
         elif isinstance(event, Nacked):
             log.warning("driver NACKed %s: %s", event.message.DEF.name, _name(p.ErrorCode, event.error))
             if not isinstance(event.message, (p.Stop, p.Heartbeat)):
-                self.gate.refuse_current(f"driver NACKed {event.message.DEF.name} ({_name(p.ErrorCode, event.error)})")
+                self.gate.refuse_current(
+                    f"driver NACKed {event.message.DEF.name} ({_name(p.ErrorCode, event.error)})"
+                )
         elif isinstance(event, ReplyLost):
             log.warning("no reply to %s", event.message.DEF.name)
         elif isinstance(event, Acked):
@@ -230,15 +245,29 @@ class LinkNode(Node):
         link_counters["refused_commands"] = self.gate.refused
         problem = self.session.handshake_problem(self._status_s)
         if problem:
-            problem = f"{self.port_name}: {problem}; check it with `cellbot rig check --port {self.port_name}`"
-        msg = FirmwareStatus(link=self.session.state, nacks=self.session.counters.nacks,
-                             detail=problem or self.session.detail or self.detail)  # fmt: skip
+            problem = (
+                f"{self.port_name}: {problem}; check it with `cellbot rig check --port {self.port_name}`"
+            )
+        msg = FirmwareStatus(
+            link=self.session.state,
+            nacks=self.session.counters.nacks,
+            detail=problem or self.session.detail or self.detail,
+        )
         if s is not None and self.port is not None:
             msg.state, msg.fault = _name(p.State, s.state), _name(p.Fault, s.fault)
             msg.uptime_ms, msg.last_seq = s.uptime_ms, s.last_seq
             msg.frequency_hz, msg.heading_rad, msg.amplitude = s.frequency_hz, s.heading_rad, s.amplitude
-            driver = {k: getattr(s, k) for k in ("frames_ok", "crc_errors", "framing_errors", "rejected",
-                                                 "watchdog_trips", "isr_load_permille")}  # fmt: skip
+            driver = {
+                k: getattr(s, k)
+                for k in (
+                    "frames_ok",
+                    "crc_errors",
+                    "framing_errors",
+                    "rejected",
+                    "watchdog_trips",
+                    "isr_load_permille",
+                )
+            }
             msg.counters = {"driver": driver, "link": link_counters}
         else:
             msg.counters = {"link": link_counters}

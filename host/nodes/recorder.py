@@ -34,9 +34,10 @@ import struct
 import time
 import types
 import typing
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
@@ -54,23 +55,38 @@ LOG_FORMAT_VERSION = "2"  # 2: frames as foxglove.RawImage, opaque keys as cellb
 IMAGE_SCHEMA = "foxglove.RawImage"
 OPAQUE_SCHEMA = "cellbot.OpaqueBytes"
 _JSON_TYPES = {bool: "boolean", int: "integer", float: "number", str: "string", dict: "object", list: "array"}
-_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                                            "nsec": {"type": "integer", "minimum": 0}}}  # fmt: skip
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+}
 # Foxglove's JSON form of foxglove.RawImage, plus the cellbot Frame's own header fields.
-IMAGE_JSON_SCHEMA = json.dumps({
-    "title": IMAGE_SCHEMA, "type": "object",
-    "properties": {
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "width": {"type": "integer"},
-        "height": {"type": "integer"}, "encoding": {"type": "string"}, "step": {"type": "integer"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "t_ns": {"type": "integer"}, "seq": {"type": "integer"},
-        "roi_x": {"type": "integer"}, "roi_y": {"type": "integer"},
-    },
-}).encode()  # fmt: skip
-OPAQUE_JSON_SCHEMA = json.dumps({
-    "title": OPAQUE_SCHEMA, "type": "object",
-    "properties": {"data": {"type": "string", "contentEncoding": "base64"}},
-}).encode()  # fmt: skip
+IMAGE_JSON_SCHEMA = json.dumps(
+    {
+        "title": IMAGE_SCHEMA,
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "width": {"type": "integer"},
+            "height": {"type": "integer"},
+            "encoding": {"type": "string"},
+            "step": {"type": "integer"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "t_ns": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "roi_x": {"type": "integer"},
+            "roi_y": {"type": "integer"},
+        },
+    }
+).encode()
+OPAQUE_JSON_SCHEMA = json.dumps(
+    {
+        "title": OPAQUE_SCHEMA,
+        "type": "object",
+        "properties": {"data": {"type": "string", "contentEncoding": "base64"}},
+    }
+).encode()
 FRAME_ID = "camera"
 
 
@@ -100,7 +116,9 @@ def json_schema(msg_type) -> bytes:
     props = {"v": {"type": "integer"}}
     for f in dataclasses.fields(msg_type):
         props[f.name] = {"type": _json_type(hints[f.name])}
-    return json.dumps({"title": f"cellbot.{msg_type.__name__}", "type": "object", "properties": props}).encode()
+    return json.dumps(
+        {"title": f"cellbot.{msg_type.__name__}", "type": "object", "properties": props}
+    ).encode()
 
 
 def _json_type(hint):
@@ -122,10 +140,21 @@ def frame_to_image(data: bytes) -> bytes:
     """A bus Frame as the JSON of a foxglove.RawImage (mono8), keeping the Frame's own header fields."""
     frame = Frame.decode(data)
     h, w = frame.pixels.shape
-    return json.dumps({"timestamp": {"sec": frame.t_ns // 1_000_000_000, "nsec": frame.t_ns % 1_000_000_000},
-                       "frame_id": FRAME_ID, "width": w, "height": h, "encoding": "mono8", "step": w,
-                       "data": base64.b64encode(frame.pixels).decode(), "t_ns": frame.t_ns, "seq": frame.seq,
-                       "roi_x": frame.roi_x, "roi_y": frame.roi_y}).encode()  # fmt: skip
+    return json.dumps(
+        {
+            "timestamp": {"sec": frame.t_ns // 1_000_000_000, "nsec": frame.t_ns % 1_000_000_000},
+            "frame_id": FRAME_ID,
+            "width": w,
+            "height": h,
+            "encoding": "mono8",
+            "step": w,
+            "data": base64.b64encode(frame.pixels).decode(),
+            "t_ns": frame.t_ns,
+            "seq": frame.seq,
+            "roi_x": frame.roi_x,
+            "roi_y": frame.roi_y,
+        }
+    ).encode()
 
 
 def image_to_frame(data: bytes) -> bytes:
@@ -133,7 +162,9 @@ def image_to_frame(data: bytes) -> bytes:
     import numpy as np
 
     image = json.loads(data)
-    pixels = np.frombuffer(base64.b64decode(image["data"]), dtype=np.uint8).reshape(image["height"], image["width"])
+    pixels = np.frombuffer(base64.b64decode(image["data"]), dtype=np.uint8).reshape(
+        image["height"], image["width"]
+    )
     return bytes(Frame(image["t_ns"], image["seq"], pixels, image["roi_x"], image["roi_y"]).encode())
 
 
@@ -193,7 +224,9 @@ class LogWriter:
             return self._opaque_channel(key), OPAQUE_SCHEMA
         if msg_type is Frame:
             schema = self._schema(IMAGE_SCHEMA, IMAGE_JSON_SCHEMA)
-            return self._writer.register_channel(topic=key, message_encoding="json", schema_id=schema), IMAGE_SCHEMA
+            return self._writer.register_channel(
+                topic=key, message_encoding="json", schema_id=schema
+            ), IMAGE_SCHEMA
         name = f"cellbot.{msg_type.__name__}"
         schema = self._schema(name, json_schema(msg_type))
         return self._writer.register_channel(topic=key, message_encoding="json", schema_id=schema), name
@@ -222,7 +255,9 @@ def read_log(path: str | Path) -> Iterator[LogRecord]:
                 yield _record(schema.name if schema is not None else "", channel.topic, message)
         except McapError as exc:
             if "magic" in str(exc).lower() or stream.tell() <= 8:
-                raise LogError(f"{path}: not an MCAP log ({exc}); give a file written by the recorder") from None
+                raise LogError(
+                    f"{path}: not an MCAP log ({exc}); give a file written by the recorder"
+                ) from None
             return  # the torn end of a log whose writer was killed
         except struct.error:
             return
@@ -233,8 +268,12 @@ def _record(schema: str, topic: str, message) -> LogRecord:
     if schema == IMAGE_SCHEMA:
         return LogRecord(topic, message.log_time, image_to_frame(message.data), "Frame")
     if schema == OPAQUE_SCHEMA:
-        return LogRecord(topic.removesuffix("#bad"), message.log_time,
-                         base64.b64decode(json.loads(message.data)["data"]), "")  # fmt: skip
+        return LogRecord(
+            topic.removesuffix("#bad"),
+            message.log_time,
+            base64.b64decode(json.loads(message.data)["data"]),
+            "",
+        )
     return LogRecord(topic, message.log_time, message.data, schema.removeprefix("cellbot."))
 
 
@@ -270,12 +309,18 @@ class RecorderNode(Node):
     def setup(self) -> None:
         self._samples = Inbox(100_000)
         if self._enough_space(self.path.parent):
-            rig_text = Path(self.rig.source).read_text() if self.rig.source and Path(self.rig.source).is_file() else ""
+            rig_text = (
+                Path(self.rig.source).read_text()
+                if self.rig.source and Path(self.rig.source).is_file()
+                else ""
+            )
             try:
                 self.log = LogWriter(self.path, rig_name=self.rig.name, rig_file_text=rig_text)
             except OSError as exc:
-                self._stop_recording(f"cannot write {self.path} ({exc.strerror}); set [recorder] directory to a "
-                                     "writable folder")  # fmt: skip
+                self._stop_recording(
+                    f"cannot write {self.path} ({exc.strerror}); set [recorder] directory to a "
+                    "writable folder"
+                )
         if self.log is not None:
             self.bus.subscribe_raw(self.bus.key("**"), self._on_sample)
             self.detail = str(self.path)
@@ -328,8 +373,10 @@ class RecorderNode(Node):
         free = shutil.disk_usage(probe).free
         if free >= self._min_free_bytes:
             return True
-        self._stop_recording(f"only {free / 1e6:.0f} MB free on {probe} (recorder.min_free_mb = "
-                             f"{self.rig.recorder.min_free_mb})")  # fmt: skip
+        self._stop_recording(
+            f"only {free / 1e6:.0f} MB free on {probe} (recorder.min_free_mb = "
+            f"{self.rig.recorder.min_free_mb})"
+        )
         return False
 
     def _stop_recording(self, why: str) -> None:

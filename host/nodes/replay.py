@@ -8,16 +8,20 @@ The log's rig name can be remapped (`cellbot/<recorded rig>/` -> `cellbot/<rig>/
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from ..bus.messages import FieldCommand, SupervisorStatus, VisionPick, VisionSettingsUpdate
 from .recorder import read_log
 
 # Topics that change what a live rig does: never replayed onto it unless asked for.
-CONTROL_TOPICS = (FieldCommand.TOPIC.split("/")[0] + "/", SupervisorStatus.TOPIC, VisionPick.TOPIC,
-                  VisionSettingsUpdate.TOPIC)  # fmt: skip
+CONTROL_TOPICS = (
+    FieldCommand.TOPIC.split("/")[0] + "/",
+    SupervisorStatus.TOPIC,
+    VisionPick.TOPIC,
+    VisionSettingsUpdate.TOPIC,
+)
 
 
 @dataclass
@@ -30,8 +34,16 @@ def is_control_topic(topic: str) -> bool:
     return any(topic == t or topic.startswith(t) for t in CONTROL_TOPICS)
 
 
-def replay(path: str | Path, put: Callable[[str, bytes], None], *, rig: str | None = None, speed: float = 1.0,
-           include_commands: bool = False, sleep=time.sleep, clock=time.monotonic) -> ReplayCounts:  # fmt: skip
+def replay(
+    path: str | Path,
+    put: Callable[[str, bytes], None],
+    *,
+    rig: str | None = None,
+    speed: float = 1.0,
+    include_commands: bool = False,
+    sleep=time.sleep,
+    clock=time.monotonic,
+) -> ReplayCounts:
     """Publish every record of the log through `put(key, data)`; speed 0 means as fast as possible."""
     if speed < 0:
         raise ValueError(f"speed is {speed}; give 0 (as fast as possible) or a positive factor")

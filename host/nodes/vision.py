@@ -61,12 +61,26 @@ class VisionNode(Node):
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
         self._last_frame = frame
-        x_um, y_um = self.calibration.transform((track.x_px, track.y_px)) if track.found else (math.nan, math.nan)
-        self.publisher.put(Detection(t_ns=frame.t_ns, frame_seq=frame.seq, found=track.found, x_px=track.x_px,
-                                     y_px=track.y_px, x_um=float(x_um), y_um=float(y_um), quality=track.quality,
-                                     lost_frames=track.lost_frames))  # fmt: skip
-        self.detail = (f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
-                       f"target {self.status.target}")  # fmt: skip
+        x_um, y_um = (
+            self.calibration.transform((track.x_px, track.y_px)) if track.found else (math.nan, math.nan)
+        )
+        self.publisher.put(
+            Detection(
+                t_ns=frame.t_ns,
+                frame_seq=frame.seq,
+                found=track.found,
+                x_px=track.x_px,
+                y_px=track.y_px,
+                x_um=float(x_um),
+                y_um=float(y_um),
+                quality=track.quality,
+                lost_frames=track.lost_frames,
+            )
+        )
+        self.detail = (
+            f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
+            f"target {self.status.target}"
+        )
 
     # ---- operator requests ------------------------------------------------------------------
 
@@ -77,8 +91,14 @@ class VisionNode(Node):
             ok = True
         except ValueError as exc:
             text, ok = str(exc), False
-        self.status = dataclasses.replace(self.status, answered=self.status.answered + 1, request=kind, ok=ok,
-                                          text=text, source=request.source)  # fmt: skip
+        self.status = dataclasses.replace(
+            self.status,
+            answered=self.status.answered + 1,
+            request=kind,
+            ok=ok,
+            text=text,
+            source=request.source,
+        )
         self._publish_status()
 
     def _pick(self, pick: VisionPick) -> str:
@@ -88,16 +108,24 @@ class VisionNode(Node):
         x, y = float(pick.x_px), float(pick.y_px)
         track = self.tracker.pick(frame.pixels, x, y, frame.roi_x, frame.roi_y)
         if track is None:
-            raise ValueError(f"no plausible cellbot within {self.settings.roi_px // 2} px of ({x:.0f}, {y:.0f}); "
-                             "still tracking the object it had (click on a candidate, or retune the detector)")
-        self.status = dataclasses.replace(self.status, target="picked",
-                                          picked_px=[round(track.x_px, 1), round(track.y_px, 1)])  # fmt: skip
-        return f"tracking the object at ({track.x_px:.1f}, {track.y_px:.1f}) px (clicked at ({x:.0f}, {y:.0f}))"
+            raise ValueError(
+                f"no plausible cellbot within {self.settings.roi_px // 2} px of ({x:.0f}, {y:.0f}); "
+                "still tracking the object it had (click on a candidate, or retune the detector)"
+            )
+        self.status = dataclasses.replace(
+            self.status, target="picked", picked_px=[round(track.x_px, 1), round(track.y_px, 1)]
+        )
+        return (
+            f"tracking the object at ({track.x_px:.1f}, {track.y_px:.1f}) px (clicked at ({x:.0f}, {y:.0f}))"
+        )
 
     def _retune(self, update: VisionSettingsUpdate) -> str:
         settings = updated_settings(self.settings, update)
         tracker = CellbotTracker.from_settings(settings)
-        tracker.last_xy, tracker.lost_frames = self.tracker.last_xy, self.tracker.lost_frames  # keep the target
+        tracker.last_xy, tracker.lost_frames = (
+            self.tracker.last_xy,
+            self.tracker.lost_frames,
+        )  # keep the target
         changed = {k: v for k, v in dataclasses.asdict(settings).items() if getattr(self.settings, k) != v}
         self.settings, self.tracker = settings, tracker
         self.status = dataclasses.replace(self.status, settings=dataclasses.asdict(settings))
@@ -119,9 +147,13 @@ def updated_settings(current: VisionSettings, update: VisionSettingsUpdate) -> V
             continue
         kind = type(getattr(current, f.name))
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"vision settings refused: {f.name} = {value!r} is not a number; nothing changed")
+            raise ValueError(
+                f"vision settings refused: {f.name} = {value!r} is not a number; nothing changed"
+            )
         if kind is int and value != int(value):
-            raise ValueError(f"vision settings refused: {f.name} = {value} must be a whole number; nothing changed")
+            raise ValueError(
+                f"vision settings refused: {f.name} = {value} must be a whole number; nothing changed"
+            )
         changes[f.name] = kind(value)
     settings = dataclasses.replace(current, **changes)
     try:

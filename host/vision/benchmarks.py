@@ -37,7 +37,10 @@ def _timings_us(call, repeats: int) -> np.ndarray:
 
 
 def _figures(prefix: str, timings_us: np.ndarray) -> dict:
-    return {f"{prefix}median_us": float(np.median(timings_us)), f"{prefix}p99_us": float(np.percentile(timings_us, 99))}
+    return {
+        f"{prefix}median_us": float(np.median(timings_us)),
+        f"{prefix}p99_us": float(np.percentile(timings_us, 99)),
+    }
 
 
 def _lab_frames(count: int) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
@@ -60,12 +63,20 @@ def bench_vision_full_frame(quick: bool) -> dict:
             return tracker.update(frame)
 
         track = acquire_once()
-        errors.append(float(np.hypot(track.x_px - truth[0], track.y_px - truth[1])) if track.found else np.inf)
+        errors.append(
+            float(np.hypot(track.x_px - truth[0], track.y_px - truth[1])) if track.found else np.inf
+        )
         acquire.append(_timings_us(acquire_once, repeats))
         single_pass.append(_timings_us(lambda frame=frame: full_res.detect(frame), max(repeats // 4, 3)))
         threshold = cv2.mean(frame)[0] * (1 - full_res.dark_contrast)
-        components.append(_timings_us(lambda frame=frame: cv2.connectedComponentsWithStats(
-            cv2.threshold(frame, threshold, 255, cv2.THRESH_BINARY_INV)[1]), max(repeats // 4, 3)))  # fmt: skip
+        components.append(
+            _timings_us(
+                lambda frame=frame, threshold=threshold: cv2.connectedComponentsWithStats(
+                    cv2.threshold(frame, threshold, 255, cv2.THRESH_BINARY_INV)[1]
+                ),
+                max(repeats // 4, 3),
+            )
+        )
     acquire_us, single_us, cc_us = (np.concatenate(t) for t in (acquire, single_pass, components))
     return {
         "frame": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
@@ -117,7 +128,9 @@ def bench_vision_pick(quick: bool) -> dict:
     for frame, (x, y) in zip(frames, truths):
         track = tracker.pick(frame, x + 6.0, y - 5.3)
         errors.append(float(np.hypot(track.x_px - x, track.y_px - y)))
-        picking.append(_timings_us(lambda frame=frame, x=x, y=y: tracker.pick(frame, x + 6.0, y - 5.3), repeats))
+        picking.append(
+            _timings_us(lambda frame=frame, x=x, y=y: tracker.pick(frame, x + 6.0, y - 5.3), repeats)
+        )
     pick_us = np.concatenate(picking)
 
     def acquire():
@@ -178,6 +191,11 @@ def bench_estimator_update(quick: bool) -> dict:
 
     ours = _timings_us(update, repeats)
     window = p[:7]
-    scipy_us = _timings_us(lambda: savgol_coeffs(7, 2, deriv=1, delta=0.1, pos=6, use="dot") @ window, repeats)
-    return {**_figures("", ours), **_figures("scipy_savgol_coeffs_", scipy_us),
-            "ratio_to_scipy": float(np.median(ours) / np.median(scipy_us))}  # fmt: skip
+    scipy_us = _timings_us(
+        lambda: savgol_coeffs(7, 2, deriv=1, delta=0.1, pos=6, use="dot") @ window, repeats
+    )
+    return {
+        **_figures("", ours),
+        **_figures("scipy_savgol_coeffs_", scipy_us),
+        "ratio_to_scipy": float(np.median(ours) / np.median(scipy_us)),
+    }

@@ -37,8 +37,15 @@ class DarkBlobDetector:
     kernel side applied first (odd; 0 or 1 for none).
     """
 
-    def __init__(self, *, threshold: int = 0, dark_contrast: float = 0.3, blur_px: int = 5,
-                 min_area_px: float = 20, max_area_px: float = 5000):  # fmt: skip
+    def __init__(
+        self,
+        *,
+        threshold: int = 0,
+        dark_contrast: float = 0.3,
+        blur_px: int = 5,
+        min_area_px: float = 20,
+        max_area_px: float = 5000,
+    ):
         if not 0 <= threshold <= 255 or not 0 < dark_contrast < 1:
             raise ValueError("threshold is 0..255 (0: automatic) and dark_contrast in (0, 1)")
         if blur_px < 0 or (blur_px > 1 and blur_px % 2 == 0):

@@ -14,8 +14,14 @@ import numpy as np
 
 
 class PixelToStage:
-    def __init__(self, *, um_per_px: float = 1.0, rotation_rad: float = 0.0, flip_y: bool = True,
-                 origin_px: tuple[float, float] = (0.0, 0.0)):  # fmt: skip
+    def __init__(
+        self,
+        *,
+        um_per_px: float = 1.0,
+        rotation_rad: float = 0.0,
+        flip_y: bool = True,
+        origin_px: tuple[float, float] = (0.0, 0.0),
+    ):
         if not (um_per_px > 0 and math.isfinite(um_per_px)):
             raise ValueError(f"um_per_px is {um_per_px}; give a positive number")
         c, s = math.cos(rotation_rad), math.sin(rotation_rad)
@@ -25,8 +31,12 @@ class PixelToStage:
     @classmethod
     def from_settings(cls, calibration) -> PixelToStage:
         """From the rig file's [calibration] section (cellbot.rig.CalibrationSettings)."""
-        return cls(um_per_px=calibration.um_per_px, rotation_rad=math.radians(calibration.rotation_deg),
-                   flip_y=calibration.flip_y, origin_px=tuple(calibration.origin_px))  # fmt: skip
+        return cls(
+            um_per_px=calibration.um_per_px,
+            rotation_rad=math.radians(calibration.rotation_deg),
+            flip_y=calibration.flip_y,
+            origin_px=tuple(calibration.origin_px),
+        )
 
     def transform(self, xy_px) -> np.ndarray:
         """Stage position(s) in um of pixel position(s) (..., 2)."""

@@ -12,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def disc_coverage(shape: tuple[int, int], cx: float, cy: float, radius: float, supersample: int = 8) -> np.ndarray:
+def disc_coverage(
+    shape: tuple[int, int], cx: float, cy: float, radius: float, supersample: int = 8
+) -> np.ndarray:
     """Fraction of each pixel inside the disc, float32 in 0..1 (computed only around the disc)."""
     h, w = shape
     cover = np.zeros(shape, np.float32)
@@ -28,16 +30,30 @@ def disc_coverage(shape: tuple[int, int], cx: float, cy: float, radius: float, s
     return cover
 
 
-def clean_disc(shape: tuple[int, int], cx: float, cy: float, radius: float, *, background: float = 200.0,
-               level: float = 60.0) -> np.ndarray:  # fmt: skip
+def clean_disc(
+    shape: tuple[int, int],
+    cx: float,
+    cy: float,
+    radius: float,
+    *,
+    background: float = 200.0,
+    level: float = 60.0,
+) -> np.ndarray:
     """A dark anti-aliased disc on a flat background, uint8."""
     cover = disc_coverage(shape, cx, cy, radius)
     return np.round(background + (level - background) * cover).astype(np.uint8)
 
 
-def microscope_frame(shape: tuple[int, int], robot_xy: tuple[float, float], *, robot_radius_px: float = 5.0,
-                     cell_radius_px: float = 23.0, debris: int = 40, noise: float = 3.0,
-                     seed: int = 0) -> np.ndarray:  # fmt: skip
+def microscope_frame(
+    shape: tuple[int, int],
+    robot_xy: tuple[float, float],
+    *,
+    robot_radius_px: float = 5.0,
+    cell_radius_px: float = 23.0,
+    debris: int = 40,
+    noise: float = 3.0,
+    seed: int = 0,
+) -> np.ndarray:
     """A bright-field frame (uint8): the robot (dark, -60 %) in a cell with a halo, debris (-25 % at most),
     empty cells, a brightness gradient and Gaussian noise. Debris and cells are placed by `seed` and
     kept clear of the robot's cell."""
@@ -52,7 +68,9 @@ def microscope_frame(shape: tuple[int, int], robot_xy: tuple[float, float], *, r
         if np.hypot(c[0] - rx, c[1] - ry) > 4 * cell_radius_px:
             cells.append(c)
     for cx, cy in cells:
-        ring = disc_coverage(shape, cx, cy, cell_radius_px + 2.5) - disc_coverage(shape, cx, cy, cell_radius_px)
+        ring = disc_coverage(shape, cx, cy, cell_radius_px + 2.5) - disc_coverage(
+            shape, cx, cy, cell_radius_px
+        )
         image *= 1.0 + 0.3 * ring - 0.12 * disc_coverage(shape, cx, cy, cell_radius_px)
     for _ in range(debris):
         dx, dy = rng.uniform(0, w), rng.uniform(0, h)

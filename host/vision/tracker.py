@@ -37,8 +37,14 @@ class Track:
 
 
 class CellbotTracker:
-    def __init__(self, detector: DarkBlobDetector, *, roi_px: int = 256, reacquire_after_frames: int = 3,
-                 acquire_downscale: int = 4):  # fmt: skip
+    def __init__(
+        self,
+        detector: DarkBlobDetector,
+        *,
+        roi_px: int = 256,
+        reacquire_after_frames: int = 3,
+        acquire_downscale: int = 4,
+    ):
         if roi_px < 16 or reacquire_after_frames < 0 or acquire_downscale < 1:
             raise ValueError("need roi_px >= 16, reacquire_after_frames >= 0, acquire_downscale >= 1")
         self.detector = detector
@@ -47,25 +53,38 @@ class CellbotTracker:
         self.acquire_downscale = acquire_downscale
         scale2 = acquire_downscale**2
         self._coarse = DarkBlobDetector(
-            threshold=detector.threshold, dark_contrast=detector.dark_contrast, blur_px=0,
-            min_area_px=max(detector.min_area_px / scale2 / 4, 0.5), max_area_px=detector.max_area_px / scale2 * 2,
-        )  # fmt: skip
+            threshold=detector.threshold,
+            dark_contrast=detector.dark_contrast,
+            blur_px=0,
+            min_area_px=max(detector.min_area_px / scale2 / 4, 0.5),
+            max_area_px=detector.max_area_px / scale2 * 2,
+        )
         self.last_xy: tuple[float, float] | None = None
         self.lost_frames = 0
 
     @classmethod
     def from_settings(cls, vision) -> CellbotTracker:
         """From the rig file's [vision] section (cellbot.rig.VisionSettings)."""
-        detector = DarkBlobDetector(threshold=vision.threshold, dark_contrast=vision.dark_contrast,
-                                    blur_px=vision.blur_px, min_area_px=vision.min_area_px,
-                                    max_area_px=vision.max_area_px)  # fmt: skip
-        return cls(detector, roi_px=vision.roi_px, reacquire_after_frames=vision.reacquire_after_frames,
-                   acquire_downscale=vision.acquire_downscale)  # fmt: skip
+        detector = DarkBlobDetector(
+            threshold=vision.threshold,
+            dark_contrast=vision.dark_contrast,
+            blur_px=vision.blur_px,
+            min_area_px=vision.min_area_px,
+            max_area_px=vision.max_area_px,
+        )
+        return cls(
+            detector,
+            roi_px=vision.roi_px,
+            reacquire_after_frames=vision.reacquire_after_frames,
+            acquire_downscale=vision.acquire_downscale,
+        )
 
     def reset(self) -> None:
         self.last_xy, self.lost_frames = None, 0
 
-    def pick(self, pixels: np.ndarray, x_px: float, y_px: float, roi_x: int = 0, roi_y: int = 0) -> Track | None:
+    def pick(
+        self, pixels: np.ndarray, x_px: float, y_px: float, roi_x: int = 0, roi_y: int = 0
+    ) -> Track | None:
         """Track the plausible blob nearest sensor (x_px, y_px) in this frame from now on; None (and
         tracking unchanged) when the tracking window around that pixel holds none."""
         if pixels.ndim != 2 or pixels.dtype != np.uint8:
@@ -104,8 +123,14 @@ class CellbotTracker:
             return None
         fx, fy = near_xy[0] - roi_x - x0, near_xy[1] - roi_y - y0
         best = min(blobs, key=lambda b: (b.touches_border, math.hypot(b.x_px - fx, b.y_px - fy)))
-        found = Blob(best.x_px + x0 + roi_x, best.y_px + y0 + roi_y, best.area_px, best.contrast, best.quality,
-                     best.touches_border)  # fmt: skip
+        found = Blob(
+            best.x_px + x0 + roi_x,
+            best.y_px + y0 + roi_y,
+            best.area_px,
+            best.contrast,
+            best.quality,
+            best.touches_border,
+        )
         if best.touches_border and recentre:
             return self._track(pixels, roi_x, roi_y, (found.x_px, found.y_px), recentre=False) or found
         return found
@@ -119,7 +144,9 @@ class CellbotTracker:
         candidates = self._coarse.detect(small)[:REFINED_CANDIDATES]
         sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
         refined = [
-            self._track(pixels, roi_x, roi_y, ((c.x_px + 0.5) * sx - 0.5 + roi_x, (c.y_px + 0.5) * sy - 0.5 + roi_y))
+            self._track(
+                pixels, roi_x, roi_y, ((c.x_px + 0.5) * sx - 0.5 + roi_x, (c.y_px + 0.5) * sy - 0.5 + roi_y)
+            )
             for c in candidates
         ]
         refined = [b for b in refined if b is not None]

@@ -48,9 +48,11 @@ class TrackingWindow:
         if not camera.track_window_px:
             return None
         if camera.track_window_px < vision.roi_px:
-            raise ValueError(f"camera.track_window_px = {camera.track_window_px} is smaller than vision.roi_px = "
-                             f"{vision.roi_px}, the window vision searches; make it at least that (2 x roi_px "
-                             "leaves room for motion between frames), or 0 to send full frames")  # fmt: skip
+            raise ValueError(
+                f"camera.track_window_px = {camera.track_window_px} is smaller than vision.roi_px = "
+                f"{vision.roi_px}, the window vision searches; make it at least that (2 x roi_px "
+                "leaves room for motion between frames), or 0 to send full frames"
+            )
         return cls(camera.track_window_px, camera.full_frame_every)
 
     def observe(self, found: bool, x_px: float, y_px: float) -> None:
@@ -61,8 +63,11 @@ class TrackingWindow:
 
     def next_region(self, bounds: Region) -> Region:
         """The part of `bounds` (the image at hand, in sensor px) to send now: `bounds` itself for a full frame."""
-        full = (self._centre is None or self._since_detection >= self.stale_frames
-                or self._since_full + 1 >= self.full_frame_every)  # fmt: skip
+        full = (
+            self._centre is None
+            or self._since_detection >= self.stale_frames
+            or self._since_full + 1 >= self.full_frame_every
+        )
         self._since_detection += 1
         if full:
             self._since_full = 0
@@ -72,7 +77,6 @@ class TrackingWindow:
         x = _clip(round(self._centre[0]) - width // 2, bounds.x, bounds.x + bounds.width - width)
         y = _clip(round(self._centre[1]) - height // 2, bounds.y, bounds.y + bounds.height - height)
         return Region(x, y, width, height)
-
 
     def cut(self, pixels, roi_x: int = 0, roi_y: int = 0):
         """(pixels, roi_x, roi_y) to send now of an image whose top-left is sensor (roi_x, roi_y): a view of it."""

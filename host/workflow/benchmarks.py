@@ -25,8 +25,11 @@ def bench_shipped_controller_step(quick: bool) -> dict:
     model = CellbotModel.fit(import_legacy(lab_file, rig="lab"))
     steps = 150 if quick else 600
     path, rng = lemniscate(150.0, 25.0), np.random.default_rng(1)
-    out: dict = {"steps": steps, "gp_bins": [len(gp.inputs_) for gp in model.processes],
-                 "default_mode": load_rig().control.mode}
+    out: dict = {
+        "steps": steps,
+        "gp_bins": [len(gp.inputs_) for gp in model.processes],
+        "default_mode": load_rig().control.mode,
+    }
     for mode in ("none", "gp_constant", "gp_along_horizon"):
         config = MpcConfig(rig=model.rig, mode=mode, velocity_unit=model.velocity_unit)
         controller = MpcController(config, model.linear_only() if mode == "none" else model)
@@ -39,8 +42,15 @@ def bench_shipped_controller_step(quick: bool) -> dict:
             u = result.command.control
             p = p + 0.1 * model.predict_velocity(u[None])[0][0] + rng.normal(scale=1.0, size=2)
         times_us = 1e6 * np.array(times)
-        out.update({f"{mode}_median_us": float(np.median(times_us)), f"{mode}_p99_us": float(np.percentile(times_us, 99))})
+        out.update(
+            {
+                f"{mode}_median_us": float(np.median(times_us)),
+                f"{mode}_p99_us": float(np.percentile(times_us, 99)),
+            }
+        )
     for key in ("median_us", "p99_us"):
         out[f"default_{key}"] = out[f"{out['default_mode']}_{key}"]
-    out["gp_along_horizon_over_gp_constant_median"] = out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
+    out["gp_along_horizon_over_gp_constant_median"] = (
+        out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
+    )
     return out

@@ -48,14 +48,23 @@ class JobInterrupted(KeyboardInterrupt):
     """Ctrl-C during a live job; the message says whether the controller confirmed the abort."""
 
 
-def observation_from_state(state: RobotState | None, now_ns: int, driver_state: str = "UNKNOWN") -> Observation:
+def observation_from_state(
+    state: RobotState | None, now_ns: int, driver_state: str = "UNKNOWN"
+) -> Observation:
     """The newest state as an Observation; stale or invalid counts as not found."""
     if state is None:
         return Observation(now_ns * 1e-9, NAN2, NAN2, False, False, NAN2, driver_state)
     fresh = (now_ns - state.t_ns) * 1e-9 <= STATE_MAX_AGE_S
     found = bool(state.valid and fresh and math.isfinite(state.x_um))
-    return Observation(now_ns * 1e-9, np.array([state.x_um, state.y_um]), np.array([state.vx_um_s, state.vy_um_s]),
-                       found, found, NAN2, driver_state)  # fmt: skip
+    return Observation(
+        now_ns * 1e-9,
+        np.array([state.x_um, state.y_um]),
+        np.array([state.vx_um_s, state.vy_um_s]),
+        found,
+        found,
+        NAN2,
+        driver_state,
+    )
 
 
 def announce_model(rig: RigConfig, path: str) -> str:
@@ -100,7 +109,9 @@ class BusExecutor:
         self.status = self.bus.subscribe(JobStatus, depth=1024)
 
     def run(self, spec: JobSpec, on_period: Progress | None = None) -> RunLog:
-        reply_bytes = self.bus.request(JOB_SERVICE, replace(spec, owner=self.owner).to_json().encode(), timeout_s=5.0)
+        reply_bytes = self.bus.request(
+            JOB_SERVICE, replace(spec, owner=self.owner).to_json().encode(), timeout_s=5.0
+        )
         if reply_bytes is None:
             raise _no_controller(self.bus, JOB_SERVICE)
         reply = JobReply.decode(reply_bytes)
@@ -113,9 +124,12 @@ class BusExecutor:
                 confirmed = abort_job(self.bus, self.status, reply.job_id)
             except JobFailed:
                 confirmed = None
-            raise JobInterrupted(f"job {spec.kind} aborted, field off" if confirmed else
-                                 f"asked the controller to abort job {spec.kind}; no confirmation: "
-                                 "check with `cellbot status`") from None  # fmt: skip
+            raise JobInterrupted(
+                f"job {spec.kind} aborted, field off"
+                if confirmed
+                else f"asked the controller to abort job {spec.kind}; no confirmation: "
+                "check with `cellbot status`"
+            ) from None
 
     def _follow(self, spec: JobSpec, job_id: str, on_period: Progress | None) -> RunLog:
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -139,7 +153,6 @@ class BusExecutor:
     def close(self) -> None:
         self.bus.close()
 
-
     def __enter__(self) -> BusExecutor:
         return self
 
@@ -148,8 +161,10 @@ class BusExecutor:
 
 
 def _no_controller(bus: Bus, service: str) -> JobFailed:
-    return JobFailed(f"no controller node answers on {bus.key('svc/' + service)}: "
-                     "is `cellbot up --rig ...` running with a controller node?")  # fmt: skip
+    return JobFailed(
+        f"no controller node answers on {bus.key('svc/' + service)}: "
+        "is `cellbot up --rig ...` running with a controller node?"
+    )
 
 
 def abort_job(bus: Bus, statuses, job_id: str = "") -> JobReply | None:

@@ -15,11 +15,11 @@ from __future__ import annotations
 import json
 import platform
 import traceback
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Callable
 
 import matplotlib
 
@@ -65,9 +65,13 @@ class ScenarioJob:
 
     @property
     def rerun(self) -> str:
-        return (f"cellbot demo --scenario {self.scenario_file} --speed {self.speed_um_s:.3f} "
-                f"--size {self.size_um:.3f}" + (" --quick" if self.quick else "")
-                + (f" --rig {self.rig_file}" if self.rig_file else "") + f" --out {self.out}")
+        return (
+            f"cellbot demo --scenario {self.scenario_file} --speed {self.speed_um_s:.3f} "
+            f"--size {self.size_um:.3f}"
+            + (" --quick" if self.quick else "")
+            + (f" --rig {self.rig_file}" if self.rig_file else "")
+            + f" --out {self.out}"
+        )
 
 
 def plan(settings: CampaignSettings, rig: RigConfig) -> list[ScenarioJob]:
@@ -82,9 +86,19 @@ def plan(settings: CampaignSettings, rig: RigConfig) -> list[ScenarioJob]:
         draw = distribution.draw(settings.seed, index, rig.control.f_max_hz)
         path = folder / f"{index:03d}.toml"
         draw.scenario.dump(path)
-        jobs.append(ScenarioJob(index, str(path), str(settings.out / "runs" / f"{index:03d}"), rig.source,
-                                draw.path_speed_um_s, draw.path_size_um, settings.quick, settings.controllers,
-                                settings.firmware))  # fmt: skip
+        jobs.append(
+            ScenarioJob(
+                index,
+                str(path),
+                str(settings.out / "runs" / f"{index:03d}"),
+                rig.source,
+                draw.path_speed_um_s,
+                draw.path_size_um,
+                settings.quick,
+                settings.controllers,
+                settings.firmware,
+            )
+        )
     return jobs
 
 
@@ -92,31 +106,50 @@ def run_scenario(job: ScenarioJob) -> dict:
     """The workflow on one scenario; never raises: a failure is reported with its cause."""
     from threadpoolctl import threadpool_limits
 
-    entry = {"index": job.index, "scenario_file": job.scenario_file, "speed_um_s": job.speed_um_s,
-             "size_um": job.size_um, "rerun": job.rerun}
+    entry = {
+        "index": job.index,
+        "scenario_file": job.scenario_file,
+        "speed_um_s": job.speed_um_s,
+        "size_um": job.size_um,
+        "rerun": job.rerun,
+    }
     try:
         rig = load_rig(job.rig_file or None)
-        settings = DemoSettings(out=Path(job.out), scenario=job.scenario_file, firmware=job.firmware,
-                                path=PathSpec(size_um=job.size_um, speed_um_s=job.speed_um_s),
-                                sweeps=1 if job.quick else 3, controllers=job.controllers)  # fmt: skip
+        settings = DemoSettings(
+            out=Path(job.out),
+            scenario=job.scenario_file,
+            firmware=job.firmware,
+            path=PathSpec(size_um=job.size_um, speed_um_s=job.speed_um_s),
+            sweeps=1 if job.quick else 3,
+            controllers=job.controllers,
+        )
         with threadpool_limits(1):  # one core per worker: the workers are the parallelism
             summary = run_demo(rig, settings)
     except Exception as exc:  # one broken scenario must not lose the others
-        entry["failure"] = {"cause": type(exc).__name__, "message": str(exc).splitlines()[0] if str(exc) else "",
-                            "traceback": traceback.format_exc()}
+        entry["failure"] = {
+            "cause": type(exc).__name__,
+            "message": str(exc).splitlines()[0] if str(exc) else "",
+            "traceback": traceback.format_exc(),
+        }
         return entry
-    entry.update({k: summary[k] for k in ("tracking", "improvement_vs_naive", "model_error", "sigma_coverage")
-                  if k in summary})
+    entry.update(
+        {
+            k: summary[k]
+            for k in ("tracking", "improvement_vs_naive", "model_error", "sigma_coverage")
+            if k in summary
+        }
+    )
     entry["context"] = summary["context"]
     return entry
 
 
-def run_campaign(settings: CampaignSettings, rig: RigConfig, *,
-                 on_done: Callable[[int, int], None] | None = None) -> dict:  # fmt: skip
+def run_campaign(
+    settings: CampaignSettings, rig: RigConfig, *, on_done: Callable[[int, int], None] | None = None
+) -> dict:
     """Plan, run every scenario (local processes or the cluster), write campaign.json and report.md."""
     jobs = plan(settings, rig)
     entries = []
-    for entry in (_on_cluster(jobs, settings.cluster) if settings.cluster else _locally(jobs, settings.jobs)):
+    for entry in _on_cluster(jobs, settings.cluster) if settings.cluster else _locally(jobs, settings.jobs):
         entries.append(entry)
         if on_done is not None:
             on_done(len(entries), len(jobs))
@@ -139,7 +172,8 @@ def _locally(jobs: list[ScenarioJob], workers: int):
 
 def _on_cluster(jobs: list[ScenarioJob], address: str):
     try:
-        from distributed import Client, as_completed as completed
+        from distributed import Client
+        from distributed import as_completed as completed
     except ImportError:
         raise RuntimeError("--cluster needs dask.distributed: pip install 'cellbot[cluster]'") from None
     with Client(address) as client:
@@ -163,7 +197,9 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
             stats["mean_error_pct_vs_naive"] = _spread(mean_pct)
             stats["max_error_pct_vs_naive"] = _spread([c["max_error_pct"] for c in change])
             stats["win_rate_vs_naive"] = sum(p < 0 for p in mean_pct) / len(entries)
-            stats["within_5pct_of_naive_rate"] = sum(p <= WORSE_TOLERANCE_PCT for p in mean_pct) / len(entries)
+            stats["within_5pct_of_naive_rate"] = sum(p <= WORSE_TOLERANCE_PCT for p in mean_pct) / len(
+                entries
+            )
         controllers[label] = stats
     causes: dict[str, list[int]] = {}
     for e in entries:
@@ -172,14 +208,16 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
     return {
         "campaign_version": CAMPAIGN_VERSION,
         "software": {"cellbot": __version__, "python": platform.python_version(), "numpy": np.__version__},
-        "seed": settings.seed, "quick": settings.quick, "scenarios": len(entries),
+        "seed": settings.seed,
+        "quick": settings.quick,
+        "scenarios": len(entries),
         "distribution": settings.distribution or "sim/scenarios/distribution.toml",
         "default_controller": default,
         "controllers": controllers,
         "failures": {"count": len(entries) - len(done), "by_cause": causes},
         "model": _model_stats(done),
         "per_scenario": entries,
-    }  # fmt: skip
+    }
 
 
 def _model_stats(done: list[dict]) -> dict:
@@ -187,16 +225,26 @@ def _model_stats(done: list[dict]) -> dict:
     if not scored:
         return {}
     stages = [k for k in scored[0]["model_error"] if k == "linear" or k.startswith("gp_")]
-    mae = {s: _spread([np.mean([e["model_error"][s]["x"], e["model_error"][s]["y"]]) for e in scored])
-           for s in stages}  # fmt: skip
+    mae = {
+        s: _spread([np.mean([e["model_error"][s]["x"], e["model_error"][s]["y"]]) for e in scored])
+        for s in stages
+    }
     stats = {"velocity_unit": scored[0]["model_error"]["velocity_unit"], "mae": mae}
     if {"gp_circular", "gp_iterative"} <= set(stages):
-        stats["iterative_over_circular_mae"] = _spread([
-            np.mean([e["model_error"]["gp_iterative"][a] for a in "xy"])
-            / np.mean([e["model_error"]["gp_circular"][a] for a in "xy"]) for e in scored])
-    stats["sigma_coverage"] = {stage: {band: _spread([e["sigma_coverage"][stage][band] for e in scored])
-                                       for band in ("within_1sigma", "within_2sigma")}
-                               for stage in scored[0]["sigma_coverage"]}  # fmt: skip
+        stats["iterative_over_circular_mae"] = _spread(
+            [
+                np.mean([e["model_error"]["gp_iterative"][a] for a in "xy"])
+                / np.mean([e["model_error"]["gp_circular"][a] for a in "xy"])
+                for e in scored
+            ]
+        )
+    stats["sigma_coverage"] = {
+        stage: {
+            band: _spread([e["sigma_coverage"][stage][band] for e in scored])
+            for band in ("within_1sigma", "within_2sigma")
+        }
+        for stage in scored[0]["sigma_coverage"]
+    }
     stats["iterative_samples_added"] = _spread([e["context"]["iterative_samples_added"] for e in scored])
     return stats
 
@@ -204,8 +252,12 @@ def _model_stats(done: list[dict]) -> dict:
 def _spread(values: list[float]) -> dict:
     """Median, 90th percentile and worst (largest) of a figure over the scenarios."""
     v = np.asarray(values, dtype=float)
-    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "worst": float(v.max()),
-            "best": float(v.min())}
+    return {
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "worst": float(v.max()),
+        "best": float(v.min()),
+    }
 
 
 def write_report(campaign: dict, out: Path) -> None:
@@ -215,7 +267,9 @@ def write_report(campaign: dict, out: Path) -> None:
     labels = [label for label in campaign["controllers"] if label != "naive"]
     if entries and labels:
         _plot_change(entries, labels, out / "change_vs_naive.png")
-        figures.append(("Change of mean and max error against the naive MPC, per scenario", "change_vs_naive.png"))
+        figures.append(
+            ("Change of mean and max error against the naive MPC, per scenario", "change_vs_naive.png")
+        )
         _plot_errors(entries, list(campaign["controllers"]), out / "mean_error.png")
         figures.append(("Mean tracking error per scenario", "mean_error.png"))
     (out / "report.md").write_text(_markdown(campaign, figures))
@@ -224,8 +278,10 @@ def write_report(campaign: dict, out: Path) -> None:
 def _plot_change(entries: list[dict], labels: list[str], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     for ax, key, title in zip(axes, ("mean_error_pct", "max_error_pct"), ("mean error", "max error")):
-        data = [[e["improvement_vs_naive"][lab][key] for e in entries if lab in e["improvement_vs_naive"]]
-                for lab in labels]  # fmt: skip
+        data = [
+            [e["improvement_vs_naive"][lab][key] for e in entries if lab in e["improvement_vs_naive"]]
+            for lab in labels
+        ]
         ax.boxplot(data, orientation="horizontal", tick_labels=labels)
         for row, values in enumerate(data, start=1):
             ax.scatter(values, np.full(len(values), row), s=12, color="tab:blue", alpha=0.6, zorder=3)
@@ -254,45 +310,76 @@ def _plot_errors(entries: list[dict], labels: list[str], path: Path) -> None:
 
 
 def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
-    lines = ["# cellbot scenario campaign", "",
-             f"{c['scenarios']} scenarios drawn from {c['distribution']} with seed {c['seed']}"
-             f"{' (quick: one heading sweep per frequency)' if c['quick'] else ''}; default controller: "
-             f"**{c['default_controller']}**; {c['failures']['count']} failed.", "",
-             "## Tracking (2-norm error, um; median / p90 / worst over the scenarios)", "",
-             "| controller | mean error | max error | mean vs naive | max vs naive | beats naive | within 5 % of naive |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# cellbot scenario campaign",
+        "",
+        f"{c['scenarios']} scenarios drawn from {c['distribution']} with seed {c['seed']}"
+        f"{' (quick: one heading sweep per frequency)' if c['quick'] else ''}; default controller: "
+        f"**{c['default_controller']}**; {c['failures']['count']} failed.",
+        "",
+        "## Tracking (2-norm error, um; median / p90 / worst over the scenarios)",
+        "",
+        "| controller | mean error | max error | mean vs naive | max vs naive | beats naive | within 5 % of naive |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for label, s in c["controllers"].items():
         row = f"| {label} | {_three(s['mean_error_um'])} | {_three(s['max_error_um'])} |"
         if label == "naive":
             row += " | | | |"
         else:
-            row += (f" {_three(s['mean_error_pct_vs_naive'], '%+.0f %%')} | {_three(s['max_error_pct_vs_naive'], '%+.0f %%')}"
-                    f" | {100 * s['win_rate_vs_naive']:.0f} % | {100 * s['within_5pct_of_naive_rate']:.0f} % |")
+            row += (
+                f" {_three(s['mean_error_pct_vs_naive'], '%+.0f %%')} | {_three(s['max_error_pct_vs_naive'], '%+.0f %%')}"
+                f" | {100 * s['win_rate_vs_naive']:.0f} % | {100 * s['within_5pct_of_naive_rate']:.0f} % |"
+            )
         lines.append(row)
     model = c["model"]
     if model:
-        lines += ["", f"## Model (held-out velocity, {model['velocity_unit']}; median / p90 / worst)", "",
-                  "| model | MAE (mean of x, y) | within 1 sigma | within 2 sigma |", "|---|---|---|---|"]
+        lines += [
+            "",
+            f"## Model (held-out velocity, {model['velocity_unit']}; median / p90 / worst)",
+            "",
+            "| model | MAE (mean of x, y) | within 1 sigma | within 2 sigma |",
+            "|---|---|---|---|",
+        ]
         for stage, spread in model["mae"].items():
             cov = model["sigma_coverage"].get(stage)
-            cells = (f"{_three(cov['within_1sigma'], '%.2f')} | {_three(cov['within_2sigma'], '%.2f')}" if cov
-                     else " | ")
+            cells = (
+                f"{_three(cov['within_1sigma'], '%.2f')} | {_three(cov['within_2sigma'], '%.2f')}"
+                if cov
+                else " | "
+            )
             lines.append(f"| {stage} | {_three(spread)} | {cells} |")
         if "iterative_over_circular_mae" in model:
-            lines += ["", f"MAE after iterative training / after circular training: "
-                          f"{_three(model['iterative_over_circular_mae'])}; samples added: "
-                          f"{_three(model['iterative_samples_added'], '%.0f')}."]
+            lines += [
+                "",
+                f"MAE after iterative training / after circular training: "
+                f"{_three(model['iterative_over_circular_mae'])}; samples added: "
+                f"{_three(model['iterative_samples_added'], '%.0f')}.",
+            ]
     if c["failures"]["by_cause"]:
         lines += ["", "## Failures", "", "| cause | scenarios |", "|---|---|"]
-        lines += [f"| {cause} | {', '.join(map(str, ids))} |" for cause, ids in c["failures"]["by_cause"].items()]
-    lines += ["", "## Scenarios", "", "| scenario | path speed (um/s) | " + " | ".join(
-        f"{label} mean / max" for label in c["controllers"]) + " |", "|---|---|" + "---|" * len(c["controllers"])]
+        lines += [
+            f"| {cause} | {', '.join(map(str, ids))} |" for cause, ids in c["failures"]["by_cause"].items()
+        ]
+    lines += [
+        "",
+        "## Scenarios",
+        "",
+        "| scenario | path speed (um/s) | "
+        + " | ".join(f"{label} mean / max" for label in c["controllers"])
+        + " |",
+        "|---|---|" + "---|" * len(c["controllers"]),
+    ]
     for e in c["per_scenario"]:
         if "failure" in e:
             cells = [f"failed: {e['failure']['cause']}"] + [""] * (len(c["controllers"]) - 1)
         else:
-            cells = [f"{e['tracking'][label]['mean_error_um']:.2f} / {e['tracking'][label]['max_error_um']:.2f}"
-                     if label in e["tracking"] else "" for label in c["controllers"]]  # fmt: skip
+            cells = [
+                f"{e['tracking'][label]['mean_error_um']:.2f} / {e['tracking'][label]['max_error_um']:.2f}"
+                if label in e["tracking"]
+                else ""
+                for label in c["controllers"]
+            ]
         lines.append(f"| {e['index']} | {e['speed_um_s']:.1f} | " + " | ".join(cells) + " |")
     lines += ["", "Rerun one scenario alone with the `rerun` command of its entry in campaign.json.", ""]
     for caption, name in figures:

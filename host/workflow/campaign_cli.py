@@ -11,18 +11,30 @@ from ..errors import UserError
 def register(sub) -> None:
     from .demo import CONTROLLERS
 
-    p = sub.add_parser("campaign", help="the workflow on N drawn scenarios (simulated rig), with campaign.json and "
-                                        "report.md")  # fmt: skip
+    p = sub.add_parser(
+        "campaign", help="the workflow on N drawn scenarios (simulated rig), with campaign.json and report.md"
+    )
     p.add_argument("--scenarios", type=int, default=4, help="how many scenarios to draw (default 4)")
     p.add_argument("--seed", type=int, default=1, help="seed of the draws (default 1)")
-    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), default=list(CONTROLLERS),
-                   help="controllers to compare (naive always runs; default: all)")  # fmt: skip
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        choices=list(CONTROLLERS),
+        default=list(CONTROLLERS),
+        help="controllers to compare (naive always runs; default: all)",
+    )
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the CPU count)")
     p.add_argument("--quick", action="store_true", help="one heading sweep per frequency (faster, rougher)")
     p.add_argument("--out", default="out/campaign", help="output folder (default out/campaign)")
-    p.add_argument("--cluster", default="", metavar="ADDRESS",
-                   help="run on this dask.distributed scheduler (e.g. tcp://host:8786) instead of local workers")
-    p.add_argument("--distribution", default="", help="distribution file (default sim/scenarios/distribution.toml)")
+    p.add_argument(
+        "--cluster",
+        default="",
+        metavar="ADDRESS",
+        help="run on this dask.distributed scheduler (e.g. tcp://host:8786) instead of local workers",
+    )
+    p.add_argument(
+        "--distribution", default="", help="distribution file (default sim/scenarios/distribution.toml)"
+    )
     p.add_argument("--rig", default=None, help="simulated rig file (default: the simulated rig)")
     p.set_defaults(func=_campaign)
 
@@ -45,19 +57,30 @@ def _campaign(args) -> int:
         raise UserError(str(exc)) from None
     if not rig.simulated:
         raise UserError(f"{rig.source} is a real rig; a campaign runs on simulated ones (omit --rig)")
-    settings = CampaignSettings(out=Path(args.out), scenarios=args.scenarios, seed=args.seed,
-                                controllers=tuple(args.controllers), jobs=jobs, quick=args.quick,
-                                cluster=args.cluster, distribution=args.distribution, firmware=rig.sim.firmware)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn()) as progress:  # fmt: skip
+    settings = CampaignSettings(
+        out=Path(args.out),
+        scenarios=args.scenarios,
+        seed=args.seed,
+        controllers=tuple(args.controllers),
+        jobs=jobs,
+        quick=args.quick,
+        cluster=args.cluster,
+        distribution=args.distribution,
+        firmware=rig.sim.firmware,
+    )
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()
+    ) as progress:
         task = progress.add_task(f"campaign: {args.scenarios} scenarios", total=args.scenarios)
         try:
             campaign = run_campaign(settings, rig, on_done=lambda k, n: progress.update(task, completed=k))
         except (ScenarioError, RuntimeError, OSError) as exc:
             raise UserError(str(exc)) from None
     default = campaign["controllers"].get(campaign["default_controller"], {})
-    print(f"default controller {campaign['default_controller']}: beats naive on "
-          f"{100 * default.get('win_rate_vs_naive', 0):.0f} % of {campaign['scenarios']} scenarios; "
-          f"{campaign['failures']['count']} failed")
+    print(
+        f"default controller {campaign['default_controller']}: beats naive on "
+        f"{100 * default.get('win_rate_vs_naive', 0):.0f} % of {campaign['scenarios']} scenarios; "
+        f"{campaign['failures']['count']} failed"
+    )
     print(f"report: {Path(args.out) / 'report.md'}")
     return 0

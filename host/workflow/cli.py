@@ -19,7 +19,6 @@ from ..errors import DataError, Interrupted, UserError
 from ..output_paths import check_output, check_output_folder
 from ..settings_file import option
 
-
 # Options that set a job's fields (--sweeps, --size, --speed) are checked by the job's own settings
 # (jobs.py), when the job is built, before anything runs; the others here.
 SEED = option(int, minimum=0)
@@ -28,61 +27,106 @@ SEED = option(int, minimum=0)
 def register(sub) -> None:
     demo = sub.add_parser("demo", help="the paper's whole workflow on the simulated rig, with a report")
     demo.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
-    demo.add_argument("--scenario", default="", help="scenario file or shipped name (default: the default scenario)")
-    demo.add_argument("--firmware", choices=["python", "avr"], default=None,
-                      help="firmware back end (default: the rig file's [sim] firmware)")  # fmt: skip
+    demo.add_argument(
+        "--scenario", default="", help="scenario file or shipped name (default: the default scenario)"
+    )
+    demo.add_argument(
+        "--firmware",
+        choices=["python", "avr"],
+        default=None,
+        help="firmware back end (default: the rig file's [sim] firmware)",
+    )
     demo.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     demo.add_argument("--force", action="store_true", help="replace an earlier demo in the --out folder")
     demo.add_argument("--seed", type=SEED, default=None)
     demo.add_argument("--speed", type=float, default=15.0, help="reference speed, um/s (default 15)")
     demo.add_argument("--size", type=float, default=120.0, help="lemniscate half width, um (default 120)")
-    demo.add_argument("--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)")
+    demo.add_argument(
+        "--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)"
+    )
     demo.set_defaults(func=_demo)
 
     collect = sub.add_parser("collect", help="record training data on a rig")
     kinds = collect.add_subparsers(dest="kind", required=True)
     circular = kinds.add_parser("circular", help="circular training: f = 1..f_max, heading sweeps")
     _rig_args(circular)
-    circular.add_argument("--out", required=True, help="dataset file to write (.npz); the run log goes beside it")
+    circular.add_argument(
+        "--out", required=True, help="dataset file to write (.npz); the run log goes beside it"
+    )
     _force_arg(circular)
-    circular.add_argument("--sweeps", type=int, default=3,
-                          help="heading sweeps per frequency (default 3, at most 20)")
-    circular.add_argument("--steps-per-sweep", type=int, default=160,
-                          help="headings per sweep, one control period each (default 160: 16 s at 10 Hz)")
-    circular.add_argument("--recentre-radius-um", type=option(float, minimum=0.0), default=250.0,
-                          help="between sweeps, drive the cellbot back to its start when it is (or the coming "
-                               "sweep would take it) farther than this (default 250 um)")  # fmt: skip
+    circular.add_argument(
+        "--sweeps", type=int, default=3, help="heading sweeps per frequency (default 3, at most 20)"
+    )
+    circular.add_argument(
+        "--steps-per-sweep",
+        type=int,
+        default=160,
+        help="headings per sweep, one control period each (default 160: 16 s at 10 Hz)",
+    )
+    circular.add_argument(
+        "--recentre-radius-um",
+        type=option(float, minimum=0.0),
+        default=250.0,
+        help="between sweeps, drive the cellbot back to its start when it is (or the coming "
+        "sweep would take it) farther than this (default 250 um)",
+    )
     circular.add_argument("--no-recentring", action="store_true", help="play the sweeps open loop only")
     circular.set_defaults(func=_collect)
 
     track = sub.add_parser("track", help="track a path with the MPC on a rig")
     _rig_args(track)
-    track.add_argument("--path", default="lemniscate", help="lemniscate, circle, or a CSV of x_um,y_um waypoints")
+    track.add_argument(
+        "--path", default="lemniscate", help="lemniscate, circle, or a CSV of x_um,y_um waypoints"
+    )
     track.add_argument("--size", type=float, default=120.0, help="lemniscate half width / circle radius, um")
-    track.add_argument("--speed", type=_speed, default=15.0,
-                       help="reference speed, um/s, or auto: the fastest the model says is feasible at --margin")  # fmt: skip
-    track.add_argument("--margin", type=float, default=0.8,
-                       help="--speed auto: this fraction of the model's top speed (mean less 2 sigma) along the "
-                            "path (default 0.8)")  # fmt: skip
-    track.add_argument("--allow-infeasible", action="store_true",
-                       help="track even when the model says the path is too fast for the cellbot")  # fmt: skip
+    track.add_argument(
+        "--speed",
+        type=_speed,
+        default=15.0,
+        help="reference speed, um/s, or auto: the fastest the model says is feasible at --margin",
+    )
+    track.add_argument(
+        "--margin",
+        type=float,
+        default=0.8,
+        help="--speed auto: this fraction of the model's top speed (mean less 2 sigma) along the "
+        "path (default 0.8)",
+    )
+    track.add_argument(
+        "--allow-infeasible",
+        action="store_true",
+        help="track even when the model says the path is too fast for the cellbot",
+    )
     model = track.add_mutually_exclusive_group(required=True)
     model.add_argument("--model", help="model file from `cellbot learn fit`")
     model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
-    track.add_argument("--mode", choices=["gp_constant", "gp_along_horizon", "contouring"], default=None,
-                       help="GP use in the MPC, or contouring: follow the path and slow down when the cellbot "
-                            "cannot keep up (default: the rig file's [control] mode)")  # fmt: skip
+    track.add_argument(
+        "--mode",
+        choices=["gp_constant", "gp_along_horizon", "contouring"],
+        default=None,
+        help="GP use in the MPC, or contouring: follow the path and slow down when the cellbot "
+        "cannot keep up (default: the rig file's [control] mode)",
+    )
     _online_arg(track)
     track.add_argument("--out", required=True, help="run log to write (.npz)")
     _force_arg(track)
     track.set_defaults(func=_track)
 
-    goto = sub.add_parser("goto", help="go to a point among obstacles: plan a path, track it with the "
-                                        "constrained MPC, replan when the cellbot strays")  # fmt: skip
+    goto = sub.add_parser(
+        "goto",
+        help="go to a point among obstacles: plan a path, track it with the "
+        "constrained MPC, replan when the cellbot strays",
+    )
     _rig_args(goto)
-    goto.add_argument("--goal", required=True, type=_point, metavar="X_UM,Y_UM", help="where to, stage frame (um)")
-    goto.add_argument("--obstacles", default="", metavar="FILE",
-                      help="keep-out zones: CSV x_um,y_um,radius_um, or TOML [[circle]] / [[polygon]]")  # fmt: skip
+    goto.add_argument(
+        "--goal", required=True, type=_point, metavar="X_UM,Y_UM", help="where to, stage frame (um)"
+    )
+    goto.add_argument(
+        "--obstacles",
+        default="",
+        metavar="FILE",
+        help="keep-out zones: CSV x_um,y_um,radius_um, or TOML [[circle]] / [[polygon]]",
+    )
     goto.add_argument("--model", default="", help="model file (default: the rig file's [control] model)")
     goto.add_argument("--speed", type=_speed, default=10.0, help="path speed, um/s (default 10)")
     goto.add_argument("--out", required=True, help="run log to write (.npz)")
@@ -101,8 +145,13 @@ def register(sub) -> None:
 
     report = sub.add_parser("report", help="report (figures, tables, summary.json) of tracking runs")
     report.add_argument("runs", nargs="+", help="run logs (.npz) from `cellbot track`")
-    report.add_argument("--model", action="append", default=[], metavar="STAGE=FILE",
-                        help="models to score, e.g. circular=model.npz (repeatable)")  # fmt: skip
+    report.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="STAGE=FILE",
+        help="models to score, e.g. circular=model.npz (repeatable)",
+    )
     report.add_argument("--heldout", help="run log whose data scores the models")
     report.add_argument("--out", required=True, help="report folder")
     report.set_defaults(func=_report)
@@ -110,8 +159,11 @@ def register(sub) -> None:
 
 def _rig_args(parser) -> None:
     parser.add_argument("--rig", default=None, help="rig file (default: the simulated rig)")
-    parser.add_argument("--live", action="store_true",
-                        help="run through the live stack (`cellbot up`) even on a simulated rig")  # fmt: skip
+    parser.add_argument(
+        "--live",
+        action="store_true",
+        help="run through the live stack (`cellbot up`) even on a simulated rig",
+    )
     parser.add_argument("--scenario", default="", help="simulated rig only: scenario file or shipped name")
     parser.add_argument("--seed", type=SEED, default=None, help="simulated rig only")
 
@@ -121,9 +173,13 @@ def _force_arg(parser) -> None:
 
 
 def _online_arg(parser) -> None:
-    parser.add_argument("--online", action=argparse.BooleanOptionalAction, default=None,
-                        help="learn the GP during the run, guarded; the updated model goes beside the run log as "
-                             "<log>.model.npz (default: the rig file's [control] online, off when unset)")
+    parser.add_argument(
+        "--online",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="learn the GP during the run, guarded; the updated model goes beside the run log as "
+        "<log>.model.npz (default: the rig file's [control] online, off when unset)",
+    )
 
 
 def _online(args, rig, mode: str) -> bool:
@@ -146,8 +202,9 @@ def _progress():
     """A rich progress display; yields a factory of per-stage callbacks."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    with Progress(TextColumn("{task.description:<40}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn()) as progress:  # fmt: skip
+    with Progress(
+        TextColumn("{task.description:<40}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()
+    ) as progress:
 
         def stage(name: str):
             task = None
@@ -173,8 +230,9 @@ def _executor(args, rig, obstacle_circles=()):
         from .jobs import LocalExecutor
 
         name = args.scenario or rig.sim.scenario
-        scenario = with_obstacle_cells(load(name) if name else load_default(),
-                                       [(*c.center_um, c.radius_um) for c in obstacle_circles])
+        scenario = with_obstacle_cells(
+            load(name) if name else load_default(), [(*c.center_um, c.radius_um) for c in obstacle_circles]
+        )
         with LockstepRig(rig, scenario, firmware=rig.sim.firmware, seed=args.seed) as session:
             yield LocalExecutor(session, rig)
     else:
@@ -191,9 +249,14 @@ def _demo(args) -> int:
     if not rig.simulated:
         raise UserError(f"{rig.source} is a real rig; the demo runs on a simulated one (omit --rig)")
     check_output_folder(args.out, force=args.force)
-    settings = DemoSettings(out=Path(args.out), scenario=args.scenario, firmware=args.firmware or rig.sim.firmware,
-                            seed=args.seed, path=_path_spec(size_um=args.size, speed_um_s=args.speed),
-                            sweeps=1 if args.quick else 3)
+    settings = DemoSettings(
+        out=Path(args.out),
+        scenario=args.scenario,
+        firmware=args.firmware or rig.sim.firmware,
+        seed=args.seed,
+        path=_path_spec(size_um=args.size, speed_um_s=args.speed),
+        sweeps=1 if args.quick else 3,
+    )
     with _progress() as stage:
         summary = run_demo(rig, settings, progress=stage)
     print(_headline(summary))
@@ -202,8 +265,10 @@ def _demo(args) -> int:
 
 
 def _headline(summary: dict) -> str:
-    parts = [f"{label}: mean {m['mean_error_um']:.2f} um, max {m['max_error_um']:.2f} um"
-             for label, m in summary["tracking"].items()]  # fmt: skip
+    parts = [
+        f"{label}: mean {m['mean_error_um']:.2f} um, max {m['max_error_um']:.2f} um"
+        for label, m in summary["tracking"].items()
+    ]
     return "\n".join(parts)
 
 
@@ -219,8 +284,13 @@ def _path_spec(**fields):
 
 def _option_names(message: str) -> str:
     """A settings message in the words of the options that set them."""
-    for field, flag in (("size_um", "--size"), ("speed_um_s", "--speed"), ("sweeps", "--sweeps"),
-                        ("steps_per_sweep", "--steps-per-sweep"), ("radius_um", "--recentre-radius-um")):  # fmt: skip
+    for field, flag in (
+        ("size_um", "--size"),
+        ("speed_um_s", "--speed"),
+        ("sweeps", "--sweeps"),
+        ("steps_per_sweep", "--steps-per-sweep"),
+        ("radius_um", "--recentre-radius-um"),
+    ):
         message = message.replace(f"{field} = ", f"{flag} ")
     return message
 
@@ -246,9 +316,17 @@ def _collect(args) -> int:
     _outputs(args, out, run_log_of(out))
     with _executor(args, rig) as executor, _progress() as stage:
         try:
-            _, dataset = collect_circular(executor, out, sweeps=args.sweeps, steps_per_sweep=args.steps_per_sweep,
-                                          recentring=recentring, on_period=stage("circular training"))
-        except KeyboardInterrupt as exc:  # live: JobInterrupted says whether the controller confirmed the abort
+            _, dataset = collect_circular(
+                executor,
+                out,
+                sweeps=args.sweeps,
+                steps_per_sweep=args.steps_per_sweep,
+                recentring=recentring,
+                on_period=stage("circular training"),
+            )
+        except (
+            KeyboardInterrupt
+        ) as exc:  # live: JobInterrupted says whether the controller confirmed the abort
             raise Interrupted(_joined(exc, _kept_after_interrupt(out))) from None
     print(f"{len(dataset)} samples -> {out}")
     return 0
@@ -272,8 +350,10 @@ def _kept_after_interrupt(out: Path) -> str:
     if not len(dataset):
         return f"after {len(log)} periods: kept the run log {log_path}, too short for samples; collect again"
     dataset.save(out)
-    return (f"after {len(log)} periods: kept the run log {log_path} and its {len(dataset)} samples "
-            f"as the dataset {out} (fit it with `cellbot learn fit {out.name} --out model.npz`, or collect again)")
+    return (
+        f"after {len(log)} periods: kept the run log {log_path} and its {len(dataset)} samples "
+        f"as the dataset {out} (fit it with `cellbot learn fit {out.name} --out model.npz`, or collect again)"
+    )
 
 
 def _load_model(path):
@@ -291,20 +371,37 @@ def _track(args) -> int:
     model = _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
     online = _online(args, rig, mode)
-    spec = _path_spec(name=args.path, size_um=args.size, speed_um_s=1.0 if args.speed == "auto" else args.speed)
+    spec = _path_spec(
+        name=args.path, size_um=args.size, speed_um_s=1.0 if args.speed == "auto" else args.speed
+    )
     out = Path(args.out).absolute()
     _outputs(args, out, inputs=[model_path])
-    check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig)
+    check_job(
+        JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig
+    )
     feasible = _feasible_path(spec, model, rig, args, contouring=mode == "contouring")
     if feasible != spec:  # --speed auto: the chosen speed checked as a given one is
         spec = feasible
-        check_job(JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig)
+        check_job(
+            JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig
+        )
     with _executor(args, rig) as executor, _progress() as stage:
         try:
-            log, metrics = track(executor, model_path, mode, spec, out, online=online,
-                                 on_period=stage(f"track ({mode}{', online' if online else ''})"))  # fmt: skip
+            log, metrics = track(
+                executor,
+                model_path,
+                mode,
+                spec,
+                out,
+                online=online,
+                on_period=stage(f"track ({mode}{', online' if online else ''})"),
+            )
         except KeyboardInterrupt as exc:
-            kept = f"the run so far is in {out} (`cellbot report` reads it)" if out.exists() else "nothing recorded yet"
+            kept = (
+                f"the run so far is in {out} (`cellbot report` reads it)"
+                if out.exists()
+                else "nothing recorded yet"
+            )
             raise Interrupted(_joined(exc, kept)) from None
     print(json.dumps(metrics.to_dict(), indent=1))
     if online:
@@ -344,20 +441,32 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
     if args.speed == "auto":
         speed = fastest_feasible_speed(points, speeds, args.margin)
         if speed <= 0:
-            raise UserError("the model gives no speed the cellbot can hold along the whole path (top speed 0 "
-                            f"along {speeds.slowest_direction_deg:.0f} deg); relearn the model or change the path")
-        print(f"speed auto: {speed:.2f} um/s ({100 * args.margin:.0f} % of the slowest top speed along the path)")
+            raise UserError(
+                "the model gives no speed the cellbot can hold along the whole path (top speed 0 "
+                f"along {speeds.slowest_direction_deg:.0f} deg); relearn the model or change the path"
+            )
+        print(
+            f"speed auto: {speed:.2f} um/s ({100 * args.margin:.0f} % of the slowest top speed along the path)"
+        )
         return replace(spec, speed_um_s=speed)
     problem = check_path(points, spec.speed_um_s, speeds)
     if problem is None:
         return spec
     fastest = fastest_feasible_speed(points, speeds, args.margin)
     if contouring or args.allow_infeasible:
-        print(f"warning: infeasible schedule: {problem.message()}; "
-              + ("contouring slows down where it must" if contouring else "tracking anyway (--allow-infeasible)"))
+        print(
+            f"warning: infeasible schedule: {problem.message()}; "
+            + (
+                "contouring slows down where it must"
+                if contouring
+                else "tracking anyway (--allow-infeasible)"
+            )
+        )
         return spec
-    raise UserError(f"infeasible schedule: {problem.message()}; use --speed auto ({fastest:.1f} um/s at --margin "
-                    f"{args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible")
+    raise UserError(
+        f"infeasible schedule: {problem.message()}; use --speed auto ({fastest:.1f} um/s at --margin "
+        f"{args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible"
+    )
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -391,18 +500,28 @@ def _goto(args) -> int:
         workspace = Workspace(circles=circles, polygons=polygons, robot_radius_um=rig.control.robot_radius_um)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    spec = JobSpec("goto", str(Path(args.out).absolute()), model_path=str(model_path), mode=rig.control.mode,
-                   path=PathSpec(speed_um_s=args.speed), name=Path(args.out).stem, goal_um=args.goal,
-                   obstacles_file=obstacles_file)  # fmt: skip
+    spec = JobSpec(
+        "goto",
+        str(Path(args.out).absolute()),
+        model_path=str(model_path),
+        mode=rig.control.mode,
+        path=PathSpec(speed_um_s=args.speed),
+        name=Path(args.out).stem,
+        goal_um=args.goal,
+        obstacles_file=obstacles_file,
+    )
     with _executor(args, rig, circles) as executor, _progress() as stage:
         try:
             log = executor.run(spec, stage("goto"))
         except ValueError as exc:  # no path (start or goal in an obstacle, closed off): nothing moved
             raise UserError(str(exc)) from None
     outcome = goto_outcome(log, workspace, args.goal)
-    print(json.dumps(outcome, indent=1) if args.json else
-          f"{'reached' if outcome['reached_goal'] else 'did not reach'} the goal; min clearance "
-          f"{outcome['min_clearance_um']:.1f} um")  # fmt: skip
+    print(
+        json.dumps(outcome, indent=1)
+        if args.json
+        else f"{'reached' if outcome['reached_goal'] else 'did not reach'} the goal; min clearance "
+        f"{outcome['min_clearance_um']:.1f} um"
+    )
     return 0 if outcome["reached_goal"] else 1
 
 
@@ -418,11 +537,27 @@ def _iterate(args) -> int:
     online = _online(args, rig, rig.control.mode)
     run_path = run_log_of(out)
     _outputs(args, out, run_path, inputs=[model_path])
-    check_job(JobSpec("track", str(run_path), model_path=str(model_path), mode=rig.control.mode, online=online,
-                      path=spec), rig)  # fmt: skip
+    check_job(
+        JobSpec(
+            "track",
+            str(run_path),
+            model_path=str(model_path),
+            mode=rig.control.mode,
+            online=online,
+            path=spec,
+        ),
+        rig,
+    )
     with _executor(args, rig) as executor, _progress() as stage:
-        log, _ = track(executor, model_path, rig.control.mode, spec, run_path, online=online,
-                       on_period=stage("track for iterative training"))  # fmt: skip
+        log, _ = track(
+            executor,
+            model_path,
+            rig.control.mode,
+            spec,
+            run_path,
+            online=online,
+            on_period=stage("track for iterative training"),
+        )
     refined, added = iterate(model, [log])
     refined.save(out)
     if online:
@@ -436,8 +571,10 @@ def _print_online(log, run_path: Path) -> None:
 
     counts = log.metadata["online"]["counts"]
     refused = ", ".join(f"{n} {kind}" for kind, n in counts.items() if kind not in ("learned", "held back"))
-    print(f"online: learned {counts.get('learned', 0)} samples, held back {counts.get('held back', 0)}"
-          f"{', refused ' + refused if refused else ''}; model -> {online_model_path(run_path)}")
+    print(
+        f"online: learned {counts.get('learned', 0)} samples, held back {counts.get('held back', 0)}"
+        f"{', refused ' + refused if refused else ''}; model -> {online_model_path(run_path)}"
+    )
 
 
 def _report(args) -> int:
@@ -447,8 +584,10 @@ def _report(args) -> int:
     runs = {Path(p).stem.removeprefix("track_"): RunLog.load(p) for p in args.runs}
     for path, log in zip(args.runs, runs.values()):
         if log.metadata.get("kind", "track") != "track":
-            raise UserError(f"{path}: is a {log.metadata['kind']} run log; `cellbot report` takes tracking runs "
-                            "from `cellbot track` (fit circular training with `cellbot learn fit`)")  # fmt: skip
+            raise UserError(
+                f"{path}: is a {log.metadata['kind']} run log; `cellbot report` takes tracking runs "
+                "from `cellbot track` (fit circular training with `cellbot learn fit`)"
+            )
     heldout = RunLog.load(args.heldout).to_dataset() if args.heldout else None
     models = {}
     for item in args.model:

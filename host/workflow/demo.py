@@ -15,10 +15,10 @@ and host meet) or through a live stack (the SIL test, a real rig).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
@@ -28,8 +28,12 @@ from .jobs import Executor, LocalExecutor
 from .report import ExperimentRecord, write_report
 
 # Controllers compared after circular training, by report label: MPC mode
-CONTROLLERS = {"naive": "none", "gp_mpc": "gp_constant", "gp_along_horizon": "gp_along_horizon",
-               "contouring": "contouring"}  # path following: slows down instead of cutting across
+CONTROLLERS = {
+    "naive": "none",
+    "gp_mpc": "gp_constant",
+    "gp_along_horizon": "gp_along_horizon",
+    "contouring": "contouring",
+}  # path following: slows down instead of cutting across
 
 
 def default_controller(rig: RigConfig) -> str:
@@ -53,7 +57,9 @@ class DemoSettings:
 ProgressFactory = Callable[[str], Callable[[int, int], None] | None]
 
 
-def run_demo(rig: RigConfig, settings: DemoSettings, *, progress: ProgressFactory = lambda name: None) -> dict:
+def run_demo(
+    rig: RigConfig, settings: DemoSettings, *, progress: ProgressFactory = lambda name: None
+) -> dict:
     """The workflow on the simulated rig in lockstep: each run on a fresh rig with its own seed."""
     from contextlib import contextmanager
 
@@ -72,9 +78,14 @@ def run_demo(rig: RigConfig, settings: DemoSettings, *, progress: ProgressFactor
     return run_workflow(executor, rig, settings, progress=progress, context=context)
 
 
-def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], rig: RigConfig,
-                 settings: DemoSettings, *, progress: ProgressFactory = lambda name: None,
-                 context: dict | None = None) -> dict:  # fmt: skip
+def run_workflow(
+    executor: Callable[[int], AbstractContextManager[Executor]],
+    rig: RigConfig,
+    settings: DemoSettings,
+    *,
+    progress: ProgressFactory = lambda name: None,
+    context: dict | None = None,
+) -> dict:
     """Every step of the paper on the rig `executor(run)` opens (run 0: training, 1: tracking, 2: held out)."""
     out = settings.out
     out.mkdir(parents=True, exist_ok=True)
@@ -82,9 +93,13 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
 
     started = time.perf_counter()
     with executor(0) as ex:
-        circular_log, circular = steps.collect_circular(ex, out / "circular.npz", sweeps=settings.sweeps,
-                                             steps_per_sweep=settings.steps_per_sweep,
-                                             on_period=progress("circular training"))  # fmt: skip
+        circular_log, circular = steps.collect_circular(
+            ex,
+            out / "circular.npz",
+            sweeps=settings.sweeps,
+            steps_per_sweep=settings.steps_per_sweep,
+            on_period=progress("circular training"),
+        )
     timings["collect_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -101,8 +116,14 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
         mode = CONTROLLERS[label]
         started = time.perf_counter()
         with executor(1) as ex:
-            runs[label], _ = steps.track(ex, out / "model_circular.npz", mode, settings.path, out / f"track_{label}.npz",
-                                         on_period=progress(f"track: {label}"))  # fmt: skip
+            runs[label], _ = steps.track(
+                ex,
+                out / "model_circular.npz",
+                mode,
+                settings.path,
+                out / f"track_{label}.npz",
+                on_period=progress(f"track: {label}"),
+            )
         timings[f"track_{label}_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -112,33 +133,57 @@ def run_workflow(executor: Callable[[int], AbstractContextManager[Executor]], ri
 
     with executor(1) as ex:
         runs[f"{default}_iterative"], _ = steps.track(
-            ex, out / "model_iterative.npz", rig.control.mode, settings.path, out / f"track_{default}_iterative.npz",
-            on_period=progress(f"track: {default} after iterative training"))
+            ex,
+            out / "model_iterative.npz",
+            rig.control.mode,
+            settings.path,
+            out / f"track_{default}_iterative.npz",
+            on_period=progress(f"track: {default} after iterative training"),
+        )
     # The rig's default controller learning online, two laps from the circular model; reported on the second
     # lap (`tracking.online`), with the model it leaves (`model_error.gp_online`).
     started = time.perf_counter()
     with executor(1) as ex:
-        online_log, _ = steps.track(ex, out / "model_circular.npz", rig.control.mode,
-                                    replace(settings.path, laps=2), out / "track_online.npz", online=True,
-                                    on_period=progress("track: online learning, two laps"))
+        online_log, _ = steps.track(
+            ex,
+            out / "model_circular.npz",
+            rig.control.mode,
+            replace(settings.path, laps=2),
+            out / "track_online.npz",
+            online=True,
+            on_period=progress("track: online learning, two laps"),
+        )
     runs["online"] = online_log.since(len(online_log) // 2)
     online_model = CellbotModel.load(online_model_path(out / "track_online.npz"))
     timings["track_online_s"] = time.perf_counter() - started
 
     # Held-out data for every model: a run none of them was trained on.
     with executor(2) as ex:
-        held_out, _ = steps.track(ex, out / "model_iterative.npz", rig.control.mode, settings.path,
-                                  out / "heldout.npz", on_period=progress("held-out run"))
+        held_out, _ = steps.track(
+            ex,
+            out / "model_iterative.npz",
+            rig.control.mode,
+            settings.path,
+            out / "heldout.npz",
+            on_period=progress("held-out run"),
+        )
 
     record = ExperimentRecord(
         runs=runs,
         models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
-        context={**(context or {}), "rig": rig.name, "default_controller": default, "path": settings.path.name,
-                 "path_speed_um_s": settings.path.speed_um_s, "path_size_um": settings.path.size_um,
-                 "circular_samples": len(circular), "circular_periods": len(circular_log),
-                 "iterative_samples_added": added,
-                 "online_samples_learned": online_log.metadata["online"]["counts"].get("learned", 0),
-                 **{k: round(v, 2) for k, v in timings.items()}},  # fmt: skip
+        context={
+            **(context or {}),
+            "rig": rig.name,
+            "default_controller": default,
+            "path": settings.path.name,
+            "path_speed_um_s": settings.path.speed_um_s,
+            "path_size_um": settings.path.size_um,
+            "circular_samples": len(circular),
+            "circular_periods": len(circular_log),
+            "iterative_samples_added": added,
+            "online_samples_learned": online_log.metadata["online"]["counts"].get("learned", 0),
+            **{k: round(v, 2) for k, v in timings.items()},
+        },
     )
     return write_report(record, out / "report")

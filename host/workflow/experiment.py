@@ -16,17 +16,18 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from ..control.command import FieldCommand
 from ..control.constrained import ConstrainedController
 from ..control.contouring import ContouringController
-from ..control.planner import plan_path
 from ..control.controller import MpcController
+from ..control.planner import plan_path
 from ..control.references import ArcLengthPath
 from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
@@ -92,8 +93,14 @@ class RecentringScriptPolicy:
     the script's periods plus those spent re-centring so far.
     """
 
-    def __init__(self, script: ScriptPolicy, log: RunLog, settings: RecentringSettings, f_max_hz: float,
-                 amplitude: float):  # fmt: skip
+    def __init__(
+        self,
+        script: ScriptPolicy,
+        log: RunLog,
+        settings: RecentringSettings,
+        f_max_hz: float,
+        amplitude: float,
+    ):
         self.script = script
         self.log = log
         self.settings = settings
@@ -136,7 +143,9 @@ class RecentringScriptPolicy:
         except DataError as exc:
             log_warning(f"circular training: no re-centring before period {k_script} ({exc})")
             return None
-        coming = [self.script.command(obs, k).command.control for k in range(k_script, self._next_break(k_script))]
+        coming = [
+            self.script.command(obs, k).command.control for k in range(k_script, self._next_break(k_script))
+        ]
         path = controller.predict_path(obs.position_um, np.array(coming), self.script.dt_s)
         farthest = max([controller.distance_um(obs.position_um), *map(controller.distance_um, path)])
         return controller if farthest > self.settings.radius_um else None
@@ -147,8 +156,10 @@ class RecentringScriptPolicy:
         if obs.found and controller.distance_um(obs.position_um) <= self.settings.tolerance_um:
             return None
         if self._phase_periods * self.script.dt_s >= self.settings.max_s:
-            log_warning(f"circular training: re-centring gave up after {self.settings.max_s:g} s, "
-                        f"{controller.distance_um(obs.position_um):.0f} um from the start; the sweeps go on")
+            log_warning(
+                f"circular training: re-centring gave up after {self.settings.max_s:g} s, "
+                f"{controller.distance_um(obs.position_um):.0f} um from the start; the sweeps go on"
+            )
             return None
         if not obs.found:  # never drive blind; the vision-lost rule turns the field off if it lasts
             return Plan(FieldCommand.field_off(), controller.target_um, recentring=True)
@@ -207,8 +218,17 @@ class GotoPolicy:
     the constrained MPC at `speed_um_s`, plan again from where it is when it strays more than
     `replan_um` from the path; done (field off) within `tolerance_um` of the goal, or after `max_s`."""
 
-    def __init__(self, controller: ConstrainedController, goal_um, start_um, speed_um_s: float, *,
-                 tolerance_um: float = 5.0, replan_um: float = 10.0, max_s: float = 300.0):  # fmt: skip
+    def __init__(
+        self,
+        controller: ConstrainedController,
+        goal_um,
+        start_um,
+        speed_um_s: float,
+        *,
+        tolerance_um: float = 5.0,
+        replan_um: float = 10.0,
+        max_s: float = 300.0,
+    ):
         self.controller = controller
         self.goal_um = np.asarray(goal_um, dtype=float)
         self.speed_um_s = speed_um_s
@@ -219,7 +239,9 @@ class GotoPolicy:
         self._plan(np.asarray(start_um, dtype=float), 0)  # a PlanningError here: before anything moved
 
     def _plan(self, position_um: np.ndarray, k: int) -> None:
-        self.path = ArcLengthPath(plan_path(position_um, self.goal_um, self.controller.workspace), self.speed_um_s)
+        self.path = ArcLengthPath(
+            plan_path(position_um, self.goal_um, self.controller.workspace), self.speed_um_s
+        )
         self._since, self.replans = k, self.replans + (k > 0)
 
     def command(self, obs: Observation, k: int) -> Plan:
@@ -246,7 +268,9 @@ class Experiment:
     says what it learned and refused, and the updated model is saved beside the run log
     (`online_model_path`)."""
 
-    def __init__(self, policy: Policy, log: RunLog, *, vision_lost_frames: int, learner: OnlineLearner | None = None):
+    def __init__(
+        self, policy: Policy, log: RunLog, *, vision_lost_frames: int, learner: OnlineLearner | None = None
+    ):
         self.policy = policy
         self.log = log
         self.vision_lost_frames = vision_lost_frames
@@ -288,7 +312,9 @@ class Experiment:
         if self.learner is not None:
             self.log.metadata["online"] = self.learner.report()
             if self.log.path is not None:
-                self.learner.updated_model(self.log.metadata.get("name", "run")).save(online_model_path(self.log.path))
+                self.learner.updated_model(self.log.metadata.get("name", "run")).save(
+                    online_model_path(self.log.path)
+                )
         if self.log.path is not None:
             self.log.save(self.log.path)
         return self.log
@@ -307,16 +333,19 @@ def wait_until_seen(session: RigSession, timeout_s: float = 2.0) -> Observation:
     waited = 0
     while not obs.found:
         if waited * session.dt_s >= timeout_s:
-            raise DataError(f"the cellbot was not seen for {timeout_s:g} s; bring it into view and focus, "
-                            "then start the job again")
+            raise DataError(
+                f"the cellbot was not seen for {timeout_s:g} s; bring it into view and focus, "
+                "then start the job again"
+            )
         session.apply(FieldCommand.field_off())
         obs = session.tick()
         waited += 1
     return obs
 
 
-def run_experiment(session: RigSession, experiment: Experiment,
-                   on_period: Callable[[int, int], None] | None = None) -> RunLog:  # fmt: skip
+def run_experiment(
+    session: RigSession, experiment: Experiment, on_period: Callable[[int, int], None] | None = None
+) -> RunLog:
     """Play the experiment on the session; the field is off at the end, also on an exception or Ctrl-C.
     A run a guard stopped raises GuardStop once its log is saved."""
     obs = session.observe()

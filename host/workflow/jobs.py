@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Literal, Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -28,8 +29,8 @@ from ..control.config import MpcConfig
 from ..control.constrained import ConstrainedController
 from ..control.constraints import Workspace
 from ..control.contouring import ContouringController
-from ..control.obstacle_files import load_obstacles
 from ..control.controller import MpcController
+from ..control.obstacle_files import load_obstacles
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
@@ -39,8 +40,16 @@ from ..learning.online import OnlineLearner
 from ..output_paths import check_output
 from ..rig import RigConfig
 from ..settings_file import check_bounds, setting
-from .experiment import (ContouringPolicy, Experiment, GotoPolicy, RecentringScriptPolicy, ScriptPolicy,
-                         TrackingPolicy, run_experiment, wait_until_seen)
+from .experiment import (
+    ContouringPolicy,
+    Experiment,
+    GotoPolicy,
+    RecentringScriptPolicy,
+    ScriptPolicy,
+    TrackingPolicy,
+    run_experiment,
+    wait_until_seen,
+)
 from .recentring import RecentringSettings
 from .runlog import RunLog
 from .session import RigSession
@@ -48,7 +57,9 @@ from .session import RigSession
 Progress = Callable[[int, int], None]
 MAX_TRACK_S = 3600.0  # a tracking job longer than this is refused (a typo in --speed or --size)
 log_warning = logging.getLogger(__name__).warning
-CONTOURING = "contouring"  # track job mode: path following (cellbot.control.contouring) instead of an MPC mode
+CONTOURING = (
+    "contouring"  # track job mode: path following (cellbot.control.contouring) instead of an MPC mode
+)
 
 
 @dataclass(frozen=True)
@@ -58,8 +69,9 @@ class PathSpec:
     name: str = setting("lemniscate", "lemniscate, circle, or a CSV of x_um,y_um waypoints")
     size_um: float = setting(120.0, "lemniscate half width, circle radius (um)", above=0.0)
     speed_um_s: float = setting(15.0, "reference speed (um/s)", above=0.0)
-    laps: int = setting(1, "times round a closed path (lemniscate, circle); an open one is held at its end",
-                        minimum=1)
+    laps: int = setting(
+        1, "times round a closed path (lemniscate, circle); an open one is held at its end", minimum=1
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -85,11 +97,15 @@ class PathSpec:
             if not problem and start_um is not None:
                 problem = workspace.outside(path.points_um)
             if problem:
-                raise UserError(f"{self._described(start_um)}: {problem}; {self._smaller()} or widen the workspace")
+                raise UserError(
+                    f"{self._described(start_um)}: {problem}; {self._smaller()} or widen the workspace"
+                )
         if path.duration_s > MAX_TRACK_S:
-            raise UserError(f"{self._described(None)}: {path.length_um:.4g} um at {self.speed_um_s:g} um/s takes "
-                            f"{path.duration_s:.4g} s, more than the {MAX_TRACK_S:g} s a job may run; raise --speed "
-                            f"or {self._smaller()}")  # fmt: skip
+            raise UserError(
+                f"{self._described(None)}: {path.length_um:.4g} um at {self.speed_um_s:g} um/s takes "
+                f"{path.duration_s:.4g} s, more than the {MAX_TRACK_S:g} s a job may run; raise --speed "
+                f"or {self._smaller()}"
+            )
         return path
 
     def _described(self, start_um) -> str:
@@ -98,20 +114,31 @@ class PathSpec:
         return f"path {self.name}{size}{where}"
 
     def _smaller(self) -> str:
-        return "make it smaller (--size)" if self.name in ("lemniscate", "circle") else "move its waypoints closer"
+        return (
+            "make it smaller (--size)"
+            if self.name in ("lemniscate", "circle")
+            else "move its waypoints closer"
+        )
 
 
 @dataclass(frozen=True)
 class JobSpec:
     kind: Literal["circular", "track", "goto"]
     log_path: str
-    sweeps: int = setting(3, "circular: heading sweeps per frequency (20 at 5 Hz f_max: 27 min)",
-                          minimum=1, maximum=20)
-    steps_per_sweep: int = setting(160, "circular: control periods per heading sweep", minimum=8, maximum=10000)
+    sweeps: int = setting(
+        3, "circular: heading sweeps per frequency (20 at 5 Hz f_max: 27 min)", minimum=1, maximum=20
+    )
+    steps_per_sweep: int = setting(
+        160, "circular: control periods per heading sweep", minimum=8, maximum=10000
+    )
     recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
-    mode: str = "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration; CONTOURING
-    online: bool = False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
+    mode: str = (
+        "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration; CONTOURING
+    )
+    online: bool = (
+        False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
+    )
     path: PathSpec = field(default_factory=PathSpec)
     name: str = ""
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
@@ -127,8 +154,13 @@ class JobSpec:
     @classmethod
     def from_json(cls, text: str) -> JobSpec:
         data = json.loads(text)
-        return cls(**{**data, "path": PathSpec(**data.get("path", {})),
-                      "recentring": RecentringSettings(**data.get("recentring", {}))})  # fmt: skip
+        return cls(
+            **{
+                **data,
+                "path": PathSpec(**data.get("path", {})),
+                "recentring": RecentringSettings(**data.get("recentring", {})),
+            }
+        )
 
 
 def check_job(spec: JobSpec, rig: RigConfig) -> None:
@@ -145,23 +177,35 @@ def _check_speed(speed_um_s: float, model: CellbotModel, f_max_hz: float, headin
     """Refuse a speed the model reaches in no direction; warn when some directions fall short of it."""
     f = min(f_max_hz, model.f_max_hz)
     angle = np.linspace(0.0, 2 * np.pi, headings, endpoint=False)
-    speeds = np.linalg.norm(model.predict_velocity(f * np.column_stack([np.cos(angle), np.sin(angle)]))[0], axis=1)
+    speeds = np.linalg.norm(
+        model.predict_velocity(f * np.column_stack([np.cos(angle), np.sin(angle)]))[0], axis=1
+    )
     if speed_um_s > speeds.max():
-        raise UserError(f"--speed {speed_um_s:g} um/s: the model reaches at most {speeds.max():.1f} um/s (at "
-                        f"{f:g} Hz) in any direction; track at {speeds.min():.1f} um/s or less")  # fmt: skip
+        raise UserError(
+            f"--speed {speed_um_s:g} um/s: the model reaches at most {speeds.max():.1f} um/s (at "
+            f"{f:g} Hz) in any direction; track at {speeds.min():.1f} um/s or less"
+        )
     if speed_um_s > speeds.min():
-        log_warning(f"--speed {speed_um_s:g} um/s: the model reaches only {speeds.min():.1f} um/s in its slowest "
-                    f"direction (at {f:g} Hz): the cellbot will fall behind there")  # fmt: skip
+        log_warning(
+            f"--speed {speed_um_s:g} um/s: the model reaches only {speeds.min():.1f} um/s in its slowest "
+            f"direction (at {f:g} Hz): the cellbot will fall behind there"
+        )
 
 
 def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Experiment:
     """The experiment a job describes, on this rig, starting where the cellbot is."""
     cfg = rig.control
-    metadata = {"kind": spec.kind, "rig": rig.name, "name": spec.name or Path(spec.log_path).stem, "dt_s": cfg.dt_s}
+    metadata = {
+        "kind": spec.kind,
+        "rig": rig.name,
+        "name": spec.name or Path(spec.log_path).stem,
+        "dt_s": cfg.dt_s,
+    }
     log = RunLog(metadata=metadata, path=Path(spec.log_path))
     if spec.kind == "circular":
-        script = CommandScript.circular(cfg.f_max_hz, cfg.amplitude, cfg.dt_s, steps_per_sweep=spec.steps_per_sweep,
-                                        sweeps=spec.sweeps)  # fmt: skip
+        script = CommandScript.circular(
+            cfg.f_max_hz, cfg.amplitude, cfg.dt_s, steps_per_sweep=spec.steps_per_sweep, sweeps=spec.sweeps
+        )
         policy = ScriptPolicy(script, cfg.dt_s)
         if spec.recentring.enabled:
             policy = RecentringScriptPolicy(policy, log, spec.recentring, cfg.f_max_hz, cfg.amplitude)
@@ -171,8 +215,10 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         if spec.mode == "none":
             model = model.linear_only()
         if spec.online and not model.has_gp:
-            raise UserError("online learning needs a model with a GP; the naive MPC (--no-gp) has none: "
-                            "track with --no-online")
+            raise UserError(
+                "online learning needs a model with a GP; the naive MPC (--no-gp) has none: "
+                "track with --no-online"
+            )
         if spec.online and spec.mode == CONTOURING:
             raise UserError("online learning does not run with --mode contouring yet; track with --no-online")
         learner = OnlineLearner(model) if spec.online else None
@@ -191,21 +237,39 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
                 raise UserError(f"{spec.model_path}: {exc}") from None
             guard = RunawayGuard(rig.safety.runaway_distance_um, rig.safety.runaway_away_s, cfg.dt_s)
             policy = TrackingPolicy(controller, path, laps=spec.path.laps, guard=guard)
-        metadata.update(mode=spec.mode, path=spec.path.name, speed_um_s=spec.path.speed_um_s,
-                        size_um=spec.path.size_um, laps=spec.path.laps, model=spec.model_path,
-                        model_has_gp=model.has_gp, online=spec.online)  # fmt: skip
+        metadata.update(
+            mode=spec.mode,
+            path=spec.path.name,
+            speed_um_s=spec.path.speed_um_s,
+            size_um=spec.path.size_um,
+            laps=spec.path.laps,
+            model=spec.model_path,
+            model_has_gp=model.has_gp,
+            online=spec.online,
+        )
         return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
     elif spec.kind == "goto":
         model = CellbotModel.load(spec.model_path)
         circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
         walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])
-        workspace = Workspace(walls, circles, polygons, robot_radius_um=cfg.robot_radius_um,
-                              probability=cfg.keep_out_probability)
+        workspace = Workspace(
+            walls,
+            circles,
+            polygons,
+            robot_radius_um=cfg.robot_radius_um,
+            probability=cfg.keep_out_probability,
+        )
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
-        policy = GotoPolicy(ConstrainedController(config, model, workspace), spec.goal_um, start_um,
-                            spec.path.speed_um_s)
-        metadata.update(mode=spec.mode, goal_um=list(spec.goal_um), obstacles=spec.obstacles_file,
-                        speed_um_s=spec.path.speed_um_s, model=spec.model_path)  # fmt: skip
+        policy = GotoPolicy(
+            ConstrainedController(config, model, workspace), spec.goal_um, start_um, spec.path.speed_um_s
+        )
+        metadata.update(
+            mode=spec.mode,
+            goal_um=list(spec.goal_um),
+            obstacles=spec.obstacles_file,
+            speed_um_s=spec.path.speed_um_s,
+            model=spec.model_path,
+        )
     else:
         raise ValueError(f"unknown job kind {spec.kind!r}; use circular, track or goto")
     return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames)

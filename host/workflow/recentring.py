@@ -31,13 +31,17 @@ class RecentringSettings:
 
     enabled: bool = setting(True, "re-centre between sweeps when needed")
     radius_um: float = setting(
-        250.0, "re-centre when the cellbot is, or by the calibration's prediction of the coming sweep would get, "
+        250.0,
+        "re-centre when the cellbot is, or by the calibration's prediction of the coming sweep would get, "
         "farther than this from the start; the default keeps a 10x view (845 x 707 um) around a centred start and "
-        "leaves a run without much drift untouched (the default scenario's sweeps reach ~220 um)", minimum=0.0)
+        "leaves a run without much drift untouched (the default scenario's sweeps reach ~220 um)",
+        minimum=0.0,
+    )
     tolerance_um: float = setting(5.0, "a re-centring phase ends this close to the start", above=0.0)
     gain_per_s: float = setting(1.0, "wanted speed towards the start per um of distance (1/s)", above=0.0)
-    max_s: float = setting(60.0, "a phase that has not arrived by then gives up; the sweeps go on from there",
-                           above=0.0)
+    max_s: float = setting(
+        60.0, "a phase that has not arrived by then gives up; the sweeps go on from there", above=0.0
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -74,8 +78,10 @@ class RecentringController:
 
     def _checked(self) -> RecentringController:
         if not np.isfinite(self.gain_matrix_).all() or np.linalg.cond(self.gain_matrix_) > 1e6:
-            raise DataError(f"the fitted actuation gain {self.gain_matrix_.tolist()} cannot be inverted "
-                            "(did the cellbot move with the field?)")  # fmt: skip
+            raise DataError(
+                f"the fitted actuation gain {self.gain_matrix_.tolist()} cannot be inverted "
+                "(did the cellbot move with the field?)"
+            )
         return self
 
     def control(self, position_um: np.ndarray) -> np.ndarray:

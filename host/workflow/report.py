@@ -44,12 +44,19 @@ class ExperimentRecord:
 
 def summarize(record: ExperimentRecord) -> dict:
     tracking = {label: metrics_of(log).to_dict() for label, log in record.runs.items()}
-    truth = {label: metrics_of(log, truth=True).to_dict() for label, log in record.runs.items()
-             if np.isfinite(log.array("true_position_um")).all()}  # fmt: skip
+    truth = {
+        label: metrics_of(log, truth=True).to_dict()
+        for label, log in record.runs.items()
+        if np.isfinite(log.array("true_position_um")).all()
+    }
     summary = {
         "summary_version": SUMMARY_VERSION,
-        "software": {"cellbot": __version__, "python": platform.python_version(),
-                     "numpy": np.__version__, "matplotlib": matplotlib.__version__},
+        "software": {
+            "cellbot": __version__,
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "matplotlib": matplotlib.__version__,
+        },
         "context": record.context,
         "tracking": tracking,
         "tracking_true_position": truth,
@@ -142,7 +149,9 @@ def _plot_velocity(model: CellbotModel, dataset: Dataset, stage: str, path: Path
     t = aligned.time_s - aligned.time_s[0]
     fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
     for i, (ax, axis) in enumerate(zip(axes, "xy")):
-        ax.fill_between(t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color="0.85", label="2 sigma")
+        ax.fill_between(
+            t, mean[:, i] - 2 * std[:, i], mean[:, i] + 2 * std[:, i], color="0.85", label="2 sigma"
+        )
         ax.fill_between(t, mean[:, i] - std[:, i], mean[:, i] + std[:, i], color="0.65", label="1 sigma")
         ax.plot(t, aligned.velocity[:, i], color="tab:green", lw=0.8, label="measured")
         ax.plot(t, linear[:, i], color="tab:red", lw=0.8, label="linear model")
@@ -164,22 +173,42 @@ def _markdown(summary: dict, figures: list[tuple[str, str]]) -> str:
     if "model_error" in summary:
         err = summary["model_error"]
         stages = [k for k in err if k.startswith("gp_")]
-        lines += [f"## Model error (mean absolute error, {err['velocity_unit']}, n = {err['n']} held-out samples)", "",
-                  "| axis | linear | " + " | ".join(s.replace("gp_", "GP after ") for s in stages) + " |",
-                  "|---|---|" + "---|" * len(stages)]  # fmt: skip
+        lines += [
+            f"## Model error (mean absolute error, {err['velocity_unit']}, n = {err['n']} held-out samples)",
+            "",
+            "| axis | linear | " + " | ".join(s.replace("gp_", "GP after ") for s in stages) + " |",
+            "|---|---|" + "---|" * len(stages),
+        ]
         for axis in ("x", "y"):
-            cells = [f"{err[s][axis]:.2f} ({100 * (1 - err[s][axis] / err['linear'][axis]):.0f} %)" for s in stages]
+            cells = [
+                f"{err[s][axis]:.2f} ({100 * (1 - err[s][axis] / err['linear'][axis]):.0f} %)" for s in stages
+            ]
             lines.append(f"| {axis} | {err['linear'][axis]:.2f} | " + " | ".join(cells) + " |")
-        lines += ["", "Percentages: improvement over the linear model.", "", "## Sigma coverage", "",
-                  "| model | within 1 sigma | within 2 sigma |", "|---|---|---|"]  # fmt: skip
+        lines += [
+            "",
+            "Percentages: improvement over the linear model.",
+            "",
+            "## Sigma coverage",
+            "",
+            "| model | within 1 sigma | within 2 sigma |",
+            "|---|---|---|",
+        ]
         for stage, cov in summary["sigma_coverage"].items():
-            lines.append(f"| {stage} | {100 * cov['within_1sigma']:.0f} % | {100 * cov['within_2sigma']:.0f} % |")
+            lines.append(
+                f"| {stage} | {100 * cov['within_1sigma']:.0f} % | {100 * cov['within_2sigma']:.0f} % |"
+            )
         lines.append("")
-    lines += ["## Tracking (2-norm error, um)", "", "| controller | mean | RMS | max | within tolerance | effort (Hz^2 s) |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "## Tracking (2-norm error, um)",
+        "",
+        "| controller | mean | RMS | max | within tolerance | effort (Hz^2 s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for label, m in summary["tracking"].items():
-        lines.append(f"| {label} | {m['mean_error_um']:.2f} | {m['rms_error_um']:.2f} | {m['max_error_um']:.2f} | "
-                     f"{100 * m['fraction_within_tolerance']:.0f} % | {m['control_effort_hz2_s']:.1f} |")  # fmt: skip
+        lines.append(
+            f"| {label} | {m['mean_error_um']:.2f} | {m['rms_error_um']:.2f} | {m['max_error_um']:.2f} | "
+            f"{100 * m['fraction_within_tolerance']:.0f} % | {m['control_effort_hz2_s']:.1f} |"
+        )
     if summary["improvement_vs_naive"]:
         lines += ["", "| controller | mean error vs naive | max error vs naive |", "|---|---|---|"]
         for label, imp in summary["improvement_vs_naive"].items():

@@ -20,16 +20,24 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import DataError
 from ..learning.archive import read_archive, write_archive
 from ..learning.dataset import Dataset
-from ..errors import DataError
 
 FORMAT = "cellbot-run"
 VERSION = 1
 COLUMNS = {
-    "time_s": 1, "position_um": 2, "velocity_um_s": 2, "found": 1, "true_position_um": 2,
-    "frequency_hz": 1, "heading_rad": 1, "amplitude": 1, "reference_um": 2, "recentring": 1,
-}  # fmt: skip
+    "time_s": 1,
+    "position_um": 2,
+    "velocity_um_s": 2,
+    "found": 1,
+    "true_position_um": 2,
+    "frequency_hz": 1,
+    "heading_rad": 1,
+    "amplitude": 1,
+    "reference_um": 2,
+    "recentring": 1,
+}
 OPTIONAL_COLUMNS = {"recentring": 0.0}  # columns added within the version: their value in older logs
 
 
@@ -45,13 +53,17 @@ class RunLog:
     def append(self, obs, command, reference_um=None, *, recentring: bool = False) -> None:
         """One period: the observation it started with, the command then applied, what it aimed at."""
         row = {
-            "time_s": obs.t_s, "position_um": obs.position_um, "velocity_um_s": obs.velocity_um_s,
-            "found": float(obs.found), "true_position_um": obs.true_position_um,
+            "time_s": obs.t_s,
+            "position_um": obs.position_um,
+            "velocity_um_s": obs.velocity_um_s,
+            "found": float(obs.found),
+            "true_position_um": obs.true_position_um,
             "frequency_hz": 0.0 if command.is_field_off else command.frequency_hz,
-            "heading_rad": command.heading_rad, "amplitude": command.amplitude,
+            "heading_rad": command.heading_rad,
+            "amplitude": command.amplitude,
             "reference_um": (math.nan, math.nan) if reference_um is None else reference_um,
             "recentring": float(recentring),
-        }  # fmt: skip
+        }
         for key, value in row.items():
             self._rows[key].append(value)
         if self.path is not None and len(self) % self.checkpoint_every == 0:
@@ -122,8 +134,12 @@ class RunLog:
         time_s, position = self.array("time_s"), self.array("position_um")
         velocity = (position[index + 1] - position[index]) / np.diff(time_s)[index, None]
         return Dataset.from_arrays(
-            time_s[index], position[index], self.array("frequency_hz")[index], self.array("heading_rad")[index],
-            velocity, segment=_segments(index),
+            time_s[index],
+            position[index],
+            self.array("frequency_hz")[index],
+            self.array("heading_rad")[index],
+            velocity,
+            segment=_segments(index),
             metadata={"rig": self.metadata.get("rig", ""), "sources": [self.metadata.get("name", "run")]},
         )
 

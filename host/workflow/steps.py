@@ -25,28 +25,53 @@ TOLERANCE_UM = 10.0
 MIN_TRAINING_COVERAGE = 0.9  # below this share of periods with the cellbot seen, collect_circular warns
 log_warning = logging.getLogger(__name__).warning
 
-__all__ = ["collect_circular", "run_log_of", "fit_model", "track", "metrics_of", "goto_outcome", "iterate",
-           "PathSpec", "TOLERANCE_UM"]
+__all__ = [
+    "collect_circular",
+    "run_log_of",
+    "fit_model",
+    "track",
+    "metrics_of",
+    "goto_outcome",
+    "iterate",
+    "PathSpec",
+    "TOLERANCE_UM",
+]
 
 
-def collect_circular(executor: Executor, out: Path, *, sweeps: int = 3, steps_per_sweep: int = 160,
-                     recentring: RecentringSettings | None = None,
-                     on_period: Progress | None = None) -> tuple[RunLog, Dataset]:  # fmt: skip
+def collect_circular(
+    executor: Executor,
+    out: Path,
+    *,
+    sweeps: int = 3,
+    steps_per_sweep: int = 160,
+    recentring: RecentringSettings | None = None,
+    on_period: Progress | None = None,
+) -> tuple[RunLog, Dataset]:
     """Circular training: the run log (checkpointed, `out` with .run.npz) and the dataset (`out`)."""
-    spec = JobSpec("circular", str(run_log_of(out)), sweeps=sweeps,
-                   steps_per_sweep=steps_per_sweep, name=out.stem,
-                   recentring=recentring or RecentringSettings())  # fmt: skip
+    spec = JobSpec(
+        "circular",
+        str(run_log_of(out)),
+        sweeps=sweeps,
+        steps_per_sweep=steps_per_sweep,
+        name=out.stem,
+        recentring=recentring or RecentringSettings(),
+    )
     log = executor.run(spec, on_period)
     dataset = log.to_dataset()
     dataset.save(out)
     kept = len(dataset) / max(len(log), 1)
     if kept < MIN_TRAINING_COVERAGE:
         top = float(dataset.frequency_hz.max()) if len(dataset) else 0.0
-        reach = ("" if top >= log.array("frequency_hz").max() - 1e-9 else
-                 f"; the data covers up to {top:g} Hz and the model extrapolates above that: re-centre the "
-                 "cellbot or shorten the run")
-        log_warning(f"circular training kept only {100 * kept:.0f} % of its periods (the cellbot was not seen in "
-                    f"the others: frames dropped, or carried out of view){reach}")  # fmt: skip
+        reach = (
+            ""
+            if top >= log.array("frequency_hz").max() - 1e-9
+            else f"; the data covers up to {top:g} Hz and the model extrapolates above that: re-centre the "
+            "cellbot or shorten the run"
+        )
+        log_warning(
+            f"circular training kept only {100 * kept:.0f} % of its periods (the cellbot was not seen in "
+            f"the others: frames dropped, or carried out of view){reach}"
+        )
     return log, dataset
 
 
@@ -62,15 +87,26 @@ def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) 
     merged = datasets[0]
     for more in datasets[1:]:
         merged = merged.merge(more)
-    return CellbotModel.fit(merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz,
-                            fallback_lag_s=rig.control.fallback_lag_s)
+    return CellbotModel.fit(
+        merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz, fallback_lag_s=rig.control.fallback_lag_s
+    )
 
 
-def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: Path, *, online: bool = False,
-          on_period: Progress | None = None) -> tuple[RunLog, TrackingMetrics]:  # fmt: skip
+def track(
+    executor: Executor,
+    model_path: Path,
+    mode: str,
+    path: PathSpec,
+    out: Path,
+    *,
+    online: bool = False,
+    on_period: Progress | None = None,
+) -> tuple[RunLog, TrackingMetrics]:
     """Track `path` with the MPC in `mode` ("none": the naive MPC on the model's linear calibration);
     `online` learns the GP during the run and leaves the updated model beside the run log."""
-    spec = JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=path, name=out.stem)
+    spec = JobSpec(
+        "track", str(out), model_path=str(model_path), mode=mode, online=online, path=path, name=out.stem
+    )
     log = executor.run(spec, on_period)
     return log, metrics_of(log)
 
@@ -78,8 +114,14 @@ def track(executor: Executor, model_path: Path, mode: str, path: PathSpec, out: 
 def metrics_of(log: RunLog, *, truth: bool = False) -> TrackingMetrics:
     """Tracking metrics of a run (measured positions; `truth` uses the simulator's ground truth)."""
     positions = log.array("true_position_um" if truth else "position_um")
-    return tracking_metrics(positions, log.array("reference_um"), log.control_u, log.metadata["dt_s"], TOLERANCE_UM,
-                            log.metadata.get("speed_um_s"))
+    return tracking_metrics(
+        positions,
+        log.array("reference_um"),
+        log.control_u,
+        log.metadata["dt_s"],
+        TOLERANCE_UM,
+        log.metadata.get("speed_um_s"),
+    )
 
 
 def goto_outcome(log: RunLog, workspace, goal_um, tolerance_um: float = 5.0) -> dict:
@@ -89,10 +131,12 @@ def goto_outcome(log: RunLog, workspace, goal_um, tolerance_um: float = 5.0) -> 
     positions, times = log.array("position_um")[seen], log.array("time_s")[seen]
     distance = np.hypot(*(positions - np.asarray(goal_um, dtype=float)).T)
     reached = np.flatnonzero(distance <= tolerance_um)
-    outcome = {"reached_goal": bool(len(reached)),
-               "time_to_goal_s": float(times[reached[0]] - log.array("time_s")[0]) if len(reached) else None,
-               "final_distance_um": float(distance[-1]) if len(distance) else None,
-               "min_clearance_um": _min_clearance(workspace, positions)}
+    outcome = {
+        "reached_goal": bool(len(reached)),
+        "time_to_goal_s": float(times[reached[0]] - log.array("time_s")[0]) if len(reached) else None,
+        "final_distance_um": float(distance[-1]) if len(distance) else None,
+        "min_clearance_um": _min_clearance(workspace, positions),
+    }
     truth = log.array("true_position_um")
     if np.isfinite(truth).all():
         outcome["min_true_clearance_um"] = _min_clearance(workspace, truth)

@@ -12,7 +12,9 @@ from cellbot.sim.physics.rotation import rolling_heading_and_rate, rotation_per_
 from cellbot.sim.scenario import Scenario
 
 PHYSICS_STREAM = 0  # random stream of the physics under the scenario seed (the camera uses another)
-CONTACT_RELEASE_UM = 0.5  # a new contact is counted only after the cellbot was this far clear of every obstacle
+CONTACT_RELEASE_UM = (
+    0.5  # a new contact is counted only after the cellbot was this far clear of every obstacle
+)
 
 
 class CellbotPhysics:
@@ -60,8 +62,9 @@ class CellbotPhysics:
         self._field.push(t_s, duties)
         span = t_end_s - self.time_s
         if not span >= 0:
-            raise ValueError(f"advance to {t_end_s} s is before the physics time {self.time_s} s; time only moves "
-                             "forward")
+            raise ValueError(
+                f"advance to {t_end_s} s is before the physics time {self.time_s} s; time only moves forward"
+            )
         if span == 0:
             return
         p = self.params
@@ -78,7 +81,9 @@ class CellbotPhysics:
         velocity = self.motion.velocity(state[:, 1], state[:, 2], state[:, 3])
         step = velocity * durations[:, None]
         if p.diffusion_um2_s > 0:
-            step += self._rng.standard_normal(step.shape) * np.sqrt(2.0 * p.diffusion_um2_s * durations)[:, None]
+            step += (
+                self._rng.standard_normal(step.shape) * np.sqrt(2.0 * p.diffusion_um2_s * durations)[:, None]
+            )
         self.position_um = self._moved(step)
         self.true_velocity_um_s = velocity[-1]
         self.time_s = float(t_end_s)

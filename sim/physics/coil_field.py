@@ -40,8 +40,10 @@ class CoilField:
         t_s = np.asarray(t_s, dtype=float).reshape(-1)
         duties = np.asarray(duties, dtype=float)
         if duties.shape != (len(t_s), COIL_COUNT):
-            raise ValueError(f"duties have shape {duties.shape}; give ({len(t_s)}, 6) for {len(t_s)} sample times "
-                             "(coils +X -X +Y -Y +Z -Z)")
+            raise ValueError(
+                f"duties have shape {duties.shape}; give ({len(t_s)}, 6) for {len(t_s)} sample times "
+                "(coils +X -X +Y -Y +Z -Z)"
+            )
         if len(t_s) == 0:
             return
         if not (np.isfinite(t_s).all() and np.isfinite(duties).all()):
@@ -61,7 +63,9 @@ class CoilField:
         commanded = duties[held] @ self._duty_to_field
         if self.time_constant_s > 0:
             decay = np.exp(-step_s / self.time_constant_s)
-            field, _ = lfilter([1.0 - decay], [1.0, -decay], commanded, axis=0, zi=decay * self.field[None, :])
+            field, _ = lfilter(
+                [1.0 - decay], [1.0, -decay], commanded, axis=0, zi=decay * self.field[None, :]
+            )
         else:
             field = commanded
         used = held[-1]

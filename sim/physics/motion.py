@@ -34,7 +34,9 @@ class RollingMotion:
         f = np.asarray(frequency_hz, dtype=float)
         cutoff = p.stepout_hz_at_full_field * np.asarray(field_magnitude, dtype=float)
         excess = np.sqrt(np.maximum(f * f - cutoff * cutoff, 0.0))
-        slipping = cutoff * cutoff / np.where(f + excess > 0, f + excess, 1.0)  # f - excess, without cancellation
+        slipping = (
+            cutoff * cutoff / np.where(f + excess > 0, f + excess, 1.0)
+        )  # f - excess, without cancellation
         rate = np.where(f <= cutoff, f, slipping)
         return np.where(f < p.adhesion_below_hz, 0.0, rate)
 
@@ -48,7 +50,8 @@ class RollingMotion:
         rolling = (p.rolling_um_per_cycle * rate * gain)[..., None] * direction * self.axis_gain
         bias_angle = p.heading_bias_harmonic * heading + p.heading_bias_phase_rad
         bias = (p.heading_bias_um_per_cycle * rate)[..., None] * np.stack(
-            [np.cos(bias_angle), np.sin(bias_angle)], axis=-1)
+            [np.cos(bias_angle), np.sin(bias_angle)], axis=-1
+        )
         return rolling + bias + self.flow_um_s
 
     def commanded_velocity(self, heading_rad, frequency_hz, amplitude=1.0, field_chirality: int = 1):

@@ -17,9 +17,15 @@ def rolling_field(t_s, frequency_hz: float, heading_rad: float, amplitude: float
     """B (k, 3) of the rolling field at times `t_s`."""
     phase = 2.0 * np.pi * frequency_hz * np.asarray(t_s, dtype=float)
     roll = chirality * amplitude * np.sin(phase)
-    return np.stack([roll * np.cos(heading_rad), roll * np.sin(heading_rad), amplitude * np.cos(phase)], axis=1)
+    return np.stack(
+        [roll * np.cos(heading_rad), roll * np.sin(heading_rad), amplitude * np.cos(phase)], axis=1
+    )
 
 
-def reference_duties(t_s, frequency_hz: float, heading_rad: float, amplitude: float = 1.0, chirality: int = 1):
+def reference_duties(
+    t_s, frequency_hz: float, heading_rad: float, amplitude: float = 1.0, chirality: int = 1
+):
     """Duties (k, 6), coils +X -X +Y -Y +Z -Z, that drive the rolling field with default wiring."""
-    return rolling_field(t_s, frequency_hz, heading_rad, amplitude, chirality)[:, COIL_AXIS] * DEFAULT_COIL_SIGN
+    return (
+        rolling_field(t_s, frequency_hz, heading_rad, amplitude, chirality)[:, COIL_AXIS] * DEFAULT_COIL_SIGN
+    )

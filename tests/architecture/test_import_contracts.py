@@ -46,18 +46,30 @@ def _lines(value: str) -> list[str]:
 
 def test_every_dependency_contract_is_kept(tmp_path):
     staged = stage_package(tmp_path)
-    result = subprocess.run([sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command; "
-                             "sys.exit(lint_imports_command())", "--no-cache"],
-                            cwd=staged, env={"PYTHONPATH": str(staged), "PATH": "/usr/bin:/bin"},
-                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())",
+            "--no-cache",
+        ],
+        cwd=staged,
+        env={"PYTHONPATH": str(staged), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stdout + result.stderr
 
 
 def test_every_top_level_module_is_covered_by_the_protocol_contract():
     """A new module of cellbot must be named in the contracts, so nobody's code escapes them."""
     forbidden = set(_lines(_contracts()["importlinter:contract:protocol-standalone"]["forbidden_modules"]))
-    top_level = {f"cellbot.{p.stem}" for p in (ROOT / "host").iterdir()
-                 if (p.suffix == ".py" and p.stem != "__init__") or (p.is_dir() and (p / "__init__.py").exists())}  # fmt: skip
+    top_level = {
+        f"cellbot.{p.stem}"
+        for p in (ROOT / "host").iterdir()
+        if (p.suffix == ".py" and p.stem != "__init__") or (p.is_dir() and (p / "__init__.py").exists())
+    }
     top_level |= {"cellbot.sim"}
     assert top_level - forbidden == set(), "name these modules in .importlinter's contracts"
 

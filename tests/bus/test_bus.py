@@ -11,8 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import BusMessageError, Detection, FieldCommand, Frame, FirmwareStatus
 from cellbot.bus import zenoh_bus
+from cellbot.bus.messages import BusMessageError, Detection, FieldCommand, FirmwareStatus, Frame
 from cellbot.bus.zenoh_bus import Bus, BusConfig, SharedMemoryPool
 
 
@@ -147,8 +147,10 @@ def test_a_full_frame_reaches_another_client_through_the_router_in_shared_memory
     pix = np.random.default_rng(0).integers(0, 256, (512, 640), dtype=np.uint8)
     with Bus(config, "router", as_router=True), Bus(config, "camera") as a, Bus(config, "vision") as b:
         samples = []
-        sub = b.session.declare_subscriber(b.key(Frame.TOPIC), lambda s: samples.append(
-            (s.payload.as_shm() is not None, Frame.decode(s.payload.to_bytes()))))  # fmt: skip
+        sub = b.session.declare_subscriber(
+            b.key(Frame.TOPIC),
+            lambda s: samples.append((s.payload.as_shm() is not None, Frame.decode(s.payload.to_bytes()))),
+        )
         pub = a.publisher(Frame)
         deadline = time.monotonic() + 10
         while not samples and time.monotonic() < deadline:

@@ -8,8 +8,16 @@ import numpy as np
 class AffineModel:
     """Stage velocity = gain_matrix u + (slope u + offset); records the controls it was asked about."""
 
-    def __init__(self, gain_matrix, slope=np.zeros((2, 2)), offset=np.zeros(2), *, rig="testrig",
-                 velocity_unit="um/s", f_max_hz=5.0):
+    def __init__(
+        self,
+        gain_matrix,
+        slope=((0.0, 0.0), (0.0, 0.0)),
+        offset=(0.0, 0.0),
+        *,
+        rig="testrig",
+        velocity_unit="um/s",
+        f_max_hz=5.0,
+    ):
         self.gain_matrix = np.asarray(gain_matrix, dtype=float)
         self.slope = np.asarray(slope, dtype=float)
         self.offset = np.asarray(offset, dtype=float)
@@ -37,8 +45,17 @@ class HeadingBiasModel:
     twice as fast as the heading h, plus a flow. With b about half the rolling gain the velocity map
     is not convex in u: in some directions no steady command is fast (the strong_flow scenario)."""
 
-    def __init__(self, gain_matrix, bias_um_per_cycle, phase_rad, flow_um_s, *, rig="testrig",
-                 velocity_unit="um/s", f_max_hz=5.0):
+    def __init__(
+        self,
+        gain_matrix,
+        bias_um_per_cycle,
+        phase_rad,
+        flow_um_s,
+        *,
+        rig="testrig",
+        velocity_unit="um/s",
+        f_max_hz=5.0,
+    ):
         self.gain_matrix = np.asarray(gain_matrix, dtype=float)
         self.bias = bias_um_per_cycle
         self.phase_rad = phase_rad
@@ -50,7 +67,9 @@ class HeadingBiasModel:
     def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u = np.asarray(u, dtype=float)
         angle = 2 * np.arctan2(u[:, 1], u[:, 0]) + self.phase_rad
-        bias = self.bias * np.hypot(u[:, 0], u[:, 1])[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        bias = (
+            self.bias * np.hypot(u[:, 0], u[:, 1])[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        )
         return bias + self.flow, np.full(u.shape, 0.1)
 
     def velocity(self, u: np.ndarray) -> np.ndarray:
@@ -63,5 +82,9 @@ def _rotation(angle_rad: float) -> np.ndarray:
 
 # sim/scenarios/strong_flow.toml's physics at 3 Hz: a0 = 5.2 um/cycle, axis gains 1.1 / 0.9, motion
 # 95 degrees from the command, bias 2.8 um/cycle at phase 2 rad, flow (-6, 3.5) um/s.
-STRONG_FLOW_LIKE = dict(gain_matrix=5.2 * np.diag([1.1, 0.9]) @ _rotation(np.radians(95.0)),
-                        bias_um_per_cycle=2.8, phase_rad=2.0, flow_um_s=(-6.0, 3.5))
+STRONG_FLOW_LIKE = dict(
+    gain_matrix=5.2 * np.diag([1.1, 0.9]) @ _rotation(np.radians(95.0)),
+    bias_um_per_cycle=2.8,
+    phase_rad=2.0,
+    flow_um_s=(-6.0, 3.5),
+)

@@ -32,7 +32,7 @@ def solve_reference(p0, refs, gains, offsets, dt_s, q, r, gamma, face_normals_al
     path_map = np.array(columns).T
     weight = np.zeros((2 * n, 2 * n))
     for t in range(n):
-        weight[2 * t:2 * t + 2, 2 * t:2 * t + 2] = gamma**t * q
+        weight[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = gamma**t * q
     control_weight = np.kron(np.eye(n), r)
     error0 = base - refs.ravel()
     hessian = path_map.T @ weight @ path_map + control_weight
@@ -48,8 +48,14 @@ def solve_reference(p0, refs, gains, offsets, dt_s, q, r, gamma, face_normals_al
 
     faces = np.kron(np.eye(n), face_normals_all)
     constraint = {"type": "ineq", "fun": lambda x: face_distance - faces @ x, "jac": lambda x: -faces}
-    result = minimize(cost, np.zeros(2 * n), jac=jac, constraints=[constraint], method="SLSQP",
-                      options={"ftol": 1e-12, "maxiter": 1000})
+    result = minimize(
+        cost,
+        np.zeros(2 * n),
+        jac=jac,
+        constraints=[constraint],
+        method="SLSQP",
+        options={"ftol": 1e-12, "maxiter": 1000},
+    )
     assert result.success, result.message
     return _polished(result.x, hessian, gradient0, faces, face_distance).reshape(n, 2)
 
@@ -62,7 +68,7 @@ def _polished(x, hessian, gradient, faces, face_distance):
     kkt = np.block([[hessian, active.T], [active, np.zeros((k, k))]])
     rhs = np.concatenate([-gradient, np.full(k, face_distance)])
     solution = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-    polished, multipliers = solution[: len(x)], solution[len(x):]
+    polished, multipliers = solution[: len(x)], solution[len(x) :]
     feasible = np.all(faces @ polished <= face_distance + 1e-9)
     assert feasible and np.all(multipliers >= -1e-9), "active set from SLSQP is not optimal"
     return polished

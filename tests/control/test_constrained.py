@@ -14,19 +14,30 @@ from .fake_model import LAB_LIKE_GAIN, AffineModel
 CONFIG = MpcConfig(rig="testrig", dead_time_periods=0)
 MODEL = AffineModel(LAB_LIKE_GAIN, offset=[0.5, -0.3])  # std 0.1 um/s everywhere
 
-circles = st.lists(st.builds(KeepOutCircle, st.tuples(st.floats(-60, 60), st.floats(-60, 60)), st.floats(2, 25)),
-                   min_size=1, max_size=6)
+circles = st.lists(
+    st.builds(KeepOutCircle, st.tuples(st.floats(-60, 60), st.floats(-60, 60)), st.floats(2, 25)),
+    min_size=1,
+    max_size=6,
+)
 squares = st.lists(st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(2, 15)), max_size=2)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-@given(circles, squares, st.tuples(st.floats(-70, 70), st.floats(-70, 70)),
-       st.tuples(st.floats(-120, 120), st.floats(-120, 120)), st.floats(0.5, 0.999), st.integers(1, 4))
+@given(
+    circles,
+    squares,
+    st.tuples(st.floats(-70, 70), st.floats(-70, 70)),
+    st.tuples(st.floats(-120, 120), st.floats(-120, 120)),
+    st.floats(0.5, 0.999),
+    st.integers(1, 4),
+)
 def test_no_plan_crosses_a_tightened_constraint(zones, boxes, start, goal, probability, steps):
-    polygons = tuple(KeepOutPolygon(((x - h, y - h), (x + h, y - h), (x + h, y + h), (x - h, y + h)))
-                     for x, y, h in boxes)
-    workspace = Workspace((-100.0, -100.0, 100.0, 100.0), tuple(zones), polygons, robot_radius_um=3.0,
-                          probability=probability)
+    polygons = tuple(
+        KeepOutPolygon(((x - h, y - h), (x + h, y - h), (x + h, y + h), (x - h, y + h))) for x, y, h in boxes
+    )
+    workspace = Workspace(
+        (-100.0, -100.0, 100.0, 100.0), tuple(zones), polygons, robot_radius_um=3.0, probability=probability
+    )
     controller = ConstrainedController(CONFIG, MODEL, workspace)
     p = np.array(start)
     references = np.linspace(p, goal, CONFIG.horizon + 1)[1:]  # straight at the goal, through anything
@@ -57,15 +68,21 @@ def test_an_obstacle_on_the_way_is_passed_and_an_unreachable_goal_turns_the_fiel
     # inside a keep-out zone already: nothing can keep the constraint, so the field goes off, with why
     trapped = ConstrainedController(CONFIG, MODEL, workspace)
     result = trapped.step(np.array([38.0, 0.0]), np.repeat(goal[None], CONFIG.horizon, axis=0))
-    assert result.command.is_field_off and "infeasible" in result.reason and "95 % probability" in result.reason
+    assert (
+        result.command.is_field_off and "infeasible" in result.reason and "95 % probability" in result.reason
+    )
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"probability": 1.0}, "probability"), ({"robot_radius_um": -1.0}, "robot_radius_um"),
-    ({"bounds_um": (0.0, 0.0, 1.0, 1.0), "robot_radius_um": 2.0}, "room for the cellbot"),
-    ({"circles": (KeepOutCircle((0.0, 0.0), -2.0),)}, "positive radius"),
-    ({"polygons": (KeepOutPolygon(((0, 0), (2, 0), (1, 1), (2, 2), (0, 2))),)}, "not convex"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"probability": 1.0}, "probability"),
+        ({"robot_radius_um": -1.0}, "robot_radius_um"),
+        ({"bounds_um": (0.0, 0.0, 1.0, 1.0), "robot_radius_um": 2.0}, "room for the cellbot"),
+        ({"circles": (KeepOutCircle((0.0, 0.0), -2.0),)}, "positive radius"),
+        ({"polygons": (KeepOutPolygon(((0, 0), (2, 0), (1, 1), (2, 2), (0, 2))),)}, "not convex"),
+    ],
+)
 def test_bad_workspaces_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Workspace(**kwargs)

@@ -32,8 +32,9 @@ def _run(controller, path, contouring: bool, seed: int = 3):
         u = result.command.control
         controls.append(u)
         p = p + dt * MODEL.velocity(u) + rng.normal(scale=math.sqrt(2 * 0.05 * dt), size=2)
-    return tracking_metrics(np.array(positions), np.array(references), np.array(controls), dt, 10.0,
-                            path.speed_um_s)
+    return tracking_metrics(
+        np.array(positions), np.array(references), np.array(controls), dt, 10.0, path.speed_um_s
+    )
 
 
 def _slowest_top_speed(shape):

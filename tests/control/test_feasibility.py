@@ -17,7 +17,10 @@ def test_linear_model_tops_out_on_its_velocity_ellipse():
     diagonal = 1 / np.sqrt(0.5 / 20**2 + 0.5 / 10**2)
     # the disk grid is a 72-gon: it loses at most 1 - cos(pi / 72) of the ellipse
     assert along == pytest.approx([20.0, 10.0, 20.0, diagonal], rel=1e-3)
-    assert speeds.slowest_um_s == pytest.approx(10.0, rel=1e-3) and speeds.slowest_direction_deg in (90.0, 270.0)
+    assert speeds.slowest_um_s == pytest.approx(10.0, rel=1e-3) and speeds.slowest_direction_deg in (
+        90.0,
+        270.0,
+    )
 
 
 def test_drift_adds_downstream_and_subtracts_upstream():
@@ -58,7 +61,9 @@ def test_check_path_says_where_direction_and_speeds():
     problem = check_path(line((0, 0), (0, 80), 12.0).points_um, 12.0, speeds)
     assert problem.direction_deg == pytest.approx(90.0) and problem.needed_um_s == 12.0
     assert problem.available_um_s == pytest.approx(10.0, rel=1e-3)
-    assert (problem.start_arc_um, problem.end_arc_um, problem.fraction_of_path) == pytest.approx((0.0, 80.0, 1.0))
+    assert (problem.start_arc_um, problem.end_arc_um, problem.fraction_of_path) == pytest.approx(
+        (0.0, 80.0, 1.0)
+    )
     assert "12.0 um/s along 90 deg from 0 to 80 um" in problem.message()
 
 

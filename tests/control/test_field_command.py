@@ -14,8 +14,9 @@ def test_control_round_trip(heading):
     assert command.frequency_hz == pytest.approx(3.0) and command.heading_rad == pytest.approx(heading)
     np.testing.assert_allclose(command.control, u, atol=1e-12)
     message = protocol.decode_frame(protocol.encode(command.to_message(), seq=5)[1:-1]).message
-    assert message == protocol.SetRolling(frequency_hz=pytest.approx(3.0), heading_rad=pytest.approx(heading),
-                                          amplitude=pytest.approx(0.8))
+    assert message == protocol.SetRolling(
+        frequency_hz=pytest.approx(3.0), heading_rad=pytest.approx(heading), amplitude=pytest.approx(0.8)
+    )
 
 
 def test_zero_frequency_still_holds_a_field_but_field_off_does_not():

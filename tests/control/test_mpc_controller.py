@@ -21,8 +21,18 @@ def _controller(mode, formulation="condensed", **model_kwargs):
 
 
 def _expected(p0, gains, velocity, refs):
-    return solve_reference(p0, refs, gains, 0.1 * velocity, 0.1, np.eye(2), 0.01 * np.eye(2), 0.85,
-                           all_face_normals(16), 5.0 * np.cos(np.pi / 16))
+    return solve_reference(
+        p0,
+        refs,
+        gains,
+        0.1 * velocity,
+        0.1,
+        np.eye(2),
+        0.01 * np.eye(2),
+        0.85,
+        all_face_normals(16),
+        5.0 * np.cos(np.pi / 16),
+    )
 
 
 @pytest.mark.parametrize("formulation", ["condensed", "sparse"])

@@ -24,14 +24,18 @@ def _case(seed, horizon, scale_um):
 
 
 @pytest.mark.parametrize("qp_class", FORMULATIONS)
-@pytest.mark.parametrize("seed, horizon, scale_um", [(0, 4, 2.0), (1, 4, 200.0), (2, 7, 30.0), (3, 1, 50.0), (6, 4, 500.0), (7, 12, 100.0)])
+@pytest.mark.parametrize(
+    "seed, horizon, scale_um",
+    [(0, 4, 2.0), (1, 4, 200.0), (2, 7, 30.0), (3, 1, 50.0), (6, 4, 500.0), (7, 12, 100.0)],
+)
 def test_matches_independent_solver(qp_class, seed, horizon, scale_um):
     gains, p0, refs, offsets = _case(seed, horizon, scale_um)
     disk = FrequencyDisk(5.0, 16)
     qp = qp_class(gains, 0.1, Q_COUPLED, R, 0.85, disk)
     solution = qp.solve(p0, offsets, refs)
-    expected = solve_reference(p0, refs, gains, offsets, 0.1, Q_COUPLED, R, 0.85, all_face_normals(16),
-                               disk.face_distance_hz)
+    expected = solve_reference(
+        p0, refs, gains, offsets, 0.1, Q_COUPLED, R, 0.85, all_face_normals(16), disk.face_distance_hz
+    )
     assert solution.solved
     np.testing.assert_allclose(solution.controls, expected, atol=1e-6)
 
@@ -43,7 +47,10 @@ def test_cases_cover_both_active_and_inactive_limits():
         gains, p0, refs, offsets = _case(seed, horizon, scale)
         qp = CondensedTrackingQP(gains, 0.1, Q_COUPLED, R, 0.85, FrequencyDisk(5.0, 16))
         norms.append(np.hypot(*qp.solve(p0, offsets, refs).controls.T).max())
-    assert norms[0] < 0.9 * 5.0 * np.cos(np.pi / 16) and 5.0 * np.cos(np.pi / 16) - 1e-6 <= norms[1] <= 5.0 + 1e-9
+    assert (
+        norms[0] < 0.9 * 5.0 * np.cos(np.pi / 16)
+        and 5.0 * np.cos(np.pi / 16) - 1e-6 <= norms[1] <= 5.0 + 1e-9
+    )
 
 
 @pytest.mark.parametrize("qp_class", FORMULATIONS)
@@ -63,13 +70,16 @@ def test_set_gains_swaps_the_dynamics(qp_class):
     qp.solve(p0, offsets, refs)
     qp.set_gains(gains)
     fresh = qp_class(gains, 0.1, Q_COUPLED, R, 0.85, FrequencyDisk(5.0, 16))
-    np.testing.assert_allclose(qp.solve(p0, offsets, refs).controls, fresh.solve(p0, offsets, refs).controls, atol=1e-7)
+    np.testing.assert_allclose(
+        qp.solve(p0, offsets, refs).controls, fresh.solve(p0, offsets, refs).controls, atol=1e-7
+    )
 
 
 def test_diagonal_target_is_limited_by_the_disk_not_a_box():
     """A box would allow |u| = sqrt(2) f_max towards a far diagonal target; the disk does not."""
-    qp = CondensedTrackingQP(np.repeat(10 * np.eye(2)[None], 4, axis=0), 0.1, np.eye(2), R, 0.85,
-                             FrequencyDisk(5.0, 16))
+    qp = CondensedTrackingQP(
+        np.repeat(10 * np.eye(2)[None], 4, axis=0), 0.1, np.eye(2), R, 0.85, FrequencyDisk(5.0, 16)
+    )
     controls = qp.solve(np.zeros(2), np.zeros((4, 2)), np.full((4, 2), 1e4)).controls
     norms = np.hypot(*controls.T)
     assert np.all(norms <= 5.0 + 1e-9) and np.all(norms >= 0.97 * 5.0)
@@ -80,8 +90,9 @@ def test_polygon_is_inscribed_in_the_disk():
     disk = FrequencyDisk(3.0, 12)
     angles = np.linspace(0, 2 * np.pi, 3601)
     on_circle = 3.0 * np.column_stack([np.cos(angles), np.sin(angles)])
-    vertices = 3.0 * np.column_stack([np.cos(np.pi * (2 * np.arange(12) + 1) / 12),
-                                      np.sin(np.pi * (2 * np.arange(12) + 1) / 12)])
+    vertices = 3.0 * np.column_stack(
+        [np.cos(np.pi * (2 * np.arange(12) + 1) / 12), np.sin(np.pi * (2 * np.arange(12) + 1) / 12)]
+    )
     assert np.all(disk.contains(vertices, slack_hz=1e-12))
     assert np.all(disk.contains(on_circle * np.cos(np.pi / 12), slack_hz=1e-12))
     assert not np.any(disk.contains(on_circle * 1.0001))

@@ -18,7 +18,9 @@ REFS = np.array([[30.0, 10.0], [34.0, 12.0], [38.0, 14.0], [42.0, 16.0]])
 
 
 def _controller(mode="gp_constant", **config):
-    return MpcController(MpcConfig(rig="testrig", mode=mode, **config), AffineModel(LAB_LIKE_GAIN, offset=[1.0, 2.0]))
+    return MpcController(
+        MpcConfig(rig="testrig", mode=mode, **config), AffineModel(LAB_LIKE_GAIN, offset=[1.0, 2.0])
+    )
 
 
 def _assert_field_off(result, reason_part):
@@ -27,21 +29,27 @@ def _assert_field_off(result, reason_part):
     assert isinstance(result.command.to_message(), protocol.Stop)
 
 
-@pytest.mark.parametrize("position, reason", [
-    (np.array([np.nan, 0.0]), "not finite"),
-    (np.array([np.inf, 0.0]), "not finite"),
-    (np.zeros(3), "shape"),
-    ("here", "internal error"),
-])
+@pytest.mark.parametrize(
+    "position, reason",
+    [
+        (np.array([np.nan, 0.0]), "not finite"),
+        (np.array([np.inf, 0.0]), "not finite"),
+        (np.zeros(3), "shape"),
+        ("here", "internal error"),
+    ],
+)
 def test_bad_position_gives_field_off(position, reason):
     _assert_field_off(_controller().step(position, REFS), reason)
 
 
-@pytest.mark.parametrize("reference, reason", [
-    (REFS[:1], "1 point(s), the horizon needs 4"),
-    (np.vstack([REFS[:3], [[np.nan, 1.0]]]), "non-finite"),
-    (REFS.ravel(), "shape"),
-])
+@pytest.mark.parametrize(
+    "reference, reason",
+    [
+        (REFS[:1], "1 point(s), the horizon needs 4"),
+        (np.vstack([REFS[:3], [[np.nan, 1.0]]]), "non-finite"),
+        (REFS.ravel(), "shape"),
+    ],
+)
 def test_bad_reference_gives_field_off(reference, reason):
     _assert_field_off(_controller().step(np.zeros(2), reference), reason)
 
@@ -51,7 +59,10 @@ def test_huge_but_finite_input_is_not_called_non_finite():
     """The finite checks take a fast path through a float sum; a sum that overflows must fall back to
     the exact check, not refuse a finite input as lost track (the solver may still fail on it)."""
     huge = np.full(2, 1e308)
-    for result in (_controller().step(huge, REFS), _controller().step(np.zeros(2), np.vstack([REFS[:2], [huge, huge]]))):
+    for result in (
+        _controller().step(huge, REFS),
+        _controller().step(np.zeros(2), np.vstack([REFS[:2], [huge, huge]])),
+    ):
         assert "finite" not in (result.reason or "")
 
 
@@ -72,11 +83,14 @@ def test_field_off_is_logged_once_per_reason(caplog):
     assert len(caplog.records) == 1 and "not finite" in caplog.records[0].getMessage()
 
 
-@pytest.mark.parametrize("model_kwargs, reason", [
-    ({"rig": "other"}, "rig 'other'"),
-    ({"velocity_unit": "px/s"}, "'px/s'"),
-    ({"f_max_hz": float("nan")}, "f_max_hz"),
-])
+@pytest.mark.parametrize(
+    "model_kwargs, reason",
+    [
+        ({"rig": "other"}, "rig 'other'"),
+        ({"velocity_unit": "px/s"}, "'px/s'"),
+        ({"f_max_hz": float("nan")}, "f_max_hz"),
+    ],
+)
 def test_unusable_model_is_refused_at_construction(model_kwargs, reason):
     with pytest.raises(ValueError, match=reason):
         MpcController(MpcConfig(rig="testrig"), AffineModel(LAB_LIKE_GAIN, **model_kwargs))
@@ -118,7 +132,9 @@ class _BrokenModel(AffineModel):
 
 
 @pytest.mark.parametrize("mode", ["gp_constant", "gp_along_horizon"])
-@pytest.mark.parametrize("failure, reason", [("nan", "not finite"), ("shape", "shape"), ("raise", "GP exploded")])
+@pytest.mark.parametrize(
+    "failure, reason", [("nan", "not finite"), ("shape", "shape"), ("raise", "GP exploded")]
+)
 def test_model_failure_gives_field_off(mode, failure, reason):
     controller = MpcController(MpcConfig(rig="testrig", mode=mode), _BrokenModel(failure))
     _assert_field_off(controller.step(np.zeros(2), REFS), reason)
@@ -131,27 +147,30 @@ def test_solver_failure_gives_field_off():
     _assert_field_off(result, piqp.PIQP_MAX_ITER_REACHED.name)
 
 
-@pytest.mark.parametrize("config, key", [
-    ({"horizon": 0}, "horizon"),
-    ({"horizon": 2.5}, "horizon"),
-    ({"dt_s": 0.0}, "dt_s"),
-    ({"dt_s": float("nan")}, "dt_s"),
-    ({"gamma": 1.5}, "gamma"),
-    ({"q": [[1.0, 0.0], [0.0, -1.0]]}, "not positive semidefinite"),
-    ({"q": [[1.0, 2.0], [0.0, 1.0]]}, "not symmetric"),
-    ({"r": [1.0, 2.0, 3.0]}, "r has shape"),
-    ({"r": "big"}, "r = 'big'"),
-    ({"mode": "gp"}, "mode"),
-    ({"disk_sides": 6}, "disk_sides"),
-    ({"formulation": "dense"}, "formulation"),
-    ({"f_max_hz": -1.0}, "f_max_hz"),
-    ({"amplitude": 0.0}, "amplitude"),
-    ({"sequential_iterations": 0}, "sequential_iterations"),
-    ({"linearisation_starts": -1}, "linearisation_starts"),
-    ({"linearisation_starts": 2.0}, "linearisation_starts"),
-    ({"dead_time_periods": 4}, "dead_time_periods"),
-    ({"dead_time_periods": -1}, "dead_time_periods"),
-])
+@pytest.mark.parametrize(
+    "config, key",
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"horizon": 2.5}, "horizon"),
+        ({"dt_s": 0.0}, "dt_s"),
+        ({"dt_s": float("nan")}, "dt_s"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"q": [[1.0, 0.0], [0.0, -1.0]]}, "not positive semidefinite"),
+        ({"q": [[1.0, 2.0], [0.0, 1.0]]}, "not symmetric"),
+        ({"r": [1.0, 2.0, 3.0]}, "r has shape"),
+        ({"r": "big"}, "r = 'big'"),
+        ({"mode": "gp"}, "mode"),
+        ({"disk_sides": 6}, "disk_sides"),
+        ({"formulation": "dense"}, "formulation"),
+        ({"f_max_hz": -1.0}, "f_max_hz"),
+        ({"amplitude": 0.0}, "amplitude"),
+        ({"sequential_iterations": 0}, "sequential_iterations"),
+        ({"linearisation_starts": -1}, "linearisation_starts"),
+        ({"linearisation_starts": 2.0}, "linearisation_starts"),
+        ({"dead_time_periods": 4}, "dead_time_periods"),
+        ({"dead_time_periods": -1}, "dead_time_periods"),
+    ],
+)
 def test_invalid_settings_fail_at_construction_naming_the_key(config, key):
     with pytest.raises(ValueError, match=key):
         MpcConfig(rig="testrig", source="rig.toml [control]", **config)
@@ -167,17 +186,28 @@ def test_settings_come_from_the_rig_files_control_section():
 
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
-gains = st.lists(st.floats(-30, 30, allow_nan=False), min_size=4, max_size=4).map(lambda v: np.reshape(v, (2, 2)))
+gains = st.lists(st.floats(-30, 30, allow_nan=False), min_size=4, max_size=4).map(
+    lambda v: np.reshape(v, (2, 2))
+)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True, database=None)
-@given(gain=gains, f_max=st.floats(0.1, 20.0), p0=st.lists(finite, min_size=2, max_size=2),
-       refs=st.lists(finite, min_size=8, max_size=8), slope=gains, offset=st.lists(finite, min_size=2, max_size=2),
-       mode=st.sampled_from(["none", "gp_constant", "gp_along_horizon"]),
-       formulation=st.sampled_from(["condensed", "sparse"]), sides=st.sampled_from([4, 8, 16, 32]))
+@given(
+    gain=gains,
+    f_max=st.floats(0.1, 20.0),
+    p0=st.lists(finite, min_size=2, max_size=2),
+    refs=st.lists(finite, min_size=8, max_size=8),
+    slope=gains,
+    offset=st.lists(finite, min_size=2, max_size=2),
+    mode=st.sampled_from(["none", "gp_constant", "gp_along_horizon"]),
+    formulation=st.sampled_from(["condensed", "sparse"]),
+    sides=st.sampled_from([4, 8, 16, 32]),
+)
 def test_frequency_never_exceeds_f_max(gain, f_max, p0, refs, slope, offset, mode, formulation, sides):
     model = AffineModel(gain, slope, offset, f_max_hz=f_max)
-    controller = MpcController(MpcConfig(rig="testrig", mode=mode, formulation=formulation, disk_sides=sides), model)
+    controller = MpcController(
+        MpcConfig(rig="testrig", mode=mode, formulation=formulation, disk_sides=sides), model
+    )
     for _ in range(2):
         result = controller.step(np.array(p0), np.reshape(refs, (4, 2)))
         assert result.command.frequency_hz <= f_max

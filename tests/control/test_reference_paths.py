@@ -45,12 +45,15 @@ def test_horizon_gives_the_next_n_samples():
     np.testing.assert_allclose(segment.horizon(1.0, 0.1, 4), [[11, 0], [12, 0], [13, 0], [14, 0]])
 
 
-@pytest.mark.parametrize("points, match", [
-    ([[1.0, 2.0]], "at least two distinct points, got 1"),
-    ([[1.0, 2.0], [1.0, 2.0]], "at least two distinct points"),
-    ([[1.0, np.nan], [3.0, 4.0]], "non-finite"),
-    ([1.0, 2.0, 3.0], "shape"),
-])
+@pytest.mark.parametrize(
+    "points, match",
+    [
+        ([[1.0, 2.0]], "at least two distinct points, got 1"),
+        ([[1.0, 2.0], [1.0, 2.0]], "at least two distinct points"),
+        ([[1.0, np.nan], [3.0, 4.0]], "non-finite"),
+        ([1.0, 2.0, 3.0], "shape"),
+    ],
+)
 def test_bad_points_are_refused(points, match):
     with pytest.raises(ValueError, match=match):
         ArcLengthPath(np.array(points), 10.0)
@@ -70,14 +73,17 @@ def test_waypoints_csv(tmp_path):
     np.testing.assert_allclose(path.position([0.0, 6.0, 16.0]), [[0, 0], [100, 50], [0, 0]], atol=1e-9)
 
 
-@pytest.mark.parametrize("text, match", [
-    ("x,y\n0,0\n1,1\n", "line 1: header is 'x,y'; it must be `x_um,y_um`"),
-    ("x_um,y_um\n0,0\n1,one\n", "line 3: '1,one' is not two numbers"),
-    ("x_um,y_um\n0,0\n1,2,3\n", "line 3: 3 values"),
-    ("x_um,y_um\n0,0\nnan,2\n", "line 3: 'nan,2' is not finite"),
-    ("x_um,y_um\n5,5\n", "at least two distinct points, got 1"),
-    ("# only a comment\n", "no waypoints"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("x,y\n0,0\n1,1\n", "line 1: header is 'x,y'; it must be `x_um,y_um`"),
+        ("x_um,y_um\n0,0\n1,one\n", "line 3: '1,one' is not two numbers"),
+        ("x_um,y_um\n0,0\n1,2,3\n", "line 3: 3 values"),
+        ("x_um,y_um\n0,0\nnan,2\n", "line 3: 'nan,2' is not finite"),
+        ("x_um,y_um\n5,5\n", "at least two distinct points, got 1"),
+        ("# only a comment\n", "no waypoints"),
+    ],
+)
 def test_bad_waypoints_file_names_file_line_and_fix(tmp_path, text, match):
     f = tmp_path / "bad.csv"
     f.write_text(text)

@@ -48,6 +48,7 @@ def test_a_noisy_cellbot_that_follows_its_model_never_trips():
 
 def test_drifting_away_with_the_field_off_is_not_a_runaway():
     """The model predicts the drift too (field off): moving away is then what it expects."""
+
     def drifting(position, reference, rng):
         return position + np.array([-1.0, 0.0]), np.array([-10.0, 0.0])
 

@@ -17,22 +17,34 @@ def test_circular_training_sweeps_every_frequency_and_heading():
 
 def test_a_script_file_plays_its_steps(tmp_path):
     path = tmp_path / "s.toml"
-    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                    "[[step]]\nduration_s = 1.0\nfrequency_hz = 2.0\nheading_rad = 0.5\n"
-                    "[[step]]\nduration_s = 0.5\nfrequency_hz = 3.0\nheading_rad = 1.0\namplitude = 0.4\n")  # fmt: skip
+    path.write_text(
+        'format = "cellbot-command-script"\nversion = 1\n'
+        "[[step]]\nduration_s = 1.0\nfrequency_hz = 2.0\nheading_rad = 0.5\n"
+        "[[step]]\nduration_s = 0.5\nfrequency_hz = 3.0\nheading_rad = 1.0\namplitude = 0.4\n"
+    )
     script = CommandScript.load(path, default_amplitude=0.8)
     assert script.at(0.5).amplitude == 0.8 and script.at(1.2).frequency_hz == 3.0 and script.at(1.6) is None
 
 
 @pytest.mark.parametrize(
     "text, words",
-    [("version = 1\n", "not a command script"),
-     ('format = "cellbot-command-script"\nversion = 1\n', "no [[step]]"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1.0\n', "missing frequency_hz"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1\nfrequency_hz = 500\nheading_rad = 0\n',
-      "0 <= frequency_hz <= 100"),
-     ('format = "cellbot-command-script"\nversion = 1\n[[step]]\nduraton_s = 1\n', "unknown key(s) duraton_s")],
-)  # fmt: skip
+    [
+        ("version = 1\n", "not a command script"),
+        ('format = "cellbot-command-script"\nversion = 1\n', "no [[step]]"),
+        (
+            'format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1.0\n',
+            "missing frequency_hz",
+        ),
+        (
+            'format = "cellbot-command-script"\nversion = 1\n[[step]]\nduration_s = 1\nfrequency_hz = 500\nheading_rad = 0\n',
+            "0 <= frequency_hz <= 100",
+        ),
+        (
+            'format = "cellbot-command-script"\nversion = 1\n[[step]]\nduraton_s = 1\n',
+            "unknown key(s) duraton_s",
+        ),
+    ],
+)
 def test_bad_script_files_name_the_file_and_the_fix(tmp_path, text, words):
     path = tmp_path / "s.toml"
     path.write_text(text)

@@ -18,17 +18,26 @@ def test_known_run():
     assert m.to_dict()["max_error_um"] == 10.0
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"positions_um": np.zeros((3, 2))}, "must be equal"),
-    ({"positions_um": np.zeros((0, 2)), "references_um": np.zeros((0, 2))}, "no samples"),
-    ({"controls_hz": np.zeros(4)}, "controls"),
-    ({"dt_s": 0.0}, "dt_s"),
-    ({"tolerance_um": -1.0}, "tolerance_um"),
-    ({"positions_um": np.full((4, 2), np.nan)}, "non-finite"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"positions_um": np.zeros((3, 2))}, "must be equal"),
+        ({"positions_um": np.zeros((0, 2)), "references_um": np.zeros((0, 2))}, "no samples"),
+        ({"controls_hz": np.zeros(4)}, "controls"),
+        ({"dt_s": 0.0}, "dt_s"),
+        ({"tolerance_um": -1.0}, "tolerance_um"),
+        ({"positions_um": np.full((4, 2), np.nan)}, "non-finite"),
+    ],
+)
 def test_bad_input_is_refused(kwargs, match):
-    args = {"positions_um": np.zeros((4, 2)), "references_um": np.zeros((4, 2)), "controls_hz": np.zeros((4, 2)),
-            "dt_s": 0.1, "tolerance_um": 1.0, **kwargs}
+    args = {
+        "positions_um": np.zeros((4, 2)),
+        "references_um": np.zeros((4, 2)),
+        "controls_hz": np.zeros((4, 2)),
+        "dt_s": 0.1,
+        "tolerance_um": 1.0,
+        **kwargs,
+    }
     with pytest.raises(ValueError, match=match):
         tracking_metrics(**args)
 
@@ -47,11 +56,18 @@ def test_progress_is_not_jumped_across_where_the_path_crosses_itself():
 
     path = lemniscate(60.0, 10.0)
     times, references = path.samples(0.1)
-    m = tracking_metrics(references, references, np.zeros_like(references), dt_s=0.1, tolerance_um=1.0,
-                         path_speed_um_s=10.0)
+    m = tracking_metrics(
+        references, references, np.zeros_like(references), dt_s=0.1, tolerance_um=1.0, path_speed_um_s=10.0
+    )
     assert m.mean_contour_error_um == pytest.approx(0.0, abs=1e-9)
     assert m.progress_rate == pytest.approx(1.0, abs=0.01)
     # held at the start: no progress, though the path passes near it again at the end of the lap
-    m = tracking_metrics(np.repeat(references[:1], len(times), axis=0), references, np.zeros_like(references),
-                         dt_s=0.1, tolerance_um=1.0, path_speed_um_s=10.0)
+    m = tracking_metrics(
+        np.repeat(references[:1], len(times), axis=0),
+        references,
+        np.zeros_like(references),
+        dt_s=0.1,
+        tolerance_um=1.0,
+        path_speed_um_s=10.0,
+    )
     assert m.progress_rate == pytest.approx(0.0, abs=1e-9)

@@ -20,8 +20,20 @@ def test_only_the_machine_itself_is_local(peer):
     assert is_local(peer)
 
 
-@pytest.mark.parametrize("peer", ["127.0.0.2", "127.1.2.3", "10.0.0.5", "192.168.1.20", "::ffff:10.0.0.5",
-                                  "fe80::1", "", None, "not-an-address"])  # fmt: skip
+@pytest.mark.parametrize(
+    "peer",
+    [
+        "127.0.0.2",
+        "127.1.2.3",
+        "10.0.0.5",
+        "192.168.1.20",
+        "::ffff:10.0.0.5",
+        "fe80::1",
+        "",
+        None,
+        "not-an-address",
+    ],
+)
 def test_everything_else_is_not_local(peer):
     assert not is_local(peer)
 
@@ -35,14 +47,19 @@ def test_policy_needs_the_token_from_other_machines():
     assert "set [dashboard] token" in AccessPolicy("").refusal("10.0.0.5", TOKEN, "localhost")
 
 
-@pytest.mark.parametrize("host", ["evil.example:8470", "evil.example", "127.0.0.1.evil.example", "", None,
-                                  "rigpc.evil.example:80"])  # fmt: skip
+@pytest.mark.parametrize(
+    "host", ["evil.example:8470", "evil.example", "127.0.0.1.evil.example", "", None, "rigpc.evil.example:80"]
+)
 def test_policy_refuses_a_host_header_naming_another_site(host):
     """DNS rebinding: the attacker's name resolves to 127.0.0.1, the peer is local, the token is right."""
-    assert "does not name this dashboard" in AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES}).refusal("127.0.0.1", TOKEN, host)
+    assert "does not name this dashboard" in AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES}).refusal(
+        "127.0.0.1", TOKEN, host
+    )
 
 
-@pytest.mark.parametrize("host", ["127.0.0.1:8470", "localhost", "LocalHost:1", "[::1]:8470", "rigpc.", "RIGPC:8470"])
+@pytest.mark.parametrize(
+    "host", ["127.0.0.1:8470", "localhost", "LocalHost:1", "[::1]:8470", "rigpc.", "RIGPC:8470"]
+)
 def test_policy_takes_the_dashboards_own_names(host):
     assert AccessPolicy(TOKEN, {"rigpc", *LOCAL_NAMES}).refusal("127.0.0.1", None, host) == ""
 
@@ -54,8 +71,9 @@ def test_dashboard_names_are_the_bind_address_loopback_and_the_allowed_ones():
 
 @pytest.fixture
 def server():
-    server = DashboardServer(policy=AccessPolicy(TOKEN), on_request=lambda req, peer: None, hello={},
-                             host="0.0.0.0", port=0)  # fmt: skip
+    server = DashboardServer(
+        policy=AccessPolicy(TOKEN), on_request=lambda req, peer: None, hello={}, host="0.0.0.0", port=0
+    )
     server.start()
     yield server
     server.stop()
@@ -66,7 +84,11 @@ def get(server, path, *, source="127.0.0.1", headers=None):
     try:
         conn.request("GET", path, headers=headers or {})
         response = conn.getresponse()
-        return response.status, response.read().decode(errors="replace"), response.getheader("Set-Cookie") or ""
+        return (
+            response.status,
+            response.read().decode(errors="replace"),
+            response.getheader("Set-Cookie") or "",
+        )
     finally:
         conn.close()
 
@@ -93,8 +115,13 @@ def test_the_rig_pc_itself_needs_no_token(server):
 
 
 def test_a_websocket_from_another_sites_page_is_refused(server):
-    headers = {"Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
-               "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==", "Origin": "http://evil.example"}  # fmt: skip
+    headers = {
+        "Connection": "Upgrade",
+        "Upgrade": "websocket",
+        "Sec-WebSocket-Version": "13",
+        "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==",
+        "Origin": "http://evil.example",
+    }
     status, body, _ = get(server, "/ws", headers=headers)
     assert status == 403 and "evil.example" in body
     ok = dict(headers, Origin=f"http://127.0.0.1:{server.port}")
@@ -106,8 +133,14 @@ def test_a_rebound_name_is_refused_for_pages_and_websockets(server):
     rebound = {"Host": f"evil.example:{server.port}"}
     status, body, _ = get(server, "/", headers=rebound)
     assert status == 403 and "does not name this dashboard" in body
-    ws = {"Connection": "Upgrade", "Upgrade": "websocket", "Sec-WebSocket-Version": "13",
-          "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==", "Origin": f"http://evil.example:{server.port}", **rebound}
+    ws = {
+        "Connection": "Upgrade",
+        "Upgrade": "websocket",
+        "Sec-WebSocket-Version": "13",
+        "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==",
+        "Origin": f"http://evil.example:{server.port}",
+        **rebound,
+    }
     assert get(server, "/ws", headers=ws)[0] == 403
     assert get(server, f"/?token={TOKEN}", headers=rebound)[0] == 403  # the token does not make it ours
 
@@ -116,7 +149,8 @@ def test_a_taken_port_says_what_to_do():
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        server = DashboardServer(policy=AccessPolicy(), on_request=lambda req, peer: None, hello={},
-                                 port=taken.getsockname()[1])  # fmt: skip
+        server = DashboardServer(
+            policy=AccessPolicy(), on_request=lambda req, peer: None, hello={}, port=taken.getsockname()[1]
+        )
         with pytest.raises(OSError, match="choose another \\[dashboard\\] port"):
             server.start()

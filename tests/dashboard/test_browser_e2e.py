@@ -26,8 +26,15 @@ from ..integration.conftest import STARTUP_TIMEOUT_S, free_port, make_stack  # n
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 # Playwright adds --headless (headless=True) and takes the fresh profile as user_data_dir.
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 # The stated deadline from the click to every coil off (docs/dashboard.md). The path is browser ->
 # WebSocket -> dashboard node -> bus -> supervisor -> bus -> link -> serial -> firmware; it takes
 # tens of ms (the measured figure is printed); the rest is slack for a loaded 2-core machine.
@@ -38,8 +45,10 @@ NODES = ["link", "vision", "estimator", "controller"]
 
 def rolling_script(tmp_path) -> str:
     path = tmp_path / "script.toml"
-    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                    "[[step]]\nduration_s = 120.0\nfrequency_hz = 3.0\nheading_rad = 0.6\n")  # fmt: skip
+    path.write_text(
+        'format = "cellbot-command-script"\nversion = 1\n'
+        "[[step]]\nduration_s = 120.0\nfrequency_hz = 3.0\nheading_rad = 0.6\n"
+    )
     return str(path)
 
 
@@ -53,22 +62,28 @@ class Decoy:
     def put(self, frame: Frame) -> None:
         if self.xy is not None:
             dimmed = frame.pixels * (1.0 - 0.45 * disc_coverage(frame.pixels.shape, *self.xy, 5.0))
-            frame = Frame(frame.t_ns, 0, np.clip(np.round(dimmed), 0, 255).astype(np.uint8), frame.roi_x, frame.roi_y)
+            frame = Frame(
+                frame.t_ns, 0, np.clip(np.round(dimmed), 0, 255).astype(np.uint8), frame.roi_x, frame.roi_y
+            )
         self.publisher.put(frame)
 
 
 def click_image_at(page, x_px: float, y_px: float) -> None:
     """A real mouse click on the live image where sensor pixel (x_px, y_px) is drawn (scrolled into view)."""
-    x, y = page.evaluate(f"""(() => {{ const c = document.getElementById('image'), box = c.getBoundingClientRect(),
+    x, y = (
+        page.evaluate(f"""(() => {{ const c = document.getElementById('image'), box = c.getBoundingClientRect(),
         im = window.cellbot.state.image;
         return [({x_px} - im.roi_x) * im.scale * box.width / c.width,
                 ({y_px} - im.roi_y) * im.scale * box.height / c.height]; }})()""")
+    )
     page.locator("#image").click(position={"x": x, "y": y})
 
 
 def detection_near(x_px: float, y_px: float, within_px: float = 3.0) -> str:
-    return (f"(() => {{ const d = window.cellbot.state.detection; return d && d.found && "
-            f"Math.hypot(d.x_px - {x_px}, d.y_px - {y_px}) < {within_px}; }})()")
+    return (
+        f"(() => {{ const d = window.cellbot.state.detection; return d && d.found && "
+        f"Math.hypot(d.x_px - {x_px}, d.y_px - {y_px}) < {within_px}; }})()"
+    )
 
 
 def coils_off(driver) -> bool:
@@ -79,11 +94,17 @@ def coils_off(driver) -> bool:
 def browser(tmp_path):
     if not Path(CHROMIUM).exists():
         pytest.skip("Debian's chromium is not installed (`make apt` installs it)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is a dev dependency (`make venv`)")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="playwright is a dev dependency (`make venv`)"
+    )
     with sync_api.sync_playwright() as pw:
-        context = pw.chromium.launch_persistent_context(tmp_path / "chromium-profile", executable_path=CHROMIUM,
-                                                         headless=True, args=CHROMIUM_ARGS,
-                                                         viewport={"width": 1400, "height": 1000})  # fmt: skip
+        context = pw.chromium.launch_persistent_context(
+            tmp_path / "chromium-profile",
+            executable_path=CHROMIUM,
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport={"width": 1400, "height": 1000},
+        )
         try:
             yield context
         finally:
@@ -92,9 +113,18 @@ def browser(tmp_path):
 
 def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, browser, tmp_path):  # noqa: F811
     port = free_port()
-    stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)},
-                       extra={"dashboard": {"enabled": True, "port": port, "stream_fps": 5.0,
-                                            "directory": str(tmp_path / "dashboard")}})  # fmt: skip
+    stack = make_stack(
+        nodes=NODES,
+        control={"script": rolling_script(tmp_path)},
+        extra={
+            "dashboard": {
+                "enabled": True,
+                "port": port,
+                "stream_fps": 5.0,
+                "directory": str(tmp_path / "dashboard"),
+            }
+        },
+    )
     stack._frame_pub = decoy = Decoy(stack._frame_pub)  # the stack's camera now publishes through it
     url = f"http://127.0.0.1:{port}/"
     stack.wait(lambda: _answers(url + "health"), STARTUP_TIMEOUT_S, "the dashboard to serve")
@@ -103,10 +133,15 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     page = browser.new_page()
     page.goto(url)
     page.wait_for_function("window.cellbot.frames >= 3", timeout=30_000)
-    page.wait_for_function("window.cellbot.state && window.cellbot.state.trail_px.length >= 5", timeout=30_000)
+    page.wait_for_function(
+        "window.cellbot.state && window.cellbot.state.trail_px.length >= 5", timeout=30_000
+    )
     first = page.evaluate("window.cellbot.state.trail_px.at(-1)")
-    page.wait_for_function(f"(() => {{ const p = window.cellbot.state.trail_px.at(-1);"
-                           f" return Math.hypot(p[0] - {first[0]}, p[1] - {first[1]}) > 10; }})()", timeout=30_000)
+    page.wait_for_function(
+        f"(() => {{ const p = window.cellbot.state.trail_px.at(-1);"
+        f" return Math.hypot(p[0] - {first[0]}, p[1] - {first[1]}) > 10; }})()",
+        timeout=30_000,
+    )
     frames_before = page.evaluate("window.cellbot.frames")
     page.wait_for_function(f"window.cellbot.frames > {frames_before}", timeout=10_000)  # still live
     assert "running" in page.text_content("#supervisor")
@@ -114,52 +149,77 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert set(page.evaluate("Object.keys(window.cellbot.state.nodes)")) >= set(NODES + ["dashboard"])
     assert "none (set [control] model)" in page.text_content("#workflow-why")
     page.click("#workflow button[data-step=iterate]")  # no model to start from: refused, and it says why
-    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'workflow' && !n.ok && "
-                           "n.text.includes('needs a learned model'))", timeout=10_000)  # fmt: skip
+    page.wait_for_function(
+        "window.cellbot.notices.some(n => n.op === 'workflow' && !n.ok && "
+        "n.text.includes('needs a learned model'))",
+        timeout=10_000,
+    )
 
     # Click-pick: a decoy beside the cellbot's track; a click on it makes vision track it.
     last = np.array(page.evaluate("window.cellbot.state.trail_px.at(-1)"))
     heading = (last - first) / np.linalg.norm(last - first)
     side = np.array([-heading[1], heading[0]])
     decoy.xy = tuple(np.clip(last + 90 * side * (1 if 40 < (last + 90 * side)[1] < 360 else -1), 30, 370))
-    page.wait_for_function(f"(window.cellbot.state.candidates || []).some(c => Math.hypot(c.x_px - {decoy.xy[0]},"
-                           f" c.y_px - {decoy.xy[1]}) < 4)", timeout=10_000)  # the page sees two objects
+    page.wait_for_function(
+        f"(window.cellbot.state.candidates || []).some(c => Math.hypot(c.x_px - {decoy.xy[0]},"
+        f" c.y_px - {decoy.xy[1]}) < 4)",
+        timeout=10_000,
+    )  # the page sees two objects
     click_image_at(page, *decoy.xy)
-    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'select' && n.ok && "
-                           "n.text.startsWith('vision node: tracking'))", timeout=10_000)  # fmt: skip
+    page.wait_for_function(
+        "window.cellbot.notices.some(n => n.op === 'select' && n.ok && "
+        "n.text.startsWith('vision node: tracking'))",
+        timeout=10_000,
+    )
     page.wait_for_function(detection_near(*decoy.xy), timeout=10_000)
     assert "target: picked at" in page.text_content("#vision-applied")
-    robot = page.evaluate(f"window.cellbot.state.candidates.reduce((a, c) => Math.hypot(c.x_px - {decoy.xy[0]}, "
-                          f"c.y_px - {decoy.xy[1]}) > Math.hypot(a.x_px - {decoy.xy[0]}, a.y_px - {decoy.xy[1]}) "
-                          f"? c : a)")  # fmt: skip
+    robot = page.evaluate(
+        f"window.cellbot.state.candidates.reduce((a, c) => Math.hypot(c.x_px - {decoy.xy[0]}, "
+        f"c.y_px - {decoy.xy[1]}) > Math.hypot(a.x_px - {decoy.xy[0]}, a.y_px - {decoy.xy[1]}) "
+        f"? c : a)"
+    )
     click_image_at(page, robot["x_px"], robot["y_px"])  # and back to the cellbot
-    page.wait_for_function(f"window.cellbot.state.vision.picked_px.length && Math.hypot("
-                           f"window.cellbot.state.vision.picked_px[0] - {decoy.xy[0]}, "
-                           f"window.cellbot.state.vision.picked_px[1] - {decoy.xy[1]}) > 30", timeout=10_000)
+    page.wait_for_function(
+        f"window.cellbot.state.vision.picked_px.length && Math.hypot("
+        f"window.cellbot.state.vision.picked_px[0] - {decoy.xy[0]}, "
+        f"window.cellbot.state.vision.picked_px[1] - {decoy.xy[1]}) > 30",
+        timeout=10_000,
+    )
     page.wait_for_function(f"!({detection_near(*decoy.xy, 30)})", timeout=10_000)
 
     # Detector settings: a bad one is refused by the vision node (and by the preview), a good one applied.
     page.fill("#blur_px", "4")  # an even kernel: the page shows why, nothing changes
     page.click("#detector-apply")
-    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector_apply' && !n.ok && "
-                           "n.text.includes('blur_px is an odd kernel side'))", timeout=10_000)  # fmt: skip
+    page.wait_for_function(
+        "window.cellbot.notices.some(n => n.op === 'detector_apply' && !n.ok && "
+        "n.text.includes('blur_px is an odd kernel side'))",
+        timeout=10_000,
+    )
     assert any(n["op"] == "detector" and not n["ok"] for n in page.evaluate("window.cellbot.notices"))
     page.fill("#blur_px", "5")
     page.fill("#min_area_px", "30")
     page.click("#detector-apply")
-    page.wait_for_function("window.cellbot.notices.some(n => n.op === 'detector_apply' && n.ok && "
-                           "n.text.includes('applied min_area_px = 30'))", timeout=10_000)  # fmt: skip
-    page.wait_for_function("document.getElementById('vision-applied').textContent.includes('area 30-5000 px')",
-                           timeout=10_000)  # fmt: skip
+    page.wait_for_function(
+        "window.cellbot.notices.some(n => n.op === 'detector_apply' && n.ok && "
+        "n.text.includes('applied min_area_px = 30'))",
+        timeout=10_000,
+    )
+    page.wait_for_function(
+        "document.getElementById('vision-applied').textContent.includes('area 30-5000 px')", timeout=10_000
+    )
 
     references = stack.bus.subscribe(ReferencePoint, depth=64)
     page.select_option("#shape", "circle")
     page.click("#path-start")
     stack.wait(lambda: references.get(0.1), 10, "a reference point of the played path")
-    page.wait_for_function("window.cellbot.state.path_px.length > 10 && window.cellbot.state.error_um.length >= 3",
-                           timeout=15_000)  # fmt: skip
+    page.wait_for_function(
+        "window.cellbot.state.path_px.length > 10 && window.cellbot.state.error_um.length >= 3",
+        timeout=15_000,
+    )
     page.click("#workflow button[data-step=circular]")
-    page.wait_for_function("window.cellbot.state.job && window.cellbot.state.job.state === 'running'", timeout=30_000)
+    page.wait_for_function(
+        "window.cellbot.state.job && window.cellbot.state.job.state === 'running'", timeout=30_000
+    )
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.evaluate("window.scrollTo(0, 0)")
     page.screenshot(path=str(SCREENSHOT), full_page=True)
@@ -170,11 +230,15 @@ def test_page_shows_the_live_rig_and_stop_turns_every_coil_off(make_stack, brows
     assert not coils_off(stack.driver)
     clicked_s = time.monotonic()
     page.click("#stop")
-    stack.wait(lambda: coils_off(stack.driver), STOP_DEADLINE_S + 10, "every coil off after STOP", poll_s=0.001)
+    stack.wait(
+        lambda: coils_off(stack.driver), STOP_DEADLINE_S + 10, "every coil off after STOP", poll_s=0.001
+    )
     elapsed_s = time.monotonic() - clicked_s
     print(f"\nSTOP click to every coil off: {1000 * elapsed_s:.0f} ms")
     assert elapsed_s < STOP_DEADLINE_S
-    assert stack.driver.state.name == "IDLE" and stack.driver.watchdog_trips == 0  # the link's STOP, not the watchdog
+    assert (
+        stack.driver.state.name == "IDLE" and stack.driver.watchdog_trips == 0
+    )  # the link's STOP, not the watchdog
     page.wait_for_function("window.cellbot.state.stop && window.cellbot.state.stop.confirmed", timeout=10_000)
     assert "STOP confirmed by the firmware (state IDLE)" in page.text_content("#stop-status")
     assert "SAFE STOP: operator STOP" in page.text_content("#supervisor")

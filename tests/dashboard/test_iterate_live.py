@@ -23,7 +23,9 @@ from cellbot.sim import scenario as scenarios
 from ..integration.conftest import STARTUP_TIMEOUT_S, Stack, free_port
 
 F_MAX_HZ = 3.0
-ITERATION_TIMEOUT_S = 120.0  # a 4 s lap, the job's start-up, a spawned refit process: generous on 2 busy cores
+ITERATION_TIMEOUT_S = (
+    120.0  # a 4 s lap, the job's start-up, a spawned refit process: generous on 2 busy cores
+)
 
 
 def physics_model(path, rig: str) -> None:
@@ -34,7 +36,9 @@ def physics_model(path, rig: str) -> None:
     heading = rng.uniform(-math.pi, math.pi, 200)
     u = f[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
     c, s = math.cos(physics.coil_to_stage_rotation_rad), math.sin(physics.coil_to_stage_rotation_rad)
-    gain = physics.rolling_um_per_cycle * np.diag([physics.gain_x, physics.gain_y]) @ np.array([[c, -s], [s, c]])
+    gain = (
+        physics.rolling_um_per_cycle * np.diag([physics.gain_x, physics.gain_y]) @ np.array([[c, -s], [s, c]])
+    )
     velocity = u @ gain.T + rng.normal(0, 0.5, u.shape)
     CellbotModel.from_samples(u, velocity, "um/s", F_MAX_HZ, metadata={"rig": rig}).save(path)
 
@@ -61,9 +65,12 @@ async def iterate_from_the_page(url: str, request: dict) -> list[dict]:
 def stack_with_model(tmp_path):
     """The stack of a rig whose [control] model is the physics model, learned "on this rig"."""
     model_path, port = tmp_path / "start-model.npz", free_port()
-    stack = Stack(tmp_path, nodes=["link", "vision", "estimator", "controller"],
-                  control={"model": str(model_path), "f_max_hz": F_MAX_HZ},
-                  extra={"dashboard": {"enabled": True, "port": port, "directory": str(tmp_path / "dashboard")}})
+    stack = Stack(
+        tmp_path,
+        nodes=["link", "vision", "estimator", "controller"],
+        control={"model": str(model_path), "f_max_hz": F_MAX_HZ},
+        extra={"dashboard": {"enabled": True, "port": port, "directory": str(tmp_path / "dashboard")}},
+    )
     physics_model(model_path, stack.rig_name)
     try:
         yield stack.start(), str(model_path), port
@@ -75,9 +82,17 @@ def test_iterate_tracks_with_the_model_then_refits_it_and_uses_the_new_one(stack
     stack, model_path, port = stack_with_model
     stack.wait(lambda: _serving(port), STARTUP_TIMEOUT_S, "the dashboard to serve")
     url = f"http://127.0.0.1:{port}/ws"
-    stack.wait(lambda: _controller_alive(url), STARTUP_TIMEOUT_S, "the controller node (it answers jobs)", poll_s=0.5)
-    request = {"op": "workflow", "step": "iterate", "shape": "circle", "size_um": 8.0, "speed_um_s": 12.0,
-               "mode": "gp_constant"}  # fmt: skip
+    stack.wait(
+        lambda: _controller_alive(url), STARTUP_TIMEOUT_S, "the controller node (it answers jobs)", poll_s=0.5
+    )
+    request = {
+        "op": "workflow",
+        "step": "iterate",
+        "shape": "circle",
+        "size_um": 8.0,
+        "speed_um_s": 12.0,
+        "mode": "gp_constant",
+    }
     notices = asyncio.run(iterate_from_the_page(url, request))
     texts = [n["text"] for n in notices]
     assert notices and notices[-1]["ok"], f"{texts}; `cellbot up` log:\n{stack.log()}"

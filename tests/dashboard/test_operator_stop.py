@@ -57,13 +57,16 @@ def test_dashboard_defaults_serve_only_this_machine():
     assert cfg.enabled and cfg.bind == "127.0.0.1" and cfg.token == ""
 
 
-@pytest.mark.parametrize("text, match", [
-    ('bind = "0.0.0.0"', r"rig.toml: dashboard: bind = '0.0.0.0' serves other machines: set token"),
-    ("port = 70000", r"dashboard: port = 70000 is above 65535"),
-    ("jpeg_quality = 0", r"dashboard: jpeg_quality = 0 is below 1"),
-    ("stream_fps = 0", r"dashboard: stream_fps = 0.0 is not above 0.0"),
-    ("tokn = 'x'", r"dashboard: unknown key\(s\) tokn"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ('bind = "0.0.0.0"', r"rig.toml: dashboard: bind = '0.0.0.0' serves other machines: set token"),
+        ("port = 70000", r"dashboard: port = 70000 is above 65535"),
+        ("jpeg_quality = 0", r"dashboard: jpeg_quality = 0 is below 1"),
+        ("stream_fps = 0", r"dashboard: stream_fps = 0.0 is not above 0.0"),
+        ("tokn = 'x'", r"dashboard: unknown key\(s\) tokn"),
+    ],
+)
 def test_bad_dashboard_settings_name_the_file_and_field(tmp_path, text, match):
     with pytest.raises(SettingsError, match=match):
         load_rig(write_rig(tmp_path, text))

@@ -8,12 +8,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cellbot.bus.messages import Detection, FirmwareStatus, NodeHeartbeat, ReferencePoint, RobotState, SupervisorStatus
+from cellbot.bus.messages import (
+    Detection,
+    FirmwareStatus,
+    NodeHeartbeat,
+    ReferencePoint,
+    RobotState,
+    SupervisorStatus,
+)
+from cellbot.control.references import line
 from cellbot.dashboard.frame_stream import FrameEncoder, Window, candidates, mask_preview
 from cellbot.dashboard.live_state import LiveState, StageToPixel
 from cellbot.dashboard.path_player import PathPlayer, shape_path
 from cellbot.dashboard.session_video import SessionVideo
-from cellbot.control.references import line
 from cellbot.vision.blobs import DarkBlobDetector
 from cellbot.vision.calibration import PixelToStage
 
@@ -28,9 +35,17 @@ def frame_with_discs(centers, shape=(480, 640), radius=6):
 
 
 @settings(max_examples=50, database=None)
-@given(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4), st.floats(0.05, 5), st.floats(-math.pi, math.pi), st.booleans())
+@given(
+    st.floats(-1e4, 1e4),
+    st.floats(-1e4, 1e4),
+    st.floats(0.05, 5),
+    st.floats(-math.pi, math.pi),
+    st.booleans(),
+)
 def test_stage_to_pixel_inverts_the_calibration(x_px, y_px, um_per_px, rotation, flip):
-    calibration = PixelToStage(um_per_px=um_per_px, rotation_rad=rotation, flip_y=flip, origin_px=(12.0, -7.0))
+    calibration = PixelToStage(
+        um_per_px=um_per_px, rotation_rad=rotation, flip_y=flip, origin_px=(12.0, -7.0)
+    )
     back = StageToPixel(calibration).transform(calibration.transform([x_px, y_px]))
     assert np.allclose(back, [x_px, y_px], atol=1e-6 * (1 + abs(x_px) + abs(y_px)))
 
@@ -40,7 +55,11 @@ def test_live_state_trail_error_and_health():
     for i in range(5):
         live.feed(Detection(found=True, x_px=100.0 + i, y_px=50.0), now_s=i)
     live.feed(Detection(found=False, lost_frames=1), now_s=5)
-    assert live.snapshot(5)["trail_px"] == [(102.0, 50.0), (103.0, 50.0), (104.0, 50.0)]  # bounded, lost not added
+    assert live.snapshot(5)["trail_px"] == [
+        (102.0, 50.0),
+        (103.0, 50.0),
+        (104.0, 50.0),
+    ]  # bounded, lost not added
     live.feed(RobotState(x_um=1.0, y_um=1.0, valid=True), now_s=6)  # no reference yet: no error
     live.feed(ReferencePoint(x_um=4.0, y_um=5.0), now_s=7)
     live.feed(RobotState(x_um=1.0, y_um=1.0, valid=True), now_s=8)
@@ -74,7 +93,11 @@ def test_encoder_downscales_and_zooms_at_full_resolution():
     small = cv2.imdecode(np.frombuffer(full, np.uint8), cv2.IMREAD_GRAYSCALE)
     crop = cv2.imdecode(np.frombuffer(zoom, np.uint8), cv2.IMREAD_GRAYSCALE)
     assert small.shape == (250, 500) and meta["scale"] == 0.25
-    assert crop.shape == (64, 64) and meta["zoom"] == {"x0": 568, "y0": 0, "side": 64}  # clipped at the top edge
+    assert crop.shape == (64, 64) and meta["zoom"] == {
+        "x0": 568,
+        "y0": 0,
+        "side": 64,
+    }  # clipped at the top edge
     assert crop[20, 32] < 100  # the disc, at native detail
 
 
@@ -130,5 +153,8 @@ def test_session_video_writes_full_and_cropped_files(tmp_path):
     for path, size in zip(files, [(320, 240), (64, 64)]):
         capture = cv2.VideoCapture(str(path))
         assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
-        assert (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))) == size
+        assert (
+            int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        ) == size
         capture.release()

@@ -23,7 +23,7 @@ CONFIGS = {
         coil_gain=(0.5, 0.75, 1.0, 1.0, 0.25, 0.875), coil_sign=(1, -1, -1, 1, 1, 0)),
     "long watchdog": replace(p.DEFAULT_CONFIG, watchdog_timeout_ms=5000, telemetry_period_ms=20),
     "large f_max": replace(p.DEFAULT_CONFIG, f_max_hz=100.0, telemetry_period_ms=200),
-}  # fmt: skip
+}
 
 
 def _configured(backend, config: p.SetConfig | None):
@@ -165,7 +165,7 @@ class _NoFieldSample(FirmwareEmulator):
      (_ForgetsSavedConfig, "5")],
     ids=["no watchdog", "wrong NACK code", "silent", "no synthesis", "chirality flip", "swapped coil pair",
          "1 % frequency error", "50 ms watchdog overrun", "extra STATUS", "forgets the saved config"],
-)  # fmt: skip
+)
 def test_suite_fails_the_section_a_broken_driver_breaks(driver, failing_section):
     report = run_suite(BackendLink(driver()))
     assert not report.passed

@@ -97,8 +97,10 @@ class Board:
 @pytest.fixture
 def rig_and_bus(tmp_path):
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "link{os.getpid()}"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
-                        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n[safety]\ncommand_stale_ms = 300\n')  # fmt: skip
+    rig_file.write_text(
+        f'name = "link{os.getpid()}"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
+        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n[safety]\ncommand_stale_ms = 300\n'
+    )
     rig = load_rig(rig_file)
     with Bus(rig.bus, "test", as_router=True) as bus:
         yield rig, bus
@@ -124,8 +126,11 @@ def stack(tmp_path, rig_and_bus):
 
 
 def roll(commands, f=2.0, heading=0.3, amplitude=0.8, **extra):
-    commands.put(FieldCommand(frequency_hz=f, heading_rad=heading, amplitude=amplitude, stop=False,
-                              source="controller", **extra))  # fmt: skip
+    commands.put(
+        FieldCommand(
+            frequency_hz=f, heading_rad=heading, amplitude=amplitude, stop=False, source="controller", **extra
+        )
+    )
 
 
 def keep_rolling(commands, board, seconds):
@@ -140,7 +145,9 @@ def test_a_command_reaches_the_coils_and_status_is_published(stack):
     roll(commands)
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
     assert board.driver._frequency_hz == pytest.approx(2.0)
-    wait_for(lambda: (s := statuses.get(0.1)) is not None and s.state == "ACTIVE", what="FirmwareStatus ACTIVE")
+    wait_for(
+        lambda: (s := statuses.get(0.1)) is not None and s.state == "ACTIVE", what="FirmwareStatus ACTIVE"
+    )
 
 
 def test_a_stale_command_stops_the_field(stack):
@@ -159,8 +166,10 @@ def test_a_bad_command_is_refused_and_stops_the_field(stack, bad):
     roll(commands, **bad)
     wait_for(lambda: board.driver.state == p.State.IDLE, timeout_s=5, what="STOP instead of the bad command")
     assert node.gate.refused == 1 and board.driver.rejected == 0  # refused at the link, never sent
-    wait_for(lambda: (s := statuses.get(0.1)) is not None and s.counters["link"]["refused_commands"] == 1,
-             what="the refusal counted in FirmwareStatus")  # fmt: skip
+    wait_for(
+        lambda: (s := statuses.get(0.1)) is not None and s.counters["link"]["refused_commands"] == 1,
+        what="the refusal counted in FirmwareStatus",
+    )
 
 
 def test_a_supervisor_stop_holds_until_the_supervisor_clears_it(stack):
@@ -182,8 +191,12 @@ def test_the_link_reconnects_with_a_fresh_handshake_and_never_resends_the_old_co
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
     handshakes = node.session.counters.handshakes
     board.replug()
-    wait_for(lambda: node.session.counters.handshakes > handshakes and node.session.connected, what="reconnect")
-    assert never(lambda: board.driver.state == p.State.ACTIVE, 0.5)  # the command from before was not replayed
+    wait_for(
+        lambda: node.session.counters.handshakes > handshakes and node.session.connected, what="reconnect"
+    )
+    assert never(
+        lambda: board.driver.state == p.State.ACTIVE, 0.5
+    )  # the command from before was not replayed
     roll(commands)
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="a new command after reconnecting")
 
@@ -215,7 +228,9 @@ def test_a_silent_port_is_reported_with_what_to_check(tmp_path, rig_and_bus):
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:
-        wait_for(lambda: (s := statuses.get(0.1)) is not None and "rig check" in s.detail, what="the diagnosis")
+        wait_for(
+            lambda: (s := statuses.get(0.1)) is not None and "rig check" in s.detail, what="the diagnosis"
+        )
         status = statuses.get(5.0)
         assert status.link == "handshake" and "the port is silent" in status.detail
         assert f"`cellbot rig check --port {tmp_path / 'ttyCELLBOT'}`" in status.detail

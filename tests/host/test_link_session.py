@@ -1,15 +1,23 @@
 """The link's pure core against the Python firmware emulator, in simulated time (no port)."""
 
-from dataclasses import replace
-
 import math
+from dataclasses import replace
 
 import pytest
 
 from cellbot import protocol as p
 from cellbot.link.command_gate import CommandGate
-from cellbot.link.session import (Acked, BadFrame, Connected, DriverSession, Nacked, Refused, ReplyLost, Resync,
-                                  Telemetry)  # fmt: skip
+from cellbot.link.session import (
+    Acked,
+    BadFrame,
+    Connected,
+    DriverSession,
+    Nacked,
+    Refused,
+    ReplyLost,
+    Resync,
+    Telemetry,
+)
 from cellbot.sim.emulator import FirmwareEmulator
 
 
@@ -73,7 +81,9 @@ def test_commands_are_acked_and_the_field_applies():
 def test_a_refused_command_is_reported_with_its_error():
     wire = Wire()
     wire.run(0.05)
-    wire.send(p.SetRolling(frequency_hz=50.0, heading_rad=0.0, amplitude=1.0))  # above the driver's f_max 20 Hz
+    wire.send(
+        p.SetRolling(frequency_hz=50.0, heading_rad=0.0, amplitude=1.0)
+    )  # above the driver's f_max 20 Hz
     events = wire.run(0.05)
     nacks = [e for e in events if isinstance(e, Nacked)]
     assert nacks and nacks[0].error == p.ErrorCode.OUT_OF_RANGE
@@ -171,9 +181,14 @@ def test_gate_passes_a_fresh_command_and_stops_a_stale_one():
 
 @pytest.mark.parametrize(
     "values, words",
-    [({"f": math.nan}, "frequency_hz"), ({"heading": math.inf}, "heading_rad"), ({"amplitude": 1.5}, "amplitude"),
-     ({"f": -1.0}, "frequency_hz"), ({"f": 30.0}, "driver's f_max_hz")],
-)  # fmt: skip
+    [
+        ({"f": math.nan}, "frequency_hz"),
+        ({"heading": math.inf}, "heading_rad"),
+        ({"amplitude": 1.5}, "amplitude"),
+        ({"f": -1.0}, "frequency_hz"),
+        ({"f": 30.0}, "driver's f_max_hz"),
+    ],
+)
 def test_gate_refuses_bad_values_and_holds_the_field_off(values, words):
     gate = CommandGate()
     gate.set_driver_limits(f_max_hz=20.0, amplitude_max=1.0)
@@ -229,9 +244,14 @@ class NotADriver:
         return out
 
 
-@pytest.mark.parametrize("kind, says", [("echo", "sends our own frames back"),
-                                        ("garbage", "bytes that are not cellbot frames"),
-                                        ("silent", "the port is silent")])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind, says",
+    [
+        ("echo", "sends our own frames back"),
+        ("garbage", "bytes that are not cellbot frames"),
+        ("silent", "the port is silent"),
+    ],
+)
 def test_a_port_that_is_not_a_driver_is_named_for_what_it_does(kind, says):
     wire = Wire(driver=NotADriver(kind))
     wire.run(1.0)

@@ -9,8 +9,10 @@ import pytest
 from cellbot.port_holders import endpoint_port, rig_holders
 from cellbot.rig import load_rig
 
-LISTENER = "import socket, sys, time\ns = socket.socket(); s.bind(('127.0.0.1', int(sys.argv[1]))); s.listen()\n" \
-           "print('ready', flush=True); time.sleep(60)\n"  # fmt: skip
+LISTENER = (
+    "import socket, sys, time\ns = socket.socket(); s.bind(('127.0.0.1', int(sys.argv[1]))); s.listen()\n"
+    "print('ready', flush=True); time.sleep(60)\n"
+)
 
 
 def free_port() -> int:
@@ -24,7 +26,9 @@ def listener():
     procs = []
 
     def listen(port: int) -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, "-c", LISTENER, str(port)], stdout=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", LISTENER, str(port)], stdout=subprocess.PIPE, text=True
+        )
         assert proc.stdout.readline().strip() == "ready"
         procs.append(proc)
         return proc
@@ -37,8 +41,10 @@ def listener():
 
 def rig_file(tmp_path, router_port: int, dashboard_port: int):
     path = tmp_path / "rig.toml"
-    path.write_text(f'name = "holders"\n[bus]\nrouter = "tcp/127.0.0.1:{router_port}"\n'
-                    f"[dashboard]\nenabled = true\nport = {dashboard_port}\n")  # fmt: skip
+    path.write_text(
+        f'name = "holders"\n[bus]\nrouter = "tcp/127.0.0.1:{router_port}"\n'
+        f"[dashboard]\nenabled = true\nport = {dashboard_port}\n"
+    )
     return load_rig(path), str(path)
 
 
@@ -56,7 +62,14 @@ def test_listeners_on_the_bus_endpoint_and_the_dashboard_port_are_named_with_the
     assert str(holders[bus.pid]).startswith(f"pid {bus.pid} ({sys.executable} -c ")
 
 
-@pytest.mark.parametrize("endpoint, port", [("tcp/127.0.0.1:7447", 7447), ("tcp/[::1]:7448", 7448),
-                                            ("udp/127.0.0.1:7447", None), ("tcp/host", None)])  # fmt: skip
+@pytest.mark.parametrize(
+    "endpoint, port",
+    [
+        ("tcp/127.0.0.1:7447", 7447),
+        ("tcp/[::1]:7448", 7448),
+        ("udp/127.0.0.1:7447", None),
+        ("tcp/host", None),
+    ],
+)
 def test_endpoint_port(endpoint, port):
     assert endpoint_port(endpoint) == port

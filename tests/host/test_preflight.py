@@ -28,25 +28,35 @@ def test_up_reports_every_problem_of_the_lab_rig_at_once_naming_key_and_fix(tmp_
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
     assert "problem(s), nothing started" in lines[0]
-    assert any("serial.port" in line and "no such device" in line and "ls /dev/ttyACM*" in line for line in lines)
-    assert any("bus.router 'tcp/127.0.0.1' is not an endpoint like tcp/127.0.0.1:7447" in line for line in lines)
+    assert any(
+        "serial.port" in line and "no such device" in line and "ls /dev/ttyACM*" in line for line in lines
+    )
+    assert any(
+        "bus.router 'tcp/127.0.0.1' is not an endpoint like tcp/127.0.0.1:7447" in line for line in lines
+    )
     assert any("camera.source" in line and "genicam" in line for line in lines)
     assert any("a-file/runs: cannot write there" in line for line in lines)
-    assert not any("control.model" in line for line in lines)  # no model yet is a lab's first day, not a problem
+    assert not any(
+        "control.model" in line for line in lines
+    )  # no model yet is a lab's first day, not a problem
 
 
 def test_up_refuses_a_model_that_cannot_drive_this_rig(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "m.npz").write_bytes(b"not a model")
     rig = tmp_path / "rig.toml"
-    rig.write_text(f'name = "x"\n[control]\nmodel = "{tmp_path / "m.npz"}"\n[supervisor]\nnodes = ["controller"]\n')
+    rig.write_text(
+        f'name = "x"\n[control]\nmodel = "{tmp_path / "m.npz"}"\n[supervisor]\nnodes = ["controller"]\n'
+    )
     assert main(["up", "--rig", str(rig)]) == 2
     assert "control.model: cannot load model" in capsys.readouterr().err
 
 
 def test_every_bad_setting_of_a_rig_file_is_reported_at_once(tmp_path, capsys):
     rig = tmp_path / "rig.toml"
-    rig.write_text('name = "x"\n[camera]\nfps = "fast"\n[control]\nhorizon = 2.5\n[recorder]\nflush_ms = true\n')
+    rig.write_text(
+        'name = "x"\n[camera]\nfps = "fast"\n[control]\nhorizon = 2.5\n[recorder]\nflush_ms = true\n'
+    )
     assert main(["up", "--rig", str(rig)]) == 2
     err = capsys.readouterr().err
     assert "camera.fps" in err and "control.horizon" in err and "recorder.flush_ms" in err

@@ -35,7 +35,9 @@ def write_sample_log(path, n=50):
     log = LogWriter(path, rig_name="r", rig_file_text="name = 'r'\n")
     for i in range(n):
         log.write("cellbot/r/state", RobotState(t_ns=i, seq=i, x_um=float(i), valid=True).encode(), 1000 + i)
-    log.write("cellbot/r/camera/frame", Frame(5, 1, np.arange(6, dtype=np.uint8).reshape(2, 3)).encode(), 2000)
+    log.write(
+        "cellbot/r/camera/frame", Frame(5, 1, np.arange(6, dtype=np.uint8).reshape(2, 3)).encode(), 2000
+    )
     log.write("cellbot/r/heartbeat/link", NodeHeartbeat(node="link").encode(), 2001)
     log.write("cellbot/r/something/else", b"\x01\x02", 2002)
     return log
@@ -91,8 +93,13 @@ def test_replay_publishes_in_order_and_skips_commands(tmp_path):
     log.write("cellbot/old/state", b"s2", 500_000_000)
     log.close()
     sent, sleeps = [], []
-    counts = replay(tmp_path / "a.mcap", lambda k, d: sent.append((k, d)), rig="new", sleep=sleeps.append,
-                    clock=lambda: 0.0)  # fmt: skip
+    counts = replay(
+        tmp_path / "a.mcap",
+        lambda k, d: sent.append((k, d)),
+        rig="new",
+        sleep=sleeps.append,
+        clock=lambda: 0.0,
+    )
     assert sent == [("cellbot/new/state", b"s1"), ("cellbot/new/state", b"s2")]
     assert counts.published == 2 and counts.skipped == 2
     assert sleeps == [pytest.approx(0.5)]
@@ -106,17 +113,24 @@ def test_replay_publishes_in_order_and_skips_commands(tmp_path):
 def test_the_log_survives_sigkill_of_the_recorder_and_replays(tmp_path):
     port = free_port()
     rig = tmp_path / "rig.toml"
-    rig.write_text(f'name = "rec{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
-                   f'[recorder]\ndirectory = "{tmp_path / "runs"}"\nflush_ms = 200\n')  # fmt: skip
+    rig.write_text(
+        f'name = "rec{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
+        f'[recorder]\ndirectory = "{tmp_path / "runs"}"\nflush_ms = 200\n'
+    )
     config = BusConfig(rig=f"rec{port}", router=f"tcp/127.0.0.1:{port}")
     with Bus(config, "test", as_router=True) as bus:
         beats = bus.subscribe(NodeHeartbeat, suffix="recorder")
-        proc = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "node", "recorder", "--rig", str(rig)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "cellbot.cli", "node", "recorder", "--rig", str(rig)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         try:
             deadline = time.monotonic() + 60
             while beats.get(0.2) is None:
-                assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read().decode()[-2000:]
+                assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read().decode()[
+                    -2000:
+                ]
             pub = bus.publisher(RobotState)
             sent_at = {}
             for i in range(150):  # 3 s at 50 Hz
@@ -137,7 +151,9 @@ def test_the_log_survives_sigkill_of_the_recorder_and_replays(tmp_path):
         seqs = [s.seq for s in states]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
         lost_s = (kill_ns - sent_at[seqs[-1]]) * 1e-9
-        print(f"\nrecorder SIGKILL: {len(states)} of 150 states kept, the newest sent {1000 * lost_s:.0f} ms before the kill")
+        print(
+            f"\nrecorder SIGKILL: {len(states)} of 150 states kept, the newest sent {1000 * lost_s:.0f} ms before the kill"
+        )
         assert lost_s < 1.0
 
         # ... and the torn log replays onto the bus
@@ -165,8 +181,12 @@ def test_every_channel_has_a_json_schema_foxglove_reads_and_frames_are_raw_image
         summary = reader.get_summary()
         channels = {c.topic: c for c in summary.channels.values()}
         messages = {channel.topic: message.data for _, channel, message in reader.iter_messages()}
-    assert set(channels) == {"cellbot/r/state", "cellbot/r/camera/frame", "cellbot/r/heartbeat/link",
-                             "cellbot/r/something/else"}  # fmt: skip
+    assert set(channels) == {
+        "cellbot/r/state",
+        "cellbot/r/camera/frame",
+        "cellbot/r/heartbeat/link",
+        "cellbot/r/something/else",
+    }
     for topic, channel in channels.items():
         schema = summary.schemas[channel.schema_id]
         assert channel.message_encoding == "json" and schema.encoding == "jsonschema", topic
@@ -180,8 +200,9 @@ def test_every_channel_has_a_json_schema_foxglove_reads_and_frames_are_raw_image
     assert FOXGLOVE_IMAGE_FIELDS <= set(image) and image["encoding"] == "mono8"
     assert (image["width"], image["height"], image["step"]) == (3, 2, 3)
     assert base64.b64decode(image["data"]) == bytes(range(6))
-    assert json.loads(summary.schemas[channels["cellbot/r/state"].schema_id].data)["properties"]["x_um"]["type"] \
-        == ["null", "number"]
+    assert json.loads(summary.schemas[channels["cellbot/r/state"].schema_id].data)["properties"]["x_um"][
+        "type"
+    ] == ["null", "number"]
 
 
 def test_nan_travels_as_null_and_decodes_back_to_nan():
@@ -196,8 +217,10 @@ def test_nan_travels_as_null_and_decodes_back_to_nan():
 def _recorder_rig(tmp_path, directory, **recorder):
     port = free_port()
     settings = "".join(f"{k} = {v}\n" for k, v in recorder.items())
-    (tmp_path / "rig.toml").write_text(f'name = "rec{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
-                                       f'[recorder]\ndirectory = "{directory}"\nflush_ms = 50\n{settings}')
+    (tmp_path / "rig.toml").write_text(
+        f'name = "rec{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
+        f'[recorder]\ndirectory = "{directory}"\nflush_ms = 50\n{settings}'
+    )
     return load_rig(tmp_path / "rig.toml")
 
 
@@ -243,7 +266,9 @@ def small_disk(tmp_path):
     """A 3 MB tmpfs: a real file system that fills up (needs root and mount permission)."""
     mount = tmp_path / "disk"
     mount.mkdir()
-    result = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True)
+    result = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mount)], capture_output=True
+    )
     if result.returncode != 0:
         pytest.skip(f"cannot mount a small tmpfs here ({result.stderr.decode().strip() or 'not root'})")
     yield mount
@@ -255,7 +280,9 @@ def test_a_nearly_full_disk_stops_recording_cleanly_and_the_node_runs_on(tmp_pat
     with RecorderInThread(rig) as rec:
         beats = rec.router.subscribe(NodeHeartbeat, suffix="recorder", depth=1000)
         frames, states = rec.router.publisher(Frame), rec.router.publisher(RobotState)
-        pixels = np.random.default_rng(0).integers(0, 255, (400, 500), dtype=np.uint8)  # 200 kB, base64 267 kB
+        pixels = np.random.default_rng(0).integers(
+            0, 255, (400, 500), dtype=np.uint8
+        )  # 200 kB, base64 267 kB
         for i in range(30):  # 8 MB offered to a 3 MB disk
             states.put(RobotState(x_um=float(i), valid=True))
             frames.put(Frame(i, i, pixels))
@@ -272,7 +299,11 @@ def test_a_nearly_full_disk_stops_recording_cleanly_and_the_node_runs_on(tmp_pat
         time.sleep(0.3)
         assert rec.node.path.stat().st_size == size  # nothing more is written
     records = list(read_log(rec.node.path))
-    assert [RobotState.decode(r.data).x_um for r in records if r.key.endswith("/state")][:3] == [0.0, 1.0, 2.0]
+    assert [RobotState.decode(r.data).x_um for r in records if r.key.endswith("/state")][:3] == [
+        0.0,
+        1.0,
+        2.0,
+    ]
     assert shutil.disk_usage(small_disk).free > 0
 
 
@@ -292,4 +323,6 @@ def test_the_supervisor_logs_a_node_warning_once_and_reports_it():
     monitor.alive("recorder", True)
     assert not monitor.evaluate(1.2).reason.startswith("node recorder")  # a warning never stops the rig
     status = SupervisorStatus(warnings=monitor.warnings)
-    assert "warning: recorder: recording stopped: disk full" in status_report(load_rig(), status, None, {}, {})
+    assert "warning: recorder: recording stopped: disk full" in status_report(
+        load_rig(), status, None, {}, {}
+    )

@@ -5,12 +5,10 @@ import re
 import socket
 
 import numpy as np
-import pytest
 
 from cellbot.bus.messages import FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
-from cellbot.errors import UserError
 from cellbot.learning.model import CellbotModel
 from cellbot.nodes.controller import NO_MODEL, ControllerNode
 from cellbot.rig import SafetySettings, load_rig
@@ -100,7 +98,9 @@ def test_the_simulator_exiting_stops_the_rig():
 def test_status_report_shows_nodes_firmware_and_counters():
     rig = load_rig()
     sup = SupervisorStatus(safe=True, reason="vision lost the cellbot for 5 frames", nodes={"link": "alive"})
-    fw = FirmwareStatus(link="connected", state="IDLE", counters={"driver": {"crc_errors": 0}, "link": {"nacks": 1}})
+    fw = FirmwareStatus(
+        link="connected", state="IDLE", counters={"driver": {"crc_errors": 0}, "link": {"nacks": 1}}
+    )
     text = status_report(rig, sup, fw, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True})
     assert "SAFE STOP (vision lost" in text and "link" in text and "190.0 Hz" in text
     assert "state IDLE" in text and "crc_errors 0" in text
@@ -112,7 +112,10 @@ def test_status_does_not_blame_a_link_that_runs():
     sup = SupervisorStatus(safe=True, reason="waiting for node(s) link", nodes={"link": "starting"})
     assert "is the link running?" in status_report(rig, sup, None, {}, {})
     text = status_report(rig, sup, None, {}, {"link": True})
-    assert "is the link running?" not in text and "the link node runs but has published no FirmwareStatus" in text
+    assert (
+        "is the link running?" not in text
+        and "the link node runs but has published no FirmwareStatus" in text
+    )
 
 
 def test_status_json_has_supervisor_nodes_firmware_and_job():
@@ -120,14 +123,23 @@ def test_status_json_has_supervisor_nodes_firmware_and_job():
     sup = SupervisorStatus(safe=False, nodes={"link": "alive", "controller": "alive"})
     fw = FirmwareStatus(link="connected", state="ACTIVE", frequency_hz=2.0)
     job = JobStatus(job_id="abc", state="running", kind="track", k=3, total=10)
-    record = status_record(rig, sup, fw, job, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True})
+    record = status_record(
+        rig, sup, fw, job, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True}
+    )
     assert json.loads(json.dumps(record)) == record
     assert record["supervisor"] == {"safe": False, "reason": ""}
     assert record["nodes"]["link"] == {"state": "alive", "loop_hz": 190.0, "detail": ""}
     assert record["nodes"]["controller"]["loop_hz"] is None
     assert record["firmware"]["state"] == "ACTIVE" and record["firmware"]["frequency_hz"] == 2.0
-    assert record["job"] == {"job_id": "abc", "state": "running", "kind": "track", "k": 3, "total": 10,
-                             "log_path": "", "error": ""}  # fmt: skip
+    assert record["job"] == {
+        "job_id": "abc",
+        "state": "running",
+        "kind": "track",
+        "k": 3,
+        "total": 10,
+        "log_path": "",
+        "error": "",
+    }
     empty = status_record(rig, None, None, None, {}, {})
     assert empty["supervisor"] is None and empty["firmware"] is None and empty["job"] is None
 
@@ -176,11 +188,18 @@ def test_controller_without_a_model_idles_with_the_field_off_and_says_what_to_do
 def test_controller_refuses_an_unreadable_or_foreign_model_without_dying(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a model")
     _linear_model(tmp_path / "other.npz", rig="another-rig")
-    for name, expected in (("bad.npz", "cannot load model .*bad.npz"), ("other.npz", "learned on rig 'another-rig'")):
+    for name, expected in (
+        ("bad.npz", "cannot load model .*bad.npz"),
+        ("other.npz", "learned on rig 'another-rig'"),
+    ):
         rig = _controller_rig(tmp_path, f'model = "{tmp_path / name}"\n')
         with Bus(rig.bus, "controller", as_router=True) as bus:
             node = ControllerNode(rig, bus)
-            assert node.mpc is None and re.search(expected, node.warning) and node.warning.startswith("model refused")
+            assert (
+                node.mpc is None
+                and re.search(expected, node.warning)
+                and node.warning.startswith("model refused")
+            )
 
 
 def test_a_model_announced_on_the_bus_is_picked_up_by_the_running_controller(tmp_path):

@@ -95,7 +95,9 @@ def child_pids(parent: int) -> dict[int, str]:
 class Stack:
     """A simulated rig in this process and `cellbot up` in a child process group."""
 
-    def __init__(self, tmp_path: Path, *, nodes: list[str], control: dict, seed: int = 3, extra: dict | None = None):
+    def __init__(
+        self, tmp_path: Path, *, nodes: list[str], control: dict, seed: int = 3, extra: dict | None = None
+    ):
         self.tmp_path = tmp_path
         self.rig_name = f"it{os.getpid()}x{free_port()}"
         self.router = f"tcp/127.0.0.1:{free_port()}"
@@ -111,12 +113,15 @@ class Stack:
             "bus": {"router": self.router, "lease_ms": 1000},
             "serial": {"port": self.runner.path},
             "camera": {"source": "sim"},
-            "calibration": {"um_per_px": cam.um_per_px, "flip_y": True,
-                            "origin_px": [cam.stage_origin_x_px, cam.stage_origin_y_px]},
+            "calibration": {
+                "um_per_px": cam.um_per_px,
+                "flip_y": True,
+                "origin_px": [cam.stage_origin_x_px, cam.stage_origin_y_px],
+            },
             "control": control,
             "recorder": {"directory": str(tmp_path / "runs"), "flush_ms": 200},
             "supervisor": {"nodes": nodes},
-        }  # fmt: skip
+        }
         for section, values in (extra or {}).items():
             table.setdefault(section, {}).update(values)
         self.rig_file = tmp_path / "rig.toml"
@@ -126,8 +131,12 @@ class Stack:
         self.up = self.bus = None
 
     def start(self) -> Stack:
-        self.up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(self.rig_file)],
-                                   stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+        self.up = subprocess.Popen(
+            [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(self.rig_file)],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         port = int(self.router.rsplit(":", 1)[1])
         wait_for(lambda: self._listening(port) or self._died(), 30, "the supervisor's router")
         self.bus = Bus(BusConfig(rig=self.rig_name, router=self.router), "test")

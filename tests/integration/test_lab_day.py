@@ -43,21 +43,38 @@ def lab_day(tmp_path, monkeypatch):
     scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA))
     (tmp_path / "small_camera.toml").write_text(scenario.to_toml())
     text = (RIGS_DIR / "lab-example.toml").read_text()
-    for old, new in (('port = "/dev/ttyACM0"', f'port = "{board.path}"'),
-                     ('router = "tcp/127.0.0.1:7447"', f'router = "tcp/127.0.0.1:{free_port()}"'),
-                     ("port = 8470", f"port = {free_port()}")):  # fmt: skip
+    for old, new in (
+        ('port = "/dev/ttyACM0"', f'port = "{board.path}"'),
+        ('router = "tcp/127.0.0.1:7447"', f'router = "tcp/127.0.0.1:{free_port()}"'),
+        ("port = 8470", f"port = {free_port()}"),
+    ):
         assert old in text
         text = text.replace(old, new)
     (tmp_path / "lab1.toml").write_text(text)
     log = open(tmp_path / "up.log", "w")
     board.start()
-    up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", "lab1.toml", "--sim-camera",
-                           "--scenario", "small_camera.toml"], stdout=log, stderr=subprocess.STDOUT,
-                          start_new_session=True)  # fmt: skip
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cellbot.cli",
+            "up",
+            "--rig",
+            "lab1.toml",
+            "--sim-camera",
+            "--scenario",
+            "small_camera.toml",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     rig = load_rig(tmp_path / "lab1.toml")
     try:
         router_port = int(rig.bus.router.rsplit(":", 1)[1])
-        wait_for(lambda: Stack._listening(router_port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
+        wait_for(
+            lambda: Stack._listening(router_port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router"
+        )
         assert up.poll() is None, (tmp_path / "up.log").read_text()[-3000:]
         yield rig, up
     finally:
@@ -66,7 +83,9 @@ def lab_day(tmp_path, monkeypatch):
         board.close()
 
 
-def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_opens(lab_day, tmp_path, capsys):
+def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_opens(
+    lab_day, tmp_path, capsys
+):
     rig, up = lab_day
     assert not (tmp_path / "models" / "lab1.npz").exists()
     with Bus(rig.bus, "test") as bus:
@@ -92,24 +111,62 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
             return capsys.readouterr().out
 
         # the nodes start one after another: the link may still be coming up when the controller idles
-        wait_for(lambda: "link connected" in status_text(), STARTUP_TIMEOUT_S, "the link to connect", poll_s=0.5)
+        wait_for(
+            lambda: "link connected" in status_text(), STARTUP_TIMEOUT_S, "the link to connect", poll_s=0.5
+        )
         status = status_text()
         assert "  camera " not in status  # the simulator stands in for the camera node
         assert "link connected" in status and NO_MODEL in status
 
-        assert main(["collect", "circular", "--rig", "lab1.toml", "--out", "data/circ.npz", "--sweeps", "1",
-                     "--steps-per-sweep", "24"]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "collect",
+                    "circular",
+                    "--rig",
+                    "lab1.toml",
+                    "--out",
+                    "data/circ.npz",
+                    "--sweeps",
+                    "1",
+                    "--steps-per-sweep",
+                    "24",
+                ]
+            )
+            == 0
+        )
         assert main(["learn", "fit", "data/circ.npz", "--out", "models/lab1.npz", "--rig", "lab1.toml"]) == 0
         assert "the running controller uses it now" in capsys.readouterr().out
         wait_for(closed_loop_with_model, 30, "the controller to pick the announced model up")
 
-        assert main(["track", "--rig", "lab1.toml", "--model", "models/lab1.npz", "--path", "lemniscate",
-                     "--size", "24", "--out", "runs/lemniscate.npz"]) == 0  # fmt: skip
-        assert main(["report", "runs/lemniscate.npz", "--model", "circular=models/lab1.npz", "--out", "report"]) == 0
+        assert (
+            main(
+                [
+                    "track",
+                    "--rig",
+                    "lab1.toml",
+                    "--model",
+                    "models/lab1.npz",
+                    "--path",
+                    "lemniscate",
+                    "--size",
+                    "24",
+                    "--out",
+                    "runs/lemniscate.npz",
+                ]
+            )
+            == 0
+        )
+        assert (
+            main(["report", "runs/lemniscate.npz", "--model", "circular=models/lab1.npz", "--out", "report"])
+            == 0
+        )
     summary = json.loads((tmp_path / "report" / "summary.json").read_text())
     tracking = next(iter(summary["tracking"].values()))
-    print(f"\nlab day: lemniscate (24 um) mean error {tracking['mean_error_um']:.2f} um, "
-          f"max {tracking['max_error_um']:.2f} um, {tracking['samples']} samples")
+    print(
+        f"\nlab day: lemniscate (24 um) mean error {tracking['mean_error_um']:.2f} um, "
+        f"max {tracking['max_error_um']:.2f} um, {tracking['samples']} samples"
+    )
     assert tracking["samples"] > 50 and tracking["mean_error_um"] < 15.0
 
     os.killpg(up.pid, signal.SIGTERM)
@@ -119,8 +176,12 @@ def test_first_day_no_model_collect_fit_track_report_and_a_recording_foxglove_op
         reader = make_reader(stream)
         summary = reader.get_summary()
         schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
-    assert {"cellbot/lab1/state", "cellbot/lab1/controller/job", "cellbot/lab1/cmd/field",
-            "cellbot/lab1/camera/frame"} <= set(schemas)  # what the README's Foxglove panels show
+    assert {
+        "cellbot/lab1/state",
+        "cellbot/lab1/controller/job",
+        "cellbot/lab1/cmd/field",
+        "cellbot/lab1/camera/frame",
+    } <= set(schemas)  # what the README's Foxglove panels show
     for topic, schema in schemas.items():
         channel = next(c for c in summary.channels.values() if c.topic == topic)
         assert schema.encoding == "jsonschema" and channel.message_encoding == "json", topic

@@ -26,8 +26,10 @@ FIELD_OFF_DEADLINE_S = 3.0
 
 def rolling_script(tmp_path, frequency_hz=2.0, heading_rad=0.0, duration_s=120.0):
     path = tmp_path / "script.toml"
-    path.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                    f"[[step]]\nduration_s = {duration_s}\nfrequency_hz = {frequency_hz}\nheading_rad = {heading_rad}\n")  # fmt: skip
+    path.write_text(
+        'format = "cellbot-command-script"\nversion = 1\n'
+        f"[[step]]\nduration_s = {duration_s}\nfrequency_hz = {frequency_hz}\nheading_rad = {heading_rad}\n"
+    )
     return str(path)
 
 
@@ -48,7 +50,11 @@ def test_frames_to_coil_duties_move_the_cellbot(make_stack, tmp_path):
     supervisor = stack.bus.subscribe(SupervisorStatus, newest_only=True)
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
     start_um = np.array(stack.sim.position_um, dtype=float)
-    stack.wait(lambda: np.linalg.norm(np.array(stack.sim.position_um) - start_um) > 10.0, 30, "the cellbot to roll 10 um")
+    stack.wait(
+        lambda: np.linalg.norm(np.array(stack.sim.position_um) - start_um) > 10.0,
+        30,
+        "the cellbot to roll 10 um",
+    )
     # the estimator follows the true position (through camera, vision and calibration)
     state = stack.wait(lambda: (s := states.get(0.1)) and s.valid and s, 10, "a valid RobotState")
     true_um = np.array(stack.sim.position_um, dtype=float)
@@ -72,8 +78,9 @@ def test_killing_any_node_turns_the_field_off(make_stack, tmp_path, node):
 
 
 def test_the_firmware_watchdog_turns_the_field_off_when_the_whole_host_dies(make_stack, tmp_path):
-    stack = make_stack(nodes=["link", "controller"], control={"script": rolling_script(tmp_path)},
-                       extra={"safety": {}})  # fmt: skip
+    stack = make_stack(
+        nodes=["link", "controller"], control={"script": rolling_script(tmp_path)}, extra={"safety": {}}
+    )
     elapsed_s = measure_field_off(stack, lambda: os.killpg(stack.up.pid, signal.SIGKILL))
     print(f"\nfield off {1000 * elapsed_s:.0f} ms after SIGKILL of the whole host (firmware watchdog 500 ms)")
     assert stack.driver.state.name == "FAULT" and stack.driver.fault.name == "WATCHDOG"

@@ -53,8 +53,12 @@ def test_a_second_up_is_refused_with_the_pids_and_sighup_ends_the_stack(make_sta
     stack = make_stack(nodes=NODES, control={"script": rolling_script(tmp_path)}, extra=TOLERANT)
     stack.wait(stack.field_on, STARTUP_TIMEOUT_S, "the field to come on")
     children = list(child_pids(stack.up.pid))
-    second = subprocess.run([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(stack.rig_file)],
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    second = subprocess.run(
+        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(stack.rig_file)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert second.returncode == 2 and second.stdout == "", second.stderr
     [line] = second.stderr.splitlines()
     assert line.startswith("cellbot up: error: another stack holds this rig:")
@@ -70,13 +74,28 @@ def test_a_second_up_is_refused_with_the_pids_and_sighup_ends_the_stack(make_sta
 
 def test_ctrl_c_during_start_up_leaves_nothing_running(tmp_path):
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(toml_text({"name": f"int{os.getpid()}", "simulated": True,
-                                   "bus": {"router": f"tcp/127.0.0.1:{free_port()}"}}))  # fmt: skip
-    up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)  # fmt: skip
+    rig_file.write_text(
+        toml_text(
+            {
+                "name": f"int{os.getpid()}",
+                "simulated": True,
+                "bus": {"router": f"tcp/127.0.0.1:{free_port()}"},
+            }
+        )
+    )
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
-        wait_for(lambda: any(" sim " in cmd for cmd in child_pids(up.pid).values()), STARTUP_TIMEOUT_S,
-                 "the simulator to start")  # fmt: skip
+        wait_for(
+            lambda: any(" sim " in cmd for cmd in child_pids(up.pid).values()),
+            STARTUP_TIMEOUT_S,
+            "the simulator to start",
+        )
         time.sleep(0.5)  # inside the simulator's start-up
         children = list(child_pids(up.pid))
         os.killpg(up.pid, signal.SIGINT)  # Ctrl-C in the terminal: the whole foreground group
@@ -92,8 +111,12 @@ def test_ctrl_c_during_start_up_leaves_nothing_running(tmp_path):
 def test_status_without_a_stack_says_so_in_one_line(tmp_path):
     rig_file = tmp_path / "rig.toml"
     rig_file.write_text(toml_text({"name": "nostack", "bus": {"router": f"tcp/127.0.0.1:{free_port()}"}}))
-    result = subprocess.run([sys.executable, "-m", "cellbot.cli", "status", "--rig", str(rig_file)],
-                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-m", "cellbot.cli", "status", "--rig", str(rig_file)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2 and result.stdout == ""
     [line] = result.stderr.splitlines()
     assert line.startswith("cellbot status: error: no bus router at tcp/127.0.0.1:") and "cellbot up" in line

@@ -34,16 +34,31 @@ def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware):
         pytest.skip(reason)
     router = f"tcp/127.0.0.1:{free_port()}"
     script = tmp_path / "script.toml"
-    script.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                      "[[step]]\nduration_s = 60.0\nfrequency_hz = 3.0\nheading_rad = 1.0\n")  # fmt: skip
+    script.write_text(
+        'format = "cellbot-command-script"\nversion = 1\n'
+        "[[step]]\nduration_s = 60.0\nfrequency_hz = 3.0\nheading_rad = 1.0\n"
+    )
     name = f"up{free_port()}"
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(toml_text({"name": name, "simulated": True, "bus": {"router": router},
-                                   "sim": {"firmware": firmware}, "control": {"script": str(script)},
-                                   "supervisor": {"nodes": ["link", "controller"]}}))  # fmt: skip
+    rig_file.write_text(
+        toml_text(
+            {
+                "name": name,
+                "simulated": True,
+                "bus": {"router": router},
+                "sim": {"firmware": firmware},
+                "control": {"script": str(script)},
+                "supervisor": {"nodes": ["link", "controller"]},
+            }
+        )
+    )
     log = open(tmp_path / "up.log", "w")
-    up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)], stdout=log,
-                          stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         wait_for(lambda: _listening(router) or up.poll() is not None, 30, "the router")
         with Bus(BusConfig(rig=name, router=router), "test") as bus:
@@ -51,10 +66,14 @@ def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware):
 
             def rolling():
                 s = status.get(0.2)
-                return s is not None and s.link == "connected" and s.state == "ACTIVE" and s.frequency_hz == 3.0
+                return (
+                    s is not None and s.link == "connected" and s.state == "ACTIVE" and s.frequency_hz == 3.0
+                )
 
             try:
-                wait_for(rolling, STARTUP_TIMEOUT_S, "the simulator's firmware to report the scripted command")
+                wait_for(
+                    rolling, STARTUP_TIMEOUT_S, "the simulator's firmware to report the scripted command"
+                )
             except AssertionError:
                 log.flush()
                 raise AssertionError((tmp_path / "up.log").read_text()[-3000:]) from None

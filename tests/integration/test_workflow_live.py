@@ -27,8 +27,10 @@ from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, stop_up, toml_text, w
 pytestmark = [
     pytest.mark.simavr,
     pytest.mark.slow,
-    pytest.mark.skipif(not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
-                       reason="firmware ELF or simavr harness not built (make firmware harness)"),  # fmt: skip
+    pytest.mark.skipif(
+        not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
+        reason="firmware ELF or simavr harness not built (make firmware harness)",
+    ),
 ]
 CAMERA = dict(width_px=1024, height_px=1024, stage_origin_x_px=512.0, stage_origin_y_px=512.0)
 # A steady flow of about a quarter of the top speed, so the learned disturbance matters more than the
@@ -40,26 +42,38 @@ PHYSICS = dict(flow_x_um_s=5.0, flow_y_um_s=-3.0, start_x_um=-60.0, start_y_um=4
 @pytest.fixture
 def live_rig(tmp_path):
     scenario = scenarios.load_default()
-    scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA),
-                                   physics=dataclasses.replace(scenario.physics, **PHYSICS))
+    scenario = dataclasses.replace(
+        scenario,
+        camera=dataclasses.replace(scenario.camera, **CAMERA),
+        physics=dataclasses.replace(scenario.physics, **PHYSICS),
+    )
     (tmp_path / "scenario.toml").write_text(scenario.to_toml())
     router = f"tcp/127.0.0.1:{free_port()}"
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(toml_text({
-        "name": f"live{os.getpid()}", "simulated": True,
-        "bus": {"router": router},
-        "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [512.0, 512.0]},
-        "control": {"f_max_hz": 2.0},
-        # Real time on a shared machine: simavr starved of CPU answers late, so the rig's own deadlines
-        # (not the SPEC's) are generous here; the workflow is the point, not the reply pace.
-        "serial": {"reply_timeout_ms": 250},
-        "safety": {"node_silent_ms": 2000},
-        "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
-        "recorder": {"directory": str(tmp_path / "runs")},
-    }))  # fmt: skip
+    rig_file.write_text(
+        toml_text(
+            {
+                "name": f"live{os.getpid()}",
+                "simulated": True,
+                "bus": {"router": router},
+                "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [512.0, 512.0]},
+                "control": {"f_max_hz": 2.0},
+                # Real time on a shared machine: simavr starved of CPU answers late, so the rig's own deadlines
+                # (not the SPEC's) are generous here; the workflow is the point, not the reply pace.
+                "serial": {"reply_timeout_ms": 250},
+                "safety": {"node_silent_ms": 2000},
+                "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
+                "recorder": {"directory": str(tmp_path / "runs")},
+            }
+        )
+    )
     log = open(tmp_path / "up.log", "w")
-    up = subprocess.Popen([sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
-                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         port = int(router.rsplit(":", 1)[1])  # the router first: a client gives up after a few seconds
         wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
@@ -72,7 +86,9 @@ def live_rig(tmp_path):
 def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
     started = time.monotonic()
     with BusExecutor(live_rig) as executor:
-        wait_for(lambda: executor.bus.request("controller/job", b"{}", timeout_s=1.0), 90, "the controller node")
+        wait_for(
+            lambda: executor.bus.request("controller/job", b"{}", timeout_s=1.0), 90, "the controller node"
+        )
         _, dataset = collect_circular(executor, tmp_path / "circular.npz", sweeps=1, steps_per_sweep=90)
         model = fit_model([dataset], live_rig)
         model.save(tmp_path / "model.npz")
@@ -82,10 +98,14 @@ def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
         runs = {"none": [], "gp_along_horizon": []}
         for k in range(2):
             for mode in runs:
-                runs[mode].append(track(executor, tmp_path / "model.npz", mode, path, tmp_path / f"{mode}{k}.npz")[1])
+                runs[mode].append(
+                    track(executor, tmp_path / "model.npz", mode, path, tmp_path / f"{mode}{k}.npz")[1]
+                )
     naive, gp = ([round(m.mean_error_um, 2) for m in runs[mode]] for mode in runs)
-    print(f"\nlive workflow in {time.monotonic() - started:.0f} s: {len(dataset)} training samples; "
-          f"mean error naive {naive} um, GP-MPC {gp} um")
+    print(
+        f"\nlive workflow in {time.monotonic() - started:.0f} s: {len(dataset)} training samples; "
+        f"mean error naive {naive} um, GP-MPC {gp} um"
+    )
     assert len(dataset) > 150 and model.has_gp
     assert all(m.samples > 100 for mode in runs for m in runs[mode])
     assert sum(gp) < sum(naive)

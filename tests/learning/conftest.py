@@ -20,8 +20,19 @@ def known_map(rotation_rad: float, gains: tuple[float, float], handedness: int) 
     return rotation(rotation_rad) @ np.diag(gains) @ np.diag([1.0, handedness])
 
 
-def circular_run(gain_matrix, drift=(0.0, 0.0), *, frequencies=(1, 2, 3, 4, 5), steps=160, cycles=1,
-                 noise=0.0, lag_frames=0, disturbance=None, seed=0, frame_s=0.1) -> Dataset:
+def circular_run(
+    gain_matrix,
+    drift=(0.0, 0.0),
+    *,
+    frequencies=(1, 2, 3, 4, 5),
+    steps=160,
+    cycles=1,
+    noise=0.0,
+    lag_frames=0,
+    disturbance=None,
+    seed=0,
+    frame_s=0.1,
+) -> Dataset:
     """A circular-training run: heading sweeps 0..2 pi `cycles` times per frequency.
 
     velocity[k] = G u[k - lag_frames] + drift + disturbance(u) + noise; positions integrate it.
@@ -37,8 +48,15 @@ def circular_run(gain_matrix, drift=(0.0, 0.0), *, frequencies=(1, 2, 3, 4, 5), 
     velocity = velocity + noise * rng.standard_normal(velocity.shape)
     time_s = np.arange(len(u)) * frame_s
     position = np.cumsum(velocity * frame_s, axis=0)
-    return Dataset.from_arrays(time_s, position, frequency, heading, velocity, position_unit="um",
-                               metadata={"rig": "synthetic", "sources": [f"synthetic-{seed}"]})
+    return Dataset.from_arrays(
+        time_s,
+        position,
+        frequency,
+        heading,
+        velocity,
+        position_unit="um",
+        metadata={"rig": "synthetic", "sources": [f"synthetic-{seed}"]},
+    )
 
 
 def heading_bias(u: np.ndarray) -> np.ndarray:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from cellbot.learning.dataset import Dataset
 from cellbot.errors import DataError
+from cellbot.learning.dataset import Dataset
 
 
 def test_a_pickled_file_is_refused_without_suggesting_unsafe_loading(tmp_path):

@@ -9,12 +9,19 @@ from .conftest import circular_run, known_map
 
 
 @settings(max_examples=25, deadline=None)
-@given(rotation_deg=st.floats(-179, 179), gain_x=st.floats(2, 30), gain_ratio=st.floats(0.6, 1.6),
-       handedness=st.sampled_from([-1, 1]), drift=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
-       seed=st.integers(0, 1000))
+@given(
+    rotation_deg=st.floats(-179, 179),
+    gain_x=st.floats(2, 30),
+    gain_ratio=st.floats(0.6, 1.6),
+    handedness=st.sampled_from([-1, 1]),
+    drift=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
+    seed=st.integers(0, 1000),
+)
 def test_recovers_known_mapping_from_noisy_sweeps(rotation_deg, gain_x, gain_ratio, handedness, drift, seed):
     gains = (gain_x, gain_x * gain_ratio)
-    run = circular_run(known_map(np.radians(rotation_deg), gains, handedness), drift, noise=0.1 * gain_x, seed=seed)
+    run = circular_run(
+        known_map(np.radians(rotation_deg), gains, handedness), drift, noise=0.1 * gain_x, seed=seed
+    )
     fit = ActuationCalibration().fit(run.command, run.velocity)
     error_deg = (np.degrees(fit.rotation_rad) - rotation_deg + 180) % 360 - 180
     assert abs(error_deg) < 1.0

@@ -24,21 +24,38 @@ def test_eval_json_reports_model_linear_and_coverage(lab_files, capsys):
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["velocity_unit"] == "px/s" and metrics["n"] > 2300
     assert set(metrics["mae"]) == set(metrics["linear_mae"]) == {"x", "y"}
-    assert metrics["mae"]["x"] < metrics["linear_mae"]["x"] and metrics["mae"]["y"] < metrics["linear_mae"]["y"]
+    assert (
+        metrics["mae"]["x"] < metrics["linear_mae"]["x"] and metrics["mae"]["y"] < metrics["linear_mae"]["y"]
+    )
     assert 0 < metrics["within_1sigma"] < metrics["within_2sigma"] <= 1
 
 
 def test_fit_prints_the_learned_convention(lab_files, capsys, tmp_path):
     dataset, _ = lab_files
-    assert main(["learn", "fit", str(dataset), "--no-gp", "--lag-s", "0", "--out", str(tmp_path / "m.npz")]) == 0
+    assert (
+        main(["learn", "fit", str(dataset), "--no-gp", "--lag-s", "0", "--out", str(tmp_path / "m.npz")]) == 0
+    )
     out = capsys.readouterr().out
     assert "rotation" in out and "a0_hat" in out and "GP off" in out
 
 
 def test_import_with_scale_and_recomputed_velocity(tmp_path, capsys):
     out = tmp_path / "um.npz"
-    assert main(["data", "import-legacy", str(LAB_FILE), "--out", str(out), "--um-per-px", "0.65",
-                 "--recompute-velocity"]) == 0
+    assert (
+        main(
+            [
+                "data",
+                "import-legacy",
+                str(LAB_FILE),
+                "--out",
+                str(out),
+                "--um-per-px",
+                "0.65",
+                "--recompute-velocity",
+            ]
+        )
+        == 0
+    )
     assert "um/s" in capsys.readouterr().out
 
 

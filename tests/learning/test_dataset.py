@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from cellbot.learning import Dataset, DataError
+from cellbot.learning import DataError, Dataset
 
 from .conftest import circular_run
 
@@ -43,13 +43,15 @@ def test_merge_keeps_runs_apart_and_lists_both_sources():
     b = circular_run(np.eye(2), seed=2)
     merged = a.merge(b)
     assert len(merged) == len(a) + len(b)
-    assert set(merged.segment[: len(a)]) == {0} and set(merged.segment[len(a):]) == {1}
+    assert set(merged.segment[: len(a)]) == {0} and set(merged.segment[len(a) :]) == {1}
     assert merged.metadata["sources"] == ["synthetic-1", "synthetic-2"]
 
 
 def test_merge_refuses_different_units():
     a = circular_run(np.eye(2))
-    b = Dataset.from_arrays(a.time_s, a.position, a.frequency_hz, a.heading_rad, a.velocity, position_unit="px")
+    b = Dataset.from_arrays(
+        a.time_s, a.position, a.frequency_hz, a.heading_rad, a.velocity, position_unit="px"
+    )
     with pytest.raises(DataError, match="--um-per-px"):
         a.merge(b)
 
@@ -63,14 +65,19 @@ def test_subset_starts_a_new_segment_at_each_gap():
 
 def test_other_format_versions_are_refused_with_the_fix(tmp_path):
     run = circular_run(np.eye(2))
-    arrays = {n: getattr(run, n) for n in ("time_s", "position", "frequency_hz", "heading_rad", "velocity", "segment")}
+    arrays = {
+        n: getattr(run, n)
+        for n in ("time_s", "position", "frequency_hz", "heading_rad", "velocity", "segment")
+    }
     header = {"format": "cellbot-dataset", "version": 99, "position_unit": "um", "velocity_unit": "um/s"}
     np.savez(tmp_path / "future.npz", header=np.array(json.dumps(header)), **arrays)
     with pytest.raises(DataError, match="version 99.*reads version 1"):
         Dataset.load(tmp_path / "future.npz")
 
 
-@pytest.mark.parametrize("content, message", [(b"", "not a cellbot dataset"), (b"garbage", "not a cellbot dataset")])
+@pytest.mark.parametrize(
+    "content, message", [(b"", "not a cellbot dataset"), (b"garbage", "not a cellbot dataset")]
+)
 def test_empty_or_garbage_files_are_refused(tmp_path, content, message):
     (tmp_path / "bad.npz").write_bytes(content)
     with pytest.raises(DataError, match=message):

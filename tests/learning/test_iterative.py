@@ -17,7 +17,9 @@ def _half_integer_bias(u):
 def test_refine_adds_only_uncovered_samples_and_improves_there():
     circular = circular_run(GAIN, noise=1.0, disturbance=_half_integer_bias, seed=1)
     model = CellbotModel.fit(circular, lag_s=0.0)
-    tracking = circular_run(GAIN, noise=1.0, disturbance=_half_integer_bias, frequencies=(1.5, 2.5, 3.5), seed=2)
+    tracking = circular_run(
+        GAIN, noise=1.0, disturbance=_half_integer_bias, frequencies=(1.5, 2.5, 3.5), seed=2
+    )
     repeat = circular_run(GAIN, noise=1.0, disturbance=_half_integer_bias, seed=3)
     assert len(novel_samples(model, repeat)) == 0
     refined, added = refine(model, tracking.merge(repeat))
@@ -33,8 +35,9 @@ def test_refine_adds_only_uncovered_samples_and_improves_there():
 def test_refine_refuses_another_unit():
     model = CellbotModel.fit(circular_run(GAIN), lag_s=0.0, with_gp=False)
     run = circular_run(GAIN)
-    other = type(run).from_arrays(run.time_s, run.position, run.frequency_hz, run.heading_rad, run.velocity,
-                                  position_unit="px")
+    other = type(run).from_arrays(
+        run.time_s, run.position, run.frequency_hz, run.heading_rad, run.velocity, position_unit="px"
+    )
     with pytest.raises(DataError, match="px/s"):
         refine(model, other)
 
@@ -44,8 +47,10 @@ def test_refine_calibrates_sigma_on_the_run_so_that_new_runs_like_it_are_covered
     from cellbot.learning import evaluate
 
     model = CellbotModel.fit(circular_run(GAIN, noise=0.5, disturbance=heading_bias, seed=1), lag_s=0.0)
-    noisy = [circular_run(GAIN, noise=1.5, disturbance=heading_bias, frequencies=(1.5, 2.5, 3.5), seed=s)
-             for s in (2, 3)]
+    noisy = [
+        circular_run(GAIN, noise=1.5, disturbance=heading_bias, frequencies=(1.5, 2.5, 3.5), seed=s)
+        for s in (2, 3)
+    ]
     assert evaluate(model, noisy[1])["within_1sigma"] < 0.45  # over-confident as fitted
     refined, _ = refine(model, noisy[0])
     refined.save(tmp_path / "m.npz")
@@ -54,4 +59,6 @@ def test_refine_calibrates_sigma_on_the_run_so_that_new_runs_like_it_are_covered
     assert all(gp.std_scale_ > 1.1 for gp in loaded.processes)
     score = evaluate(loaded, noisy[1])
     assert 0.6 <= score["within_1sigma"] <= 0.76 and 0.9 <= score["within_2sigma"] <= 0.97
-    assert np.allclose(loaded.predict_velocity(noisy[1].command)[0], refined.predict_velocity(noisy[1].command)[0])
+    assert np.allclose(
+        loaded.predict_velocity(noisy[1].command)[0], refined.predict_velocity(noisy[1].command)[0]
+    )

@@ -60,7 +60,9 @@ def test_linear_model_round_trips_too(run, tmp_path):
     baseline.save(tmp_path / "linear.npz")
     loaded = CellbotModel.load(tmp_path / "linear.npz")
     assert not loaded.has_gp
-    np.testing.assert_array_equal(loaded.disturbance(run.command[:3])[1], baseline.disturbance(run.command[:3])[1])
+    np.testing.assert_array_equal(
+        loaded.disturbance(run.command[:3])[1], baseline.disturbance(run.command[:3])[1]
+    )
 
 
 def test_model_file_from_another_version_is_refused_with_the_fix(model, tmp_path):
@@ -71,7 +73,9 @@ def test_model_file_from_another_version_is_refused_with_the_fix(model, tmp_path
     header = json.loads(str(arrays.pop("header")))
     header["version"] = 2
     np.savez(path, header=np.array(json.dumps(header)), **arrays)
-    with pytest.raises(DataError, match="model format version 2.*reads version 1; refit it with `cellbot learn fit`"):
+    with pytest.raises(
+        DataError, match="model format version 2.*reads version 1; refit it with `cellbot learn fit`"
+    ):
         CellbotModel.load(path)
 
 

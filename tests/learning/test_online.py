@@ -29,8 +29,12 @@ def _at_cell_centres(cells: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10_000), prior=st.integers(10, 60), stream=st.integers(1, 120),
-       max_count=st.sampled_from([1000, 4]))
+@given(
+    seed=st.integers(0, 10_000),
+    prior=st.integers(10, 60),
+    stream=st.integers(1, 120),
+    max_count=st.sampled_from([1000, 4]),
+)
 def test_incremental_updates_equal_a_refit_on_the_same_data(seed, prior, stream, max_count):
     """Samples (repeats included) streamed into a prior fit give the posterior of one conditioning on
     the binned union; with a small max_count, of the moving-average targets the online GP reports."""
@@ -38,7 +42,9 @@ def test_incremental_updates_equal_a_refit_on_the_same_data(seed, prior, stream,
     cells = rng.integers(-8, 8, (prior + stream, 2))
     x = _at_cell_centres(cells)
     y = np.sin(3 * x[:, 0]) + rng.normal(0, 0.2, len(x))
-    online = OnlineGaussianProcess(_gp().condition(*bin_samples(x[:prior], y[:prior], WIDTH)), max_count=max_count)
+    online = OnlineGaussianProcess(
+        _gp().condition(*bin_samples(x[:prior], y[:prior], WIDTH)), max_count=max_count
+    )
     for xi, yi in zip(x[prior:], y[prior:]):
         assert online.fits(xi)
         online.add(xi, yi)
@@ -107,7 +113,9 @@ def test_the_guard_refuses_outliers_and_frozen_frames_and_learns_a_changed_distu
             assert reason is not None and "sigma from the model" in reason, k
         if k in frozen:
             assert reason is not None and "frozen camera" in reason
-    assert len(outliers) <= learner.counts["outlier"] <= len(outliers) + 3  # + the first samples after the step
+    assert (
+        len(outliers) <= learner.counts["outlier"] <= len(outliers) + 3
+    )  # + the first samples after the step
     assert learner.counts["frozen camera"] == len(frozen)
     assert learner.counts["learned"] > 300
     test_u, test_v = _stream(300, np.random.default_rng(1), shifted)
@@ -172,7 +180,9 @@ def test_a_sample_whose_command_jumped_next_to_it_is_refused():
         model = _model()
         model.lag_s = lag_s
         learner = OnlineLearner(model)
-        reasons = [learner.observe(0.1 * k, np.array([0.5 * k, 0.0]), commands[k - 1] if k else None)
-                   for k in range(8)]
+        reasons = [
+            learner.observe(0.1 * k, np.array([0.5 * k, 0.0]), commands[k - 1] if k else None)
+            for k in range(8)
+        ]
         assert [k for k, r in enumerate(reasons) if r and "command changed by 6.00 Hz" in r] == expected
         assert learner.counts["command not steady"] == len(expected)

@@ -20,7 +20,9 @@ def test_savitzky_golay_recovers_a_smooth_velocity_from_noisy_irregular_frames()
     inner = slice(20, -20)
     assert np.mean(np.abs(velocity[inner] - truth[inner])) < 1.0
     naive = np.gradient(position, time_s, axis=0)
-    assert np.mean(np.abs(velocity[inner] - truth[inner])) < 0.3 * np.mean(np.abs(naive[inner] - truth[inner]))
+    assert np.mean(np.abs(velocity[inner] - truth[inner])) < 0.3 * np.mean(
+        np.abs(naive[inner] - truth[inner])
+    )
 
 
 def test_savitzky_golay_adds_no_lag():

@@ -36,8 +36,16 @@ def test_vectors_cover_every_message_and_every_error_kind():
     names = {v["expect"]["message"] for v in VECTORS["vectors"] if v["expect"]["ok"]}
     assert names == {m.name for m in DEFINITIONS.messages}
     errors = {v["expect"]["error"] for v in VECTORS["vectors"] if not v["expect"]["ok"]}
-    assert errors >= {"CrcError", "FramingError", "FrameTooLong", "BadVersion", "UnknownMessage",
-                      "BadLength", "NotFinite", "OutOfRange"}  # fmt: skip
+    assert errors >= {
+        "CrcError",
+        "FramingError",
+        "FrameTooLong",
+        "BadVersion",
+        "UnknownMessage",
+        "BadLength",
+        "NotFinite",
+        "OutOfRange",
+    }
 
 
 @pytest.mark.parametrize("vector", VECTORS["vectors"], ids=lambda v: v["name"])
@@ -91,9 +99,13 @@ def test_definitions_hash_changes_with_any_field():
 
     m0 = DEFINITIONS.messages[1]
     f0 = dataclasses.replace(m0.fields[0], type="u32")
-    changed = Definitions(DEFINITIONS.version, DEFINITIONS.max_payload_bytes, DEFINITIONS.header_bytes,
-                          (dataclasses.replace(m0, fields=(f0, *m0.fields[1:])), *DEFINITIONS.messages[2:]),
-                          DEFINITIONS.enums)  # fmt: skip
+    changed = Definitions(
+        DEFINITIONS.version,
+        DEFINITIONS.max_payload_bytes,
+        DEFINITIONS.header_bytes,
+        (dataclasses.replace(m0, fields=(f0, *m0.fields[1:])), *DEFINITIONS.messages[2:]),
+        DEFINITIONS.enums,
+    )
     assert changed.hash != DEFINITIONS.hash
 
 
@@ -110,7 +122,9 @@ def _field_strategy(f):
         signed = f.type.startswith("i")
         lo = -(2 ** (bits - 1)) if signed else 0
         hi = 2 ** (bits - 1) - 1 if signed else 2**bits - 1
-        one = st.integers(min_value=int(lo if f.min is None else f.min), max_value=int(hi if f.max is None else f.max))
+        one = st.integers(
+            min_value=int(lo if f.min is None else f.min), max_value=int(hi if f.max is None else f.max)
+        )
     return st.tuples(*[one] * f.count) if f.count > 1 else one
 
 
@@ -129,7 +143,9 @@ def test_round_trip_every_message(msg, seq):
 
 @settings(max_examples=200)
 @given(
-    st.lists(st.tuples(st.binary(max_size=100), message_strategy(), st.integers(0, 0xFFFF)), min_size=1, max_size=6),
+    st.lists(
+        st.tuples(st.binary(max_size=100), message_strategy(), st.integers(0, 0xFFFF)), min_size=1, max_size=6
+    ),
     st.binary(max_size=100),
     st.data(),
 )

@@ -42,5 +42,7 @@ def test_spec_names_every_error_class_the_vectors_use():
     from cellbot.protocol.make_vectors import VECTOR_FILE
 
     conformance = SPEC[SPEC.index("## 11. Conformance") : SPEC.index("## 12.")]
-    used = {v["expect"]["error"] for v in json.loads(VECTOR_FILE.read_text())["vectors"] if not v["expect"]["ok"]}
+    used = {
+        v["expect"]["error"] for v in json.loads(VECTOR_FILE.read_text())["vectors"] if not v["expect"]["ok"]
+    }
     assert used and all(f"`{name}`" in conformance for name in used)

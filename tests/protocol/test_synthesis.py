@@ -44,7 +44,9 @@ def test_the_model_reproduces_every_synthesis_vector():
     from cellbot.protocol.make_vectors import VECTOR_FILE
 
     for vector in json.loads(VECTOR_FILE.read_text())["synthesis"]:
-        config = p.SetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in vector["config"].items()})
+        config = p.SetConfig(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in vector["config"].items()}
+        )
         command, expect = vector["command"], vector["expect"]
         increment = synthesis.phase_increment(command["frequency_hz"], vector["synthesis_rate_hz"])
         phase = synthesis.phase_after(vector["start_phase"], increment, vector["ticks"])

@@ -24,11 +24,20 @@ from cellbot.protocol.definition import DEFINITIONS
 ALL_MESSAGES = DEFINITIONS.messages
 # Driver-bound messages that do not change the driver's configuration (its limits stay the defaults) nor
 # restart it (RESET: the bytes that follow its ACK are lost by design).
-COMMANDS = tuple(m for m in ALL_MESSAGES if m.direction == "host_to_driver"
-                 and m.name not in ("SET_CONFIG", "SAVE_CONFIG", "RESET"))  # fmt: skip
+COMMANDS = tuple(
+    m
+    for m in ALL_MESSAGES
+    if m.direction == "host_to_driver" and m.name not in ("SET_CONFIG", "SAVE_CONFIG", "RESET")
+)
 DRIVER_F_MAX_HZ = 20.0  # the default configuration's f_max_hz (driver semantics)
-_INT_RANGES = {"u8": (0, 255), "u16": (0, 65535), "u32": (0, 2**32 - 1), "i8": (-128, 127), "i16": (-32768, 32767),
-               "i32": (-(2**31), 2**31 - 1)}  # fmt: skip
+_INT_RANGES = {
+    "u8": (0, 255),
+    "u16": (0, 65535),
+    "u32": (0, 2**32 - 1),
+    "i8": (-128, 127),
+    "i16": (-32768, 32767),
+    "i32": (-(2**31), 2**31 - 1),
+}
 
 
 @dataclass(frozen=True)
@@ -49,8 +58,11 @@ def random_message(rng: random.Random, defs=ALL_MESSAGES) -> p.Message:
         kwargs[f.name] = tuple(values) if f.count > 1 else values[0]
     msg = p.MESSAGE_CLASSES[mdef.id](**kwargs)
     if mdef.name == "SET_ROLLING":  # keep it within the default driver's limits too
-        msg = p.SetRolling(frequency_hz=min(msg.frequency_hz, DRIVER_F_MAX_HZ), heading_rad=msg.heading_rad,
-                           amplitude=msg.amplitude)  # fmt: skip
+        msg = p.SetRolling(
+            frequency_hz=min(msg.frequency_hz, DRIVER_F_MAX_HZ),
+            heading_rad=msg.heading_rad,
+            amplitude=msg.amplitude,
+        )
     return msg
 
 
@@ -113,7 +125,9 @@ def _refused(rng: random.Random, defs) -> tuple[bytes, p.ErrorCode, bool, int]:
         error = p.ErrorCode.BAD_LENGTH
     else:
         values, error = _bad_rolling(rng, how)
-        body = struct.pack("<BBH", p.PROTOCOL_VERSION, p.SetRolling.DEF.id, seq) + p.SetRolling.DEF.struct.pack(*values)
+        body = struct.pack(
+            "<BBH", p.PROTOCOL_VERSION, p.SetRolling.DEF.id, seq
+        ) + p.SetRolling.DEF.struct.pack(*values)
     raw = body + struct.pack("<H", p.crc16(body))
     return cobs.encode(raw), error, how == 5, seq
 
@@ -126,7 +140,9 @@ def _bad_rolling(rng: random.Random, how: int) -> tuple[list[float], p.ErrorCode
         return values, p.ErrorCode.NOT_FINITE
     if how == 4:
         limits = p.SetRolling.DEF.fields[field]
-        values[field] = limits.max + rng.uniform(0.01, 1e6) if rng.random() < 0.5 else limits.min - rng.uniform(0.01, 1e6)
+        values[field] = (
+            limits.max + rng.uniform(0.01, 1e6) if rng.random() < 0.5 else limits.min - rng.uniform(0.01, 1e6)
+        )
         return values, p.ErrorCode.OUT_OF_RANGE
     values[0] = rng.uniform(DRIVER_F_MAX_HZ + 0.01, 100.0)  # within the protocol, above the driver's f_max
     return values, p.ErrorCode.OUT_OF_RANGE

@@ -26,9 +26,11 @@ def guarded(tmp_path):
     credentials.write_text("".join(f"{name}:{secrets.token_hex(16)}\n" for name in IDENTITIES))
     credentials.chmod(0o600)
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "acl{os.getpid()}"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
-                        f'access_control_file = "{RIGS_DIR / "acl-example.json5"}"\ncredentials_file = "{credentials}"\n'
-                        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n')  # fmt: skip
+    rig_file.write_text(
+        f'name = "acl{os.getpid()}"\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
+        f'access_control_file = "{RIGS_DIR / "acl-example.json5"}"\ncredentials_file = "{credentials}"\n'
+        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n'
+    )
     rig = load_rig(rig_file)
     board = Board(tmp_path)
     with Bus(rig.bus, "supervisor", as_router=True) as router, Bus(rig.bus, "link") as link_bus:
@@ -67,11 +69,15 @@ def publish_for(publisher, msg_factory, seconds):
 def test_only_the_controller_and_supervisor_identities_steer_the_coils(guarded):
     rig, board, node, router, open_client = guarded
     controller = open_client("controller").publisher(FieldCommand)
-    intruder = open_client("vision").publisher(FieldCommand)  # a real node's identity, but not allowed to steer
+    intruder = open_client("vision").publisher(
+        FieldCommand
+    )  # a real node's identity, but not allowed to steer
     time.sleep(0.3)  # routes established
     spam = threading.Thread(target=publish_for, args=(intruder, lambda: rolling("controller"), 1.0))
     spam.start()
-    assert never(lambda: board.driver.state == p.State.ACTIVE, 1.2)  # ...though it claims to be the controller
+    assert never(
+        lambda: board.driver.state == p.State.ACTIVE, 1.2
+    )  # ...though it claims to be the controller
     spam.join()
     controller.put(rolling())
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the controller's command on the coils")
@@ -87,8 +93,10 @@ def test_a_forged_supervisor_release_is_dropped(guarded):
     controller = open_client("controller").publisher(FieldCommand)
     time.sleep(0.3)
     stop = threading.Event()
-    threading.Thread(target=lambda: [controller.put(rolling()) or time.sleep(0.02) for _ in iter(stop.is_set, True)],
-                     daemon=True).start()  # fmt: skip
+    threading.Thread(
+        target=lambda: [controller.put(rolling()) or time.sleep(0.02) for _ in iter(stop.is_set, True)],
+        daemon=True,
+    ).start()
     try:
         publish_for(forger, lambda: SupervisorStatus(safe=False), 1.0)
         assert never(lambda: board.driver.state == p.State.ACTIVE, 0.3) and node.gate.held == "vision lost"
@@ -125,15 +133,23 @@ def test_strangers_cannot_join_the_bus(guarded, tmp_path):
 
 @pytest.mark.parametrize(
     "change, words",
-    [({"credentials_file": ""}, "bus.credentials_file is empty"),
-     ({"access_control_file": "/nonexistent/acl.json5"}, "bus.access_control_file /nonexistent/acl.json5: cannot read"),
-     ({"credentials_file": "BADLINE"}, "line 1: expected `name:password`")],
-)  # fmt: skip
+    [
+        ({"credentials_file": ""}, "bus.credentials_file is empty"),
+        (
+            {"access_control_file": "/nonexistent/acl.json5"},
+            "bus.access_control_file /nonexistent/acl.json5: cannot read",
+        ),
+        ({"credentials_file": "BADLINE"}, "line 1: expected `name:password`"),
+    ],
+)
 def test_bad_access_control_settings_are_one_clear_error(tmp_path, change, words):
     bad = tmp_path / "bad.credentials"
     bad.write_text("supervisor\n")
-    config = _with(load_rig().bus, access_control_file=str(RIGS_DIR / "acl-example.json5"),
-                   credentials_file=str(tmp_path / "ok.credentials"))  # fmt: skip
+    config = _with(
+        load_rig().bus,
+        access_control_file=str(RIGS_DIR / "acl-example.json5"),
+        credentials_file=str(tmp_path / "ok.credentials"),
+    )
     (tmp_path / "ok.credentials").write_text("supervisor:x\n")
     if change.get("credentials_file") == "BADLINE":
         change = {"credentials_file": str(bad)}

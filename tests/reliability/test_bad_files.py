@@ -14,21 +14,47 @@ def _dataset_without_fields(path):
 
 
 CASES = [
-    ("rig.toml", 'name = "x"\n[safety]\nvision_lost_frames = "five"\n', ["up", "--rig", "{f}"],
-     ["safety.vision_lost_frames", "expected int"]),
-    ("rig.toml", 'name = "x"\n[safety]\nnode_silent_ms = 5\n', ["up", "--rig", "{f}"], ["node_silent_ms = 5 is below 100", "use a value >= 100"]),
+    (
+        "rig.toml",
+        'name = "x"\n[safety]\nvision_lost_frames = "five"\n',
+        ["up", "--rig", "{f}"],
+        ["safety.vision_lost_frames", "expected int"],
+    ),
+    (
+        "rig.toml",
+        'name = "x"\n[safety]\nnode_silent_ms = 5\n',
+        ["up", "--rig", "{f}"],
+        ["node_silent_ms = 5 is below 100", "use a value >= 100"],
+    ),
     ("rig.toml", 'name = "x"\n[bus]\nrouter = 7447\n', ["up", "--rig", "{f}"], ["bus.router"]),
-    ("scenario.toml", "nonsense = 1\n", ["sim", "--scenario", "{f}"], ["unknown key(s) nonsense", "default.toml"]),
-    ("dataset.npz", _dataset_without_fields, ["learn", "fit", "{f}", "--out", "{d}/m.json"],
-     ["not a cellbot dataset", "re-import or re-record"]),
-    ("model.json", '{"format": "cellbot-model", "version": 99}', ["learn", "eval", "{f}", "{f}"],
-     ["model", "refit it with `cellbot learn fit`"]),
+    (
+        "scenario.toml",
+        "nonsense = 1\n",
+        ["sim", "--scenario", "{f}"],
+        ["unknown key(s) nonsense", "default.toml"],
+    ),
+    (
+        "dataset.npz",
+        _dataset_without_fields,
+        ["learn", "fit", "{f}", "--out", "{d}/m.json"],
+        ["not a cellbot dataset", "re-import or re-record"],
+    ),
+    (
+        "model.json",
+        '{"format": "cellbot-model", "version": 99}',
+        ["learn", "eval", "{f}", "{f}"],
+        ["model", "refit it with `cellbot learn fit`"],
+    ),
     ("run.mcap", "not a log\n", ["replay", "--list", "{f}"], ["not an MCAP log", "written by the recorder"]),
-]  # fmt: skip
+]
 
 
-@pytest.mark.parametrize("name, content, argv, words", CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
-def test_a_bad_file_is_one_line_naming_the_file_the_field_and_the_fix(tmp_path, capsys, name, content, argv, words):
+@pytest.mark.parametrize(
+    "name, content, argv, words", CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)]
+)
+def test_a_bad_file_is_one_line_naming_the_file_the_field_and_the_fix(
+    tmp_path, capsys, name, content, argv, words
+):
     path = tmp_path / name
     content(path) if callable(content) else path.write_text(content)
     code = main([a.format(f=path, d=tmp_path) for a in argv])

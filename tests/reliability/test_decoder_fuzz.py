@@ -22,12 +22,15 @@ def test_the_host_decoder_survives_100k_fuzzed_frames_and_resyncs_after_each():
     started = time.perf_counter()
     for i, case in enumerate(cases):
         probe = p.encode(p.Heartbeat(), i & 0xFFFF)
-        stream = case.data + (b"\x00" if rng.random() < 0.5 else b"") + probe  # garbage ended by the probe, or not
+        stream = (
+            case.data + (b"\x00" if rng.random() < 0.5 else b"") + probe
+        )  # garbage ended by the probe, or not
         cut = rng.randrange(len(stream) + 1)
         items = decoder.feed(stream[:cut]) + decoder.feed(stream[cut:])  # split anywhere: state carries over
         *before, last = items
-        assert isinstance(last, p.Packet) and last.seq == i & 0xFFFF and isinstance(last.message, p.Heartbeat), (
-            f"case {i} ({case.kind}): no resync, got {items!r}")  # fmt: skip
+        assert (
+            isinstance(last, p.Packet) and last.seq == i & 0xFFFF and isinstance(last.message, p.Heartbeat)
+        ), f"case {i} ({case.kind}): no resync, got {items!r}"
         for item in before:
             assert isinstance(item, (p.Packet, p.ProtocolError)), f"case {i}: {item!r}"
             if isinstance(item, p.Packet):
@@ -48,8 +51,10 @@ def test_the_host_decoder_survives_100k_fuzzed_frames_and_resyncs_after_each():
             pass
     elapsed_s = time.perf_counter() - started
     kinds = {k: sum(c.kind == k for c in cases) for k in ("mutated", "random", "refused")}
-    print(f"\nhost decoder fuzz: {N_HOST} cases {kinds}, {elapsed_s:.1f} s ({1e6 * elapsed_s / N_HOST:.1f} us/case), "
-          f"{counts}, resync after every case")  # fmt: skip
+    print(
+        f"\nhost decoder fuzz: {N_HOST} cases {kinds}, {elapsed_s:.1f} s ({1e6 * elapsed_s / N_HOST:.1f} us/case), "
+        f"{counts}, resync after every case"
+    )
     assert counts["refused_as_expected"] > 0.15 * N_HOST and counts["errors"] > 0.7 * N_HOST
 
 

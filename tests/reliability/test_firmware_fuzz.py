@@ -43,7 +43,10 @@ def handshake(backend, decoder):
     for _ in range(50):
         backend.write(p.encode(p.Hello(), 0))
         backend.advance_to(backend.time_s + 0.02)
-        if any(isinstance(item, p.Packet) and isinstance(item.message, p.Info) for item in decoder.feed(backend.read())):
+        if any(
+            isinstance(item, p.Packet) and isinstance(item.message, p.Info)
+            for item in decoder.feed(backend.read())
+        ):
             return
     raise AssertionError("the driver never answered HELLO")
 
@@ -66,8 +69,9 @@ def test_fuzzed_frames_never_crash_the_driver_nor_drive_the_coils_out_of_limits(
         if not any(isinstance(r, p.Ack) and r.ack_seq == probe_seq for r in replies):
             missed.append((i, case))
         if case.kind == "refused":
-            assert any(isinstance(r, p.Nack) and (r.ack_seq, r.error) == (case.seq, case.error) for r in replies), (
-                f"{name}: no NACK {case.error.name} for {case.data.hex()}")  # fmt: skip
+            assert any(
+                isinstance(r, p.Nack) and (r.ack_seq, r.error) == (case.seq, case.error) for r in replies
+            ), f"{name}: no NACK {case.error.name} for {case.data.hex()}"
             refusals_checked += 1
         statuses += [r for r in replies if isinstance(r, p.Status)]
     assert not missed, f"{name}: no resync after {len(missed)} fuzzed frames, first {missed[0]}"
@@ -75,7 +79,9 @@ def test_fuzzed_frames_never_crash_the_driver_nor_drive_the_coils_out_of_limits(
     # a static field reports its magnitude |B| (up to sqrt 3 with every component at its limit)
     assert all(s.frequency_hz <= DRIVER_F_MAX_HZ and s.amplitude <= np.sqrt(3) + 1e-6 for s in statuses)
     final = statuses[-1]
-    print(f"\n{name} driver fuzz: {N_FIRMWARE} cases in {backend.time_s:.1f} s simulated; frames_ok {final.frames_ok}, "
-          f"crc_errors {final.crc_errors}, framing_errors {final.framing_errors}, rejected {final.rejected}; "
-          f"{refusals_checked} refusals NACKed as expected; max |duty| {duty_max:.3f}")  # fmt: skip
+    print(
+        f"\n{name} driver fuzz: {N_FIRMWARE} cases in {backend.time_s:.1f} s simulated; frames_ok {final.frames_ok}, "
+        f"crc_errors {final.crc_errors}, framing_errors {final.framing_errors}, rejected {final.rejected}; "
+        f"{refusals_checked} refusals NACKed as expected; max |duty| {duty_max:.3f}"
+    )
     assert refusals_checked > 0.15 * N_FIRMWARE and final.crc_errors + final.framing_errors > 0.5 * N_FIRMWARE

@@ -23,34 +23,58 @@ from tests.integration.conftest import STARTUP_TIMEOUT_S, Stack
 
 pytestmark = pytest.mark.slow
 NODES = ["link", "vision", "estimator", "controller"]
-BOUND_S = 3.0  # far above the stated deadline (one control period plus the link's reply, ~0.15 s): shared machine
+BOUND_S = (
+    3.0  # far above the stated deadline (one control period plus the link's reply, ~0.15 s): shared machine
+)
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     # tolerant of a loaded machine (the emulated board answers from this process): these tests are about
     # the jobs' owner, not about lost replies or silent nodes
-    s = Stack(tmp_path_factory.mktemp("operator"), nodes=NODES, control={"f_max_hz": 2.0},
-              extra={"serial": {"reply_timeout_ms": 250}, "safety": {"node_silent_ms": 2000}})  # fmt: skip
+    s = Stack(
+        tmp_path_factory.mktemp("operator"),
+        nodes=NODES,
+        control={"f_max_hz": 2.0},
+        extra={"serial": {"reply_timeout_ms": 250}, "safety": {"node_silent_ms": 2000}},
+    )
     try:
         s.start()
         verdicts = s.bus.subscribe(SupervisorStatus, newest_only=True)
-        s.wait(lambda: (v := verdicts.get(0.1)) is not None and not v.safe, STARTUP_TIMEOUT_S, "every node running")
+        s.wait(
+            lambda: (v := verdicts.get(0.1)) is not None and not v.safe,
+            STARTUP_TIMEOUT_S,
+            "every node running",
+        )
         yield s
     finally:
         s.close()
 
 
 def cellbot(stack, *args, **popen) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cellbot.cli", *args, "--rig", str(stack.rig_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            **popen)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", *args, "--rig", str(stack.rig_file)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        **popen,
+    )
 
 
 def start_collect(stack, name: str) -> subprocess.Popen:
     """`cellbot collect circular --live` (32 s of field), once its field is on."""
-    client = cellbot(stack, "collect", "circular", "--live", "--sweeps", "1", "--no-recentring",
-                     "--out", str(stack.tmp_path / f"{name}.npz"))  # fmt: skip
+    client = cellbot(
+        stack,
+        "collect",
+        "circular",
+        "--live",
+        "--sweeps",
+        "1",
+        "--no-recentring",
+        "--out",
+        str(stack.tmp_path / f"{name}.npz"),
+    )
     stack.wait(lambda: stack.field_on() or client.poll() is not None, STARTUP_TIMEOUT_S, "the job's field on")
     assert client.poll() is None, client.communicate()
     return client

@@ -44,8 +44,10 @@ class RecordingEmulator(FirmwareEmulator):
 @pytest.fixture
 def rig_parts(tmp_path):
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(f'name = "ser{os.getpid()}"\nsimulated = false\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
-                        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n[supervisor]\nnodes = ["link"]\n')  # fmt: skip
+    rig_file.write_text(
+        f'name = "ser{os.getpid()}"\nsimulated = false\n[bus]\nrouter = "tcp/127.0.0.1:{free_port()}"\n'
+        f'[serial]\nport = "{tmp_path / "ttyCELLBOT"}"\n[supervisor]\nnodes = ["link"]\n'
+    )
     rig = load_rig(rig_file)
     supervisor = LinkOnlySupervisor(rig, rig_file)
     sup_thread = threading.Thread(target=supervisor.run, daemon=True)
@@ -65,8 +67,11 @@ def rig_parts(tmp_path):
 
         def controller():  # 10 Hz, like the controller node
             while not stop.is_set():
-                commands.put(FieldCommand(frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, stop=False,
-                                          source="controller"))  # fmt: skip
+                commands.put(
+                    FieldCommand(
+                        frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, stop=False, source="controller"
+                    )
+                )
                 time.sleep(0.1)
 
         threading.Thread(target=controller, daemon=True).start()
@@ -107,11 +112,15 @@ def test_a_vanished_port_holds_the_rig_safe_until_a_fresh_handshake(rig_parts):
     t0 = time.monotonic()
     unplug(board)
     wait_for(lambda: node.port is None, what="the link to notice")
-    wait_for(lambda: first_after(verdicts, t0, lambda v: v.safe and "coil driver" in v.reason) is not None,
-             what="the supervisor's safe stop")  # fmt: skip
+    wait_for(
+        lambda: first_after(verdicts, t0, lambda v: v.safe and "coil driver" in v.reason) is not None,
+        what="the supervisor's safe stop",
+    )
     reported_s = first_after(links, t0, lambda link: link == "disconnected")
     held_s = first_after(verdicts, t0, lambda v: v.safe and "coil driver" in v.reason)
-    print(f"\nport vanished: link reported it after {1000 * reported_s:.0f} ms, supervisor safe after {1000 * held_s:.0f} ms")
+    print(
+        f"\nport vanished: link reported it after {1000 * reported_s:.0f} ms, supervisor safe after {1000 * held_s:.0f} ms"
+    )
     time.sleep(0.6)  # the reopen attempts keep failing: still safe
     assert supervisor.verdict.safe and "coil driver disconnected" in supervisor.verdict.reason
     assert board.driver.state == p.State.FAULT  # the unplugged board's own watchdog turned its field off
@@ -139,7 +148,9 @@ def test_a_board_reset_is_detected_and_answered_with_a_new_handshake(rig_parts):
     # stale) reaches the new board. Once it knows: HELLO, then STOP before any command.
     assert received.index("STOP", hello) < received.index("SET_ROLLING", hello)
     before = received[:hello]
-    print(f"\nboard reset: detected after {1000 * detected_s:.0f} ms (STATUS uptime went back; telemetry 100 ms); "
-          f"before the handshake the new board got {before.count('HEARTBEAT')} heartbeats and "
-          f"{len(before) - before.count('HEARTBEAT')} other frames")  # fmt: skip
+    print(
+        f"\nboard reset: detected after {1000 * detected_s:.0f} ms (STATUS uptime went back; telemetry 100 ms); "
+        f"before the handshake the new board got {before.count('HEARTBEAT')} heartbeats and "
+        f"{len(before) - before.count('HEARTBEAT')} other frames"
+    )
     assert never(lambda: node.session.state != "connected", 0.3)

@@ -33,10 +33,16 @@ class FaultyCamera(Stack):
 def stack(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("faults")
     script = tmp_path / "script.toml"
-    script.write_text('format = "cellbot-command-script"\nversion = 1\n'
-                      "[[step]]\nduration_s = 600.0\nfrequency_hz = 2.0\nheading_rad = 0.0\n")  # fmt: skip
-    s = FaultyCamera(tmp_path, nodes=NODES, control={"script": str(script)},
-                     extra={"safety": {"vision_lost_frames": 5, "detection_timeout_ms": 500}})  # fmt: skip
+    script.write_text(
+        'format = "cellbot-command-script"\nversion = 1\n'
+        "[[step]]\nduration_s = 600.0\nfrequency_hz = 2.0\nheading_rad = 0.0\n"
+    )
+    s = FaultyCamera(
+        tmp_path,
+        nodes=NODES,
+        control={"script": str(script)},
+        extra={"safety": {"vision_lost_frames": 5, "detection_timeout_ms": 500}},
+    )
     try:
         yield s.start()
     finally:

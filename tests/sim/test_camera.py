@@ -19,14 +19,21 @@ def scenario(**camera) -> Scenario:
 
 def clean(**camera) -> Scenario:
     """No noise and no clutter (debris, empty cells) unless asked for."""
-    return scenario(**{"shot_noise": False, "read_noise_levels": 0.0, "debris_count": 0, "distractor_cell_count": 0,
-                       **camera})
+    return scenario(
+        **{
+            "shot_noise": False,
+            "read_noise_levels": 0.0,
+            "debris_count": 0,
+            "distractor_cell_count": 0,
+            **camera,
+        }
+    )
 
 
 def detect_robot(frame: np.ndarray, near_px, half: int = 30) -> np.ndarray:
     """Threshold + moments in a window around a guess, as a plain tracker would."""
     x0, y0 = (int(round(v)) - half for v in near_px)
-    window = frame[y0:y0 + 2 * half, x0:x0 + 2 * half].astype(np.float32)
+    window = frame[y0 : y0 + 2 * half, x0 : x0 + 2 * half].astype(np.float32)
     background = np.median(window)
     mask = (window < 0.5 * (background + window.min())).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
@@ -41,7 +48,9 @@ def test_stage_and_pixel_frames_invert_each_other_with_y_down_and_the_pixel_scal
     np.testing.assert_allclose(renderer.pixel_to_stage(renderer.stage_to_pixel(points)), points, atol=1e-9)
     straight = MicroscopeRenderer(clean(**SMALL, um_per_px=0.5))
     np.testing.assert_allclose(straight.stage_to_pixel([0.0, 0.0]), [320.0, 256.0])
-    np.testing.assert_allclose(straight.stage_to_pixel([10.0, 5.0]), [340.0, 246.0])  # stage y up = image y down
+    np.testing.assert_allclose(
+        straight.stage_to_pixel([10.0, 5.0]), [340.0, 246.0]
+    )  # stage y up = image y down
 
 
 @pytest.mark.parametrize("rotation_rad", [0.0, 0.7])
@@ -80,7 +89,9 @@ def test_the_default_frame_is_the_lab_camera_size():
 
 
 def test_the_cell_shows_a_bright_halo_around_a_darker_inside_with_the_dark_robot():
-    s = clean(**SMALL, gradient_x=0.0, gradient_y=0.0, vignetting=0.0, robot_offset_x_um=0.0, robot_offset_y_um=0.0)
+    s = clean(
+        **SMALL, gradient_x=0.0, gradient_y=0.0, vignetting=0.0, robot_offset_x_um=0.0, robot_offset_y_um=0.0
+    )
     frame = MicroscopeRenderer(s).render([0.0, 0.0]).astype(float)
     level, radius_px = s.camera.background_level, s.camera.cell_diameter_um / 2 / s.camera.um_per_px
     row = frame[256, 320:]
@@ -91,9 +102,13 @@ def test_the_cell_shows_a_bright_halo_around_a_darker_inside_with_the_dark_robot
 
 
 def test_noise_has_the_shot_and_read_noise_std():
-    s = scenario(**SMALL, debris_count=0, distractor_cell_count=0, gradient_x=0.0, gradient_y=0.0, vignetting=0.0)
+    s = scenario(
+        **SMALL, debris_count=0, distractor_cell_count=0, gradient_x=0.0, gradient_y=0.0, vignetting=0.0
+    )
     frame = MicroscopeRenderer(s).render([100.0, 80.0], roi=(0, 300, 200, 200)).astype(float)
-    expected = np.sqrt(s.camera.background_level / s.camera.electrons_per_level + s.camera.read_noise_levels**2)
+    expected = np.sqrt(
+        s.camera.background_level / s.camera.electrons_per_level + s.camera.read_noise_levels**2
+    )
     assert frame.std() == pytest.approx(expected, rel=0.05)
     assert frame.mean() == pytest.approx(s.camera.background_level, abs=0.2)
 
@@ -111,7 +126,9 @@ def test_debris_and_distractor_cells_appear_only_when_asked():
     assert empty.min() == empty.max()
     cluttered = replace(plain, camera=replace(plain.camera, debris_count=30, distractor_cell_count=3))
     frame = MicroscopeRenderer(cluttered).render([500.0, 500.0])
-    assert frame.min() < plain.camera.background_level - 10 and frame.max() > plain.camera.background_level + 10
+    assert (
+        frame.min() < plain.camera.background_level - 10 and frame.max() > plain.camera.background_level + 10
+    )
 
 
 def test_frames_drop_at_the_configured_rate_and_are_reproducible_under_a_seed():

@@ -28,7 +28,10 @@ def test_every_draw_stays_in_the_documented_ranges(draws):
         p, cam, rig = draw.scenario.physics, draw.scenario.camera, draw.scenario.rig
         assert 0.6 - 1e-9 <= p.gain_x / p.gain_y <= 1.6 + 1e-9
         assert 2.0 <= p.rolling_um_per_cycle <= 8.0 and 5.0 <= p.stepout_hz_at_full_field <= 15.0
-        assert p.heading_bias_harmonic in (1, 2, 3) and p.heading_bias_um_per_cycle <= 0.5 * p.rolling_um_per_cycle
+        assert (
+            p.heading_bias_harmonic in (1, 2, 3)
+            and p.heading_bias_um_per_cycle <= 0.5 * p.rolling_um_per_cycle
+        )
         top = p.rolling_um_per_cycle * F_MAX_HZ * min(p.gain_x, p.gain_y)
         assert np.hypot(p.flow_x_um_s, p.flow_y_um_s) <= 0.4 * top + 1e-9
         assert 0.0 <= p.latency_s <= 0.25 and 0.1 <= p.diffusion_um2_s <= 1.0
@@ -39,14 +42,20 @@ def test_every_draw_reaches_its_path_speed_in_every_direction(draws):
     """Checked apart from the sampler's hull: a mix of commands with velocity = speed * d exists (an LP)."""
     for draw in draws[:8]:
         motion = RollingMotion(draw.scenario.physics)
-        heading, frequency = np.meshgrid(np.linspace(0, 2 * np.pi, 72, endpoint=False), np.linspace(0, F_MAX_HZ, 6))
+        heading, frequency = np.meshgrid(
+            np.linspace(0, 2 * np.pi, 72, endpoint=False), np.linspace(0, F_MAX_HZ, 6)
+        )
         tau = draw.scenario.rig.coil_time_constant_s
         magnitude = 1 / np.sqrt(1 + (2 * np.pi * frequency.ravel() * tau) ** 2)
         velocity = motion.velocity(heading.ravel(), frequency.ravel(), magnitude)
         for angle in np.linspace(0, 2 * np.pi, 12, endpoint=False):
             target = draw.path_speed_um_s * np.array([np.cos(angle), np.sin(angle)])
-            mix = linprog(np.zeros(len(velocity)), A_eq=np.vstack([velocity.T, np.ones(len(velocity))]),
-                          b_eq=[*target, 1.0], bounds=(0, None))
+            mix = linprog(
+                np.zeros(len(velocity)),
+                A_eq=np.vstack([velocity.T, np.ones(len(velocity))]),
+                b_eq=[*target, 1.0],
+                bounds=(0, None),
+            )
             assert mix.status == 0, (draw.index, angle)
         assert draw.path_speed_um_s >= 2.0
         assert draw.path_size_um == pytest.approx(draw.path_speed_um_s * 42.0 / 5.244115)
@@ -68,10 +77,12 @@ def test_the_distribution_file_is_not_a_shipped_scenario_and_errors_say_what_to_
     assert "distribution" not in sc.shipped()
     assert DEFAULT_DISTRIBUTION.exists()
     bad = tmp_path / "d.toml"
-    bad.write_text('version = 1\n[physics]\ngain_q = { uniform = [0, 1] }\n[path]\nspeed_fraction = 0.6\n'
-                   'lap_s = 42.0\nmin_speed_um_s = 2.0\n')
+    bad.write_text(
+        "version = 1\n[physics]\ngain_q = { uniform = [0, 1] }\n[path]\nspeed_fraction = 0.6\n"
+        "lap_s = 42.0\nmin_speed_um_s = 2.0\n"
+    )
     with pytest.raises(sc.ScenarioError, match="gain_q is not a scenario parameter"):
         ScenarioDistribution.load(bad)
-    bad.write_text('version = 1\n[physics]\nlatency_s = { normal = [0, 1] }\n')
+    bad.write_text("version = 1\n[physics]\nlatency_s = { normal = [0, 1] }\n")
     with pytest.raises(sc.ScenarioError, match="give one of"):
         ScenarioDistribution.load(bad)

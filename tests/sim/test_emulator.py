@@ -52,17 +52,21 @@ def status(driver: FirmwareEmulator) -> p.Status:
     return driver.status_message()
 
 
-def reference_duties(phase, increment, heading, amplitude, ticks, *, chirality=1, sign=(1, -1, 1, -1, 1, -1),
-                     gain=(1.0,) * 6):
+def reference_duties(
+    phase, increment, heading, amplitude, ticks, *, chirality=1, sign=(1, -1, 1, -1, 1, -1), gain=(1.0,) * 6
+):
     """The SPEC's synthesis, one tick at a time in plain integers (the test oracle)."""
     out = []
     for _ in range(ticks):
         phase = (phase + increment) % 2**32
         phi = 2 * math.pi * phase / 2**32
-        b = [amplitude * chirality * math.sin(phi) * math.cos(heading),
-             amplitude * chirality * math.sin(phi) * math.sin(heading), amplitude * math.cos(phi)]
+        b = [
+            amplitude * chirality * math.sin(phi) * math.cos(heading),
+            amplitude * chirality * math.sin(phi) * math.sin(heading),
+            amplitude * math.cos(phi),
+        ]
         out.append([max(-1.0, min(1.0, sign[i] * gain[i] * b[i // 2])) for i in range(6)])
-    return phase, np.array(out)  # fmt: skip
+    return phase, np.array(out)
 
 
 def f32(x: float) -> float:
@@ -78,12 +82,27 @@ def test_boots_idle_with_coils_off_and_answers_hello_with_info():
     s = status(driver)
     assert (s.state, s.fault, s.uptime_ms, s.frames_ok) == (p.State.IDLE, p.Fault.NONE, 0, 0)
     (info,) = host.send(p.Hello())
-    assert info == p.Info(protocol_version=1, firmware_major=0, firmware_minor=1, firmware_patch=0,
-                          definitions_hash=p.DEFINITIONS_HASH, rig_id=7,
-                          capabilities=int(p.Capability.ROLLING | p.Capability.STATIC | p.Capability.CONFIG_PERSIST
-                                           | p.Capability.FIELD_SAMPLE | p.Capability.RESET),
-                          coil_count=6, f_max_hz=20.0, amplitude_max=1.0, watchdog_timeout_ms=500,
-                          telemetry_period_ms=100, synthesis_rate_hz=R)  # fmt: skip
+    assert info == p.Info(
+        protocol_version=1,
+        firmware_major=0,
+        firmware_minor=1,
+        firmware_patch=0,
+        definitions_hash=p.DEFINITIONS_HASH,
+        rig_id=7,
+        capabilities=int(
+            p.Capability.ROLLING
+            | p.Capability.STATIC
+            | p.Capability.CONFIG_PERSIST
+            | p.Capability.FIELD_SAMPLE
+            | p.Capability.RESET
+        ),
+        coil_count=6,
+        f_max_hz=20.0,
+        amplitude_max=1.0,
+        watchdog_timeout_ms=500,
+        telemetry_period_ms=100,
+        synthesis_rate_hz=R,
+    )
     t, duties, _ = host.advance(0.05)
     assert not duties.any()
     assert status(driver).state == p.State.IDLE  # HELLO changes nothing else
@@ -140,7 +159,9 @@ def test_every_protocol_vector_gets_the_drivers_answer(vector):
         mdef = p.message_class(expect["message"]).DEF
         (reply,) = replies
         if mdef.direction == "driver_to_host":
-            assert reply == p.Nack(ack_seq=expect["seq"], ack_msg_id=mdef.id, error=p.ErrorCode.UNKNOWN_MESSAGE)
+            assert reply == p.Nack(
+                ack_seq=expect["seq"], ack_msg_id=mdef.id, error=p.ErrorCode.UNKNOWN_MESSAGE
+            )
         elif mdef.name == "HELLO":
             assert isinstance(reply, p.Info)
         elif mdef.name == "GET_CONFIG":
@@ -152,14 +173,20 @@ def test_every_protocol_vector_gets_the_drivers_answer(vector):
         assert s.frames_ok == (0 if mdef.name == "RESET" else 1)  # RESET restarts the counters after its ACK
     elif expect["nack"] is None:
         assert replies == []
-        counter = {"CrcError": "crc_errors", "FramingError": "framing_errors", "FrameTooLong": "framing_errors"}
+        counter = {
+            "CrcError": "crc_errors",
+            "FramingError": "framing_errors",
+            "FrameTooLong": "framing_errors",
+        }
         assert getattr(s, counter[expect["error"]]) == 1
         assert s.frames_ok == 0 and s.rejected == 0
     else:
         with pytest.raises(p.ProtocolError) as refused:
             p.decode_frame(frame.strip(b"\x00"))
         (reply,) = replies
-        assert reply == p.Nack(ack_seq=refused.value.seq, ack_msg_id=refused.value.msg_id, error=expect["nack"])
+        assert reply == p.Nack(
+            ack_seq=refused.value.seq, ack_msg_id=refused.value.msg_id, error=expect["nack"]
+        )
         assert (s.frames_ok, s.rejected, s.state) == (1, 1, p.State.IDLE)
 
 
@@ -177,7 +204,9 @@ def test_framing_and_crc_errors_are_counted_and_never_answered():
     assert host.messages() == []
     s = status(driver)
     assert (s.crc_errors, s.framing_errors, s.frames_ok, s.rejected) == (1, 3, 0, 0)
-    assert host.send(p.Heartbeat()) == [p.Ack(ack_seq=host.seq, ack_msg_id=p.Heartbeat.DEF.id)]  # resynchronised
+    assert host.send(p.Heartbeat()) == [
+        p.Ack(ack_seq=host.seq, ack_msg_id=p.Heartbeat.DEF.id)
+    ]  # resynchronised
 
 
 def test_a_frame_split_into_single_bytes_is_decoded_once():
@@ -193,8 +222,14 @@ def test_a_frame_split_into_single_bytes_is_decoded_once():
     [
         (bytes([2, 0x13, 5, 0]), p.ErrorCode.BAD_VERSION),
         (bytes([1, 0x7F, 5, 0]), p.ErrorCode.UNKNOWN_MESSAGE),
-        (bytes([1, 0x85, 5, 0]), p.ErrorCode.UNKNOWN_MESSAGE),  # STATUS id, wrong length: still not for the driver
-        (bytes([1, 0x83, 5, 0, 1, 0, 0x10]), p.ErrorCode.UNKNOWN_MESSAGE),  # a well-formed ACK sent to the driver
+        (
+            bytes([1, 0x85, 5, 0]),
+            p.ErrorCode.UNKNOWN_MESSAGE,
+        ),  # STATUS id, wrong length: still not for the driver
+        (
+            bytes([1, 0x83, 5, 0, 1, 0, 0x10]),
+            p.ErrorCode.UNKNOWN_MESSAGE,
+        ),  # a well-formed ACK sent to the driver
         (bytes([1, 0x13, 5, 0, 0]), p.ErrorCode.BAD_LENGTH),
     ],
 )
@@ -214,14 +249,20 @@ def test_header_and_length_checks_nack_with_the_frames_seq_and_id(raw_body, erro
         (p.SetRolling(frequency_hz=1.0, heading_rad=math.inf, amplitude=0.5), p.ErrorCode.NOT_FINITE),
         (p.SetRolling(frequency_hz=1.0, heading_rad=7.0, amplitude=0.5), p.ErrorCode.OUT_OF_RANGE),
         (p.SetRolling(frequency_hz=-1.0, heading_rad=0.0, amplitude=0.5), p.ErrorCode.OUT_OF_RANGE),
-        (p.SetRolling(frequency_hz=25.0, heading_rad=0.0, amplitude=0.5), p.ErrorCode.OUT_OF_RANGE),  # > f_max 20
+        (
+            p.SetRolling(frequency_hz=25.0, heading_rad=0.0, amplitude=0.5),
+            p.ErrorCode.OUT_OF_RANGE,
+        ),  # > f_max 20
         (p.SetStatic(bx=0.0, by=-1.5, bz=0.0), p.ErrorCode.OUT_OF_RANGE),
         (p.SetStatic(bx=0.0, by=0.0, bz=-math.nan), p.ErrorCode.NOT_FINITE),
         # SET_CONFIG while ACTIVE: the state (check 6) before any value (checks 7-9)
         (p.SetConfig(**{**vars(DEFAULT_CONFIG), "chirality": 0}), p.ErrorCode.BAD_STATE),
         (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_sign": (1, -1, 2, -1, 1, -1)}), p.ErrorCode.BAD_STATE),
         (p.SetConfig(**{**vars(DEFAULT_CONFIG), "watchdog_timeout_ms": 10}), p.ErrorCode.BAD_STATE),
-        (p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": (1.0, 1.0, 1.2, 1.0, 1.0, 1.0)}), p.ErrorCode.BAD_STATE),
+        (
+            p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": (1.0, 1.0, 1.2, 1.0, 1.0, 1.0)}),
+            p.ErrorCode.BAD_STATE,
+        ),
     ],
 )
 def test_refused_commands_are_nacked_counted_and_change_nothing(msg, error):
@@ -233,7 +274,12 @@ def test_refused_commands_are_nacked_counted_and_change_nothing(msg, error):
     assert host.send(msg, seq=41) == [p.Nack(ack_seq=41, ack_msg_id=msg.DEF.id, error=error)]
     after = status(driver)
     assert after.rejected == before.rejected + 1
-    assert (after.state, after.last_seq, after.frequency_hz, after.amplitude) == (p.State.ACTIVE, 40, 2.0, f32(0.8))
+    assert (after.state, after.last_seq, after.frequency_hz, after.amplitude) == (
+        p.State.ACTIVE,
+        40,
+        2.0,
+        f32(0.8),
+    )
     _, duties, msgs = host.advance(0.7)  # a refused frame does not feed the watchdog: it trips at 0.5 s
     assert status(driver).fault == p.Fault.WATCHDOG
     assert host.send(p.GetConfig()) == [p.Config(**vars(DEFAULT_CONFIG))]
@@ -266,7 +312,9 @@ def test_rolling_field_is_the_spec_accumulator_tick_by_tick_and_phase_continuous
     host.send(p.SetRolling(frequency_hz=13.7, heading_rad=-2.0, amplitude=0.3))
     t2, d2, _ = host.advance(0.2)
     inc1, inc2 = round(20.0 * 2**32 / R), round(f32(13.7) * 2**32 / R)
-    phase, want1 = reference_duties(0, inc1, f32(0.5), f32(0.8), 1000)  # 1000 ticks: wraps the accumulator 4 times
+    phase, want1 = reference_duties(
+        0, inc1, f32(0.5), f32(0.8), 1000
+    )  # 1000 ticks: wraps the accumulator 4 times
     _, want2 = reference_duties(phase, inc2, -2.0, f32(0.3), 1000)
     np.testing.assert_array_equal(t1, np.arange(0, 1001) / R)
     np.testing.assert_allclose(d1[1:], want1, rtol=0, atol=1e-12)
@@ -279,13 +327,24 @@ def test_chirality_gain_and_sign_map_the_field_to_coils():
     driver = FirmwareEmulator(rate_hz=R)
     host = Host(driver)
     gain, sign = (0.5, 1.0, 0.25, 0.75, 1.0, 0.5), (1, -1, -1, 0, 1, 1)
-    assert host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": gain, "coil_sign": sign, "chirality": -1}))[
-        0
-    ].DEF.name == "ACK"
+    assert (
+        host.send(
+            p.SetConfig(**{**vars(DEFAULT_CONFIG), "coil_gain": gain, "coil_sign": sign, "chirality": -1})
+        )[0].DEF.name
+        == "ACK"
+    )
     host.send(p.SetRolling(frequency_hz=3.0, heading_rad=1.0, amplitude=0.9))
     _, duties, _ = host.advance(0.05)
-    _, want = reference_duties(0, round(3.0 * 2**32 / R), 1.0, f32(0.9), 500, chirality=-1, sign=sign,
-                               gain=tuple(f32(g) for g in gain))  # fmt: skip
+    _, want = reference_duties(
+        0,
+        round(3.0 * 2**32 / R),
+        1.0,
+        f32(0.9),
+        500,
+        chirality=-1,
+        sign=sign,
+        gain=tuple(f32(g) for g in gain),
+    )
     np.testing.assert_allclose(duties[1:], want, rtol=0, atol=1e-12)
     assert not duties[:, 3].any()  # coil_sign 0 disables the coil
 
@@ -313,7 +372,9 @@ def test_stop_turns_every_coil_off_at_once_and_the_phase_survives():
     assert t[0] == 0.0123 and not duties.any()  # off already at the stop time, before any tick
     host.send(p.SetRolling(frequency_hz=10.0, heading_rad=0.0, amplitude=1.0))
     _, duties, _ = host.advance(0.2001)
-    _, want = reference_duties(0, round(10.0 * 2**32 / R), 0.0, 1.0, 123 + 1)  # continues after the 123 ticks before
+    _, want = reference_duties(
+        0, round(10.0 * 2**32 / R), 0.0, 1.0, 123 + 1
+    )  # continues after the 123 ticks before
     np.testing.assert_allclose(duties[-1], want[-1], atol=1e-12)
 
 
@@ -392,7 +453,9 @@ def test_set_config_only_outside_active_and_takes_effect_at_once():
     host = Host(driver)
     new = p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 250, "chirality": -1})
     host.send(ROLL)
-    assert host.send(new, seq=90) == [p.Nack(ack_seq=90, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_STATE)]
+    assert host.send(new, seq=90) == [
+        p.Nack(ack_seq=90, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_STATE)
+    ]
     host.advance(1.0)  # watchdog trip: FAULT allows SET_CONFIG
     chirality_0 = p.SetConfig(**{**vars(new), "chirality": 0})
     assert host.send(chirality_0)[0].error == p.ErrorCode.OUT_OF_RANGE
@@ -407,13 +470,19 @@ def test_state_is_checked_after_the_length_and_before_the_values():
     host = Host(driver)
     host.send(ROLL)
     bad_values = p.SetConfig(**{**vars(DEFAULT_CONFIG), "f_max_hz": math.nan, "chirality": 0})
-    assert host.send(bad_values, seq=50) == [p.Nack(ack_seq=50, ack_msg_id=p.SetConfig.DEF.id,
-                                                    error=p.ErrorCode.BAD_STATE)]  # fmt: skip
-    assert host.send(p.SaveConfig(), seq=51) == [p.Nack(ack_seq=51, ack_msg_id=p.SaveConfig.DEF.id,
-                                                        error=p.ErrorCode.BAD_STATE)]  # fmt: skip
-    body = bytes([1, p.SetConfig.DEF.id, 52, 0, 7])  # SET_CONFIG with a 1-byte payload: BAD_LENGTH comes first
+    assert host.send(bad_values, seq=50) == [
+        p.Nack(ack_seq=50, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_STATE)
+    ]
+    assert host.send(p.SaveConfig(), seq=51) == [
+        p.Nack(ack_seq=51, ack_msg_id=p.SaveConfig.DEF.id, error=p.ErrorCode.BAD_STATE)
+    ]
+    body = bytes(
+        [1, p.SetConfig.DEF.id, 52, 0, 7]
+    )  # SET_CONFIG with a 1-byte payload: BAD_LENGTH comes first
     driver.write(b"\x00" + cobs.encode(body + p.crc16(body).to_bytes(2, "little")) + b"\x00")
-    assert host.messages() == [p.Nack(ack_seq=52, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_LENGTH)]
+    assert host.messages() == [
+        p.Nack(ack_seq=52, ack_msg_id=p.SetConfig.DEF.id, error=p.ErrorCode.BAD_LENGTH)
+    ]
     assert status(driver).state == p.State.ACTIVE
 
 
@@ -425,7 +494,9 @@ def test_field_samples_match_the_synthesis_vectors(vector):
     command = p.SetRolling(**{k: v for k, v in vector["command"].items() if k != "message"})
     host.send(config)
     host.send(command)
-    for tick in range(800, vector["ticks"], 800):  # heartbeats keep the watchdog fed; the accumulator ignores them
+    for tick in range(
+        800, vector["ticks"], 800
+    ):  # heartbeats keep the watchdog fed; the accumulator ignores them
         host.advance(tick / driver.rate_hz)
         host.send(p.Heartbeat())
     host.advance(vector["ticks"] / driver.rate_hz)
@@ -473,12 +544,20 @@ def test_save_config_that_cannot_write_is_nacked_storage_failed(tmp_path):
         ("{not json", "Expecting property name"),
         ('{"format": "cellbot-driver-config", "version": 2}', "version 1, found"),
         ('{"format": "cellbot-driver-config", "version": 1, "chirality": 1}', "missing field"),
-        (json.dumps({"format": "cellbot-driver-config", "version": 1, **vars(DEFAULT_CONFIG), "chirality": 0}),
-         "chirality = 0"),
-        (json.dumps({"format": "cellbot-driver-config", "version": 1, **vars(DEFAULT_CONFIG), "coil_sign": [1, 1]}),
-         "coil_sign must be a list of 6"),
+        (
+            json.dumps(
+                {"format": "cellbot-driver-config", "version": 1, **vars(DEFAULT_CONFIG), "chirality": 0}
+            ),
+            "chirality = 0",
+        ),
+        (
+            json.dumps(
+                {"format": "cellbot-driver-config", "version": 1, **vars(DEFAULT_CONFIG), "coil_sign": [1, 1]}
+            ),
+            "coil_sign must be a list of 6",
+        ),
     ],
-)  # fmt: skip
+)
 def test_a_corrupt_config_file_boots_with_defaults_and_says_which_file_and_why(tmp_path, content, why):
     path = tmp_path / "eeprom.json"
     path.write_text(content)
@@ -501,7 +580,12 @@ def test_status_every_period_in_every_state_with_uptime_counters_and_applied_com
     assert [s.uptime_ms for s in statuses] == [100, 200, 300, 400, 500, 600]
     assert [s.state for s in statuses] == [0, 0, 0, 1, 1, 1]
     last = statuses[-1]
-    assert (last.last_seq, last.frequency_hz, last.heading_rad, last.amplitude) == (300, 2.0, f32(0.5), f32(0.8))
+    assert (last.last_seq, last.frequency_hz, last.heading_rad, last.amplitude) == (
+        300,
+        2.0,
+        f32(0.5),
+        f32(0.8),
+    )
     assert (last.frames_ok, last.isr_load_permille) == (1, 0)  # the emulator cannot measure ISR load
     assert statuses[0].frequency_hz == 0.0
 
@@ -531,7 +615,9 @@ def test_the_drivers_seq_wraps_at_65536():
     driver = FirmwareEmulator(rate_hz=1000)
     host = Host(driver)
     host.send(p.SetConfig(**{**vars(DEFAULT_CONFIG), "telemetry_period_ms": 10}))  # seq 0
-    driver.advance_to(655.365)  # 65536 STATUS (every 10 ms from the new period at 0 s): seq 1 .. 65535, then 0
+    driver.advance_to(
+        655.365
+    )  # 65536 STATUS (every 10 ms from the new period at 0 s): seq 1 .. 65535, then 0
     frames = [f for f in driver.read().split(b"\x00") if f]  # COBS frames hold no zero byte
     assert len(frames) == 65536
     packets = [p.decode_frame(f) for f in frames[-3:]]
@@ -544,11 +630,15 @@ def test_the_drivers_seq_wraps_at_65536():
 _frames = st.one_of(
     st.builds(lambda s: p.encode(p.Hello(), s), st.integers(0, 65535)),
     st.builds(lambda s: p.encode(p.Heartbeat(), s), st.integers(0, 65535)),
-    st.builds(lambda f, h, a, s: p.encode(p.SetRolling(frequency_hz=f, heading_rad=h, amplitude=a), s, check=False),
-              st.floats(-10, 120, width=32), st.floats(-7, 7, width=32), st.floats(0, 1.25, width=32),
-              st.integers(0, 65535)),
+    st.builds(
+        lambda f, h, a, s: p.encode(p.SetRolling(frequency_hz=f, heading_rad=h, amplitude=a), s, check=False),
+        st.floats(-10, 120, width=32),
+        st.floats(-7, 7, width=32),
+        st.floats(0, 1.25, width=32),
+        st.integers(0, 65535),
+    ),
     st.binary(max_size=40),
-)  # fmt: skip
+)
 
 
 @settings(max_examples=150, derandomize=True, deadline=None)
@@ -568,11 +658,19 @@ def test_any_byte_stream_gets_exactly_one_answer_per_frame_that_passed_the_crc(c
 _commands = st.one_of(
     st.just(p.Stop()),
     st.just(p.Heartbeat()),
-    st.builds(p.SetRolling, frequency_hz=st.floats(0, 20, width=32), heading_rad=st.floats(-6.5, 6.5, width=32),
-              amplitude=st.floats(0, 1, width=32)),
-    st.builds(p.SetStatic, bx=st.floats(-1, 1, width=32), by=st.floats(-1, 1, width=32),
-              bz=st.floats(-1, 1, width=32)),
-)  # fmt: skip
+    st.builds(
+        p.SetRolling,
+        frequency_hz=st.floats(0, 20, width=32),
+        heading_rad=st.floats(-6.5, 6.5, width=32),
+        amplitude=st.floats(0, 1, width=32),
+    ),
+    st.builds(
+        p.SetStatic,
+        bx=st.floats(-1, 1, width=32),
+        by=st.floats(-1, 1, width=32),
+        bz=st.floats(-1, 1, width=32),
+    ),
+)
 
 
 @settings(max_examples=60, derandomize=True, deadline=None)
@@ -601,8 +699,13 @@ def test_reset_acks_then_restarts_with_the_saved_configuration(tmp_path):
     host.advance(0.5)
     assert host.send(p.Reset(), seq=60) == [p.Ack(ack_seq=60, ack_msg_id=p.Reset.DEF.id)]
     after = status(driver)
-    assert (after.state, after.fault, after.uptime_ms, after.frames_ok, after.last_seq) == (p.State.IDLE, p.Fault.NONE,
-                                                                                              0, 0, 0)  # fmt: skip
+    assert (after.state, after.fault, after.uptime_ms, after.frames_ok, after.last_seq) == (
+        p.State.IDLE,
+        p.Fault.NONE,
+        0,
+        0,
+        0,
+    )
     assert host.send(p.GetConfig()) == [p.Config(**vars(saved))]
     _, duties, msgs = host.advance(0.6)
     assert not duties.any()

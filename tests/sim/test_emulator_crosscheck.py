@@ -89,19 +89,36 @@ def rolling_error(a: Run, b: Run, start_s: float, stop_s: float) -> tuple[float,
     """Smallest max |duty difference| over the window when b may lag a by up to the command latency; (error, lag)."""
     grid = np.arange(start_s, stop_s, GRID_S)
     target = b.held_at(grid)
-    return min((float(np.abs(a.held_at(grid - lag) - target).max()), lag)
-               for lag in np.arange(0.0, MAX_COMMAND_LATENCY_S, 5e-5))  # fmt: skip
+    return min(
+        (float(np.abs(a.held_at(grid - lag) - target).max()), lag)
+        for lag in np.arange(0.0, MAX_COMMAND_LATENCY_S, 5e-5)
+    )
 
 
 def differences(a: Run, b: Run) -> list[str]:
     """Everything in which two runs disagree beyond what timing and quantisation allow."""
     found = []
     strip_isr = int(p.Capability.ISR_LOAD)
-    norm = [replace(m, capabilities=m.capabilities & ~strip_isr) if isinstance(m, p.Info) else m for m in a.replies]
-    norm_b = [replace(m, capabilities=m.capabilities & ~strip_isr) if isinstance(m, p.Info) else m for m in b.replies]
+    norm = [
+        replace(m, capabilities=m.capabilities & ~strip_isr) if isinstance(m, p.Info) else m
+        for m in a.replies
+    ]
+    norm_b = [
+        replace(m, capabilities=m.capabilities & ~strip_isr) if isinstance(m, p.Info) else m
+        for m in b.replies
+    ]
     if norm != norm_b:
         found.append(f"replies differ:\n  {norm}\n  {norm_b}")
-    keys = ("state", "fault", "last_seq", "frames_ok", "crc_errors", "framing_errors", "rejected", "watchdog_trips")
+    keys = (
+        "state",
+        "fault",
+        "last_seq",
+        "frames_ok",
+        "crc_errors",
+        "framing_errors",
+        "rejected",
+        "watchdog_trips",
+    )
     last_a, last_b = a.statuses[-1], b.statuses[-1]
     if any(getattr(last_a, k) != getattr(last_b, k) for k in keys):
         found.append(f"final STATUS differs:\n  {last_a}\n  {last_b}")
@@ -120,7 +137,9 @@ def differences(a: Run, b: Run) -> list[str]:
             found.append(f"{name}: duties differ by {error:.4f} > {tolerance:.4f}")
     error, lag = rolling_error(a, b, 0.32, 1.78)
     if error > ROLLING_TOLERANCE:
-        found.append(f"rolling: duties differ by {error:.4f} > {ROLLING_TOLERANCE:.4f} (best lag {lag * 1e3:.2f} ms)")
+        found.append(
+            f"rolling: duties differ by {error:.4f} > {ROLLING_TOLERANCE:.4f} (best lag {lag * 1e3:.2f} ms)"
+        )
     return found
 
 

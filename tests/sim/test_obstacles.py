@@ -30,12 +30,15 @@ def test_scenario_obstacles_round_trip_through_toml():
     assert sc.loads(scenario.to_toml()) == scenario
 
 
-@pytest.mark.parametrize("table, match", [
-    ({"x_um": [1.0, 2.0], "y_um": [50.0], "radius_um": [3.0]}, "one of each per obstacle"),
-    ({"x_um": [40.0], "y_um": [0.0], "radius_um": [-3.0]}, "radius_um"),
-    ({"x_um": [float("nan")], "y_um": [0.0], "radius_um": [3.0]}, "not finite"),
-    ({"x_um": [3.0], "y_um": [0.0], "radius_um": [5.0]}, "overlaps the cellbot's start"),
-])
+@pytest.mark.parametrize(
+    "table, match",
+    [
+        ({"x_um": [1.0, 2.0], "y_um": [50.0], "radius_um": [3.0]}, "one of each per obstacle"),
+        ({"x_um": [40.0], "y_um": [0.0], "radius_um": [-3.0]}, "radius_um"),
+        ({"x_um": [float("nan")], "y_um": [0.0], "radius_um": [3.0]}, "not finite"),
+        ({"x_um": [3.0], "y_um": [0.0], "radius_um": [5.0]}, "overlaps the cellbot's start"),
+    ],
+)
 def test_bad_obstacles_are_one_line_errors(table, match):
     with pytest.raises(sc.ScenarioError, match=match) as error:
         sc.from_dict({"version": 1, "obstacles": table}, "obst.toml")
@@ -63,8 +66,17 @@ def test_an_obstacle_off_the_way_changes_nothing():
 
 def test_the_camera_draws_each_obstacle_where_the_physics_has_it():
     base = sc.Scenario()
-    camera = replace(base.camera, width_px=400, height_px=400, stage_origin_x_px=200.0, stage_origin_y_px=200.0,
-                     debris_count=0, distractor_cell_count=0, shot_noise=False, read_noise_levels=0.0)
+    camera = replace(
+        base.camera,
+        width_px=400,
+        height_px=400,
+        stage_origin_x_px=200.0,
+        stage_origin_y_px=200.0,
+        debris_count=0,
+        distractor_cell_count=0,
+        shot_noise=False,
+        read_noise_levels=0.0,
+    )
     plain = replace(base, camera=camera)
     renderer = MicroscopeRenderer(with_obstacles(plain, [-40.0], [30.0], [12.0]))
     without = MicroscopeRenderer(plain).render(np.array([0.0, 0.0])).astype(int)
@@ -75,5 +87,7 @@ def test_the_camera_draws_each_obstacle_where_the_physics_has_it():
     assert image[y, x + edge] > without[y, x + edge] + 10  # its bright halo at the radius
     far = np.zeros(image.shape, bool)
     far[:, :60] = True  # nothing drawn far from both the obstacle and the cellbot
-    assert np.array_equal(image[far & (np.abs(np.arange(400) - y)[:, None] > 60)],
-                          without[far & (np.abs(np.arange(400) - y)[:, None] > 60)])
+    assert np.array_equal(
+        image[far & (np.abs(np.arange(400) - y)[:, None] > 60)],
+        without[far & (np.abs(np.arange(400) - y)[:, None] > 60)],
+    )

@@ -25,11 +25,24 @@ RATE_S = 1e-4  # duty sample period (10 kHz, finer than any firmware rate)
 def ideal(**physics) -> Scenario:
     """No disturbance, no lag, no misalignment: the paper's model exactly."""
     base = Scenario()
-    quiet = dict(rolling_um_per_cycle=A0, gain_x=1.0, gain_y=1.0, gain_slope_per_hz=0.0, flow_x_um_s=0.0,
-                 flow_y_um_s=0.0, heading_bias_um_per_cycle=0.0, diffusion_um2_s=0.0, latency_s=0.0,
-                 adhesion_below_hz=0.0, coil_to_stage_rotation_rad=0.0, coil_to_stage_handedness=1)
+    quiet = dict(
+        rolling_um_per_cycle=A0,
+        gain_x=1.0,
+        gain_y=1.0,
+        gain_slope_per_hz=0.0,
+        flow_x_um_s=0.0,
+        flow_y_um_s=0.0,
+        heading_bias_um_per_cycle=0.0,
+        diffusion_um2_s=0.0,
+        latency_s=0.0,
+        adhesion_below_hz=0.0,
+        coil_to_stage_rotation_rad=0.0,
+        coil_to_stage_handedness=1,
+    )
     quiet.update(physics)
-    return replace(base, physics=replace(base.physics, **quiet), rig=replace(base.rig, coil_time_constant_s=0.0))
+    return replace(
+        base, physics=replace(base.physics, **quiet), rig=replace(base.rig, coil_time_constant_s=0.0)
+    )
 
 
 def drive(physics, t0, t1, frequency_hz, heading_rad, amplitude=0.8, chirality=1):
@@ -89,14 +102,24 @@ def test_a_static_field_or_a_field_spinning_about_z_does_not_move_the_bot():
 
 
 @settings(derandomize=True, max_examples=25, deadline=None)
-@given(rotation_rad=st.floats(-np.pi, np.pi), handedness=st.sampled_from([-1, 1]),
-       heading_rad=st.floats(-np.pi, np.pi), frequency_hz=st.floats(0.5, 5.0))
-def test_a_known_misalignment_rotates_the_motion_by_that_much(rotation_rad, handedness, heading_rad, frequency_hz):
-    physics = CellbotPhysics(ideal(coil_to_stage_rotation_rad=rotation_rad, coil_to_stage_handedness=handedness))
+@given(
+    rotation_rad=st.floats(-np.pi, np.pi),
+    handedness=st.sampled_from([-1, 1]),
+    heading_rad=st.floats(-np.pi, np.pi),
+    frequency_hz=st.floats(0.5, 5.0),
+)
+def test_a_known_misalignment_rotates_the_motion_by_that_much(
+    rotation_rad, handedness, heading_rad, frequency_hz
+):
+    physics = CellbotPhysics(
+        ideal(coil_to_stage_rotation_rad=rotation_rad, coil_to_stage_handedness=handedness)
+    )
     drive(physics, 0.0, 0.1, frequency_hz=frequency_hz, heading_rad=heading_rad)
     moved = displacement(physics, 0.1, 0.6, frequency_hz=frequency_hz, heading_rad=heading_rad)
     expected_angle = rotation_rad + handedness * heading_rad
-    np.testing.assert_allclose(moved, A0 * frequency_hz * 0.5 * direction(expected_angle), atol=2e-3 * frequency_hz)
+    np.testing.assert_allclose(
+        moved, A0 * frequency_hz * 0.5 * direction(expected_angle), atol=2e-3 * frequency_hz
+    )
 
 
 def test_brownian_displacement_variance_is_2_d_t_per_axis():
@@ -133,7 +156,9 @@ def test_the_result_does_not_depend_on_how_the_run_is_chunked():
     whole = CellbotPhysics(scenario)
     whole.advance(2.0, t, duties)
     chunked = CellbotPhysics(scenario)
-    for k in range(40):  # 50 ms pieces, each handing over its samples up to and including its end, as a firmware
+    for k in range(
+        40
+    ):  # 50 ms pieces, each handing over its samples up to and including its end, as a firmware
         inside = slice(500 * k + (k > 0), 500 * (k + 1) + 1)
         chunked.advance((k + 1) * 0.05, t[inside], duties[inside])
     np.testing.assert_allclose(chunked.position_um, whole.position_um, atol=1e-9)
@@ -162,9 +187,22 @@ def test_latency_delays_the_response_by_the_configured_time():
 def test_step_out_above_the_field_scaled_cutoff():
     physics = CellbotPhysics(ideal(stepout_hz_at_full_field=5.0))
     for f, amplitude in [(3.0, 0.8), (6.0, 0.8), (6.0, 1.0)]:
-        drive(physics, physics.time_s, physics.time_s + 0.2, frequency_hz=f, heading_rad=0.0, amplitude=amplitude)
-        moved = displacement(physics, physics.time_s, physics.time_s + 1.0, frequency_hz=f, heading_rad=0.0,
-                             amplitude=amplitude)
+        drive(
+            physics,
+            physics.time_s,
+            physics.time_s + 0.2,
+            frequency_hz=f,
+            heading_rad=0.0,
+            amplitude=amplitude,
+        )
+        moved = displacement(
+            physics,
+            physics.time_s,
+            physics.time_s + 1.0,
+            frequency_hz=f,
+            heading_rad=0.0,
+            amplitude=amplitude,
+        )
         cutoff = 5.0 * amplitude
         rate = f if f <= cutoff else f - np.sqrt(f**2 - cutoff**2)
         assert moved[0] == pytest.approx(A0 * rate, rel=2e-3)
@@ -194,9 +232,17 @@ def test_coil_current_lag_is_first_order_with_the_time_constant():
 
 def test_the_disturbance_is_smooth_in_heading_and_frequency_but_not_linear_in_the_command():
     motion = RollingMotion(Scenario().physics)
-    heading, f = (g.ravel() for g in np.meshgrid(np.linspace(0, 2 * np.pi, 160, endpoint=False), [1, 2, 3, 4, 5.0]))
+    heading, f = (
+        g.ravel() for g in np.meshgrid(np.linspace(0, 2 * np.pi, 160, endpoint=False), [1, 2, 3, 4, 5.0])
+    )
     v = motion.commanded_velocity(heading, f, amplitude=0.8)
-    ones, c, s, c2, s2 = np.ones_like(f), np.cos(heading), np.sin(heading), np.cos(2 * heading), np.sin(2 * heading)
+    ones, c, s, c2, s2 = (
+        np.ones_like(f),
+        np.cos(heading),
+        np.sin(heading),
+        np.cos(2 * heading),
+        np.sin(2 * heading),
+    )
     linear = np.column_stack([f * c, f * s, ones])  # the paper's linear model
     smooth = np.column_stack([f * c, f * s, ones, f * f * c, f * f * s, f * c2, f * s2])
     for features, lower, upper in [(linear, 1.0, np.inf), (smooth, 0.0, 1e-9)]:
@@ -209,7 +255,9 @@ def test_the_simulated_velocity_matches_the_ground_truth_model():
     physics = CellbotPhysics(replace(scenario, physics=replace(scenario.physics, diffusion_um2_s=0.0)))
     drive(physics, 0.0, 1.2, frequency_hz=3.0, heading_rad=0.7)
     moved = displacement(physics, 1.2, 2.2, frequency_hz=3.0, heading_rad=0.7)
-    np.testing.assert_allclose(moved, RollingMotion(scenario.physics).commanded_velocity(0.7, 3.0, 0.8), rtol=5e-3)
+    np.testing.assert_allclose(
+        moved, RollingMotion(scenario.physics).commanded_velocity(0.7, 3.0, 0.8), rtol=5e-3
+    )
 
 
 @pytest.mark.parametrize(

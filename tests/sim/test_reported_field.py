@@ -45,7 +45,9 @@ def test_the_simulated_cellbot_rolls_where_the_reported_field_points_it():
     rig2 = SimulatedRig.following_driver(scenario, seed=1)
     rig2.backend.report(True, 3.0, np.pi, 1.0)
     rig2.step(2.0)
-    assert np.dot(moved, rig2.position_um - start) < 0  # ...and the opposite heading rolls it back the other way
+    assert (
+        np.dot(moved, rig2.position_um - start) < 0
+    )  # ...and the opposite heading rolls it back the other way
 
 
 def test_follow_driver_needs_the_bus_and_no_simulated_firmware(capsys):

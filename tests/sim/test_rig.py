@@ -111,7 +111,9 @@ def test_backends_by_name_with_clear_errors(tmp_path):
     assert isinstance(make_backend("python", rate_hz=8000), FirmwareEmulator)
     with pytest.raises(ValueError, match="firmware is 'arm'; choose one of python, avr"):
         make_backend("arm")
-    with pytest.raises(BackendUnavailable, match=r"missing\.elf is missing; build it with `make firmware harness`"):
+    with pytest.raises(
+        BackendUnavailable, match=r"missing\.elf is missing; build it with `make firmware harness`"
+    ):
         make_backend("avr", elf_path=tmp_path / "missing.elf")
 
 

@@ -31,7 +31,18 @@ def test_cellbot_sim_serves_the_driver_on_the_printed_pty_and_publishes_frames_o
     from cellbot.rig import load_rig
 
     rig_path = _rig_file(tmp_path, _free_tcp_port())
-    cmd = [sys.executable, "-m", "cellbot.cli", "sim", "--rig", str(rig_path), "--duration", "20", "--fps", "5"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cellbot.cli",
+        "sim",
+        "--rig",
+        str(rig_path),
+        "--duration",
+        "20",
+        "--fps",
+        "5",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = [proc.stdout.readline() for _ in range(4)]
@@ -81,4 +92,3 @@ def test_cellbot_sim_says_when_the_bus_endpoint_is_taken(tmp_path, capsys):
         assert main(["sim", "--rig", str(_rig_file(tmp_path, port)), "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert f"cannot listen on tcp/127.0.0.1:{port}" in err and "--bus off" in err and err.count("\n") == 1
-

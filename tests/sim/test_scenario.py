@@ -44,8 +44,9 @@ def test_each_shipped_scenario_loads_lists_every_parameter_and_round_trips(name)
 
 
 def test_dump_writes_what_load_reads(tmp_path):
-    scenario = dataclasses.replace(sc.Scenario(), seed=42, physics=dataclasses.replace(sc.Scenario().physics,
-                                                                                       latency_s=0.25))
+    scenario = dataclasses.replace(
+        sc.Scenario(), seed=42, physics=dataclasses.replace(sc.Scenario().physics, latency_s=0.25)
+    )
     scenario.dump(tmp_path / "run.toml")
     assert sc.load(tmp_path / "run.toml") == scenario
 
@@ -65,9 +66,15 @@ def test_a_partial_file_takes_the_defaults_for_what_it_omits(tmp_path):
         ("version = 1\n[optics]\n", ["optics", "top level takes"]),
         ("version = 1\n[camera]\nwidth_px = 12.5\n", ["[camera]", "width_px", "expected int"]),
         ('version = 1\n[camera]\num_per_px = "0.3"\n', ["[camera]", "um_per_px", "expected a number"]),
-        ("version = 1\n[physics]\ndiffusion_um2_s = -0.1\n", ["[physics]", "diffusion_um2_s", "use a value >= 0"]),
+        (
+            "version = 1\n[physics]\ndiffusion_um2_s = -0.1\n",
+            ["[physics]", "diffusion_um2_s", "use a value >= 0"],
+        ),
         ("version = 1\n[physics]\nchirality = 0\n", ["chirality", "use one of -1, 1"]),
-        ("version = 1\n[physics]\nsubstep_s = 1e-4\nfield_sample_s = 1e-3\n", ["field_sample_s", "<= substep_s"]),
+        (
+            "version = 1\n[physics]\nsubstep_s = 1e-4\nfield_sample_s = 1e-3\n",
+            ["field_sample_s", "<= substep_s"],
+        ),
         ("version = 1\n[rig]\ncoil_wiring = [1, -1]\n", ["[rig]", "coil_wiring", "give 6"]),
         ("version = 1\n[camera]\ndrop_probability = 1.5\n", ["drop_probability", "<= 1.0"]),
         ("version = 1\nseed = -3\n", ["seed", "non-negative integer"]),
@@ -101,8 +108,9 @@ def circular_training(scenario: sc.Scenario, frame_s: float = 0.1, amplitude: fl
         for heading in np.tile(np.linspace(0, 2 * np.pi, 160, endpoint=False), 3):
             local = rate_s * np.arange(round(frame_s / rate_s) + 1)
             angle = phase + 2 * np.pi * f * local
-            field = amplitude * np.stack([np.sin(angle) * np.cos(heading), np.sin(angle) * np.sin(heading),
-                                          np.cos(angle)], axis=1)
+            field = amplitude * np.stack(
+                [np.sin(angle) * np.cos(heading), np.sin(angle) * np.sin(heading), np.cos(angle)], axis=1
+            )
             physics.advance(t + frame_s, t + local, field[:, COIL_AXIS] * [1, -1, 1, -1, 1, -1])
             phase, t = phase + 2 * np.pi * f * frame_s, t + frame_s
             positions.append(physics.position_um.copy())

@@ -35,7 +35,9 @@ def test_blobs_of_implausible_area_are_ignored():
 
 
 def test_darker_rounder_blob_has_higher_quality_and_comes_first():
-    image = np.minimum(clean_disc((80, 120), 30, 40, 6, level=110), clean_disc((80, 120), 90, 40, 6, level=30))
+    image = np.minimum(
+        clean_disc((80, 120), 30, 40, 6, level=110), clean_disc((80, 120), 90, 40, 6, level=30)
+    )
     blobs = DarkBlobDetector().detect(image)
     assert [round(b.x_px) for b in blobs] == [90, 30]
     assert 0 < blobs[1].quality < blobs[0].quality <= 1
@@ -58,8 +60,10 @@ def test_flat_image_has_no_blob():
     assert DarkBlobDetector().detect(np.full((50, 50), 128, np.uint8)) == []
 
 
-@pytest.mark.parametrize("kwargs", [{"blur_px": 4}, {"threshold": 300}, {"min_area_px": 50, "max_area_px": 10},
-                                    {"dark_contrast": 1.5}])  # fmt: skip
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"blur_px": 4}, {"threshold": 300}, {"min_area_px": 50, "max_area_px": 10}, {"dark_contrast": 1.5}],
+)
 def test_bad_parameters_are_refused(kwargs):
     with pytest.raises(ValueError):
         DarkBlobDetector(**kwargs)

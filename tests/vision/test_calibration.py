@@ -12,7 +12,9 @@ from cellbot.vision import PixelToStage
 def test_flip_scale_and_origin():
     cal = PixelToStage(um_per_px=0.5, flip_y=True, origin_px=(100, 50))
     np.testing.assert_allclose(cal.transform((100, 50)), [0, 0])
-    np.testing.assert_allclose(cal.transform((110, 40)), [5, 5])  # right and up in the image -> +x, +y on the stage
+    np.testing.assert_allclose(
+        cal.transform((110, 40)), [5, 5]
+    )  # right and up in the image -> +x, +y on the stage
 
 
 def test_rotation_is_counter_clockwise_in_the_stage_frame():
@@ -26,7 +28,9 @@ def test_many_points_at_once():
 
 
 def test_from_rig_settings():
-    cal = PixelToStage.from_settings(CalibrationSettings(um_per_px=0.345, rotation_deg=90.0, origin_px=[10, 20]))
+    cal = PixelToStage.from_settings(
+        CalibrationSettings(um_per_px=0.345, rotation_deg=90.0, origin_px=[10, 20])
+    )
     np.testing.assert_allclose(cal.transform((10, 10)), [-0.345 * 10, 0.0], atol=1e-12)
 
 

@@ -60,13 +60,16 @@ def test_video_file_gives_gray_frames(tmp_path):
     assert [round(float(f.mean()) / 40) for f in frames] == [0, 1, 2, 3]
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("file:/no/such/run.avi", "'file:/no/such/run.avi': no such file"),
-    ("file:/no/such/dir/*.png", "no file matches"),
-    ("opencv:97", "'opencv:97': cannot open it; check that the camera is connected"),
-    ("sim", "the simulator publishes frames"),
-    ("usb3:0", "is not one of sim, opencv"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("file:/no/such/run.avi", "'file:/no/such/run.avi': no such file"),
+        ("file:/no/such/dir/*.png", "no file matches"),
+        ("opencv:97", "'opencv:97': cannot open it; check that the camera is connected"),
+        ("sim", "the simulator publishes frames"),
+        ("usb3:0", "is not one of sim, opencv"),
+    ],
+)
 def test_missing_camera_or_file_is_a_one_line_user_error(spec, message):
     with pytest.raises(CellbotError, match=message) as info:
         source(spec)
@@ -121,8 +124,13 @@ class FakeHarvesters:
                 fake.events.append("start")
 
             def fetch(self, timeout):
-                buffer = types.SimpleNamespace(payload=types.SimpleNamespace(components=[types.SimpleNamespace(
-                    data=np.arange(12, dtype=np.uint8), width=4, height=3)]))  # fmt: skip
+                buffer = types.SimpleNamespace(
+                    payload=types.SimpleNamespace(
+                        components=[
+                            types.SimpleNamespace(data=np.arange(12, dtype=np.uint8), width=4, height=3)
+                        ]
+                    )
+                )
 
                 class Context:
                     def __enter__(self):
@@ -170,10 +178,19 @@ def test_genicam_sets_format_exposure_rate_and_roi_then_fetches_frames(harvester
     src = source("genicam:1234", exposure_us=20000.0, roi=[8, 16, 640, 480])
     assert ("create", {"serial_number": "1234"}) in harvesters.events
     assert ("cti", str(tmp_path / "FLIR_GenTL.cti")) in harvesters.events
-    assert harvesters.features == [("PixelFormat", "Mono8"), ("ExposureAuto", "Off"), ("ExposureTime", 20000.0),
-                                   ("AcquisitionFrameRateEnable", True), ("AcquisitionFrameRate", 1000.0),
-                                   ("OffsetX", 0), ("OffsetY", 0), ("Width", 640), ("Height", 480),
-                                   ("OffsetX", 8), ("OffsetY", 16)]  # fmt: skip
+    assert harvesters.features == [
+        ("PixelFormat", "Mono8"),
+        ("ExposureAuto", "Off"),
+        ("ExposureTime", 20000.0),
+        ("AcquisitionFrameRateEnable", True),
+        ("AcquisitionFrameRate", 1000.0),
+        ("OffsetX", 0),
+        ("OffsetY", 0),
+        ("Width", 640),
+        ("Height", 480),
+        ("OffsetX", 8),
+        ("OffsetY", 16),
+    ]
     pixels, x, y = src.read()
     assert pixels.shape == (3, 4) and (x, y) == (8, 16) and "queued" in harvesters.events
     src.close()
@@ -196,12 +213,17 @@ def test_genicam_without_a_camera_or_producer_is_a_clear_error(harvesters, monke
         source("genicam")
 
 
-@pytest.mark.parametrize("name, message", [
-    ("/no/such/run.avi", "camera source 'file:/no/such/run.avi': no such file"),
-    ("{d}/one.png", "is a single image, not a recording; give a video file or a glob of images"),
-    ("{d}/empty.avi", "OpenCV cannot decode it"),
-])  # fmt: skip
-def test_cellbot_node_camera_with_a_file_it_cannot_play_exits_2_with_one_line(tmp_path, capsys, name, message):
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("/no/such/run.avi", "camera source 'file:/no/such/run.avi': no such file"),
+        ("{d}/one.png", "is a single image, not a recording; give a video file or a glob of images"),
+        ("{d}/empty.avi", "OpenCV cannot decode it"),
+    ],
+)
+def test_cellbot_node_camera_with_a_file_it_cannot_play_exits_2_with_one_line(
+    tmp_path, capsys, name, message
+):
     """Never a silent exit 0: a missing file, a single image, a video without a frame."""
     import socket
 
@@ -214,7 +236,9 @@ def test_cellbot_node_camera_with_a_file_it_cannot_play_exits_2_with_one_line(tm
         s.bind(("127.0.0.1", 0))
         router = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     rig = tmp_path / "rig.toml"
-    rig.write_text(f'name = "t"\n[bus]\nrouter = "{router}"\n[camera]\nsource = "file:{name.format(d=tmp_path)}"\n')
+    rig.write_text(
+        f'name = "t"\n[bus]\nrouter = "{router}"\n[camera]\nsource = "file:{name.format(d=tmp_path)}"\n'
+    )
     with Bus(BusConfig(rig="t", router=router), "router", as_router=True):
         assert main(["node", "camera", "--rig", str(rig)]) == 2
     err = capsys.readouterr().err.strip()

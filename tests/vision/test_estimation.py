@@ -20,12 +20,18 @@ def test_equals_scipy_savgol_on_uniform_spacing():
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
-@given(gaps=st.lists(st.floats(0.02, 0.4), min_size=6, max_size=6), a=st.floats(-50, 50), b=st.floats(-50, 50),
-       c=st.floats(-20, 20))  # fmt: skip
+@given(
+    gaps=st.lists(st.floats(0.02, 0.4), min_size=6, max_size=6),
+    a=st.floats(-50, 50),
+    b=st.floats(-50, 50),
+    c=st.floats(-20, 20),
+)
 def test_exact_for_a_quadratic_at_irregular_times(gaps, a, b, c):
     t = np.concatenate([[10.0], 10.0 + np.cumsum(gaps)])
     x = a + b * t + c * t**2
-    assert endpoint_derivative(t, x, 2) == pytest.approx(b + 2 * c * t[-1], abs=1e-6 * (1 + abs(b) + abs(c) * 200))
+    assert endpoint_derivative(t, x, 2) == pytest.approx(
+        b + 2 * c * t[-1], abs=1e-6 * (1 + abs(b) + abs(c) * 200)
+    )
 
 
 def test_estimator_tracks_constant_velocity_with_dropped_frames():

@@ -18,10 +18,10 @@ from cellbot.bus.messages import Detection, Frame, RobotState, VisionPick, Visio
 from cellbot.bus.zenoh_bus import Bus, BusConfig
 from cellbot.nodes.camera import CameraNode
 from cellbot.nodes.estimator import EstimatorNode
-from cellbot.vision.tracking_window import Region, TrackingWindow
 from cellbot.nodes.vision import VisionNode, updated_settings
 from cellbot.rig import CalibrationSettings, CameraSettings, RigConfig, VisionSettings
 from cellbot.vision.synthetic import disc_coverage, microscope_frame
+from cellbot.vision.tracking_window import Region, TrackingWindow
 
 SHAPE = (480, 640)
 UM_PER_PX = 0.5
@@ -84,8 +84,11 @@ def wait_for(inbox, accept):
 # other through the router (host/bus opens nodes as zenoh peers with gossip off; reported to its owner).
 def test_frames_in_detections_and_states_out(rig):
     velocity_px_s = np.array([40.0, -25.0])
-    with Bus(rig.bus, "router", as_router=True) as router, RunningNodes(rig, VisionNode), \
-            RunningNodes(rig, EstimatorNode, shared=router):
+    with (
+        Bus(rig.bus, "router", as_router=True) as router,
+        RunningNodes(rig, VisionNode),
+        RunningNodes(rig, EstimatorNode, shared=router),
+    ):
         detections = router.subscribe(Detection)
         states = router.subscribe(RobotState)
         frames = router.publisher(Frame)
@@ -99,8 +102,8 @@ def test_frames_in_detections_and_states_out(rig):
             while state is None:  # the first frames may be sent before the nodes' subscriptions are known
                 assert time.monotonic() < give_up, "the vision and estimator nodes did not answer"
                 frames.put(Frame(t_ns, 0, pixels))
-                detection = wait_for(detections, lambda d: d.t_ns == t_ns)
-                state = detection and wait_for(states, lambda s: s.t_ns == t_ns)
+                detection = wait_for(detections, lambda d, t_ns=t_ns: d.t_ns == t_ns)
+                state = detection and wait_for(states, lambda s, t_ns=t_ns: s.t_ns == t_ns)
             got.append((truth_px, detection, state))
     for truth_px, detection, state in got:
         assert detection.found and detection.lost_frames == 0 and detection.quality > 0.5
@@ -115,8 +118,11 @@ def test_frames_in_detections_and_states_out(rig):
 
 
 def test_a_frame_without_the_robot_gives_a_lost_detection_and_an_invalid_state(rig):
-    with Bus(rig.bus, "router", as_router=True) as router, RunningNodes(rig, VisionNode), \
-            RunningNodes(rig, EstimatorNode, shared=router):
+    with (
+        Bus(rig.bus, "router", as_router=True) as router,
+        RunningNodes(rig, VisionNode),
+        RunningNodes(rig, EstimatorNode, shared=router),
+    ):
         detections, states = router.subscribe(Detection), router.subscribe(RobotState)
         frames = router.publisher(Frame)
         give_up = time.monotonic() + GIVE_UP_S
@@ -187,7 +193,9 @@ def test_camera_node_sends_windows_around_what_vision_tracks(rig, tmp_path):
     truth = [(200.0 + 3 * i, 300.0 - 2 * i) for i in range(60)]
     for i, xy in enumerate(truth):
         cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), microscope_frame(SHAPE, xy, seed=9))
-    rig.camera = CameraSettings(source=f"file:{tmp_path}/*.png", fps=20.0, track_window_px=256, full_frame_every=5)
+    rig.camera = CameraSettings(
+        source=f"file:{tmp_path}/*.png", fps=20.0, track_window_px=256, full_frame_every=5
+    )
     rig.vision = VisionSettings(roi_px=128)
     received = []
     with Bus(rig.bus, "router", as_router=True) as router:
@@ -201,7 +209,9 @@ def test_camera_node_sends_windows_around_what_vision_tracks(rig, tmp_path):
         x, y = truth[frame.seq - 1]  # the seq-th image: the window holds the cellbot, well inside
         assert 64 <= x - frame.roi_x <= 192 and 64 <= y - frame.roi_y <= 192
         image = microscope_frame(SHAPE, (x, y), seed=9)
-        np.testing.assert_array_equal(frame.pixels, image[frame.roi_y : frame.roi_y + 256, frame.roi_x : frame.roi_x + 256])
+        np.testing.assert_array_equal(
+            frame.pixels, image[frame.roi_y : frame.roi_y + 256, frame.roi_x : frame.roi_x + 256]
+        )
     seqs = [f.seq for f in received]
     runs = np.diff([s for s, f in zip(seqs, received) if f.pixels.shape == SHAPE])
     assert len(runs) and runs.max() <= 5  # a whole frame at least every full_frame_every frames
@@ -258,9 +268,14 @@ def test_vision_node_tracks_the_object_the_operator_picks(rig):
         step = np.array([-6.0, 2.0])  # the two approach each other: tracking must stay on the picked one
         for i in range(1, 8):
             detection = vision.detect(two_cellbots(a - step * i, b + step * i))
-            assert detection.found and np.hypot(*(np.array([detection.x_px, detection.y_px]) - (b + step * i))) < 0.5
+            assert (
+                detection.found
+                and np.hypot(*(np.array([detection.x_px, detection.y_px]) - (b + step * i))) < 0.5
+            )
         missed = vision.ask(vision.picks, VisionPick(x_px=600.0, y_px=60.0))
-        assert not missed.ok and "no plausible cellbot" in missed.text and missed.picked_px == answer.picked_px
+        assert (
+            not missed.ok and "no plausible cellbot" in missed.text and missed.picked_px == answer.picked_px
+        )
 
 
 def test_vision_node_applies_settings_and_refuses_bad_ones(rig):
@@ -271,7 +286,9 @@ def test_vision_node_applies_settings_and_refuses_bad_ones(rig):
         bad = vision.ask(vision.updates, VisionSettingsUpdate(blur_px=4, max_area_px=40))
         assert not bad.ok and "blur_px is an odd kernel side" in bad.text and "nothing changed" in bad.text
         assert bad.settings["max_area_px"] == 5000 and vision.detect(frame).found
-        small = vision.ask(vision.updates, VisionSettingsUpdate(max_area_px=40, source="test"))  # robot: ~78 px
+        small = vision.ask(
+            vision.updates, VisionSettingsUpdate(max_area_px=40, source="test")
+        )  # robot: ~78 px
         assert small.ok and small.settings["max_area_px"] == 40 and "max_area_px = 40" in small.text
         assert not vision.detect(frame).found  # obeyed: the robot is now too large to be one
         back = vision.ask(vision.updates, VisionSettingsUpdate(max_area_px=5000, threshold=110))
@@ -281,12 +298,15 @@ def test_vision_node_applies_settings_and_refuses_bad_ones(rig):
 def test_settings_updates_follow_the_rig_files_rules():
     vision = VisionSettings()
     assert updated_settings(vision, VisionSettingsUpdate(threshold=90.0, roi_px=128)) == VisionSettings(
-        threshold=90, roi_px=128)
-    for update, match in [(VisionSettingsUpdate(min_area_px=6000), "need 0 < min_area_px < max_area_px"),
-                          (VisionSettingsUpdate(threshold=300), "threshold = 300 is above 255"),
-                          (VisionSettingsUpdate(blur_px=2.5), "blur_px = 2.5 must be a whole number"),
-                          (VisionSettingsUpdate(dark_contrast="lots"), "dark_contrast = 'lots' is not a number"),
-                          (VisionSettingsUpdate(roi_px=float("nan")), "roi_px = nan is not a number")]:
+        threshold=90, roi_px=128
+    )
+    for update, match in [
+        (VisionSettingsUpdate(min_area_px=6000), "need 0 < min_area_px < max_area_px"),
+        (VisionSettingsUpdate(threshold=300), "threshold = 300 is above 255"),
+        (VisionSettingsUpdate(blur_px=2.5), "blur_px = 2.5 must be a whole number"),
+        (VisionSettingsUpdate(dark_contrast="lots"), "dark_contrast = 'lots' is not a number"),
+        (VisionSettingsUpdate(roi_px=float("nan")), "roi_px = nan is not a number"),
+    ]:
         with pytest.raises(ValueError, match=match):
             updated_settings(vision, update)
     tunable = {f.name for f in dataclasses.fields(VisionSettingsUpdate)} - {"t_ns", "seq", "source"}

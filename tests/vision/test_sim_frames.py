@@ -15,9 +15,14 @@ camera_module = pytest.importorskip("cellbot.sim.camera")
 
 def calibration_for(camera) -> PixelToStage:
     """What a lab writes into [calibration] for this camera (the sim rotates stage -> image)."""
-    return PixelToStage.from_settings(CalibrationSettings(
-        um_per_px=camera.um_per_px, flip_y=True, rotation_deg=-math.degrees(camera.stage_to_image_rotation_rad),
-        origin_px=[camera.stage_origin_x_px, camera.stage_origin_y_px]))  # fmt: skip
+    return PixelToStage.from_settings(
+        CalibrationSettings(
+            um_per_px=camera.um_per_px,
+            flip_y=True,
+            rotation_deg=-math.degrees(camera.stage_to_image_rotation_rad),
+            origin_px=[camera.stage_origin_x_px, camera.stage_origin_y_px],
+        )
+    )
 
 
 @pytest.mark.parametrize("rotation_rad", [0.0, 0.4])
@@ -41,6 +46,7 @@ def test_roi_frames_of_the_simulator_give_sensor_coordinates():
     renderer = camera_module.MicroscopeRenderer(scenario, seed=2)
     truth_px = renderer.stage_to_pixel((30.0, 20.0))
     x0, y0 = int(truth_px[0]) - 100, int(truth_px[1]) - 80
-    track = CellbotTracker.from_settings(VisionSettings()).update(renderer.render((30.0, 20.0), (x0, y0, 300, 200)),
-                                                                  x0, y0)  # fmt: skip
+    track = CellbotTracker.from_settings(VisionSettings()).update(
+        renderer.render((30.0, 20.0), (x0, y0, 300, 200)), x0, y0
+    )
     assert track.found and np.hypot(track.x_px - truth_px[0], track.y_px - truth_px[1]) < 0.5

@@ -44,12 +44,16 @@ def test_follows_a_moving_robot_frame_by_frame():
 def test_tracking_keeps_the_blob_closest_to_the_last_position():
     tr = tracker(roi_px=256)
     for i in range(5):
-        image = np.minimum(clean_disc(SHAPE, 400 + 3 * i, 300, 5), clean_disc(SHAPE, 480 - 3 * i, 300, 5, level=20))
+        image = np.minimum(
+            clean_disc(SHAPE, 400 + 3 * i, 300, 5), clean_disc(SHAPE, 480 - 3 * i, 300, 5, level=20)
+        )
         track = tr.update(image)
         if i == 0:
             assert track.x_px == pytest.approx(480, abs=0.1)  # acquisition takes the darker one
         else:
-            assert track.x_px == pytest.approx(480 - 3 * i, abs=0.1)  # then follows it, though the other nears
+            assert track.x_px == pytest.approx(
+                480 - 3 * i, abs=0.1
+            )  # then follows it, though the other nears
 
 
 def test_lost_frames_count_up_and_the_full_frame_is_searched_again():
@@ -76,7 +80,11 @@ def test_blob_clipped_by_the_roi_is_measured_again_in_a_window_centred_on_it():
     tr = tracker(roi_px=64)
     tr.update(clean_disc(SHAPE, 300, 300, 6))
     moved = tr.update(clean_disc(SHAPE, 330.4, 300.2, 6))  # now across the window's right edge
-    assert moved.found and moved.x_px == pytest.approx(330.4, abs=0.1) and moved.y_px == pytest.approx(300.2, abs=0.1)
+    assert (
+        moved.found
+        and moved.x_px == pytest.approx(330.4, abs=0.1)
+        and moved.y_px == pytest.approx(300.2, abs=0.1)
+    )
 
 
 def test_frames_that_are_a_sensor_region_give_sensor_coordinates():

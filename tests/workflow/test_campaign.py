@@ -22,8 +22,20 @@ SCENARIOS = 2
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
     out = tmp_path_factory.mktemp("campaign")
-    argv = ["campaign", "--scenarios", str(SCENARIOS), "--seed", "1", "--quick", "--jobs", "2",
-            "--controllers", "naive", "--out", str(out)]
+    argv = [
+        "campaign",
+        "--scenarios",
+        str(SCENARIOS),
+        "--seed",
+        "1",
+        "--quick",
+        "--jobs",
+        "2",
+        "--controllers",
+        "naive",
+        "--out",
+        str(out),
+    ]
     assert main(argv) == 0
     return out, json.loads((out / "campaign.json").read_text())
 
@@ -59,10 +71,17 @@ def test_the_report_and_every_scenario_are_written(campaign):
 def test_a_dask_cluster_runs_the_same_campaign(campaign, tmp_path):
     distributed = pytest.importorskip("distributed")
     _, local = campaign
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:  # fmt: skip
-        settings = CampaignSettings(out=tmp_path, scenarios=1, seed=1, controllers=("naive",), quick=True,
-                                    cluster=cluster.scheduler_address)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        settings = CampaignSettings(
+            out=tmp_path,
+            scenarios=1,
+            seed=1,
+            controllers=("naive",),
+            quick=True,
+            cluster=cluster.scheduler_address,
+        )
         remote = run_campaign(settings, load_rig())
     assert remote["per_scenario"][0]["tracking"] == local["per_scenario"][0]["tracking"]
 

@@ -27,16 +27,37 @@ def test_report_holds_every_table_and_figure(demo):
     out, summary = demo
     report = out / "report"
     assert json.loads((report / "summary.json").read_text()) == summary
-    for name in ("report.md", "trajectories.png", "tracking_error.png", "velocity_circular.png",
-                 "velocity_iterative.png"):  # fmt: skip
+    for name in (
+        "report.md",
+        "trajectories.png",
+        "tracking_error.png",
+        "velocity_circular.png",
+        "velocity_iterative.png",
+    ):
         assert (report / name).stat().st_size > 1000, name
-    assert set(summary["tracking"]) == {"naive", "gp_mpc", "gp_along_horizon", "contouring", "gp_mpc_iterative",
-                                        "online"}
+    assert set(summary["tracking"]) == {
+        "naive",
+        "gp_mpc",
+        "gp_along_horizon",
+        "contouring",
+        "gp_mpc_iterative",
+        "online",
+    }
     for metrics in summary["tracking"].values():
-        assert metrics["max_contour_error_um"] <= metrics["max_error_um"] and 0.5 < metrics["progress_rate"] < 1.1
+        assert (
+            metrics["max_contour_error_um"] <= metrics["max_error_um"]
+            and 0.5 < metrics["progress_rate"] < 1.1
+        )
     assert set(summary["model_error"]) >= {"linear", "gp_circular", "gp_iterative", "gp_online"}
-    for name in ("circular.npz", "model_circular.npz", "model_iterative.npz", "track_naive.npz", "heldout.npz",
-                 "track_online.npz", "track_online.model.npz"):
+    for name in (
+        "circular.npz",
+        "model_circular.npz",
+        "model_iterative.npz",
+        "track_naive.npz",
+        "heldout.npz",
+        "track_online.npz",
+        "track_online.model.npz",
+    ):
         assert (out / name).exists(), name
 
 

@@ -45,7 +45,9 @@ def script(periods):
 
 def test_plays_every_period_and_ends_with_the_field_off(tmp_path):
     session = FakeSession()
-    log = run_experiment(session, Experiment(script(20), RunLog(path=tmp_path / "r.npz"), vision_lost_frames=3))
+    log = run_experiment(
+        session, Experiment(script(20), RunLog(path=tmp_path / "r.npz"), vision_lost_frames=3)
+    )
     assert len(log) == 20 and len(session.applied) == 21
     assert all(not c.is_field_off for c in session.applied[:20]) and session.applied[-1].is_field_off
     assert len(RunLog.load(tmp_path / "r.npz")) == 20

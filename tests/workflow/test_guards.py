@@ -29,15 +29,28 @@ def default_model(tmp_path_factory):
     folder = tmp_path_factory.mktemp("model")
     rig = load_rig()
     with LockstepRig(rig, load_default(), seed=3) as session:
-        _, dataset = collect_circular(LocalExecutor(session, rig), folder / "d.npz", sweeps=1, steps_per_sweep=60)
+        _, dataset = collect_circular(
+            LocalExecutor(session, rig), folder / "d.npz", sweeps=1, steps_per_sweep=60
+        )
     CellbotModel.fit(dataset, with_gp=False, f_max_hz=rig.control.f_max_hz).save(folder / "m.npz")
     return folder / "m.npz"
 
 
 def test_a_model_of_the_other_handedness_is_stopped_as_a_runaway(default_model, tmp_path, capsys):
     out = tmp_path / "t.npz"
-    code = main(["track", "--scenario", "mirrored_coils", "--seed", "1", "--no-gp", str(default_model),
-                 "--out", str(out)])  # fmt: skip
+    code = main(
+        [
+            "track",
+            "--scenario",
+            "mirrored_coils",
+            "--seed",
+            "1",
+            "--no-gp",
+            str(default_model),
+            "--out",
+            str(out),
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 3 and len(err) == 1 and "runaway" in err[0] and "handedness" in err[0], err
     log = RunLog.load(out)  # the run so far is kept
@@ -49,14 +62,20 @@ def test_a_model_of_the_other_handedness_is_stopped_as_a_runaway(default_model, 
 
 def test_the_same_model_on_its_own_scenario_runs_to_the_end(default_model, tmp_path):
     out = tmp_path / "t.npz"
-    assert main(["track", "--seed", "1", "--no-gp", str(default_model), "--size", "30", "--out", str(out)]) == 0
+    assert (
+        main(["track", "--seed", "1", "--no-gp", str(default_model), "--size", "30", "--out", str(out)]) == 0
+    )
     assert "stopped" not in RunLog.load(out).metadata
 
 
 def _interrupt_once_checkpointed(argv, checkpoint):
     """Run `cellbot argv`, Ctrl-C it once its run log has a checkpoint on disk; (exit code, stderr lines)."""
-    proc = subprocess.Popen([sys.executable, "-m", "cellbot.cli", *argv], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", *argv],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not checkpoint.exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -68,7 +87,9 @@ def _interrupt_once_checkpointed(argv, checkpoint):
 
 def test_ctrl_c_during_circular_training_keeps_a_dataset_that_loads(tmp_path):
     out = tmp_path / "c.npz"
-    code, lines = _interrupt_once_checkpointed(["collect", "circular", "--out", str(out)], tmp_path / "c.run.npz")
+    code, lines = _interrupt_once_checkpointed(
+        ["collect", "circular", "--out", str(out)], tmp_path / "c.run.npz"
+    )
     assert code == 130 and len(lines) == 1 and "interrupted" in lines[0], lines
     assert str(out) in lines[0] and "cellbot learn fit" in lines[0]
     assert len(Dataset.load(out)) > 0 and len(RunLog.load(tmp_path / "c.run.npz")) > 0
@@ -76,6 +97,8 @@ def test_ctrl_c_during_circular_training_keeps_a_dataset_that_loads(tmp_path):
 
 def test_ctrl_c_during_tracking_keeps_a_run_log_with_metrics(default_model, tmp_path):
     out = tmp_path / "t.npz"
-    code, lines = _interrupt_once_checkpointed(["track", "--model", str(default_model), "--out", str(out)], out)
+    code, lines = _interrupt_once_checkpointed(
+        ["track", "--model", str(default_model), "--out", str(out)], out
+    )
     assert code == 130 and len(lines) == 1 and str(out) in lines[0] and "cellbot report" in lines[0], lines
     assert metrics_of(RunLog.load(out)).samples >= 50  # at least the first checkpoint's periods

@@ -27,4 +27,4 @@ def test_the_lab_day_test_runs_the_guides_workflow_commands():
     for argv in doc_commands():
         if argv[0] in ("collect", "learn", "track", "report", "status"):
             assert repr(argv[0]) in test or f'"{argv[0]}"' in test, argv
-    assert '"up", "--rig", "lab1.toml", "--sim-camera"' in test
+    assert '"up", "--rig", "lab1.toml", "--sim-camera"' in " ".join(test.split()).replace("[ ", "[")

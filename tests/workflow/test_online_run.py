@@ -59,8 +59,9 @@ def model_path(tmp_path_factory):
     out = tmp_path_factory.mktemp("online")
     rig = load_rig()
     with LockstepRig(rig, load_default(), seed=3) as session:
-        _, data = steps.collect_circular(LocalExecutor(session, rig), out / "circular.npz", sweeps=1,
-                                         steps_per_sweep=48)
+        _, data = steps.collect_circular(
+            LocalExecutor(session, rig), out / "circular.npz", sweeps=1, steps_per_sweep=48
+        )
     steps.fit_model([data], rig).save(out / "model.npz")
     return out / "model.npz"
 
@@ -69,8 +70,14 @@ def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(mo
     rig = load_rig()
     path = steps.PathSpec("circle", size_um=30.0, speed_um_s=10.0, laps=2)
     with LockstepRig(rig, load_default(), seed=4) as session:
-        log, _ = steps.track(LocalExecutor(CorruptedCamera(session), rig), model_path, "gp_constant",
-                             path, tmp_path / "track.npz", online=True)
+        log, _ = steps.track(
+            LocalExecutor(CorruptedCamera(session), rig),
+            model_path,
+            "gp_constant",
+            path,
+            tmp_path / "track.npz",
+            online=True,
+        )
     online = log.metadata["online"]
     counts = online["counts"]
     # each frozen frame gives one zero velocity, each jump an outlying one there (and one back, often refused
@@ -86,7 +93,6 @@ def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(mo
     # the saved model predicts as the learner's did: a normal model file, re-conditioned on load
     u = np.random.default_rng(0).uniform(-3, 3, (20, 2))
     assert np.isfinite(model.predict_velocity(u)[0]).all()
-
 
 
 def test_online_with_the_naive_mpc_is_one_line_exit_2(model_path, tmp_path, capsys):

@@ -22,8 +22,9 @@ from cellbot.workflow.runlog import RunLog
 from cellbot.workflow.session import Observation
 
 ROTATION_RAD = 1.66
-GAIN = np.array([[math.cos(ROTATION_RAD), -math.sin(ROTATION_RAD)],
-                 [math.sin(ROTATION_RAD), math.cos(ROTATION_RAD)]]) @ np.diag([5.7, 4.7])  # fmt: skip
+GAIN = np.array(
+    [[math.cos(ROTATION_RAD), -math.sin(ROTATION_RAD)], [math.sin(ROTATION_RAD), math.cos(ROTATION_RAD)]]
+) @ np.diag([5.7, 4.7])
 FLOW_UM_S = (-6.0, 3.5)
 SWEEP = 40  # steps per sweep: small runs, the same structure as the paper's 160
 
@@ -62,8 +63,12 @@ class DriftingRig:
 
 
 def run(tmp_path, rig_drift, **recentring):
-    spec = JobSpec("circular", str(tmp_path / "c.run.npz"), steps_per_sweep=SWEEP,
-                   recentring=RecentringSettings(**recentring))  # fmt: skip
+    spec = JobSpec(
+        "circular",
+        str(tmp_path / "c.run.npz"),
+        steps_per_sweep=SWEEP,
+        recentring=RecentringSettings(**recentring),
+    )
     session = DriftingRig(rig_drift)
     return LocalExecutor(session, load_rig()).run(spec), spec
 
@@ -192,5 +197,7 @@ def test_a_run_log_without_the_recentring_column_loads_as_all_sweeps(tmp_path):
 
 
 def test_a_script_without_breaks_plays_as_before():
-    policy = ScriptPolicy(CommandScript([CommandScript.circular(1.0, 1.0, 0.1, steps_per_sweep=4).steps[0]]), 0.1)
+    policy = ScriptPolicy(
+        CommandScript([CommandScript.circular(1.0, 1.0, 0.1, steps_per_sweep=4).steps[0]]), 0.1
+    )
     assert policy.break_periods == () and policy.periods == 1

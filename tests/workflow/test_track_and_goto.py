@@ -15,8 +15,21 @@ pytestmark = pytest.mark.slow
 def model_file(tmp_path_factory):
     """A model of the simulated rig from a short circular training run (lockstep, default scenario)."""
     folder = tmp_path_factory.mktemp("track_and_goto")
-    assert main(["collect", "circular", "--out", str(folder / "circ.npz"), "--sweeps", "1",
-                 "--steps-per-sweep", "24"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "collect",
+                "circular",
+                "--out",
+                str(folder / "circ.npz"),
+                "--sweeps",
+                "1",
+                "--steps-per-sweep",
+                "24",
+            ]
+        )
+        == 0
+    )
     assert main(["learn", "fit", str(folder / "circ.npz"), "--out", str(folder / "model.npz")]) == 0
     return folder / "model.npz"
 
@@ -32,26 +45,51 @@ def test_an_infeasible_schedule_is_refused_before_moving_with_where_and_why(mode
 
 def test_speed_auto_tracks_at_the_fastest_feasible_speed(model_file, tmp_path, capsys):
     out = tmp_path / "auto.npz"
-    assert main(["track", "--model", str(model_file), "--speed", "auto", "--size", "20", "--out", str(out)]) == 0
+    assert (
+        main(["track", "--model", str(model_file), "--speed", "auto", "--size", "20", "--out", str(out)]) == 0
+    )
     printed = capsys.readouterr().out
     speed = float(printed.split("speed auto: ")[1].split(" um/s")[0])
     assert 5.0 < speed < 40.0 and RunLog.load(out).metadata["speed_um_s"] == pytest.approx(speed, abs=0.01)
-    metrics = json.loads(printed[printed.index("{"):])
+    metrics = json.loads(printed[printed.index("{") :])
     assert metrics["max_contour_error_um"] <= metrics["max_error_um"]
 
 
 def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tmp_path, capsys):
     out = tmp_path / "contour.npz"
-    assert main(["track", "--model", str(model_file), "--speed", "28", "--size", "20", "--mode", "contouring",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "track",
+                "--model",
+                str(model_file),
+                "--speed",
+                "28",
+                "--size",
+                "20",
+                "--mode",
+                "contouring",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "warning: infeasible schedule" in printed and "contouring slows down" in printed
-    metrics = json.loads(printed[printed.index("{"):])
+    metrics = json.loads(printed[printed.index("{") :])
     assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 1.0
 
 
-@pytest.mark.parametrize("argv, match", [(["--speed", "fast"], "is not a speed"), (["--speed", "-3"], "positive"), (["--speed", "nan"], "not finite"),
-                                         (["--speed", "auto", "--margin", "1.5"], "--margin")])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--speed", "fast"], "is not a speed"),
+        (["--speed", "-3"], "positive"),
+        (["--speed", "nan"], "not finite"),
+        (["--speed", "auto", "--margin", "1.5"], "--margin"),
+    ],
+)
 def test_bad_speed_options_are_one_line_errors(model_file, tmp_path, capsys, argv, match):
     code = None
     try:
@@ -64,27 +102,51 @@ def test_bad_speed_options_are_one_line_errors(model_file, tmp_path, capsys, arg
 def test_goto_reports_reached_goal_time_and_clearances_as_json(model_file, tmp_path, capsys):
     obstacles = tmp_path / "cells.csv"
     obstacles.write_text("x_um,y_um,radius_um\n60,2,10\n")
-    assert main(["goto", "--goal", "120,0", "--obstacles", str(obstacles), "--model", str(model_file),
-                 "--out", str(tmp_path / "g.npz"), "--json"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "goto",
+                "--goal",
+                "120,0",
+                "--obstacles",
+                str(obstacles),
+                "--model",
+                str(model_file),
+                "--out",
+                str(tmp_path / "g.npz"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
-    outcome = json.loads(printed[printed.index("{"):])
+    outcome = json.loads(printed[printed.index("{") :])
     assert outcome["reached_goal"] and 0 < outcome["time_to_goal_s"] < 60
     assert outcome["min_clearance_um"] > 0 and outcome["min_true_clearance_um"] > 0  # outline never touched
 
 
-@pytest.mark.parametrize("obstacles, goal, match", [
-    ("x_um,y_um\n60,0\n", "120,0", "missing radius_um"),
-    ("x_um,y_um,radius_um\n60,nan,5\n", "120,0", "not finite"),
-    ("x_um,y_um,radius_um\n60,0,-5\n", "120,0", "give a positive radius"),
-    ("x_um,y_um,radius_um\n120,0,10\n", "120,0", "the goal (120.0, 0.0) um is inside an obstacle"),
-    ("x_um,y_um,radius_um\n3,0,5\n", "120,0", "overlaps the cellbot's start"),
-])
-def test_bad_obstacles_or_goal_are_one_line_errors_and_nothing_moves(model_file, tmp_path, capsys, obstacles, goal,
-                                                                     match):  # fmt: skip
+@pytest.mark.parametrize(
+    "obstacles, goal, match",
+    [
+        ("x_um,y_um\n60,0\n", "120,0", "missing radius_um"),
+        ("x_um,y_um,radius_um\n60,nan,5\n", "120,0", "not finite"),
+        ("x_um,y_um,radius_um\n60,0,-5\n", "120,0", "give a positive radius"),
+        ("x_um,y_um,radius_um\n120,0,10\n", "120,0", "the goal (120.0, 0.0) um is inside an obstacle"),
+        ("x_um,y_um,radius_um\n3,0,5\n", "120,0", "overlaps the cellbot's start"),
+    ],
+)
+def test_bad_obstacles_or_goal_are_one_line_errors_and_nothing_moves(
+    model_file, tmp_path, capsys, obstacles, goal, match
+):
     path = tmp_path / "cells.csv"
     path.write_text(obstacles)
     out = tmp_path / "g.npz"
-    assert main(["goto", "--goal", goal, "--obstacles", str(path), "--model", str(model_file), "--out", str(out)]) == 2
+    assert (
+        main(
+            ["goto", "--goal", goal, "--obstacles", str(path), "--model", str(model_file), "--out", str(out)]
+        )
+        == 2
+    )
     error = capsys.readouterr().err.strip()
     assert match in error and error.count("\n") == 0
     assert not out.exists()
