@@ -1,4 +1,4 @@
-"""Host-side codec of the coil-driver protocol, built from messages.toml at import.
+"""Host-side codec of the coil-driver protocol; the message classes are generated (messages.py).
 
 A frame on the wire is COBS(header + payload + CRC) between two 0x00 bytes (the
 leading one ends any line noise before it, so the frame survives it).
@@ -12,15 +12,18 @@ trustworthy enough to know whom to answer).
 from __future__ import annotations
 
 import binascii
-import enum
 import math
 import struct
-from dataclasses import dataclass, make_dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from cobs import cobs
 
-from .definition import DEFINITIONS, MessageDef
+from . import messages
+from .definition import DEFINITIONS, Message, MessageDef
+from .messages import *  # noqa: F403  (the generated enums and message classes are part of the codec's API)
+from .messages import MESSAGE_CLASSES, ErrorCode
 
 PROTOCOL_VERSION = DEFINITIONS.version
 DEFINITIONS_HASH = DEFINITIONS.hash
@@ -37,12 +40,6 @@ def crc16(data: bytes) -> int:
     ~12 us for a Python table); the tests cross-check it with the `crc` package.
     """
     return binascii.crc_hqx(data, 0xFFFF)
-
-
-State = enum.IntEnum("State", DEFINITIONS.enums["state"])
-ErrorCode = enum.IntEnum("ErrorCode", DEFINITIONS.enums["error"])
-Fault = enum.IntEnum("Fault", DEFINITIONS.enums["fault"])
-Capability = enum.IntFlag("Capability", DEFINITIONS.enums["capability"])
 
 
 # ---- errors -------------------------------------------------------------------
@@ -91,39 +88,7 @@ class OutOfRange(ProtocolError):
     error = ErrorCode.OUT_OF_RANGE
 
 
-# ---- message classes ------------------------------------------------------------
-
-
-def _class_name(name: str) -> str:
-    return "".join(part.capitalize() for part in name.split("_"))
-
-
-class Message:
-    """Base of the generated message classes; `DEF` is the message's definition."""
-
-    DEF: MessageDef
-
-    def values(self) -> list[Any]:
-        out: list[Any] = []
-        for f in self.DEF.fields:
-            v = getattr(self, f.name)
-            out.extend(v if f.count > 1 else [v])
-        return out
-
-
-def _make_class(mdef: MessageDef) -> type[Message]:
-    specs = [(f.name, tuple if f.count > 1 else (float if f.is_float else int)) for f in mdef.fields]
-    cls = make_dataclass(
-        _class_name(mdef.name), specs, bases=(Message,), frozen=True, namespace={"DEF": mdef}
-    )
-    cls.__doc__ = mdef.doc
-    cls.__module__ = __name__
-    return cls
-
-
-MESSAGE_CLASSES: dict[int, type[Message]] = {m.id: _make_class(m) for m in DEFINITIONS.messages}
-globals().update({cls.__name__: cls for cls in MESSAGE_CLASSES.values()})
-__all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
+__all__ = [
     "Packet",
     "encode",
     "decode_frame",
@@ -131,19 +96,13 @@ __all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
     "validate",
     "crc16",
     "ProtocolError",
-    "State",
-    "ErrorCode",
-    "Fault",
-    "Capability",
     "PROTOCOL_VERSION",
     "DEFINITIONS_HASH",
     "MAX_FRAME_BYTES",
     "MAX_PAYLOAD_BYTES",
-    "DEFAULT_CONFIG",
     "raw_frame",
     "message_class",
     "Message",
-    "MESSAGE_CLASSES",
     "FramingError",
     "FrameTooLong",
     "CrcError",
@@ -153,14 +112,12 @@ __all__ = [cls.__name__ for cls in MESSAGE_CLASSES.values()] + [
     "NotFinite",
     "OutOfRange",
 ]
+__all__ += messages.__all__
 
 
 def message_class(name: str) -> type[Message]:
+    """The class of a message by its messages.toml name, e.g. "SET_ROLLING" -> SetRolling."""
     return MESSAGE_CLASSES[DEFINITIONS.by_name[name].id]
-
-
-# The driver's configuration after reset (messages.toml [default_config]; SPEC 7.4).
-DEFAULT_CONFIG = message_class("SET_CONFIG")(**DEFINITIONS.default_config)
 
 
 @dataclass(frozen=True)
@@ -209,7 +166,7 @@ def encode(msg: Message, seq: int, *, check: bool = True) -> bytes:
 
 def _parse(mdef: MessageDef, payload: bytes) -> Message:
     values = list(mdef.struct.unpack(payload))
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     for f in mdef.fields:
         if f.count > 1:
             kwargs[f.name], values = tuple(values[: f.count]), values[f.count :]
@@ -284,7 +241,7 @@ class StreamDecoder:
         return out
 
 
-def _split_keep(data: bytes):
+def _split_keep(data: bytes) -> Iterator[tuple[bool, bytes]]:
     """Yield (ends_with_delimiter, bytes_before_it) pieces of a chunk."""
     parts = bytes(data).split(b"\x00")
     for i, part in enumerate(parts):

@@ -10,9 +10,10 @@ import math
 import struct
 import tomllib
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import Any, ClassVar
 
 DEFINITION_FILE = Path(__file__).with_name("messages.toml")
 
@@ -62,6 +63,20 @@ class MessageDef:
         return f"{self.name}={self.id}({','.join(f.canonical() for f in self.fields)})"
 
 
+class Message:
+    """Base of the message classes (generated into messages.py); `DEF` is the message's definition."""
+
+    DEF: ClassVar[MessageDef]
+
+    def values(self) -> list[Any]:
+        """The field values in wire order, arrays flattened (what DEF.struct packs)."""
+        out: list[Any] = []
+        for f in self.DEF.fields:
+            v = getattr(self, f.name)
+            out.extend(v if f.count > 1 else [v])
+        return out
+
+
 @dataclass(frozen=True)
 class Definitions:
     version: int
@@ -69,7 +84,8 @@ class Definitions:
     header_bytes: int
     messages: tuple[MessageDef, ...]
     enums: dict[str, dict[str, int]]
-    default_config: dict = None  # SET_CONFIG field values after reset (SPEC 7.4)
+    default_config: dict[str, Any] = field(default_factory=dict)  # SET_CONFIG values after reset (SPEC 7.4)
+    enum_docs: dict[str, str] = field(default_factory=dict)
 
     @cached_property
     def by_id(self) -> dict[int, MessageDef]:
@@ -111,6 +127,7 @@ def load(path: Path = DEFINITION_FILE) -> Definitions:
     enums = {
         name: {k: v for k, v in values.items() if k != "doc"} for name, values in raw.get("enums", {}).items()
     }
+    enum_docs = {name: values.get("doc", "") for name, values in raw.get("enums", {}).items()}
     messages = []
     for m in raw["message"]:
         fields = tuple(
@@ -127,7 +144,13 @@ def load(path: Path = DEFINITION_FILE) -> Definitions:
         messages.append(MessageDef(m["name"], m["id"], m["direction"], m.get("doc", ""), fields))
     defaults = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.get("default_config", {}).items()}
     defs = Definitions(
-        proto["version"], proto["max_payload_bytes"], proto["header_bytes"], tuple(messages), enums, defaults
+        proto["version"],
+        proto["max_payload_bytes"],
+        proto["header_bytes"],
+        tuple(messages),
+        enums,
+        defaults,
+        enum_docs,
     )
     _check(defs)
     return defs
