@@ -54,7 +54,7 @@ TICK_RATE_TOLERANCE = 0.01  # SPEC 7.5: ticks counted against the host clock, wi
 WATCHDOG_TICK_SLACK = (2, 1)  # SPEC 7.5: trip tick - feed tick within [T - 2, T + 1] ticks
 PASS, FAIL, NOT_APPLICABLE, NOT_VERIFIED = "pass", "fail", "not applicable", "not verified"
 
-SPEC_VERSION = "1.1"
+SPEC_VERSION = "1.1.1"
 
 SECTIONS = {
     "4": "Receiver checks and errors",
