@@ -51,10 +51,13 @@ test-python: deps firmware firmware-pio harness
 bench-quick: deps firmware harness
 	$(VENV)/bin/cellbot bench --quick > /dev/null 2>&1 || $(VENV)/bin/cellbot bench --quick
 
-# The house's rules: ruff's lint and format (pyproject.toml [tool.ruff]).
+# The house's rules: ruff's lint and format, and mypy's type check (pyproject.toml [tool.ruff],
+# [tool.mypy]); mypy reads the package cellbot through the link tree build/typecheck.
 lint: deps
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(PY) -m tests.architecture.package_tree > /dev/null
+	$(VENV)/bin/mypy
 
 test: deps lint firmware firmware-pio harness test-firmware bench-quick test-python
 

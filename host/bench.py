@@ -581,6 +581,7 @@ def format_value(key: str, value: Any) -> str:
 
 def print_report(doc: dict[str, Any], console) -> None:
     """The report as rich tables: machine and versions first, then one table per benchmark."""
+    from rich.console import JustifyMethod
     from rich.table import Table
 
     m = doc["machine"]
@@ -600,13 +601,14 @@ def print_report(doc: dict[str, Any], console) -> None:
             console.print(f"\n[bold]{title}[/bold]\n  [yellow]skipped[/yellow]: {item['reason']}")
             continue
         table = Table(title=title, title_justify="left", expand=False)
-        for column, justify in (
+        columns: tuple[tuple[str, JustifyMethod], ...] = (
             ("figure", "left"),
             ("value", "right"),
             ("target", "left"),
             ("meets", "left"),
             ("ratio vs alternative", "left"),
-        ):
+        )
+        for column, justify in columns:
             table.add_column(column, justify=justify)
         for row in item["figures"]:
             meets = {True: "[green]yes[/green]", False: "[red]NO[/red]", None: ""}[row["meets"]]

@@ -32,13 +32,15 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Protocol, TypeVar, cast
 
 import numpy as np
 
 from cellbot import protocol as p
 from cellbot.protocol import synthesis
 from cellbot.settings_file import option
+
+M = TypeVar("M", bound=p.Message)
 
 REPLY_TIMEOUT_S = 0.05  # SPEC 8: no answer within 50 ms is a lost frame
 REPLY_DEADLINE_S = 0.005  # SPEC 8: answers within 5 ms of the request's last delimiter
@@ -378,8 +380,8 @@ class ConformanceSuite:
         self.allowance_s = latency_allowance_s
         self.lost: list[str] = []  # requests whose answer did not come within 50 ms (plus the allowance)
         self.report = Report(host=_host_figures())
-        self.info: p.Info | None = None
-        self.config: p.SetConfig | None = None
+        self.info: p.Info  # set by handshake()
+        self.config: p.SetConfig  # the driver's own configuration, set by messages()
 
     @property
     def latencies(self) -> list[tuple[str, float]]:
@@ -391,6 +393,13 @@ class ConformanceSuite:
         self.report.checks.append(Check(section, name, PASS if passed else FAIL, detail))
         return bool(passed)
 
+    def expect(self, section: str, name: str, message: p.Message | None, kind: type[M], abort: str) -> M:
+        """Check that an answer is a `kind` and return it; without it the suite stops (SuiteAbort)."""
+        self.check(section, name, isinstance(message, kind), f"got {message}")
+        if not isinstance(message, kind):
+            raise SuiteAbort(abort)
+        return message
+
     def not_applicable(self, section: str, name: str, reason: str) -> None:
         self.report.checks.append(Check(section, name, NOT_APPLICABLE, reason))
 
@@ -400,7 +409,7 @@ class ConformanceSuite:
         if reply.message is None:
             self.lost.append(label)
             reply, seq = self.session.request(msg, timeout_s)
-        if reply.message is None:
+        if reply.message is None or reply.latency_s is None:
             raise SuiteAbort(
                 f"no answer to {label} within {(timeout_s + self.allowance_s) * 1000:.0f} ms, twice"
             )
@@ -472,9 +481,9 @@ class ConformanceSuite:
             reply, _ = self.session.request(p.Hello())
         if reply.latency_s is not None:
             self.latencies.append(("HELLO", reply.latency_s))
-        info = reply.message
-        if not self.check("9", "HELLO is answered with INFO", isinstance(info, p.Info), f"got {info}"):
-            raise SuiteAbort("no INFO: nothing else can be checked")
+        info = self.expect(
+            "9", "HELLO is answered with INFO", reply.message, p.Info, "no INFO: nothing else can be checked"
+        )
         self.info = info
         self.session.keepalive_s = KEEPALIVE_FRACTION * info.watchdog_timeout_ms / 1000
         self.check(
@@ -506,12 +515,8 @@ class ConformanceSuite:
     def messages(self) -> None:
         s = self.session
         reply, _ = self._answer(p.GetConfig(), "GET_CONFIG")
-        config = reply.message
-        if not self.check(
-            "6", "GET_CONFIG is answered with CONFIG", isinstance(config, p.Config), f"got {config}"
-        ):
-            raise SuiteAbort("no CONFIG")
-        self.config = p.SetConfig(**{f: getattr(config, f) for f in config.__dataclass_fields__})
+        config = self.expect("6", "GET_CONFIG is answered with CONFIG", reply.message, p.Config, "no CONFIG")
+        self.config = p.SetConfig(**{f.name: getattr(config, f.name) for f in config.DEF.fields})
         self.check(
             "6",
             "CONFIG agrees with INFO's limits",
@@ -929,7 +934,7 @@ class ConformanceSuite:
         self._answer(second, "SET_ROLLING")
         s.wait(0.005)
         after = self._sample()
-        k = synthesis.ticks_taking_effect(
+        old_ticks = synthesis.ticks_taking_effect(
             before.phase,
             after.phase,
             (after.tick - before.tick) & 0xFFFFFFFF,
@@ -939,15 +944,15 @@ class ConformanceSuite:
         self.check(
             "7",
             names[4],
-            k is not None,
-            f"samples {after.tick - before.tick} ticks apart; the new increment took over after {k} ticks",
+            old_ticks is not None,
+            f"samples {after.tick - before.tick} ticks apart; the new increment took over after {old_ticks} ticks",
         )
         bx, by, bz = (0.4 * first.amplitude, -0.3 * first.amplitude, 0.8 * first.amplitude)
         self._answer(p.SetStatic(bx=bx, by=by, bz=bz), "SET_STATIC")
         s.wait(0.005)
-        held = [self._sample(), None]
+        held = [self._sample()]
         s.wait(0.02)
-        held[1] = self._sample()
+        held.append(self._sample())
         error = max(
             np.max(np.abs(np.array(x.duty) - synthesis.static_duties(config, bx, by, bz))) for x in held
         )
@@ -974,7 +979,7 @@ class ConformanceSuite:
         )
         self._answer(p.Stop(), "STOP")
         name = "SET_ROLLING above the configured f_max: NACK OUT_OF_RANGE"
-        message_max = p.SetRolling.DEF.fields[0].max
+        message_max = cast(float, p.SetRolling.DEF.fields[0].max)
         if f_max < message_max:
             self._nack(
                 "7.4",

@@ -255,10 +255,10 @@ def _replay(args) -> int:
 
     try:
         if args.list:
-            counts: dict[str, int] = {}
+            per_key: dict[str, int] = {}
             for record in read_log(args.log):
-                counts[record.key] = counts.get(record.key, 0) + 1
-            for key, n in sorted(counts.items()):
+                per_key[record.key] = per_key.get(record.key, 0) + 1
+            for key, n in sorted(per_key.items()):
                 print(f"{n:8d}  {key}")
             return 0
         rig = _rig(args)

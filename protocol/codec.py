@@ -112,7 +112,7 @@ __all__ = [
     "NotFinite",
     "OutOfRange",
 ]
-__all__ += messages.__all__
+__all__.extend(messages.__all__)
 
 
 def message_class(name: str) -> type[Message]:

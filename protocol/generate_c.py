@@ -68,7 +68,7 @@ def _defaults(defs: Definitions) -> list[str]:
 def _limits(m: MessageDef) -> list[str]:
     lines = []
     for f in m.fields:
-        if f.min is None:
+        if f.min is None or f.max is None:
             continue
         prefix = f"CB_{m.name}_{f.name.upper()}"
         lines.append(f"#define {prefix}_MIN ({_c_literal(f, f.min)})")

@@ -14,6 +14,7 @@ import math
 import struct
 import sys
 from pathlib import Path
+from typing import Any
 
 from cobs import cobs
 
@@ -82,7 +83,7 @@ EXAMPLES: dict[str, dict] = {
 
 SYNTHESIS_RATE_HZ = 8000  # the reference firmware's R (SPEC 7.3)
 # Synthesis golden vectors: from reset (accumulator 0), one command, then `ticks` ticks (SPEC 7.6).
-SYNTHESIS_CASES = [
+SYNTHESIS_CASES: list[tuple[str, dict[str, Any], dict[str, float], int]] = [
     ("default_one_tick", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 1),
     ("default_quarter_turn", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 800),
     ("default_long", {}, dict(frequency_hz=2.5, heading_rad=0.75, amplitude=0.5), 12345),

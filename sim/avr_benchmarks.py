@@ -122,7 +122,8 @@ def bench_reply_latency(quick: bool) -> dict:
                 frame = p.encode(msg, seq)
                 fw.write(frame)
                 end = fw.time_s + len(frame) * 11 / SPEC_BAUD
-                got, decoder = [], p.StreamDecoder()
+                got: list[p.Packet | p.ProtocolError] = []
+                decoder = p.StreamDecoder()
                 while not got:
                     fw.advance_to(fw.time_s + 50e-6)
                     got = [
@@ -226,7 +227,7 @@ def bench_pty_reply_latency(quick: bool) -> dict:
         burst_acks = len(acks(2.0, 50))
         time.sleep(0.3)
         port.write(p.encode(p.Hello(), repeats + 60))
-        statuses = []
+        statuses: list[p.Status] = []
         end = time.monotonic() + 1.0
         while not statuses and time.monotonic() < end:
             statuses = [

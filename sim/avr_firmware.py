@@ -19,6 +19,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, cast
 
 import numpy as np
 
@@ -129,12 +130,13 @@ class _Harness:
         self.process = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, pass_fds=pass_fds
         )
-        self.pipe = _Pipe(self.process.stdout.fileno(), timeout_s)
+        self._stdin, self._stdout = cast(IO[bytes], self.process.stdin), cast(IO[bytes], self.process.stdout)
+        self.pipe = _Pipe(self._stdout.fileno(), timeout_s)
 
     def send(self, text: str) -> None:
         try:
-            self.process.stdin.write(text.encode("ascii"))
-            self.process.stdin.flush()
+            self._stdin.write(text.encode("ascii"))
+            self._stdin.flush()
         except BrokenPipeError:
             raise HarnessError(f"the simavr harness exited: {self.log()}") from None
 
@@ -146,12 +148,12 @@ class _Harness:
         if self.process.poll() is None:
             try:
                 self.send("q\n")
-                self.process.stdin.close()
+                self._stdin.close()
                 self.process.wait(timeout_s)
             except (HarnessError, OSError, subprocess.TimeoutExpired):
                 self.process.kill()
                 self.process.wait(timeout_s)
-        self.process.stdout.close()
+        self._stdout.close()
         self._log.close()
 
 

@@ -8,6 +8,7 @@ firmware back end.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,7 @@ def bench_physics_lockstep(quick: bool) -> dict:
     scenario = Scenario()
     duration_s = 2.0 if quick else 10.0
     substeps = duration_s / scenario.physics.substep_s
-    figures = {
+    figures: dict[str, Any] = {
         "duty_rate_hz": DUTY_RATE_HZ,
         "substep_s": scenario.physics.substep_s,
         "simulated_s": duration_s,
@@ -87,13 +88,13 @@ def bench_lockstep_with_frames(quick: bool) -> dict:
     """Physics in 10 ms pieces plus a frame at the camera rate: no frames, ROI frames, full frames."""
     scenario = Scenario()
     duration_s = 2.0 if quick else 10.0
-    figures = {
+    figures: dict[str, Any] = {
         "frame_rate_hz": scenario.camera.frame_rate_hz,
         "roi_px": ROI_PX,
         "simulated_s": duration_s,
         "frame_px": [scenario.camera.width_px, scenario.camera.height_px],
     }
-    runs = {
+    runs: dict[str, dict[str, Any]] = {
         "no_frames": dict(frames=False),
         "roi_frames": dict(frames=True, frame_roi=ROI_PX),
         "full_frames": dict(frames=True),

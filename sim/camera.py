@@ -60,7 +60,7 @@ class MicroscopeRenderer:
         if self._sigma is not None:
             noise = np.empty((height, width), np.float32)
             cv2.setRNGSeed(noise_seed)
-            cv2.randn(noise, 0.0, 1.0)
+            cv2.randn(noise, 0.0, 1.0)  # type: ignore[call-overload]  # OpenCV's stubs: mean, stddev as arrays
             image = cv2.add(cv2.multiply(noise, self._sigma[rows, cols]), self._background[rows, cols])
         else:
             image = self._background[rows, cols].copy()

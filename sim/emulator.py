@@ -29,6 +29,7 @@ import math
 import warnings
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -94,7 +95,8 @@ class ConfigFile:
         for name in ("coil_gain", "coil_sign"):
             if not isinstance(fields[name], list) or len(fields[name]) != COIL_COUNT:
                 raise ValueError(f"{name} must be a list of {COIL_COUNT} numbers (+X -X +Y -Y +Z -Z)")
-        config = p.SetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+        config = p.SetConfig(**values)
         check_config(config)
         return config
 
@@ -250,8 +252,9 @@ class FirmwareEmulator(DriverBackend):
             return
         self.frames_ok += 1
         if isinstance(item, p.ProtocolError):
-            error = item.error
-            known = p.MESSAGE_CLASSES.get(item.msg_id)
+            # framing and CRC errors (no reply due) are counted above; every other one has its NACK code
+            error = cast(p.ErrorCode, item.error)
+            known = None if item.msg_id is None else p.MESSAGE_CLASSES.get(item.msg_id)
             if (
                 isinstance(item, p.BadLength)
                 and known is not None
@@ -270,7 +273,7 @@ class FirmwareEmulator(DriverBackend):
         try:
             p.validate(msg, seq)
         except p.ProtocolError as exc:
-            self._nack(seq, msg.DEF.id, exc.error)
+            self._nack(seq, msg.DEF.id, cast(p.ErrorCode, exc.error))
             return
         reply = self._handle(msg)
         if isinstance(reply, p.ErrorCode):
@@ -307,7 +310,7 @@ class FirmwareEmulator(DriverBackend):
             self._mode = "static"
             self._static_field = np.array([msg.bx, msg.by, msg.bz])
             # no frequency; direction and magnitude stand in for heading and amplitude (float32, as on the AVR)
-            b = np.float32([msg.bx, msg.by, msg.bz])
+            b = np.array([msg.bx, msg.by, msg.bz], dtype=np.float32)
             self._heading_rad = float(np.arctan2(b[1], b[0]))
             self._amplitude = float(np.sqrt(np.dot(b, b)))
             self._enter_active()

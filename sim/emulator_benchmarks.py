@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ def _per_tick_loop(driver: FirmwareEmulator, ticks: int) -> np.ndarray:
 def bench_emulator_synthesis(quick: bool) -> dict:
     """Simulated seconds per wall second of a rolling field, by advance_to chunk, against a per-tick loop."""
     sim_s = 2.0 if quick else 20.0
-    figures = {}
+    figures: dict[str, Any] = {}
     for chunk_s in (0.001, 0.01, 0.1):
         driver = FirmwareEmulator()
         driver.write(p.encode(ROLL, 1))
@@ -75,7 +76,7 @@ def bench_emulator_reply(quick: bool) -> dict:
         "set_rolling": p.encode(ROLL, 2),
         "heartbeat": p.encode(p.Heartbeat(), 3),
     }
-    figures = {}
+    figures: dict[str, Any] = {}
     for name, frame in frames.items():
         times = []
         for _ in range(200 if quick else 2000):
@@ -112,7 +113,7 @@ def bench_pty_round_trip(quick: bool) -> dict:
     from cellbot.sim.rig import RealTimeRunner, SimulatedRig
     from cellbot.sim.scenario import load_default
 
-    figures = {}
+    figures: dict[str, Any] = {}
     for name, on_frame in (("camera_off", None), ("camera_full_frames_10fps", lambda frame, t_ns: None)):
         rig = SimulatedRig.from_scenario(load_default())
         times = []

@@ -239,6 +239,6 @@ class RealTimeRunner:
             except queue.Empty:
                 continue
             frame = self.rig.renderer.render(position_um)
-            if frame is not None:
+            if frame is not None and self.on_frame is not None:
                 self.frames_rendered += 1
                 self.on_frame(frame, t_ns)

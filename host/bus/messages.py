@@ -16,7 +16,7 @@ import math
 import struct
 from dataclasses import asdict, dataclass, field, fields
 from functools import cache
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -48,14 +48,13 @@ class BusMessage:
             data = json.loads(payload)
             if data.pop("v", None) != SCHEMA_VERSION:
                 raise BusMessageError(f"{cls.__name__}: schema version is not {SCHEMA_VERSION}")
-            floats = _float_fields(cls)
-            return cls(
-                **{
-                    k: math.nan if v is None and k in floats else v
-                    for k, v in data.items()
-                    if k in _field_names(cls)
-                }
-            )
+            # (mypy takes a dataclass's class object for unhashable: it is hashable, as every class)
+            floats = _float_fields(cls)  # type: ignore[arg-type]
+            names = _field_names(cls)  # type: ignore[arg-type]
+            values: dict[str, Any] = {
+                k: math.nan if v is None and k in floats else v for k, v in data.items() if k in names
+            }
+            return cls(**values)
         except (ValueError, TypeError, AttributeError) as exc:
             raise BusMessageError(f"{cls.__name__}: bad payload ({exc})") from None
 

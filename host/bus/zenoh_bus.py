@@ -26,7 +26,7 @@ import zenoh
 try:
     from zenoh import shm as _shm
 except ImportError:  # a zenoh build without shared memory: payloads go as plain copies
-    _shm = None
+    _shm = None  # type: ignore[assignment]
 
 from .config import BusConfig, BusCredentialsError, BusUnavailable, read_setting_file
 from .messages import BusMessage, BusMessageError, Frame
@@ -147,12 +147,13 @@ class Publisher:
         msg.seq = self.seq
         if not msg.t_ns:
             msg.t_ns = self._clock_ns()
+        payload: bytes | bytearray
         if isinstance(msg, Frame):
-            payload = msg.encode(into=self._frame_buffer)
+            payload = frame = msg.encode(into=self._frame_buffer)
             if (
-                len(payload) >= SharedMemoryPool.MIN_BYTES
+                len(frame) >= SharedMemoryPool.MIN_BYTES
             ):  # small ones (tracking windows) are cheap to allocate
-                self._frame_buffer = payload
+                self._frame_buffer = frame
         else:
             payload = msg.encode()
         self._pub.put(self._shared_memory.wrap(payload))
@@ -160,7 +161,8 @@ class Publisher:
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """True once some subscriber on the bus matches this key (then a put reaches it)."""
         deadline = time.monotonic() + timeout_s
-        while not self._pub.matching_status.matching:
+        # zenoh's stub says bool; the property returns a MatchingStatus
+        while not self._pub.matching_status.matching:  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.02)
@@ -198,7 +200,7 @@ class Bus:
 
     def subscribe(
         self,
-        msg_type: type,
+        msg_type: type[BusMessage] | type[Frame],
         *,
         suffix: str = "",
         newest_only: bool = False,
@@ -307,5 +309,5 @@ def _open(config: BusConfig, node: str, as_router: bool, timeout_s: float) -> ze
             time.sleep(0.1)
 
 
-def _topic(msg_type: type, suffix: str) -> str:
+def _topic(msg_type: type[BusMessage] | type[Frame], suffix: str) -> str:
     return f"{msg_type.TOPIC}/{suffix}" if suffix else msg_type.TOPIC

@@ -60,7 +60,7 @@ def bench_frame_update(quick: bool) -> dict:
     small = cv2.resize(pixels, (640, 535), interpolation=cv2.INTER_AREA)
     png = cv2.imencode(".png", small)[1]
     window = Window.around(pixels.shape, (1224.0, 1024.0), 128)
-    figures = {
+    figures: dict[str, float] = {
         "overview_jpeg_bytes": len(full),
         "zoom_jpeg_bytes": len(zoom),
         "overview_png_bytes": int(png.size),

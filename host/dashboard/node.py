@@ -138,7 +138,8 @@ class DashboardNode(Node):
         now = self.clock()
         for item in ([first] if first is not None else []) + self.inbox.drain():
             if isinstance(item, tuple):
-                self._request(*item, now)
+                req, peer = item
+                self._request(req, peer, now)
             else:
                 if isinstance(item, VisionStatus):
                     self._vision_answer(item)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .frame_stream import Window
 
-FOURCC = cv2.VideoWriter_fourcc(*"MJPG")
+FOURCC = cv2.VideoWriter.fourcc(*"MJPG")
 
 
 class SessionVideo:
@@ -27,7 +27,8 @@ class SessionVideo:
         self.crop_px = crop_px
         self.files: list[Path] = []
         self.frames = 0
-        self._full = self._crop = None
+        self._full: cv2.VideoWriter | None = None
+        self._crop: cv2.VideoWriter | None = None
         self._shape: tuple[int, int] | None = None
 
     @property
@@ -42,9 +43,9 @@ class SessionVideo:
         h, w = shape
         side = min(self.crop_px, h, w)
         self.files = [self.directory / f"{stem}-full.avi", self.directory / f"{stem}-crop.avi"]
-        self._full = cv2.VideoWriter(str(self.files[0]), FOURCC, self.fps, (w, h), isColor=False)
-        self._crop = cv2.VideoWriter(str(self.files[1]), FOURCC, self.fps, (side, side), isColor=False)
-        if not (self._full.isOpened() and self._crop.isOpened()):
+        self._full = full = cv2.VideoWriter(str(self.files[0]), FOURCC, self.fps, (w, h), isColor=False)
+        self._crop = crop = cv2.VideoWriter(str(self.files[1]), FOURCC, self.fps, (side, side), isColor=False)
+        if not (full.isOpened() and crop.isOpened()):
             self.stop()
             raise OSError(
                 f"OpenCV cannot write MJPG video in {self.directory} (check the folder is writable)"
@@ -53,7 +54,7 @@ class SessionVideo:
         return self.files
 
     def write(self, pixels: np.ndarray, center_px=None) -> None:
-        if not self.recording:
+        if self._full is None or self._crop is None:  # not recording
             return
         if pixels.shape != self._shape:  # a new camera ROI: the file's size is fixed, so skip
             return

@@ -127,6 +127,8 @@ def bench_vision_pick(quick: bool) -> dict:
     picking, errors = [], []
     for frame, (x, y) in zip(frames, truths):
         track = tracker.pick(frame, x + 6.0, y - 5.3)
+        if track is None:
+            raise RuntimeError("the tracker lost the synthetic cellbot")
         errors.append(float(np.hypot(track.x_px - x, track.y_px - y)))
         picking.append(
             _timings_us(lambda frame=frame, x=x, y=y: tracker.pick(frame, x + 6.0, y - 5.3), repeats)

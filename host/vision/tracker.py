@@ -149,8 +149,8 @@ class CellbotTracker:
             )
             for c in candidates
         ]
-        refined = [b for b in refined if b is not None]
-        return max(refined, key=lambda b: b.quality) if refined else None
+        found = [b for b in refined if b is not None]
+        return max(found, key=lambda b: b.quality) if found else None
 
     def _window(self, pixels, cx, cy):
         """The tracking window around frame position (cx, cy), clipped to the frame: (x0, y0, view)."""

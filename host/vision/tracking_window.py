@@ -69,7 +69,7 @@ class TrackingWindow:
             or self._since_full + 1 >= self.full_frame_every
         )
         self._since_detection += 1
-        if full:
+        if full or self._centre is None:
             self._since_full = 0
             return bounds
         self._since_full += 1

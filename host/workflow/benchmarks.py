@@ -27,7 +27,7 @@ def bench_shipped_controller_step(quick: bool) -> dict:
     path, rng = lemniscate(150.0, 25.0), np.random.default_rng(1)
     out: dict = {
         "steps": steps,
-        "gp_bins": [len(gp.inputs_) for gp in model.processes],
+        "gp_bins": [len(gp.inputs_) for gp in model.processes or ()],
         "default_mode": load_rig().control.mode,
     }
     for mode in ("none", "gp_constant", "gp_along_horizon"):

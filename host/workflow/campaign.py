@@ -372,15 +372,15 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
     ]
     for e in c["per_scenario"]:
         if "failure" in e:
-            cells = [f"failed: {e['failure']['cause']}"] + [""] * (len(c["controllers"]) - 1)
+            entries = [f"failed: {e['failure']['cause']}"] + [""] * (len(c["controllers"]) - 1)
         else:
-            cells = [
+            entries = [
                 f"{e['tracking'][label]['mean_error_um']:.2f} / {e['tracking'][label]['max_error_um']:.2f}"
                 if label in e["tracking"]
                 else ""
                 for label in c["controllers"]
             ]
-        lines.append(f"| {e['index']} | {e['speed_um_s']:.1f} | " + " | ".join(cells) + " |")
+        lines.append(f"| {e['index']} | {e['speed_um_s']:.1f} | " + " | ".join(entries) + " |")
     lines += ["", "Rerun one scenario alone with the `rerun` command of its entry in campaign.json.", ""]
     for caption, name in figures:
         lines += [f"## {caption}", "", f"![{caption}]({name})", ""]

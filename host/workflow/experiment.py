@@ -19,7 +19,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from ..control.references import ArcLengthPath
 from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
 from ..errors import DataError, GuardStop
+from ..learning.model import CellbotModel
 from ..learning.online import OnlineLearner
 from .recentring import RecentringController, RecentringSettings
 from .runlog import RunLog
@@ -52,7 +53,9 @@ class Plan:
 
 
 class Policy(Protocol):
-    periods: int
+    @property
+    def periods(self) -> int:
+        """How many control periods the run lasts."""
 
     def command(self, obs: Observation, k: int) -> Plan:
         """The plan for period k."""
@@ -123,7 +126,7 @@ class RecentringScriptPolicy:
         if self._phase is None and k_script in self._breaks:
             self._phase = self._phase_needed(obs, k_script)
         if self._phase is not None:
-            plan = self._recentre(obs)
+            plan = self._recentre(obs, self._phase)
             if plan is not None:
                 self.recentring_periods += 1
                 self._phase_periods += 1
@@ -150,9 +153,8 @@ class RecentringScriptPolicy:
         farthest = max([controller.distance_um(obs.position_um), *map(controller.distance_um, path)])
         return controller if farthest > self.settings.radius_um else None
 
-    def _recentre(self, obs: Observation) -> Plan | None:
+    def _recentre(self, obs: Observation, controller: RecentringController) -> Plan | None:
         """This period's re-centring plan; None once the phase is over (arrived or out of time)."""
-        controller = self._phase
         if obs.found and controller.distance_um(obs.position_um) <= self.settings.tolerance_um:
             return None
         if self._phase_periods * self.script.dt_s >= self.settings.max_s:
@@ -190,7 +192,8 @@ class TrackingPolicy:
         result = self.controller.step(obs.position_um, self.path.horizon(t_s, cfg.dt_s, cfg.horizon))
         reference = self.path.position(t_s)
         if self.guard is not None:
-            predicted = self.controller.model.predict_velocity(result.command.control[None])[0][0]
+            model = cast(CellbotModel, self.controller.model)  # the learned model (jobs.py builds it)
+            predicted = model.predict_velocity(result.command.control[None])[0][0]
             stop = self.guard.check(obs.position_um if obs.found else None, reference, predicted)
             if stop:
                 return Plan(FieldCommand.field_off(), reference, stop=stop)

@@ -44,6 +44,7 @@ from .experiment import (
     ContouringPolicy,
     Experiment,
     GotoPolicy,
+    Policy,
     RecentringScriptPolicy,
     ScriptPolicy,
     TrackingPolicy,
@@ -206,9 +207,10 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         script = CommandScript.circular(
             cfg.f_max_hz, cfg.amplitude, cfg.dt_s, steps_per_sweep=spec.steps_per_sweep, sweeps=spec.sweeps
         )
-        policy = ScriptPolicy(script, cfg.dt_s)
+        played = ScriptPolicy(script, cfg.dt_s)
+        policy: Policy = played
         if spec.recentring.enabled:
-            policy = RecentringScriptPolicy(policy, log, spec.recentring, cfg.f_max_hz, cfg.amplitude)
+            policy = RecentringScriptPolicy(played, log, spec.recentring, cfg.f_max_hz, cfg.amplitude)
         metadata.update(recentring=asdict(spec.recentring))
     elif spec.kind == "track":
         model = CellbotModel.load(spec.model_path)
@@ -249,6 +251,8 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         )
         return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
     elif spec.kind == "goto":
+        if spec.goal_um is None:
+            raise UserError("a goto job needs goal_um: where to, in the stage frame (um)")
         model = CellbotModel.load(spec.model_path)
         circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
         walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])

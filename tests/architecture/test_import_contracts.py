@@ -2,7 +2,7 @@
 
 The installed package `cellbot` is assembled from three folders (host/, protocol/ and sim/, mapped by
 pyproject's package-dir), which import-linter cannot follow; so the test copies the sources into one tree
-in the layout Python sees and runs `lint-imports` there.
+in the layout Python sees (package_tree.py) and runs `lint-imports` there.
 """
 
 from __future__ import annotations
@@ -11,27 +11,10 @@ import configparser
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.architecture.package_tree import ROOT, stage_package
+
 CONTRACTS = ROOT / ".importlinter"
-FOLDERS = {"cellbot": ROOT / "host", "cellbot/protocol": ROOT / "protocol", "cellbot/sim": ROOT / "sim"}
-
-
-def stage_package(dest: Path) -> Path:
-    """The Python sources of cellbot as one package tree under dest (what `import cellbot` sees)."""
-    for inside, folder in FOLDERS.items():
-        target = dest / inside
-        for source in folder.rglob("*.py"):
-            relative = source.relative_to(folder)
-            if any(part == "__pycache__" for part in relative.parts):
-                continue
-            if inside == "cellbot" and relative.parts[0] in ("protocol", "sim"):
-                continue
-            (target / relative).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, target / relative)
-    shutil.copy2(CONTRACTS, dest / CONTRACTS.name)
-    return dest
 
 
 def _contracts() -> configparser.ConfigParser:
@@ -46,6 +29,7 @@ def _lines(value: str) -> list[str]:
 
 def test_every_dependency_contract_is_kept(tmp_path):
     staged = stage_package(tmp_path)
+    shutil.copy2(CONTRACTS, staged / CONTRACTS.name)
     result = subprocess.run(
         [
             sys.executable,
