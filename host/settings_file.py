@@ -127,7 +127,7 @@ def from_table(cls: type, table: dict, where: str):
 
 def _coerce(hint, value, where: str):
     origin = typing.get_origin(hint)
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return from_table(hint, value, where)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):

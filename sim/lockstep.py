@@ -49,7 +49,7 @@ class LockstepRig:
         self.nacks: list[str] = []
         self.driver_state = "UNKNOWN"
         self._next_frame_s = 0.0
-        self._last: Observation | None = None
+        self._last: Observation  # the first frame is taken below
         self._handshake()
         self._take_frames(self.sim.time_s)
 
@@ -62,6 +62,7 @@ class LockstepRig:
 
     def apply(self, command: FieldCommand) -> None:
         """Send the command for the coming period (STOP when the field is off)."""
+        message: p.Message
         if command.is_field_off or not math.isfinite(command.frequency_hz):
             message = p.Stop()
         else:

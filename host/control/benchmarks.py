@@ -12,6 +12,7 @@ import contextlib
 import os
 import sys
 import time
+from typing import cast
 
 import numpy as np
 import osqp
@@ -154,14 +155,15 @@ def bench_controller_step(quick: bool) -> dict:
             )
             for p, t in run[:: max(1, len(run) // 40)]
         ]
+        qp = cast(CondensedTrackingQP, condensed._qp)  # formulation "condensed"
         with _c_stdout_silenced():  # OSQP's polishing prints even when not verbose
-            exact = OsqpCondensedQP(condensed._qp, 1e-12, polishing=True)
+            exact = OsqpCondensedQP(qp, 1e-12, polishing=True)
             reference = [exact.solve(*problem).controls for problem in problems]
-        piqp_error = _accuracy(condensed._qp, problems, reference)
+        piqp_error = _accuracy(qp, problems, reference)
         out[f"{tag}_piqp_max_error_hz"] = piqp_error
         # The loosest OSQP tolerance (no polishing, so nothing printed while timed) as accurate as PIQP.
         errors = {
-            eps: _accuracy(OsqpCondensedQP(condensed._qp, eps, polishing=False), problems, reference)
+            eps: _accuracy(OsqpCondensedQP(qp, eps, polishing=False), problems, reference)
             for eps in OSQP_TOLERANCES
         }
         matched = next((eps for eps in OSQP_TOLERANCES if errors[eps] <= piqp_error), OSQP_TOLERANCES[-1])
@@ -174,7 +176,8 @@ def bench_controller_step(quick: bool) -> dict:
             ),
             "osqp_condensed": MpcController(config, model),
         }
-        backends["osqp_condensed"]._qp = OsqpCondensedQP(condensed._qp, matched, polishing=False)
+        # the same controller on OSQP: the benchmark swaps the QP object in
+        backends["osqp_condensed"]._qp = OsqpCondensedQP(qp, matched, polishing=False)  # type: ignore[assignment]
         for name, controller in backends.items():
             out.update(_figures(f"{tag}_{name}", *_timed_steps(controller, run, horizon)))
         out[f"{tag}_osqp_over_piqp_median"] = (

@@ -125,5 +125,6 @@ class ConstrainedController(MpcController):
 
     def reset(self) -> None:
         super().reset()
-        if isinstance(getattr(self, "_qp", None), ConstrainedTrackingQP):  # not yet while the base installs
-            self._qp.forget()
+        qp = getattr(self, "_qp", None)
+        if isinstance(qp, ConstrainedTrackingQP):  # not yet while the base installs
+            qp.forget()

@@ -20,6 +20,7 @@ the cellbot on the path, and the progress weight w_v sets how hard it is pushed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import piqp
@@ -164,7 +165,7 @@ class ContouringController(MpcController):
 
     def step(self, position_um: np.ndarray, reference_um: np.ndarray | None = None) -> StepResult:
         """The command for now from the position p_0 (2,) in um; the reference comes from the path."""
-        result = super().step(position_um, reference_um)
+        result = super().step(position_um, cast(np.ndarray, reference_um))  # _step reads the path, not this
         self.periods += 1
         return result
 
@@ -179,9 +180,10 @@ class ContouringController(MpcController):
         if not np.all(np.isfinite(p0)):
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
         if self.dead_time_periods:
-            p0, _ = self._after_dead_time(p0, np.zeros((n, 2)))
-            if p0 is None:
+            shifted, _ = self._after_dead_time(p0, np.zeros((n, 2)))
+            if shifted is None:
                 return self._field_off("model disturbance is not finite at the commands already sent")
+            p0 = shifted
         velocity, expected = self._held_disturbance()
         if velocity is None:
             return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")

@@ -13,7 +13,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -34,10 +34,14 @@ class ActuationModel(Protocol):
     Stage velocity = gain_matrix @ u + disturbance(u), u = f [cos heading, sin heading].
     """
 
-    gain_matrix: np.ndarray
+    @property
+    def gain_matrix(self) -> np.ndarray: ...
+
     velocity_unit: str
     f_max_hz: float
-    rig: str
+
+    @property
+    def rig(self) -> str: ...
 
     def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and std of the disturbance velocity at controls u (n, 2), each (n, 2).
@@ -65,7 +69,7 @@ class StepResult:
         return self.reason is None
 
 
-def model_problem(model: object, config: MpcConfig) -> str | None:
+def model_problem(model: Any, config: MpcConfig) -> str | None:
     """Why `model` cannot drive this controller, or None if it can."""
     try:
         rig, unit = model.rig, model.velocity_unit
@@ -170,9 +174,10 @@ class MpcController:
         if not _finite(refs):
             return self._field_off("reference contains a non-finite point")
         if self.dead_time_periods:
-            p0, refs = self._after_dead_time(p0, refs)
-            if p0 is None:
+            shifted, refs = self._after_dead_time(p0, refs)
+            if shifted is None:
                 return self._field_off("model disturbance is not finite at the commands already sent")
+            p0 = shifted
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
         velocity, expected = self._held_disturbance()
@@ -220,8 +225,9 @@ class MpcController:
         )
         plans = np.concatenate([warm[None], self._start_plans])
         step_hz = 1e-4 * self.f_max_hz
-        solutions: list[QpSolution | None] = [None] * len(plans)
-        velocities: list[np.ndarray | None] = [None] * len(plans)
+        # every plan is solved in the first round, so these hold no None once the loop has run
+        solutions: list[Any] = [None] * len(plans)
+        velocities: list[Any] = [None] * len(plans)
         active = np.ones(len(plans), dtype=bool)
         solves = iterations = 0
         for _ in range(self.config.sequential_iterations):

@@ -19,6 +19,7 @@ import csv
 import math
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from .constraints import KeepOutCircle, KeepOutPolygon
 
@@ -96,7 +97,7 @@ def _from_toml(text: str, path: Path) -> tuple[tuple[KeepOutCircle, ...], tuple[
     polygons = []
     for i, entry in enumerate(table.get("polygon", [])):
         where = f"{path}, polygon {i + 1}"
-        vertices = entry.get("vertices_um") if isinstance(entry, dict) else None
+        vertices: Any = entry.get("vertices_um") if isinstance(entry, dict) else None
         try:
             points = tuple((float(x), float(y)) for x, y in vertices)
         except (TypeError, ValueError):

@@ -69,7 +69,7 @@ def plan_path(
                     for p in ring.coords[:-1]
                     if workspace.bounds_um is None or _inside_bounds(p, workspace.bounds_um, grow)
                 ]
-    graph = nx.Graph()
+    graph: nx.Graph[int] = nx.Graph()
     graph.add_nodes_from(range(len(nodes)))
     points = np.array(nodes)
     for i in range(len(nodes)):

@@ -52,7 +52,9 @@ class RunawayGuard:
                 f"runaway_distance_um = {self.distance_um:g}; field off. Likely cause: {CAUSE}"
             )
         if self._previous is not None:
-            self._away_for_s = self._away_for_s + self.dt_s if self._moved_away(position) else 0.0
+            self._away_for_s = (
+                self._away_for_s + self.dt_s if self._moved_away(position, self._previous) else 0.0
+            )
             if self._away_for_s >= self.away_s:
                 return (
                     f"runaway: the cellbot moved away from the reference for {self._away_for_s:.1f} s "
@@ -62,8 +64,8 @@ class RunawayGuard:
         self._previous = (position, reference, np.asarray(predicted_velocity_um_s, float))
         return ""
 
-    def _moved_away(self, position: np.ndarray) -> bool:
-        before, reference, predicted = self._previous
+    def _moved_away(self, position: np.ndarray, previous: tuple[np.ndarray, np.ndarray, np.ndarray]) -> bool:
+        before, reference, predicted = previous
         to_reference = reference - before
         distance = float(np.linalg.norm(to_reference))
         if distance < AWAY_FROM_FRACTION * self.distance_um:

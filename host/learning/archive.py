@@ -23,8 +23,9 @@ def write_archive(
     """Write `arrays` and `header` (plus format and version) to `path` exactly as named."""
     text = json.dumps({"format": fmt, "version": version, **header})
     Path(path).parent.mkdir(parents=True, exist_ok=True)  # models/ on a lab's first day
+    named: dict[str, Any] = {"header": np.array(text), **arrays}
     with open(path, "wb") as out:
-        np.savez(out, header=np.array(text), **arrays)
+        np.savez(out, **named)
 
 
 def read_archive(

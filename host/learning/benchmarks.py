@@ -47,7 +47,8 @@ def bench_fit_and_heldout_mae(quick: bool) -> dict:
     cycles = sweep_cycles(dataset)
     held_out_cycles = [7] if quick else [1, 7, 13]
     restarts = 0 if quick else 10
-    ours_s, theirs_s, errors = [], [], {"ours": [], "sklearn": [], "linear": []}
+    errors: dict[str, list[float]] = {"ours": [], "sklearn": [], "linear": []}
+    ours_s, theirs_s = [], []
     full_start = time.perf_counter()
     full_model = CellbotModel.fit(dataset)  # everything, lag estimate included, on all 2400 samples
     full_fit_s = time.perf_counter() - full_start
@@ -109,7 +110,7 @@ def bench_predict(quick: bool) -> dict:
     # scikit-learn conditioned on the same 2388 samples with our hyperparameters (no optimiser)
     residual = model.training_velocity - model.calibration.predict(model.training_u)
     reference = []
-    for axis, gp in enumerate(model.processes):
+    for axis, gp in enumerate(model.processes or ()):
         kernel = ConstantKernel(gp.constant_) * (RBF(gp.length_scale_) + WhiteKernel(gp.noise_level_))
         reference.append(
             GaussianProcessRegressor(kernel, optimizer=None).fit(
@@ -127,7 +128,7 @@ def bench_predict(quick: bool) -> dict:
     sk_std = np.column_stack([s for _, s in sk_out])
     return {
         "n_train": len(model.training_u),
-        "n_conditioning": [len(gp.inputs_) for gp in model.processes],
+        "n_conditioning": [len(gp.inputs_) for gp in model.processes or ()],
         "single_median_us": round(float(np.median(single)), 1),
         "single_p99_us": round(float(np.percentile(single, 99)), 1),
         "batch1000_median_us_per_point": round(float(np.median(batch)), 1),

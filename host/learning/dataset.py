@@ -137,11 +137,12 @@ class Dataset:
         offset = (self.segment.max() + 1) if len(self) else 0
         sources = _sources(self) + [s for s in _sources(other) if s not in _sources(self)]
         metadata = {**other.metadata, **self.metadata, "sources": sources}
+        arrays: dict[str, Any] = {
+            a: np.concatenate([getattr(self, a), getattr(other, a) + (offset if a == "segment" else 0)])
+            for a in _ARRAYS
+        }
         return Dataset(
-            *(
-                np.concatenate([getattr(self, a), getattr(other, a) + (offset if a == "segment" else 0)])
-                for a in _ARRAYS
-            ),
+            **arrays,
             position_unit=self.position_unit,
             velocity_unit=self.velocity_unit,
             metadata=metadata,

@@ -81,6 +81,7 @@ def cross_validate(dataset: Dataset, groups: np.ndarray, fit: Callable[[Dataset]
         u = held_out.command
         mean, std = model.predict_velocity(u)
         parts.append((held_out.velocity, mean, std, model.linear_only().predict_velocity(u)[0]))
-    result = score(*(np.concatenate(column) for column in zip(*parts)), dataset.velocity_unit)
+    velocity, mean, std, linear_mean = (np.concatenate(column) for column in zip(*parts))
+    result = score(velocity, mean, std, linear_mean, dataset.velocity_unit)
     result["folds"] = len(parts)
     return result

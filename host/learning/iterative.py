@@ -31,7 +31,7 @@ def novel_samples(model: CellbotModel, dataset: Dataset, min_distance: float = 0
     aligned = align_commands(dataset, model.lag_s)
     tree = cKDTree(model.training_u / model.f_max_hz)
     distance, _ = tree.query(aligned.command / model.f_max_hz)
-    return aligned.subset(distance > min_distance)
+    return aligned.subset(np.asarray(distance > min_distance))
 
 
 def refine(

@@ -50,7 +50,7 @@ class CellbotModel:
         f_max_hz: float,
         *,
         lag_s: float = 0.0,
-        processes: tuple[BinnedGaussianProcess, BinnedGaussianProcess] | None = None,
+        processes: tuple[BinnedGaussianProcess, ...] | None = None,  # one per axis
         training_u: np.ndarray,
         training_velocity: np.ndarray,
         metadata: dict[str, Any] | None = None,
@@ -153,7 +153,7 @@ class CellbotModel:
         aligned = align_commands(dataset, self.lag_s)
         if not self.has_gp or len(aligned) < MIN_CALIBRATION_SAMPLES:
             return self
-        processes = copy.deepcopy(self.processes)
+        processes = copy.deepcopy(self.processes) or ()
         for gp in processes:
             gp.std_scale_ = 1.0
         model = CellbotModel(

@@ -71,7 +71,7 @@ class OnlineGaussianProcess:
         self.max_count = max_count
         self.width = gp.bin_fraction * gp.length_scale_
         self._noise = gp.constant_ * gp.noise_level_
-        self._buffers: list[np.ndarray] | None = None
+        self._buffers: list[np.ndarray] = []  # allocated on the first update
         self._adopt()
 
     @property
@@ -121,7 +121,7 @@ class OnlineGaussianProcess:
         gp = self.gp
         m = self.size
         capacity = max(self.max_bins, m)
-        if self._buffers is None or len(self._buffers[0]) < capacity * capacity:
+        if not self._buffers or len(self._buffers[0]) < capacity * capacity:
             self._buffers = [np.empty(capacity * capacity), np.empty(capacity * capacity)]
         inverse = self._square(0, m)
         inverse[:] = gp.inverse_
@@ -215,7 +215,8 @@ class OnlineLearner:
         self.settings = settings or OnlineSettings()
         s = self.settings
         self.online = tuple(
-            OnlineGaussianProcess(gp, max_bins=s.max_bins, max_count=s.max_count) for gp in model.processes
+            OnlineGaussianProcess(gp, max_bins=s.max_bins, max_count=s.max_count)
+            for gp in model.processes or ()
         )
         self.model = CellbotModel(
             model.calibration,
@@ -237,7 +238,7 @@ class OnlineLearner:
         self._noise_std = np.array(
             [
                 math.sqrt(gp.constant_ * gp.noise_level_) * getattr(gp, "std_scale_", 1.0)
-                for gp in model.processes
+                for gp in model.processes or ()
             ]
         )  # the least predictive std there is
         self._checkpoint = self._snapshot()
@@ -367,7 +368,9 @@ class OnlineLearner:
     def _mean_velocity(self, u: np.ndarray, bins: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """The model's mean velocity at u (n, 2) with the GP posterior given per axis as (inputs, alpha)."""
         x = u / self.model.f_max_hz
-        gp_mean = [gp._kernel(x, inputs) @ alpha for gp, (inputs, alpha) in zip(self.model.processes, bins)]
+        gp_mean = [
+            gp._kernel(x, inputs) @ alpha for gp, (inputs, alpha) in zip(self.model.processes or (), bins)
+        ]
         return self.model.calibration.predict(u) + np.column_stack(gp_mean)
 
     def _snapshot(self) -> tuple[int, tuple, tuple]:

@@ -19,7 +19,9 @@ from dataclasses import dataclass
 from cellbot import protocol as p
 
 SUPERVISOR_SOURCE = "supervisor"
-_ROLLING = {f.name: f for f in p.SetRolling.DEF.fields}
+_LIMITS = {  # SET_ROLLING's field limits, (min, max)
+    f.name: (f.min, f.max) for f in p.SetRolling.DEF.fields if f.min is not None and f.max is not None
+}
 
 
 @dataclass(frozen=True)
@@ -37,8 +39,8 @@ class Decision:
 @dataclass
 class CommandGate:
     stale_s: float = 0.3
-    f_max_hz: float = _ROLLING["frequency_hz"].max
-    amplitude_max: float = _ROLLING["amplitude"].max
+    f_max_hz: float = _LIMITS["frequency_hz"][1]
+    amplitude_max: float = _LIMITS["amplitude"][1]
 
     def __post_init__(self) -> None:
         self._command: p.SetRolling | None = None
@@ -51,8 +53,8 @@ class CommandGate:
 
     def set_driver_limits(self, f_max_hz: float, amplitude_max: float) -> None:
         """The limits the driver reported in INFO (the stricter of them and the protocol's apply)."""
-        self.f_max_hz = min(float(f_max_hz), _ROLLING["frequency_hz"].max)
-        self.amplitude_max = min(float(amplitude_max), _ROLLING["amplitude"].max)
+        self.f_max_hz = min(float(f_max_hz), _LIMITS["frequency_hz"][1])
+        self.amplitude_max = min(float(amplitude_max), _LIMITS["amplitude"][1])
 
     def offer(
         self,
@@ -115,9 +117,9 @@ class CommandGate:
         for name, value in values.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 return f"{name} = {value!r} is not a finite number"
-            limits = _ROLLING[name]
-            if not limits.min <= value <= limits.max:
-                return f"{name} = {value} outside the protocol's [{limits.min}, {limits.max}]"
+            low, high = _LIMITS[name]
+            if not low <= value <= high:
+                return f"{name} = {value} outside the protocol's [{low}, {high}]"
         if frequency_hz > self.f_max_hz:
             return f"frequency_hz = {frequency_hz} above the driver's f_max_hz {self.f_max_hz}"
         if amplitude > self.amplitude_max:

@@ -59,7 +59,7 @@ class Acked:
 @dataclass(frozen=True)
 class Nacked:
     message: p.Message
-    error: p.ErrorCode
+    error: p.ErrorCode | int  # an int when the code is not one this host knows
 
 
 @dataclass(frozen=True)
@@ -112,7 +112,7 @@ class DriverSession:
         self._decoder = p.StreamDecoder()
         self._seq = 0
         self._pending: dict[int, _Pending] = {}
-        self._newest_seq: int | None = None
+        self._newest_seq = -1  # the seq of the newest command sent; -1 before the first
         self._hello_s = float("-inf")
         self._lost_in_row = 0
         self._handshake_s = 0.0
@@ -150,7 +150,7 @@ class DriverSession:
             return (self._hello(now_s) if now_s - self._hello_s >= self.hello_interval_s else b""), []
         if not self.connected:
             return b"", []
-        out, events = bytearray(), []
+        out, events = bytearray(), list[object]()
         for seq, pending in list(self._pending.items()):
             if now_s - pending.sent_s < self.reply_timeout_s:
                 continue

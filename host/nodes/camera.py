@@ -124,10 +124,10 @@ class FileSource:
         if not self._images:
             return None
         path = self._images.pop(0)
-        image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-        if image is None:
+        still = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        if still is None:
             raise CameraError(f"camera source {self.name!r}: {path} is not an image OpenCV can read")
-        return crop(image, self._roi)
+        return crop(still, self._roi)
 
     def close(self) -> None:
         if self._cap is not None:
@@ -170,7 +170,7 @@ class GenicamSource:
                 f"camera source {self.name!r}: {exc}; give the serial as genicam:<serial>"
             ) from None
         nodes = self._acquirer.remote_device.node_map
-        settings = [("PixelFormat", "Mono8")]
+        settings: list[tuple[str, object]] = [("PixelFormat", "Mono8")]
         if exposure_us:
             settings += [("ExposureAuto", "Off"), ("ExposureTime", float(exposure_us))]
         settings += [("AcquisitionFrameRateEnable", True), ("AcquisitionFrameRate", float(fps))]
@@ -312,7 +312,7 @@ class CameraNode(Node):
             return
         t_ns = self.bus.clock_ns()
         pixels, roi_x, roi_y = got
-        if self.window is not None:
+        if self.window is not None and self.detections is not None:
             detection = self.detections.get(0)
             if detection is not None:
                 self.window.observe(detection.found, detection.x_px, detection.y_px)

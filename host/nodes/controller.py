@@ -39,6 +39,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -274,11 +275,12 @@ class ControllerNode(Node):
     # ---- rig-file modes ------------------------------------------------------------
 
     def _scripted(self) -> FieldCommand:
-        step = self.script.at(self._script_s)
+        script = cast(CommandScript, self.script)  # loaded in mode "script"
+        step = script.at(self._script_s)
         if step is None:
             self.detail = "script finished"
             return FieldCommand(stop=True, source=self.NAME, reason="script finished")
-        self.detail = f"script {self._script_s:.1f} / {self.script.duration_s:.1f} s"
+        self.detail = f"script {self._script_s:.1f} / {script.duration_s:.1f} s"
         return FieldCommand(
             frequency_hz=step.frequency_hz,
             heading_rad=step.heading_rad,
@@ -299,7 +301,7 @@ class ControllerNode(Node):
             reason = "no reference point yet (publish ReferencePoint on the reference topic)"
         elif outside := self.rig.workspace.outside([(reference.x_um, reference.y_um)]):
             reason = f"reference refused: {outside}"
-        if reason:
+        if reason or state is None or reference is None:
             self.detail = reason
             return FieldCommand(stop=True, source=self.NAME, reason=reason)
         refs = np.repeat([[reference.x_um, reference.y_um]], self._horizon, axis=0)

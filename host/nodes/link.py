@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from typing import cast
 
 import serial
 
@@ -155,7 +156,7 @@ class LinkNode(Node):
     def _lost_port(self, reason: str) -> None:
         log.warning("%s; reopening", reason)
         try:
-            self.port.close()
+            cast(serial.SerialBase, self.port).close()
         except (serial.SerialException, OSError):
             pass
         self.port = None
@@ -165,10 +166,11 @@ class LinkNode(Node):
         self._publish_status()
 
     def _serve(self, now: float) -> None:
+        port = cast(serial.Serial, self.port)  # served only while open
         out = bytearray()
-        waiting = self.port.in_waiting
+        waiting = port.in_waiting
         if waiting:
-            reply, events = self.session.receive(self.port.read(waiting), now)
+            reply, events = self.session.receive(port.read(waiting), now)
             out += reply
             for event in events:
                 self._on_session(event, now)
@@ -179,7 +181,7 @@ class LinkNode(Node):
         if self.session.connected:
             out += self._command_bytes(now)
         if out:
-            self.port.write(bytes(out))
+            port.write(bytes(out))
 
     def _command_bytes(self, now: float) -> bytes:
         decision = self.gate.decide(now)

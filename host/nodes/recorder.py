@@ -37,7 +37,7 @@ import typing
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, cast
 
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
@@ -148,7 +148,7 @@ def frame_to_image(data: bytes) -> bytes:
             "height": h,
             "encoding": "mono8",
             "step": w,
-            "data": base64.b64encode(frame.pixels).decode(),
+            "data": base64.b64encode(frame.pixels.data).decode(),
             "t_ns": frame.t_ns,
             "seq": frame.seq,
             "roi_x": frame.roi_x,
@@ -182,7 +182,7 @@ class LogWriter:
             now = time.time_ns()
             self._writer.add_attachment(now, now, "rig.toml", "application/toml", rig_file_text.encode())
         self._prefix = f"cellbot/{rig_name}/"
-        self._channels: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}  # key -> (channel id, schema name)
         self._schemas: dict[str, int] = {}
         self.messages = 0
         self._file.flush()
@@ -355,13 +355,13 @@ class RecorderNode(Node):
     def _write(self, samples: list) -> None:
         try:
             for key, data, t_ns in samples:
-                self.log.write(key, data, t_ns)
+                cast(LogWriter, self.log).write(key, data, t_ns)
         except OSError as exc:
             self._stop_recording(f"writing {self.path} failed ({exc.strerror})")
 
     def _flush(self) -> None:
         try:
-            self.log.flush()
+            cast(LogWriter, self.log).flush()
         except OSError as exc:
             self._stop_recording(f"writing {self.path} failed ({exc.strerror})")
             return
@@ -390,6 +390,6 @@ class RecorderNode(Node):
 
     def _close(self) -> None:
         try:
-            self.log.close()
+            cast(LogWriter, self.log).close()
         except OSError:  # no room for the summary: the records flushed so far still read (torn end)
-            self.log.abandon()
+            cast(LogWriter, self.log).abandon()

@@ -87,7 +87,7 @@ class VisionNode(Node):
     def _answer(self, request: VisionPick | VisionSettingsUpdate) -> None:
         kind = "pick" if isinstance(request, VisionPick) else "settings"
         try:
-            text = self._pick(request) if kind == "pick" else self._retune(request)
+            text = self._pick(request) if isinstance(request, VisionPick) else self._retune(request)
             ok = True
         except ValueError as exc:
             text, ok = str(exc), False
