@@ -23,6 +23,7 @@ $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m tests.architecture.package_tree > /dev/null  # build/typecheck: how mypy and editors see cellbot
 	touch $@
 
 venv: $(VENV)/.installed
