@@ -27,7 +27,6 @@ ENUM_CLASSES = {
     "fault": ("Fault", "IntEnum"),
     "capability": ("Capability", "IntFlag"),
 }
-PY_TYPES = {"f32": "float", "u8": "int", "u16": "int", "u32": "int", "i8": "int", "i16": "int", "i32": "int"}
 DIRECTIONS = {"host_to_driver": "host -> driver", "driver_to_host": "driver -> host"}
 
 
@@ -37,11 +36,11 @@ def class_name(message_name: str) -> str:
 
 
 def _docstring(indent: str, *paragraphs: str) -> list[str]:
+    """A docstring wrapped to 110 columns, paragraphs separated by a blank line."""
     width = 110 - len(indent) - 3
-    lines = [
-        line for text in paragraphs for line in ["", *textwrap.wrap(text, width, break_on_hyphens=False)]
-    ]
-    lines = lines[1:]
+    lines: list[str] = []
+    for text in paragraphs:
+        lines += ([""] if lines else []) + textwrap.wrap(text, width, break_on_hyphens=False)
     if len(lines) == 1:
         return [f'{indent}"""{lines[0]}"""']
     body = [f"{indent}{line}" if line else "" for line in lines[1:]]
@@ -49,7 +48,8 @@ def _docstring(indent: str, *paragraphs: str) -> list[str]:
 
 
 def _annotation(f: FieldDef) -> str:
-    return f"tuple[{PY_TYPES[f.type]}, ...]" if f.count > 1 else PY_TYPES[f.type]
+    kind = "float" if f.is_float else "int"
+    return f"tuple[{kind}, ...]" if f.count > 1 else kind
 
 
 def _field_doc(f: FieldDef) -> str:
