@@ -1,7 +1,11 @@
-"""`cellbot protocol`: inspect frames and definitions when bringing up a coil driver."""
+"""`cellbot protocol` (or `python -m cellbot.protocol` without the host): inspect frames and definitions.
+
+For bringing up a coil driver.
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
 
 from . import codec as p
@@ -9,7 +13,11 @@ from .definition import DEFINITIONS
 
 
 def register(sub) -> None:
-    parser = sub.add_parser("protocol", help="decode frames, show the protocol definitions")
+    add_commands(sub.add_parser("protocol", help="decode frames, show the protocol definitions"))
+
+
+def add_commands(parser: argparse.ArgumentParser) -> None:
+    """The `decode` and `info` subcommands, under the host's `cellbot protocol` or on their own."""
     cmds = parser.add_subparsers(dest="protocol_command", required=True)
     decode = cmds.add_parser("decode", help="decode wire bytes given as hex (spaces allowed)")
     decode.add_argument("hex", nargs="+", help="bytes as hex, e.g. '00 04 01 10 07 ... 00'")

@@ -3,7 +3,8 @@
 Another lab's host or test rig needs only the codec: the test builds the distribution from a copy of
 protocol/, installs it with `pip install --target` into a temporary folder together with the
 dependencies it declares (linked from this environment, nothing else), and in a subprocess that sees
-only that folder and the standard library decodes every golden vector and regenerates the vector file.
+only that folder and the standard library decodes every golden vector, regenerates the vector file and
+runs `python -m cellbot.protocol decode`.
 """
 
 from __future__ import annotations
@@ -40,8 +41,13 @@ for vector in vectors["vectors"]:
     else:
         got = {"ok": False, "error": type(out).__name__, "nack": None if out.error is None else int(out.error)}
     decoded.append(got == vector["expect"])
+import contextlib, io
+from cellbot.protocol.__main__ import main
+printed = io.StringIO()
+with contextlib.redirect_stdout(printed):
+    main(["decode", *"00 04 01 10 07 01 01 03 20 40 01 03 40 3F 01 01 04 3F CD 5E 00".split()])
 print(json.dumps({"protocol_from": p.__file__, "host_only": host_only, "decoded": decoded,
-                  "vectors_fresh": make_vectors.main(["--check"]) == 0}))
+                  "vectors_fresh": make_vectors.main(["--check"]) == 0, "decode_command": printed.getvalue()}))
 """
 
 
@@ -84,3 +90,4 @@ def test_the_protocol_alone_decodes_the_golden_vectors(tmp_path):
     assert report["host_only"] == [], "the subprocess must not see the host's dependencies"
     assert len(report["decoded"]) > 20 and all(report["decoded"])
     assert report["vectors_fresh"]
+    assert "SetRolling(frequency_hz=2.5" in report["decode_command"]
