@@ -213,6 +213,7 @@ def test_frequency_never_exceeds_f_max(gain, f_max, p0, refs, slope, offset, mod
         assert result.command.frequency_hz <= f_max
         assert np.hypot(*result.command.control) <= f_max * (1 + 1e-12)
         if result.ok:
-            assert np.all(np.hypot(*result.planned_controls.T) <= f_max * (1 + 1e-6))
+            # the plan is the solver's (feasible to its tolerance); the command above is exact
+            assert np.all(np.hypot(*result.planned_controls.T) <= f_max * (1 + 1e-6) + 1e-6)
         else:
             assert result.command.is_field_off
