@@ -5,7 +5,7 @@ It opens the bus as its router, starts `cellbot sim` first on a simulated rig
 node of `supervisor.nodes` as a child process (`cellbot node NAME --rig FILE`).
 It watches each node's liveliness token, heartbeat and process, the vision
 detections and the link's FirmwareStatus (SafetyMonitor, pure). Whenever a rule
-fails it publishes a FieldCommand stop (source "supervisor"), which the link
+fails it publishes a field-off FieldRequest (source "supervisor"), which the link
 obeys over any controller command, and it keeps publishing SupervisorStatus
 with safe = True and the reason until every rule holds again; safe = False
 releases the link. It starts safe: the field stays off until every node runs,
@@ -39,7 +39,7 @@ from pathlib import Path
 
 from .bus.messages import (
     Detection,
-    FieldCommand,
+    FieldRequest,
     FirmwareStatus,
     NodeHeartbeat,
     OperatorStop,
@@ -318,7 +318,7 @@ class Supervisor:
             bus.subscribe(FirmwareStatus, callback=lambda m: self._events.put(("firmware", m.link, m.detail)))
             bus.subscribe(OperatorStop, callback=lambda m: self._events.put(("operator", m.stop, m.source)))
             self._status = bus.publisher(SupervisorStatus)
-            self._stop = bus.publisher(FieldCommand)
+            self._stop = bus.publisher(FieldRequest)
             self._publish(self.verdict)
             try:
                 self._start_children()
@@ -393,7 +393,7 @@ class Supervisor:
     def _publish(self, verdict: Verdict) -> None:
         """Stop first (the link obeys it at once), then the status that holds or releases the link."""
         if verdict.safe:
-            self._stop.put(FieldCommand(stop=True, source=SUPERVISOR_SOURCE, reason=verdict.reason))
+            self._stop.put(FieldRequest(source=SUPERVISOR_SOURCE, reason=verdict.reason))
         self._status.put(self._status_message(verdict))
 
     def _status_message(self, verdict: Verdict) -> SupervisorStatus:

@@ -164,16 +164,21 @@ class ReferencePoint(BusMessage):
 
 
 @dataclass
-class FieldCommand(BusMessage):
-    """What the coils should do: a rolling field, or off (`stop`)."""
+class FieldRequest(BusMessage):
+    """What a node asks of the coils: the control core's FieldCommand (cellbot.control.command) with who
+    asked and why. Field off is amplitude 0, as in the core and on the wire (the default message is a
+    field-off request). The link's CommandGate decides what reaches the driver."""
 
     TOPIC: ClassVar[str] = "cmd/field"
     frequency_hz: float = 0.0
     heading_rad: float = 0.0
-    amplitude: float = 0.0
-    stop: bool = True
+    amplitude: float = 0.0  # 0: field off
     source: str = ""  # publishing node, for the log
     reason: str = ""  # why (e.g. "safe: vision lost")
+
+    @property
+    def is_field_off(self) -> bool:
+        return self.amplitude == 0.0
 
 
 @dataclass
@@ -311,7 +316,7 @@ ALL_TYPES = (
     VisionStatus,
     RobotState,
     ReferencePoint,
-    FieldCommand,
+    FieldRequest,
     OperatorStop,
     FirmwareStatus,
     NodeHeartbeat,

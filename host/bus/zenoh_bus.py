@@ -87,6 +87,11 @@ class Inbox:
                 return None
             return self._items.popleft()
 
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until a message is queued, without taking it; False when none came within the timeout."""
+        with self._cond:
+            return bool(self._items) or self._cond.wait_for(lambda: bool(self._items), timeout_s)
+
     def drain(self) -> list:
         with self._cond:
             items = list(self._items)
@@ -192,7 +197,7 @@ class Bus:
         return self.config.key(topic)
 
     def publisher(self, msg_type: type, suffix: str = "") -> Publisher:
-        pub = Publisher(self, self.key(_topic(msg_type, suffix)), self.clock_ns)
+        pub = Publisher(self, self.key(topic_of(msg_type, suffix)), self.clock_ns)
         self._closables.append(pub)
         return pub
 
@@ -217,7 +222,9 @@ class Bus:
                 return
             (callback or inbox.put)(msg)
 
-        self._closables.append(self.session.declare_subscriber(self.key(_topic(msg_type, suffix)), on_sample))
+        self._closables.append(
+            self.session.declare_subscriber(self.key(topic_of(msg_type, suffix)), on_sample)
+        )
         return inbox
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[str, bytes], None]) -> None:
@@ -307,5 +314,6 @@ def _open(config: BusConfig, node: str, as_router: bool, timeout_s: float) -> ze
             time.sleep(0.1)
 
 
-def _topic(msg_type: type, suffix: str) -> str:
+def topic_of(msg_type: type, suffix: str) -> str:
+    """The topic a message type travels on, below `cellbot/<rig>/` (with a sub-topic when given)."""
     return f"{msg_type.TOPIC}/{suffix}" if suffix else msg_type.TOPIC

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..bus.messages import (
     Detection,
-    FieldCommand,
+    FieldRequest,
     FirmwareStatus,
     JobStatus,
     NodeHeartbeat,
@@ -51,7 +51,7 @@ class LiveState:
         self.detection: Detection | None = None
         self.state: RobotState | None = None
         self.reference: ReferencePoint | None = None
-        self.command: FieldCommand | None = None
+        self.command: FieldRequest | None = None
         self.firmware: FirmwareStatus | None = None
         self.supervisor: SupervisorStatus | None = None
         self.job: JobStatus | None = None
@@ -74,7 +74,7 @@ class LiveState:
         elif isinstance(msg, ReferencePoint):
             self.reference = msg
             self.reference_px.append(tuple(np.round(self.to_px.transform([msg.x_um, msg.y_um]), 1)))
-        elif isinstance(msg, FieldCommand):
+        elif isinstance(msg, FieldRequest):
             self.command = msg
         elif isinstance(msg, FirmwareStatus):
             self.firmware = msg

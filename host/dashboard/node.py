@@ -31,7 +31,7 @@ import numpy as np
 
 from ..bus.messages import (
     Detection,
-    FieldCommand,
+    FieldRequest,
     FirmwareStatus,
     Frame,
     JobStatus,
@@ -66,7 +66,7 @@ WATCHED = (
     Detection,
     RobotState,
     ReferencePoint,
-    FieldCommand,
+    FieldRequest,
     FirmwareStatus,
     SupervisorStatus,
     JobStatus,
@@ -469,7 +469,7 @@ class DashboardNode(Node):
         cmd = self.live.command
         if self.model is None:
             self.live.disturbance = {"why": self.model_problem}
-        elif cmd is None or cmd.stop:
+        elif cmd is None or cmd.is_field_off:
             self.live.disturbance = {"why": "field off"}
         else:
             u = cmd.frequency_hz * np.array([[math.cos(cmd.heading_rad), math.sin(cmd.heading_rad)]])

@@ -8,7 +8,8 @@ Rules, in order of precedence:
 3. No accepted command newer than `stale_s` -> field off (the controller died or lags).
 4. After a (re)handshake, only a command received after it counts: a command from
    before a driver reset is never sent again.
-Otherwise the newest controller command applies. Field off is STOP on the wire.
+Otherwise the newest controller command applies. Field off (amplitude 0) is STOP on the wire,
+and an accepted command goes as the control core builds it (FieldCommand.to_message).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import math
 from dataclasses import dataclass
 
 from cellbot import protocol as p
+
+from ..control.command import FieldCommand
 
 SUPERVISOR_SOURCE = "supervisor"
 _ROLLING = {f.name: f for f in p.SetRolling.DEF.fields}
@@ -54,28 +57,18 @@ class CommandGate:
         self.f_max_hz = min(float(f_max_hz), _ROLLING["frequency_hz"].max)
         self.amplitude_max = min(float(amplitude_max), _ROLLING["amplitude"].max)
 
-    def offer(
-        self,
-        stop: bool,
-        frequency_hz: float,
-        heading_rad: float,
-        amplitude: float,
-        now_s: float,
-        reason: str = "",
-    ) -> str:
+    def offer(self, command: FieldCommand, now_s: float, reason: str = "") -> str:
         """A controller command arrived. Returns "" if accepted, else why it was refused."""
-        if stop or amplitude == 0.0:
+        if command.is_field_off:
             self._command, self._command_s, self._refusal = None, now_s, ""
             self._stop_reason = reason or "controller: field off"
             return ""
-        problem = self._problem(frequency_hz, heading_rad, amplitude)
+        problem = self._problem(command.frequency_hz, command.heading_rad, command.amplitude)
         if problem:
             self.refused += 1
             self._command, self._command_s, self._refusal = None, now_s, f"refused command: {problem}"
             return problem
-        self._command = p.SetRolling(
-            frequency_hz=float(frequency_hz), heading_rad=float(heading_rad), amplitude=float(amplitude)
-        )
+        self._command = command.to_message()
         self._command_s, self._refusal = now_s, ""
         return ""
 

@@ -3,8 +3,14 @@
 A node is one job (PX4 style) that talks only through bus topics. Subclasses
 implement `setup()` (declare publishers and subscriptions) and `step()` (one
 pass of the loop; it waits on its own inputs with a timeout so the heartbeat
-keeps going). `run_node` runs one until SIGTERM, SIGHUP or SIGINT, always
-closing the session so the interpreter can exit.
+keeps going). A node whose work is per message also offers `process_pending()`:
+what has arrived, handled without waiting; its `step()` is a wait and then that,
+so the lockstep rig (cellbot.workflow.lockstep) drives the very same code one
+step at a time over an in-process bus. `run_node` runs one until SIGTERM, SIGHUP
+or SIGINT, always closing the session so the interpreter can exit.
+
+Time: every timestamp, timeout, heartbeat and period of a node comes from
+`clock()`, its bus's clock (monotonic time live; the simulated clock in lockstep).
 
 A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
 Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),
@@ -19,7 +25,6 @@ import logging
 import os
 import signal
 import threading
-import time
 from typing import ClassVar
 
 from ..bus.messages import NodeHeartbeat
@@ -47,6 +52,10 @@ class Node:
         self._beat_steps = 0
         self.supervisor_pid: int | None = None  # set by run_node: the node stops when its parent is gone
 
+    def clock(self) -> float:
+        """Now in seconds on the bus's clock."""
+        return self.bus.clock_ns() * 1e-9
+
     def setup(self) -> None:
         """Declare publishers and subscriptions."""
 
@@ -69,7 +78,7 @@ class Node:
             self.teardown()
 
     def _beat(self) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if now - self._last_beat >= HEARTBEAT_PERIOD_S:
             if self.supervisor_pid is not None and os.getppid() != self.supervisor_pid:
                 log.warning("%s: the supervisor (pid %d) is gone; stopping", self.NAME, self.supervisor_pid)

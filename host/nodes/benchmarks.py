@@ -1,6 +1,6 @@
 """Latency of the node chain across real processes (collected by `cellbot bench`).
 
-- bench_command_to_serial: FieldCommand published here -> link node process ->
+- bench_command_to_serial: FieldRequest published here -> link node process ->
   SET_ROLLING bytes on the serial port (a pty whose far end is a stand-in driver in
   this process that answers at once, so the figure is the host's share only).
 - bench_frame_to_state: Frame published here -> vision process -> estimator process
@@ -29,7 +29,7 @@ import numpy as np
 
 from cellbot import protocol as p
 
-from ..bus.messages import FieldCommand, Frame, NodeHeartbeat, RobotState
+from ..bus.messages import FieldRequest, Frame, NodeHeartbeat, RobotState
 from ..bus.zenoh_bus import Bus
 from ..rig import load_rig
 
@@ -155,16 +155,14 @@ def bench_command_to_serial(quick: bool) -> dict:
         try:
             with Bus(rig.rig.bus, "bench", as_router=True) as bus:
                 rig.start(bus, "link")
-                pub = bus.publisher(FieldCommand)
+                pub = bus.publisher(FieldRequest)
                 latencies, sent_at = [], {}
                 time.sleep(0.5)  # the handshake
                 for i in range(n):
                     heading = round(0.001 * (i + 1), 4)
                     sent_at[heading] = time.monotonic()
                     pub.put(
-                        FieldCommand(
-                            frequency_hz=1.0, heading_rad=heading, amplitude=0.5, stop=False, source="bench"
-                        )
+                        FieldRequest(frequency_hz=1.0, heading_rad=heading, amplitude=0.5, source="bench")
                     )
                     time.sleep(0.02)
                 time.sleep(0.5)
@@ -258,7 +256,7 @@ def _frame_chain(n: int, window) -> dict:
     from ..vision.synthetic import microscope_frame
 
     states: dict[int, int] = {}  # frame t_ns -> RobotState arrival (ns)
-    commands: list[FieldCommand] = []
+    commands: list[FieldRequest] = []
     with tempfile.TemporaryDirectory() as folder:
         model = Path(folder) / "model.npz"
         driver = _StandInDriver()
@@ -268,7 +266,7 @@ def _frame_chain(n: int, window) -> dict:
             _model_file(model, rig.rig.name)
             with Bus(rig.rig.bus, "bench", as_router=True) as bus:
                 bus.subscribe(RobotState, callback=lambda m: states.setdefault(m.t_ns, time.monotonic_ns()))
-                bus.subscribe(FieldCommand, callback=lambda m: None if m.stop else commands.append(m))
+                bus.subscribe(FieldRequest, callback=lambda m: None if m.is_field_off else commands.append(m))
                 detections = bus.subscribe(Detection, newest_only=True)
                 rig.start(bus, "vision", "estimator", "controller", "link")
                 frames, reference = bus.publisher(Frame), bus.publisher(ReferencePoint)
@@ -314,7 +312,7 @@ def _frame_chain(n: int, window) -> dict:
 def _chain_figures(
     sent_ns: list[int],
     states: dict[int, int],
-    commands: list[FieldCommand],
+    commands: list[FieldRequest],
     rolling: list[tuple[float, float]],
     period_s: float,
 ) -> dict:

@@ -1,4 +1,4 @@
-"""The controller node: one FieldCommand every control period (control.dt_s).
+"""The controller node: one FieldRequest every control period (control.dt_s).
 
 Each period starts when a new RobotState arrives (the camera paces the loop, and
 a frame's command leaves without waiting for a clock tick), within a window
@@ -36,14 +36,13 @@ import math
 import os
 import queue
 import threading
-import time
 import uuid
 from pathlib import Path
 
 import numpy as np
 
-from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
-from ..control.command import FieldCommand as CoilCommand
+from ..bus.messages import FieldRequest, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
+from ..control.command import FieldCommand
 from ..control.script import CommandScript, script_for
 from ..errors import CellbotError
 from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
@@ -63,11 +62,10 @@ LATE_FRACTION = 0.5
 class ControllerNode(Node):
     NAME = "controller"
 
-    def __init__(self, rig, bus, *, clock=time.monotonic):
+    def __init__(self, rig, bus):
         super().__init__(rig, bus)
         from ..errors import UserError
 
-        self.clock = clock
         cfg = rig.control
         self.script: CommandScript | None = None
         self.mpc = None
@@ -88,7 +86,7 @@ class ControllerNode(Node):
         self._job = None  # (job_id, JobSpec, Experiment or None while waiting, start time)
 
     def setup(self) -> None:
-        self.commands = self.bus.publisher(FieldCommand)
+        self.commands = self.bus.publisher(FieldRequest)
         self.job_status = self.bus.publisher(JobStatus)
         self.states = self.bus.subscribe(RobotState, newest_only=True)
         self.references = self.bus.subscribe(ReferencePoint, newest_only=True)
@@ -111,7 +109,10 @@ class ControllerNode(Node):
         fresh = self.states.get(
             timeout_s=max(0.0, self._next_s + LATE_FRACTION * self.period_s - self.clock())
         )
-        now = self.clock()
+        self.run_period(fresh, self.clock())
+
+    def run_period(self, fresh: RobotState | None, now: float) -> None:
+        """The period starting at `now` with this new state (None: none came); never waits."""
         self._next_s = max(self._next_s + self.period_s, now)
         status = self.supervisor.get(0)
         if status is not None:
@@ -130,17 +131,15 @@ class ControllerNode(Node):
             self._tick_s = now
             self.commands.put(self._scripted())
         elif self.mpc is not None:
-            self.commands.put(self._closed_loop(time.monotonic_ns()))
+            self.commands.put(self._closed_loop(self.bus.clock_ns()))
         else:
             self.detail = f"idle: {self.idle_reason}"
-            self.commands.put(
-                FieldCommand(stop=True, source=self.NAME, reason=f"controller idle: {self.idle_reason}")
-            )
+            self.commands.put(FieldRequest(source=self.NAME, reason=f"controller idle: {self.idle_reason}"))
 
     def teardown(self) -> None:
         if self._job is not None:
             self._end_job("failed", "controller shutting down")
-        self.commands.put(FieldCommand(stop=True, source=self.NAME, reason="controller shutting down"))
+        self.commands.put(FieldRequest(source=self.NAME, reason="controller shutting down"))
 
     def _use_model(self, path: str, where: str) -> None:
         """Drive closed loop with this model file from now on; one that cannot is refused, saying why."""
@@ -203,16 +202,16 @@ class ControllerNode(Node):
         if self._job is not None and self._job[1].owner in self._gone_clients:
             self._end_job("failed", "the client that started it went away (Ctrl-C or its process ended)")
 
-    def _contained_job_step(self, now: float) -> FieldCommand:
+    def _contained_job_step(self, now: float) -> FieldRequest:
         """A job's period; whatever it raises fails the job alone, with the cause, never the node."""
         try:
             return self._job_step(now)
         except Exception as exc:  # a job must not take the controller (and the rig) down
             return self._end_job("failed", _failure("job failed", exc))
 
-    def _job_step(self, now: float) -> FieldCommand:
+    def _job_step(self, now: float) -> FieldRequest:
         job_id, spec, experiment, started = self._job
-        obs = observation_from_state(self._state, time.monotonic_ns())
+        obs = observation_from_state(self._state, self.bus.clock_ns())
         if experiment is None:  # waiting for the supervisor's all-clear and a first state
             if now - started > JOB_START_TIMEOUT_S:
                 return self._end_job(
@@ -222,7 +221,7 @@ class ControllerNode(Node):
                 )
             if self._held or not obs.found:
                 self._publish_job("waiting")
-                return FieldCommand(stop=True, source=self.NAME, reason="job waiting for the rig")
+                return FieldRequest(source=self.NAME, reason="job waiting for the rig")
             try:
                 experiment = build_experiment(spec, self.rig, obs.position_um)
             except (CellbotError, ValueError, OSError) as exc:
@@ -235,9 +234,9 @@ class ControllerNode(Node):
         command = experiment.step(obs)
         self._publish_job("running")
         self.detail = f"job {spec.kind} {experiment.k}/{experiment.periods}"
-        return _bus_command(command, self.NAME, f"job {spec.kind}")
+        return field_request(command, self.NAME, f"job {spec.kind}")
 
-    def _end_job(self, state: str, error: str) -> FieldCommand:
+    def _end_job(self, state: str, error: str) -> FieldRequest:
         job_id, spec, experiment, _ = self._job
         if experiment is not None:
             try:
@@ -250,9 +249,7 @@ class ControllerNode(Node):
         self._publish_job(state, error)
         with self._lock:
             self._job = None
-        return FieldCommand(
-            stop=True, source=self.NAME, reason=f"job {state}" + (f": {error}" if error else "")
-        )
+        return FieldRequest(source=self.NAME, reason=f"job {state}" + (f": {error}" if error else ""))
 
     def _publish_job(self, state: str, error: str = "") -> None:
         job_id, spec, experiment, _ = self._job
@@ -273,22 +270,17 @@ class ControllerNode(Node):
 
     # ---- rig-file modes ------------------------------------------------------------
 
-    def _scripted(self) -> FieldCommand:
+    def _scripted(self) -> FieldRequest:
         step = self.script.at(self._script_s)
         if step is None:
             self.detail = "script finished"
-            return FieldCommand(stop=True, source=self.NAME, reason="script finished")
+            return FieldRequest(source=self.NAME, reason="script finished")
         self.detail = f"script {self._script_s:.1f} / {self.script.duration_s:.1f} s"
-        return FieldCommand(
-            frequency_hz=step.frequency_hz,
-            heading_rad=step.heading_rad,
-            amplitude=step.amplitude,
-            stop=False,
-            source=self.NAME,
-            reason="script",
+        return field_request(
+            FieldCommand(step.frequency_hz, step.heading_rad, step.amplitude), self.NAME, "script"
         )
 
-    def _closed_loop(self, now_ns: int) -> FieldCommand:
+    def _closed_loop(self, now_ns: int) -> FieldRequest:
         state, reference = self._state, self._reference
         reason = ""
         if state is None or not state.valid:
@@ -301,11 +293,11 @@ class ControllerNode(Node):
             reason = f"reference refused: {outside}"
         if reason:
             self.detail = reason
-            return FieldCommand(stop=True, source=self.NAME, reason=reason)
+            return FieldRequest(source=self.NAME, reason=reason)
         refs = np.repeat([[reference.x_um, reference.y_um]], self._horizon, axis=0)
         result = self.mpc.step(np.array([state.x_um, state.y_um]), refs)
         self.detail = result.reason or f"{1e3 * result.solve_time_s:.2f} ms"
-        return _bus_command(result.command, self.NAME, "mpc", result.reason)
+        return field_request(result.command, self.NAME, "mpc", result.reason)
 
 
 def _failure(what: str, exc: Exception) -> str:
@@ -315,17 +307,16 @@ def _failure(what: str, exc: Exception) -> str:
     return line
 
 
-def _bus_command(
-    command: CoilCommand, source: str, reason: str, off_reason: str | None = None
-) -> FieldCommand:
-    """The control core's command as a bus message (field off as stop)."""
+def field_request(
+    command: FieldCommand, source: str, reason: str, off_reason: str | None = None
+) -> FieldRequest:
+    """The control core's command as the bus message (the lockstep rig sends the workflow's commands so too)."""
     if command.is_field_off:
-        return FieldCommand(stop=True, source=source, reason=off_reason or f"{reason}: field off")
-    return FieldCommand(
+        return FieldRequest(source=source, reason=off_reason or f"{reason}: field off")
+    return FieldRequest(
         frequency_hz=command.frequency_hz,
         heading_rad=command.heading_rad,
         amplitude=command.amplitude,
-        stop=False,
         source=source,
         reason=reason,
     )

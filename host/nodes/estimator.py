@@ -20,9 +20,16 @@ class EstimatorNode(Node):
         self.publisher = self.bus.publisher(RobotState)
 
     def step(self) -> None:
-        detection = self.detections.get(timeout_s=HEARTBEAT_PERIOD_S)
-        if detection is None:
-            return
+        self.detections.wait(timeout_s=HEARTBEAT_PERIOD_S)
+        self.process_pending()
+
+    def process_pending(self) -> None:
+        """Every queued detection, in order; never waits."""
+        for detection in self.detections.drain():
+            self.process(detection)
+
+    def process(self, detection: Detection) -> None:
+        """One Detection -> one RobotState at the detection's (the frame's) time."""
         position = (detection.x_um, detection.y_um) if detection.found else None
         state = self.estimator.update(detection.t_ns * 1e-9, position)
         self.publisher.put(

@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import logging
 import os
-import time
 
 import serial
 
 from cellbot import protocol as p
 
-from ..bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
+from ..bus.messages import FieldRequest, FirmwareStatus, SupervisorStatus
 from ..bus.zenoh_bus import Inbox
+from ..control.command import FieldCommand
 from ..link.command_gate import SUPERVISOR_SOURCE, CommandGate
 from ..link.session import Acked, Connected, DriverSession, Nacked, Refused, ReplyLost, Resync, Telemetry
 from .base import Node
@@ -41,12 +41,19 @@ def serial_port_name(rig) -> str:
     return os.environ.get(PORT_ENV) or rig.serial.port
 
 
+def open_serial_port(name: str, baud: int) -> serial.SerialBase:
+    """The driver's port by pyserial URL or device name, non-blocking reads."""
+    return serial.serial_for_url(name, baudrate=baud, timeout=0, write_timeout=0.5)
+
+
 class LinkNode(Node):
     NAME = "link"
 
-    def __init__(self, rig, bus, *, clock=time.monotonic):
+    def __init__(self, rig, bus, *, open_port=open_serial_port):
         super().__init__(rig, bus)
-        self.clock = clock
+        self.open_port = (
+            open_port  # (name, baud) -> a pyserial-like port; the lockstep rig hands in the simulator's
+        )
         self.port_name = serial_port_name(rig)
         if not self.port_name:
             from ..errors import UserError
@@ -74,17 +81,21 @@ class LinkNode(Node):
 
     def setup(self) -> None:
         self._inputs = Inbox(256)
-        self.bus.subscribe(FieldCommand, callback=self._inputs.put)
+        self.bus.subscribe(FieldRequest, callback=self._inputs.put)
         self.bus.subscribe(SupervisorStatus, callback=self._inputs.put)
         self._status_pub = self.bus.publisher(FirmwareStatus)
 
     def step(self) -> None:
+        self._inputs.wait(WAIT_S)
+        self.process_pending()
+
+    def process_pending(self) -> None:
+        """One pass, never waiting: (re)open the port when due, take the bus input, serve the driver
+        (replies, the command the gate allows, HEARTBEAT when due), say why when disconnected."""
         now = self.clock()
         if self.port is None and now - self._open_tried_s >= REOPEN_INTERVAL_S:
             self._open(now)
-        first = self._inputs.get(WAIT_S)
-        now = self.clock()
-        for msg in ([first] if first is not None else []) + self._inputs.drain():
+        for msg in self._inputs.drain():
             self._on_bus(msg, now)
         self._check_supervisor(now)
         if self.port is not None:
@@ -120,10 +131,11 @@ class LinkNode(Node):
                 self.gate.supervisor_clear()
             return
         if msg.source == SUPERVISOR_SOURCE:
-            if msg.stop:
+            if msg.is_field_off:
                 self.gate.supervisor_stop(msg.reason)
             return  # only SupervisorStatus(safe=False) clears a supervisor stop
-        problem = self.gate.offer(msg.stop, msg.frequency_hz, msg.heading_rad, msg.amplitude, now, msg.reason)
+        command = FieldCommand(msg.frequency_hz, msg.heading_rad, msg.amplitude)
+        problem = self.gate.offer(command, now, msg.reason)
         if problem:
             log.warning(
                 "refused command from %s (seq %d): %s; sending STOP", msg.source or "?", msg.seq, problem
@@ -141,9 +153,7 @@ class LinkNode(Node):
     def _open(self, now: float) -> None:
         self._open_tried_s = now
         try:
-            self.port = serial.serial_for_url(
-                self.port_name, baudrate=self.rig.serial.baud, timeout=0, write_timeout=0.5
-            )
+            self.port = self.open_port(self.port_name, self.rig.serial.baud)
         except (serial.SerialException, OSError, ValueError) as exc:
             self.session.detail = f"cannot open {self.port_name}: {exc}"
             return

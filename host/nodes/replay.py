@@ -12,12 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..bus.messages import FieldCommand, SupervisorStatus, VisionPick, VisionSettingsUpdate
+from ..bus.messages import FieldRequest, SupervisorStatus, VisionPick, VisionSettingsUpdate
 from .recorder import read_log
 
 # Topics that change what a live rig does: never replayed onto it unless asked for.
 CONTROL_TOPICS = (
-    FieldCommand.TOPIC.split("/")[0] + "/",
+    FieldRequest.TOPIC.split("/")[0] + "/",
     SupervisorStatus.TOPIC,
     VisionPick.TOPIC,
     VisionSettingsUpdate.TOPIC,

@@ -51,13 +51,21 @@ class VisionNode(Node):
         self._last_frame: Frame | None = None
 
     def step(self) -> None:
+        self.frames.wait(timeout_s=HEARTBEAT_PERIOD_S)
+        self.process_pending()
+
+    def process_pending(self) -> None:
+        """Operator requests, the status when due, and the newest frame if one came; never waits."""
         for request in self.requests.drain():
             self._answer(request)
-        if time.monotonic() >= self._next_status_s:
+        if self.clock() >= self._next_status_s:
             self._publish_status()
-        frame = self.frames.get(timeout_s=HEARTBEAT_PERIOD_S)
-        if frame is None:
-            return
+        frame = self.frames.get(0)
+        if frame is not None:
+            self.process(frame)
+
+    def process(self, frame: Frame) -> None:
+        """One frame -> one Detection, stamped with the frame's time."""
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
         self._last_frame = frame
@@ -135,7 +143,7 @@ class VisionNode(Node):
 
     def _publish_status(self) -> None:
         self.status_publisher.put(dataclasses.replace(self.status, t_ns=0))
-        self._next_status_s = time.monotonic() + STATUS_PERIOD_S
+        self._next_status_s = self.clock() + STATUS_PERIOD_S
 
 
 def updated_settings(current: VisionSettings, update: VisionSettingsUpdate) -> VisionSettings:

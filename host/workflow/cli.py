@@ -225,9 +225,9 @@ def _executor(args, rig, obstacle_circles=()):
     """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node.
     obstacle_circles (keep-out circles) are added to a simulated rig's scenario: solid, drawn, counted."""
     if rig.simulated and not args.live:
-        from ..sim.lockstep import LockstepRig
         from ..sim.scenario import load, load_default, with_obstacle_cells
         from .jobs import LocalExecutor
+        from .lockstep import LockstepRig
 
         name = args.scenario or rig.sim.scenario
         scenario = with_obstacle_cells(

@@ -63,8 +63,8 @@ def run_demo(
     """The workflow on the simulated rig in lockstep: each run on a fresh rig with its own seed."""
     from contextlib import contextmanager
 
-    from ..sim.lockstep import LockstepRig
     from ..sim.scenario import load, load_default
+    from .lockstep import LockstepRig
 
     scenario = load(settings.scenario) if settings.scenario else load_default()
     seed = scenario.seed if settings.seed is None else settings.seed

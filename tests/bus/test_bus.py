@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cellbot.bus import zenoh_bus
-from cellbot.bus.messages import BusMessageError, Detection, FieldCommand, FirmwareStatus, Frame
+from cellbot.bus.messages import BusMessageError, Detection, FieldRequest, FirmwareStatus, Frame
 from cellbot.bus.zenoh_bus import Bus, BusConfig, SharedMemoryPool
 
 
@@ -49,24 +49,24 @@ def test_bad_payloads_raise_bus_message_error(payload):
 
 def test_publish_subscribe_between_sessions(config):
     with Bus(config, "router", as_router=True) as router, Bus(config, "b") as b:
-        inbox = b.subscribe(FieldCommand)
-        pub = router.publisher(FieldCommand)
+        inbox = b.subscribe(FieldRequest)
+        pub = router.publisher(FieldRequest)
         deadline = time.monotonic() + 10
         got = None
         while got is None and time.monotonic() < deadline:
-            pub.put(FieldCommand(frequency_hz=2.0, heading_rad=0.1, amplitude=0.5, stop=False, source="t"))
+            pub.put(FieldRequest(frequency_hz=2.0, heading_rad=0.1, amplitude=0.5, source="t"))
             got = inbox.get(timeout_s=0.1)
         assert got is not None and got.frequency_hz == 2.0 and got.seq >= 1 and got.t_ns > 0
 
 
 def test_two_nodes_hear_each_other_through_the_router(config):
     with Bus(config, "router", as_router=True), Bus(config, "a") as a, Bus(config, "b") as b:
-        inbox = b.subscribe(FieldCommand)
-        pub = a.publisher(FieldCommand)
+        inbox = b.subscribe(FieldRequest)
+        pub = a.publisher(FieldRequest)
         deadline = time.monotonic() + 10
         got = None
         while got is None and time.monotonic() < deadline:
-            pub.put(FieldCommand(frequency_hz=1.0, stop=False))
+            pub.put(FieldRequest(frequency_hz=1.0))
             got = inbox.get(timeout_s=0.1)
         assert got is not None and got.frequency_hz == 1.0
 

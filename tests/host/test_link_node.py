@@ -12,7 +12,7 @@ import time
 import pytest
 
 from cellbot import protocol as p
-from cellbot.bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
+from cellbot.bus.messages import FieldRequest, FirmwareStatus, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import load_rig
@@ -114,7 +114,7 @@ def stack(tmp_path, rig_and_bus):
     statuses = bus.subscribe(FirmwareStatus, newest_only=True)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
-    commands = bus.publisher(FieldCommand)
+    commands = bus.publisher(FieldRequest)
     supervisor = bus.publisher(SupervisorStatus)
     try:
         wait_for(lambda: node.session.connected, what="the handshake")
@@ -127,9 +127,7 @@ def stack(tmp_path, rig_and_bus):
 
 def roll(commands, f=2.0, heading=0.3, amplitude=0.8, **extra):
     commands.put(
-        FieldCommand(
-            frequency_hz=f, heading_rad=heading, amplitude=amplitude, stop=False, source="controller", **extra
-        )
+        FieldRequest(frequency_hz=f, heading_rad=heading, amplitude=amplitude, source="controller", **extra)
     )
 
 
@@ -176,7 +174,7 @@ def test_a_supervisor_stop_holds_until_the_supervisor_clears_it(stack):
     board, node, commands, supervisor, _ = stack
     roll(commands)
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
-    commands.put(FieldCommand(stop=True, source="supervisor", reason="vision lost"))
+    commands.put(FieldRequest(source="supervisor", reason="vision lost"))
     wait_for(lambda: board.driver.state == p.State.IDLE, what="the supervisor stop")
     keep_rolling(commands, board, 0.5)
     assert board.driver.state == p.State.IDLE and "vision lost" in node.gate.decide(time.monotonic()).reason

@@ -6,6 +6,7 @@ from dataclasses import replace
 import pytest
 
 from cellbot import protocol as p
+from cellbot.control.command import FieldCommand
 from cellbot.link.command_gate import CommandGate
 from cellbot.link.session import (
     Acked,
@@ -168,7 +169,7 @@ def test_garbage_on_the_line_is_counted_not_fatal():
 
 
 def offer(gate, now_s, f=2.0, heading=0.5, amplitude=1.0, stop=False):
-    return gate.offer(stop, f, heading, amplitude, now_s)
+    return gate.offer(FieldCommand(f, heading, 0.0 if stop else amplitude), now_s)
 
 
 def test_gate_passes_a_fresh_command_and_stops_a_stale_one():

@@ -6,7 +6,7 @@ import socket
 
 import numpy as np
 
-from cellbot.bus.messages import FieldCommand, FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
+from cellbot.bus.messages import FieldRequest, FirmwareStatus, JobStatus, NodeHeartbeat, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
 from cellbot.learning.model import CellbotModel
@@ -176,11 +176,11 @@ def test_controller_without_a_model_idles_with_the_field_off_and_says_what_to_do
         rig = _controller_rig(tmp_path, control)
         with Bus(rig.bus, "controller", as_router=True) as bus:
             node = ControllerNode(rig, bus)
-            inbox = bus.subscribe(FieldCommand)
+            inbox = bus.subscribe(FieldRequest)
             node.setup()
             node.step()
             command = inbox.get(timeout_s=5.0)
-            assert command is not None and command.stop
+            assert command is not None and command.is_field_off
             assert command.reason == f"controller idle: {NO_MODEL}" and NO_MODEL in node.detail
             assert NO_MODEL == "no model yet: run collect circular, then learn fit"
 

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from cellbot import protocol as p
-from cellbot.bus.messages import FieldCommand, ModelUpdate, SupervisorStatus
+from cellbot.bus.messages import FieldRequest, ModelUpdate, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus, BusCredentialsError, BusUnavailable, zenoh_config
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import RIGS_DIR, load_rig
@@ -56,7 +56,7 @@ def guarded(tmp_path):
 
 
 def rolling(source="controller"):
-    return FieldCommand(frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, stop=False, source=source)
+    return FieldRequest(frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, source=source)
 
 
 def publish_for(publisher, msg_factory, seconds):
@@ -68,9 +68,9 @@ def publish_for(publisher, msg_factory, seconds):
 
 def test_only_the_controller_and_supervisor_identities_steer_the_coils(guarded):
     rig, board, node, router, open_client = guarded
-    controller = open_client("controller").publisher(FieldCommand)
+    controller = open_client("controller").publisher(FieldRequest)
     intruder = open_client("vision").publisher(
-        FieldCommand
+        FieldRequest
     )  # a real node's identity, but not allowed to steer
     time.sleep(0.3)  # routes established
     spam = threading.Thread(target=publish_for, args=(intruder, lambda: rolling("controller"), 1.0))
@@ -81,16 +81,16 @@ def test_only_the_controller_and_supervisor_identities_steer_the_coils(guarded):
     spam.join()
     controller.put(rolling())
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the controller's command on the coils")
-    router.publisher(FieldCommand).put(FieldCommand(stop=True, source="supervisor", reason="test stop"))
+    router.publisher(FieldRequest).put(FieldRequest(source="supervisor", reason="test stop"))
     wait_for(lambda: board.driver.state == p.State.IDLE, what="the supervisor's stop")
 
 
 def test_a_forged_supervisor_release_is_dropped(guarded):
     rig, board, node, router, open_client = guarded
-    router.publisher(FieldCommand).put(FieldCommand(stop=True, source="supervisor", reason="vision lost"))
+    router.publisher(FieldRequest).put(FieldRequest(source="supervisor", reason="vision lost"))
     wait_for(lambda: node.gate.held, what="the supervisor hold")
     forger = open_client("vision").publisher(SupervisorStatus)
-    controller = open_client("controller").publisher(FieldCommand)
+    controller = open_client("controller").publisher(FieldRequest)
     time.sleep(0.3)
     stop = threading.Event()
     threading.Thread(

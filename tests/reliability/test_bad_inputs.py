@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cellbot.bus.messages import FieldCommand, JobStatus, ReferencePoint, RobotState
+from cellbot.bus.messages import FieldRequest, JobStatus, ReferencePoint, RobotState
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.cli import main
 from cellbot.learning import CellbotModel, Dataset
@@ -276,7 +276,7 @@ def test_a_live_controller_holds_the_field_off_for_a_reference_outside_the_works
     with Bus(rig.bus, "controller", as_router=True) as bus, Bus(rig.bus, "dashboard") as client:
         node = ControllerNode(rig, bus)
         node.setup()
-        commands = bus.subscribe(FieldCommand)
+        commands = bus.subscribe(FieldRequest)
         states, references = client.publisher(RobotState), client.publisher(ReferencePoint)
         seen = []
         for _ in range(100):
@@ -286,10 +286,10 @@ def test_a_live_controller_holds_the_field_off_for_a_reference_outside_the_works
             references.put(ReferencePoint(x_um=1e9, y_um=0.0))
             node.step()
             command = commands.get(timeout_s=5.0)
-            seen.append((command.stop, command.reason) if command else None)
+            seen.append((command.is_field_off, command.reason) if command else None)
             if command and command.reason.startswith("reference refused"):
                 break
-        assert command.stop and "outside the workspace" in command.reason, seen
+        assert command.is_field_off and "outside the workspace" in command.reason, seen
         assert all(stop for stop, _ in filter(None, seen)), seen  # never a field-on command
 
 
@@ -305,7 +305,7 @@ def test_a_live_controller_stops_a_runaway_job_and_says_why(tmp_path):
         node.setup()
         jobs, commands = (
             client.subscribe(JobStatus, depth=1024),
-            bus.subscribe(FieldCommand, newest_only=True),
+            bus.subscribe(FieldRequest, newest_only=True),
         )
         states = client.publisher(RobotState)
         assert JobReply.decode(client.request(JOB_SERVICE, spec.to_json().encode(), timeout_s=10.0)).accepted
@@ -327,5 +327,5 @@ def test_a_live_controller_stops_a_runaway_job_and_says_why(tmp_path):
         and "runaway" in ended.error
         and "handedness" in ended.error
     )
-    assert commands.get(timeout_s=5.0).stop  # field off
+    assert commands.get(timeout_s=5.0).is_field_off  # field off
     assert RunLog.load(tmp_path / "t.npz").metadata["stopped"] == ended.error

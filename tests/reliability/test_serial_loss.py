@@ -11,7 +11,7 @@ import time
 import pytest
 
 from cellbot import protocol as p
-from cellbot.bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
+from cellbot.bus.messages import FieldRequest, FirmwareStatus, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import load_rig
@@ -62,15 +62,13 @@ def rig_parts(tmp_path):
         bus.subscribe(SupervisorStatus, callback=lambda m: verdicts.append((time.monotonic(), m)))
         links = []
         bus.subscribe(FirmwareStatus, callback=lambda m: links.append((time.monotonic(), m.link)))
-        commands = bus.publisher(FieldCommand)
+        commands = bus.publisher(FieldRequest)
         stop = threading.Event()
 
         def controller():  # 10 Hz, like the controller node
             while not stop.is_set():
                 commands.put(
-                    FieldCommand(
-                        frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, stop=False, source="controller"
-                    )
+                    FieldRequest(frequency_hz=2.0, heading_rad=0.3, amplitude=0.8, source="controller")
                 )
                 time.sleep(0.1)
 

@@ -14,9 +14,9 @@ from cellbot.cli import main
 from cellbot.learning import Dataset
 from cellbot.learning.model import CellbotModel
 from cellbot.rig import load_rig
-from cellbot.sim.lockstep import LockstepRig
 from cellbot.sim.scenario import load_default
 from cellbot.workflow.jobs import LocalExecutor
+from cellbot.workflow.lockstep import LockstepRig
 from cellbot.workflow.runlog import RunLog
 from cellbot.workflow.steps import collect_circular, metrics_of
 

@@ -8,11 +8,11 @@ import pytest
 
 from cellbot.learning.model import CellbotModel
 from cellbot.rig import load_rig
-from cellbot.sim.lockstep import LockstepRig
 from cellbot.sim.scenario import load_default
 from cellbot.workflow import steps
 from cellbot.workflow.experiment import online_model_path
 from cellbot.workflow.jobs import LocalExecutor
+from cellbot.workflow.lockstep import LockstepRig
 
 pytestmark = pytest.mark.slow
 

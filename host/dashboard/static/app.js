@@ -82,9 +82,10 @@ function render() {
     ? `STOP confirmed by the firmware (state ${stop.state}) after ${stop.latency_ms} ms`
     : "STOP sent: waiting for the firmware's STATUS…";
   const c = s.command;
+  const off = c && c.amplitude === 0;  // field off is amplitude 0 (FieldRequest)
   rows($("command"), c ? [["from", `${c.source} ${c.reason ? "(" + c.reason + ")" : ""}`],
-    ["f", c.stop ? "field off" : `${fmt(c.frequency_hz)} Hz`], ["heading", c.stop ? "–" : `${fmt(c.heading_rad)} rad`],
-    ["amplitude", c.stop ? "–" : fmt(c.amplitude)]] : [["", "no command yet"]]);
+    ["f", off ? "field off" : `${fmt(c.frequency_hz)} Hz`], ["heading", off ? "–" : `${fmt(c.heading_rad)} rad`],
+    ["amplitude", off ? "–" : fmt(c.amplitude)]] : [["", "no command yet"]]);
   const d = s.disturbance;
   $("disturbance").textContent = !d ? "" : d.mean
     ? `${d.gp ? "GP" : "linear model"} disturbance at this command: x ${fmt(d.mean[0])} ± ${fmt(d.std[0])}, ` +
