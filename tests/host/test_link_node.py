@@ -14,10 +14,13 @@ import pytest
 from cellbot import protocol as p
 from cellbot.bus.messages import FieldRequest, FirmwareStatus, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
+from cellbot.control.command import FieldCommand
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import load_rig
 from cellbot.sim.emulator import FirmwareEmulator
 from cellbot.sim.pty_port import PtyPort
+from cellbot.sim.scenario import load_default
+from cellbot.workflow.lockstep import LockstepRig
 
 
 def free_port() -> int:
@@ -168,6 +171,29 @@ def test_a_bad_command_is_refused_and_stops_the_field(stack, bad):
         lambda: (s := statuses.get(0.1)) is not None and s.counters["link"]["refused_commands"] == 1,
         what="the refusal counted in FirmwareStatus",
     )
+
+
+@pytest.mark.parametrize("bad", [{"f": math.nan}, {"amplitude": 1.5}, {"f": 50.0}])
+def test_the_lockstep_rig_refuses_a_bad_command_as_the_live_link_does(stack, bad):
+    """The lockstep rig's commands go through the same LinkNode and CommandGate: the same decision."""
+    board, node, commands, _, _ = stack
+    roll(commands)
+    wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
+    roll(commands, **bad)
+    wait_for(lambda: board.driver.state == p.State.IDLE, timeout_s=5, what="STOP instead of the bad command")
+    wait_for(lambda: node.detail.startswith("refused command"), what="the link's reason")
+    values = {"f": 2.0, "heading": 0.3, "amplitude": 0.8, **bad}
+    with LockstepRig(load_rig(), load_default(), seed=1) as rig:
+        for _ in range(3):  # the driver's STATUS comes at its own rate
+            rig.apply(FieldCommand(2.0, 0.3, 0.8))
+            rig.tick()
+        assert rig.driver_state == "ACTIVE" and rig.sim.backend.state == p.State.ACTIVE
+        for _ in range(3):
+            rig.apply(FieldCommand(values["f"], values["heading"], values["amplitude"]))
+            rig.tick()
+            assert rig.link.detail == node.detail and rig.sim.backend.state == p.State.IDLE
+        assert rig.link.gate.refused == 3 and rig.sim.backend.rejected == 0  # refused at the link, never sent
+        assert rig.driver_state == "IDLE"
 
 
 def test_a_supervisor_stop_holds_until_the_supervisor_clears_it(stack):

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cellbot.bus.local_bus import LocalBus
 from cellbot.bus.messages import Detection, Frame, RobotState, VisionPick, VisionSettingsUpdate, VisionStatus
 from cellbot.bus.zenoh_bus import Bus, BusConfig
 from cellbot.nodes.camera import CameraNode
@@ -115,6 +116,54 @@ def test_frames_in_detections_and_states_out(rig):
     velocity_um_s = UM_PER_PX * velocity_px_s * [1, -1]
     for _, _, state in got[6:]:
         assert (state.vx_um_s, state.vy_um_s) == pytest.approx(tuple(velocity_um_s), abs=1.0)
+
+
+def fields_but_seq(msg) -> dict:
+    """A message's fields but its sequence number (the live test resends frames its nodes missed)."""
+    return {k: v for k, v in dataclasses.asdict(msg).items() if k != "seq"}
+
+
+def test_the_in_process_bus_drives_the_same_node_steps_to_the_same_messages(rig):
+    """What the lockstep rig relies on: frames in -> the very Detections and RobotStates the live nodes publish."""
+    frames = [
+        (1_000_000_000 + i * 100_000_000, microscope_frame(SHAPE, (200.0 + 4 * i, 300.0 - 2.5 * i), seed=9))
+        for i in range(10)
+    ]
+    live = []
+    with (
+        Bus(rig.bus, "router", as_router=True) as router,
+        RunningNodes(rig, VisionNode),
+        RunningNodes(rig, EstimatorNode, shared=router),
+    ):
+        detections, states = router.subscribe(Detection), router.subscribe(RobotState)
+        publisher = router.publisher(Frame)
+        give_up = time.monotonic() + GIVE_UP_S
+        for t_ns, pixels in frames:
+            state = None
+            while state is None:
+                assert time.monotonic() < give_up, "the vision and estimator nodes did not answer"
+                publisher.put(Frame(t_ns, 0, pixels))
+                detection = wait_for(detections, lambda d, t_ns=t_ns: d.t_ns == t_ns)
+                state = detection and wait_for(states, lambda s, t_ns=t_ns: s.t_ns == t_ns)
+            live.append((detection, state))
+
+    bus = LocalBus(rig.bus, clock_ns=lambda: 0)
+    vision, estimator = VisionNode(rig, bus), EstimatorNode(rig, bus)
+    for node in (vision, estimator):
+        node.setup()
+    local_detections, local_states = bus.subscribe(Detection), bus.subscribe(RobotState)
+    local_frames = bus.publisher(Frame)
+    stepped = []
+    for t_ns, pixels in frames:
+        local_frames.put(Frame(t_ns, 0, pixels))
+        vision.process_pending()
+        estimator.process_pending()
+        stepped.append((local_detections.get(0), local_states.get(0)))
+    assert len(stepped) == len(live) == len(frames)
+    for (live_detection, live_state), (detection, state) in zip(live, stepped, strict=True):
+        np.testing.assert_equal(fields_but_seq(detection), fields_but_seq(live_detection))  # NaN == NaN here
+        np.testing.assert_equal(fields_but_seq(state), fields_but_seq(live_state))
+    assert stepped[-1][1].valid
 
 
 def test_a_frame_without_the_robot_gives_a_lost_detection_and_an_invalid_state(rig):
