@@ -312,6 +312,17 @@ SUITE: tuple[Benchmark, ...] = (
         ),
     ),
     Benchmark(
+        "lockstep_rig",
+        "Lockstep rig as demo and campaign run it (node code on the in-process bus, Python firmware, "
+        "ROI frames), times faster than real time",
+        "cellbot.workflow.benchmarks:bench_lockstep_rig",
+        (
+            Figure("times faster than real time", "roi_frames/times_real_time", ">= 200x (campaign)"),
+            Figure("control period median", "roi_frames/period_median_us"),
+            Figure("control period p99", "roi_frames/period_p99_us"),
+        ),
+    ),
+    Benchmark(
         "rig_lockstep",
         "Simulated rig (Python firmware emulator + physics) at a 10 Hz control rate, no frames",
         "cellbot.sim.emulator_benchmarks:bench_rig_lockstep",

@@ -1,8 +1,10 @@
-"""Benchmark of the controller as the workflow ships it (collected by `cellbot bench`): the rig file's mode
-with a model learned from real data, so the figure is what the default costs at the rig."""
+"""Benchmarks of the workflow as it ships (collected by `cellbot bench`): the controller in the rig file's mode
+with a model learned from real data, so the figure is what the default costs at the rig; and the lockstep rig
+that `cellbot demo` and `cellbot campaign` run on, through the node code."""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -10,6 +12,7 @@ import numpy as np
 
 from cellbot import protocol
 
+from ..control.command import FieldCommand
 from ..control.config import MpcConfig
 from ..control.controller import MpcController
 from ..control.references import lemniscate
@@ -54,3 +57,31 @@ def bench_shipped_controller_step(quick: bool) -> dict:
         out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
     )
     return out
+
+
+def bench_lockstep_rig(quick: bool) -> dict:
+    """The lockstep rig as demo and campaign run it (vision, estimator and link node code on the in-process
+    bus, Python firmware emulator, physics, ROI frames) under a circular sweep: simulated s per wall s."""
+    from .lockstep import LockstepRig
+
+    rig = load_rig()
+    periods = round((20.0 if quick else 120.0) / rig.control.dt_s)
+    with LockstepRig(rig, seed=1) as session:  # the default scenario
+        times = []
+        start_s, started = session.time_s, time.perf_counter()
+        for k in range(periods):
+            tick = time.perf_counter()
+            session.apply(FieldCommand(3.0, math.remainder(2 * math.pi * k / 160, 2 * math.pi), 0.8))
+            session.tick()
+            times.append(time.perf_counter() - tick)
+        wall_s, simulated_s = time.perf_counter() - started, session.time_s - start_s
+    times_us = 1e6 * np.array(times)
+    return {
+        "simulated_s": simulated_s,
+        "dt_s": rig.control.dt_s,
+        "roi_frames": {
+            "times_real_time": simulated_s / wall_s,
+            "period_median_us": float(np.median(times_us)),
+            "period_p99_us": float(np.percentile(times_us, 99)),
+        },
+    }

@@ -32,6 +32,7 @@ from ..nodes.estimator import EstimatorNode
 from ..nodes.link import LinkNode
 from ..nodes.vision import VisionNode
 from ..sim.rig import SimulatedRig
+from ..sim.scenario import load_default
 from ..vision.tracking_window import Region, TrackingWindow
 from .bus_session import observation_from_state
 from .session import Observation
@@ -75,7 +76,10 @@ class SimulatedPort:
 class LockstepRig:
     """A simulated rig driven one control period at a time through the node code (the workflow's RigSession)."""
 
-    def __init__(self, rig_config, scenario, *, firmware: str = "python", seed: int | None = None):
+    def __init__(self, rig_config, scenario=None, *, firmware: str = "python", seed: int | None = None):
+        """`scenario`: a cellbot.sim.scenario.Scenario, None for the default one."""
+        if scenario is None:
+            scenario = load_default()
         self.config = rig_config
         self.dt_s = rig_config.control.dt_s
         self.sim = SimulatedRig.from_scenario(scenario, firmware=firmware, seed=seed)
