@@ -49,12 +49,14 @@ class JobInterrupted(KeyboardInterrupt):
 
 
 def observation_from_state(
-    state: RobotState | None, now_ns: int, driver_state: str = "UNKNOWN"
+    state: RobotState | None, now_ns: int, driver_state: str = "UNKNOWN", *, new: bool = True
 ) -> Observation:
-    """The newest state as an Observation; stale or invalid counts as not found."""
+    """The newest state as an Observation; stale or invalid counts as not found, and so does a state
+    that is not `new` (none came for this period: the camera dropped the frame), so that a repeated
+    position never passes for a measurement of now."""
     if state is None:
         return Observation(now_ns * 1e-9, NAN2, NAN2, False, False, NAN2, driver_state)
-    fresh = (now_ns - state.t_ns) * 1e-9 <= STATE_MAX_AGE_S
+    fresh = new and (now_ns - state.t_ns) * 1e-9 <= STATE_MAX_AGE_S
     found = bool(state.valid and fresh and math.isfinite(state.x_um))
     return Observation(
         now_ns * 1e-9,

@@ -11,8 +11,10 @@ simulator's, so a run is deterministic and goes as fast as the CPU allows:
 The simulator plays the camera, as in `cellbot sim`: it renders only the window it
 sends (cellbot.vision.tracking_window steered by vision's Detections, as a camera
 ROI), of the rig's [camera] track_window_px, or of vision's roi_px when the rig
-sends whole frames; whole frames while vision has lost the cellbot, no overview
-frames (nobody watches). A period costs a few milliseconds, mostly physics and
+sends whole frames. The window stays where vision last found the cellbot while
+vision still searches there (fewer than [vision] reacquire_after_frames misses);
+whole frames when vision searches the whole field; no overview frames (nobody
+watches). A period costs a few milliseconds, mostly physics and
 vision. The workflow's commands go out as the controller node's own
 FieldRequest (cellbot.nodes.controller.field_request), and its observations are
 the controller node's (cellbot.workflow.bus_session.observation_from_state) with
@@ -22,6 +24,7 @@ the simulator's ground truth added.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 
 from ..bus.local_bus import LocalBus
@@ -104,20 +107,20 @@ class LockstepRig:
         for node in (self.link, self.vision, self.estimator):
             node.setup()
         self.driver_state = "UNKNOWN"
+        self._seen_px: tuple[float, float] | None = None  # where vision last found the cellbot (sensor px)
         self._state: RobotState | None = None
         self._next_frame_s = 0.0
         self._handshake()
         self._take_frames(self.sim.time_s)
+        self._observe()
 
     @property
     def time_s(self) -> float:
         return self.sim.time_s
 
     def observe(self) -> Observation:
-        """What the controller node would step on now (the newest state), with the simulator's truth."""
-        self._state = self.states.get(0) or self._state
-        obs = observation_from_state(self._state, self.bus.clock_ns(), self.driver_state)
-        return dataclasses.replace(obs, true_position_um=self.sim.position_um.astype(float))
+        """The newest observation (at the start of the coming period)."""
+        return self._last
 
     def apply(self, command: FieldCommand) -> None:
         """The command for the coming period, as the controller node publishes it; the link sends it."""
@@ -132,7 +135,7 @@ class LockstepRig:
             self.sim.step(step_end - self.time_s)
             self._serve_link()
             self._take_frames(step_end)
-        return self.observe()
+        return self._observe()
 
     def close(self) -> None:
         try:
@@ -161,6 +164,15 @@ class LockstepRig:
             self.sim.step(REPLY_STEP_S)
             self._serve_link()
 
+    def _observe(self) -> Observation:
+        """What the controller node steps on now (the newest state; found only if it came since the last
+        observation), with the simulator's truth."""
+        new = self.states.get(0)
+        self._state = new or self._state
+        obs = observation_from_state(self._state, self.bus.clock_ns(), self.driver_state, new=new is not None)
+        self._last = dataclasses.replace(obs, true_position_um=self.sim.position_um.astype(float))
+        return self._last
+
     def _serve_link(self) -> None:
         self.link.process_pending()
         status = self.firmware.get(0)
@@ -176,7 +188,10 @@ class LockstepRig:
         """Render the window the camera sends now and run it through vision and the estimator."""
         detection = self.detections.get(0)
         if detection is not None:
-            self.window.observe(detection.found, detection.x_px, detection.y_px)
+            if detection.found:
+                self._seen_px = (detection.x_px, detection.y_px)
+            near = detection.found or detection.lost_frames < self.config.vision.reacquire_after_frames
+            self.window.observe(near and self._seen_px is not None, *(self._seen_px or (math.nan, math.nan)))
         r = self.window.next_region(self.sensor)
         pixels = self.sim.frame(None if r == self.sensor else (r.x, r.y, r.width, r.height))
         if pixels is None:  # the camera dropped it: nothing on the bus, as at the rig
