@@ -9,8 +9,10 @@ so the lockstep rig (cellbot.workflow.lockstep) drives the very same code one
 step at a time over an in-process bus. `run_node` runs one until SIGTERM, SIGHUP
 or SIGINT, always closing the session so the interpreter can exit.
 
-Time: every timestamp, timeout, heartbeat and period of a node comes from
-`clock()`, its bus's clock (monotonic time live; the simulated clock in lockstep).
+Time: every time a node reads (stamps, ages, staleness, heartbeats, periods) comes
+from `clock()`, its bus's clock: monotonic time live, the simulator's in lockstep.
+Only the waits for input in `step()` are wall-clock time, and lockstep never
+calls `step()`.
 
 A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
 Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),

@@ -51,9 +51,8 @@ class LinkNode(Node):
 
     def __init__(self, rig, bus, *, open_port=open_serial_port):
         super().__init__(rig, bus)
-        self.open_port = (
-            open_port  # (name, baud) -> a pyserial-like port; the lockstep rig hands in the simulator's
-        )
+        # (name, baud) -> a pyserial-like port; the lockstep rig hands in the simulator's UART
+        self.open_port = open_port
         self.port_name = serial_port_name(rig)
         if not self.port_name:
             from ..errors import UserError
