@@ -58,7 +58,7 @@ def model_path(tmp_path_factory):
     """A model from a short circular training in lockstep."""
     out = tmp_path_factory.mktemp("online")
     rig = load_rig()
-    with LockstepRig(rig, load_default(), seed=3) as session:
+    with LockstepRig(rig, load_default(), seed=11) as session:
         _, data = steps.collect_circular(
             LocalExecutor(session, rig), out / "circular.npz", sweeps=1, steps_per_sweep=48
         )
@@ -69,7 +69,7 @@ def model_path(tmp_path_factory):
 def test_an_online_run_refuses_the_corrupted_frames_and_leaves_a_better_model(model_path, tmp_path):
     rig = load_rig()
     path = steps.PathSpec("circle", size_um=30.0, speed_um_s=10.0, laps=2)
-    with LockstepRig(rig, load_default(), seed=4) as session:
+    with LockstepRig(rig, load_default(), seed=12) as session:
         log, _ = steps.track(
             LocalExecutor(CorruptedCamera(session), rig),
             model_path,
