@@ -27,6 +27,8 @@ import dataclasses
 import math
 import sys
 
+import numpy as np
+
 from ..bus.local_bus import LocalBus
 from ..bus.messages import Detection, FieldRequest, FirmwareStatus, Frame, RobotState
 from ..control.command import FieldCommand
@@ -110,7 +112,11 @@ class LockstepRig:
         self._seen_px: tuple[float, float] | None = None  # where vision last found the cellbot (sensor px)
         self._state: RobotState | None = None
         self._next_frame_s = 0.0
-        self._handshake()
+        try:
+            self._handshake()
+        except BaseException:
+            self.sim.close()  # the avr back end runs a harness process
+            raise
         self._take_frames(self.sim.time_s)
         self._observe()
 
@@ -170,7 +176,7 @@ class LockstepRig:
         new = self.states.get(0)
         self._state = new or self._state
         obs = observation_from_state(self._state, self.bus.clock_ns(), self.driver_state, new=new is not None)
-        self._last = dataclasses.replace(obs, true_position_um=self.sim.position_um.astype(float))
+        self._last = dataclasses.replace(obs, true_position_um=np.array(self.sim.position_um, dtype=float))
         return self._last
 
     def _serve_link(self) -> None:
