@@ -44,7 +44,7 @@ from mcap.reader import NonSeekingReader
 from mcap.writer import Writer
 
 from ..bus.messages import ALL_TYPES, BusMessageError, Frame, NodeHeartbeat
-from ..bus.zenoh_bus import Inbox
+from ..bus.zenoh_bus import Bus, Inbox
 from ..errors import DataError
 from .base import Node
 
@@ -322,7 +322,8 @@ class RecorderNode(Node):
                     "writable folder"
                 )
         if self.log is not None:
-            self.bus.subscribe_raw(self.bus.key("**"), self._on_sample)
+            bus = cast(Bus, self.bus)  # the recorder runs on the live bus only (raw samples)
+            bus.subscribe_raw(bus.key("**"), self._on_sample)
             self.detail = str(self.path)
         self._flushed_s = time.monotonic()
 

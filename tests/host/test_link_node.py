@@ -12,12 +12,15 @@ import time
 import pytest
 
 from cellbot import protocol as p
-from cellbot.bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
+from cellbot.bus.messages import FieldRequest, FirmwareStatus, SupervisorStatus
 from cellbot.bus.zenoh_bus import Bus
+from cellbot.control.command import FieldCommand
 from cellbot.nodes.link import LinkNode
 from cellbot.rig import load_rig
 from cellbot.sim.emulator import FirmwareEmulator
 from cellbot.sim.pty_port import PtyPort
+from cellbot.sim.scenario import load_default
+from cellbot.workflow.lockstep import LockstepRig
 
 
 def free_port() -> int:
@@ -114,7 +117,7 @@ def stack(tmp_path, rig_and_bus):
     statuses = bus.subscribe(FirmwareStatus, newest_only=True)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
-    commands = bus.publisher(FieldCommand)
+    commands = bus.publisher(FieldRequest)
     supervisor = bus.publisher(SupervisorStatus)
     try:
         wait_for(lambda: node.session.connected, what="the handshake")
@@ -127,9 +130,7 @@ def stack(tmp_path, rig_and_bus):
 
 def roll(commands, f=2.0, heading=0.3, amplitude=0.8, **extra):
     commands.put(
-        FieldCommand(
-            frequency_hz=f, heading_rad=heading, amplitude=amplitude, stop=False, source="controller", **extra
-        )
+        FieldRequest(frequency_hz=f, heading_rad=heading, amplitude=amplitude, source="controller", **extra)
     )
 
 
@@ -172,11 +173,34 @@ def test_a_bad_command_is_refused_and_stops_the_field(stack, bad):
     )
 
 
+@pytest.mark.parametrize("bad", [{"f": math.nan}, {"amplitude": 1.5}, {"f": 50.0}])
+def test_the_lockstep_rig_refuses_a_bad_command_as_the_live_link_does(stack, bad):
+    """The lockstep rig's commands go through the same LinkNode and CommandGate: the same decision."""
+    board, node, commands, _, _ = stack
+    roll(commands)
+    wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
+    roll(commands, **bad)
+    wait_for(lambda: board.driver.state == p.State.IDLE, timeout_s=5, what="STOP instead of the bad command")
+    wait_for(lambda: node.detail.startswith("refused command"), what="the link's reason")
+    values = {"f": 2.0, "heading": 0.3, "amplitude": 0.8, **bad}
+    with LockstepRig(load_rig(), load_default(), seed=1) as rig:
+        for _ in range(3):  # the driver's STATUS comes at its own rate
+            rig.apply(FieldCommand(2.0, 0.3, 0.8))
+            rig.tick()
+        assert rig.driver_state == "ACTIVE" and rig.sim.backend.state == p.State.ACTIVE
+        for _ in range(3):
+            rig.apply(FieldCommand(values["f"], values["heading"], values["amplitude"]))
+            rig.tick()
+            assert rig.link.detail == node.detail and rig.sim.backend.state == p.State.IDLE
+        assert rig.link.gate.refused == 3 and rig.sim.backend.rejected == 0  # refused at the link, never sent
+        assert rig.driver_state == "IDLE"
+
+
 def test_a_supervisor_stop_holds_until_the_supervisor_clears_it(stack):
     board, node, commands, supervisor, _ = stack
     roll(commands)
     wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field on")
-    commands.put(FieldCommand(stop=True, source="supervisor", reason="vision lost"))
+    commands.put(FieldRequest(source="supervisor", reason="vision lost"))
     wait_for(lambda: board.driver.state == p.State.IDLE, what="the supervisor stop")
     keep_rolling(commands, board, 0.5)
     assert board.driver.state == p.State.IDLE and "vision lost" in node.gate.decide(time.monotonic()).reason
