@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .settings import EstimatorSettings
+from .settings_file import default_of, validate
+
 
 def endpoint_derivative(t_s: np.ndarray, values: np.ndarray, polyorder: int) -> np.ndarray:
     """d/dt at t_s[-1] of the least-squares polynomial through (t_s, values); values (n,) or (n, d)."""
@@ -46,13 +49,14 @@ class StateEstimator:
     counted in `out_of_order`.
     """
 
-    def __init__(self, *, window: int = 7, polyorder: int = 2, max_gap_s: float = 1.0):
-        if polyorder < 1 or window < polyorder + 2:
-            raise ValueError(
-                f"window {window}, polyorder {polyorder}: need polyorder >= 1, window >= polyorder + 2"
-            )
-        if not max_gap_s > 0:
-            raise ValueError(f"max_gap_s is {max_gap_s}; give a positive number of seconds")
+    def __init__(
+        self,
+        *,
+        window: int = default_of(EstimatorSettings, "window"),
+        polyorder: int = default_of(EstimatorSettings, "polyorder"),
+        max_gap_s: float = default_of(EstimatorSettings, "max_gap_s"),
+    ):
+        validate(EstimatorSettings(window, polyorder, max_gap_s))  # the rig file's rules
         self.window = window
         self.polyorder = polyorder
         self.max_gap_s = max_gap_s
@@ -62,7 +66,7 @@ class StateEstimator:
 
     @classmethod
     def from_settings(cls, estimator) -> StateEstimator:
-        """From the rig file's [estimator] section (cellbot.rig.EstimatorSettings)."""
+        """From the rig file's [estimator] section (cellbot.settings.EstimatorSettings)."""
         return cls(window=estimator.window, polyorder=estimator.polyorder, max_gap_s=estimator.max_gap_s)
 
     def reset(self) -> None:

@@ -6,7 +6,10 @@ bounds)`: the one place a setting's default, documentation and range live.
 `from_table` builds one from a TOML table, refusing unknown keys, wrong types,
 non-finite numbers and values outside the bounds, so a typo in a rig file is an
 error, not a silently ignored setting. `option` checks a command-line number
-with the same rules.
+with the same rules. A core's own configuration takes a setting it shares with
+the rig file from that one definition: `same_as` (a dataclass field with its
+default, doc and bounds), `default_of` (a keyword default) and `check_as` (its
+bounds), never a copy.
 """
 
 from __future__ import annotations
@@ -29,9 +32,53 @@ def setting(default, doc: str, *, minimum=None, maximum=None, above=None, choice
     return dataclasses.field(default=default, metadata=meta)
 
 
+BOUNDS = ("minimum", "maximum", "above", "choices")
+
+
+def _field(section: type, name: str) -> dataclasses.Field:
+    for f in dataclasses.fields(section):
+        if f.name == name:
+            return f
+    raise KeyError(f"{section.__name__} defines no setting {name!r}")
+
+
+def same_as(section: type, name: str, **metadata):
+    """The field `name` of settings dataclass `section` (default, doc and bounds) for another dataclass;
+    `metadata` overrides parts of it (e.g. minimum=None where the other class checks more itself)."""
+    f = _field(section, name)
+    meta = {**f.metadata, **metadata}
+    if f.default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=f.default_factory, metadata=meta)
+    return dataclasses.field(default=f.default, metadata=meta)
+
+
+def default_of(section: type, name: str):
+    """The default of setting `name` of `section`, for a keyword argument of a core's constructor."""
+    f = _field(section, name)
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+
+
+def check_as(section: type, **values) -> None:
+    """ValueError unless each value is within the bounds `section` gives the setting of that name."""
+    for name, value in values.items():
+        f = _field(section, name)
+        _check_type(f, value)
+        check_value(name, value, **{k: f.metadata.get(k) for k in BOUNDS})
+
+
+def _check_type(f: dataclasses.Field, value) -> None:
+    """An integer setting (an int default) refuses anything but an integer, as the rig file does."""
+    if isinstance(f.default, int) and not isinstance(f.default, bool):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{f.name} = {value!r} is not an integer; give a whole number")
+
+
 def check_value(name: str, value, *, minimum=None, maximum=None, above=None, choices=None) -> None:
-    """ValueError naming `name` when the value (or a list's item) is not finite or out of bounds."""
+    """ValueError naming `name` when the value (or a list's item) is not finite or out of bounds;
+    None (a setting left unset) passes."""
     for v in value if isinstance(value, list) else [value]:
+        if v is None:
+            continue
         if isinstance(v, float) and not math.isfinite(v):
             raise ValueError(f"{name} = {value!r} is not finite; give a finite number")
         if choices is not None and v not in choices:
@@ -47,8 +94,8 @@ def check_value(name: str, value, *, minimum=None, maximum=None, above=None, cho
 def check_bounds(section) -> None:
     """Check every field of a settings dataclass: finite numbers, and the bounds `setting` gave it."""
     for f in dataclasses.fields(section):
-        bounds = {k: f.metadata.get(k) for k in ("minimum", "maximum", "above", "choices")}
-        check_value(f.name, getattr(section, f.name), **bounds)
+        _check_type(f, getattr(section, f.name))
+        check_value(f.name, getattr(section, f.name), **{k: f.metadata.get(k) for k in BOUNDS})
 
 
 def validate(section) -> None:
@@ -148,8 +195,3 @@ def _coerce(hint, value, where: str):
             raise SettingsError(f"{where}: {value!r} is not one of {', '.join(map(repr, choices))}")
         return value
     return value
-
-
-def to_table(obj) -> dict:
-    """The dataclass as a TOML-ready dict (for writing the settings a run used)."""
-    return dataclasses.asdict(obj)

@@ -1,19 +1,21 @@
 """The controller's settings: one validated object, built from the rig file's [control] section.
 
-The names follow the rig file (cellbot.rig.ControlSettings) so one vocabulary serves
-both. Invalid settings fail here, at construction, with a message naming the key
-and the fix, so that nothing in the control loop has to doubt them.
+A setting the rig file also has is its definition (cellbot.settings.ControlSettings: one
+default, one bound, one doc), so one vocabulary serves both. Invalid settings fail here,
+at construction, with a message naming the key and the fix, so that nothing in the
+control loop has to doubt them.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
-MODES = ("none", "gp_constant", "gp_along_horizon")
+from ..settings import ControlSettings
+from ..settings_file import default_of, same_as, setting, validate
+
 FORMULATIONS = ("condensed", "sparse")
 
 
@@ -44,122 +46,89 @@ def _weight_matrix(value: Any, key: str, source: str) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class MpcConfig:
-    """Settings of the tracking MPC; the defaults are the paper's values.
+    """Settings of the tracking MPC; those the rig file's [control] also has are its definitions
+    (cellbot.settings.ControlSettings: the paper's values), the others are the controller's own.
 
     Cost: sum over t = 1..N of gamma^(t-1) (p_t - r_t)' q (p_t - r_t), plus
-    sum over t = 0..N-1 of u_t' r u_t (controls are not discounted).
+    sum over t = 0..N-1 of u_t' r u_t (controls are not discounted). q and r are 2x2 weights
+    here (a scalar or a pair from the rig file becomes one). mode: how the model's disturbance
+    enters the prediction (see ControlSettings.mode); gp_along_horizon re-linearises at the
+    previous solution for `sequential_iterations` QPs. f_max_hz is the rig's limit; the
+    controller drives at most `frequency_limit` of it and the model's trained range.
 
-    rig: the rig this controller drives; a model learned on another rig is refused.
-    horizon: N, predicted steps. dt_s: step of the Euler model (= control period).
-    q: position weight (1/um^2). r: control weight (1/Hz^2).
-    mode: how the model's disturbance enters the prediction: "none" (the naive MPC
-      baseline), "gp_constant" (the disturbance at the current command, held over
-      the horizon: the paper) or "gp_along_horizon" (evaluated along the predicted
-      controls, re-linearised at the previous solution for `sequential_iterations` QPs).
-    linearisation_starts: gp_along_horizon also re-linearises from this many constant plans
-      at f_max, headings spread over the turn, and keeps the plan of least cost under the
-      model itself (0: the previous plan only). When the disturbance depends strongly on the
-      heading, the velocity map is not convex in u, and a single linearisation can settle on
-      a heading that is a poor local optimum and keep it (the strong_flow scenario: 9 s at
-      10 um/s against a 15 um/s reference, with an accurate model).
-    dead_time_periods: control periods between a command and the motion it causes (the camera,
-      the actuation latency). The plan then starts where the commands already sent will have
-      taken the bot, and is compared with the reference that much later (the reference's last
-      step extrapolated for the periods past r_N). None: the model's lag_s in whole periods.
-    disk_sides: sides of the polygon inscribed in the disk |u| <= f_max (a multiple of
-      4: the faces normal to x and y become the cheap variable bounds).
-    formulation: "condensed" (dense, controls only: fastest for short horizons) or
-      "sparse" (positions kept as variables: fastest for long horizons).
-    f_max_hz: the rig's frequency limit; the controller uses the smaller of this and
-      the model's trained range. None: the model's range.
-    amplitude: field amplitude (fraction of full scale) sent with every command.
-    velocity_unit: the unit the model's velocities must be in (positions are um).
+    linearisation_starts: when the disturbance depends strongly on the heading, the velocity map
+    is not convex in u, and a single linearisation can settle on a heading that is a poor local
+    optimum and keep it (the strong_flow scenario: 9 s at 10 um/s against a 15 um/s reference,
+    with an accurate model); plans from several constant starts avoid that.
+    dead_time_periods: the plan starts where the commands already sent will have taken the bot,
+    and is compared with the reference that much later (the reference's last step extrapolated
+    for the periods past r_N).
     """
 
-    rig: str
-    horizon: int = 4
-    dt_s: float = 0.1
-    gamma: float = 0.85
-    q: np.ndarray = field(default_factory=lambda: np.eye(2))
-    r: np.ndarray = field(default_factory=lambda: 0.01 * np.eye(2))
-    mode: str = "gp_constant"
-    sequential_iterations: int = 3
-    linearisation_starts: int = 8
-    dead_time_periods: int | None = None
-    disk_sides: int = 16
-    formulation: str = "condensed"
-    f_max_hz: float | None = None
-    amplitude: float = 1.0
-    velocity_unit: str = "um/s"
+    rig: str  # the rig this controller drives; a model learned on another rig is refused
+    horizon: int = same_as(ControlSettings, "horizon")
+    dt_s: float = same_as(ControlSettings, "dt_s")
+    gamma: float = same_as(ControlSettings, "gamma")
+    q: np.ndarray = field(default=default_of(ControlSettings, "q"))
+    r: np.ndarray = field(default=default_of(ControlSettings, "r"))
+    mode: str = same_as(ControlSettings, "mode")
+    sequential_iterations: int = setting(
+        3, "gp_along_horizon: QPs per step, each re-linearised at the last", minimum=1
+    )
+    linearisation_starts: int = setting(
+        8,
+        "gp_along_horizon: also re-linearise from this many constant plans at f_max, headings spread "
+        "over the turn, keeping the plan of least cost under the model (0: the previous plan only)",
+        minimum=0,
+    )
+    dead_time_periods: int | None = setting(
+        None,
+        "control periods between a command and the motion it causes (camera, actuation latency), "
+        "0..horizon-1; None: the model's lag_s in whole periods",
+        minimum=0,
+    )
+    disk_sides: int = setting(
+        16,
+        "sides of the polygon inscribed in the disk |u| <= f_max, a multiple of 4 (16 keeps 98 % of f_max)",
+        minimum=4,
+    )
+    formulation: str = setting(
+        "condensed",
+        "condensed (dense, controls only: fastest for short horizons) or sparse (positions kept as "
+        "variables: fastest for long horizons)",
+        choices=FORMULATIONS,
+    )
+    f_max_hz: float = same_as(ControlSettings, "f_max_hz")
+    amplitude: float = same_as(ControlSettings, "amplitude")
+    velocity_unit: str = setting("um/s", "the unit the model's velocities must be in (positions are um)")
     source: str = field(default="MpcConfig", repr=False)
 
     def __post_init__(self) -> None:
         src = self.source
-        if not isinstance(self.rig, str) or not self.rig:
-            raise ValueError(f"{src}: rig must be the rig's name (a non-empty string), got {self.rig!r}")
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ValueError(
-                f"{src}: horizon = {self.horizon!r}; it must be an integer >= 1 (the paper uses 4)"
-            )
-        if not _finite_number(self.dt_s) or self.dt_s <= 0:
-            raise ValueError(
-                f"{src}: dt_s = {self.dt_s!r}; it must be a positive number of seconds (the paper uses 0.1)"
-            )
-        if not _finite_number(self.gamma) or not 0 < self.gamma <= 1:
-            raise ValueError(f"{src}: gamma = {self.gamma!r}; it must be in (0, 1] (the paper uses 0.85)")
         object.__setattr__(self, "q", _weight_matrix(self.q, "q", src))
         object.__setattr__(self, "r", _weight_matrix(self.r, "r", src))
-        if self.mode not in MODES:
-            raise ValueError(f"{src}: mode = {self.mode!r}; choose one of {', '.join(MODES)}")
-        if (
-            isinstance(self.sequential_iterations, bool)
-            or not isinstance(self.sequential_iterations, int)
-            or self.sequential_iterations < 1
-        ):
-            raise ValueError(
-                f"{src}: sequential_iterations = {self.sequential_iterations!r}; it must be an integer >= 1"
-            )
-        if (
-            isinstance(self.linearisation_starts, bool)
-            or not isinstance(self.linearisation_starts, int)
-            or self.linearisation_starts < 0
-        ):
-            raise ValueError(
-                f"{src}: linearisation_starts = {self.linearisation_starts!r}; it must be an integer >= 0 "
-                "(0: linearise at the previous plan only)"
-            )
+        try:
+            validate(self)
+        except ValueError as exc:
+            raise ValueError(f"{src}: {exc}") from None
+
+    def check(self) -> None:
+        """The rules across fields (validate() has checked each field's own bounds)."""
+        if not isinstance(self.rig, str) or not self.rig:
+            raise ValueError(f"rig must be the rig's name (a non-empty string), got {self.rig!r}")
         if self.dead_time_periods is not None and (
             isinstance(self.dead_time_periods, bool)
             or not isinstance(self.dead_time_periods, int)
-            or not 0 <= self.dead_time_periods < self.horizon
+            or self.dead_time_periods >= self.horizon
         ):
             raise ValueError(
-                f"{src}: dead_time_periods = {self.dead_time_periods!r}; it must be an integer in "
+                f"dead_time_periods = {self.dead_time_periods!r}; it must be an integer in "
                 f"0..horizon-1 ({self.horizon - 1}), or left out to use the model's lag"
             )
-        if (
-            isinstance(self.disk_sides, bool)
-            or not isinstance(self.disk_sides, int)
-            or self.disk_sides < 4
-            or self.disk_sides % 4
-        ):
-            raise ValueError(
-                f"{src}: disk_sides = {self.disk_sides!r}; it must be a multiple of 4 (16 keeps 98 % of f_max)"
-            )
-        if self.formulation not in FORMULATIONS:
-            raise ValueError(
-                f"{src}: formulation = {self.formulation!r}; choose one of {', '.join(FORMULATIONS)}"
-            )
-        if self.f_max_hz is not None and (not _finite_number(self.f_max_hz) or self.f_max_hz <= 0):
-            raise ValueError(
-                f"{src}: f_max_hz = {self.f_max_hz!r}; it must be a positive frequency in Hz, or left out"
-            )
-        if not _finite_number(self.amplitude) or not 0 < self.amplitude <= 1:
-            raise ValueError(
-                f"{src}: amplitude = {self.amplitude!r}; it must be in (0, 1] (fraction of full scale)"
-            )
+        if self.disk_sides % 4:
+            raise ValueError(f"disk_sides = {self.disk_sides!r}; it must be a multiple of 4")
         if not isinstance(self.velocity_unit, str) or not self.velocity_unit:
-            raise ValueError(f'{src}: velocity_unit = {self.velocity_unit!r}; give the unit, e.g. "um/s"')
+            raise ValueError(f'velocity_unit = {self.velocity_unit!r}; give the unit, e.g. "um/s"')
 
     @classmethod
     def from_settings(cls, settings: object, *, rig: str, source: str = "rig file [control]") -> MpcConfig:
@@ -168,7 +137,3 @@ class MpcConfig:
         names = {f.name for f in fields(cls)} - {"rig", "source"}
         values = {name: getattr(settings, name) for name in names if hasattr(settings, name)}
         return cls(rig=rig, source=source, **values)
-
-
-def _finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

@@ -20,6 +20,7 @@ import numpy as np
 from .command import FieldCommand
 from .config import MpcConfig
 from .frequency_disk import FrequencyDisk
+from .frequency_limit import frequency_limit
 from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP, stage_weights
 
 log = logging.getLogger(__name__)
@@ -101,7 +102,7 @@ class MpcController:
         cfg = self.config
         self.model = model
         self._mean_of = getattr(model, "disturbance_mean", None)
-        self.f_max_hz = min(float(model.f_max_hz), cfg.f_max_hz or np.inf)
+        self.f_max_hz = frequency_limit(cfg.f_max_hz, model_hz=model.f_max_hz).hz
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)

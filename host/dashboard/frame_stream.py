@@ -93,13 +93,7 @@ def candidates(pixels: np.ndarray, detector: DarkBlobDetector, *, downscale: int
         if k == 1
         else cv2.resize(pixels, (pixels.shape[1] // k, pixels.shape[0] // k), interpolation=cv2.INTER_AREA)
     )
-    coarse = DarkBlobDetector(
-        threshold=detector.threshold,
-        dark_contrast=detector.dark_contrast,
-        blur_px=0,
-        min_area_px=max(detector.min_area_px / k**2, 0.5),
-        max_area_px=detector.max_area_px / k**2,
-    )
+    coarse = detector.scaled_down(k)  # the tracker's acquisition rule
     sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
     return [
         {

@@ -25,6 +25,7 @@ import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,7 @@ from ..bus.messages import (
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
+from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
@@ -75,7 +77,7 @@ WATCHED = (
 )
 MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
-DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
+DETECTOR_FIELDS = tuple(f.name for f in fields(DetectorSettings))  # what the page tunes: [vision]'s detector
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
 
@@ -492,7 +494,24 @@ class DashboardNode(Node):
             "model": control.model or None,
             "dt_s": control.dt_s,
             "detector": self.detector_settings,
+            "detector_inputs": _number_inputs(DetectorSettings),
         }
+
+
+def _number_inputs(section: type) -> dict:
+    """Each setting's bounds and doc from its one definition, for the page's number inputs (the vision
+    node checks the values again by the same definition)."""
+    inputs = {}
+    for f in fields(section):
+        low = f.metadata.get("minimum")
+        low = f.metadata.get("above") if low is None else low
+        inputs[f.name] = {
+            "min": low,
+            "max": f.metadata.get("maximum"),
+            "step": 1 if isinstance(f.default, int) else 0.01,
+            "doc": f.metadata.get("doc", ""),
+        }
+    return inputs
 
 
 def _load_model(path: str):

@@ -25,6 +25,7 @@ from cellbot import protocol as p
 
 from ..bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
 from ..bus.zenoh_bus import Inbox
+from ..control.frequency_limit import DRIVER, frequency_limit
 from ..link.command_gate import SUPERVISOR_SOURCE, CommandGate
 from ..link.session import Acked, Connected, DriverSession, Nacked, Refused, ReplyLost, Resync, Telemetry
 from .base import Node
@@ -216,6 +217,11 @@ class LinkNode(Node):
                 info.watchdog_timeout_ms,
             )
             self.gate.set_driver_limits(info.f_max_hz, info.amplitude_max)
+            limit = frequency_limit(self.rig.control.f_max_hz, driver_hz=info.f_max_hz)
+            if limit.source == DRIVER:
+                log.warning(
+                    "the driver's f_max %s is below the rig file's: commands above it are refused", limit
+                )
             self.gate.forget(now)
             self._sent, self._force_send = None, True  # STOP first: a known state before any command
             self._publish_status()

@@ -11,11 +11,15 @@ y down, relative to the image given.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from ..settings import DetectorSettings
+from ..settings_file import default_of, validate
 
 
 @dataclass(frozen=True)
@@ -40,23 +44,29 @@ class DarkBlobDetector:
     def __init__(
         self,
         *,
-        threshold: int = 0,
-        dark_contrast: float = 0.3,
-        blur_px: int = 5,
-        min_area_px: float = 20,
-        max_area_px: float = 5000,
+        threshold: int = default_of(DetectorSettings, "threshold"),
+        dark_contrast: float = default_of(DetectorSettings, "dark_contrast"),
+        blur_px: int = default_of(DetectorSettings, "blur_px"),
+        min_area_px: int = default_of(DetectorSettings, "min_area_px"),
+        max_area_px: int = default_of(DetectorSettings, "max_area_px"),
     ):
-        if not 0 <= threshold <= 255 or not 0 < dark_contrast < 1:
-            raise ValueError("threshold is 0..255 (0: automatic) and dark_contrast in (0, 1)")
-        if blur_px < 0 or (blur_px > 1 and blur_px % 2 == 0):
-            raise ValueError(f"blur_px is {blur_px}; give an odd kernel side, or 0 for no blur")
-        if not 0 < min_area_px < max_area_px:
-            raise ValueError("need 0 < min_area_px < max_area_px")
+        validate(
+            DetectorSettings(threshold, dark_contrast, blur_px, min_area_px, max_area_px)
+        )  # [vision]'s rules
         self.threshold = threshold
         self.dark_contrast = dark_contrast
         self.blur_px = blur_px
         self.min_area_px = min_area_px
         self.max_area_px = max_area_px
+
+    def scaled_down(self, k: int) -> DarkBlobDetector:
+        """This detector for an image k times smaller on each side (acquisition's coarse pass): no blur,
+        areas scaled, with room for the blur and the resize smearing a small blob."""
+        coarse = copy.copy(self)
+        coarse.blur_px = 0
+        coarse.min_area_px = max(self.min_area_px / k**2 / 4, 0.5)
+        coarse.max_area_px = self.max_area_px / k**2 * 2
+        return coarse
 
     def mask(self, gray: np.ndarray) -> np.ndarray:
         """The dark-pixel mask (uint8, 255 = dark) of `gray` as `detect` thresholds it, before any area rule."""

@@ -16,11 +16,13 @@ is itself a region of the sensor (roi_x, roi_y) is placed where it belongs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
 
+from ..settings import DetectorSettings, VisionSettings
+from ..settings_file import check_as, default_of
 from .blobs import Blob, DarkBlobDetector
 
 REFINED_CANDIDATES = 3  # acquisition refines this many coarse candidates at full resolution
@@ -41,37 +43,28 @@ class CellbotTracker:
         self,
         detector: DarkBlobDetector,
         *,
-        roi_px: int = 256,
-        reacquire_after_frames: int = 3,
-        acquire_downscale: int = 4,
+        roi_px: int = default_of(VisionSettings, "roi_px"),
+        reacquire_after_frames: int = default_of(VisionSettings, "reacquire_after_frames"),
+        acquire_downscale: int = default_of(VisionSettings, "acquire_downscale"),
     ):
-        if roi_px < 16 or reacquire_after_frames < 0 or acquire_downscale < 1:
-            raise ValueError("need roi_px >= 16, reacquire_after_frames >= 0, acquire_downscale >= 1")
+        check_as(
+            VisionSettings,
+            roi_px=roi_px,
+            reacquire_after_frames=reacquire_after_frames,
+            acquire_downscale=acquire_downscale,
+        )  # the rig file's rules
         self.detector = detector
         self.roi_px = roi_px
         self.reacquire_after_frames = reacquire_after_frames
         self.acquire_downscale = acquire_downscale
-        scale2 = acquire_downscale**2
-        self._coarse = DarkBlobDetector(
-            threshold=detector.threshold,
-            dark_contrast=detector.dark_contrast,
-            blur_px=0,
-            min_area_px=max(detector.min_area_px / scale2 / 4, 0.5),
-            max_area_px=detector.max_area_px / scale2 * 2,
-        )
+        self._coarse = detector.scaled_down(acquire_downscale)
         self.last_xy: tuple[float, float] | None = None
         self.lost_frames = 0
 
     @classmethod
     def from_settings(cls, vision) -> CellbotTracker:
-        """From the rig file's [vision] section (cellbot.rig.VisionSettings)."""
-        detector = DarkBlobDetector(
-            threshold=vision.threshold,
-            dark_contrast=vision.dark_contrast,
-            blur_px=vision.blur_px,
-            min_area_px=vision.min_area_px,
-            max_area_px=vision.max_area_px,
-        )
+        """From the rig file's [vision] section (cellbot.settings.VisionSettings)."""
+        detector = DarkBlobDetector(**{f.name: getattr(vision, f.name) for f in fields(DetectorSettings)})
         return cls(
             detector,
             roi_px=vision.roi_px,

@@ -430,6 +430,7 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
     from dataclasses import replace
 
     from ..control.feasibility import check_path, fastest_feasible_speed, top_speeds
+    from ..control.frequency_limit import frequency_limit
 
     if not 0 < args.margin <= 1:
         raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
@@ -437,7 +438,7 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
         points = spec.build((0.0, 0.0)).points_um
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    speeds = top_speeds(model, min(model.f_max_hz, rig.control.f_max_hz))
+    speeds = top_speeds(model, frequency_limit(rig.control.f_max_hz, model_hz=model.f_max_hz).hz)
     if args.speed == "auto":
         speed = fastest_feasible_speed(points, speeds, args.margin)
         if speed <= 0:

@@ -30,6 +30,7 @@ from ..control.constrained import ConstrainedController
 from ..control.constraints import Workspace
 from ..control.contouring import ContouringController
 from ..control.controller import MpcController
+from ..control.frequency_limit import frequency_limit
 from ..control.obstacle_files import load_obstacles
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.runaway import RunawayGuard
@@ -175,7 +176,7 @@ def check_job(spec: JobSpec, rig: RigConfig) -> None:
 
 def _check_speed(speed_um_s: float, model: CellbotModel, f_max_hz: float, headings: int = 72) -> None:
     """Refuse a speed the model reaches in no direction; warn when some directions fall short of it."""
-    f = min(f_max_hz, model.f_max_hz)
+    f = frequency_limit(f_max_hz, model_hz=model.f_max_hz).hz
     angle = np.linspace(0.0, 2 * np.pi, headings, endpoint=False)
     speeds = np.linalg.norm(
         model.predict_velocity(f * np.column_stack([np.cos(angle), np.sin(angle)]))[0], axis=1

@@ -51,6 +51,14 @@ function onHello(hello) {
   $("controller-why").textContent = `the controller node runs ${hello.controller} between jobs; ` +
     `model: ${hello.model || "none in the rig file"}`;
   for (const [name, value] of Object.entries(hello.detector)) if ($(name)) $(name).value = value;
+  for (const [name, input] of Object.entries(hello.detector_inputs)) {  // bounds from the settings' definitions
+    const el = $(name);
+    if (!el) continue;
+    if (input.min !== null) el.min = input.min;
+    if (input.max !== null) el.max = input.max;
+    el.step = input.step;
+    el.title = input.doc;
+  }
   showToml(hello.detector);
 }
 
@@ -204,7 +212,7 @@ $("path-stop").onclick = () => send({ op: "path_stop" });
 $("record").onclick = () => send({ op: "record", on: !(live.state && live.state.recording.on) });
 function detectorSettings() {
   const settings = {};
-  for (const name of ["threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px"]) settings[name] = +$(name).value;
+  for (const name of Object.keys(live.hello.detector)) settings[name] = +$(name).value;
   showToml(settings);
   return settings;
 }
