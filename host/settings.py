@@ -151,7 +151,7 @@ class ControlSettings:
     f_max_hz: float = setting(
         5.0,
         "the rig's field rotation limit (Hz); the driver's and the model's limits may lower it "
-        "(cellbot.control.frequency_limit, docs/frequency-limit.md)",
+        "(cellbot.control.frequency_limit, docs/safety.md)",
         above=0.0,
         maximum=SET_ROLLING_MAX_HZ,
     )

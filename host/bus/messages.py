@@ -108,7 +108,7 @@ class VisionPick(BusMessage):
 
 @dataclass
 class VisionSettingsUpdate(BusMessage):
-    """New values for the running vision node's [vision] settings (cellbot.rig.VisionSettings);
+    """New values for the running vision node's [vision] settings (cellbot.settings.VisionSettings);
     None keeps the value in effect. The node checks them by the rig file's rules and answers in
     VisionStatus."""
 

@@ -132,7 +132,7 @@ class MpcConfig:
 
     @classmethod
     def from_settings(cls, settings: object, *, rig: str, source: str = "rig file [control]") -> MpcConfig:
-        """From the rig file's [control] section (cellbot.rig.ControlSettings): every field of this
+        """From the rig file's [control] section (cellbot.settings.ControlSettings): every field of this
         class the section has; the others keep their defaults."""
         names = {f.name for f in fields(cls)} - {"rig", "source"}
         values = {name: getattr(settings, name) for name in names if hasattr(settings, name)}

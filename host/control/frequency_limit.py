@@ -1,6 +1,6 @@
 """Which field rotation limit applies: the one rule between the driver's, the rig file's and the model's.
 
-Three limits meet on a rig (docs/frequency-limit.md):
+Three limits meet on a rig (docs/safety.md, "Which frequency limit applies"):
 
 - the driver's f_max_hz, reported in INFO after HELLO (its stored configuration; SET_CONFIG
   changes it): the driver refuses anything above it with NACK OUT_OF_RANGE, so nothing may
