@@ -1,9 +1,8 @@
 """The benchmark suite behind `cellbot bench`: which measurements make it up, run in one process.
 
 The measuring code lives beside what it measures (`bench_<name>(quick) -> dict` in each
-package's benchmarks module); this module only lists those functions in the order of
-issue 10, picks each one's headline figures with the target the issue names, runs them
-one after the other and reports a table or JSON. Nothing is asserted: a figure that
+package's benchmarks module); this module only lists those functions, picks each one's
+headline figures with its target, runs them one after the other and reports a table or JSON. Nothing is asserted: a figure that
 misses its target is printed as such, and a benchmark that cannot run here (a module or
 tool missing, a failure) becomes a skipped row with the reason, never a crashed run.
 It is a composition root, like the CLI's sim and demo commands: it runs the simulator's
@@ -251,6 +250,35 @@ SUITE: tuple[Benchmark, ...] = (
             ),
             Figure("pick p99", "p99_us"),
         ),
+    ),
+    Benchmark(
+        "dashboard_frame_update",
+        "Dashboard: one page update on a 2448 x 2048 frame (overview + zoom, mask preview, candidates)",
+        "cellbot.dashboard.benchmarks:bench_frame_update",
+        (
+            Figure("JPEG overview + zoom median", "encode_jpeg_median_us"),
+            Figure("PNG overview median", "encode_png_overview_median_us"),
+            Figure(
+                "overview JPEG (bytes)",
+                "overview_jpeg_bytes",
+                ratio="png_over_jpeg_bytes",
+                ratio_label="PNG / JPEG bytes",
+            ),
+            Figure("mask preview median", "mask_preview_median_us"),
+            Figure("candidates search median", "candidates_median_us"),
+        ),
+    ),
+    Benchmark(
+        "dashboard_state_json",
+        "Dashboard: the page's state as JSON (600-point trail and error history)",
+        "cellbot.dashboard.benchmarks:bench_state_json",
+        (Figure("snapshot JSON median", "snapshot_json_median_us"), Figure("state (bytes)", "state_bytes")),
+    ),
+    Benchmark(
+        "dashboard_round_trip",
+        "Dashboard: WebSocket request -> notice round trip through the real server (STOP's first hop)",
+        "cellbot.dashboard.benchmarks:bench_websocket_round_trip",
+        (Figure("round trip median", "round_trip_median_us"), Figure("round trip p99", "round_trip_p99_us")),
     ),
     Benchmark(
         "frame_to_serial",

@@ -55,7 +55,6 @@ log = logging.getLogger("cellbot.supervisor")
 
 SIM_START_TIMEOUT_S = 60.0
 CHILD_STOP_TIMEOUT_S = 5.0
-NODE_STATES = ("starting", "alive", "silent", "dead")
 
 
 @dataclass(frozen=True)

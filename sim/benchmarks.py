@@ -61,28 +61,6 @@ def _us(seconds: np.ndarray) -> dict:
     return {"median_us": float(np.median(seconds) * 1e6), "p99_us": float(np.percentile(seconds, 99) * 1e6)}
 
 
-def bench_physics_lockstep(quick: bool) -> dict:
-    """Physics alone at 10 kHz duty samples, advanced in 1, 10 and 100 ms pieces: sub-steps/s and x real time."""
-    scenario = Scenario()
-    duration_s = 2.0 if quick else 10.0
-    substeps = duration_s / scenario.physics.substep_s
-    figures = {
-        "duty_rate_hz": DUTY_RATE_HZ,
-        "substep_s": scenario.physics.substep_s,
-        "simulated_s": duration_s,
-    }
-    for chunk_s in (0.001, 0.01, 0.1):
-        wall_s, advances, _ = _lockstep(scenario, duration_s, chunk_s)
-        name = f"chunk_{round(chunk_s * 1000)}ms"
-        figures[name] = {
-            "times_real_time": duration_s / wall_s,
-            "substeps_per_s": substeps / wall_s,
-            "duty_samples_per_s": duration_s * DUTY_RATE_HZ / wall_s,
-            "advance": _us(advances),
-        }
-    return figures
-
-
 def bench_lockstep_with_frames(quick: bool) -> dict:
     """Physics in 10 ms pieces plus a frame at the camera rate: no frames, ROI frames, full frames."""
     scenario = Scenario()
@@ -110,22 +88,3 @@ def bench_lockstep_with_frames(quick: bool) -> dict:
         figures["roi_frames"]["times_real_time"] / figures["full_frames"]["times_real_time"]
     )
     return figures
-
-
-def bench_render(quick: bool) -> dict:
-    """One frame of the default camera: full 2448 x 2048 against a 256 x 256 ROI."""
-    scenario = Scenario()
-    renderer = MicroscopeRenderer(scenario)
-    count = 10 if quick else 50
-    rng = np.random.default_rng(0)
-    results = {}
-    for name, roi in (("full", None), ("roi", (1100, 900, ROI_PX, ROI_PX))):
-        times = []
-        for _ in range(count):
-            position = rng.uniform(-20, 20, 2)
-            tick = time.perf_counter()
-            renderer.render(position, roi=roi)
-            times.append(time.perf_counter() - tick)
-        results[name] = _us(np.array(times))
-    results["full_over_roi"] = results["full"]["median_us"] / results["roi"]["median_us"]
-    return results

@@ -21,7 +21,6 @@ from cellbot import protocol
 
 from .config import MpcConfig
 from .controller import MpcController
-from .frequency_disk import FrequencyDisk
 from .references import lemniscate
 from .tracking_qp import CondensedTrackingQP, QpSolution
 
@@ -182,35 +181,6 @@ def bench_controller_step(quick: bool) -> dict:
         )
         out[f"{tag}_sparse_over_condensed_median"] = (
             out[f"{tag}_piqp_sparse_median_us"] / out[f"{tag}_piqp_condensed_median_us"]
-        )
-    return out
-
-
-def bench_disturbance_modes(quick: bool) -> dict:
-    """Step cost of the three disturbance modes (N = 4, PIQP condensed), same recorded run."""
-    steps, gp_points = (150 if quick else 1000), 300
-    run, model = _recorded_run(steps, gp_points), KernelMeanModel(gp_points)
-    out: dict = {"steps": steps, "gp_points": gp_points}
-    for mode in ("none", "gp_constant", "gp_along_horizon"):
-        out.update(
-            _figures(mode, *_timed_steps(MpcController(MpcConfig(rig="bench", mode=mode), model), run, 4))
-        )
-    out["gp_along_horizon_over_gp_constant_median"] = (
-        out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
-    )
-    return out
-
-
-def bench_disk_polygon_sides(quick: bool) -> dict:
-    """What the disk costs: step median for a box (4 sides) and polygons of 8, 16, 32 sides (N = 4)."""
-    steps, gp_points = (150 if quick else 1000), 300
-    run, model = _recorded_run(steps, gp_points), KernelMeanModel(gp_points)
-    out: dict = {"steps": steps}
-    for sides in (4, 8, 16, 32):
-        controller = MpcController(MpcConfig(rig="bench", disk_sides=sides), model)
-        out.update(_figures(f"sides{sides}", *_timed_steps(controller, run, 4)))
-        out[f"sides{sides}_worst_direction_f_max_fraction"] = float(
-            FrequencyDisk(5.0, sides).face_distance_hz / 5.0
         )
     return out
 

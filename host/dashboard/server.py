@@ -117,10 +117,6 @@ class DashboardServer:
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._queue_notice, json.dumps(message, separators=(",", ":")))
 
-    @property
-    def client_count(self) -> int:
-        return len(self._clients)
-
     # ---- the server's loop -----------------------------------------------------------------
 
     async def _serve(self) -> None:

@@ -1,7 +1,7 @@
-"""Benchmarks of the vision core and the estimator (collected by `cellbot bench`; never run as tests).
+"""Benchmarks of the vision core (collected by `cellbot bench`; never run as tests).
 
 Each `bench_<name>(quick)` returns measured figures; the alternative it is
-compared with runs side by side on the same frames. Targets (issue 5): full
+compared with runs side by side on the same frames. Targets: full
 2448 x 2048 acquisition <= 3 ms, ROI tracking <= 0.3 ms per frame. OpenCV runs
 on one thread, as in the vision node.
 """
@@ -12,11 +12,9 @@ import time
 
 import cv2
 import numpy as np
-from scipy.signal import savgol_coeffs
 
-from ..estimation import StateEstimator
 from .blobs import DarkBlobDetector
-from .synthetic import clean_disc, microscope_frame
+from .synthetic import microscope_frame
 from .tracker import CellbotTracker
 
 LAB_FRAME = (2048, 2448)  # the lab's FLIR BFS-U3-28S5M
@@ -146,56 +144,4 @@ def bench_vision_pick(quick: bool) -> dict:
         "speedup_vs_full_acquisition": float(np.median(acquire_us) / np.median(pick_us)),
         **_figures("retune_rebuild_", rebuild_us),
         "max_position_error_px": max(errors),
-    }
-
-
-def bench_subpixel_accuracy(quick: bool) -> dict:
-    """Centroid error on clean anti-aliased discs and on noisy microscope-like frames (not a timing)."""
-    rng = np.random.default_rng(0)
-    detector = DarkBlobDetector(blur_px=0)
-    clean = []
-    for _ in range(100 if quick else 1000):
-        cx, cy = rng.uniform(24, 40, 2)
-        blob = detector.detect(clean_disc((64, 64), cx, cy, rng.uniform(3, 8)))[0]
-        clean.append(np.hypot(blob.x_px - cx, blob.y_px - cy))
-    noisy = []
-    tracker = CellbotTracker(DarkBlobDetector())
-    for i in range(20 if quick else 200):
-        xy = tuple(rng.uniform(60, 240, 2))
-        tracker.reset()
-        track = tracker.update(microscope_frame((300, 300), xy, debris=5, seed=i))
-        noisy.append(np.hypot(track.x_px - xy[0], track.y_px - xy[1]) if track.found else np.inf)
-    return {
-        "clean_disc_mean_error_px": float(np.mean(clean)),
-        "clean_disc_max_error_px": float(np.max(clean)),
-        "noisy_frame_mean_error_px": float(np.mean(noisy)),
-        "noisy_frame_max_error_px": float(np.max(noisy)),
-    }
-
-
-def bench_estimator_update(quick: bool) -> dict:
-    """One causal Savitzky-Golay update (window 7, order 2, fitted on the timestamps) against scipy's
-    uniform-spacing coefficients recomputed per sample (what irregular spacing would otherwise need)."""
-    repeats = 2000 if quick else 20000
-    rng = np.random.default_rng(1)
-    t = np.cumsum(rng.uniform(0.08, 0.12, repeats + 7))
-    p = rng.normal(size=(repeats + 7, 2))
-    estimator = StateEstimator(window=7, polyorder=2)
-    for i in range(7):
-        estimator.update(t[i], p[i])
-    index = iter(range(7, repeats + 7))
-
-    def update():
-        i = next(index)
-        estimator.update(t[i], p[i])
-
-    ours = _timings_us(update, repeats)
-    window = p[:7]
-    scipy_us = _timings_us(
-        lambda: savgol_coeffs(7, 2, deriv=1, delta=0.1, pos=6, use="dot") @ window, repeats
-    )
-    return {
-        **_figures("", ours),
-        **_figures("scipy_savgol_coeffs_", scipy_us),
-        "ratio_to_scipy": float(np.median(ours) / np.median(scipy_us)),
     }

@@ -235,7 +235,6 @@ class GotoPolicy:
         self.tolerance_um, self.replan_um = tolerance_um, replan_um
         self.periods = int(math.ceil(max_s / controller.config.dt_s))
         self.replans = 0
-        self.reached_period: int | None = None
         self._plan(np.asarray(start_um, dtype=float), 0)  # a PlanningError here: before anything moved
 
     def _plan(self, position_um: np.ndarray, k: int) -> None:
@@ -249,7 +248,7 @@ class GotoPolicy:
             return Plan(FieldCommand.field_off(), self.goal_um)
         p = np.asarray(obs.position_um, dtype=float)
         if np.hypot(*(p - self.goal_um)) <= self.tolerance_um:
-            self.reached_period, self.periods = k, k + 1
+            self.periods = k + 1
             return Plan(FieldCommand.field_off(), self.goal_um)
         dt = self.controller.config.dt_s
         t_s = (k - self._since) * dt

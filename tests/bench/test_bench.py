@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 import io
 import json
+import pkgutil
 
 import numpy as np
 import pytest
@@ -23,6 +24,28 @@ def test_every_suite_entry_names_a_benchmark_function(item):
     assert name.startswith("bench_")
     assert callable(getattr(importlib.import_module(module), name))
     assert item.figures, "a benchmark without headline figures prints nothing"
+
+
+def test_every_benchmark_function_is_in_the_suite():
+    """A bench_ function `cellbot bench` does not run is dead code: list it in host/bench.py or remove it."""
+    import cellbot
+    import cellbot.sim
+
+    listed = {b.function for b in bench.SUITE}
+    modules = [
+        name
+        for package in (cellbot, cellbot.sim)  # the simulator's folder is not below the host's
+        for _, name, _ in pkgutil.walk_packages(package.__path__, f"{package.__name__}.")
+        if name.rsplit(".", 1)[-1].endswith("benchmarks")
+    ]
+    assert {"cellbot.dashboard.benchmarks", "cellbot.sim.avr_benchmarks"} <= set(modules)
+    unlisted = [
+        f"{module}:{name}"
+        for module in modules
+        for name in vars(importlib.import_module(module))
+        if name.startswith("bench_") and f"{module}:{name}" not in listed
+    ]
+    assert unlisted == []
 
 
 def test_suite_names_are_unique_and_selectable():
