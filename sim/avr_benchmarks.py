@@ -14,7 +14,7 @@ import numpy as np
 
 from cellbot import protocol as p
 
-from .avr_firmware import CPU_HZ, FIRMWARE_PATH, AvrFirmware
+from .avr_firmware import CPU_HZ, AvrFirmware, firmware_elf
 
 SPEC_BAUD = 500_000
 TARGET_CPU_SHARE = 0.15
@@ -147,7 +147,7 @@ def bench_reply_latency(quick: bool) -> dict:
 def bench_flash_ram(quick: bool) -> dict:
     """Flash and static RAM of the ELF (avr-size)."""
     text = subprocess.run(
-        ["avr-size", "-A", str(FIRMWARE_PATH)], capture_output=True, text=True, check=True
+        ["avr-size", "-A", str(firmware_elf())], capture_output=True, text=True, check=True
     ).stdout
     sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^\.(\w+)\s+(\d+)", text, re.M)}
     flash = sizes.get("text", 0) + sizes.get("data", 0)

@@ -24,9 +24,13 @@ import numpy as np
 
 from .backend import DriverBackend
 
-REPO = Path(__file__).resolve().parents[1]
-HARNESS_PATH = REPO / "sim" / "avr" / "build" / "cellbot-avr-harness"
-FIRMWARE_PATH = REPO / "firmware" / "arduino_mega" / "build" / "cellbot.elf"
+# Where the builds are: $CELLBOT_FIRMWARE_ELF / $CELLBOT_AVR_HARNESS when set, else a source checkout's
+# build folders (an installed package has none: build in a checkout and point the variables there).
+ELF_ENV, HARNESS_ENV = "CELLBOT_FIRMWARE_ELF", "CELLBOT_AVR_HARNESS"
+BUILD_BOTH = "build it with `make firmware harness` in a cellbot checkout, or give the path of a built one"
+CHECKOUT = Path(__file__).resolve().parents[1]  # the project root, when this file is in a source checkout
+HARNESS_PATH = CHECKOUT / "sim" / "avr" / "build" / "cellbot-avr-harness"
+FIRMWARE_PATH = CHECKOUT / "firmware" / "arduino_mega" / "build" / "cellbot.elf"
 CPU_HZ = 16_000_000
 DUTY_RECORD = np.dtype([("cycle", "<u8"), ("duty", "<f4", (6,))])  # 32 bytes, see sim/avr/README.md
 
@@ -74,9 +78,36 @@ def _parse_stats(line: str) -> HarnessStats:
     )
 
 
-def _require(path: Path, what: str) -> Path:
+def firmware_elf() -> Path:
+    """The coil-driver ELF to run: $CELLBOT_FIRMWARE_ELF, else the checkout's build (HarnessError says how)."""
+    return _locate(ELF_ENV, FIRMWARE_PATH, "firmware ELF", "make firmware")
+
+
+def harness_executable() -> Path:
+    """The simavr harness: $CELLBOT_AVR_HARNESS, else the checkout's build (HarnessError says how)."""
+    return _locate(HARNESS_ENV, HARNESS_PATH, "simavr harness", "make harness")
+
+
+def _locate(env: str, built: Path, what: str, build: str) -> Path:
+    given = os.environ.get(env, "")
+    if given:
+        return _require(Path(given).expanduser(), what, f"${env} names no file; point it at the {what}")
+    if (CHECKOUT / "firmware").is_dir():
+        return _require(built, what, f"build it with `{build}` in {CHECKOUT}, or set ${env} to one")
+    raise HarnessError(
+        f"no {what}: this cellbot is installed without its source tree; build it with `{build}` in a "
+        f"cellbot checkout and set ${env} to the file"
+    )
+
+
+def _given(path: Path | str | None, what: str) -> Path | None:
+    """An explicitly given build (None: not given, look it up)."""
+    return None if path is None else _require(Path(path), what, BUILD_BOTH)
+
+
+def _require(path: Path, what: str, fix: str) -> Path:
     if not path.is_file():
-        raise HarnessError(f"{what} {path} is missing; build it with `make firmware harness` in {REPO}")
+        raise HarnessError(f"the {what} {path} is missing; {fix}")
     return path
 
 
@@ -162,23 +193,24 @@ class AvrFirmware(DriverBackend):
     change); host bytes enter the UART at the line rate from the moment they
     are written. `timeout_s` bounds every exchange with the harness.
     `config_path`: the file the board's EEPROM lives in across runs (as the
-    emulator's saved configuration; None: erased at every start).
+    emulator's saved configuration; None: erased at every start). `elf_path`,
+    `harness_path`: None looks them up (`firmware_elf`, `harness_executable`).
     """
 
     def __init__(
         self,
         *,
-        elf_path: Path | str = FIRMWARE_PATH,
-        harness_path: Path | str = HARNESS_PATH,
+        elf_path: Path | str | None = None,
+        harness_path: Path | str | None = None,
         timeout_s: float = 60.0,
         config_path: Path | str | None = None,
     ):
         args = [
-            str(_require(Path(harness_path), "harness")),
+            str(_given(harness_path, "simavr harness") or harness_executable()),
             "--mode",
             "lockstep",
             *_eeprom_args(config_path),
-            str(_require(Path(elf_path), "firmware")),
+            str(_given(elf_path, "firmware ELF") or firmware_elf()),
         ]
         super().__init__()
         self._harness = _Harness(args, timeout_s)
@@ -231,8 +263,8 @@ class AvrFirmwarePty:
         self,
         *,
         realtime: bool = True,
-        elf_path: Path | str = FIRMWARE_PATH,
-        harness_path: Path | str = HARNESS_PATH,
+        elf_path: Path | str | None = None,
+        harness_path: Path | str | None = None,
         timeout_s: float = 10.0,
         config_path: Path | str | None = None,
         duties: bool = True,
@@ -240,12 +272,12 @@ class AvrFirmwarePty:
         read_fd, write_fd = os.pipe()
         duty_args = ["--duty-fd", str(write_fd)] if duties else []
         args = [
-            str(_require(Path(harness_path), "harness")),
+            str(_given(harness_path, "simavr harness") or harness_executable()),
             "--mode",
             "realtime" if realtime else "free",
             *duty_args,
             *_eeprom_args(config_path),
-            str(_require(Path(elf_path), "firmware")),
+            str(_given(elf_path, "firmware ELF") or firmware_elf()),
         ]
         try:
             self._harness = _Harness(args, timeout_s, pass_fds=(write_fd,) if duties else ())
