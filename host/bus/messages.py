@@ -254,6 +254,9 @@ class JobStatus(BusMessage):
     error: str = ""
     reference_x_um: float = float("nan")  # the running job's reference now (a track job's path), for plots
     reference_y_um: float = float("nan")
+    online: bool = False  # the job learns the model while it runs (cellbot.learning.online)
+    learned: int = 0  # samples online learning holds so far (rolled-back ones left out)
+    model_error_um_s: float = float("nan")  # held-back mean error after the newest check (NaN: none yet)
 
 
 @dataclass

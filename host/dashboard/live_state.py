@@ -4,7 +4,9 @@ Overlays are drawn in sensor pixels (the image the operator sees), so stage
 positions (state, reference, path) are mapped back through the rig's pixel ->
 stage calibration. The tracking error is |state - newest reference| at each state.
 The STOP the operator asked for counts as confirmed only when the firmware's own
-STATUS, received after the request, says the field is off.
+STATUS, received after the request, says the field is off. Online learning is shown
+per job from its JobStatus: on or off, the samples learned, and the held-back model
+error after each of the learner's checks (a new job starts a new history).
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ class LiveState:
         self.disturbance: dict | None = None
         self.image: dict = {}
         self.stop_request: dict | None = None
+        self.model_error_um_s: deque = deque(maxlen=trail_points)  # (t_s, held-back error) of this job
 
     def feed(self, msg, now_s: float) -> None:
         if isinstance(msg, Detection):
@@ -82,6 +85,7 @@ class LiveState:
         elif isinstance(msg, SupervisorStatus):
             self.supervisor = msg
         elif isinstance(msg, JobStatus):
+            self._learning(msg, now_s)
             self.job = msg
         elif isinstance(msg, VisionStatus):
             self.vision = msg
@@ -118,6 +122,28 @@ class LiveState:
             "vision": _plain(self.vision),
             "nodes": self._nodes(now_s),
             "stop": self.stop_request,
+            "learning": self._learning_snapshot(),
+        }
+
+    def _learning(self, job: JobStatus, now_s: float) -> None:
+        """A new held-back error of the running job's online learning joins its history."""
+        if self.job is None or job.job_id != self.job.job_id:
+            self.model_error_um_s.clear()
+        error = job.model_error_um_s
+        if job.online and math.isfinite(error):
+            if not self.model_error_um_s or self.model_error_um_s[-1][1] != round(error, 4):
+                self.model_error_um_s.append((round(now_s, 3), round(error, 4)))
+
+    def _learning_snapshot(self) -> dict:
+        job = self.job
+        if job is None:
+            return {"online": False, "job_id": None, "learned": 0, "model_error_um_s": []}
+        return {
+            "online": job.online,
+            "job_id": job.job_id,
+            "state": job.state,
+            "learned": job.learned,
+            "model_error_um_s": list(self.model_error_um_s),
         }
 
     def _confirm_stop(self, fw: FirmwareStatus, now_s: float) -> None:

@@ -11,7 +11,7 @@ the vision node (VisionSettingsUpdate): it checks them and answers on
 vision/status, and its answer, not this node's guess, is what every page shows;
 a chosen or drawn path is played as ReferencePoint messages every control
 period for the controller node to track; workflow steps (circular training,
-tracking a path with the chosen MPC mode, abort) are jobs for the controller
+tracking a path with the chosen MPC mode, learning online or not, abort) are jobs for the controller
 node (cellbot.workflow.bus_session), asked from a worker thread so the node's
 loop never waits on a reply. Iterate is a tracking job like any other, followed
 by its JobStatus; when it is done the model is refitted on its run log in a
@@ -322,11 +322,19 @@ class DashboardNode(Node):
             float(req.get("speed_um_s", 15.0)),
         )
         shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
+        online = req.get("online", self.rig.control.online)
+        if not isinstance(online, bool):
+            raise ValueError(f"online = {online!r}: true (learn the model during the run) or false")
+        if online and mode == "none":
+            raise ValueError(
+                "online learning needs the GP: the naive MPC (none) has none; untick learn online"
+            )
         return JobSpec(
             "track",
             str(self.directory / f"{name}-{mode}.run.npz"),
             model_path=model,
             mode=mode,
+            online=online,
             path=path,
             name=f"{name}-{mode}",
         )
@@ -493,6 +501,7 @@ class DashboardNode(Node):
             "mpc_modes": list(MPC_MODES),
             "model": control.model or None,
             "dt_s": control.dt_s,
+            "online": control.online,
             "detector": self.detector_settings,
             "detector_inputs": _number_inputs(DetectorSettings),
         }

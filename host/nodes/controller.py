@@ -268,6 +268,7 @@ class ControllerNode(Node):
                 error=error,
                 reference_x_um=float(reference[0]),
                 reference_y_um=float(reference[1]),
+                **(experiment.learning_progress() if experiment else {}),
             )
         )
 

@@ -307,6 +307,14 @@ class Experiment:
             self.log.metadata["stopped"] = plan.stop
         return command
 
+    def learning_progress(self) -> dict:
+        """Online learning so far, as JobStatus carries it: on or off, samples learned, held-back error."""
+        learner = self.learner
+        if learner is None:
+            return {"online": False}
+        error = learner.holdout_mae[-1] if learner.holdout_mae else math.nan
+        return {"online": True, "learned": learner.counts["learned"], "model_error_um_s": float(error)}
+
     def finish(self) -> RunLog:
         if self.learner is not None:
             self.log.metadata["online"] = self.learner.report()

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from cellbot.bus.messages import (
     Detection,
     FirmwareStatus,
+    JobStatus,
     NodeHeartbeat,
     ReferencePoint,
     RobotState,
@@ -73,6 +74,36 @@ def test_live_state_trail_error_and_health():
     nodes = live.snapshot(10)["nodes"]
     assert nodes["vision"] == {"state": "alive", "loop_hz": 19.6, "detail": "roi", "heartbeat_age_s": 0.5}
     assert nodes["link"]["state"] == "dead" and nodes["link"]["loop_hz"] is None
+
+
+def test_online_learning_shows_on_or_off_the_samples_learned_and_the_error_falling():
+    live = LiveState(StageToPixel(CALIBRATION))
+    assert live.snapshot(0)["learning"] == {
+        "online": False,
+        "job_id": None,
+        "learned": 0,
+        "model_error_um_s": [],
+    }
+    live.feed(JobStatus(job_id="a", state="running", kind="track", online=True, learned=4), now_s=1)
+    assert live.snapshot(1)["learning"]["model_error_um_s"] == []  # no check yet (error NaN)
+    for t, (learned, error) in enumerate([(10, 2.5), (12, 2.5), (20, 1.9), (30, 1.4)], start=2):
+        live.feed(
+            JobStatus(
+                job_id="a",
+                state="running",
+                kind="track",
+                online=True,
+                learned=learned,
+                model_error_um_s=error,
+            ),
+            now_s=t,
+        )
+    learning = live.snapshot(6)["learning"]
+    assert learning["online"] and learning["learned"] == 30 and learning["state"] == "running"
+    assert learning["model_error_um_s"] == [(2, 2.5), (4, 1.9), (5, 1.4)]  # one point per new check
+    live.feed(JobStatus(job_id="b", state="running", kind="track"), now_s=7)  # a job without online learning
+    learning = live.snapshot(7)["learning"]
+    assert not learning["online"] and learning["job_id"] == "b" and learning["model_error_um_s"] == []
 
 
 def test_stop_counts_as_confirmed_only_when_the_firmware_reports_the_field_off():

@@ -1,8 +1,11 @@
 """The experiment loop: the vision-lost rule, field off at the end whatever happens."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from cellbot.bus.messages import JobStatus
 from cellbot.control.command import FieldCommand
 from cellbot.control.script import CommandScript
 from cellbot.workflow.experiment import Experiment, ScriptPolicy, run_experiment
@@ -77,3 +80,18 @@ def test_a_job_waits_with_the_field_off_for_a_camera_that_dropped_its_first_fram
     assert len(session.applied) == 3 and all(c.is_field_off for c in session.applied)
     with pytest.raises(DataError, match="not seen for 2 s; bring it into view"):
         wait_until_seen(FakeSession(lost=range(0, 100)))
+
+
+def test_a_job_reports_online_learning_as_jobstatus_carries_it():
+    class Learner:  # what an OnlineLearner exposes after two checks
+        counts = {"learned": 42}
+        holdout_mae = [2.5, 1.9]
+
+    def progress(learner):
+        return Experiment(None, None, vision_lost_frames=5, learner=learner).learning_progress()
+
+    assert progress(None) == {"online": False}
+    assert progress(Learner()) == {"online": True, "learned": 42, "model_error_um_s": 1.9}
+    Learner.holdout_mae = []
+    assert np.isnan(progress(Learner())["model_error_um_s"])
+    assert set(progress(Learner())) <= {f.name for f in dataclasses.fields(JobStatus)}

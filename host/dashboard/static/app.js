@@ -60,6 +60,7 @@ function onHello(hello) {
     el.title = input.doc;
   }
   showToml(hello.detector);
+  $("online").checked = hello.online;
 }
 
 // ---- rendering ---------------------------------------------------------------------------
@@ -118,8 +119,31 @@ function render() {
   $("zoom-info").textContent = det ? (det.found ? `found at (${fmt(det.x_px, 1)}, ${fmt(det.y_px, 1)}) px, quality ${fmt(det.quality)}`
     : `lost for ${det.lost_frames} frames`) + ` · mask: ${(s.mask_blobs || []).length} blob(s) accepted` : "";
   renderVision(s.vision);
+  renderLearning(s.learning);
   drawImages();
   drawError();
+}
+
+function renderLearning(l) {
+  const canvas = $("model-error"), ctx = canvas.getContext("2d"), data = l.model_error_um_s;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  setBadge($("learning-badge"), l.online ? "ON" : "off", l.online ? "ok" : "off");
+  if (!l.online) {
+    $("learning-info").textContent = (l.job_id ? `job ${l.job_id} does not learn online` : "no tracking job yet") +
+      ` · Track learns online when "learn online" is ticked (rig file default: ${live.hello.online ? "on" : "off"})`;
+    return;
+  }
+  const first = data.length ? data[0][1] : null, last = data.length ? data[data.length - 1][1] : null;
+  $("learning-info").textContent = `job ${l.job_id} (${l.state}): ${l.learned} samples learned · held-back model error ` +
+    (last === null ? "not checked yet" : `${fmt(last, 2)} um/s` + (data.length > 1 ? ` (first check ${fmt(first, 2)})` : ""));
+  if (data.length < 2) return;
+  const t0 = data[0][0], t1 = data[data.length - 1][0], emax = Math.max(...data.map((d) => d[1])) * 1.1;
+  ctx.strokeStyle = "#2563eb"; ctx.lineWidth = 1.5; ctx.beginPath();
+  data.forEach(([t, e], i) => {
+    const x = (t - t0) / Math.max(t1 - t0, 1e-6) * canvas.width, y = canvas.height * (1 - e / emax);
+    i ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
+  });
+  ctx.stroke();
 }
 
 function renderVision(v) {
@@ -230,7 +254,7 @@ for (const button of $("workflow").querySelectorAll("button")) {
       Object.assign(request, { x_px: live.start[0], y_px: live.start[1], speed_um_s: +$("speed").value });
     }
     if (step === "track" || step === "iterate") Object.assign(request, { shape: $("shape").value, size_um: +$("size").value,
-      speed_um_s: +$("speed").value, mode: $("controller").value });
+      speed_um_s: +$("speed").value, mode: $("controller").value, online: $("online").checked });
     send(request);
   };
 }
