@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..settings import ControlSettings, SafetySettings
+from ..settings_file import check_as
+
 CAUSE = (
     "the model does not match this rig: a model from another rig or scenario, a wrong camera "
     "calibration, or the other coil handedness; collect circular training on this rig and fit a new model"
@@ -26,10 +29,10 @@ class RunawayGuard:
     """Period by period: `check(...)` is '' while the run may go on, else the reason to stop it."""
 
     def __init__(self, distance_um: float, away_s: float, dt_s: float):
-        if not (distance_um > 0 and away_s > 0 and dt_s > 0):
-            raise ValueError(
-                f"runaway guard: need distance_um, away_s and dt_s > 0, got {distance_um}, {away_s}, {dt_s}"
-            )
+        check_as(
+            SafetySettings, runaway_distance_um=distance_um, runaway_away_s=away_s
+        )  # the rig file's rules
+        check_as(ControlSettings, dt_s=dt_s)
         self.distance_um = distance_um
         self.away_s = away_s
         self.dt_s = dt_s

@@ -54,7 +54,7 @@ def bench_frame_update(quick: bool) -> dict:
     repeats = 10 if quick else 60
     pixels = _lab_frame()
     cv2.setNumThreads(1)
-    encoder = FrameEncoder(width_px=640, jpeg_quality=70, zoom_px=128)
+    encoder = FrameEncoder()  # the rig file's defaults
     detector = DarkBlobDetector()
     full, zoom, _ = encoder.encode(pixels, (1224.0, 1024.0))
     small = cv2.resize(pixels, (640, 535), interpolation=cv2.INTER_AREA)
@@ -88,9 +88,7 @@ def bench_frame_update(quick: bool) -> dict:
 
 def bench_state_json(quick: bool) -> dict:
     """The state snapshot with a full trail and error history (600 points each) as JSON."""
-    live = LiveState(
-        StageToPixel(PixelToStage(um_per_px=0.345, origin_px=(1224.0, 1024.0))), trail_points=600
-    )
+    live = LiveState(StageToPixel(PixelToStage(um_per_px=0.345, origin_px=(1224.0, 1024.0))))
     for i in range(600):
         live.feed(Detection(found=True, x_px=1000.0 + i * 0.3, y_px=900.0), i * 0.1)
         live.feed(ReferencePoint(x_um=i * 0.1, y_um=0.0), i * 0.1)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..settings import DashboardSettings
+from ..settings_file import default_of
 from ..vision.blobs import DarkBlobDetector
 
 KIND_FULL, KIND_ZOOM, KIND_MASK = 0, 1, 2  # first byte of each binary WebSocket message
@@ -43,7 +45,13 @@ class Window:
 class FrameEncoder:
     """encode(pixels, center_px) -> (overview JPEG, zoom JPEG, metadata for the page's overlays)."""
 
-    def __init__(self, *, width_px: int = 640, jpeg_quality: int = 70, zoom_px: int = 128):
+    def __init__(
+        self,
+        *,
+        width_px: int = default_of(DashboardSettings, "stream_width_px"),
+        jpeg_quality: int = default_of(DashboardSettings, "jpeg_quality"),
+        zoom_px: int = default_of(DashboardSettings, "zoom_px"),
+    ):
         self.width_px = width_px
         self.zoom_px = zoom_px
         self._params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]

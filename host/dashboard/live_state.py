@@ -28,6 +28,8 @@ from ..bus.messages import (
     SupervisorStatus,
     VisionStatus,
 )
+from ..settings import DashboardSettings
+from ..settings_file import default_of
 
 FIELD_ON_STATES = ("ACTIVE",)
 
@@ -44,7 +46,12 @@ class StageToPixel:
 
 
 class LiveState:
-    def __init__(self, stage_to_pixel: StageToPixel, *, trail_points: int = 600):
+    def __init__(
+        self,
+        stage_to_pixel: StageToPixel,
+        *,
+        trail_points: int = default_of(DashboardSettings, "trail_points"),
+    ):
         self.to_px = stage_to_pixel
         self.trail_px: deque = deque(maxlen=trail_points)
         self.reference_px: deque = deque(maxlen=trail_points)

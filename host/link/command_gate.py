@@ -18,6 +18,9 @@ from dataclasses import dataclass
 
 from cellbot import protocol as p
 
+from ..settings import SafetySettings
+from ..settings_file import default_of
+
 SUPERVISOR_SOURCE = "supervisor"
 _ROLLING = {f.name: f for f in p.SetRolling.DEF.fields}
 
@@ -36,7 +39,7 @@ class Decision:
 
 @dataclass
 class CommandGate:
-    stale_s: float = 0.3
+    stale_s: float = default_of(SafetySettings, "command_stale_ms") / 1000
     f_max_hz: float = _ROLLING["frequency_hz"].max
     amplitude_max: float = _ROLLING["amplitude"].max
 

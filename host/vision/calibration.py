@@ -12,25 +12,27 @@ import math
 
 import numpy as np
 
+from ..settings import CalibrationSettings
+from ..settings_file import check_as, default_of
+
 
 class PixelToStage:
     def __init__(
         self,
         *,
-        um_per_px: float = 1.0,
-        rotation_rad: float = 0.0,
-        flip_y: bool = True,
-        origin_px: tuple[float, float] = (0.0, 0.0),
+        um_per_px: float = default_of(CalibrationSettings, "um_per_px"),
+        rotation_rad: float = math.radians(default_of(CalibrationSettings, "rotation_deg")),
+        flip_y: bool = default_of(CalibrationSettings, "flip_y"),
+        origin_px: tuple[float, float] = tuple(default_of(CalibrationSettings, "origin_px")),
     ):
-        if not (um_per_px > 0 and math.isfinite(um_per_px)):
-            raise ValueError(f"um_per_px is {um_per_px}; give a positive number")
+        check_as(CalibrationSettings, um_per_px=um_per_px)  # the rig file's rule
         c, s = math.cos(rotation_rad), math.sin(rotation_rad)
         self.matrix = um_per_px * np.array([[c, -s], [s, c]]) @ np.diag([1.0, -1.0 if flip_y else 1.0])
         self.origin_px = np.asarray(origin_px, dtype=float)
 
     @classmethod
     def from_settings(cls, calibration) -> PixelToStage:
-        """From the rig file's [calibration] section (cellbot.rig.CalibrationSettings)."""
+        """From the rig file's [calibration] section (cellbot.settings.CalibrationSettings)."""
         return cls(
             um_per_px=calibration.um_per_px,
             rotation_rad=math.radians(calibration.rotation_deg),

@@ -15,10 +15,22 @@ import textwrap
 import pytest
 
 from cellbot.control.config import MpcConfig
+from cellbot.dashboard.frame_stream import FrameEncoder
+from cellbot.dashboard.live_state import LiveState
 from cellbot.estimation import StateEstimator
-from cellbot.settings import ControlSettings, DetectorSettings, EstimatorSettings, VisionSettings
+from cellbot.link.command_gate import CommandGate
+from cellbot.settings import (
+    CalibrationSettings,
+    ControlSettings,
+    DashboardSettings,
+    DetectorSettings,
+    EstimatorSettings,
+    SafetySettings,
+    VisionSettings,
+)
 from cellbot.settings_file import BOUNDS
 from cellbot.vision.blobs import DarkBlobDetector
+from cellbot.vision.calibration import PixelToStage
 from cellbot.vision.tracker import CellbotTracker
 
 # (a core's configuration, the rig file section it shares settings with, how to build it with one setting)
@@ -29,6 +41,13 @@ CORES = [
     (CellbotTracker.__init__, VisionSettings, lambda **kw: CellbotTracker(DarkBlobDetector(), **kw)),
 ]
 IDS = ["MpcConfig", "StateEstimator", "DarkBlobDetector", "CellbotTracker"]
+# Defaults only: (a core's configuration, the section, its names for the section's settings where they differ)
+DEFAULTS_ONLY = [
+    (PixelToStage.__init__, CalibrationSettings, {"rotation_rad": "rotation_deg"}),
+    (FrameEncoder.__init__, DashboardSettings, {"width_px": "stream_width_px"}),
+    (LiveState.__init__, DashboardSettings, {}),
+    (CommandGate, SafetySettings, {"stale_s": "command_stale_ms"}),
+]
 
 
 def _shared_defaults(core) -> dict[str, ast.expr]:
@@ -51,10 +70,14 @@ def _reads_the_definition(expr: ast.expr) -> bool:
     return any(c.func.id in ("same_as", "default_of") for c in calls)
 
 
-@pytest.mark.parametrize("core, section, _", CORES, ids=IDS)
-def test_a_core_writes_no_default_of_a_rig_file_setting_itself(core, section, _):
+@pytest.mark.parametrize(
+    "core, section, aliases",
+    [(core, section, {}) for core, section, _ in CORES] + DEFAULTS_ONLY,
+    ids=IDS + [core.__qualname__ for core, _, _ in DEFAULTS_ONLY],
+)
+def test_a_core_writes_no_default_of_a_rig_file_setting_itself(core, section, aliases):
     names = {f.name for f in dataclasses.fields(section)}
-    defaults = _shared_defaults(core)
+    defaults = {aliases.get(name, name): value for name, value in _shared_defaults(core).items()}
     shared = names & set(defaults)
     assert shared, f"{core.__qualname__} shares no setting with {section.__name__}"
     copied = sorted(name for name in shared if not _reads_the_definition(defaults[name]))
