@@ -255,7 +255,7 @@ def source_problem(camera) -> str:
 
 
 def open_source(camera):
-    """The frame source named by a [camera] section (cellbot.rig.CameraSettings)."""
+    """The frame source named by a [camera] section (cellbot.settings.CameraSettings)."""
     kind, _, arg = camera.source.partition(":")
     if kind == "sim":
         raise CameraError(
