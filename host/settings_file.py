@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import numbers
 import tomllib
 import typing
 from pathlib import Path
@@ -42,14 +43,12 @@ def _field(section: type, name: str) -> dataclasses.Field:
     raise KeyError(f"{section.__name__} defines no setting {name!r}")
 
 
-def same_as(section: type, name: str, **metadata):
-    """The field `name` of settings dataclass `section` (default, doc and bounds) for another dataclass;
-    `metadata` overrides parts of it (e.g. minimum=None where the other class checks more itself)."""
+def same_as(section: type, name: str):
+    """The field `name` of settings dataclass `section` (default, doc and bounds) for another dataclass."""
     f = _field(section, name)
-    meta = {**f.metadata, **metadata}
     if f.default_factory is not dataclasses.MISSING:
-        return dataclasses.field(default_factory=f.default_factory, metadata=meta)
-    return dataclasses.field(default=f.default, metadata=meta)
+        return dataclasses.field(default_factory=f.default_factory, metadata=f.metadata)
+    return dataclasses.field(default=f.default, metadata=f.metadata)
 
 
 def default_of(section: type, name: str):
@@ -69,7 +68,7 @@ def check_as(section: type, **values) -> None:
 def _check_type(f: dataclasses.Field, value) -> None:
     """An integer setting (an int default) refuses anything but an integer, as the rig file does."""
     if isinstance(f.default, int) and not isinstance(f.default, bool):
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise ValueError(f"{f.name} = {value!r} is not an integer; give a whole number")
 
 
