@@ -8,6 +8,7 @@ firmware back end.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -65,13 +66,13 @@ def bench_lockstep_with_frames(quick: bool) -> dict:
     """Physics in 10 ms pieces plus a frame at the camera rate: no frames, ROI frames, full frames."""
     scenario = Scenario()
     duration_s = 2.0 if quick else 10.0
-    figures = {
+    figures: dict[str, Any] = {
         "frame_rate_hz": scenario.camera.frame_rate_hz,
         "roi_px": ROI_PX,
         "simulated_s": duration_s,
         "frame_px": [scenario.camera.width_px, scenario.camera.height_px],
     }
-    runs = {
+    runs: dict[str, dict[str, Any]] = {
         "no_frames": dict(frames=False),
         "roi_frames": dict(frames=True, frame_roi=ROI_PX),
         "full_frames": dict(frames=True),

@@ -56,8 +56,8 @@ class DarkBlobDetector:
         self.threshold = threshold
         self.dark_contrast = dark_contrast
         self.blur_px = blur_px
-        self.min_area_px = min_area_px
-        self.max_area_px = max_area_px
+        self.min_area_px: float = min_area_px  # float: a scaled-down copy (scaled_down) holds fractions
+        self.max_area_px: float = max_area_px
 
     def scaled_down(self, k: int) -> DarkBlobDetector:
         """This detector for an image k times smaller on each side (acquisition's coarse pass): no blur,

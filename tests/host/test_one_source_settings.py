@@ -18,14 +18,12 @@ from cellbot.control.config import MpcConfig
 from cellbot.dashboard.frame_stream import FrameEncoder
 from cellbot.dashboard.live_state import LiveState
 from cellbot.estimation import StateEstimator
-from cellbot.link.command_gate import CommandGate
 from cellbot.settings import (
     CalibrationSettings,
     ControlSettings,
     DashboardSettings,
     DetectorSettings,
     EstimatorSettings,
-    SafetySettings,
     VisionSettings,
 )
 from cellbot.settings_file import BOUNDS
@@ -46,7 +44,6 @@ DEFAULTS_ONLY = [
     (PixelToStage.__init__, CalibrationSettings, {"rotation_rad": "rotation_deg"}),
     (FrameEncoder.__init__, DashboardSettings, {"width_px": "stream_width_px"}),
     (LiveState.__init__, DashboardSettings, {}),
-    (CommandGate, SafetySettings, {"stale_s": "command_stale_ms"}),
 ]
 
 
