@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..settings import DashboardSettings
+from ..settings_file import default_of
 from ..vision.blobs import DarkBlobDetector
 
 KIND_FULL, KIND_ZOOM, KIND_MASK = 0, 1, 2  # first byte of each binary WebSocket message
@@ -43,7 +45,13 @@ class Window:
 class FrameEncoder:
     """encode(pixels, center_px) -> (overview JPEG, zoom JPEG, metadata for the page's overlays)."""
 
-    def __init__(self, *, width_px: int = 640, jpeg_quality: int = 70, zoom_px: int = 128):
+    def __init__(
+        self,
+        *,
+        width_px: int = default_of(DashboardSettings, "stream_width_px"),
+        jpeg_quality: int = default_of(DashboardSettings, "jpeg_quality"),
+        zoom_px: int = default_of(DashboardSettings, "zoom_px"),
+    ):
         self.width_px = width_px
         self.zoom_px = zoom_px
         self._params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
@@ -93,13 +101,7 @@ def candidates(pixels: np.ndarray, detector: DarkBlobDetector, *, downscale: int
         if k == 1
         else cv2.resize(pixels, (pixels.shape[1] // k, pixels.shape[0] // k), interpolation=cv2.INTER_AREA)
     )
-    coarse = DarkBlobDetector(
-        threshold=detector.threshold,
-        dark_contrast=detector.dark_contrast,
-        blur_px=0,
-        min_area_px=max(detector.min_area_px / k**2, 0.5),
-        max_area_px=detector.max_area_px / k**2,
-    )
+    coarse = detector.scaled_down(k)  # the tracker's acquisition rule
     sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
     return [
         {

@@ -11,7 +11,7 @@ the vision node (VisionSettingsUpdate): it checks them and answers on
 vision/status, and its answer, not this node's guess, is what every page shows;
 a chosen or drawn path is played as ReferencePoint messages every control
 period for the controller node to track; workflow steps (circular training,
-tracking a path with the chosen MPC mode, abort) are jobs for the controller
+tracking a path with the chosen MPC mode, learning online or not, abort) are jobs for the controller
 node (cellbot.workflow.bus_session), asked from a worker thread so the node's
 loop never waits on a reply. Iterate is a tracking job like any other, followed
 by its JobStatus; when it is done the model is refitted on its run log in a
@@ -25,6 +25,7 @@ import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,7 @@ from ..bus.messages import (
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
+from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
@@ -75,7 +77,7 @@ WATCHED = (
 )
 MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
-DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
+DETECTOR_FIELDS = tuple(f.name for f in fields(DetectorSettings))  # what the page tunes: [vision]'s detector
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
 
@@ -321,11 +323,19 @@ class DashboardNode(Node):
             float(req.get("speed_um_s", 15.0)),
         )
         shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
+        online = req.get("online", self.rig.control.online)
+        if not isinstance(online, bool):
+            raise ValueError(f"online = {online!r}: true (learn the model during the run) or false")
+        if online and mode == "none":
+            raise ValueError(
+                "online learning needs the GP: the naive MPC (none) has none; untick learn online"
+            )
         return JobSpec(
             "track",
             str(self.directory / f"{name}-{mode}.run.npz"),
             model_path=model,
             mode=mode,
+            online=online,
             path=path,
             name=f"{name}-{mode}",
         )
@@ -492,8 +502,26 @@ class DashboardNode(Node):
             "mpc_modes": list(MPC_MODES),
             "model": control.model or None,
             "dt_s": control.dt_s,
+            "online": control.online,
             "detector": self.detector_settings,
+            "detector_inputs": _number_inputs(DetectorSettings),
         }
+
+
+def _number_inputs(section: type) -> dict:
+    """Each setting's bounds and doc from its one definition, for the page's number inputs (the vision
+    node checks the values again by the same definition)."""
+    inputs = {}
+    for f in fields(section):
+        low = f.metadata.get("minimum")
+        low = f.metadata.get("above") if low is None else low
+        inputs[f.name] = {
+            "min": low,
+            "max": f.metadata.get("maximum"),
+            "step": 1 if isinstance(f.default, int) else 0.01,
+            "doc": f.metadata.get("doc", ""),
+        }
+    return inputs
 
 
 def _load_model(path: str):

@@ -238,7 +238,6 @@ class GotoPolicy:
         self.tolerance_um, self.replan_um = tolerance_um, replan_um
         self.periods = int(math.ceil(max_s / controller.config.dt_s))
         self.replans = 0
-        self.reached_period: int | None = None
         self._plan(np.asarray(start_um, dtype=float), 0)  # a PlanningError here: before anything moved
 
     def _plan(self, position_um: np.ndarray, k: int) -> None:
@@ -252,7 +251,7 @@ class GotoPolicy:
             return Plan(FieldCommand.field_off(), self.goal_um)
         p = np.asarray(obs.position_um, dtype=float)
         if np.hypot(*(p - self.goal_um)) <= self.tolerance_um:
-            self.reached_period, self.periods = k, k + 1
+            self.periods = k + 1
             return Plan(FieldCommand.field_off(), self.goal_um)
         dt = self.controller.config.dt_s
         t_s = (k - self._since) * dt
@@ -310,6 +309,14 @@ class Experiment:
             self.stopped = plan.stop
             self.log.metadata["stopped"] = plan.stop
         return command
+
+    def learning_progress(self) -> dict:
+        """Online learning so far, as JobStatus carries it: on or off, samples learned, held-back error."""
+        learner = self.learner
+        if learner is None:
+            return {"online": False}
+        error = learner.holdout_mae[-1] if learner.holdout_mae else math.nan
+        return {"online": True, "learned": learner.counts["learned"], "model_error_um_s": float(error)}
 
     def finish(self) -> RunLog:
         if self.learner is not None:
