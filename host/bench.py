@@ -107,6 +107,15 @@ SUITE: tuple[Benchmark, ...] = (
                 ratio="gp_along_horizon_over_gp_constant_median",
                 ratio_label="along horizon / constant",
             ),
+            Figure(
+                "gp_tabulated median",
+                "gp_tabulated_median_us",
+                "<= 1000 us",
+                1000.0,
+                ratio="gp_tabulated_over_gp_constant_median",
+                ratio_label="tabulated / constant",
+            ),
+            Figure("gp_tabulated p99", "gp_tabulated_p99_us"),
         ),
     ),
     Benchmark(

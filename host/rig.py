@@ -131,8 +131,9 @@ class EstimatorSettings:
 class ControlSettings:
     """The MPC of the paper; defaults are the paper's values."""
 
-    mode: Literal["none", "gp_constant", "gp_along_horizon"] = setting(
-        "gp_constant", "how the MPC uses the GP: none (naive), gp_constant (the paper), gp_along_horizon"
+    mode: Literal["none", "gp_constant", "gp_along_horizon", "gp_tabulated"] = setting(
+        "gp_constant",
+        "how the MPC uses the GP: none (naive), gp_constant (the paper), gp_along_horizon, gp_tabulated",
     )
     dt_s: float = setting(0.1, "control period (s)", minimum=0.02, maximum=10.0)
     horizon: int = setting(4, "predicted steps", minimum=1, maximum=100)

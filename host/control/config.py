@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("none", "gp_constant", "gp_along_horizon")
+MODES = ("none", "gp_constant", "gp_along_horizon", "gp_tabulated")
 FORMULATIONS = ("condensed", "sparse")
 
 
@@ -54,8 +54,10 @@ class MpcConfig:
     q: position weight (1/um^2). r: control weight (1/Hz^2).
     mode: how the model's disturbance enters the prediction: "none" (the naive MPC
       baseline), "gp_constant" (the disturbance at the current command, held over
-      the horizon: the paper) or "gp_along_horizon" (evaluated along the predicted
-      controls, re-linearised at the previous solution for `sequential_iterations` QPs).
+      the horizon: the paper), "gp_along_horizon" (evaluated along the predicted
+      controls, re-linearised at the previous solution for `sequential_iterations` QPs)
+      or "gp_tabulated" (the same from a table of the model's mean and Jacobian, run only
+      from the previous plan and the cheapest start plan: under 1 ms a step).
     linearisation_starts: gp_along_horizon also re-linearises from this many constant plans
       at f_max, headings spread over the turn, and keeps the plan of least cost under the
       model itself (0: the previous plan only). When the disturbance depends strongly on the

@@ -19,6 +19,7 @@ import numpy as np
 
 from .command import FieldCommand
 from .config import MpcConfig
+from .disturbance_table import DisturbanceTable
 from .frequency_disk import FrequencyDisk
 from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP, stage_weights
 
@@ -103,6 +104,7 @@ class MpcController:
         self._mean_of = getattr(model, "disturbance_mean", None)
         self.f_max_hz = min(float(model.f_max_hz), cfg.f_max_hz or np.inf)
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
+        self._table: DisturbanceTable | None = None  # gp_tabulated: built at the first step
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
@@ -119,6 +121,21 @@ class MpcController:
         )
         self._refused: str | None = None
         self.reset()
+
+    def _tabulate(self) -> None:
+        """gp_tabulated: sample the model's mean once; later model calls in this mode read the table.
+        A model that changes in place (online learning) says so by raising its `revision`. A model
+        that fails here fails the step (field off with the reason), as it would in the other modes."""
+        self._table, self._mean_of = None, getattr(self.model, "disturbance_mean", None)
+        revision = getattr(self.model, "revision", 0)
+        self._table = DisturbanceTable(self._grid_mean, self.f_max_hz)
+        self._table_revision, self._mean_of = revision, self._table.mean
+
+    def _grid_mean(self, u: np.ndarray) -> np.ndarray:
+        mean = self._disturbance_mean(u)
+        if mean is None:
+            raise ValueError("model disturbance is not finite on the frequency grid")
+        return mean
 
     def set_model(self, model: ActuationModel) -> str | None:
         """Swap in a newly learned model. Returns None, or the reason it was refused; a refused
@@ -169,12 +186,18 @@ class MpcController:
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
         if not _finite(refs):
             return self._field_off("reference contains a non-finite point")
+        if self.config.mode == "gp_tabulated" and (
+            self._table is None or getattr(self.model, "revision", 0) != self._table_revision
+        ):
+            self._tabulate()
         if self.dead_time_periods:
             p0, refs = self._after_dead_time(p0, refs)
             if p0 is None:
                 return self._field_off("model disturbance is not finite at the commands already sent")
         if self.config.mode == "gp_along_horizon":
             return self._along_horizon(p0, refs)
+        if self.config.mode == "gp_tabulated":
+            return self._along_table(p0, refs)
         velocity, expected = self._held_disturbance()
         if velocity is None:
             return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
@@ -212,7 +235,7 @@ class MpcController:
         d(u) ~ d(v) + J(v) (u - v), J by forward differences. Run from the previous plan and from
         the start plans together (one batched model call per round of QPs); the plan of least
         cost under the model itself wins, the previous plan's on a tie."""
-        n, dt = self.config.horizon, self.config.dt_s
+        n = self.config.horizon
         warm = (
             np.vstack([self._plan[1:], self._plan[-1:]])
             if self._plan is not None
@@ -237,10 +260,7 @@ class MpcController:
             for j, i in enumerate(rows):
                 velocity = mean[0, j]
                 jacobian = np.stack([mean[1, j] - velocity, mean[2, j] - velocity], axis=-1) / step_hz
-                self._qp.set_gains(self._gain + jacobian)
-                solution = self._qp.solve(
-                    p0, dt * (velocity - np.einsum("tij,tj->ti", jacobian, plans[i])), refs
-                )
+                solution = self._linearised_solve(p0, refs, plans[i], velocity, jacobian)
                 solutions[i], velocities[i] = solution, velocity
                 solves, iterations = solves + 1, iterations + solution.iterations
                 if not solution.solved:
@@ -249,9 +269,78 @@ class MpcController:
                 moved = np.abs(solution.controls - plans[i]).max()
                 plans[i] = solution.controls
                 active[i] = moved > SEQUENTIAL_TOLERANCE_HZ
+        return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _along_table(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
+        """gp_along_horizon at a fraction of the cost: the mean and its Jacobian from the table, and the
+        sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
+        under the model only if that start, as it is, already beats the previous plan's result (its way
+        out of a poor local linearisation). The cheaper result wins."""
+        n = self.config.horizon
+        warm = (
+            np.vstack([self._plan[1:], self._plan[-1:]])
+            if self._plan is not None
+            else np.repeat(self._applied[None], n, axis=0)
+        )
+        solution, velocity, solves, iterations = self._sequential_on_table(p0, refs, warm)
+        solutions, velocities = [solution], [velocity]
+        costs = self._model_costs(
+            p0,
+            refs,
+            np.concatenate([solution.controls[None] if solution.solved else warm[None], self._start_plans]),
+        )
+        if costs is None:
+            return self._field_off("model disturbance is not finite along the planned controls")
+        best_start = int(np.argmin(costs))
+        if best_start:
+            solution, velocity, more_solves, more_iterations = self._sequential_on_table(
+                p0, refs, self._start_plans[best_start - 1]
+            )
+            solutions.append(solution)
+            velocities.append(velocity)
+            solves, iterations = solves + more_solves, iterations + more_iterations
+        return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _sequential_on_table(
+        self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray
+    ) -> tuple[QpSolution, np.ndarray, int, int]:
+        """Up to `sequential_iterations` QPs, each linearised at the last plan from the table: the last
+        solution, the disturbance it was linearised at, the QPs solved and their interior-point iterations."""
+        solves = iterations = 0
+        for _ in range(self.config.sequential_iterations):
+            velocity, jacobian = self._table.mean_and_jacobian(plan)
+            solution = self._linearised_solve(p0, refs, plan, velocity, jacobian)
+            solves, iterations = solves + 1, iterations + solution.iterations
+            if not solution.solved:
+                break
+            moved = np.abs(solution.controls - plan).max()
+            plan = solution.controls
+            if moved <= SEQUENTIAL_TOLERANCE_HZ:
+                break
+        return solution, velocity, solves, iterations
+
+    def _linearised_solve(
+        self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray
+    ) -> QpSolution:
+        """The QP with the disturbance linearised at `plan`: d(u) ~ velocity + jacobian (u - plan)."""
+        self._qp.set_gains(self._gain + jacobian)
+        offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
+        return self._qp.solve(p0, offsets, refs)
+
+    def _cheapest(
+        self,
+        p0: np.ndarray,
+        refs: np.ndarray,
+        solutions: list[QpSolution | None],
+        velocities: list[np.ndarray | None],
+        solves: int,
+        iterations: int,
+    ) -> StepResult:
+        """The command of the solved plan of least cost under the model (the first on a tie)."""
         solved = [i for i, s in enumerate(solutions) if s.solved and np.isfinite(s.controls).all()]
-        if not solved:
-            return self._command(solutions[0], velocities[0], solves, iterations)
+        if len(solved) <= 1:
+            best = solved[0] if solved else 0
+            return self._command(solutions[best], velocities[best], solves, iterations)
         costs = self._model_costs(p0, refs, np.stack([solutions[i].controls for i in solved]))
         if costs is None:
             return self._field_off("model disturbance is not finite along the planned controls")

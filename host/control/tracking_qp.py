@@ -46,10 +46,9 @@ def stage_weights(q: np.ndarray, gamma: float, horizon: int) -> np.ndarray:
 
 def _block_diag(blocks: np.ndarray) -> np.ndarray:
     n = len(blocks)
-    out = np.zeros((2 * n, 2 * n))
-    for t, block in enumerate(blocks):
-        out[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = block
-    return out
+    out = np.zeros((n, 2, n, 2))
+    out[np.arange(n), :, np.arange(n), :] = blocks
+    return out.reshape(2 * n, 2 * n)
 
 
 def _checked_gains(gains: np.ndarray, horizon: int) -> np.ndarray:

@@ -73,7 +73,12 @@ WATCHED = (
     VisionStatus,
     ModelUpdate,
 )
-MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
+MPC_MODES = (
+    "gp_constant",
+    "gp_along_horizon",
+    "gp_tabulated",
+    "none",
+)  # "none": the naive MPC on the linear calibration
 JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = ("threshold", "dark_contrast", "blur_px", "min_area_px", "max_area_px")
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask

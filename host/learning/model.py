@@ -63,6 +63,7 @@ class CellbotModel:
         self.training_u = training_u
         self.training_velocity = training_velocity
         self.metadata = dict(metadata or {})
+        self.revision = 0  # raised by whatever changes the model in place (online learning's checks)
 
     # ---- building ----------------------------------------------------------------
 

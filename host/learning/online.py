@@ -348,6 +348,7 @@ class OnlineLearner:
             self.counts["learned"] -= dropped
             for online, state in zip(self.online, states):
                 online.restore(state)
+            self.model.revision += 1
             self.holdout_mae.append(before)
             return self._refuse(
                 "rolled back",
@@ -358,6 +359,7 @@ class OnlineLearner:
             if online.updates >= REFACTOR_EVERY:
                 online.restore(online.state())
         self._checkpoint = self._snapshot()
+        self.model.revision += 1  # a controller that tabulates the model refreshes its table now
         self.holdout_mae.append(now)
         return None
 

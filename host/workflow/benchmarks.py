@@ -30,7 +30,7 @@ def bench_shipped_controller_step(quick: bool) -> dict:
         "gp_bins": [len(gp.inputs_) for gp in model.processes],
         "default_mode": load_rig().control.mode,
     }
-    for mode in ("none", "gp_constant", "gp_along_horizon"):
+    for mode in ("none", "gp_constant", "gp_along_horizon", "gp_tabulated"):
         config = MpcConfig(rig=model.rig, mode=mode, velocity_unit=model.velocity_unit)
         controller = MpcController(config, model.linear_only() if mode == "none" else model)
         p, times = path.position(0.0) + [10.0, -5.0], []
@@ -50,7 +50,6 @@ def bench_shipped_controller_step(quick: bool) -> dict:
         )
     for key in ("median_us", "p99_us"):
         out[f"default_{key}"] = out[f"{out['default_mode']}_{key}"]
-    out["gp_along_horizon_over_gp_constant_median"] = (
-        out["gp_along_horizon_median_us"] / out["gp_constant_median_us"]
-    )
+    for mode in ("gp_along_horizon", "gp_tabulated"):
+        out[f"{mode}_over_gp_constant_median"] = out[f"{mode}_median_us"] / out["gp_constant_median_us"]
     return out

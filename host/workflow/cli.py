@@ -102,7 +102,7 @@ def register(sub) -> None:
     model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
     track.add_argument(
         "--mode",
-        choices=["gp_constant", "gp_along_horizon", "contouring"],
+        choices=["gp_constant", "gp_along_horizon", "gp_tabulated", "contouring"],
         default=None,
         help="GP use in the MPC, or contouring: follow the path and slow down when the cellbot "
         "cannot keep up (default: the rig file's [control] mode)",

@@ -32,6 +32,7 @@ CONTROLLERS = {
     "naive": "none",
     "gp_mpc": "gp_constant",
     "gp_along_horizon": "gp_along_horizon",
+    "gp_tabulated": "gp_tabulated",
     "contouring": "contouring",
 }  # path following: slows down instead of cutting across
 

@@ -131,7 +131,7 @@ class _BrokenModel(AffineModel):
         raise RuntimeError("GP exploded")
 
 
-@pytest.mark.parametrize("mode", ["gp_constant", "gp_along_horizon"])
+@pytest.mark.parametrize("mode", ["gp_constant", "gp_along_horizon", "gp_tabulated"])
 @pytest.mark.parametrize(
     "failure, reason", [("nan", "not finite"), ("shape", "shape"), ("raise", "GP exploded")]
 )
@@ -199,7 +199,7 @@ gains = st.lists(st.floats(-30, 30, allow_nan=False), min_size=4, max_size=4).ma
     refs=st.lists(finite, min_size=8, max_size=8),
     slope=gains,
     offset=st.lists(finite, min_size=2, max_size=2),
-    mode=st.sampled_from(["none", "gp_constant", "gp_along_horizon"]),
+    mode=st.sampled_from(["none", "gp_constant", "gp_along_horizon", "gp_tabulated"]),
     formulation=st.sampled_from(["condensed", "sparse"]),
     sides=st.sampled_from([4, 8, 16, 32]),
 )

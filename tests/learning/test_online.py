@@ -123,6 +123,7 @@ def test_the_guard_refuses_outliers_and_frozen_frames_and_learns_a_changed_distu
     error_offline = np.abs(offline.predict_velocity(test_u)[0] - test_v).mean()
     assert error_online < 0.7 * error_offline  # it learned the step (1.55 vs 2.48 um/s)
     assert learner.holdout_mae[-1] < learner.holdout_mae[0]  # and its held-back error fell
+    assert learner.model.revision == len(learner.holdout_mae)  # every check announces the model it leaves
     report = learner.report()
     assert {e["kind"] for e in report["events"]} >= {"outlier", "frozen camera"}
 

@@ -1,0 +1,107 @@
+"""gp_tabulated: the disturbance along the horizon from a table of the model's mean and Jacobian."""
+
+import numpy as np
+import pytest
+
+from cellbot.control import MpcConfig, MpcController
+from cellbot.control.disturbance_table import DisturbanceTable
+from cellbot.control.references import circle, line
+
+from .fake_model import LAB_LIKE_GAIN, STRONG_FLOW_LIKE, AffineModel, HeadingBiasModel
+from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected
+
+
+def _bumps(u):
+    """A GP-like mean: a few RBF bumps of length 0.3 f_max (f_max = 5 Hz), a few um/s high."""
+    centres = np.array([[1.0, 2.0], [-2.5, 0.5], [0.5, -3.0]])
+    heights = np.array([[3.0, -2.0], [-4.0, 1.0], [2.0, 2.5]])
+    weight = np.exp(-((u[:, None, :] - centres) ** 2).sum(-1) / (2 * 1.5**2))
+    return weight @ heights
+
+
+def _bumps_jacobian(u):
+    centres = np.array([[1.0, 2.0], [-2.5, 0.5], [0.5, -3.0]])
+    heights = np.array([[3.0, -2.0], [-4.0, 1.0], [2.0, 2.5]])
+    weight = np.exp(-((u[:, None, :] - centres) ** 2).sum(-1) / (2 * 1.5**2))
+    slope = -(u[:, None, :] - centres) / 1.5**2  # (n, bumps, j)
+    return np.einsum("nb,bi,nbj->nij", weight, heights, slope)
+
+
+def test_table_is_exact_for_an_affine_disturbance():
+    table = DisturbanceTable(lambda u: u @ SLOPE.T + OFFSET, 5.0, points=9)
+    u = np.random.default_rng(0).uniform(-5, 5, (50, 2))
+    mean, jacobian = table.mean_and_jacobian(u)
+    np.testing.assert_allclose(mean, u @ SLOPE.T + OFFSET, atol=1e-9)
+    np.testing.assert_allclose(jacobian, np.broadcast_to(SLOPE, (50, 2, 2)), atol=1e-9)
+
+
+def test_table_follows_a_smooth_mean_closely():
+    table = DisturbanceTable(_bumps, 5.0)
+    u = np.random.default_rng(1).uniform(-5, 5, (400, 2))
+    mean, jacobian = table.mean_and_jacobian(u)
+    assert np.abs(mean - _bumps(u)).max() < 0.01 * np.abs(_bumps(u)).max()
+    assert np.abs(jacobian - _bumps_jacobian(u)).max() < 0.03 * np.abs(_bumps_jacobian(u)).max()
+
+
+def test_table_holds_its_edge_value_outside_the_square():
+    table = DisturbanceTable(_bumps, 5.0)
+    np.testing.assert_allclose(table.mean(np.array([[9.0, -7.0]])), table.mean(np.array([[5.0, -5.0]])))
+
+
+def test_table_needs_three_points_per_axis():
+    with pytest.raises(ValueError, match="at least 3"):
+        DisturbanceTable(_bumps, 5.0, points=2)
+
+
+@pytest.mark.parametrize("formulation", ["condensed", "sparse"])
+def test_tabulated_solves_the_true_problem_for_an_affine_disturbance(formulation):
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated", formulation=formulation), model)
+    result = controller.step(np.zeros(2), REFS)
+    expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
+    assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
+    np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
+
+
+def test_the_model_is_asked_once_and_again_only_when_its_revision_changes():
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated"), model)
+    for _ in range(3):
+        controller.step(np.zeros(2), REFS)
+    assert len(model.calls) == 1  # the whole grid in one call, at the first step
+    model.offset = np.zeros(2)  # an online update, announced
+    model.revision = 1
+    result = controller.step(np.zeros(2), REFS)
+    assert len(model.calls) == 2
+    expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.zeros((4, 2)), REFS)
+    np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
+
+
+def test_tabulated_tracks_as_well_as_the_exact_along_horizon_mode():
+    errors = {}
+    for mode in ("gp_along_horizon", "gp_tabulated"):
+        model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+        controller = MpcController(MpcConfig(rig="testrig", mode=mode), model)
+        path = circle(40.0, 15.0)
+        p, errors[mode] = path.position(0.0), []
+        for k in range(120):
+            result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+            p = p + 0.1 * model.velocity(result.command.control)
+            errors[mode].append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    assert np.mean(errors["gp_tabulated"][20:]) < 0.5
+    np.testing.assert_allclose(errors["gp_tabulated"], errors["gp_along_horizon"], atol=1e-3)
+
+
+def test_tabulated_escapes_a_poor_local_linearisation():
+    """The strong_flow-like plant along -135 degrees (see test_mpc_controller): only alternating two
+    headings keeps up, which the start plans find."""
+    model = HeadingBiasModel(**STRONG_FLOW_LIKE)
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated"), model)
+    path = line([0.0, 0.0], [-110.0, -110.0], 15.0)
+    p, errors = path.position(0.0), []
+    for k in range(100):
+        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+        assert result.ok
+        p = p + 0.1 * model.velocity(result.command.control)
+        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    assert np.mean(errors) < 1.5
