@@ -11,12 +11,13 @@ from ..settings_file import option
 from .dataset import Dataset
 from .evaluation import cross_validate, evaluate, sweep_cycles
 from .gaussian_process import BinnedGaussianProcess
-from .iterative import refine
+from .iterative import MIN_DISTANCE, refine
 from .legacy import import_legacy
 from .model import CellbotModel
 from .velocity import SavitzkyGolayVelocity
 
 POSITIVE = option(float, above=0.0)
+NON_NEGATIVE = option(float, minimum=0.0)
 
 
 def register(subparsers) -> None:
@@ -65,13 +66,17 @@ def register(subparsers) -> None:
     _add_fit_options(p)
     p.set_defaults(func=_cv)
 
-    p = learn.add_parser("refine", help="iterative training: add a run's novel samples and refit")
+    p = learn.add_parser("refine", help="iterative training: add a run's new samples and refit")
     p.add_argument("model")
     p.add_argument("dataset", help="tracking run recorded with the model")
     p.add_argument("--out", required=True)
     _force_arg(p)
     p.add_argument(
-        "--min-distance", type=POSITIVE, default=0.05, help="novelty radius in GP input units (u / f_max_hz)"
+        "--min-distance",
+        type=NON_NEGATIVE,
+        default=MIN_DISTANCE,
+        help="add only samples farther than this from every training command, in GP input units "
+        "(u / f_max_hz); default 0: every sample not at a training command",
     )
     p.set_defaults(func=_refine)
 
@@ -198,5 +203,5 @@ def _refine(args) -> int:
         CellbotModel.load(args.model), Dataset.load(args.dataset), min_distance=args.min_distance
     )
     model.save(args.out)
-    print(f"wrote {args.out}: added {added} novel samples, {len(model.training_u)} in total")
+    print(f"wrote {args.out}: added {added} samples, {len(model.training_u)} in total")
     return 0

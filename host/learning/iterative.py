@@ -1,13 +1,20 @@
 """Iterative training: add what a tracking run saw that the training data did not, refit.
 
-A circular training run covers only integer frequencies; the controller then
-drives the bot into commands in between, where the GP knows nothing. A sample of
-a new run is novel when no training command lies within `min_distance` of it in
-the GP's input space (u / f_max_hz); novel samples are added to the model's
-training samples and the model is refitted with the same lag and f_max. The
-run also calibrates the refitted model's sigma (CellbotModel.calibrate_sigma):
-it is the first data recorded the way the model is used, under closed-loop
-control.
+A circular training run covers only integer frequencies, in slow heading sweeps; the
+controller then drives the bot into commands in between, and changes its command every
+period, which the sweeps never do. The rule: every sample of the tracking run is added
+(paired with the model's lag) unless its command lies within `min_distance` of a
+training command in the GP's input space (u / f_max_hz). The default, 0, leaves out only
+exact repeats of training commands (a run the model already learned from adds nothing),
+so the run's commands between the frequencies fill the gaps, and its commands near
+them add the closed-loop motion the sweeps miss. The GP averages them with the sweeps'
+samples per bin, weighted by count. A positive `min_distance` keeps the older, stricter
+rule (0.05: only commands the sweeps did not come near; on a 50-scenario campaign it
+added a median 160 samples to about 800 and improved the held-out MAE by 3 %).
+
+The model is refitted with the same lag and f_max. The run also calibrates the refitted
+model's sigma (CellbotModel.calibrate_sigma): it is the first data recorded the way the
+model is used, under closed-loop control.
 """
 
 from __future__ import annotations
@@ -21,9 +28,12 @@ from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands
 from .model import CellbotModel
 
+MIN_DISTANCE = 0.0  # GP input units: add every sample not at a training command
 
-def novel_samples(model: CellbotModel, dataset: Dataset, min_distance: float = 0.05) -> Dataset:
-    """The samples of `dataset` (paired with the model's lag) whose command the model was not trained near."""
+
+def novel_samples(model: CellbotModel, dataset: Dataset, min_distance: float = MIN_DISTANCE) -> Dataset:
+    """The samples of `dataset` (paired with the model's lag) whose command lies farther than min_distance
+    from every command the model was trained on."""
     if dataset.velocity_unit != model.velocity_unit:
         raise DataError(
             f"the run's velocity is in {dataset.velocity_unit} but the model's in {model.velocity_unit}"
@@ -38,10 +48,10 @@ def refine(
     model: CellbotModel,
     dataset: Dataset,
     *,
-    min_distance: float = 0.05,
+    min_distance: float = MIN_DISTANCE,
     gaussian_process: BinnedGaussianProcess | None = None,
 ) -> tuple[CellbotModel, int]:
-    """(refitted model, number of samples added) from the model's data plus the run's novel samples."""
+    """(refitted model, number of samples added) from the model's data plus the run's new samples."""
     new = novel_samples(model, dataset, min_distance)
     metadata = {
         **model.metadata,

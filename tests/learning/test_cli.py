@@ -93,4 +93,4 @@ def test_eval_with_a_dataset_as_model_is_one_line_exit_2(lab_files, capsys):
 def test_refine_adds_nothing_from_the_training_run_itself(lab_files, capsys, tmp_path):
     dataset, model = lab_files
     assert main(["learn", "refine", str(model), str(dataset), "--out", str(tmp_path / "r.npz")]) == 0
-    assert "added 0 novel samples" in capsys.readouterr().out
+    assert "added 0 samples" in capsys.readouterr().out

@@ -32,6 +32,26 @@ def test_refine_adds_only_uncovered_samples_and_improves_there():
     assert refined.metadata["sources"] == ["synthetic-1", "synthetic-2", "synthetic-3"]
 
 
+def _closed_loop(u):
+    """What tracking shows at the sweeps' own commands and the sweeps do not: motion 3 um/s off."""
+    return heading_bias(u) + np.array([3.0, 0.0])
+
+
+def test_refine_adds_a_runs_samples_near_training_commands_too():
+    """A tracking run at the training frequencies (headings a hair apart) moves the bot differently from
+    the sweeps: the default rule adds all of it and the model moves towards it; the old novelty radius
+    (0.05) added none."""
+    model = CellbotModel.fit(circular_run(GAIN, noise=1.0, disturbance=heading_bias, seed=1), lag_s=0.0)
+    tracking = circular_run(GAIN, noise=1.0, disturbance=_closed_loop, steps=161, seed=2)
+    assert len(novel_samples(model, tracking, min_distance=0.05)) == 0
+    refined, added = refine(model, tracking)
+    assert added >= len(tracking) - 5  # all but heading 0 at each frequency, an exact repeat
+    check = circular_run(GAIN, disturbance=_closed_loop, steps=157, seed=3)
+    before = np.mean(np.abs(model.predict_velocity(check.command)[0] - check.velocity))
+    after = np.mean(np.abs(refined.predict_velocity(check.command)[0] - check.velocity))
+    assert after < 0.7 * before
+
+
 def test_refine_refuses_another_unit():
     model = CellbotModel.fit(circular_run(GAIN), lag_s=0.0, with_gp=False)
     run = circular_run(GAIN)
