@@ -152,7 +152,12 @@ class CellbotModel:
         such: a tracking run, whose rapidly changing commands meet transients that circular training's
         slow sweeps do not show (the GP's own noise estimate is then over-confident by 1.2-6x)."""
         aligned = align_commands(dataset, self.lag_s)
-        if not self.has_gp or len(aligned) < MIN_CALIBRATION_SAMPLES:
+        return self.sigma_scaled_on(aligned.command, aligned.velocity)
+
+    def sigma_scaled_on(self, u: np.ndarray, velocity: np.ndarray) -> CellbotModel:
+        """`calibrate_sigma` on lag-paired samples: commands u (n, 2) and the velocities they caused (n, 2).
+        Fewer than MIN_CALIBRATION_SAMPLES leave the model as it is."""
+        if not self.has_gp or len(u) < MIN_CALIBRATION_SAMPLES:
             return self
         processes = copy.deepcopy(self.processes)
         for gp in processes:
@@ -167,8 +172,8 @@ class CellbotModel:
             training_velocity=self.training_velocity,
             metadata=self.metadata,
         )
-        mean, std = model.predict_velocity(aligned.command)
-        z = np.abs(aligned.velocity - mean) / std
+        mean, std = model.predict_velocity(u)
+        z = np.abs(velocity - mean) / std
         for axis, gp in enumerate(processes):
             gp.std_scale_ = float(np.quantile(z[:, axis], ONE_SIGMA_SHARE))
         return model

@@ -397,7 +397,9 @@ class OnlineLearner:
 
     def updated_model(self, source: str) -> CellbotModel:
         """The model as learned so far, for a file: its training samples gain the run's learned samples
-        (so a later refit or `cellbot iterate` starts from them), its metadata names the run."""
+        (so a later refit or `cellbot iterate` starts from them), its metadata names the run, and its
+        sigma is scaled on the held-back samples (closed-loop data it did not learn from; as
+        `refine` does with its run), when there are enough of them."""
         u, velocity = self.learned_samples()
         m = self.model
         metadata = {
@@ -405,7 +407,7 @@ class OnlineLearner:
             "sources": [*m.metadata.get("sources", []), source],
             "online": {"samples_learned": len(u), "counts": dict(self.counts)},
         }
-        return CellbotModel(
+        model = CellbotModel(
             m.calibration,
             m.velocity_unit,
             m.f_max_hz,
@@ -415,6 +417,9 @@ class OnlineLearner:
             training_velocity=np.concatenate([m.training_velocity, velocity]),
             metadata=metadata,
         )
+        held_u = np.array([h[0] for h in self._holdout]).reshape(-1, 2)
+        held_velocity = np.array([h[1] for h in self._holdout]).reshape(-1, 2)
+        return model.sigma_scaled_on(held_u, held_velocity)
 
     def report(self) -> dict[str, Any]:
         """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""

@@ -187,3 +187,24 @@ def test_a_sample_whose_command_jumped_next_to_it_is_refused():
         ]
         assert [k for k, r in enumerate(reasons) if r and "command changed by 6.00 Hz" in r] == expected
         assert learner.counts["command not steady"] == len(expected)
+
+
+def test_the_model_left_behind_has_its_sigma_scaled_on_the_held_back_samples():
+    """Samples three times noisier than training: the held-back ones widen sigma so that about 68 % of
+    new samples like them fall within it."""
+    from cellbot.learning.evaluation import score
+
+    rng = np.random.default_rng(4)
+    learner = OnlineLearner(_model())
+    u, v = _stream(300, rng)
+    noisy = v + rng.normal(0, 1.5, v.shape)
+    for k in range(300):
+        learner.learn(u[k], noisy[k])
+    left = learner.updated_model("run")
+    assert all(gp.std_scale_ > 1.5 for gp in left.processes)
+    assert all(gp.std_scale_ == 1.0 for gp in learner.model.processes)  # the live model is untouched
+    test_u, test_v = _stream(400, np.random.default_rng(5))
+    test_v = test_v + np.random.default_rng(6).normal(0, 1.5, test_v.shape)
+    mean, std = left.predict_velocity(test_u)
+    within = score(test_v, mean, std, mean, "um/s")["within_1sigma"]
+    assert 0.55 <= within <= 0.8
