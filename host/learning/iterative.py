@@ -12,7 +12,12 @@ samples per bin, weighted by count. A positive `min_distance` keeps the older, s
 rule (0.05: only commands the sweeps did not come near; on a 50-scenario campaign it
 added a median 160 samples to about 800 and improved the held-out MAE by 3 %).
 
-The model is refitted with the same lag and f_max. The run also calibrates the refitted
+The calibration (gain and drift) stays the one circular training fitted, on a balanced
+design over the whole frequency disk; the GPs are refitted, on the residual of that
+calibration, over the old samples and the new. Refitted on the union, the least squares
+let a tracking run's samples, clustered where the path drives the bot (near f_max, where
+a cellbot may step out), pull the gain down by up to 60 % or flip a sign of it: a model
+that predicted the held-out run as well but steered 5x worse. The run also calibrates the
 model's sigma (CellbotModel.calibrate_sigma): it is the first data recorded the way the
 model is used, under closed-loop control.
 """
@@ -45,26 +50,24 @@ def novel_samples(model: CellbotModel, dataset: Dataset, min_distance: float = M
 
 
 def refine(
-    model: CellbotModel,
-    dataset: Dataset,
-    *,
-    min_distance: float = MIN_DISTANCE,
-    gaussian_process: BinnedGaussianProcess | None = None,
+    model: CellbotModel, dataset: Dataset, *, min_distance: float = MIN_DISTANCE
 ) -> tuple[CellbotModel, int]:
-    """(refitted model, number of samples added) from the model's data plus the run's new samples."""
+    """(model refitted on its data plus the run's new samples, number of samples added); the calibration
+    stays the model's (see the module docstring)."""
     new = novel_samples(model, dataset, min_distance)
     metadata = {
         **model.metadata,
         "sources": list(model.metadata.get("sources", []))
         + [s for s in dataset.metadata.get("sources", []) if s not in model.metadata.get("sources", [])],
     }
-    refitted = CellbotModel.from_samples(
+    refined = CellbotModel.from_samples(
         np.concatenate([model.training_u, new.command]),
         np.concatenate([model.training_velocity, new.velocity]),
         model.velocity_unit,
         model.f_max_hz,
         lag_s=model.lag_s,
-        gaussian_process=(gaussian_process or BinnedGaussianProcess()) if model.has_gp else None,
+        gaussian_process=BinnedGaussianProcess() if model.has_gp else None,
         metadata=metadata,
+        calibration=model.calibration,
     )
-    return refitted.calibrate_sigma(dataset), len(new)
+    return refined.calibrate_sigma(dataset), len(new)

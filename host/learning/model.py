@@ -112,11 +112,13 @@ class CellbotModel:
         lag_s: float = 0.0,
         gaussian_process: BinnedGaussianProcess | None = None,
         metadata: dict[str, Any] | None = None,
+        calibration: ActuationCalibration | None = None,
     ) -> CellbotModel:
-        """Learn from aligned (command, velocity) pairs; no GP when gaussian_process is None."""
+        """Learn from aligned (command, velocity) pairs; no GP when gaussian_process is None. A given
+        calibration is kept (the GPs learn the residual of it) instead of fitted to these pairs."""
         if f_max_hz <= 0:
             raise DataError(f"f_max_hz must be > 0 (got {f_max_hz})")
-        calibration = ActuationCalibration().fit(u, velocity)
+        calibration = calibration or ActuationCalibration().fit(u, velocity)
         processes = None
         if gaussian_process is not None:
             residual = velocity - calibration.predict(u)

@@ -52,6 +52,27 @@ def test_refine_adds_a_runs_samples_near_training_commands_too():
     assert after < 0.7 * before
 
 
+def test_refine_keeps_the_calibration_and_learns_a_clustered_run_in_the_gp():
+    """A run at f_max only, where the bot steps out (it moves at 60 %): refitting the least squares on it
+    would shrink the gain everywhere; refine keeps circular training's gain and the GP learns the slow-down
+    where the run was."""
+    model = CellbotModel.fit(circular_run(GAIN, noise=0.5, seed=1), lag_s=0.0)
+
+    def step_out(u):
+        return -0.4 * u @ GAIN.T
+
+    run = circular_run(GAIN, noise=0.5, disturbance=step_out, frequencies=(4.9,), steps=400, seed=2)
+    refined, _ = refine(model, run)
+    np.testing.assert_array_equal(refined.gain_matrix, model.gain_matrix)
+    check = circular_run(GAIN, disturbance=step_out, frequencies=(4.9,), steps=97, seed=3)
+    error = np.abs(refined.predict_velocity(check.command)[0] - check.velocity).mean()
+    # most of it: the sweep at 5 Hz, 0.1 Hz away, still pulls towards the old speed
+    assert error < 0.45 * np.abs(model.predict_velocity(check.command)[0] - check.velocity).mean()
+    slow = circular_run(GAIN, frequencies=(1.5,), steps=97, seed=4)  # far from the run: a little spill-over
+    spill = np.abs(refined.predict_velocity(slow.command)[0] - slow.velocity).mean()
+    assert spill < 0.15 * np.abs(slow.velocity).mean()
+
+
 def test_refine_refuses_another_unit():
     model = CellbotModel.fit(circular_run(GAIN), lag_s=0.0, with_gp=False)
     run = circular_run(GAIN)
