@@ -36,6 +36,11 @@ over a period, paired with the command in effect lag_s before it, as
   `tolerance`.
 
 Each refusal and roll-back is counted and its reason kept (`report()`), for the run log.
+
+The model a run leaves (`updated_model`) has its sigma scaled on the run's prequential
+misses: each finite sample's error under the model as it was just before that sample,
+refused ones included (but frozen frames) (the held-out data a model is judged on has the unsteady commands
+too), so that 68.3 % of them fall within 1 sigma.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ MAX_EVENTS = 200  # reasons kept in the report; the counts are always complete
 MIN_RECENT = 3  # recent samples needed before their median miss counts
 REFACTOR_EVERY = 500  # updates after which a check refactors the posterior afresh (~10 ms at 600 bins)
 MIN_PERIOD_S = 0.01  # the shortest control period the command history is sized for
+PREQUENTIAL_MEMORY = 2000  # the newest samples whose prequential miss scales the left model's sigma
 
 
 class OnlineGaussianProcess:
@@ -232,6 +238,7 @@ class OnlineLearner:
         )  # + the cause's neighbours
         self._residuals: deque = deque(maxlen=s.outlier_memory)  # the model's recent misses, refused ones too
         self._holdout: deque = deque(maxlen=s.holdout_window)
+        self._prequential: deque = deque(maxlen=PREQUENTIAL_MEMORY)  # (u, miss before learning it)
         self._learned: list[tuple[np.ndarray, np.ndarray]] = []
         self._seen = self._passed = 0
         self._noise_std = np.array(
@@ -294,6 +301,8 @@ class OnlineLearner:
                 "frozen camera",
                 f"the position repeated exactly under a {np.hypot(*u):.2f} Hz field (frozen camera?)",
             )
+        residual = velocity - self._mean_velocity(u[None], self._bins())[0]
+        self._prequential.append((u, residual))
         if command_step_hz > s.max_command_step_hz:
             return self._refuse(
                 "command not steady",
@@ -301,7 +310,6 @@ class OnlineLearner:
                 "sample's cause: its motion mixes two commands",
             )
         x = u / self.model.f_max_hz
-        residual = velocity - self._mean_velocity(u[None], self._bins())[0]
         offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
         self._residuals.append(residual)
         miss = np.abs(residual - offset)
@@ -398,8 +406,8 @@ class OnlineLearner:
     def updated_model(self, source: str) -> CellbotModel:
         """The model as learned so far, for a file: its training samples gain the run's learned samples
         (so a later refit or `cellbot iterate` starts from them), its metadata names the run, and its
-        sigma is scaled on the held-back samples (closed-loop data it did not learn from; as
-        `refine` does with its run), when there are enough of them."""
+        sigma is scaled on the run's prequential misses (see the module docstring; as `refine` scales
+        on its run), when there are enough of them."""
         u, velocity = self.learned_samples()
         m = self.model
         metadata = {
@@ -417,9 +425,10 @@ class OnlineLearner:
             training_velocity=np.concatenate([m.training_velocity, velocity]),
             metadata=metadata,
         )
-        held_u = np.array([h[0] for h in self._holdout]).reshape(-1, 2)
-        held_velocity = np.array([h[1] for h in self._holdout]).reshape(-1, 2)
-        return model.sigma_scaled_on(held_u, held_velocity)
+        seen_u = np.array([u for u, _ in self._prequential]).reshape(-1, 2)
+        misses = np.array([miss for _, miss in self._prequential]).reshape(-1, 2)
+        # the velocities that miss the model left behind as the samples missed the model before them
+        return model.sigma_scaled_on(seen_u, model.predict_velocity(seen_u)[0] + misses)
 
     def report(self) -> dict[str, Any]:
         """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""

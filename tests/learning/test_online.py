@@ -189,9 +189,9 @@ def test_a_sample_whose_command_jumped_next_to_it_is_refused():
         assert learner.counts["command not steady"] == len(expected)
 
 
-def test_the_model_left_behind_has_its_sigma_scaled_on_the_held_back_samples():
-    """Samples three times noisier than training: the held-back ones widen sigma so that about 68 % of
-    new samples like them fall within it."""
+def test_the_model_left_behind_has_its_sigma_scaled_on_the_runs_prequential_misses():
+    """Samples three times noisier than training: their misses, each under the model before it learned
+    them, widen sigma so that about 68 % of new samples like them fall within it."""
     from cellbot.learning.evaluation import score
 
     rng = np.random.default_rng(4)
