@@ -126,7 +126,8 @@ class MpcController:
         """gp_tabulated: sample the model's mean once; later model calls in this mode read the table.
         A model that changes in place (online learning) says so by raising its `revision`. A model
         that fails here fails the step (field off with the reason), as it would in the other modes."""
-        self._table, self._mean_of = None, getattr(self.model, "disturbance_mean", None)
+        self._table = None  # until it is built: a model that fails is asked again at the next step
+        self._mean_of = getattr(self.model, "disturbance_mean", None)  # the model's own, to sample
         revision = getattr(self.model, "revision", 0)
         self._table = DisturbanceTable(self._grid_mean, self.f_max_hz)
         self._table_revision, self._mean_of = revision, self._table.mean

@@ -39,6 +39,7 @@ def test_report_holds_every_table_and_figure(demo):
         "naive",
         "gp_mpc",
         "gp_along_horizon",
+        "gp_tabulated",
         "contouring",
         "gp_mpc_iterative",
         "online",
