@@ -16,7 +16,7 @@ import numpy as np
 from . import protocol
 from .settings_file import setting
 
-MPC_MODES = ("none", "gp_constant", "gp_along_horizon")
+MPC_MODES = ("none", "gp_constant", "gp_along_horizon", "gp_tabulated")
 SET_ROLLING_MAX_HZ = next(f.max for f in protocol.SetRolling.DEF.fields if f.name == "frequency_hz")
 
 
@@ -140,7 +140,7 @@ class ControlSettings:
 
     mode: str = setting(
         "gp_constant",
-        "how the MPC uses the GP: none (naive), gp_constant (the paper), gp_along_horizon",
+        "how the MPC uses the GP: none (naive), gp_constant (the paper), gp_along_horizon, gp_tabulated",
         choices=MPC_MODES,
     )
     dt_s: float = setting(0.1, "control period (s)", minimum=0.02, maximum=10.0)

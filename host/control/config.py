@@ -53,7 +53,9 @@ class MpcConfig:
     sum over t = 0..N-1 of u_t' r u_t (controls are not discounted). q and r are 2x2 weights
     here (a scalar or a pair from the rig file becomes one). mode: how the model's disturbance
     enters the prediction (see ControlSettings.mode); gp_along_horizon re-linearises at the
-    previous solution for `sequential_iterations` QPs. f_max_hz is the rig's limit; the
+    previous solution for `sequential_iterations` QPs; gp_tabulated does the same from a table of the
+    model's mean and Jacobian, from the previous plan and the cheapest start plan only (under 1 ms a
+    step). f_max_hz is the rig's limit; the
     controller drives at most `frequency_limit` of it and the model's trained range.
 
     linearisation_starts: when the disturbance depends strongly on the heading, the velocity map

@@ -49,6 +49,7 @@ from ..bus.messages import (
 from ..bus.zenoh_bus import Inbox
 from ..control.references import ArcLengthPath, line
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
+from ..settings import MPC_MODES as SETTING_MPC_MODES
 from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
@@ -75,7 +76,8 @@ WATCHED = (
     VisionStatus,
     ModelUpdate,
 )
-MPC_MODES = ("gp_constant", "gp_along_horizon", "none")  # "none": the naive MPC on the linear calibration
+# the page lists the GP modes first; "none" is the naive MPC on the linear calibration
+MPC_MODES = tuple(m for m in SETTING_MPC_MODES if m != "none") + ("none",)
 JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = tuple(f.name for f in fields(DetectorSettings))  # what the page tunes: [vision]'s detector
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask

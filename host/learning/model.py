@@ -63,6 +63,7 @@ class CellbotModel:
         self.training_u = training_u
         self.training_velocity = training_velocity
         self.metadata = dict(metadata or {})
+        self.revision = 0  # raised by whatever changes the model in place (online learning's checks)
 
     # ---- building ----------------------------------------------------------------
 
@@ -111,11 +112,13 @@ class CellbotModel:
         lag_s: float = 0.0,
         gaussian_process: BinnedGaussianProcess | None = None,
         metadata: dict[str, Any] | None = None,
+        calibration: ActuationCalibration | None = None,
     ) -> CellbotModel:
-        """Learn from aligned (command, velocity) pairs; no GP when gaussian_process is None."""
+        """Learn from aligned (command, velocity) pairs; no GP when gaussian_process is None. A given
+        calibration is kept (the GPs learn the residual of it) instead of fitted to these pairs."""
         if f_max_hz <= 0:
             raise DataError(f"f_max_hz must be > 0 (got {f_max_hz})")
-        calibration = ActuationCalibration().fit(u, velocity)
+        calibration = calibration or ActuationCalibration().fit(u, velocity)
         processes = None
         if gaussian_process is not None:
             residual = velocity - calibration.predict(u)
@@ -151,7 +154,12 @@ class CellbotModel:
         such: a tracking run, whose rapidly changing commands meet transients that circular training's
         slow sweeps do not show (the GP's own noise estimate is then over-confident by 1.2-6x)."""
         aligned = align_commands(dataset, self.lag_s)
-        if not self.has_gp or len(aligned) < MIN_CALIBRATION_SAMPLES:
+        return self.sigma_scaled_on(aligned.command, aligned.velocity)
+
+    def sigma_scaled_on(self, u: np.ndarray, velocity: np.ndarray) -> CellbotModel:
+        """`calibrate_sigma` on lag-paired samples: commands u (n, 2) and the velocities they caused (n, 2).
+        Fewer than MIN_CALIBRATION_SAMPLES leave the model as it is."""
+        if not self.has_gp or len(u) < MIN_CALIBRATION_SAMPLES:
             return self
         processes = copy.deepcopy(self.processes) or ()
         for gp in processes:
@@ -166,8 +174,8 @@ class CellbotModel:
             training_velocity=self.training_velocity,
             metadata=self.metadata,
         )
-        mean, std = model.predict_velocity(aligned.command)
-        z = np.abs(aligned.velocity - mean) / std
+        mean, std = model.predict_velocity(u)
+        z = np.abs(velocity - mean) / std
         for axis, gp in enumerate(processes):
             gp.std_scale_ = float(np.quantile(z[:, axis], ONE_SIGMA_SHARE))
         return model

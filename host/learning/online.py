@@ -36,6 +36,11 @@ over a period, paired with the command in effect lag_s before it, as
   `tolerance`.
 
 Each refusal and roll-back is counted and its reason kept (`report()`), for the run log.
+
+The model a run leaves (`updated_model`) has its sigma scaled on the run's prequential
+misses: each finite sample's error under the model as it was just before that sample,
+refused ones included (but frozen frames) (the held-out data a model is judged on has the unsteady commands
+too), so that 68.3 % of them fall within 1 sigma.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ MAX_EVENTS = 200  # reasons kept in the report; the counts are always complete
 MIN_RECENT = 3  # recent samples needed before their median miss counts
 REFACTOR_EVERY = 500  # updates after which a check refactors the posterior afresh (~10 ms at 600 bins)
 MIN_PERIOD_S = 0.01  # the shortest control period the command history is sized for
+PREQUENTIAL_MEMORY = 2000  # the newest samples whose prequential miss scales the left model's sigma
 
 
 class OnlineGaussianProcess:
@@ -233,6 +239,7 @@ class OnlineLearner:
         )  # + the cause's neighbours
         self._residuals: deque = deque(maxlen=s.outlier_memory)  # the model's recent misses, refused ones too
         self._holdout: deque = deque(maxlen=s.holdout_window)
+        self._prequential: deque = deque(maxlen=PREQUENTIAL_MEMORY)  # (u, miss before learning it)
         self._learned: list[tuple[np.ndarray, np.ndarray]] = []
         self._seen = self._passed = 0
         self._noise_std = np.array(
@@ -295,6 +302,8 @@ class OnlineLearner:
                 "frozen camera",
                 f"the position repeated exactly under a {np.hypot(*u):.2f} Hz field (frozen camera?)",
             )
+        residual = velocity - self._mean_velocity(u[None], self._bins())[0]
+        self._prequential.append((u, residual))
         if command_step_hz > s.max_command_step_hz:
             return self._refuse(
                 "command not steady",
@@ -302,7 +311,6 @@ class OnlineLearner:
                 "sample's cause: its motion mixes two commands",
             )
         x = u / self.model.f_max_hz
-        residual = velocity - self._mean_velocity(u[None], self._bins())[0]
         offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
         self._residuals.append(residual)
         miss = np.abs(residual - offset)
@@ -349,6 +357,7 @@ class OnlineLearner:
             self.counts["learned"] -= dropped
             for online, state in zip(self.online, states):
                 online.restore(state)
+            self.model.revision += 1
             self.holdout_mae.append(before)
             return self._refuse(
                 "rolled back",
@@ -359,6 +368,7 @@ class OnlineLearner:
             if online.updates >= REFACTOR_EVERY:
                 online.restore(online.state())
         self._checkpoint = self._snapshot()
+        self.model.revision += 1  # a controller that tabulates the model refreshes its table now
         self.holdout_mae.append(now)
         return None
 
@@ -398,7 +408,9 @@ class OnlineLearner:
 
     def updated_model(self, source: str) -> CellbotModel:
         """The model as learned so far, for a file: its training samples gain the run's learned samples
-        (so a later refit or `cellbot iterate` starts from them), its metadata names the run."""
+        (so a later refit or `cellbot iterate` starts from them), its metadata names the run, and its
+        sigma is scaled on the run's prequential misses (see the module docstring; as `refine` scales
+        on its run), when there are enough of them."""
         u, velocity = self.learned_samples()
         m = self.model
         metadata = {
@@ -406,7 +418,7 @@ class OnlineLearner:
             "sources": [*m.metadata.get("sources", []), source],
             "online": {"samples_learned": len(u), "counts": dict(self.counts)},
         }
-        return CellbotModel(
+        model = CellbotModel(
             m.calibration,
             m.velocity_unit,
             m.f_max_hz,
@@ -416,6 +428,10 @@ class OnlineLearner:
             training_velocity=np.concatenate([m.training_velocity, velocity]),
             metadata=metadata,
         )
+        seen_u = np.array([u for u, _ in self._prequential]).reshape(-1, 2)
+        misses = np.array([miss for _, miss in self._prequential]).reshape(-1, 2)
+        # the velocities that miss the model left behind as the samples missed the model before them
+        return model.sigma_scaled_on(seen_u, model.predict_velocity(seen_u)[0] + misses)
 
     def report(self) -> dict[str, Any]:
         """What online learning did, for the run log: counts per outcome, the reasons, the held-back error."""

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..errors import DataError, Interrupted, UserError
 from ..output_paths import check_output, check_output_folder
+from ..settings import MPC_MODES
 from ..settings_file import option
 
 # Options that set a job's fields (--sweeps, --size, --speed) are checked by the job's own settings
@@ -102,7 +103,7 @@ def register(sub) -> None:
     model.add_argument("--no-gp", metavar="MODEL", help="naive MPC with this model's linear calibration only")
     track.add_argument(
         "--mode",
-        choices=["gp_constant", "gp_along_horizon", "contouring"],
+        choices=[m for m in MPC_MODES if m != "none"] + ["contouring"],
         default=None,
         help="GP use in the MPC, or contouring: follow the path and slow down when the cellbot "
         "cannot keep up (default: the rig file's [control] mode)",
