@@ -14,9 +14,9 @@ import pytest
 
 from cellbot.rig import load_rig
 from cellbot.sim import scenario as scenarios
-from cellbot.sim.lockstep import LockstepRig
 from cellbot.workflow import steps
 from cellbot.workflow.jobs import LocalExecutor
+from cellbot.workflow.lockstep import LockstepRig
 
 from ..integration.conftest import STARTUP_TIMEOUT_S, Stack, free_port
 from .test_browser_e2e import browser  # noqa: F401  (fixture)
