@@ -264,6 +264,11 @@ class SupervisorSettings:
     status_period_ms: int = setting(
         100, "SupervisorStatus (and a repeated stop while unsafe) this often", minimum=10, maximum=1000
     )
+    realtime: list[str] = setting(
+        ["link", "controller"],
+        "nodes asked to run at real-time priority (SCHED_FIFO, else nice -10; `cellbot status` says what each got)",
+    )
+    realtime_priority: int = setting(20, "their SCHED_FIFO priority", minimum=1, maximum=99)
 
     def check(self) -> None:
         if len(set(self.nodes)) != len(self.nodes):

@@ -157,6 +157,8 @@ def status_record(rig, sup, fw, job, beats: dict, alive: dict) -> dict:
             "state": _node_state(name, sup, alive),
             "loop_hz": beats[name].loop_hz if name in beats else None,
             "detail": beats[name].detail if name in beats else "",
+            "priority": beats[name].priority if name in beats else "",
+            "deadline_misses": beats[name].deadline_misses if name in beats else None,
         }
         for name in names
     }
@@ -224,6 +226,8 @@ def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
         state = _node_state(name, sup, alive)
         beat = beats.get(name)
         extra = f"{beat.loop_hz:6.1f} Hz  {beat.detail}" if beat else "no heartbeat"
+        if beat and (beat.priority or beat.deadline_misses):
+            extra += f"  [priority {beat.priority or 'not asked'}, {beat.deadline_misses} deadline misses]"
         lines.append(f"  {name:<12} {state:<9} {extra}")
     if job is not None:
         lines.append(

@@ -48,6 +48,7 @@ from .bus.messages import (
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
 from .nodes.link import PORT_ENV
+from .nodes.realtime import PRIORITY_ENV
 from .rig import RigConfig, SafetySettings
 from .supervised_process import SUPERVISOR_PID_ENV
 
@@ -211,6 +212,13 @@ def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[l
     ), "following:"
 
 
+def node_env(rig: RigConfig, name: str, env: dict) -> dict:
+    """A node's environment: the real-time priority to ask for when [supervisor] realtime names it."""
+    if name not in rig.supervisor.realtime:
+        return env
+    return {**env, PRIORITY_ENV: str(rig.supervisor.realtime_priority)}
+
+
 def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
     """A child that follows this process (env SUPERVISOR_PID_ENV) and ignores SIGINT: Python
     keeps an ignored SIGINT ignored, so a Ctrl-C in the terminal reaches the supervisor alone."""
@@ -347,7 +355,10 @@ class Supervisor:
             if self.stopping.is_set():
                 return
             self.children[name] = start_child(
-                ["node", name, "--rig", self.rig_file], env, stdout=self.log_file, stderr=self.log_file
+                ["node", name, "--rig", self.rig_file],
+                node_env(self.rig, name, env),
+                stdout=self.log_file,
+                stderr=self.log_file,
             )
             log.info("started node %s (pid %d)", name, self.children[name].pid)
 

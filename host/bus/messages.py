@@ -217,6 +217,10 @@ class NodeHeartbeat(BusMessage):
     loop_hz: float = 0.0
     detail: str = ""
     warning: str = ""  # a standing problem that does not stop the rig (the supervisor logs and reports it)
+    deadline_misses: int = (
+        0  # deadlines missed so far (a late heartbeat to the driver, a late control period)
+    )
+    priority: str = ""  # the OS priority the node was granted, in words; "" when none was asked
 
 
 @dataclass

@@ -137,6 +137,8 @@ class LiveState:
                 "loop_hz": round(beat.loop_hz, 1) if beat else None,
                 "detail": beat.detail if beat else "",
                 "heartbeat_age_s": round(now_s - seen_s, 2) if seen_s is not None else None,
+                "priority": beat.priority if beat else "",
+                "deadline_misses": beat.deadline_misses if beat else None,
             }
         return nodes
 

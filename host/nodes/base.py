@@ -26,6 +26,7 @@ from ..bus.messages import NodeHeartbeat
 from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
 from ..supervised_process import follow_supervisor
+from .realtime import priority_from_environment
 
 HEARTBEAT_PERIOD_S = 0.1
 
@@ -42,6 +43,8 @@ class Node:
         self.steps = 0
         self.detail = ""
         self.warning = ""  # a standing problem the rig runs on with (the supervisor logs and reports it)
+        self.deadline_misses = 0  # deadlines this node missed (a late heartbeat, a late control period)
+        self.priority = ""  # the OS priority it was granted (cellbot.nodes.realtime), "" if none was asked
         self._heartbeat = bus.publisher(NodeHeartbeat, suffix=self.NAME)
         self._last_beat = 0.0
         self._beat_steps = 0
@@ -76,7 +79,14 @@ class Node:
                 self.stopping.set()
             rate = (self.steps - self._beat_steps) / (now - self._last_beat) if self._last_beat else 0.0
             self._heartbeat.put(
-                NodeHeartbeat(node=self.NAME, loop_hz=rate, detail=self.detail, warning=self.warning)
+                NodeHeartbeat(
+                    node=self.NAME,
+                    loop_hz=rate,
+                    detail=self.detail,
+                    warning=self.warning,
+                    deadline_misses=self.deadline_misses,
+                    priority=self.priority,
+                )
             )
             self._last_beat, self._beat_steps = now, self.steps
 
@@ -91,9 +101,10 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
         stop_signals.append(signal.SIGINT)
     previous = {sig: signal.signal(sig, lambda *_: stopping.set()) for sig in stop_signals}
     supervisor_pid = follow_supervisor()
+    priority = priority_from_environment()  # before the bus starts threads: they inherit it
     with Bus(rig.bus, node_cls.NAME) as bus:
         node = node_cls(rig, bus, **kwargs)
-        node.stopping, node.supervisor_pid = stopping, supervisor_pid
+        node.stopping, node.supervisor_pid, node.priority = stopping, supervisor_pid, priority
         try:
             node.run()
         finally:

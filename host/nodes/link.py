@@ -11,6 +11,13 @@ is not a coil driver is named for what it does). On shutdown it sends STOP. If t
 
 Port: `serial.port` of the rig file, or the environment variable
 CELLBOT_SERIAL_PORT (set by `cellbot up` to the simulator's pty), which wins.
+
+Timing: the serial side (`tick`) runs on a timer thread of its own
+(cellbot.nodes.realtime.DeadlineTimer), every TICK_S and at once when a command
+arrives, so the node's bus heartbeat, logging and zenoh's callbacks never hold
+up a driver heartbeat; the supervisor gives the process real-time priority
+([supervisor] realtime). A driver heartbeat sent more than HEARTBEAT_SLACK_S after
+it was due counts as a missed deadline (in the node heartbeat, `cellbot status`).
 """
 
 from __future__ import annotations
@@ -27,13 +34,15 @@ from ..bus.messages import FieldCommand, FirmwareStatus, SupervisorStatus
 from ..bus.zenoh_bus import Inbox
 from ..link.command_gate import SUPERVISOR_SOURCE, CommandGate
 from ..link.session import Acked, Connected, DriverSession, Nacked, Refused, ReplyLost, Resync, Telemetry
-from .base import Node
+from .base import HEARTBEAT_PERIOD_S, Node
+from .realtime import DeadlineCounter, DeadlineTimer
 
 log = logging.getLogger("cellbot.link")
 
 PORT_ENV = "CELLBOT_SERIAL_PORT"
 REOPEN_INTERVAL_S = 0.5
-WAIT_S = 0.005  # longest wait for bus input before the port is read again
+TICK_S = 0.005  # the serial side's period: the port is read (and a heartbeat due sent) this often
+HEARTBEAT_SLACK_S = 0.010  # a driver heartbeat later than due by more than this is a missed deadline
 DISCONNECTED_STATUS_PERIOD_S = 0.5
 
 
@@ -69,22 +78,34 @@ class LinkNode(Node):
         self._status_s = float("-inf")
         self._supervisor_s: float | None = None
         self._last_reason = ""
+        self.heartbeats = DeadlineCounter(HEARTBEAT_SLACK_S)
 
     # ---- node interface ------------------------------------------------------------
 
     def setup(self) -> None:
         self._inputs = Inbox(256)
-        self.bus.subscribe(FieldCommand, callback=self._inputs.put)
-        self.bus.subscribe(SupervisorStatus, callback=self._inputs.put)
+        self.timer = DeadlineTimer(self.NAME, TICK_S, self.tick, self.clock)
+        self.bus.subscribe(FieldCommand, callback=self._on_input)
+        self.bus.subscribe(SupervisorStatus, callback=self._on_input)
         self._status_pub = self.bus.publisher(FirmwareStatus)
+        self.timer.start()
 
     def step(self) -> None:
-        now = self.clock()
+        """The node's own thread only beats; the timer thread does the work (and its failure ends the node)."""
+        self.stopping.wait(HEARTBEAT_PERIOD_S)
+        self.deadline_misses = self.heartbeats.misses
+        if self.timer.failed:
+            self.timer.stop()  # raises what the timer thread raised
+
+    def _on_input(self, msg) -> None:
+        self._inputs.put(msg)
+        self.timer.kick()
+
+    def tick(self, now: float) -> None:
+        """One pass of the serial side: bus input, the port, the driver session, what to send."""
         if self.port is None and now - self._open_tried_s >= REOPEN_INTERVAL_S:
             self._open(now)
-        first = self._inputs.get(WAIT_S)
-        now = self.clock()
-        for msg in ([first] if first is not None else []) + self._inputs.drain():
+        for msg in self._inputs.drain():
             self._on_bus(msg, now)
         self._check_supervisor(now)
         if self.port is not None:
@@ -96,6 +117,9 @@ class LinkNode(Node):
             self._publish_status()  # the driver sends no STATUS: say why, twice a second
 
     def teardown(self) -> None:
+        timer = getattr(self, "timer", None)
+        if timer is not None and not timer.failed:
+            timer.stop()
         if self.port is None:
             return
         try:
@@ -193,6 +217,7 @@ class LinkNode(Node):
             self._sent, self._sent_s = decision.message, now
             return self.session.send(decision.message, now)
         if now - self._sent_s >= self._heartbeat_s():
+            self.heartbeats.check(self._sent_s + self._heartbeat_s(), now)
             self._sent_s = now
             return self.session.send(p.Heartbeat(), now)
         return b""

@@ -69,9 +69,19 @@ def test_live_state_trail_error_and_health():
     assert np.allclose(snap["reference_px"][0], StageToPixel(CALIBRATION).transform([4.0, 5.0]), atol=0.05)
     assert snap["state"]["x_um"] is None  # NaN is not JSON
     live.feed(SupervisorStatus(safe=False, nodes={"vision": "alive", "link": "dead"}), now_s=9)
-    live.feed(NodeHeartbeat(node="vision", loop_hz=19.6, detail="roi"), now_s=9.5)
+    live.feed(
+        NodeHeartbeat(node="vision", loop_hz=19.6, detail="roi", deadline_misses=2, priority="SCHED_FIFO 20"),
+        now_s=9.5,
+    )
     nodes = live.snapshot(10)["nodes"]
-    assert nodes["vision"] == {"state": "alive", "loop_hz": 19.6, "detail": "roi", "heartbeat_age_s": 0.5}
+    assert nodes["vision"] == {
+        "state": "alive",
+        "loop_hz": 19.6,
+        "detail": "roi",
+        "heartbeat_age_s": 0.5,
+        "priority": "SCHED_FIFO 20",
+        "deadline_misses": 2,
+    }
     assert nodes["link"]["state"] == "dead" and nodes["link"]["loop_hz"] is None
 
 

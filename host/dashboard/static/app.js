@@ -91,8 +91,9 @@ function render() {
       `y ${fmt(d.mean[1])} ± ${fmt(d.std[1])} ${d.unit}`
     : `disturbance: ${d.why}`;
   rows($("nodes"), Object.entries(s.nodes).map(([name, n]) => [name,
-    `${n.state} · ${n.loop_hz === null ? "no heartbeat" : fmt(n.loop_hz, 0) + " Hz"}${n.detail ? " · " + n.detail : ""}`,
-    "state-" + n.state]));
+    `${n.state} · ${n.loop_hz === null ? "no heartbeat" : fmt(n.loop_hz, 0) + " Hz"}${n.detail ? " · " + n.detail : ""}` +
+    (n.deadline_misses ? ` · ${n.deadline_misses} deadline misses` : "") + (n.priority ? ` · ${n.priority}` : ""),
+    n.deadline_misses ? "state-silent" : "state-" + n.state]));
   const job = s.job;
   $("job").textContent = !job ? "no workflow job yet" : `job ${job.kind} ${job.job_id}: ${job.state}` +
     (job.total ? ` ${job.k}/${job.total}` : "") + (job.error ? ` (${job.error})` : "") + (job.log_path ? ` · ${job.log_path}` : "");
