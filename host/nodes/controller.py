@@ -1,8 +1,10 @@
 """The controller node: one FieldCommand every control period (control.dt_s).
 
 Each period starts when a new RobotState arrives (the camera paces the loop, and
-a frame's command leaves without waiting for a clock tick), within a window
-around the period's nominal start; without states it runs on the clock.
+a frame's command leaves without waiting for a clock tick; cellbot.nodes.control_pacing
+says when its window opens); without states it runs on the clock. A period that
+starts more than PERIOD_SLACK_S after its deadline (a starved process) counts as a
+missed deadline, shown by `cellbot status` and the dashboard.
 
 What it commands, in order of precedence:
 - a workflow job (`cellbot collect / track / iterate` against the live stack):
@@ -43,21 +45,22 @@ from pathlib import Path
 import numpy as np
 
 from ..bus.messages import FieldCommand, JobStatus, ModelUpdate, ReferencePoint, RobotState, SupervisorStatus
+from ..bus.zenoh_bus import Inbox
 from ..control.command import FieldCommand as CoilCommand
 from ..control.script import CommandScript, script_for
 from ..errors import CellbotError
 from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
 from ..workflow.jobs import JobSpec, build_experiment, check_job
 from .base import Node
+from .control_pacing import ControlPacing
+from .realtime import DeadlineCounter
 
 log = logging.getLogger("cellbot.controller")
 
 NO_MODEL = "no model yet: run collect circular, then learn fit"
 STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
 JOB_START_TIMEOUT_S = 60.0  # a job waiting this long for the supervisor's all-clear fails
-# A period starts with the first new state after (next tick - EARLY) and at the latest at (next tick + LATE).
-EARLY_FRACTION = 0.2
-LATE_FRACTION = 0.5
+PERIOD_SLACK_S = 0.010  # a period started later than its deadline by more than this is a missed deadline
 
 
 class ControllerNode(Node):
@@ -90,7 +93,10 @@ class ControllerNode(Node):
     def setup(self) -> None:
         self.commands = self.bus.publisher(FieldCommand)
         self.job_status = self.bus.publisher(JobStatus)
-        self.states = self.bus.subscribe(RobotState, newest_only=True)
+        self.pacing = ControlPacing(self.period_s)
+        self.periods = DeadlineCounter(PERIOD_SLACK_S)
+        self.states = Inbox(1)
+        self.bus.subscribe(RobotState, callback=self._on_state)
         self.references = self.bus.subscribe(ReferencePoint, newest_only=True)
         self.supervisor = self.bus.subscribe(SupervisorStatus, newest_only=True)
         self.models = self.bus.subscribe(ModelUpdate, newest_only=True)
@@ -102,17 +108,37 @@ class ControllerNode(Node):
         self._held = False
         self._reason_held = ""
         self._script_s = 0.0
-        self._next_s = self._tick_s = self.clock()
+        self._tick_s = self.clock()
+
+    def _on_state(self, state: RobotState) -> None:
+        """On zenoh's thread: counted for the pacing, kept newest only with its arrival time."""
+        self.pacing.state_arrived()
+        self.states.put((state, self.clock()))
 
     def step(self) -> None:
         """One control period, started by a new RobotState (so a frame's command leaves at once),
         or by the clock when no state comes (then the stale state counts as lost)."""
-        self.stopping.wait(max(0.0, self._next_s - EARLY_FRACTION * self.period_s - self.clock()))
-        fresh = self.states.get(
-            timeout_s=max(0.0, self._next_s + LATE_FRACTION * self.period_s - self.clock())
-        )
+        opens_s = self.pacing.opens_s()
+        self.stopping.wait(max(0.0, opens_s - self.clock()))
+        deadline_s = self.pacing.deadline_s()
+        fresh = self._next_state(opens_s, deadline_s)
         now = self.clock()
-        self._next_s = max(self._next_s + self.period_s, now)
+        if math.isfinite(deadline_s):
+            self.periods.check(deadline_s, now)
+            self.deadline_misses = self.periods.misses
+        self.pacing.started(now, by_state=fresh is not None)
+        self.run_period(now, fresh)
+
+    def _next_state(self, opens_s: float, deadline_s: float) -> RobotState | None:
+        """The state that starts this period: the held one, or with `fresh_only` the first to arrive
+        after the window opened (the held one if none comes by the deadline)."""
+        got = self.states.get(timeout_s=max(0.0, deadline_s - self.clock()))
+        if got is not None and self.pacing.fresh_only and got[1] < opens_s:
+            got = self.states.get(timeout_s=max(0.0, deadline_s - self.clock())) or got
+        return got[0] if got is not None else None
+
+    def run_period(self, now: float, fresh: RobotState | None) -> None:
+        """One control period's work at `now`, with the new state if one started it."""
         status = self.supervisor.get(0)
         if status is not None:
             self._held, self._reason_held = status.safe, status.reason

@@ -124,11 +124,22 @@ def test_status_json_has_supervisor_nodes_firmware_and_job():
     fw = FirmwareStatus(link="connected", state="ACTIVE", frequency_hz=2.0)
     job = JobStatus(job_id="abc", state="running", kind="track", k=3, total=10)
     record = status_record(
-        rig, sup, fw, job, {"link": NodeHeartbeat(node="link", loop_hz=190.0)}, {"link": True}
+        rig,
+        sup,
+        fw,
+        job,
+        {"link": NodeHeartbeat(node="link", loop_hz=190.0, priority="SCHED_FIFO 20", deadline_misses=1)},
+        {"link": True},
     )
     assert json.loads(json.dumps(record)) == record
     assert record["supervisor"] == {"safe": False, "reason": ""}
-    assert record["nodes"]["link"] == {"state": "alive", "loop_hz": 190.0, "detail": ""}
+    assert record["nodes"]["link"] == {
+        "state": "alive",
+        "loop_hz": 190.0,
+        "detail": "",
+        "priority": "SCHED_FIFO 20",
+        "deadline_misses": 1,
+    }
     assert record["nodes"]["controller"]["loop_hz"] is None
     assert record["firmware"]["state"] == "ACTIVE" and record["firmware"]["frequency_hz"] == 2.0
     assert record["job"] == {
