@@ -55,11 +55,23 @@ class CameraSettings:
     track_window_px: int = setting(
         0,
         "once vision tracks the cellbot, send only a window of this side around it (host/vision/tracking_window.py; "
-        "also the simulator's frames): 0 always sends whole frames; at least vision.roi_px, 2 x roi_px leaves room",
+        "also the simulator's frames; not with inline_vision, where no frame crosses to vision): 0 always sends "
+        "whole frames; at least vision.roi_px, 2 x roi_px leaves room",
         minimum=0,
     )
     full_frame_every: int = setting(
         10, "with a track window: every this many frames a whole one (dashboard, overview)", minimum=1
+    )
+    inline_vision: bool = setting(
+        True,
+        "run vision and the estimator inside the camera process, so only detections and states leave it "
+        "(a 5 MB frame never crosses processes on the control path); false: the vision and estimator nodes",
+    )
+    frames_fps: float = setting(
+        5.0,
+        "with inline_vision: whole frames on camera/frame at most this often (dashboard, recorder)",
+        above=0.0,
+        maximum=1000.0,
     )
 
     def check(self) -> None:

@@ -166,7 +166,8 @@ class SafetyMonitor:
             return f"waiting for node(s) {', '.join(starting)}"
         if self.watch_link and "link" in states and self._link_state != "connected":
             return f"coil driver {self._link_state}" + (f": {self._link_detail}" if self._link_detail else "")
-        if self.watch_vision and "vision" in states and self.safety.on_vision_lost == "stop":
+        detects = "vision" in states or "camera" in states  # the camera node runs vision inline
+        if self.watch_vision and detects and self.safety.on_vision_lost == "stop":
             if not self._found_once:
                 return "vision has not found the cellbot yet"
             timeout_s = self.safety.detection_timeout_ms / 1000
@@ -183,12 +184,15 @@ class SafetyMonitor:
 def supervised_nodes(rig: RigConfig, sim_camera: bool = False) -> list[str]:
     """supervisor.nodes, plus the camera node when [camera] names a real source (a simulated
     camera, `sim` or `--sim-camera`, publishes its own frames), plus the dashboard when
-    [dashboard] enabled (then its STOP button is a node like any other: losing it stops the field)."""
+    [dashboard] enabled (then its STOP button is a node like any other: losing it stops the field).
+    A camera node with [camera] inline_vision runs vision and the estimator itself: their nodes stay out."""
     nodes = list(rig.supervisor.nodes)
     if sim_camera:
         nodes = [n for n in nodes if n != "camera"]
     elif rig.camera.source != "sim" and "camera" not in nodes:
         nodes.insert(0, "camera")
+    if "camera" in nodes and rig.camera.inline_vision:
+        nodes = [n for n in nodes if n not in ("vision", "estimator")]
     if rig.dashboard.enabled and "dashboard" not in nodes:
         nodes.append("dashboard")
     return nodes

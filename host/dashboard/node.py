@@ -250,7 +250,7 @@ class DashboardNode(Node):
         return f"asked the vision node to track the object at ({x_px:.0f}, {y_px:.0f}) px"
 
     def _vision_listening(self, now: float) -> None:
-        beat = self.live.heartbeats.get("vision")
+        beat = self.live.heartbeats.get("vision") or self.live.heartbeats.get("camera")  # inline vision
         if beat is None or now - beat[1] > VISION_SILENT_S:
             raise ValueError("no vision node answers (no heartbeat from it): is the rig running with vision?")
 

@@ -11,7 +11,13 @@ Exposure, frame rate and ROI are applied where the source supports them (a ROI
 the device cannot set is cropped here). Frames are 8-bit grayscale and carry
 their sensor offset (roi_x, roi_y) and the capture time.
 
-With [camera] track_window_px set, the node follows vision's newest Detection and
+With [camera] inline_vision (the default) vision and the estimator run here, on
+each frame as it is captured: the frame path to the controller moves a Detection
+and a RobotState between processes, never the 5 MB frame; whole frames go out on
+camera/frame at [camera] frames_fps for the dashboard and the recorder, after the
+state.
+
+Otherwise, with [camera] track_window_px set, the node follows vision's newest Detection and
 sends only a window around the cellbot, with a whole frame every full_frame_every
 frames and while vision has lost it (host/vision/tracking_window.py). The window
 is cut from the captured image here: what it saves is the bus and the vision
@@ -32,6 +38,8 @@ from ..bus.messages import Detection, Frame
 from ..errors import DeviceError
 from ..vision.tracking_window import TrackingWindow
 from .base import Node
+from .estimator import EstimatorService
+from .vision import VisionService
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 
@@ -295,14 +303,23 @@ class CameraNode(Node):
     NAME = "camera"
 
     def setup(self) -> None:
-        try:
-            self.window = TrackingWindow.from_settings(self.rig.camera, self.rig.vision)
-        except ValueError as exc:
-            raise CameraError(f"{exc} (fix the rig file)") from None
-        self.source = open_source(self.rig.camera)
+        camera = self.rig.camera
+        self.vision = self.estimator = self.window = None
+        if camera.inline_vision:
+            self.vision = VisionService(self.rig, self.bus)
+            self.estimator = EstimatorService(self.rig, self.bus)
+        else:
+            try:
+                self.window = TrackingWindow.from_settings(camera, self.rig.vision)
+            except ValueError as exc:
+                raise CameraError(f"{exc} (fix the rig file)") from None
+        self.source = open_source(camera)
         self.publisher = self.bus.publisher(Frame)
         self.detections = self.bus.subscribe(Detection, newest_only=True) if self.window else None
         self.detail = self.source.name
+        self._frame_period_ns = int(1e9 / camera.frames_fps)
+        self._frame_sent_ns: int | None = None
+        self._captured = 0  # frames captured (a Detection's frame_seq with inline vision)
 
     def step(self) -> None:
         got = self.source.read()
@@ -312,12 +329,25 @@ class CameraNode(Node):
             return
         t_ns = self.bus.clock_ns()
         pixels, roi_x, roi_y = got
+        if self.vision is not None:
+            self._captured += 1
+            self.process_inline(Frame(t_ns, self._captured, pixels, roi_x, roi_y))
+            return
         if self.window is not None:
             detection = self.detections.get(0)
             if detection is not None:
                 self.window.observe(detection.found, detection.x_px, detection.y_px)
             pixels, roi_x, roi_y = self.window.cut(pixels, roi_x, roi_y)
         self.publisher.put(Frame(t_ns, 0, pixels, roi_x, roi_y))
+
+    def process_inline(self, frame: Frame) -> None:
+        """Vision and estimator on the frame here; the frame itself goes out at frames_fps only."""
+        self.vision.serve_requests()
+        self.estimator.process(self.vision.process(frame))
+        self.detail = f"{self.source.name}; vision {self.vision.detail}"
+        if self._frame_sent_ns is None or frame.t_ns - self._frame_sent_ns >= self._frame_period_ns:
+            self._frame_sent_ns = frame.t_ns
+            self.publisher.put(frame)
 
     def teardown(self) -> None:
         source = getattr(self, "source", None)

@@ -2,6 +2,8 @@
 
 Detections are queued, not thinned to the newest: the velocity filter needs
 each one in order. The state carries the detection's (the frame's) time.
+`EstimatorService` is the work itself, which the camera node runs in its own
+process with [camera] inline_vision.
 """
 
 from __future__ import annotations
@@ -15,24 +17,37 @@ class EstimatorNode(Node):
     NAME = "estimator"
 
     def setup(self) -> None:
-        self.estimator = StateEstimator.from_settings(self.rig.estimator)
         self.detections = self.bus.subscribe(Detection)
-        self.publisher = self.bus.publisher(RobotState)
+        self.estimator = EstimatorService(self.rig, self.bus)
 
     def step(self) -> None:
         detection = self.detections.get(timeout_s=HEARTBEAT_PERIOD_S)
         if detection is None:
             return
+        self.estimator.process(detection)
+        self.detail = self.estimator.detail
+
+
+class EstimatorService:
+    """One Detection -> one RobotState on the bus, whichever process runs it."""
+
+    def __init__(self, rig, bus):
+        self.estimator = StateEstimator.from_settings(rig.estimator)
+        self.publisher = bus.publisher(RobotState)
+        self.detail = ""
+
+    def process(self, detection: Detection) -> RobotState:
         position = (detection.x_um, detection.y_um) if detection.found else None
         state = self.estimator.update(detection.t_ns * 1e-9, position)
-        self.publisher.put(
-            RobotState(
-                t_ns=detection.t_ns,
-                x_um=state.x_um,
-                y_um=state.y_um,
-                vx_um_s=state.vx_um_s,
-                vy_um_s=state.vy_um_s,
-                valid=state.valid,
-            )
+        message = RobotState(
+            t_ns=detection.t_ns,
+            x_um=state.x_um,
+            y_um=state.y_um,
+            vx_um_s=state.vx_um_s,
+            vy_um_s=state.vy_um_s,
+            valid=state.valid,
         )
-        self.detail = f"{self.estimator.out_of_order} out of order" if self.estimator.out_of_order else ""
+        self.publisher.put(message)
+        out_of_order = self.estimator.out_of_order
+        self.detail = f"{out_of_order} out of order" if out_of_order else ""
+        return message

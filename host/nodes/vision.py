@@ -36,51 +36,69 @@ class VisionNode(Node):
     NAME = "vision"
 
     def setup(self) -> None:
-        cv2.setNumThreads(1)
-        self.settings = self.rig.vision
-        self.tracker = CellbotTracker.from_settings(self.settings)
-        self.calibration = PixelToStage.from_settings(self.rig.calibration)
         self.frames = self.bus.subscribe(Frame, newest_only=True)
-        self.publisher = self.bus.publisher(Detection)
+        self.vision = VisionService(self.rig, self.bus)
+
+    def step(self) -> None:
+        self.vision.serve_requests()
+        frame = self.frames.get(timeout_s=HEARTBEAT_PERIOD_S)
+        if frame is None:
+            return
+        self.vision.process(frame)
+        self.detail = self.vision.detail
+
+
+class VisionService:
+    """Vision's work on the bus, whichever process runs it (the vision node, or the camera node with
+    [camera] inline_vision): each frame -> one Detection, operator requests -> VisionStatus."""
+
+    def __init__(self, rig, bus):
+        cv2.setNumThreads(1)
+        self.settings = rig.vision
+        self.tracker = CellbotTracker.from_settings(self.settings)
+        self.calibration = PixelToStage.from_settings(rig.calibration)
+        self.publisher = bus.publisher(Detection)
         self.requests = Inbox(64)
-        self.bus.subscribe(VisionPick, callback=self.requests.put)
-        self.bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
+        bus.subscribe(VisionPick, callback=self.requests.put)
+        bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
         self.status = VisionStatus(settings=dataclasses.asdict(self.settings))
-        self.status_publisher = self.bus.publisher(VisionStatus)
+        self.status_publisher = bus.publisher(VisionStatus)
+        self.detail = ""
         self._next_status_s = 0.0
         self._last_frame: Frame | None = None
 
-    def step(self) -> None:
+    def serve_requests(self) -> None:
+        """Answer what operators asked, and say the settings in effect once a second."""
         for request in self.requests.drain():
             self._answer(request)
         if time.monotonic() >= self._next_status_s:
             self._publish_status()
-        frame = self.frames.get(timeout_s=HEARTBEAT_PERIOD_S)
-        if frame is None:
-            return
+
+    def process(self, frame: Frame) -> Detection:
+        """The frame's Detection, published (and returned)."""
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
         self._last_frame = frame
         x_um, y_um = (
             self.calibration.transform((track.x_px, track.y_px)) if track.found else (math.nan, math.nan)
         )
-        self.publisher.put(
-            Detection(
-                t_ns=frame.t_ns,
-                frame_seq=frame.seq,
-                found=track.found,
-                x_px=track.x_px,
-                y_px=track.y_px,
-                x_um=float(x_um),
-                y_um=float(y_um),
-                quality=track.quality,
-                lost_frames=track.lost_frames,
-            )
+        detection = Detection(
+            t_ns=frame.t_ns,
+            frame_seq=frame.seq,
+            found=track.found,
+            x_px=track.x_px,
+            y_px=track.y_px,
+            x_um=float(x_um),
+            y_um=float(y_um),
+            quality=track.quality,
+            lost_frames=track.lost_frames,
         )
+        self.publisher.put(detection)
         self.detail = (
             f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
             f"target {self.status.target}"
         )
+        return detection
 
     # ---- operator requests ------------------------------------------------------------------
 

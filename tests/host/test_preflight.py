@@ -9,8 +9,10 @@ from cellbot.supervisor import supervised_nodes
 
 def test_the_shipped_lab_rig_starts_every_node_the_readme_names():
     nodes = supervised_nodes(load_rig(RIGS_DIR / "lab-example.toml"))
-    assert {"camera", "vision", "estimator", "link", "controller", "recorder", "dashboard"} <= set(nodes)
-    assert "camera" not in supervised_nodes(load_rig(RIGS_DIR / "lab-example.toml"), sim_camera=True)
+    assert {"camera", "link", "controller", "recorder", "dashboard"} <= set(nodes)
+    assert not {"vision", "estimator"} & set(nodes)  # they run inside the camera process
+    with_camera_on_the_bus = supervised_nodes(load_rig(RIGS_DIR / "lab-example.toml"), sim_camera=True)
+    assert "camera" not in with_camera_on_the_bus and {"vision", "estimator"} <= set(with_camera_on_the_bus)
     assert "camera" not in supervised_nodes(load_rig())  # the simulator publishes the simulated rig's frames
 
 

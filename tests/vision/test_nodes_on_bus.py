@@ -139,7 +139,9 @@ def test_a_frame_without_the_robot_gives_a_lost_detection_and_an_invalid_state(r
 def test_camera_node_publishes_an_image_sequence(rig, tmp_path):
     for i in range(40):
         cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), np.full((30, 50), i + 100, np.uint8))
-    rig.camera = CameraSettings(source=f"file:{tmp_path}/*.png", fps=200.0, roi=[10, 5, 20, 10])
+    rig.camera = CameraSettings(
+        source=f"file:{tmp_path}/*.png", fps=200.0, roi=[10, 5, 20, 10], inline_vision=False
+    )
     received = []
     with Bus(rig.bus, "router", as_router=True) as router:
         router.subscribe(Frame, callback=received.append)
@@ -194,7 +196,11 @@ def test_camera_node_sends_windows_around_what_vision_tracks(rig, tmp_path):
     for i, xy in enumerate(truth):
         cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), microscope_frame(SHAPE, xy, seed=9))
     rig.camera = CameraSettings(
-        source=f"file:{tmp_path}/*.png", fps=20.0, track_window_px=256, full_frame_every=5
+        source=f"file:{tmp_path}/*.png",
+        fps=20.0,
+        track_window_px=256,
+        full_frame_every=5,
+        inline_vision=False,
     )
     rig.vision = VisionSettings(roi_px=128)
     received = []
@@ -311,3 +317,31 @@ def test_settings_updates_follow_the_rig_files_rules():
             updated_settings(vision, update)
     tunable = {f.name for f in dataclasses.fields(VisionSettingsUpdate)} - {"t_ns", "seq", "source"}
     assert tunable == {f.name for f in dataclasses.fields(VisionSettings)}  # one list of settings
+
+
+def test_camera_node_with_inline_vision_sends_states_for_every_frame_and_frames_at_their_own_rate(
+    rig, tmp_path
+):
+    """Vision and the estimator in the camera process: a Detection and a RobotState leave it per
+    captured frame, whole frames only at frames_fps (here every 4th of a 20 fps sequence)."""
+    truth = [(200.0 + 3 * i, 300.0 - 2 * i) for i in range(60)]
+    for i, xy in enumerate(truth):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), microscope_frame(SHAPE, xy, seed=9))
+    rig.camera = CameraSettings(source=f"file:{tmp_path}/*.png", fps=20.0, frames_fps=5.0)
+    detections, states, frames = [], [], []
+    with Bus(rig.bus, "router", as_router=True) as router:
+        router.subscribe(Detection, callback=detections.append)
+        router.subscribe(RobotState, callback=states.append)
+        router.subscribe(Frame, callback=frames.append)
+        with RunningNodes(rig, CameraNode) as camera:
+            camera.threads[0].join(GIVE_UP_S)
+    assert len(detections) >= 40 and len(states) >= 40  # those before the subscriptions matched are missing
+    for detection in detections:
+        x, y = truth[detection.frame_seq - 1]
+        assert detection.found and abs(detection.x_px - x) < 1.0 and abs(detection.y_px - y) < 1.0
+    assert {s.t_ns for s in states} <= {
+        d.t_ns for d in detections
+    }  # a state per detection, at its frame's time
+    assert states[-1].valid
+    assert 0 < len(frames) <= len(truth) // 3
+    assert all(f.pixels.shape == SHAPE for f in frames)
