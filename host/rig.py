@@ -277,8 +277,9 @@ class SupervisorSettings:
         100, "SupervisorStatus (and a repeated stop while unsafe) this often", minimum=10, maximum=1000
     )
     realtime: list[str] = setting(
-        ["link", "controller"],
-        "nodes asked to run at real-time priority (SCHED_FIFO, else nice -10; `cellbot status` says what each got)",
+        ["camera", "link", "controller"],
+        "nodes on the control path, asked to run at real-time priority (SCHED_FIFO, else nice -10; "
+        "`cellbot status` says what each got); the supervisor, the bus router, asks for it too unless empty",
     )
     realtime_priority: int = setting(20, "their SCHED_FIFO priority", minimum=1, maximum=99)
 

@@ -92,6 +92,7 @@ def _bus(rig, node: str):
 def _up(args) -> int:
     from .bus.zenoh_bus import BusUnavailable
     from .errors import UserError
+    from .nodes.realtime import request_priority
     from .port_holders import rig_holders
     from .preflight import rig_problems
     from .supervisor import Supervisor, supervised_nodes
@@ -116,6 +117,9 @@ def _up(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     sim_camera = (args.scenario or "") if args.sim_camera else None
     supervisor = Supervisor(rig, rig.source, sim_camera=sim_camera)
+    if rig.supervisor.realtime:  # the router carries the real-time nodes' messages
+        supervisor.priority = request_priority(rig.supervisor.realtime_priority)
+        logging.getLogger("cellbot.supervisor").info("priority: %s", supervisor.priority)
     stop_signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
     previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in stop_signals}
     try:
@@ -176,7 +180,9 @@ def status_record(rig, sup, fw, job, beats: dict, alive: dict) -> dict:
     return {
         "rig": rig.name,
         "router": rig.bus.router,
-        "supervisor": None if sup is None else {"safe": sup.safe, "reason": sup.reason},
+        "supervisor": None
+        if sup is None
+        else {"safe": sup.safe, "reason": sup.reason, "priority": sup.priority},
         "nodes": nodes,
         "firmware": None if fw is None else {k: getattr(fw, k) for k in fields},
         "job": None
@@ -219,6 +225,7 @@ def status_report(rig, sup, fw, beats: dict, alive: dict, job=None) -> str:
         lines.append(
             f"supervisor: {'SAFE STOP' if sup.safe else 'running'}"
             + (f" ({sup.reason})" if sup.reason else "")
+            + (f"  [priority {sup.priority}]" if sup.priority else "")
         )
         lines += [f"warning: {node}: {text}" for node, text in sup.warnings.items()]
     names = sorted(set(beats) | set(alive) | set(sup.nodes if sup else {}))

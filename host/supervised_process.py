@@ -3,7 +3,8 @@ the supervisor never leaves a node (or the simulator) driving the rig alone.
 
 The supervisor names itself in CELLBOT_SUPERVISOR_PID; on Linux the child asks the kernel for SIGTERM
 when its parent dies (PR_SET_PDEATHSIG). Kept apart from the node base class so that the simulator
-(`cellbot sim`) follows the supervisor without importing the bus.
+(`cellbot sim`) follows the supervisor without importing the bus. A child the supervisor gave no
+real-time priority leaves the one it inherited from a real-time supervisor here.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import signal
 import sys
 
 SUPERVISOR_PID_ENV = "CELLBOT_SUPERVISOR_PID"
+PRIORITY_ENV = "CELLBOT_REALTIME"  # the SCHED_FIFO priority (1..99) the supervisor asks of a node
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -27,4 +29,17 @@ def follow_supervisor() -> int | None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     if os.getppid() != int(pid):
         os.kill(os.getpid(), signal.SIGTERM)
+    if not os.environ.get(PRIORITY_ENV):
+        drop_inherited_priority()
     return int(pid)
+
+
+def drop_inherited_priority() -> None:
+    """Back to normal scheduling: a real-time supervisor's child inherits its priority (its threads
+    must, so SCHED_RESET_ON_FORK is no option), and only the nodes it names should keep one."""
+    if not hasattr(os, "sched_getscheduler"):
+        return
+    if os.sched_getscheduler(0) not in (os.SCHED_OTHER, getattr(os, "SCHED_BATCH", -1)):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    if os.getpriority(os.PRIO_PROCESS, 0) < 0:
+        os.setpriority(os.PRIO_PROCESS, 0, 0)  # raising one's nice value needs no right

@@ -316,6 +316,7 @@ class Supervisor:
         self.monitor = SafetyMonitor(self.nodes, rig.safety)
         self.children: dict[str, subprocess.Popen] = {}
         self.verdict = Verdict(True, "starting", {})
+        self.priority = ""  # what `cellbot up` got for this process (cellbot.nodes.realtime), for the status
 
     def run(self) -> None:
         with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
@@ -413,7 +414,11 @@ class Supervisor:
 
     def _status_message(self, verdict: Verdict) -> SupervisorStatus:
         return SupervisorStatus(
-            safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes, warnings=self.monitor.warnings
+            safe=verdict.safe,
+            reason=verdict.reason,
+            nodes=verdict.nodes,
+            warnings=self.monitor.warnings,
+            priority=self.priority,
         )
 
     def _shutdown(self) -> None:

@@ -232,6 +232,7 @@ class SupervisorStatus(BusMessage):
     reason: str = ""
     nodes: dict = field(default_factory=dict)  # node -> "alive" | "silent" | "dead"
     warnings: dict = field(default_factory=dict)  # node -> its standing warning (the rig runs on)
+    priority: str = ""  # the OS priority the supervisor (the bus router) got, in words
 
 
 @dataclass

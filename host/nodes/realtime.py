@@ -1,6 +1,8 @@
 """What keeps a node's deadlines on a busy machine: OS priority, its own timer thread, missed deadlines counted.
 
-A node the supervisor marks real-time (rig file `[supervisor] realtime`) finds the
+The supervisor routes every message (it is the bus router), so `cellbot up` asks the
+same for its own process; a child it starts without asking drops what it inherited
+(cellbot.supervised_process). A node the supervisor marks real-time (rig file `[supervisor] realtime`) finds the
 wanted priority in CELLBOT_REALTIME and asks the OS for it before its bus session
 starts any thread, so every thread it starts inherits it: SCHED_FIFO first, then a
 lower nice value, else it runs as it is. What it got is said in words (`granted`),
@@ -23,9 +25,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..supervised_process import PRIORITY_ENV
+
 log = logging.getLogger("cellbot.realtime")
 
-PRIORITY_ENV = "CELLBOT_REALTIME"  # the SCHED_FIFO priority (1..99) the supervisor asks for
 FALLBACK_NICE = -10  # asked for when SCHED_FIFO is refused
 
 

@@ -28,14 +28,22 @@ def test_priority_is_granted_to_every_thread_of_a_fresh_process():
         "import os, threading\n"
         "from cellbot.nodes.realtime import request_priority\n"
         "print(request_priority(5))\n"
-        "t = threading.Thread(target=lambda: print(os.sched_getscheduler(0) == os.SCHED_FIFO))\n"
+        "policy = lambda: os.sched_getscheduler(0)\n"
+        "t = threading.Thread(target=lambda: print(policy() == os.SCHED_FIFO))\n"
         "t.start(); t.join()\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    from cellbot.supervised_process import drop_inherited_priority\n"
+        "    drop_inherited_priority()\n"
+        "    os._exit(policy())\n"
+        "print(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == os.SCHED_OTHER)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    granted, inherited = out.split("\n")[:2]
+    granted, thread_inherits, child_resets = out.split("\n")[:3]
     assert granted.startswith(("SCHED_FIFO 5", "nice -10", "normal ("))
     if granted.startswith("SCHED_FIFO"):
-        assert inherited == "True"  # a thread started afterwards inherits it
+        assert thread_inherits == "True"  # a thread started afterwards inherits it
+        assert child_resets == "True"  # a child not asked to keep it drops it (the supervisor's others)
 
 
 def test_without_the_right_it_falls_back_to_nice_then_runs_as_it_is(monkeypatch):

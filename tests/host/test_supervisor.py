@@ -132,7 +132,7 @@ def test_status_json_has_supervisor_nodes_firmware_and_job():
         {"link": True},
     )
     assert json.loads(json.dumps(record)) == record
-    assert record["supervisor"] == {"safe": False, "reason": ""}
+    assert record["supervisor"] == {"safe": False, "reason": "", "priority": ""}
     assert record["nodes"]["link"] == {
         "state": "alive",
         "loop_hz": 190.0,
