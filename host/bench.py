@@ -254,32 +254,63 @@ SUITE: tuple[Benchmark, ...] = (
     ),
     Benchmark(
         "frame_to_serial",
-        "Frame to serial bytes across the node processes over Zenoh (full frames, then "
-        "camera tracking windows)",
+        "Frame captured to serial bytes at 2448 x 2048: camera process (vision and estimator inline) -> "
+        "controller -> link over Zenoh, quiet and beside two busy processes; and full frames to a vision process",
         "cellbot.nodes.benchmarks:bench_frame_to_serial",
-        (
-            Figure("total p50 (includes the wait for the controller's tick)", "median_us"),
-            Figure("total p99", "p99_us", "<= 3000 us", 3000.0),
-            Figure("without the tick wait and MPC step, p50", "processing_median_us"),
-            Figure("without the tick wait and MPC step, p99", "processing_p99_us", "<= 3000 us", 3000.0),
-            Figure("part: frame -> state (vision, estimator) median", "frame_to_state_median_us"),
-            Figure("part: state -> command (tick wait + MPC) median", "state_to_command_median_us"),
-            Figure("part: command -> bytes on the pty (link) median", "command_to_serial_median_us"),
-            Figure("frames matched to their bytes", "samples"),
+        tuple(
+            figure
+            for fps in (10, 75)
+            for figure in (
+                Figure(f"{fps} fps quiet: total p50", f"fps{fps}_quiet/total_median_us"),
+                Figure(f"{fps} fps quiet: total p99", f"fps{fps}_quiet/total_p99_us", "<= 3000 us", 3000.0),
+                Figure(f"{fps} fps busy: total p50", f"fps{fps}_busy/total_median_us"),
+                Figure(f"{fps} fps busy: total p99", f"fps{fps}_busy/total_p99_us", "<= 10000 us", 10000.0),
+                Figure(f"{fps} fps quiet: frames that drove a command", f"fps{fps}_quiet/samples"),
+            )
+        )
+        + tuple(
+            Figure(f"10 fps {load}: part {label}", f"fps10_{load}/{key}")
+            for load in ("quiet", "busy")
+            for label, key in (
+                ("capture -> state (camera process) p50", "frame_to_state_median_us"),
+                ("capture -> state p99", "frame_to_state_p99_us"),
+                ("state -> command (controller) p50", "state_to_command_median_us"),
+                ("state -> command p99", "state_to_command_p99_us"),
+                ("command -> bytes (link) p50", "command_to_serial_median_us"),
+                ("command -> bytes p99", "command_to_serial_p99_us"),
+            )
+        )
+        + (
+            Figure("link priority granted (busy run)", "fps10_busy/priority/link"),
+            Figure("full frames to a vision process, 10 fps quiet: total p50", "vision_node/total_median_us"),
+            Figure("full frames to a vision process: total p99", "vision_node/total_p99_us"),
             Figure(
-                "windows: frame -> state median",
-                "window/windows/frame_to_state_median_us",
-                ratio="window_over_full_frame_to_state_median",
-                ratio_label="window / full frame",
-            ),
-            Figure("windows: frame -> state p99", "window/windows/frame_to_state_p99_us"),
-            Figure(
-                "windows: without the tick wait and MPC step, p99",
-                "window/windows/processing_p99_us",
-                "<= 3000 us",
-                3000.0,
+                "full frames to a vision process: frame -> state p50", "vision_node/frame_to_state_median_us"
             ),
         ),
+    ),
+    Benchmark(
+        "link_heartbeat",
+        "Link heartbeat gaps to a driver with a 60 ms watchdog (commands at 10 Hz), quiet and beside two "
+        "busy processes",
+        "cellbot.nodes.benchmarks:bench_link_heartbeat",
+        tuple(
+            figure
+            for load in ("quiet", "busy")
+            for figure in (
+                Figure(f"{load}: gap p50 (ms)", f"{load}/gap_p50_ms"),
+                Figure(f"{load}: gap p99 (ms)", f"{load}/gap_p99_ms"),
+                Figure(
+                    f"{load}: gap p99.9 (ms)",
+                    f"{load}/gap_p999_ms",
+                    "<= watchdog / 3 + 10 ms",
+                    limit_key="limit_ms",
+                ),
+                Figure(f"{load}: gap max (ms)", f"{load}/gap_max_ms"),
+                Figure(f"{load}: gaps measured", f"{load}/gaps"),
+            )
+        )
+        + (Figure("link priority granted", "busy/link_priority"),),
     ),
     Benchmark(
         "command_to_serial",

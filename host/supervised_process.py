@@ -35,11 +35,16 @@ def follow_supervisor() -> int | None:
 
 
 def drop_inherited_priority() -> None:
-    """Back to normal scheduling: a real-time supervisor's child inherits its priority (its threads
-    must, so SCHED_RESET_ON_FORK is no option), and only the nodes it names should keep one."""
+    """Back to normal scheduling, every thread: a real-time supervisor's child inherits its priority
+    (its threads must, so SCHED_RESET_ON_FORK is no option), and only the nodes it names keep one."""
     if not hasattr(os, "sched_getscheduler"):
         return
-    if os.sched_getscheduler(0) not in (os.SCHED_OTHER, getattr(os, "SCHED_BATCH", -1)):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    if os.getpriority(os.PRIO_PROCESS, 0) < 0:
-        os.setpriority(os.PRIO_PROCESS, 0, 0)  # raising one's nice value needs no right
+    try:
+        threads = [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    for tid in threads:
+        if os.sched_getscheduler(tid) not in (os.SCHED_OTHER, getattr(os, "SCHED_BATCH", -1)):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        if os.getpriority(os.PRIO_PROCESS, tid) < 0:
+            os.setpriority(os.PRIO_PROCESS, tid, 0)  # raising one's nice value needs no right

@@ -5,16 +5,23 @@
   this process that answers at once, so the figure is the host's share only).
 - bench_frame_to_state: Frame published here -> vision process -> estimator process
   -> RobotState back here.
-- bench_frame_to_serial: the whole chain in one piece, Frame published here ->
-  vision -> estimator -> controller (closed-loop MPC with a model learned from the
-  lab recording) -> link -> SET_ROLLING bytes on the pty, with its parts; once with
-  full frames, once with the tracking windows a camera with [camera] track_window_px sends.
+- bench_frame_to_serial: the whole chain in one piece at full lab resolution, as the
+  lab runs it: a camera process (vision and estimator inline) captures a frame ->
+  controller (closed-loop MPC with a model learned from the lab recording) -> link
+  -> SET_ROLLING bytes on the pty, with its parts; at 10 and 75 fps, quiet and with
+  two busy processes beside it; and, for comparison, the path with full frames
+  published to a vision process.
+- bench_link_heartbeat: the gaps between the link's frames to a driver whose
+  watchdog is short, quiet and with two busy processes beside it.
 This process is the bus router, so it sees every topic; all times are on one
-clock (CLOCK_MONOTONIC, shared by the processes).
+clock (CLOCK_MONOTONIC, shared by the processes). Like the supervisor, it runs at
+the real-time priority it gives the nodes on the control path (where the OS allows;
+the figures say what was granted), and the busy processes run at normal priority.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -32,8 +39,11 @@ from cellbot import protocol as p
 from ..bus.messages import FieldCommand, Frame, NodeHeartbeat, RobotState
 from ..bus.zenoh_bus import Bus
 from ..rig import load_rig
+from ..supervised_process import PRIORITY_ENV, drop_inherited_priority
+from .realtime import request_priority
 
 STARTUP_TIMEOUT_S = 60.0
+BUSY = "import os; os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0)); os.nice(0)\nwhile True: pass"
 
 
 def _free_port() -> int:
@@ -57,7 +67,9 @@ class _StandInDriver:
     """Answers HELLO with INFO and everything else with ACK; timestamps each SET_ROLLING by heading
     (`arrivals`, the first of each heading) and in order (`rolling`: arrival time, heading)."""
 
-    def __init__(self):
+    def __init__(self, watchdog_ms: int = 500):
+        self.watchdog_ms = watchdog_ms
+        self.frames: list[float] = []  # arrival time of every host frame
         self.master, slave = os.openpty()
         tty.setraw(slave)
         self.path = os.ttyname(slave)
@@ -81,7 +93,7 @@ class _StandInDriver:
             coil_count=6,
             f_max_hz=20.0,
             amplitude_max=1.0,
-            watchdog_timeout_ms=500,
+            watchdog_timeout_ms=self.watchdog_ms,
             telemetry_period_ms=100,
             synthesis_rate_hz=10000,
         )
@@ -95,6 +107,7 @@ class _StandInDriver:
                 if not isinstance(item, p.Packet):
                     continue
                 msg = item.message
+                self.frames.append(now)
                 if isinstance(msg, p.SetRolling):
                     self.arrivals.setdefault(round(msg.heading_rad, 4), now)
                     self.rolling.append((now, msg.heading_rad))
@@ -111,31 +124,38 @@ class _StandInDriver:
 class _Rig:
     """A temporary rig file with a free router port, and node processes started from it."""
 
-    def __init__(self, folder: Path, serial_port: str = "", more_toml: str = ""):
+    def __init__(self, folder: Path, serial_port: str = "", more_toml: str = "", name: str = ""):
         port = _free_port()
         self.file = folder / "rig.toml"
         self.file.write_text(
-            f'name = "bench{port}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
+            f'name = "{name or f"bench{port}"}"\n[bus]\nrouter = "tcp/127.0.0.1:{port}"\n'
             f'[serial]\nport = "{serial_port}"\n[safety]\ncommand_stale_ms = 1000\n'
             "[calibration]\num_per_px = 1.0\n" + more_toml
         )
         self.rig = load_rig(self.file)
         self.children: list[subprocess.Popen] = []
 
-    def start(self, bus: Bus, *nodes: str) -> None:
+    def start(self, bus: Bus, *nodes: str) -> dict[str, str]:
+        """Start the nodes (the real-time ones asked for their priority, as the supervisor does);
+        what priority each got."""
         beats = {n: bus.subscribe(NodeHeartbeat, suffix=n) for n in nodes}
+        realtime = {PRIORITY_ENV: str(self.rig.supervisor.realtime_priority)}
         for node in nodes:
             self.children.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "cellbot.cli", "node", node, "--rig", str(self.file)],
                     stdout=subprocess.DEVNULL,
+                    env={**os.environ, **realtime} if node in self.rig.supervisor.realtime else None,
                 )
             )
+        granted = {}
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         for node, inbox in beats.items():
-            while inbox.get(0.2) is None:
+            while (beat := inbox.get(0.2)) is None:
                 if time.monotonic() > deadline or any(c.poll() is not None for c in self.children):
                     raise RuntimeError(f"node {node} did not start")
+            granted[node] = beat.priority or "normal (not asked)"
+        return granted
 
     def close(self) -> None:
         for child in self.children:
@@ -145,6 +165,71 @@ class _Rig:
                 child.wait(10)
             except subprocess.TimeoutExpired:
                 child.kill()
+
+
+@contextlib.contextmanager
+def busy_processes(n: int):
+    """`n` processes that only spin, at normal priority, for as long as the block runs."""
+    procs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+
+@contextlib.contextmanager
+def router_priority(rig):
+    """This process (the router) at the nodes' real-time priority, as `cellbot up` runs the supervisor."""
+    granted = request_priority(rig.supervisor.realtime_priority)
+    try:
+        yield granted
+    finally:
+        drop_inherited_priority()
+
+
+def bench_link_heartbeat(quick: bool) -> dict:
+    """Gaps between the link's frames (heartbeats while it holds a command) to a driver with a 60 ms
+    watchdog, so a heartbeat every 20 ms, while commands arrive at 10 Hz; quiet and with two busy
+    processes. The limit is watchdog / 3 + 10 ms at the 99.9th percentile."""
+    seconds = 4.0 if quick else 30.0
+    watchdog_ms = 60
+    out: dict = {"watchdog_ms": watchdog_ms, "limit_ms": watchdog_ms / 3 + 10.0}
+    for load, busy in (("quiet", 0), ("busy", 2)):
+        with tempfile.TemporaryDirectory() as folder:
+            driver = _StandInDriver(watchdog_ms)
+            rig = _Rig(Path(folder), driver.path)
+            try:
+                with Bus(rig.rig.bus, "bench", as_router=True) as bus:
+                    priority = rig.start(bus, "link")["link"]
+                    pub = bus.publisher(FieldCommand)
+                    with router_priority(rig.rig) as router, busy_processes(busy):
+                        time.sleep(0.5)  # the handshake, and the busy processes under way
+                        start = len(driver.frames)
+                        end = time.monotonic() + seconds
+                        while time.monotonic() < end:
+                            pub.put(
+                                FieldCommand(frequency_hz=1.0, heading_rad=0.5, amplitude=0.5, source="bench")
+                            )
+                            time.sleep(0.1)
+                        arrivals = driver.frames[start:]
+            finally:
+                rig.close()
+                driver.close()
+        gaps_ms = np.diff(arrivals) * 1e3
+        out[load] = {
+            "busy_processes": busy,
+            "link_priority": priority,
+            "router_priority": router,
+            "gaps": len(gaps_ms),
+            "gap_p50_ms": float(np.percentile(gaps_ms, 50)),
+            "gap_p99_ms": float(np.percentile(gaps_ms, 99)),
+            "gap_p999_ms": float(np.percentile(gaps_ms, 99.9)),
+            "gap_max_ms": float(gaps_ms.max()),
+            "over_limit": int((gaps_ms > out["limit_ms"]).sum()),
+        }
+    return out
 
 
 def bench_command_to_serial(quick: bool) -> dict:
@@ -216,44 +301,99 @@ def _percentiles(values_s: list[float], prefix: str) -> dict:
     return {f"{prefix}median_us": float(np.median(us)), f"{prefix}p99_us": float(np.percentile(us, 99))}
 
 
+FPS = (10, 75)
+CHAIN_RIG = "benchchain"  # the rig name the chain's model is learned for
+
+
 def bench_frame_to_serial(quick: bool) -> dict:
-    """Lab frame published -> vision -> estimator -> controller -> link -> SET_ROLLING on the pty,
-    with full frames (top level) and, under `window`, as a camera with [camera] track_window_px
-    sends them: a window around the cellbot where the newest Detection puts it, a full frame every
-    `full_frame_every` (split into `window/windows/...` and `window/full/...`).
+    """Capture -> SET_ROLLING bytes on the pty at full lab resolution, as the lab runs it (vision and the
+    estimator in the camera process, `fps<N>_<quiet|busy>`), and the path with full frames published to
+    a vision process (`vision_node`, quiet, 10 fps) for comparison.
 
-    A frame's latency ends when the bytes of the first command stamped after its RobotState reached
-    the router arrive on the pty. The controller steps on its own clock (control.dt_s), so the total
-    includes the wait for its next tick; frames come at seeded random intervals of 1..2 periods so
-    that the wait is sampled over the whole period. `processing` is the chain without that wait and
-    without the MPC step (frame -> state plus command -> bytes). A state that reaches the router just
-    before a tick but the controller just after it (a window of one bus hop and one step, under 1 %
-    of a period) is counted with that tick's command, one period too short.
+    The camera replays BMP images (a file source) at the frame rate; a frame's time is its capture
+    time, stamped by the camera node after the read. A frame's latency ends when the bytes of the first
+    command stamped after its RobotState reached the router arrive on the pty; a frame whose state was
+    superseded before the controller's next period (at 75 fps most of them: one command per control
+    period) drives no command and is counted under lost_no_command.
     """
-    from ..rig import CameraSettings, VisionSettings
     from ..vision.benchmarks import LAB_FRAME
-    from ..vision.tracking_window import TrackingWindow
 
-    n = 30 if quick else 200
-    camera = CameraSettings(track_window_px=2 * VisionSettings().roi_px)
-    full = _frame_chain(n, None)
-    window = _frame_chain(n, TrackingWindow.from_settings(camera, VisionSettings()))
-    return {
-        "frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}",
-        **full,
-        "window": {
-            "window_px": camera.track_window_px,
-            "full_frame_every": camera.full_frame_every,
-            **window,
-        },
-        "window_over_full_frame_to_state_median": window["frame_to_state_median_us"]
-        / full["frame_to_state_median_us"],
-    }
+    seconds = 3.0 if quick else 20.0
+    out: dict = {"frame_px": f"{LAB_FRAME[1]} x {LAB_FRAME[0]}"}
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        model = _model_file(folder / "model.npz", CHAIN_RIG)
+        images = _lab_images(folder / "images")
+        for fps in FPS:
+            for load, busy in (("quiet", 0), ("busy", 2)):
+                out[f"fps{fps}_{load}"] = _inline_chain(folder, model, images, fps, seconds, busy)
+        out["vision_node"] = _vision_node_chain(30 if quick else 200)
+    return out
 
 
-def _frame_chain(n: int, window) -> dict:
-    """Run the chain on n frames (after 5 that acquire the cellbot), cut by `window` when given."""
+def _lab_images(folder: Path) -> list[Path]:
+    """Full lab frames with the cellbot 2 px further right in each, as BMP (the quickest to read back)."""
+    import cv2
+
+    from ..vision.benchmarks import LAB_FRAME
+    from ..vision.synthetic import microscope_frame
+
+    folder.mkdir()
+    images = []
+    for k in range(24):
+        images.append(folder / f"at{k:02d}.bmp")
+        cv2.imwrite(str(images[-1]), microscope_frame(LAB_FRAME, (1000.0 + 2 * k, 1024.0), seed=1))
+    return images
+
+
+def _inline_chain(folder: Path, model: Path, images: list[Path], fps: int, seconds: float, busy: int) -> dict:
+    """One run: the camera replays `images` back and forth at `fps` for `seconds` (after one second that
+    acquires the cellbot and starts the estimator), beside `busy` busy processes."""
     from ..bus.messages import Detection, ReferencePoint
+
+    run = folder / f"fps{fps}_busy{busy}"
+    run.mkdir()
+    cycle = images + images[-2:0:-1]
+    warmup = fps
+    for i in range(warmup + int(seconds * fps)):
+        (run / f"f{i:06d}.bmp").symlink_to(cycle[i % len(cycle)])
+    states: dict[int, int] = {}
+    captured: list[int] = []
+    commands: list[FieldCommand] = []
+    driver = _StandInDriver()
+    rig = _Rig(
+        run,
+        driver.path,
+        f'[control]\nmodel = "{model}"\n[camera]\nsource = "file:{run}/f*.bmp"\nfps = {fps}\n',
+        CHAIN_RIG,
+    )
+    try:
+        with Bus(rig.rig.bus, "bench", as_router=True) as bus:
+            bus.subscribe(RobotState, callback=lambda m: states.setdefault(m.t_ns, time.monotonic_ns()))
+            bus.subscribe(Detection, callback=lambda m: captured.append(m.t_ns))
+            bus.subscribe(FieldCommand, callback=lambda m: None if m.stop else commands.append(m))
+            granted = rig.start(bus, "controller", "link")
+            reference = bus.publisher(ReferencePoint)
+            reference.put(ReferencePoint(x_um=1000.0, y_um=-824.0))  # 200 um above the start
+            with router_priority(rig.rig) as router, busy_processes(busy):
+                granted |= rig.start(bus, "camera")
+                camera = rig.children[-1]
+                while camera.poll() is None:  # it stops at the end of the images
+                    reference.put(ReferencePoint(x_um=1000.0, y_um=-824.0))
+                    time.sleep(0.2)
+                time.sleep(0.5)
+    finally:
+        rig.close()
+        driver.close()
+    captured = sorted(captured)[warmup:]
+    figures = _chain_figures(captured, states, commands, driver.rolling, rig.rig.control.dt_s)
+    return {"fps": fps, "busy_processes": busy, "priority": {"router": router, **granted}, **figures}
+
+
+def _vision_node_chain(n: int) -> dict:
+    """The path without inline vision: n full frames (after 5 that acquire the cellbot) published
+    here to a vision process, at seeded random intervals of 1..2 control periods."""
+    from ..bus.messages import ReferencePoint
     from ..vision.benchmarks import LAB_FRAME
     from ..vision.synthetic import microscope_frame
 
@@ -262,53 +402,33 @@ def _frame_chain(n: int, window) -> dict:
     with tempfile.TemporaryDirectory() as folder:
         model = Path(folder) / "model.npz"
         driver = _StandInDriver()
-        rig = _Rig(Path(folder), driver.path, f'[control]\nmodel = "{model}"\n')
+        rig = _Rig(
+            Path(folder), driver.path, f'[control]\nmodel = "{model}"\n[camera]\ninline_vision = false\n'
+        )
         period_s = rig.rig.control.dt_s
         try:
             _model_file(model, rig.rig.name)
             with Bus(rig.rig.bus, "bench", as_router=True) as bus:
                 bus.subscribe(RobotState, callback=lambda m: states.setdefault(m.t_ns, time.monotonic_ns()))
                 bus.subscribe(FieldCommand, callback=lambda m: None if m.stop else commands.append(m))
-                detections = bus.subscribe(Detection, newest_only=True)
                 rig.start(bus, "vision", "estimator", "controller", "link")
                 frames, reference = bus.publisher(Frame), bus.publisher(ReferencePoint)
                 base = microscope_frame(LAB_FRAME, (1000.0, 1024.0))
                 rng = np.random.default_rng(0)
-                sent_ns, whole = [], []
+                sent_ns = []
                 for i in range(n + 5):  # the first 5 acquire the cellbot and start the estimator
-                    pixels, roi_x, roi_y = np.roll(base, i, axis=1), 0, 0  # 1 px per frame across the bearing
+                    pixels = np.roll(base, i, axis=1)  # 1 px per frame across the bearing
                     if i == 5:
                         reference.put(ReferencePoint(x_um=1000.0, y_um=-824.0))  # 200 um above the start
                         time.sleep(2 * period_s)
                     sent_ns.append(time.monotonic_ns())
-                    if window is not None:  # what the camera node does with each captured frame
-                        detection = detections.get(0)
-                        if detection is not None:
-                            window.observe(detection.found, detection.x_px, detection.y_px)
-                        pixels, roi_x, roi_y = window.cut(pixels)
-                    whole.append(pixels.shape == base.shape)
-                    frames.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels, roi_x=roi_x, roi_y=roi_y))
+                    frames.put(Frame(t_ns=sent_ns[-1], seq=0, pixels=pixels))
                     time.sleep(period_s * (1.0 + rng.random()))
                 time.sleep(0.5)
         finally:
             rig.close()
             driver.close()
-    sent_ns, whole = sent_ns[5:], whole[5:]
-    figures = _chain_figures(sent_ns, states, commands, driver.rolling, period_s)
-    if window is None:
-        return figures
-    parts = {
-        "windows": [t for t, w in zip(sent_ns, whole) if not w],
-        "full": [t for t, w in zip(sent_ns, whole) if w],
-    }
-    return {
-        **figures,
-        **{
-            name: _chain_figures(part, states, commands, driver.rolling, period_s)
-            for name, part in parts.items()
-            if part
-        },
-    }
+    return _chain_figures(sent_ns[5:], states, commands, driver.rolling, period_s)
 
 
 def _chain_figures(
@@ -352,8 +472,8 @@ def _chain_figures(
         "samples": len(totals),
         **{f"lost_{k}": v for k, v in lost.items()},
         "control_period_s": period_s,
-        **_percentiles(totals, ""),
-        "max_us": float(np.max(totals) * 1e6),
+        **_percentiles(totals, "total_"),
+        "total_max_us": float(np.max(totals) * 1e6),
         **_percentiles(list(processing), "processing_"),
         **_percentiles(to_state, "frame_to_state_"),
         **_percentiles(waits, "state_to_command_"),
