@@ -314,7 +314,8 @@ def bench_frame_to_serial(quick: bool) -> dict:
     time, stamped by the camera node after the read. A frame's latency ends when the bytes of the first
     command stamped after its RobotState reached the router arrive on the pty; a frame whose state was
     superseded before the controller's next period (at 75 fps most of them: one command per control
-    period) drives no command and is counted under lost_no_command.
+    period) drives no command and is counted under lost_no_command. The last half second of each run
+    is left out (its last frames have no successor to supersede them).
     """
     from ..vision.benchmarks import LAB_FRAME
 
@@ -385,7 +386,8 @@ def _inline_chain(folder: Path, model: Path, images: list[Path], fps: int, secon
     finally:
         rig.close()
         driver.close()
-    captured = sorted(captured)[warmup:]
+    captured = sorted(captured)[warmup : -max(1, fps // 2)]  # the last frames have no successor: their
+    # state is never superseded, so the next period's command would count as theirs
     figures = _chain_figures(captured, states, commands, driver.rolling, rig.rig.control.dt_s)
     return {"fps": fps, "busy_processes": busy, "priority": {"router": router, **granted}, **figures}
 

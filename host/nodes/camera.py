@@ -343,7 +343,9 @@ class CameraNode(Node):
     def process_inline(self, frame: Frame) -> None:
         """Vision and estimator on the frame here; the frame itself goes out at frames_fps only."""
         self.vision.serve_requests()
-        self.estimator.process(self.vision.process(frame))
+        detection = self.vision.detect(frame)
+        self.estimator.process(detection)  # the state first: it is what the controller waits for
+        self.vision.publisher.put(detection)
         self.detail = f"{self.source.name}; vision {self.vision.detail}"
         if self._frame_sent_ns is None or frame.t_ns - self._frame_sent_ns >= self._frame_period_ns:
             self._frame_sent_ns = frame.t_ns

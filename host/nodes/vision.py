@@ -76,6 +76,12 @@ class VisionService:
 
     def process(self, frame: Frame) -> Detection:
         """The frame's Detection, published (and returned)."""
+        detection = self.detect(frame)
+        self.publisher.put(detection)
+        return detection
+
+    def detect(self, frame: Frame) -> Detection:
+        """The frame's Detection, not yet published (the camera node sends the state first)."""
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
         self._last_frame = frame
@@ -93,7 +99,6 @@ class VisionService:
             quality=track.quality,
             lost_frames=track.lost_frames,
         )
-        self.publisher.put(detection)
         self.detail = (
             f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
             f"target {self.status.target}"
