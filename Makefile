@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libsimavrparts1 g++ make chromium
 PYTEST_ARGS ?=
 
-.PHONY: all deps apt venv firmware firmware-pio harness lint test test-firmware test-python bench-quick demo bench clean
+.PHONY: all deps apt venv firmware firmware-pio harness lint test test-firmware test-python test-load bench-quick demo bench clean
 
 all: firmware harness
 
@@ -45,6 +45,14 @@ test-firmware: apt
 
 test-python: deps firmware firmware-pio harness
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The real-time live-stack tests (marked `realtime`) beside LOAD_PROCESSES busy processes, as on a
+# loaded lab PC or a shared CI runner (.ci/run-load). Kept out of `make test`: it would take it near 20 min.
+LOAD_PROCESSES ?= 2
+test-load: deps firmware harness
+	@busy=""; for i in $$(seq $(LOAD_PROCESSES)); do $(PY) -c 'while True: pass' & busy="$$busy $$!"; done; \
+	trap "kill $$busy" EXIT; echo "$(LOAD_PROCESSES) busy processes:$$busy"; \
+	$(PY) -m pytest -m realtime $(PYTEST_ARGS)
 
 # The benchmark suite must complete (nothing asserted; figures in `make bench`). It runs
 # before pytest so that pytest's summary is the last thing `make test` prints.

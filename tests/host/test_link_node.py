@@ -19,6 +19,8 @@ from cellbot.rig import load_rig
 from cellbot.sim.emulator import FirmwareEmulator
 from cellbot.sim.pty_port import PtyPort
 
+pytestmark = pytest.mark.realtime  # on the wall clock: `make test-load` runs it under load
+
 
 def free_port() -> int:
     with socket.socket() as s:

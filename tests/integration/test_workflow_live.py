@@ -27,6 +27,7 @@ from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, stop_up, toml_text, w
 pytestmark = [
     pytest.mark.simavr,
     pytest.mark.slow,
+    pytest.mark.realtime,
     pytest.mark.skipif(
         not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
         reason="firmware ELF or simavr harness not built (make firmware harness)",

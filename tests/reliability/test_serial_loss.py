@@ -20,6 +20,8 @@ from cellbot.sim.pty_port import PtyPort
 from cellbot.supervisor import Supervisor
 from tests.host.test_link_node import Board, free_port, never, wait_for
 
+pytestmark = pytest.mark.realtime  # on the wall clock: `make test-load` runs it under load
+
 
 class LinkOnlySupervisor(Supervisor):
     """The supervisor's rules and loop; the link node runs in the test instead of as a child."""

@@ -14,6 +14,8 @@ import pytest
 
 from tests.integration.conftest import STARTUP_TIMEOUT_S, Stack
 
+pytestmark = pytest.mark.realtime  # on the wall clock: `make test-load` runs it under load
+
 NODES = ["link", "vision", "estimator", "controller"]
 BOUND_S = 3.0  # far above the stated deadlines (about 0.5 s): the machine is shared
 
