@@ -136,15 +136,20 @@ def test_a_vanished_port_holds_the_rig_safe_until_a_fresh_handshake(rig_parts):
 
 def test_a_board_reset_is_detected_and_answered_with_a_new_handshake(rig_parts):
     board, node, supervisor, verdicts, links = rig_parts
+    # A reset shows as the uptime going back: the host must have heard the old board's uptime first.
+    wait_for(lambda: node.session.last_status is not None, what="the first STATUS")
     resyncs = node.session.counters.resyncs
     t0 = time.monotonic()
     with board.lock:
         board.driver, board.t0 = RecordingEmulator(), time.monotonic()  # the board rebooted
     wait_for(lambda: node.session.counters.resyncs > resyncs, what="the reset detected")
     detected_s = time.monotonic() - t0
-    wait_for(lambda: board.driver.state == p.State.ACTIVE, what="the field back on")
+    # The new board may be ACTIVE before the reset shows (it takes heartbeats): wait for the handshake's
+    # first command instead.
+    wait_for(lambda: "HELLO" in board.driver.received, what="the new handshake")
+    hello = board.driver.received.index("HELLO")
+    wait_for(lambda: "SET_ROLLING" in board.driver.received[hello:], what="the field back on")
     received = board.driver.received
-    hello = received.index("HELLO")
     # Until the reset shows (the new board's first STATUS), the host cannot know of it, and what it sends in
     # that window (heartbeats; a fresh command if the controller's changed, say after a late period went
     # stale) reaches the new board. Once it knows: HELLO, then STOP before any command.
