@@ -327,12 +327,12 @@ class CameraNode(Node):
             self.detail = f"{self.source.name}: end of file"
             self.stopping.set()
             return
-        t_ns = self.bus.clock_ns()
-        pixels, roi_x, roi_y = got
         if self.vision is not None:
             self._captured += 1
-            self.process_inline(Frame(t_ns, self._captured, pixels, roi_x, roi_y))
+            self.process_inline(Frame(self.bus.clock_ns(), self._captured, *got))
             return
+        t_ns = self.bus.clock_ns()
+        pixels, roi_x, roi_y = got
         if self.window is not None:
             detection = self.detections.get(0)
             if detection is not None:
