@@ -299,27 +299,43 @@ def crop(image: np.ndarray, roi: list[int]) -> tuple[np.ndarray, int, int]:
     return image[y : y + h, x : x + w], x, y
 
 
+class InlineVision:
+    """Vision and the estimator on each frame as captured, in the camera's process (the state is
+    published first: it is what the controller waits for); `process` says whether the frame itself
+    is due on camera/frame (at most frames_fps)."""
+
+    def __init__(self, rig, bus):
+        self.vision = VisionService(rig, bus)
+        self.estimator = EstimatorService(rig, bus)
+        self._frame_period_ns = int(1e9 / rig.camera.frames_fps)
+        self._frame_sent_ns: int | None = None
+        self.captured = 0  # frames so far (a Detection's frame_seq)
+
+    def process(self, frame: Frame) -> bool:
+        self.vision.serve_requests()
+        detection = self.vision.detect(frame)
+        self.estimator.process(detection)
+        self.vision.publisher.put(detection)
+        if self._frame_sent_ns is not None and frame.t_ns - self._frame_sent_ns < self._frame_period_ns:
+            return False
+        self._frame_sent_ns = frame.t_ns
+        return True
+
+
 class CameraNode(Node):
     NAME = "camera"
 
     def setup(self) -> None:
         camera = self.rig.camera
-        self.vision = self.estimator = self.window = None
-        if camera.inline_vision:
-            self.vision = VisionService(self.rig, self.bus)
-            self.estimator = EstimatorService(self.rig, self.bus)
-        else:
-            try:
-                self.window = TrackingWindow.from_settings(camera, self.rig.vision)
-            except ValueError as exc:
-                raise CameraError(f"{exc} (fix the rig file)") from None
+        self.inline = InlineVision(self.rig, self.bus) if camera.inline_vision else None
+        try:
+            self.window = None if self.inline else TrackingWindow.from_settings(camera, self.rig.vision)
+        except ValueError as exc:
+            raise CameraError(f"{exc} (fix the rig file)") from None
         self.source = open_source(camera)
         self.publisher = self.bus.publisher(Frame)
         self.detections = self.bus.subscribe(Detection, newest_only=True) if self.window else None
         self.detail = self.source.name
-        self._frame_period_ns = int(1e9 / camera.frames_fps)
-        self._frame_sent_ns: int | None = None
-        self._captured = 0  # frames captured (a Detection's frame_seq with inline vision)
 
     def step(self) -> None:
         got = self.source.read()
@@ -327,9 +343,12 @@ class CameraNode(Node):
             self.detail = f"{self.source.name}: end of file"
             self.stopping.set()
             return
-        if self.vision is not None:
-            self._captured += 1
-            self.process_inline(Frame(self.bus.clock_ns(), self._captured, *got))
+        if self.inline is not None:
+            self.inline.captured += 1
+            frame = Frame(self.bus.clock_ns(), self.inline.captured, *got)
+            if self.inline.process(frame):
+                self.publisher.put(frame)
+            self.detail = f"{self.source.name}; vision {self.inline.vision.detail}"
             return
         t_ns = self.bus.clock_ns()
         pixels, roi_x, roi_y = got
@@ -339,17 +358,6 @@ class CameraNode(Node):
                 self.window.observe(detection.found, detection.x_px, detection.y_px)
             pixels, roi_x, roi_y = self.window.cut(pixels, roi_x, roi_y)
         self.publisher.put(Frame(t_ns, 0, pixels, roi_x, roi_y))
-
-    def process_inline(self, frame: Frame) -> None:
-        """Vision and estimator on the frame here; the frame itself goes out at frames_fps only."""
-        self.vision.serve_requests()
-        detection = self.vision.detect(frame)
-        self.estimator.process(detection)  # the state first: it is what the controller waits for
-        self.vision.publisher.put(detection)
-        self.detail = f"{self.source.name}; vision {self.vision.detail}"
-        if self._frame_sent_ns is None or frame.t_ns - self._frame_sent_ns >= self._frame_period_ns:
-            self._frame_sent_ns = frame.t_ns
-            self.publisher.put(frame)
 
     def teardown(self) -> None:
         source = getattr(self, "source", None)
