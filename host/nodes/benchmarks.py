@@ -112,7 +112,10 @@ class _StandInDriver:
                     self.arrivals.setdefault(round(msg.heading_rad, 4), now)
                     self.rolling.append((now, msg.heading_rad))
                 reply = info if isinstance(msg, p.Hello) else p.Ack(ack_seq=item.seq, ack_msg_id=msg.DEF.id)
-                os.write(self.master, p.encode(reply, seq))
+                try:
+                    os.write(self.master, p.encode(reply, seq))
+                except OSError:
+                    return  # closed
                 seq = (seq + 1) & 0xFFFF
 
     def close(self) -> None:
