@@ -43,7 +43,14 @@ from ..supervised_process import PRIORITY_ENV, drop_inherited_priority
 from .realtime import request_priority
 
 STARTUP_TIMEOUT_S = 60.0
-BUSY = "import os; os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0)); os.nice(0)\nwhile True: pass"
+# A busy process at normal priority that dies with this one (PR_SET_PDEATHSIG, where there is prctl).
+BUSY = (
+    "import ctypes, os, signal\n"
+    "os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+    "os.setpriority(os.PRIO_PROCESS, 0, 0)\n"
+    "try:\n    ctypes.CDLL(None).prctl(1, signal.SIGKILL)\nexcept AttributeError:\n    pass\n"
+    "while True:\n    pass\n"
+)
 
 
 def _free_port() -> int:
