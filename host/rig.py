@@ -277,11 +277,23 @@ class SupervisorSettings:
         100, "SupervisorStatus (and a repeated stop while unsafe) this often", minimum=10, maximum=1000
     )
     realtime: list[str] = setting(
-        ["camera", "link", "controller"],
-        "nodes on the control path, asked to run at real-time priority (SCHED_FIFO, else nice -10; "
-        "`cellbot status` says what each got); the supervisor, the bus router, asks for it too unless empty",
+        ["link", "controller", "camera"],
+        "nodes on the control path, most urgent first, asked to run at real-time priority (SCHED_FIFO, "
+        "else nice -10; `cellbot status` says what each got); the supervisor, the bus router, asks for it "
+        "too unless empty",
     )
-    realtime_priority: int = setting(20, "their SCHED_FIFO priority", minimum=1, maximum=99)
+    realtime_priority: int = setting(
+        20,
+        "SCHED_FIFO priority of the supervisor and the first realtime node; each next node one less",
+        minimum=10,
+        maximum=99,
+    )
+
+    def priority_of(self, node: str) -> int | None:
+        """The SCHED_FIFO priority the supervisor asks for this node (None: not a real-time node)."""
+        if node not in self.realtime:
+            return None
+        return self.realtime_priority - self.realtime.index(node)
 
     def check(self) -> None:
         if len(set(self.nodes)) != len(self.nodes):

@@ -218,9 +218,8 @@ def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[l
 
 def node_env(rig: RigConfig, name: str, env: dict) -> dict:
     """A node's environment: the real-time priority to ask for when [supervisor] realtime names it."""
-    if name not in rig.supervisor.realtime:
-        return env
-    return {**env, PRIORITY_ENV: str(rig.supervisor.realtime_priority)}
+    priority = rig.supervisor.priority_of(name)
+    return env if priority is None else {**env, PRIORITY_ENV: str(priority)}
 
 
 def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:

@@ -149,13 +149,13 @@ class _Rig:
         """Start the nodes (the real-time ones asked for their priority, as the supervisor does);
         what priority each got."""
         beats = {n: bus.subscribe(NodeHeartbeat, suffix=n) for n in nodes}
-        realtime = {PRIORITY_ENV: str(self.rig.supervisor.realtime_priority)}
         for node in nodes:
+            priority = self.rig.supervisor.priority_of(node)
             self.children.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "cellbot.cli", "node", node, "--rig", str(self.file)],
                     stdout=subprocess.DEVNULL,
-                    env={**os.environ, **realtime} if node in self.rig.supervisor.realtime else None,
+                    env=None if priority is None else {**os.environ, PRIORITY_ENV: str(priority)},
                 )
             )
         granted = {}

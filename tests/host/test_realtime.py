@@ -71,9 +71,10 @@ def test_the_environment_names_the_priority_and_a_bad_one_is_said(monkeypatch):
 
 def test_the_supervisor_asks_for_priority_for_the_realtime_nodes_only(tmp_path):
     rig_file = tmp_path / "rig.toml"
-    rig_file.write_text('name = "rt"\n[supervisor]\nrealtime = ["link"]\nrealtime_priority = 30\n')
+    rig_file.write_text('name = "rt"\n[supervisor]\nrealtime = ["link", "camera"]\nrealtime_priority = 30\n')
     rig = load_rig(rig_file)
     assert node_env(rig, "link", {"A": "1"}) == {"A": "1", realtime.PRIORITY_ENV: "30"}
+    assert node_env(rig, "camera", {"A": "1"}) == {"A": "1", realtime.PRIORITY_ENV: "29"}  # less urgent
     assert node_env(rig, "vision", {"A": "1"}) == {"A": "1"}
 
 
