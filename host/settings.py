@@ -55,11 +55,23 @@ class CameraSettings:
     track_window_px: int = setting(
         0,
         "once vision tracks the cellbot, send only a window of this side around it (host/vision/tracking_window.py; "
-        "also the simulator's frames): 0 always sends whole frames; at least vision.roi_px, 2 x roi_px leaves room",
+        "also the simulator's frames; not with inline_vision, where no frame crosses to vision): 0 always sends "
+        "whole frames; at least vision.roi_px, 2 x roi_px leaves room",
         minimum=0,
     )
     full_frame_every: int = setting(
         10, "with a track window: every this many frames a whole one (dashboard, overview)", minimum=1
+    )
+    inline_vision: bool = setting(
+        True,
+        "run vision and the estimator inside the camera process, so only detections and states leave it "
+        "(a 5 MB frame never crosses processes on the control path); false: the vision and estimator nodes",
+    )
+    frames_fps: float = setting(
+        5.0,
+        "with inline_vision: whole frames on camera/frame at most this often (dashboard, recorder)",
+        above=0.0,
+        maximum=1000.0,
     )
 
     def check(self) -> None:
@@ -279,6 +291,24 @@ class SupervisorSettings:
     status_period_ms: int = setting(
         100, "SupervisorStatus (and a repeated stop while unsafe) this often", minimum=10, maximum=1000
     )
+    realtime: list[str] = setting(
+        ["link", "controller", "camera"],
+        "nodes on the control path, most urgent first, asked to run at real-time priority (SCHED_FIFO, "
+        "else nice -10; `cellbot status` says what each got); the supervisor, the bus router, asks for it "
+        "too unless empty",
+    )
+    realtime_priority: int = setting(
+        20,
+        "SCHED_FIFO priority of the supervisor and the first realtime node; each next node one less",
+        minimum=10,
+        maximum=99,
+    )
+
+    def priority_of(self, node: str) -> int | None:
+        """The SCHED_FIFO priority the supervisor asks for this node (None: not a real-time node)."""
+        if node not in self.realtime:
+            return None
+        return self.realtime_priority - self.realtime.index(node)
 
     def check(self) -> None:
         if len(set(self.nodes)) != len(self.nodes):

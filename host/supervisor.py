@@ -48,6 +48,7 @@ from .bus.messages import (
 from .bus.zenoh_bus import Bus, Inbox
 from .link.command_gate import SUPERVISOR_SOURCE
 from .nodes.link import PORT_ENV
+from .nodes.realtime import PRIORITY_ENV
 from .rig import RigConfig, SafetySettings
 from .supervised_process import SUPERVISOR_PID_ENV
 
@@ -164,7 +165,8 @@ class SafetyMonitor:
             return f"waiting for node(s) {', '.join(starting)}"
         if self.watch_link and "link" in states and self._link_state != "connected":
             return f"coil driver {self._link_state}" + (f": {self._link_detail}" if self._link_detail else "")
-        if self.watch_vision and "vision" in states and self.safety.on_vision_lost == "stop":
+        detects = "vision" in states or "camera" in states  # the camera node runs vision inline
+        if self.watch_vision and detects and self.safety.on_vision_lost == "stop":
             if not self._found_once:
                 return "vision has not found the cellbot yet"
             timeout_s = self.safety.detection_timeout_ms / 1000
@@ -181,12 +183,15 @@ class SafetyMonitor:
 def supervised_nodes(rig: RigConfig, sim_camera: bool = False) -> list[str]:
     """supervisor.nodes, plus the camera node when [camera] names a real source (a simulated
     camera, `sim` or `--sim-camera`, publishes its own frames), plus the dashboard when
-    [dashboard] enabled (then its STOP button is a node like any other: losing it stops the field)."""
+    [dashboard] enabled (then its STOP button is a node like any other: losing it stops the field).
+    A camera node with [camera] inline_vision runs vision and the estimator itself: their nodes stay out."""
     nodes = list(rig.supervisor.nodes)
     if sim_camera:
         nodes = [n for n in nodes if n != "camera"]
     elif rig.camera.source != "sim" and "camera" not in nodes:
         nodes.insert(0, "camera")
+    if "camera" in nodes and rig.camera.inline_vision:
+        nodes = [n for n in nodes if n not in ("vision", "estimator")]
     if rig.dashboard.enabled and "dashboard" not in nodes:
         nodes.append("dashboard")
     return nodes
@@ -208,6 +213,12 @@ def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[l
     return args + ["--follow-driver"] + (
         ["--scenario", follow_scenario] if follow_scenario else []
     ), "following:"
+
+
+def node_env(rig: RigConfig, name: str, env: dict) -> dict:
+    """A node's environment: the real-time priority to ask for when [supervisor] realtime names it."""
+    priority = rig.supervisor.priority_of(name)
+    return env if priority is None else {**env, PRIORITY_ENV: str(priority)}
 
 
 def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
@@ -303,6 +314,7 @@ class Supervisor:
         self.monitor = SafetyMonitor(self.nodes, rig.safety)
         self.children: dict[str, subprocess.Popen] = {}
         self.verdict = Verdict(True, "starting", {})
+        self.priority = ""  # what `cellbot up` got for this process (cellbot.nodes.realtime), for the status
 
     def run(self) -> None:
         with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
@@ -346,7 +358,10 @@ class Supervisor:
             if self.stopping.is_set():
                 return
             self.children[name] = start_child(
-                ["node", name, "--rig", self.rig_file], env, stdout=self.log_file, stderr=self.log_file
+                ["node", name, "--rig", self.rig_file],
+                node_env(self.rig, name, env),
+                stdout=self.log_file,
+                stderr=self.log_file,
             )
             log.info("started node %s (pid %d)", name, self.children[name].pid)
 
@@ -397,7 +412,11 @@ class Supervisor:
 
     def _status_message(self, verdict: Verdict) -> SupervisorStatus:
         return SupervisorStatus(
-            safe=verdict.safe, reason=verdict.reason, nodes=verdict.nodes, warnings=self.monitor.warnings
+            safe=verdict.safe,
+            reason=verdict.reason,
+            nodes=verdict.nodes,
+            warnings=self.monitor.warnings,
+            priority=self.priority,
         )
 
     def _shutdown(self) -> None:

@@ -221,6 +221,10 @@ class NodeHeartbeat(BusMessage):
     loop_hz: float = 0.0
     detail: str = ""
     warning: str = ""  # a standing problem that does not stop the rig (the supervisor logs and reports it)
+    deadline_misses: int = (
+        0  # deadlines missed so far (a late heartbeat to the driver, a late control period)
+    )
+    priority: str = ""  # the OS priority the node was granted, in words; "" when none was asked
 
 
 @dataclass
@@ -232,6 +236,7 @@ class SupervisorStatus(BusMessage):
     reason: str = ""
     nodes: dict = field(default_factory=dict)  # node -> "alive" | "silent" | "dead"
     warnings: dict = field(default_factory=dict)  # node -> its standing warning (the rig runs on)
+    priority: str = ""  # the OS priority the supervisor (the bus router) got, in words
 
 
 @dataclass

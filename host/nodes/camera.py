@@ -11,7 +11,13 @@ Exposure, frame rate and ROI are applied where the source supports them (a ROI
 the device cannot set is cropped here). Frames are 8-bit grayscale and carry
 their sensor offset (roi_x, roi_y) and the capture time.
 
-With [camera] track_window_px set, the node follows vision's newest Detection and
+With [camera] inline_vision (the default) vision and the estimator run here, on
+each frame as it is captured: the frame path to the controller moves a Detection
+and a RobotState between processes, never the 5 MB frame; whole frames go out on
+camera/frame at [camera] frames_fps for the dashboard and the recorder, after the
+state.
+
+Otherwise, with [camera] track_window_px set, the node follows vision's newest Detection and
 sends only a window around the cellbot, with a whole frame every full_frame_every
 frames and while vision has lost it (host/vision/tracking_window.py). The window
 is cut from the captured image here: what it saves is the bus and the vision
@@ -32,6 +38,8 @@ from ..bus.messages import Detection, Frame
 from ..errors import DeviceError
 from ..vision.tracking_window import TrackingWindow
 from .base import Node
+from .estimator import EstimatorService
+from .vision import VisionService
 
 READ_TIMEOUT_S = 2.0  # a live camera silent this long has stopped delivering
 
@@ -291,15 +299,40 @@ def crop(image: np.ndarray, roi: list[int]) -> tuple[np.ndarray, int, int]:
     return image[y : y + h, x : x + w], x, y
 
 
+class InlineVision:
+    """Vision and the estimator on each frame as captured, in the camera's process (the state is
+    published first: it is what the controller waits for); `process` says whether the frame itself
+    is due on camera/frame (at most frames_fps)."""
+
+    def __init__(self, rig, bus):
+        self.vision = VisionService(rig, bus)
+        self.estimator = EstimatorService(rig, bus)
+        self._frame_period_ns = int(1e9 / rig.camera.frames_fps)
+        self._frame_sent_ns: int | None = None
+        self.captured = 0  # frames so far (a Detection's frame_seq)
+
+    def process(self, frame: Frame) -> bool:
+        self.vision.serve_requests()
+        detection = self.vision.detect(frame)
+        self.estimator.process(detection)
+        self.vision.publisher.put(detection)
+        if self._frame_sent_ns is not None and frame.t_ns - self._frame_sent_ns < self._frame_period_ns:
+            return False
+        self._frame_sent_ns = frame.t_ns
+        return True
+
+
 class CameraNode(Node):
     NAME = "camera"
 
     def setup(self) -> None:
+        camera = self.rig.camera
+        self.inline = InlineVision(self.rig, self.bus) if camera.inline_vision else None
         try:
-            self.window = TrackingWindow.from_settings(self.rig.camera, self.rig.vision)
+            self.window = None if self.inline else TrackingWindow.from_settings(camera, self.rig.vision)
         except ValueError as exc:
             raise CameraError(f"{exc} (fix the rig file)") from None
-        self.source = open_source(self.rig.camera)
+        self.source = open_source(camera)
         self.publisher = self.bus.publisher(Frame)
         self.detections = self.bus.subscribe(Detection, newest_only=True) if self.window else None
         self.detail = self.source.name
@@ -309,6 +342,13 @@ class CameraNode(Node):
         if got is None:
             self.detail = f"{self.source.name}: end of file"
             self.stopping.set()
+            return
+        if self.inline is not None:
+            self.inline.captured += 1
+            frame = Frame(self.bus.clock_ns(), self.inline.captured, *got)
+            if self.inline.process(frame):
+                self.publisher.put(frame)
+            self.detail = f"{self.source.name}; vision {self.inline.vision.detail}"
             return
         t_ns = self.bus.clock_ns()
         pixels, roi_x, roi_y = got

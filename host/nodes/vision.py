@@ -36,19 +36,8 @@ class VisionNode(Node):
     NAME = "vision"
 
     def setup(self) -> None:
-        cv2.setNumThreads(1)
-        self.settings = self.rig.vision
-        self.tracker = CellbotTracker.from_settings(self.settings)
-        self.calibration = PixelToStage.from_settings(self.rig.calibration)
         self.frames = self.bus.subscribe(Frame, newest_only=True)
-        self.publisher = self.bus.publisher(Detection)
-        self.requests = Inbox(64)
-        self.bus.subscribe(VisionPick, callback=self.requests.put)
-        self.bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
-        self.status = VisionStatus(settings=dataclasses.asdict(self.settings))
-        self.status_publisher = self.bus.publisher(VisionStatus)
-        self._next_status_s = 0.0
-        self._last_frame: Frame | None = None
+        self.vision = VisionService(self.rig, self.bus)
 
     def step(self) -> None:
         self.frames.wait(timeout_s=HEARTBEAT_PERIOD_S)
@@ -56,39 +45,74 @@ class VisionNode(Node):
 
     def process_pending(self) -> None:
         """Operator requests, the status when due, and the newest frame if one came; never waits."""
-        for request in self.requests.drain():
-            self._answer(request)
-        if self.clock() >= self._next_status_s:
-            self._publish_status()
+        self.vision.serve_requests()
         frame = self.frames.get(0)
         if frame is not None:
             self.process(frame)
 
     def process(self, frame: Frame) -> None:
         """One frame -> one Detection, stamped with the frame's time."""
+        self.vision.process(frame)
+        self.detail = self.vision.detail
+
+
+class VisionService:
+    """Vision's work on the bus, whichever process runs it (the vision node, or the camera node with
+    [camera] inline_vision): each frame -> one Detection, operator requests -> VisionStatus."""
+
+    def __init__(self, rig, bus):
+        cv2.setNumThreads(1)
+        self._bus = bus  # its clock: the wall clock live, the simulator's in lockstep
+        self.settings = rig.vision
+        self.tracker = CellbotTracker.from_settings(self.settings)
+        self.calibration = PixelToStage.from_settings(rig.calibration)
+        self.publisher = bus.publisher(Detection)
+        self.requests = Inbox(64)
+        bus.subscribe(VisionPick, callback=self.requests.put)
+        bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
+        self.status = VisionStatus(settings=dataclasses.asdict(self.settings))
+        self.status_publisher = bus.publisher(VisionStatus)
+        self.detail = ""
+        self._next_status_s = 0.0
+        self._last_frame: Frame | None = None
+
+    def serve_requests(self) -> None:
+        """Answer what operators asked, and say the settings in effect once a second."""
+        for request in self.requests.drain():
+            self._answer(request)
+        if self._bus.clock_ns() * 1e-9 >= self._next_status_s:
+            self._publish_status()
+
+    def process(self, frame: Frame) -> Detection:
+        """The frame's Detection, published (and returned)."""
+        detection = self.detect(frame)
+        self.publisher.put(detection)
+        return detection
+
+    def detect(self, frame: Frame) -> Detection:
+        """The frame's Detection, not yet published (the camera node sends the state first)."""
         started = time.perf_counter()
         track = self.tracker.update(frame.pixels, frame.roi_x, frame.roi_y)
         self._last_frame = frame
         x_um, y_um = (
             self.calibration.transform((track.x_px, track.y_px)) if track.found else (math.nan, math.nan)
         )
-        self.publisher.put(
-            Detection(
-                t_ns=frame.t_ns,
-                frame_seq=frame.seq,
-                found=track.found,
-                x_px=track.x_px,
-                y_px=track.y_px,
-                x_um=float(x_um),
-                y_um=float(y_um),
-                quality=track.quality,
-                lost_frames=track.lost_frames,
-            )
+        detection = Detection(
+            t_ns=frame.t_ns,
+            frame_seq=frame.seq,
+            found=track.found,
+            x_px=track.x_px,
+            y_px=track.y_px,
+            x_um=float(x_um),
+            y_um=float(y_um),
+            quality=track.quality,
+            lost_frames=track.lost_frames,
         )
         self.detail = (
             f"{track.searched} search {1e3 * (time.perf_counter() - started):.2f} ms; "
             f"target {self.status.target}"
         )
+        return detection
 
     # ---- operator requests ------------------------------------------------------------------
 
@@ -143,7 +167,7 @@ class VisionNode(Node):
 
     def _publish_status(self) -> None:
         self.status_publisher.put(dataclasses.replace(self.status, t_ns=0))
-        self._next_status_s = self.clock() + STATUS_PERIOD_S
+        self._next_status_s = self._bus.clock_ns() * 1e-9 + STATUS_PERIOD_S
 
 
 def updated_settings(current: VisionSettings, update: VisionSettingsUpdate) -> VisionSettings:

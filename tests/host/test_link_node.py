@@ -22,6 +22,8 @@ from cellbot.sim.pty_port import PtyPort
 from cellbot.sim.scenario import load_default
 from cellbot.workflow.lockstep import LockstepRig
 
+pytestmark = pytest.mark.realtime  # on the wall clock: `make test-load` runs it under load
+
 
 def free_port() -> int:
     with socket.socket() as s:
