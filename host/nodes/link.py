@@ -189,7 +189,11 @@ class LinkNode(Node):
             return
         log.info("opened %s", self.port_name)
         self._sent = None
-        self.port.write(self.session.open(now))
+        try:
+            self.port.write(self.session.open(now))
+        except (serial.SerialException, OSError) as exc:  # e.g. a write timeout: nobody reads the port
+            self._lost_port(f"serial port {self.port_name} failed on open: {exc}")
+            return
         self._publish_status()
 
     def _lost_port(self, reason: str) -> None:
