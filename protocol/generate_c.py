@@ -12,10 +12,10 @@ header is stale.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
+from .codegen import generator_main
 from .definition import DEFINITIONS, Definitions, FieldDef, MessageDef
 
 HEADER_PATH = (
@@ -194,22 +194,9 @@ def render(defs: Definitions = DEFINITIONS) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--output", type=Path, default=HEADER_PATH, help="header to write (default: the firmware's)"
+    return generator_main(
+        argv, __doc__.splitlines()[0], render, HEADER_PATH, "header", "cellbot.protocol.generate_c"
     )
-    parser.add_argument("--check", action="store_true", help="only check that the header is up to date")
-    args = parser.parse_args(argv)
-    text = render()
-    if args.check:
-        current = args.output.read_text() if args.output.exists() else ""
-        if current != text:
-            print(f"{args.output} is stale: run `python -m cellbot.protocol.generate_c`", file=sys.stderr)
-            return 1
-        return 0
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(text)
-    return 0
 
 
 if __name__ == "__main__":

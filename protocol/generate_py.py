@@ -10,12 +10,12 @@ committed module is stale.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import textwrap
 from pathlib import Path
 
+from .codegen import generator_main
 from .definition import DEFINITIONS, Definitions, FieldDef, MessageDef
 
 MODULE_PATH = Path(__file__).with_name("messages.py")
@@ -175,21 +175,9 @@ def render(defs: Definitions = DEFINITIONS) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--output", type=Path, default=MODULE_PATH, help="module to write (default: protocol/messages.py)"
+    return generator_main(
+        argv, __doc__.splitlines()[0], render, MODULE_PATH, "module", "cellbot.protocol.generate_py"
     )
-    parser.add_argument("--check", action="store_true", help="only check that the module is up to date")
-    args = parser.parse_args(argv)
-    text = render()
-    if args.check:
-        current = args.output.read_text() if args.output.exists() else ""
-        if current != text:
-            print(f"{args.output} is stale: run `python -m cellbot.protocol.generate_py`", file=sys.stderr)
-            return 1
-        return 0
-    args.output.write_text(text)
-    return 0
 
 
 if __name__ == "__main__":
