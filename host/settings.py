@@ -148,11 +148,13 @@ class EstimatorSettings:
 
 @dataclass
 class ControlSettings:
-    """The MPC of the paper; defaults are the paper's values."""
+    """The MPC of the paper; defaults are the paper's values, but for the mode (docs/campaign.md)."""
 
     mode: str = setting(
-        "gp_constant",
-        "how the MPC uses the GP: none (naive), gp_constant (the paper), gp_along_horizon, gp_tabulated",
+        "gp_tabulated",
+        "how the MPC uses the GP: none (naive), gp_constant (the paper's, held constant over the horizon), "
+        "gp_along_horizon, gp_tabulated (along the horizon from a table: the default, never worse than "
+        "naive over the campaigns so far)",
         choices=MPC_MODES,
     )
     dt_s: float = setting(0.1, "control period (s)", minimum=0.02, maximum=10.0)

@@ -316,7 +316,7 @@ class DashboardNode(Node):
                 "tracking needs a learned model: set [control] model in the rig file "
                 "(circular training, then `cellbot fit`)"
             )
-        mode = str(req.get("mode", "gp_constant"))
+        mode = str(req.get("mode", self.rig.control.mode))
         if mode not in MPC_MODES:
             raise ValueError(f"controller {mode!r} is not one of {', '.join(MPC_MODES)}")
         path = PathSpec(

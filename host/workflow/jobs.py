@@ -40,7 +40,8 @@ from ..learning.model import CellbotModel
 from ..learning.online import OnlineLearner
 from ..output_paths import check_output
 from ..rig import RigConfig
-from ..settings_file import check_bounds, setting
+from ..settings import ControlSettings
+from ..settings_file import check_bounds, default_of, setting
 from .experiment import (
     ContouringPolicy,
     Experiment,
@@ -135,9 +136,8 @@ class JobSpec:
     )
     recentring: RecentringSettings = field(default_factory=RecentringSettings)  # circular: between sweeps
     model_path: str = ""  # track: model file
-    mode: str = (
-        "gp_constant"  # track: MPC mode; "none" is the naive MPC on the linear calibration; CONTOURING
-    )
+    # track: MPC mode ([control] mode's default); "none" is the naive MPC on the linear calibration; CONTOURING
+    mode: str = default_of(ControlSettings, "mode")
     online: bool = (
         False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
     )

@@ -179,7 +179,7 @@ def test_invalid_settings_fail_at_construction_naming_the_key(config, key):
 def test_settings_come_from_the_rig_files_control_section():
     rig = pytest.importorskip("cellbot.rig").load_rig()
     config = MpcConfig.from_settings(rig.control, rig=rig.name)
-    assert (config.horizon, config.dt_s, config.gamma, config.mode) == (4, 0.1, 0.85, "gp_constant")
+    assert (config.horizon, config.dt_s, config.gamma, config.mode) == (4, 0.1, 0.85, "gp_tabulated")
     np.testing.assert_array_equal(config.r, 0.01 * np.eye(2))
     custom = MpcConfig.from_settings(SimpleNamespace(horizon=8, q=[2.0, 1.0], model="m.npz"), rig="lab1")
     assert custom.horizon == 8 and custom.q[0, 0] == 2.0 and custom.gamma == 0.85

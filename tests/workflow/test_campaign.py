@@ -44,7 +44,7 @@ def test_the_default_controller_beats_the_naive_mpc_on_every_scenario(campaign):
     _, c = campaign
     assert c["scenarios"] == SCENARIOS and c["failures"]["count"] == 0
     default = c["default_controller"]
-    assert default == "gp_mpc"  # what the shipped rig files select
+    assert default == "gp_tabulated"  # what the shipped rig files select
     assert c["controllers"][default]["win_rate_vs_naive"] == 1.0
     for entry in c["per_scenario"]:
         assert entry["improvement_vs_naive"][default]["mean_error_pct"] < 0, entry["index"]

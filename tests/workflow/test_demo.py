@@ -41,7 +41,7 @@ def test_report_holds_every_table_and_figure(demo):
         "gp_along_horizon",
         "gp_tabulated",
         "contouring",
-        "gp_mpc_iterative",
+        "gp_tabulated_iterative",
         "online",
     }
     for metrics in summary["tracking"].values():
