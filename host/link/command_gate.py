@@ -21,6 +21,8 @@ from typing import cast
 from cellbot import protocol as p
 
 from ..control.command import FieldCommand
+from ..settings import SafetySettings
+from ..settings_file import default_of
 
 SUPERVISOR_SOURCE = "supervisor"
 _LIMITS = {  # SET_ROLLING's field limits, (min, max)
@@ -42,7 +44,7 @@ class Decision:
 
 @dataclass
 class CommandGate:
-    stale_s: float = 0.3
+    stale_s: float = default_of(SafetySettings, "command_stale_ms") / 1000  # the rig file's, in s
     f_max_hz: float = _LIMITS["frequency_hz"][1]
     amplitude_max: float = _LIMITS["amplitude"][1]
 
