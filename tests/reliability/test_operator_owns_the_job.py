@@ -111,25 +111,35 @@ def test_a_killed_client_aborts_its_job(stack):
 
 def test_cellbot_abort_and_status_json_on_a_running_job(stack):
     client = start_collect(stack, "aborted")
-    status = cellbot(stack, "status", "--json")
-    out, err = status.communicate(timeout=60)
-    assert status.returncode == 0, err
-    report = json.loads(out)
-    assert report["supervisor"] == {"safe": False, "reason": ""}
-    assert report["firmware"]["link"] == "connected" and report["firmware"]["state"] == "ACTIVE"
-    assert report["job"]["kind"] == "circular" and report["job"]["state"] == "running"
-    assert {name: node["state"] for name, node in report["nodes"].items()} == dict.fromkeys(NODES, "alive")
+    try:
+        status = cellbot(stack, "status", "--json")
+        out, err = status.communicate(timeout=60)
+        assert status.returncode == 0, err
+        report = json.loads(out)
+        supervisor = report["supervisor"]
+        assert (supervisor["safe"], supervisor["reason"]) == (False, "") and "priority" in supervisor
+        assert report["firmware"]["link"] == "connected" and report["firmware"]["state"] == "ACTIVE"
+        assert report["job"]["kind"] == "circular" and report["job"]["state"] == "running"
+        assert {name: node["state"] for name, node in report["nodes"].items()} == dict.fromkeys(
+            NODES, "alive"
+        )
 
-    abort = cellbot(stack, "abort")
-    out, err = abort.communicate(timeout=60)
-    assert abort.returncode == 0 and out.startswith("aborted job ") and out.strip().endswith("field off"), err
-    stack.wait(lambda: not stack.field_on(), BOUND_S, "the field off after the abort")
-    _, err = client.communicate(timeout=30)
-    assert client.returncode == 2 and "aborted on request" in err and "Traceback" not in err
+        abort = cellbot(stack, "abort")
+        out, err = abort.communicate(timeout=60)
+        assert (
+            abort.returncode == 0 and out.startswith("aborted job ") and out.strip().endswith("field off")
+        ), err
+        stack.wait(lambda: not stack.field_on(), BOUND_S, "the field off after the abort")
+        _, err = client.communicate(timeout=30)
+        assert client.returncode == 2 and "aborted on request" in err and "Traceback" not in err
 
-    again = cellbot(stack, "abort")
-    out, _ = again.communicate(timeout=60)
-    assert again.returncode == 0 and "nothing to abort: no job is running" in out
+        again = cellbot(stack, "abort")
+        out, _ = again.communicate(timeout=60)
+        assert again.returncode == 0 and "nothing to abort: no job is running" in out
+    finally:
+        if client.poll() is None:  # a failure above must not leave its job to the next test
+            client.kill()
+            client.wait(30)
 
 
 def test_a_job_failing_in_the_controller_reports_why_and_the_node_runs_the_next(stack):
