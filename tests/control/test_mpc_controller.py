@@ -1,5 +1,7 @@
 """The controller: disturbance modes against the independent solver, command output, closed loop."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -123,11 +125,10 @@ def test_modelled_disturbance_improves_closed_loop_tracking():
     assert along < 0.5  # the model is exact: only the horizon's discretisation remains
 
 
-def _line_error(starts):
+def line_error(config: MpcConfig) -> float:
     """Mean error (um) tracking 15 um/s along -135 degrees, where the strong_flow-like plant is slowest,
     with a plant the model describes exactly."""
     model = HeadingBiasModel(**STRONG_FLOW_LIKE)
-    config = MpcConfig(rig="testrig", mode="gp_along_horizon", linearisation_starts=starts)
     controller = MpcController(config, model)
     path = line([0.0, 0.0], [-110.0, -110.0], 15.0)
     p, errors = path.position(0.0), []
@@ -143,8 +144,9 @@ def test_gp_along_horizon_escapes_a_poor_local_linearisation():
     """No steady command moves this plant at 15 um/s along -135 degrees, alternating two headings
     does. Linearised only at its previous plan the MPC settles on one heading and falls behind;
     the start plans find the alternation."""
-    assert _line_error(starts=MpcConfig(rig="testrig").linearisation_starts) < 1.5
-    assert _line_error(starts=0) > 4.0  # what the previous plan alone gives (the old behaviour)
+    along = MpcConfig(rig="testrig", mode="gp_along_horizon")
+    assert line_error(along) < 1.5
+    assert line_error(replace(along, linearisation_starts=0)) > 4.0  # the previous plan alone (the old way)
 
 
 def test_start_plans_never_lose_to_the_previous_plan():

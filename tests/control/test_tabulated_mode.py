@@ -5,10 +5,10 @@ import pytest
 
 from cellbot.control import MpcConfig, MpcController
 from cellbot.control.disturbance_table import DisturbanceTable
-from cellbot.control.references import circle, line
+from cellbot.control.references import circle
 
-from .fake_model import LAB_LIKE_GAIN, STRONG_FLOW_LIKE, AffineModel, HeadingBiasModel
-from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected
+from .fake_model import LAB_LIKE_GAIN, AffineModel
+from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected, line_error
 
 
 def _bumps(u):
@@ -95,13 +95,4 @@ def test_tabulated_tracks_as_well_as_the_exact_along_horizon_mode():
 def test_tabulated_escapes_a_poor_local_linearisation():
     """The strong_flow-like plant along -135 degrees (see test_mpc_controller): only alternating two
     headings keeps up, which the start plans find."""
-    model = HeadingBiasModel(**STRONG_FLOW_LIKE)
-    controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated"), model)
-    path = line([0.0, 0.0], [-110.0, -110.0], 15.0)
-    p, errors = path.position(0.0), []
-    for k in range(100):
-        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
-        assert result.ok
-        p = p + 0.1 * model.velocity(result.command.control)
-        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
-    assert np.mean(errors) < 1.5
+    assert line_error(MpcConfig(rig="testrig", mode="gp_tabulated")) < 1.5
