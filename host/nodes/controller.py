@@ -49,7 +49,14 @@ from ..bus.zenoh_bus import Inbox
 from ..control.command import FieldCommand
 from ..control.script import CommandScript, script_for
 from ..errors import CellbotError
-from ..workflow.bus_session import ABORT_SERVICE, CLIENT_TOKENS, JOB_SERVICE, JobReply, observation_from_state
+from ..workflow.bus_session import (
+    ABORT_SERVICE,
+    CLIENT_TOKENS,
+    JOB_SERVICE,
+    STATE_MAX_AGE_S,
+    JobReply,
+    observation_from_state,
+)
 from ..workflow.jobs import JobSpec, build_experiment, check_job
 from .base import Node
 from .control_pacing import ControlPacing
@@ -58,7 +65,6 @@ from .realtime import DeadlineCounter
 log = logging.getLogger("cellbot.controller")
 
 NO_MODEL = "no model yet: run collect circular, then learn fit"
-STATE_MAX_AGE_S = 0.5  # an older state is not a measurement of now
 JOB_START_TIMEOUT_S = 60.0  # a job waiting this long for the supervisor's all-clear fails
 PERIOD_SLACK_S = 0.010  # a period started later than its deadline by more than this is a missed deadline
 
