@@ -32,7 +32,8 @@ class DisturbanceTable:
         axis = np.linspace(-f_max_hz, f_max_hz, points)
         grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1)
         mean = np.asarray(mean_of(grid.reshape(-1, 2)), dtype=float).reshape(points, points, 2)
-        along_x, along_y = np.gradient(mean, axis, axis, axis=(0, 1))
+        along_x = np.asarray(np.gradient(mean, axis, axis=0))
+        along_y = np.asarray(np.gradient(mean, axis, axis=1))
         # Per node, one row: mean_x, mean_y, then the Jacobian d mean_i / d u_j row by row.
         self._values = np.concatenate(
             [mean, along_x[..., :1], along_y[..., :1], along_x[..., 1:], along_y[..., 1:]], axis=-1

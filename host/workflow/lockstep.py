@@ -40,6 +40,7 @@ from ..sim.rig import SimulatedRig
 from ..sim.scenario import load_default
 from ..vision.tracking_window import Region, TrackingWindow
 from .bus_session import observation_from_state
+from .interrupts import HeldInterrupts
 from .session import Observation
 
 HANDSHAKE_TIMEOUT_S = 2.0
@@ -112,9 +113,12 @@ class LockstepRig:
         self._seen_px: tuple[float, float] | None = None  # where vision last found the cellbot (sensor px)
         self._state: RobotState | None = None
         self._next_frame_s = 0.0
+        self.interrupts = HeldInterrupts().install()  # Ctrl-C lands between periods, never inside one
         try:
             self._handshake()
+            self.interrupts.check()
         except BaseException:
+            self.interrupts.restore()
             self.sim.close()  # the avr back end runs a harness process
             raise
         self._take_frames(self.sim.time_s)
@@ -141,15 +145,21 @@ class LockstepRig:
             self.sim.step(step_end - self.time_s)
             self._serve_link()
             self._take_frames(step_end)
-        return self._observe()
+        obs = self._observe()
+        self.interrupts.check()
+        return obs
 
     def close(self) -> None:
         try:
             self.link.teardown()  # STOP, as the live link does on shutdown
             self.sim.step(REPLY_STEP_S)
         finally:
-            self.bus.close()
-            self.sim.close()
+            try:
+                self.bus.close()
+                self.sim.close()
+            finally:
+                self.interrupts.restore()
+        self.interrupts.check()  # a Ctrl-C held while closing still stops the run
 
     def __enter__(self) -> LockstepRig:
         return self

@@ -103,6 +103,11 @@ class RunLog:
             if key not in arrays:
                 raise DataError(f"{path}: run log has no {key!r} column (damaged?); record the run again")
             values = arrays[key]
+            if len(values) != len(arrays["time_s"]):
+                raise DataError(
+                    f"{path}: run log's {key!r} column has {len(values)} rows, its time_s {len(arrays['time_s'])}"
+                    " (damaged?); record the run again"
+                )
             log._rows[key] = [tuple(v) for v in values] if width > 1 else list(values)
         return log
 

@@ -72,8 +72,8 @@ class RunningNodes:
             bus.close()
 
 
-def wait_for(inbox, accept):
-    deadline = time.monotonic() + 1.0
+def wait_for(inbox, accept, timeout_s=1.0):
+    deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         msg = inbox.get(timeout_s=0.05)
         if msg is not None and accept(msg):
@@ -119,12 +119,18 @@ def test_frames_in_detections_and_states_out(rig):
 
 
 def fields_but_seq(msg) -> dict:
-    """A message's fields but its sequence number (the live test resends frames its nodes missed)."""
-    return {k: v for k, v in dataclasses.asdict(msg).items() if k != "seq"}
+    """A message's fields but its sequence numbers (the live test resends its warm-up frame)."""
+    return {k: v for k, v in dataclasses.asdict(msg).items() if k not in ("seq", "frame_seq")}
 
 
 def test_the_in_process_bus_drives_the_same_node_steps_to_the_same_messages(rig):
-    """What the lockstep rig relies on: frames in -> the very Detections and RobotStates the live nodes publish."""
+    """What the lockstep rig relies on: frames in -> the very Detections and RobotStates the live nodes publish.
+
+    A blank warm-up frame (nothing to find, so the nodes keep no state of it but a lost count that the
+    next found frame clears) is resent until the nodes answer it: zenoh drops what is published
+    before the subscribers are matched. After it, each frame is sent once, so a loaded machine only
+    slows the test down; it cannot make the live nodes see a frame twice."""
+    blank = np.zeros(SHAPE, np.uint8)
     frames = [
         (1_000_000_000 + i * 100_000_000, microscope_frame(SHAPE, (200.0 + 4 * i, 300.0 - 2.5 * i), seed=9))
         for i in range(10)
@@ -138,13 +144,14 @@ def test_the_in_process_bus_drives_the_same_node_steps_to_the_same_messages(rig)
         detections, states = router.subscribe(Detection), router.subscribe(RobotState)
         publisher = router.publisher(Frame)
         give_up = time.monotonic() + GIVE_UP_S
+        while wait_for(states, lambda s: s.t_ns == 1) is None:
+            assert time.monotonic() < give_up, "the vision and estimator nodes did not answer"
+            publisher.put(Frame(1, 0, blank))
         for t_ns, pixels in frames:
-            state = None
-            while state is None:
-                assert time.monotonic() < give_up, "the vision and estimator nodes did not answer"
-                publisher.put(Frame(t_ns, 0, pixels))
-                detection = wait_for(detections, lambda d, t_ns=t_ns: d.t_ns == t_ns)
-                state = detection and wait_for(states, lambda s, t_ns=t_ns: s.t_ns == t_ns)
+            publisher.put(Frame(t_ns, 0, pixels))
+            detection = wait_for(detections, lambda d, t_ns=t_ns: d.t_ns == t_ns, GIVE_UP_S)
+            state = detection and wait_for(states, lambda s, t_ns=t_ns: s.t_ns == t_ns, GIVE_UP_S)
+            assert state is not None, "the vision and estimator nodes did not answer"
             live.append((detection, state))
 
     bus = LocalBus(rig.bus, clock_ns=lambda: 0)
@@ -154,11 +161,12 @@ def test_the_in_process_bus_drives_the_same_node_steps_to_the_same_messages(rig)
     local_detections, local_states = bus.subscribe(Detection), bus.subscribe(RobotState)
     local_frames = bus.publisher(Frame)
     stepped = []
-    for t_ns, pixels in frames:
+    for t_ns, pixels in [(1, blank), *frames]:
         local_frames.put(Frame(t_ns, 0, pixels))
         vision.process_pending()
         estimator.process_pending()
         stepped.append((local_detections.get(0), local_states.get(0)))
+    stepped = stepped[1:]
     assert len(stepped) == len(live) == len(frames)
     for (live_detection, live_state), (detection, state) in zip(live, stepped, strict=True):
         np.testing.assert_equal(fields_but_seq(detection), fields_but_seq(live_detection))  # NaN == NaN here

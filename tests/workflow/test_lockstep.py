@@ -1,12 +1,15 @@
 """The lockstep rig runs the live stack's node code over the in-process bus: what travels, and that it repeats."""
 
 import math
+import signal
 
 import numpy as np
+import pytest
 
 from cellbot.bus.messages import Detection, FieldRequest, FirmwareStatus, Frame, RobotState
 from cellbot.control.command import FieldCommand
 from cellbot.rig import load_rig
+from cellbot.workflow.interrupts import HeldInterrupts
 from cellbot.workflow.lockstep import LockstepRig
 
 PERIODS = 30
@@ -41,3 +44,41 @@ def test_the_same_seed_gives_the_same_run():
             return [(o.t_s, *o.position_um, *o.true_position_um, o.found) for o in roll(rig, PERIODS)]
 
     assert run() == run()
+
+
+def test_ctrl_c_inside_a_period_lands_at_its_end_and_the_rig_closes_field_off():
+    """A Ctrl-C in the middle of a simulator step must not leave the rig half stepped: the period
+    completes, then KeyboardInterrupt; closing sends the link's STOP on a consistent state."""
+    with LockstepRig(load_rig(), seed=2) as rig:
+        roll(rig, 5)
+        step, interrupted_at = rig.sim.step, []
+
+        def ctrl_c_then_step(dt_s):
+            if not interrupted_at:
+                interrupted_at.append(rig.time_s)
+                signal.raise_signal(signal.SIGINT)  # unheld, KeyboardInterrupt would come here
+            step(dt_s)
+
+        rig.sim.step = ctrl_c_then_step
+        start_s = rig.time_s
+        rig.apply(FieldCommand(3.0, 0.0, 0.8))
+        with pytest.raises(KeyboardInterrupt):
+            rig.tick()
+        assert interrupted_at == [start_s]  # it came before the period's simulation step ...
+        assert math.isclose(rig.time_s, start_s + rig.dt_s)  # ... and the period was finished first
+        rig.sim.step = step
+        rig.apply(FieldCommand.field_off())
+        assert rig.tick().found  # the rig still runs
+    assert rig.sim.backend.status_message().amplitude == 0.0  # the link's STOP arrived
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back on close
+
+
+def test_a_second_ctrl_c_interrupts_at_once():
+    held = HeldInterrupts().install()
+    try:
+        signal.raise_signal(signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+        held.check()  # both were spent: nothing left to raise
+    finally:
+        held.restore()

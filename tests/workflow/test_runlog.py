@@ -67,3 +67,15 @@ def test_bad_run_log_file_names_the_file(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(DataError, match="bad.npz"):
         RunLog.load(bad)
+
+
+def test_a_run_log_whose_columns_disagree_in_length_is_refused_by_name(tmp_path):
+    from cellbot.learning.archive import write_archive
+    from cellbot.workflow.runlog import COLUMNS, FORMAT, VERSION
+
+    log = filled(5)
+    arrays = {k: log.array(k) for k in COLUMNS}
+    arrays["found"] = arrays["found"][:3]  # as if a period had been half appended
+    write_archive(tmp_path / "torn.npz", FORMAT, VERSION, {"metadata": log.metadata}, arrays)
+    with pytest.raises(DataError, match="torn.npz.*'found' column has 3 rows"):
+        RunLog.load(tmp_path / "torn.npz")
