@@ -344,6 +344,11 @@ class DashboardSettings:
     directory: str = setting(
         "runs", "session videos and workflow run logs started from the page (relative to the cwd)"
     )
+    obstacles: str = setting(
+        "",
+        "obstacle file the page draws and every goto from it avoids (CSV x_um,y_um,radius_um, or TOML "
+        "[[circle]] / [[polygon]]; empty: none)",
+    )
 
     def check(self) -> None:
         if self.bind not in ("127.0.0.1", "::1", "localhost") and not self.token:

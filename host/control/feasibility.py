@@ -20,7 +20,9 @@ top speeds are those of its mean.
 
 A path at speed V is feasible when V <= margin * top speed along its tangent everywhere;
 `check_path` says where it is not (arc length, direction, needed against available),
-and `fastest_feasible_speed` is the highest such V.
+and `fastest_feasible_speed` is the highest such V. `check_schedule` gives both at once
+with the path's length and the table's fastest direction: the one answer that `cellbot
+track`, the controller node's job check and the dashboard all read.
 """
 
 from __future__ import annotations
@@ -40,11 +42,13 @@ HEADINGS = 72  # command headings per ring
 
 @dataclass(frozen=True)
 class TopSpeeds:
-    """Top speed (um/s) along each direction of travel angles_rad (stage frame), k_sigma below the mean."""
+    """Top speed (um/s) along each direction of travel angles_rad (stage frame), k_sigma below the mean,
+    with commands on the disk |u| <= f_max_hz."""
 
     angles_rad: np.ndarray
     speeds_um_s: np.ndarray
     k_sigma: float
+    f_max_hz: float
 
     def along(self, directions: np.ndarray) -> np.ndarray:
         """Top speed along unit or non-unit directions (n, 2), interpolated between the table's angles."""
@@ -53,6 +57,10 @@ class TopSpeeds:
         table = np.append(self.speeds_um_s, self.speeds_um_s[0])
         grid = np.append(self.angles_rad, 2 * np.pi)
         return np.interp(angles, grid, table)
+
+    @property
+    def fastest_um_s(self) -> float:
+        return float(self.speeds_um_s.max())
 
     @property
     def slowest_um_s(self) -> float:
@@ -87,7 +95,7 @@ def top_speeds(
     )  # uncertainty of the mean, noise floor removed
     angles = 2 * np.pi * np.arange(directions) / directions
     speeds = np.array([_top_speed_along(velocity, std, angle, k_sigma) for angle in angles])
-    return TopSpeeds(angles, speeds, float(k_sigma))
+    return TopSpeeds(angles, speeds, float(k_sigma), float(f_max_hz))
 
 
 def _top_speed_along(velocity: np.ndarray, std: np.ndarray, angle: float, k_sigma: float) -> float:
@@ -164,3 +172,66 @@ def fastest_feasible_speed(points_um: np.ndarray, speeds: TopSpeeds, margin: flo
         raise ValueError(f"margin = {margin!r}; it must be in (0, 1]")
     _, _, directions = tangents(points_um)
     return float(margin * speeds.along(directions).min())
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A polyline at a speed against the model's top speeds: where it is too fast (None: feasible), the
+    fastest feasible speed at `margin` (what --speed auto picks), and the table it was judged on."""
+
+    speed_um_s: float
+    length_um: float
+    margin: float
+    speeds: TopSpeeds
+    problem: Infeasibility | None
+    auto_speed_um_s: float
+
+    @property
+    def reachable(self) -> bool:
+        """Some direction of travel reaches the speed at all (else no mix of commands ever does)."""
+        return self.speed_um_s <= self.speeds.fastest_um_s
+
+    def to_dict(self) -> dict:
+        """JSON-ready (the dashboard's answer)."""
+        problem = self.problem
+        return {
+            "feasible": problem is None,
+            "speed_um_s": round(self.speed_um_s, 3),
+            "length_um": round(self.length_um, 1),
+            "margin": self.margin,
+            "k_sigma": self.speeds.k_sigma,
+            "f_max_hz": self.speeds.f_max_hz,
+            "auto_speed_um_s": round(self.auto_speed_um_s, 3),
+            "slowest_um_s": round(self.speeds.slowest_um_s, 3),
+            "slowest_direction_deg": round(self.speeds.slowest_direction_deg, 1),
+            "fastest_um_s": round(self.speeds.fastest_um_s, 3),
+            "problem": None
+            if problem is None
+            else {
+                "start_arc_um": round(problem.start_arc_um, 1),
+                "end_arc_um": round(problem.end_arc_um, 1),
+                "direction_deg": round(problem.direction_deg, 1),
+                "needed_um_s": round(problem.needed_um_s, 3),
+                "available_um_s": round(problem.available_um_s, 3),
+                "fraction_of_path": round(problem.fraction_of_path, 3),
+                "message": problem.message(),
+            },
+        }
+
+
+def check_schedule(
+    points_um: np.ndarray, speed_um_s: float, speeds: TopSpeeds, margin: float = MARGIN
+) -> Schedule:
+    """The polyline (n, 2) at `speed_um_s` judged against `speeds`: feasible at the top speed (margin 1, as
+    check_path), and the fastest speed within `margin` of it."""
+    _, lengths, _ = tangents(points_um)
+    if not len(lengths):
+        raise ValueError("the path has no length: give at least two distinct points")
+    return Schedule(
+        float(speed_um_s),
+        float(lengths.sum()),
+        float(margin),
+        speeds,
+        check_path(points_um, speed_um_s, speeds),
+        fastest_feasible_speed(points_um, speeds, margin),
+    )

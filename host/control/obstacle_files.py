@@ -10,7 +10,8 @@ TOML form (stage frame, um):
     [[polygon]]
     vertices_um = [[0.0, 30.0], [20.0, 30.0], [10.0, 45.0]]
 
-Every error names the file, the line or entry, and the fix, on one line.
+Every error names the file, the line or entry, and the fix, on one line. `keep_out_circles`
+checks circles that come as rows (x_um, y_um, radius_um) from elsewhere by the same rule.
 """
 
 from __future__ import annotations
@@ -108,6 +109,21 @@ def _from_toml(text: str, path: Path) -> tuple[tuple[KeepOutCircle, ...], tuple[
     if not circles and not polygons:
         raise ValueError(f"{path}: no obstacles; add [[circle]] or [[polygon]] entries")
     return tuple(circles), tuple(polygons)
+
+
+def keep_out_circles(rows, where: str = "keep-out zone") -> tuple[KeepOutCircle, ...]:
+    """Circles from (x_um, y_um, radius_um) rows, from any source (the dashboard's zones, a job); ValueError
+    with one line naming the bad row."""
+    circles = []
+    for i, row in enumerate(rows):
+        try:
+            x, y, radius = (float(v) for v in row)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{where} {i + 1}: {row!r} is not three numbers (x_um, y_um, radius_um)"
+            ) from None
+        circles.append(_circle(x, y, radius, f"{where} {i + 1}"))
+    return tuple(circles)
 
 
 def _circle(x: float, y: float, radius: float, where: str) -> KeepOutCircle:

@@ -7,6 +7,8 @@ The STOP the operator asked for counts as confirmed only when the firmware's own
 STATUS, received after the request, says the field is off. Online learning is shown
 per job from its JobStatus: on or off, the samples learned, and the held-back model
 error after each of the learner's checks (a new job starts a new history).
+Obstacles are keep-out circles (x_um, y_um, radius_um) and polygons by source (the rig's
+obstacle file, the operator's zones, or any other that gives such a list), drawn alike.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ class StageToPixel:
     def __init__(self, pixel_to_stage):
         self._inverse = np.linalg.inv(pixel_to_stage.matrix)
         self._origin_px = pixel_to_stage.origin_px
+        self.px_per_um = float(np.sqrt(abs(np.linalg.det(self._inverse))))  # a similarity: one scale
 
     def transform(self, xy_um) -> np.ndarray:
         return np.asarray(xy_um, dtype=float) @ self._inverse.T + self._origin_px
@@ -57,6 +60,10 @@ class LiveState:
         self.reference_px: deque = deque(maxlen=trail_points)
         self.error_um: deque = deque(maxlen=trail_points)  # (t_s, error)
         self.path_px: list = []
+        self.plan_px: list = []  # the planned path of the page's goto
+        self.obstacles: dict[str, list[dict]] = {}  # source -> circles, drawn alike whatever the source
+        self.obstacle_polygons: dict[str, list[list]] = {}  # source -> polygons' vertices (px)
+        self.feasibility: dict | None = None  # the last path checked against the model (Schedule.to_dict)
         self.detection: Detection | None = None
         self.state: RobotState | None = None
         self.reference: ReferencePoint | None = None
@@ -104,10 +111,32 @@ class LiveState:
 
     def set_path_um(self, points_um) -> None:
         """The desired path being played (empty: none)."""
+        self.path_px = self._polyline_px(points_um)
+
+    def set_plan_um(self, points_um) -> None:
+        """The path a goto planned (empty: none)."""
+        self.plan_px = self._polyline_px(points_um)
+
+    def set_obstacles(self, source: str, circles_um, polygons_um=()) -> None:
+        """Keep-out circles (x_um, y_um, radius_um) and convex polygons (vertices in um) from one source
+        (the rig's obstacle file, the operator's zones, vision), replacing that source's earlier ones."""
+        self.obstacles[source] = [
+            {
+                "x_um": float(x),
+                "y_um": float(y),
+                "radius_um": float(r),
+                **dict(zip(("x_px", "y_px"), np.round(self.to_px.transform([x, y]), 1).tolist())),
+                "radius_px": round(float(r) * self.to_px.px_per_um, 1),
+            }
+            for x, y, r in circles_um
+        ]
+        self.obstacle_polygons[source] = [self._polyline_px(vertices) for vertices in polygons_um]
+
+    def _polyline_px(self, points_um) -> list:
         points = np.asarray(points_um, dtype=float).reshape(-1, 2)
         if len(points) > 400:  # the page needs a polyline, not every sample
             points = points[np.linspace(0, len(points) - 1, 400).round().astype(int)]
-        self.path_px = np.round(self.to_px.transform(points), 1).tolist() if len(points) else []
+        return np.round(self.to_px.transform(points), 1).tolist() if len(points) else []
 
     def snapshot(self, now_s: float) -> dict:
         """The page's whole state, JSON-ready."""
@@ -120,6 +149,10 @@ class LiveState:
             "trail_px": list(self.trail_px),
             "reference_px": list(self.reference_px),
             "path_px": self.path_px,
+            "plan_px": self.plan_px,
+            "obstacles": self.obstacles,
+            "obstacle_polygons": self.obstacle_polygons,
+            "feasibility": self.feasibility,
             "error_um": list(self.error_um),
             "command": _plain(self.command),
             "disturbance": self.disturbance,

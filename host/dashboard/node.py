@@ -25,7 +25,7 @@ import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -47,14 +47,17 @@ from ..bus.messages import (
     VisionStatus,
 )
 from ..bus.zenoh_bus import Inbox
+from ..control.obstacle_files import keep_out_circles, load_obstacles
+from ..control.planner import plan_path
 from ..control.references import ArcLengthPath, line
+from ..errors import CellbotError
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
 from ..settings import MPC_MODES as SETTING_MPC_MODES
 from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
-from ..workflow.jobs import JobSpec, PathSpec
+from ..workflow.jobs import JobSpec, PathSpec, goto_workspace, path_schedule
 from .access import AccessPolicy, dashboard_names
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .iteration import Refit, Refitter
@@ -82,6 +85,15 @@ JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = tuple(f.name for f in fields(DetectorSettings))  # what the page tunes: [vision]'s detector
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
+MAX_KEEP_OUT = 50  # operator keep-out zones at once
+GOTO_SPEED_UM_S = 10.0  # `cellbot goto`'s default speed
+
+
+@dataclass(frozen=True)
+class GotoRefused:
+    """The controller refused the page's goto job (from the asking thread, through the inbox)."""
+
+    log_path: str
 
 
 class DashboardNode(Node):
@@ -105,6 +117,10 @@ class DashboardNode(Node):
         self.refitter = Refitter()
         self._iterations: dict[str, Refit] = {}  # run log path of an iteration's tracking job -> its refit
         self.directory = Path(cfg.directory).absolute()  # one path for this and the controller node
+        self.obstacles_file = str(Path(cfg.obstacles).absolute()) if cfg.obstacles else ""
+        self.obstacles_problem = self._load_obstacle_file()
+        self.keep_out: list[tuple[float, float, float]] = []  # the operator's zones, stage frame (um)
+        self._gotos: set[str] = set()  # run logs of the goto jobs this page started and still follows
         self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
         self._frame: Frame | None = None
         self._vision_answered: int | None = None  # the vision node's answer count last seen
@@ -149,6 +165,11 @@ class DashboardNode(Node):
                     self._vision_answer(item)
                 elif isinstance(item, JobStatus):
                     self._follow_iteration(item)
+                    self._follow_goto(item)
+                elif isinstance(item, GotoRefused):
+                    self._gotos.discard(item.log_path)
+                    self.live.set_plan_um([])
+                    continue
                 elif isinstance(item, Refit):
                     self._refitted(item)
                     continue
@@ -183,7 +204,7 @@ class DashboardNode(Node):
                 raise ValueError(f"unknown request {op!r}")
             text = handler(req, peer, now)
             ok = True
-        except (ValueError, TypeError, KeyError, OSError) as exc:
+        except (CellbotError, ValueError, TypeError, KeyError, OSError) as exc:
             text, ok = str(exc), False
         self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
 
@@ -203,10 +224,8 @@ class DashboardNode(Node):
     def _op_path(self, req, peer, now) -> str:
         speed_um_s = float(req.get("speed_um_s", 15.0))
         if req.get("points_px"):
-            points_px = np.asarray(req["points_px"], dtype=float)
-            if points_px.ndim != 2 or points_px.shape[1] != 2:
-                raise ValueError("points_px is a list of [x, y] image pixels")
-            path, name = ArcLengthPath(self.calibration.transform(points_px), speed_um_s), "drawn"
+            points_um = self.calibration.transform(_points_px(req["points_px"]))
+            path, name = ArcLengthPath(points_um, speed_um_s), "drawn"
         else:
             state = self.live.state
             if state is None or not state.valid:
@@ -217,6 +236,117 @@ class DashboardNode(Node):
         self.live.set_path_um(path.points_um)
         self._next_reference_s = now
         return f"tracking the {name} path ({path.length_um:.0f} um at {speed_um_s:g} um/s)"
+
+    def _op_feasibility(self, req, peer, now) -> str:
+        """The chosen or drawn path at its speed against the model's top speeds: `cellbot track`'s check
+        (workflow.jobs.path_schedule), shown on every page."""
+        if self.model is None:
+            raise ValueError(f"no model to judge the path by ({self.model_problem})")
+        speed_um_s = float(req.get("speed_um_s", 15.0))
+        if not (math.isfinite(speed_um_s) and speed_um_s > 0):
+            raise ValueError(f"speed_um_s = {speed_um_s!r}; give a positive speed in um/s")
+        if req.get("points_px"):
+            points_um, name = self.calibration.transform(_points_px(req["points_px"])), "drawn"
+        else:
+            name = str(req.get("shape", "lemniscate"))
+            points_um = shape_path(name, float(req.get("size_um", 40.0)), speed_um_s, (0.0, 0.0)).points_um
+        schedule = path_schedule(points_um, speed_um_s, self.model, self.rig.control.f_max_hz)
+        self.live.feasibility = {"path": name, **schedule.to_dict()}
+        auto = f"auto speed {schedule.auto_speed_um_s:.1f} um/s at margin {schedule.margin:g}"
+        if schedule.problem is None:
+            return f"the {name} path is feasible at {speed_um_s:g} um/s ({auto})"
+        return f"the {name} path is infeasible at {speed_um_s:g} um/s: {schedule.problem.message()}; {auto}"
+
+    def _op_keep_out_add(self, req, peer, now) -> str:
+        """A keep-out circle at a sensor pixel, its radius in px (dragged) or um; every goto from the page
+        avoids it."""
+        if len(self.keep_out) >= MAX_KEEP_OUT:
+            raise ValueError(f"{MAX_KEEP_OUT} keep-out zones already: remove one first")
+        x_um, y_um = self.calibration.transform([float(req["x_px"]), float(req["y_px"])])
+        radius_um = (
+            float(req["radius_um"])
+            if "radius_um" in req
+            else float(req["radius_px"]) / self.live.to_px.px_per_um
+        )
+        (circle,) = keep_out_circles([(x_um, y_um, radius_um)], "keep-out zone")
+        self.keep_out.append((*circle.center_um, circle.radius_um))
+        self.live.set_obstacles("keep-out", self.keep_out)
+        return f"keep-out zone {len(self.keep_out)} at ({x_um:.0f}, {y_um:.0f}) um, radius {radius_um:.1f} um"
+
+    def _op_keep_out_remove(self, req, peer, now) -> str:
+        """Remove one keep-out zone (its 1-based number), or all of them (`all`)."""
+        if req.get("all"):
+            removed, self.keep_out = len(self.keep_out), []
+            self.live.set_obstacles("keep-out", self.keep_out)
+            return f"removed {removed} keep-out zone(s)"
+        number = int(req["number"])
+        if not 1 <= number <= len(self.keep_out):
+            raise ValueError(f"no keep-out zone {number}: there are {len(self.keep_out)}")
+        del self.keep_out[number - 1]
+        self.live.set_obstacles("keep-out", self.keep_out)
+        return f"removed keep-out zone {number}; {len(self.keep_out)} left"
+
+    def _op_goto(self, req, peer, now) -> str:
+        """A goto job to the clicked pixel around the rig's obstacles and the operator's zones, as
+        `cellbot goto` runs it (a JobSpec for the controller node); the plan is checked and drawn here."""
+        if not self.model_path:
+            raise ValueError("goto needs a learned model: set [control] model in the rig file")
+        if self.obstacles_problem:
+            raise ValueError(f"the rig's obstacle file cannot be used: {self.obstacles_problem}")
+        state = self.live.state
+        if state is None or not state.valid:
+            raise ValueError("no valid robot state yet: a goto starts where the cellbot is")
+        goal = self.calibration.transform([float(req["x_px"]), float(req["y_px"])])
+        if not np.all(np.isfinite(goal)):
+            raise ValueError("x_px and y_px are the clicked sensor pixel (finite numbers)")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        spec = JobSpec(
+            "goto",
+            str(self.directory / f"{stamp}-goto.run.npz"),
+            model_path=self.model_path,
+            mode=self.rig.control.mode,
+            path=PathSpec(speed_um_s=float(req.get("speed_um_s", GOTO_SPEED_UM_S))),
+            name=f"{stamp}-goto",
+            goal_um=(float(goal[0]), float(goal[1])),
+            obstacles_file=self.obstacles_file,
+            keep_out=tuple(self.keep_out),
+        )
+        workspace = goto_workspace(spec, self.rig)
+        plan = plan_path((state.x_um, state.y_um), goal, workspace)  # PlanningError: nothing sent
+        self.player.stop()  # the job commands now; no played path competes with it afterwards
+        self.live.set_path_um([])
+        self.live.set_plan_um(plan)
+        self._gotos.add(spec.log_path)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._asking.submit(self._ask, "goto", JOB_SERVICE, spec.to_json().encode(), spec.log_path)
+        zones = len(workspace.circles) + len(workspace.polygons)
+        return (
+            f"goto ({goal[0]:.0f}, {goal[1]:.0f}) um: planned {_length_um(plan):.0f} um around {zones} zone(s) "
+            f"at {spec.path.speed_um_s:g} um/s; asking the controller (run log {spec.log_path})"
+        )
+
+    def _follow_goto(self, status: JobStatus) -> None:
+        """The page's goto ended: the closed loop then holds the cellbot where it is (never a stale
+        reference); a failed one also turns the field off (operator STOP) and says why in one line."""
+        if status.log_path not in self._gotos or status.state not in ("done", "failed"):
+            return
+        self._gotos.discard(status.log_path)
+        state = self.live.state
+        if state is not None and state.valid:
+            self.references.put(ReferencePoint(x_um=state.x_um, y_um=state.y_um))
+        if status.state == "done":
+            self.server.notice({"type": "notice", "op": "goto", "ok": True, "text": "goto done: at the goal"})
+            return
+        self.operator.put(OperatorStop(stop=True, source="dashboard", reason=f"goto failed: {status.error}"))
+        self.live.set_plan_um([])
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "goto",
+                "ok": False,
+                "text": f"goto failed: {status.error}; field off (STOP): Release when ready",
+            }
+        )
 
     def _op_path_stop(self, req, peer, now) -> str:
         self.player.stop()
@@ -405,8 +535,9 @@ class DashboardNode(Node):
         self._next_reference_s = now
         return f"driving {path.length_um:.0f} um to the start point (the controller must run closed loop)"
 
-    def _ask(self, op: str, service: str, payload: bytes) -> None:
-        """A request to the controller node, on the worker thread; its answer goes to every page."""
+    def _ask(self, op: str, service: str, payload: bytes, goto_log: str = "") -> None:
+        """A request to the controller node, on the worker thread; its answer goes to every page (a
+        refused goto back to the node's loop too)."""
         reply = self.bus.request(service, payload, timeout_s=JOB_REPLY_TIMEOUT_S)
         if reply is None:
             notice = {"ok": False, "text": f"no controller node answers on svc/{service}"}
@@ -421,6 +552,8 @@ class DashboardNode(Node):
                 if answer.accepted
                 else f"the controller refused the job: {answer.error}",
             }
+        if goto_log and not notice["ok"]:
+            self.inbox.put(GotoRefused(goto_log))
         self.server.notice({"type": "notice", "op": op, **notice})
 
     def _play(self, now: float) -> None:
@@ -446,6 +579,7 @@ class DashboardNode(Node):
         snapshot["detector"] = self.detector_settings
         snapshot["model"] = self.model_path or None
         snapshot["iterating"] = bool(self._iterations) or self.refitter.busy
+        snapshot["obstacles_file"] = {"path": self.obstacles_file or None, "problem": self.obstacles_problem}
         images = {}
         frame = self._frame
         if frame is not None:
@@ -494,6 +628,20 @@ class DashboardNode(Node):
                 "std": np.round(std[0], 3).tolist(),
             }
 
+    def _load_obstacle_file(self) -> str:
+        """Draw the rig's obstacle file ([dashboard] obstacles); why it cannot be used ("" if it can)."""
+        if not self.obstacles_file:
+            return ""
+        try:
+            circles, polygons = load_obstacles(self.obstacles_file)
+        except ValueError as exc:
+            log.warning("%s", exc)
+            return str(exc)
+        self.live.set_obstacles(
+            "file", [(*c.center_um, c.radius_um) for c in circles], [p.vertices_um for p in polygons]
+        )
+        return ""
+
     def _hello(self) -> dict:
         control = self.rig.control
         return {
@@ -505,6 +653,7 @@ class DashboardNode(Node):
             "model": control.model or None,
             "dt_s": control.dt_s,
             "online": control.online,
+            "robot_radius_um": control.robot_radius_um,
             "detector": self.detector_settings,
             "detector_inputs": _number_inputs(DetectorSettings),
         }
@@ -536,3 +685,20 @@ def _load_model(path: str):
         return CellbotModel.load(path), ""
     except (OSError, ValueError) as exc:
         return None, f"cannot load model {path}: {exc}"
+
+
+def _points_px(points) -> np.ndarray:
+    """A drawn polyline from the page: (n, 2) finite image pixels, at least two."""
+    points_px = np.asarray(points, dtype=float)
+    if (
+        points_px.ndim != 2
+        or points_px.shape[1] != 2
+        or len(points_px) < 2
+        or not np.all(np.isfinite(points_px))
+    ):
+        raise ValueError("points_px is a list of at least two [x, y] image pixels")
+    return points_px
+
+
+def _length_um(points_um: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(points_um, axis=0).T).sum())

@@ -369,7 +369,7 @@ def _track(args) -> int:
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model or args.no_gp).absolute()
-    model = _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
+    _load_model(model_path)  # a bad file fails here, with its name, before the rig moves
     mode = "none" if args.no_gp else (args.mode or rig.control.mode)
     online = _online(args, rig, mode)
     spec = _path_spec(
@@ -377,15 +377,12 @@ def _track(args) -> int:
     )
     out = Path(args.out).absolute()
     _outputs(args, out, inputs=[model_path])
-    check_job(
-        JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig
+    if not 0 < args.margin <= 1:
+        raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
+    job = JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec)
+    spec = _feasible_path(
+        spec, check_job(job, rig, margin=args.margin), rig, args, contouring=mode == "contouring"
     )
-    feasible = _feasible_path(spec, model, rig, args, contouring=mode == "contouring")
-    if feasible != spec:  # --speed auto: the chosen speed checked as a given one is
-        spec = feasible
-        check_job(
-            JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec), rig
-        )
     with _executor(args, rig) as executor, _progress() as stage:
         try:
             log, metrics = track(
@@ -425,36 +422,28 @@ def _speed(text: str):
     return value
 
 
-def _feasible_path(spec, model, rig, args, *, contouring: bool):
-    """The path spec at a speed the model says the cellbot can hold (--speed auto picks it); an infeasible
-    one stops here, before the rig moves, unless contouring (which slows down) or --allow-infeasible."""
+def _feasible_path(spec, schedule, rig, args, *, contouring: bool):
+    """The path spec at a speed the model says the cellbot can hold (--speed auto picks it) by the job's
+    schedule (jobs.check_job); an infeasible one stops here, before the rig moves, unless contouring
+    (which slows down) or --allow-infeasible."""
     from dataclasses import replace
 
-    from ..control.feasibility import check_path, fastest_feasible_speed, top_speeds
-    from ..control.frequency_limit import frequency_limit
-
-    if not 0 < args.margin <= 1:
-        raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
-    try:
-        points = spec.build((0.0, 0.0)).points_um
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    speeds = top_speeds(model, frequency_limit(rig.control.f_max_hz, model_hz=model.f_max_hz).hz)
     if args.speed == "auto":
-        speed = fastest_feasible_speed(points, speeds, args.margin)
+        speed = schedule.auto_speed_um_s
         if speed <= 0:
             raise UserError(
                 "the model gives no speed the cellbot can hold along the whole path (top speed 0 "
-                f"along {speeds.slowest_direction_deg:.0f} deg); relearn the model or change the path"
+                f"along {schedule.speeds.slowest_direction_deg:.0f} deg); relearn the model or change the path"
             )
         print(
             f"speed auto: {speed:.2f} um/s ({100 * args.margin:.0f} % of the slowest top speed along the path)"
         )
-        return replace(spec, speed_um_s=speed)
-    problem = check_path(points, spec.speed_um_s, speeds)
+        auto = replace(spec, speed_um_s=speed)
+        auto.build(None, rig.workspace)  # the slower path may take longer than a job may run
+        return auto
+    problem = schedule.problem
     if problem is None:
         return spec
-    fastest = fastest_feasible_speed(points, speeds, args.margin)
     if contouring or args.allow_infeasible:
         print(
             f"warning: infeasible schedule: {problem.message()}; "
@@ -466,8 +455,8 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
         )
         return spec
     raise UserError(
-        f"infeasible schedule: {problem.message()}; use --speed auto ({fastest:.1f} um/s at --margin "
-        f"{args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible"
+        f"infeasible schedule: {problem.message()}; use --speed auto ({schedule.auto_speed_um_s:.1f} um/s at "
+        f"--margin {args.margin:g}), --mode contouring to follow the path more slowly, or --allow-infeasible"
     )
 
 

@@ -5,7 +5,9 @@ online learning) and where its run log goes (circular training re-centres a
 drifting cellbot between sweeps as its `recentring` settings say). `check_job`
 refuses, before anything moves, a job that cannot run to its end: a log path
 that cannot be written, a CSV or model that does not load, a path larger than
-the rig's workspace or a speed no direction of the model reaches.
+the rig's workspace or a speed no direction of the model reaches; `path_schedule`
+is the feasibility check of a path at a speed (cellbot.control.feasibility on the
+rig's frequency disk) that `check_job`, `cellbot track` and the dashboard share.
 `build_experiment` turns it into an Experiment for a rig, refusing a path that
 would leave the workspace from where the cellbot is. An executor runs it:
 `LocalExecutor` on a RigSession in
@@ -30,8 +32,9 @@ from ..control.constrained import ConstrainedController
 from ..control.constraints import Workspace
 from ..control.contouring import ContouringController
 from ..control.controller import MpcController
+from ..control.feasibility import MARGIN, Schedule, check_schedule, top_speeds
 from ..control.frequency_limit import frequency_limit
-from ..control.obstacle_files import load_obstacles
+from ..control.obstacle_files import keep_out_circles, load_obstacles
 from ..control.references import ArcLengthPath, circle, lemniscate, waypoints_from_csv
 from ..control.runaway import RunawayGuard
 from ..control.script import CommandScript
@@ -146,6 +149,8 @@ class JobSpec:
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
     goal_um: tuple[float, float] | None = None  # goto: where to, stage frame; path.speed_um_s is the speed
     obstacles_file: str = ""  # goto: keep-out zones (cellbot.control.obstacle_files); empty: none
+    # goto: more keep-out circles (x_um, y_um, radius_um) besides the file's: the dashboard's zones, or any source
+    keep_out: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -161,37 +166,63 @@ class JobSpec:
                 **data,
                 "path": PathSpec(**data.get("path", {})),
                 "recentring": RecentringSettings(**data.get("recentring", {})),
+                "goal_um": None if data.get("goal_um") is None else tuple(data["goal_um"]),
+                "keep_out": tuple(tuple(c) for c in data.get("keep_out", ())),
             }
         )
 
 
-def check_job(spec: JobSpec, rig: RigConfig) -> None:
+def check_job(spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN) -> Schedule | None:
     """Refuse (CellbotError, naming the file or option) a job that could not run to its end, before
-    anything moves: its log path, model and path, where the cellbot's start does not matter."""
+    anything moves: its log path, model and path, where the cellbot's start does not matter. A track
+    job's schedule (its path at its speed against the model's top speeds, `--speed auto`'s speed at
+    `margin`) is returned: a speed no direction reaches is refused, a path too fast somewhere warned of."""
     check_output(spec.log_path, option="run log", force=True)
-    if spec.kind == "track":
-        model = CellbotModel.load(spec.model_path)
-        spec.path.build(None, rig.workspace)
-        _check_speed(spec.path.speed_um_s, model, rig.control.f_max_hz)
-
-
-def _check_speed(speed_um_s: float, model: CellbotModel, f_max_hz: float, headings: int = 72) -> None:
-    """Refuse a speed the model reaches in no direction; warn when some directions fall short of it."""
-    f = frequency_limit(f_max_hz, model_hz=model.f_max_hz).hz
-    angle = np.linspace(0.0, 2 * np.pi, headings, endpoint=False)
-    speeds = np.linalg.norm(
-        model.predict_velocity(f * np.column_stack([np.cos(angle), np.sin(angle)]))[0], axis=1
-    )
-    if speed_um_s > speeds.max():
+    if spec.kind == "goto":
+        CellbotModel.load(spec.model_path)
+        goto_workspace(spec, rig)
+    if spec.kind != "track":
+        return None
+    model = CellbotModel.load(spec.model_path)
+    path = spec.path.build(None, rig.workspace)
+    schedule = path_schedule(path.points_um, spec.path.speed_um_s, model, rig.control.f_max_hz, margin)
+    speed, speeds = spec.path.speed_um_s, schedule.speeds
+    if not schedule.reachable:
         raise UserError(
-            f"--speed {speed_um_s:g} um/s: the model reaches at most {speeds.max():.1f} um/s (at "
-            f"{f:g} Hz) in any direction; track at {speeds.min():.1f} um/s or less"
+            f"--speed {speed:g} um/s: the model reaches at most {speeds.fastest_um_s:.1f} um/s (at "
+            f"{speeds.f_max_hz:g} Hz) in any direction; track at {schedule.auto_speed_um_s:.1f} um/s or less"
         )
-    if speed_um_s > speeds.min():
+    if schedule.problem is not None:
         log_warning(
-            f"--speed {speed_um_s:g} um/s: the model reaches only {speeds.min():.1f} um/s in its slowest "
-            f"direction (at {f:g} Hz): the cellbot will fall behind there"
+            f"--speed {speed:g} um/s: {schedule.problem.message()}: the cellbot will fall behind there"
         )
+    return schedule
+
+
+def path_schedule(
+    points_um: np.ndarray, speed_um_s: float, model, f_max_hz: float, margin: float = MARGIN
+) -> Schedule:
+    """A polyline at a speed judged against the model's top speeds on this rig's frequency disk (the
+    rig's f_max, no more than the model was trained on): the one feasibility check of a path."""
+    f = frequency_limit(f_max_hz, model_hz=model.f_max_hz).hz
+    return check_schedule(points_um, speed_um_s, top_speeds(model, f), margin)
+
+
+def goto_workspace(spec: JobSpec, rig: RigConfig) -> Workspace:
+    """Where a goto job may take the cellbot: the rig's [workspace] walls, less the obstacle file's zones
+    and the job's own keep-out circles, each grown by the cellbot's radius; UserError on a bad one."""
+    if spec.goal_um is None:
+        raise UserError("a goto job needs goal_um: where to, in the stage frame (um)")
+    cfg = rig.control
+    try:
+        circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
+        circles += keep_out_circles(spec.keep_out)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])
+    return Workspace(
+        walls, circles, polygons, robot_radius_um=cfg.robot_radius_um, probability=cfg.keep_out_probability
+    )
 
 
 def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Experiment:
@@ -252,18 +283,8 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         )
         return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
     elif spec.kind == "goto":
-        if spec.goal_um is None:
-            raise UserError("a goto job needs goal_um: where to, in the stage frame (um)")
         model = CellbotModel.load(spec.model_path)
-        circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
-        walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])
-        workspace = Workspace(
-            walls,
-            circles,
-            polygons,
-            robot_radius_um=cfg.robot_radius_um,
-            probability=cfg.keep_out_probability,
-        )
+        workspace = goto_workspace(spec, rig)
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
         policy = GotoPolicy(
             ConstrainedController(config, model, workspace), spec.goal_um, start_um, spec.path.speed_um_s
@@ -272,6 +293,7 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
             mode=spec.mode,
             goal_um=list(spec.goal_um),
             obstacles=spec.obstacles_file,
+            keep_out=[list(c) for c in spec.keep_out],
             speed_um_s=spec.path.speed_um_s,
             model=spec.model_path,
         )

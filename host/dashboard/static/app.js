@@ -4,7 +4,9 @@
 const KIND_FULL = 0, KIND_ZOOM = 1, KIND_MASK = 2;
 const $ = (id) => document.getElementById(id);
 const live = { hello: null, state: null, frames: 0, images: {}, notices: [], drawn: [], drawing: false, picked: null,
-  start: null };
+  start: null, zone: null };  // zone: the keep-out circle being dragged ({x, y, r} sensor px)
+// Obstacles by source (the rig's file, the operator's zones, any other list of circles): one colour each.
+const OBSTACLE_COLORS = { file: "#92400e", "keep-out": "#ea580c" }, OTHER_OBSTACLES = "#b91c1c";
 window.cellbot = live;  // for people poking at the page (and the browser test)
 
 let socket = null;
@@ -122,6 +124,9 @@ function render() {
     : `lost for ${det.lost_frames} frames`) + ` · mask: ${(s.mask_blobs || []).length} blob(s) accepted` : "";
   renderVision(s.vision);
   renderLearning(s.learning);
+  if (s.model && !live.checked) { live.checked = true; checkFeasibility(false); }  // the first path shown
+  renderFeasibility(s.feasibility);
+  renderObstacles(s);
   drawImages();
   drawError();
 }
@@ -146,6 +151,31 @@ function renderLearning(l) {
     i ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
   });
   ctx.stroke();
+}
+
+function renderFeasibility(f) {
+  const el = $("feasibility");
+  if (!f) return;
+  const auto = `auto speed ${fmt(f.auto_speed_um_s, 1)} um/s (margin ${f.margin}, top speeds mean less ${f.k_sigma} sigma)`;
+  el.className = f.feasible ? "good" : "bad";
+  el.textContent = f.feasible
+    ? `${f.path} path feasible at ${fmt(f.speed_um_s, 1)} um/s over ${fmt(f.length_um, 0)} um · ${auto}`
+    : `${f.path} path INFEASIBLE at ${fmt(f.speed_um_s, 1)} um/s: needs ${fmt(f.problem.needed_um_s, 1)} um/s along ` +
+      `${fmt(f.problem.direction_deg, 0)} deg from ${fmt(f.problem.start_arc_um, 0)} to ${fmt(f.problem.end_arc_um, 0)} um ` +
+      `of arc, top speed there ${fmt(f.problem.available_um_s, 1)} um/s (${fmt(100 * f.problem.fraction_of_path, 0)} % of ` +
+      `the path too fast) · ${auto}`;
+}
+
+function renderObstacles(s) {
+  const zones = s.obstacles["keep-out"] || [];
+  $("keepout-list").innerHTML = zones.map((z, i) => `<tr><td>zone ${i + 1}</td><td>(${fmt(z.x_um, 0)}, ${fmt(z.y_um, 0)}) um, ` +
+    `r ${fmt(z.radius_um, 1)} um</td><td><button data-zone="${i + 1}">Remove</button></td></tr>`).join("");
+  for (const button of $("keepout-list").querySelectorAll("button"))
+    button.onclick = () => send({ op: "keep_out_remove", number: +button.dataset.zone });
+  const file = s.obstacles_file, others = Object.entries(s.obstacles).filter(([k]) => k !== "keep-out");
+  $("obstacles-info").textContent = (file.path ? `obstacle file ${file.path}` + (file.problem ? `: ${file.problem}` : "") :
+    "no obstacle file ([dashboard] obstacles)") + others.map(([k, v]) => ` · ${v.length} from ${k}`).join("") +
+    ` · ${zones.length} keep-out zone(s)`;
 }
 
 function renderVision(v) {
@@ -196,11 +226,28 @@ function drawImages() {
       ctx.beginPath(); ctx.moveTo(x - 7, y - 7); ctx.lineTo(x + 7, y + 7); ctx.moveTo(x + 7, y - 7); ctx.lineTo(x - 7, y + 7); ctx.stroke(); }
     if (live.picked) { const [x, y] = toCanvas(...live.picked); ctx.fillStyle = "#eab308"; ctx.fillRect(x - 4, y - 4, 8, 8); }
     polyline(ctx, live.drawn, "#c026d3", 2);
+    drawObstacles(ctx, s);
   }
   for (const [kind, id] of [[KIND_ZOOM, "zoom"], [KIND_MASK, "mask"]]) {
     const bitmap = live.images[kind];
     if (bitmap) $(id).getContext("2d").drawImage(bitmap, 0, 0, 192, 192);
   }
+}
+
+function circle(ctx, x_px, y_px, r_px, color, dashed) {
+  const [x, y] = toCanvas(x_px, y_px);
+  ctx.strokeStyle = color; ctx.lineWidth = 2; ctx.setLineDash(dashed ? [5, 4] : []);
+  ctx.beginPath(); ctx.arc(x, y, r_px * live.state.image.scale, 0, 2 * Math.PI); ctx.stroke(); ctx.setLineDash([]);
+}
+
+function drawObstacles(ctx, s) {
+  for (const [source, circles] of Object.entries(s.obstacles)) {
+    const color = OBSTACLE_COLORS[source] || OTHER_OBSTACLES;
+    for (const c of circles) circle(ctx, c.x_px, c.y_px, c.radius_px, color, false);
+    for (const polygon of s.obstacle_polygons[source] || []) polyline(ctx, [...polygon, polygon[0]], color, 2);
+  }
+  if (live.zone) circle(ctx, live.zone.x, live.zone.y, live.zone.r, OBSTACLE_COLORS["keep-out"], true);
+  ctx.setLineDash([6, 4]); polyline(ctx, s.plan_px, "#0d9488", 2); ctx.setLineDash([]);
 }
 
 function drawError() {
@@ -261,7 +308,17 @@ for (const button of $("workflow").querySelectorAll("button")) {
   };
 }
 $("track-drawn").onclick = () => send({ op: "path", points_px: live.drawn, speed_um_s: +$("speed").value });
-$("clear-drawn").onclick = () => { live.drawn = []; $("track-drawn").disabled = true; drawImages(); };
+// The chosen or drawn path is checked against the model (`cellbot track`'s check) whenever it changes.
+function checkFeasibility(drawn) {
+  if (!live.state || !live.state.model) return;
+  live.checkingDrawn = drawn && live.drawn.length >= 2;
+  send(live.checkingDrawn ? { op: "feasibility", points_px: live.drawn, speed_um_s: +$("speed").value }
+    : { op: "feasibility", shape: $("shape").value, size_um: +$("size").value, speed_um_s: +$("speed").value });
+}
+for (const id of ["shape", "size"]) $(id).addEventListener("change", () => checkFeasibility(false));
+$("speed").addEventListener("change", () => checkFeasibility(live.checkingDrawn));
+$("keepout-clear").onclick = () => send({ op: "keep_out_remove", all: true });
+$("clear-drawn").onclick = () => { live.drawn = []; $("track-drawn").disabled = true; drawImages(); checkFeasibility(false); };
 
 function mode() { return document.querySelector("input[name=mode]:checked").value; }
 function eventPx(event) {
@@ -273,6 +330,8 @@ $("image").addEventListener("mousedown", (event) => {
   const [x, y] = eventPx(event);
   if (mode() === "draw") { live.drawing = true; live.drawn = [[x, y]]; return; }
   if (mode() === "start") { live.start = [x, y]; drawImages(); return; }
+  if (mode() === "keepout") { live.zone = { x, y, r: 0 }; return; }
+  if (mode() === "goto") { send({ op: "goto", x_px: x, y_px: y, speed_um_s: +$("goto-speed").value }); return; }
   const cands = live.state.candidates || [];
   let best = null, bestD = Infinity;
   for (const c of cands) { const d = Math.hypot(c.x_px - x, c.y_px - y); if (d < bestD) { best = c; bestD = d; } }
@@ -280,14 +339,23 @@ $("image").addEventListener("mousedown", (event) => {
   send({ op: "select", x_px: live.picked[0], y_px: live.picked[1] });
 });
 $("image").addEventListener("mousemove", (event) => {
+  if (live.zone) { const [x, y] = eventPx(event); live.zone.r = Math.hypot(x - live.zone.x, y - live.zone.y); drawImages(); return; }
   if (!live.drawing) return;
   const [x, y] = eventPx(event), last = live.drawn[live.drawn.length - 1];
   if (Math.hypot(x - last[0], y - last[1]) > 3) { live.drawn.push([x, y]); drawImages(); }
 });
 window.addEventListener("mouseup", () => {
+  if (live.zone) {  // a drag sets the radius in sensor px, a click alone takes the radius input (um)
+    const z = live.zone;
+    live.zone = null;
+    send(z.r >= 2 ? { op: "keep_out_add", x_px: z.x, y_px: z.y, radius_px: z.r }
+      : { op: "keep_out_add", x_px: z.x, y_px: z.y, radius_um: +$("keepout-radius").value });
+    return;
+  }
   if (!live.drawing) return;
   live.drawing = false;
   $("track-drawn").disabled = live.drawn.length < 2;
+  checkFeasibility(true);
 });
 document.addEventListener("keydown", (event) => { if (event.key === "Escape") send({ op: "stop" }); });
 
