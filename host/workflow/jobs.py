@@ -179,6 +179,7 @@ def check_job(spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN) -> Sched
     `margin`) is returned: a speed no direction reaches is refused, a path too fast somewhere warned of."""
     check_output(spec.log_path, option="run log", force=True)
     if spec.kind == "goto":
+        goal_of(spec)
         CellbotModel.load(spec.model_path)
         goto_workspace(spec, rig)
     if spec.kind != "track":
@@ -208,11 +209,16 @@ def path_schedule(
     return check_schedule(points_um, speed_um_s, top_speeds(model, f), margin)
 
 
+def goal_of(spec: JobSpec) -> tuple[float, float]:
+    """A goto job's goal; a job without one is refused before anything moves."""
+    if spec.goal_um is None:
+        raise UserError("a goto job needs goal_um: where to, in the stage frame (um)")
+    return spec.goal_um
+
+
 def goto_workspace(spec: JobSpec, rig: RigConfig) -> Workspace:
     """Where a goto job may take the cellbot: the rig's [workspace] walls, less the obstacle file's zones
     and the job's own keep-out circles, each grown by the cellbot's radius; UserError on a bad one."""
-    if spec.goal_um is None:
-        raise UserError("a goto job needs goal_um: where to, in the stage frame (um)")
     cfg = rig.control
     try:
         circles, polygons = load_obstacles(spec.obstacles_file) if spec.obstacles_file else ((), ())
@@ -283,15 +289,16 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         )
         return Experiment(policy, log, vision_lost_frames=rig.safety.vision_lost_frames, learner=learner)
     elif spec.kind == "goto":
+        goal = goal_of(spec)
         model = CellbotModel.load(spec.model_path)
         workspace = goto_workspace(spec, rig)
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
         policy = GotoPolicy(
-            ConstrainedController(config, model, workspace), spec.goal_um, start_um, spec.path.speed_um_s
+            ConstrainedController(config, model, workspace), goal, start_um, spec.path.speed_um_s
         )
         metadata.update(
             mode=spec.mode,
-            goal_um=list(spec.goal_um),
+            goal_um=list(goal),
             obstacles=spec.obstacles_file,
             keep_out=[list(c) for c in spec.keep_out],
             speed_um_s=spec.path.speed_um_s,

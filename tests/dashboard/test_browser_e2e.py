@@ -11,6 +11,7 @@ written to docs/img/dashboard.png (linked from docs/dashboard.md).
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 import urllib.request
@@ -20,9 +21,12 @@ import numpy as np
 import pytest
 
 from cellbot.bus.messages import Frame, ReferencePoint
+from cellbot.dashboard.live_state import StageToPixel
+from cellbot.rig import load_rig
+from cellbot.vision.calibration import PixelToStage
 from cellbot.vision.synthetic import disc_coverage
 
-from ..integration.conftest import STARTUP_TIMEOUT_S, free_port, make_stack  # noqa: F401  (fixture)
+from ..integration.conftest import STARTUP_TIMEOUT_S, Stack, free_port, make_stack  # noqa: F401  (fixture)
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 # Playwright adds --headless (headless=True) and takes the fresh profile as user_data_dir.
@@ -255,3 +259,123 @@ def _answers(url: str) -> bool:
             return response.status == 200
     except OSError:
         return False
+
+
+GOTO_TIMEOUT_S = 120.0  # a ~60 um detour at 8 um/s, the job's start-up: generous on 2 busy cores
+
+
+def image_point(page, x_px: float, y_px: float) -> tuple[float, float]:
+    """Where sensor pixel (x_px, y_px) is drawn, in the page's coordinates (for mouse drags)."""
+    page.locator("#image").scroll_into_view_if_needed()
+    box = page.locator("#image").bounding_box()
+    x, y = (
+        page.evaluate(f"""(() => {{ const c = document.getElementById('image'), im = window.cellbot.state.image;
+        return [({x_px} - im.roi_x) * im.scale / c.width, ({y_px} - im.roi_y) * im.scale / c.height]; }})()""")
+    )
+    return box["x"] + x * box["width"], box["y"] + y * box["height"]
+
+
+def test_a_keep_out_zone_drawn_on_the_page_and_a_goto_click_steer_the_cellbot_around_it(browser, tmp_path):  # noqa: F811
+    """On the simulated rig with a model: the rig's obstacle file is drawn, the chosen path is checked
+    against the model, a keep-out zone is dragged out between the cellbot and a goal, a click inside it
+    is refused in one line, and a goto click beside it plans around it and takes the cellbot there."""
+    from .test_iterate_live import F_MAX_HZ, physics_model
+
+    model_path, port = tmp_path / "model.npz", free_port()
+    obstacles = tmp_path / "cells.csv"
+    obstacles.write_text("x_um,y_um,radius_um\n-60,50,6\n")  # in view, out of the way
+    stack = Stack(
+        tmp_path,
+        nodes=NODES,
+        control={"model": str(model_path), "f_max_hz": F_MAX_HZ},
+        extra={
+            "dashboard": {
+                "enabled": True,
+                "port": port,
+                "directory": str(tmp_path / "dashboard"),
+                "obstacles": str(obstacles),
+            }
+        },
+    )
+    physics_model(model_path, stack.rig_name)
+    try:
+        stack.start()
+        url = f"http://127.0.0.1:{port}/"
+        stack.wait(lambda: _answers(url + "health"), STARTUP_TIMEOUT_S, "the dashboard to serve")
+        page = browser.new_page()
+        page.goto(url)
+        page.wait_for_function(
+            "window.cellbot.frames >= 2 && window.cellbot.state.state && window.cellbot.state.state.valid"
+            " && window.cellbot.state.detection && window.cellbot.state.detection.found",
+            timeout=60_000,
+        )
+        assert page.evaluate("window.cellbot.state.obstacles.file.length") == 1
+        assert "obstacle file" in page.text_content("#obstacles-info")
+
+        # Feasibility of the chosen path, as `cellbot track` judges it.
+        page.wait_for_function("window.cellbot.state.feasibility !== null", timeout=15_000)
+        page.fill("#speed", "500")
+        page.dispatch_event("#speed", "change")
+        page.wait_for_function(
+            "document.getElementById('feasibility').textContent.includes('INFEASIBLE at 500.0 um/s')",
+            timeout=15_000,
+        )
+        assert "auto speed" in page.text_content("#feasibility")
+
+        # A keep-out zone dragged out 22 um ahead of the cellbot (stage +x), radius 8 um.
+        start = page.evaluate("[window.cellbot.state.state.x_um, window.cellbot.state.state.y_um]")
+        to_px = StageToPixel(PixelToStage.from_settings(load_rig(stack.rig_file).calibration))
+
+        def px(dx_um: float, dy_um: float) -> tuple[float, float]:  # the sensor pixel of a stage offset
+            return tuple(to_px.transform([start[0] + dx_um, start[1] + dy_um]))
+
+        page.check("input[name=mode][value=keepout]")
+        centre, rim = image_point(page, *px(22, 0)), image_point(page, *px(22, 8))
+        page.mouse.move(*centre)
+        page.mouse.down()
+        page.mouse.move(*rim, steps=5)
+        page.mouse.up()
+        page.wait_for_function(
+            "(window.cellbot.state.obstacles['keep-out'] || []).length === 1", timeout=15_000
+        )
+        zone = page.evaluate("window.cellbot.state.obstacles['keep-out'][0]")
+        assert zone["radius_um"] == pytest.approx(8.0, abs=1.0)
+        assert "zone 1" in page.text_content("#keepout-list")
+
+        page.check("input[name=mode][value=goto]")
+        click_image_at(page, *px(22, 1))  # inside the zone: refused, nothing starts
+        page.wait_for_function(
+            "window.cellbot.notices.some(n => n.op === 'goto' && !n.ok && n.text.includes('inside an obstacle'))",
+            timeout=15_000,
+        )
+        assert page.evaluate("window.cellbot.state.job") is None
+        page.fill("#goto-speed", "8")
+        click_image_at(page, *px(45, 0))
+        page.wait_for_function(
+            "window.cellbot.notices.some(n => n.op === 'goto' && n.ok && n.text.includes('planned'))",
+            timeout=15_000,
+        )
+        assert len(page.evaluate("window.cellbot.state.plan_px")) >= 3  # around the zone, not straight
+        page.wait_for_function(
+            "window.cellbot.state.job && window.cellbot.state.job.kind === 'goto' && "
+            "['running', 'done'].includes(window.cellbot.state.job.state)",
+            timeout=30_000,
+        )
+        page.evaluate("window.scrollTo(0, 0)")
+        page.screenshot(path=str(SCREENSHOT.with_name("dashboard-goto.png")), full_page=True)
+        page.wait_for_function(
+            "window.cellbot.state.job.state === 'done' || window.cellbot.state.job.state === 'failed'",
+            timeout=GOTO_TIMEOUT_S * 1000,
+        )
+        job = page.evaluate("window.cellbot.state.job")
+        assert job["state"] == "done", job
+        assert page.evaluate(
+            "window.cellbot.notices.some(n => n.op === 'goto' && n.text === 'goto done: at the goal')"
+        )
+        end = page.evaluate("[window.cellbot.state.state.x_um, window.cellbot.state.state.y_um]")
+        assert math.hypot(end[0] - start[0] - 45, end[1] - start[1]) < 10.0
+        trail = np.array(page.evaluate("window.cellbot.state.trail_px"))
+        gap_px = np.min(np.hypot(trail[:, 0] - zone["x_px"], trail[:, 1] - zone["y_px"]))
+        assert gap_px > zone["radius_px"]  # the cellbot's centre never entered the zone
+    finally:
+        stack.close()
