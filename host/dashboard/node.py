@@ -17,6 +17,14 @@ loop never waits on a reply. Iterate is a tracking job like any other, followed
 by its JobStatus; when it is done the model is refitted on its run log in a
 child process (iteration.py) and the new model is the one the page's next
 Track and Iterate use. The session video is written here.
+
+A chosen or drawn path is judged here by `cellbot track`'s own feasibility check
+(workflow.jobs.path_schedule). Obstacles are drawn by source (the rig's obstacle file,
+the operator's keep-out zones; any list of circles fits, LiveState.set_obstacles). A
+goto click is planned here with the planner the job uses (so a goal in a zone is refused
+before anything moves) and sent as the JobSpec `cellbot goto` builds, the zones as its
+`keep_out`; when it ends the cellbot is held where it is, and a failed one also stops the
+field (OperatorStop) and says why.
 """
 
 from __future__ import annotations
