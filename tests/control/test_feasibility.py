@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cellbot.control.feasibility import check_path, fastest_feasible_speed, top_speeds
+from cellbot.control.feasibility import check_path, check_schedule, fastest_feasible_speed, top_speeds
 from cellbot.control.references import circle, line
 
 from .fake_model import AffineModel, HeadingBiasModel
@@ -75,6 +75,21 @@ def test_on_a_circle_only_the_slow_stretches_are_infeasible():
     assert 60.0 <= problem.direction_deg <= 120.0
     fastest = fastest_feasible_speed(points, speeds, margin=0.8)
     assert fastest == pytest.approx(8.0, rel=1e-3) and check_path(points, fastest, speeds) is None
+
+
+def test_one_schedule_answers_feasible_where_not_the_auto_speed_and_reachable():
+    speeds = top_speeds(AffineModel(SLOW_Y, f_max_hz=1.0), 1.0)
+    points = circle(50.0, 15.0).points_um
+    schedule = check_schedule(points, 15.0, speeds, margin=0.8)
+    assert schedule.problem == check_path(points, 15.0, speeds)  # the same answers as the parts
+    assert schedule.auto_speed_um_s == fastest_feasible_speed(points, speeds, 0.8)
+    assert schedule.reachable and not check_schedule(points, 20.5, speeds).reachable  # faster than any way
+    shown = schedule.to_dict()
+    assert not shown["feasible"] and shown["problem"]["message"] == schedule.problem.message()
+    assert shown["length_um"] == pytest.approx(2 * np.pi * 50.0, rel=1e-3) and shown["f_max_hz"] == 1.0
+    assert check_schedule(points, 5.0, speeds).to_dict()["problem"] is None
+    with pytest.raises(ValueError, match="no length"):
+        check_schedule(np.zeros((3, 2)), 5.0, speeds)
 
 
 @pytest.mark.parametrize("kwargs, match", [({"f_max_hz": 0.0}, "f_max_hz"), ({"k_sigma": -1.0}, "k_sigma")])

@@ -113,6 +113,16 @@ def test_the_page_shows_the_same_feasibility_check_as_track(page, rig):
     assert f"auto speed {core.auto_speed_um_s:.1f} um/s" in notice["text"]
 
 
+def test_track_jobs_are_judged_by_the_same_schedule(page, rig, tmp_path, caplog):
+    track = dict(kind="track", log_path=str(tmp_path / "t.npz"), model_path=rig.control.model)
+    ask(page, op="feasibility", shape="circle", size_um=30.0, speed_um_s=14.0)
+    schedule = check_job(JobSpec(**track, path=PathSpec("circle", 30.0, 14.0)), rig)
+    assert schedule.to_dict() == {k: v for k, v in page.live.feasibility.items() if k != "path"}
+    assert (schedule.problem is None) == ("too fast" not in caplog.text)  # warned only when infeasible
+    with pytest.raises(UserError, match=r"--speed 500 um/s: the model reaches at most .* in any direction"):
+        check_job(JobSpec(**track, path=PathSpec("circle", 30.0, 500.0)), rig)
+
+
 def test_a_drawn_path_is_checked_in_the_stage_frame(page):
     drawn = [px_of(page, 0, 0), px_of(page, 40, 0), px_of(page, 40, 40)]
     notice = ask(page, op="feasibility", points_px=drawn, speed_um_s=3.0)
