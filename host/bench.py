@@ -290,6 +290,18 @@ SUITE: tuple[Benchmark, ...] = (
         (Figure("round trip median", "round_trip_median_us"), Figure("round trip p99", "round_trip_p99_us")),
     ),
     Benchmark(
+        "dashboard_page_requests",
+        "Dashboard: a path's feasibility check (GP model) and a goto click's plan around 10 zones, "
+        "on the node's asking thread",
+        "cellbot.dashboard.benchmarks:bench_page_requests",
+        (
+            Figure("feasibility median", "feasibility_median_us"),
+            Figure("feasibility p99", "feasibility_p99_us"),
+            Figure("goto plan median", "goto_plan_median_us"),
+            Figure("goto plan p99", "goto_plan_p99_us"),
+        ),
+    ),
+    Benchmark(
         "frame_to_serial",
         "Frame captured to serial bytes at 2448 x 2048: camera process (vision and estimator inline) -> "
         "controller -> link over Zenoh, quiet and beside two busy processes; and full frames to a vision process",

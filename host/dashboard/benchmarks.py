@@ -130,3 +130,36 @@ def bench_websocket_round_trip(quick: bool) -> dict:
         return _stats("round_trip_", asyncio.run(run()))
     finally:
         server.stop()
+
+
+def bench_page_requests(quick: bool) -> dict:
+    """What a page's feasibility check and goto plan cost: a 120 um lemniscate judged against a GP model's
+    top speeds (72 directions, 865 commands), and the goto's plan around 10 keep-out circles. Tenths of a
+    second: why the node works them out on its asking thread, not in its loop (a STOP queued behind one
+    would wait for it)."""
+    from ..control.constraints import KeepOutCircle, Workspace
+    from ..control.planner import plan_path
+    from ..control.references import lemniscate
+    from ..learning.gaussian_process import BinnedGaussianProcess
+    from ..learning.model import CellbotModel
+    from ..workflow.jobs import path_schedule
+
+    repeats = 5 if quick else 30
+    rng = np.random.default_rng(0)
+    radius, angle = 5.0 * np.sqrt(rng.random(600)), rng.uniform(0, 2 * np.pi, 600)
+    u = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+    gain = np.array([[-1.2, -14.0], [-12.5, 0.8]])  # rotated and flipped like the lab data
+    velocity = u @ gain.T + 2.0 * np.sin(u[:, ::-1]) + rng.normal(scale=0.5, size=u.shape)
+    model = CellbotModel.from_samples(u, velocity, "um/s", 5.0, gaussian_process=BinnedGaussianProcess())
+    points = lemniscate(120.0, 15.0).points_um
+    circles = tuple(
+        KeepOutCircle((float(40.0 + 25.0 * i), float(rng.uniform(-30, 30))), float(rng.uniform(5, 12)))
+        for i in range(10)
+    )
+    workspace = Workspace((-400.0, -300.0, 400.0, 300.0), circles, robot_radius_um=10.0)
+    return {
+        "path_points": len(points),
+        "obstacles": len(circles),
+        **_stats("feasibility_", _timed_us(lambda: path_schedule(points, 15.0, model, 5.0), repeats)),
+        **_stats("goto_plan_", _timed_us(lambda: plan_path((0.0, 0.0), (320.0, 0.0), workspace), repeats)),
+    }

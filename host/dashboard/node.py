@@ -24,7 +24,9 @@ the operator's keep-out zones; any list of circles fits, LiveState.set_obstacles
 goto click is planned here with the planner the job uses (so a goal in a zone is refused
 before anything moves) and sent as the JobSpec `cellbot goto` builds, the zones as its
 `keep_out`; when it ends the cellbot is held where it is, and a failed one also stops the
-field (OperatorStop) and says why.
+field (OperatorStop) and says why. The check and the plan take tenths of a second, so they
+run on the asking thread and come back through the inbox (PathJudged, GotoPlanned): a STOP
+never waits behind them, and a goto clicked before a STOP is dropped, not sent after it.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
-from ..workflow.jobs import JobSpec, PathSpec, goto_workspace, path_schedule
+from ..workflow.jobs import JobSpec, PathSpec, goal_of, goto_workspace, path_schedule
 from .access import AccessPolicy, dashboard_names
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .iteration import Refit, Refitter
@@ -95,6 +97,7 @@ VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to as
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
 MAX_KEEP_OUT = 50  # operator keep-out zones at once
 GOTO_SPEED_UM_S = 10.0  # `cellbot goto`'s default speed
+REQUEST_ERRORS = (CellbotError, ValueError, TypeError, KeyError, OSError)  # a page's bad request: one notice
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,24 @@ class GotoRefused:
     """The controller refused the page's goto job (from the asking thread, through the inbox)."""
 
     log_path: str
+
+
+@dataclass(frozen=True)
+class GotoPlanned:
+    """The page's goto has its plan (from the asking thread, through the inbox); the node's loop asks the
+    controller for it unless a STOP came after the click (`stops` is the STOP count at the click)."""
+
+    spec: JobSpec
+    plan_um: np.ndarray
+    zones: int
+    stops: int
+
+
+@dataclass(frozen=True)
+class PathJudged:
+    """A path's feasibility (Schedule.to_dict), worked out on the asking thread, for every page."""
+
+    shown: dict
 
 
 class DashboardNode(Node):
@@ -129,7 +150,10 @@ class DashboardNode(Node):
         self.obstacles_problem = self._load_obstacle_file()
         self.keep_out: list[tuple[float, float, float]] = []  # the operator's zones, stage frame (um)
         self._gotos: set[str] = set()  # run logs of the goto jobs this page started and still follows
-        self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
+        # the controller's replies, feasibility checks and goto plans: never in the node's loop, where a
+        # STOP queued behind one would wait for it
+        self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-asking")
+        self._stops = 0  # STOPs pressed: a goto clicked before the newest one is never sent
         self._frame: Frame | None = None
         self._vision_answered: int | None = None  # the vision node's answer count last seen
         self._stream_period_s = 1.0 / cfg.stream_fps
@@ -165,27 +189,7 @@ class DashboardNode(Node):
         first = self.inbox.get(min(max(0.0, wake_s - now), HEARTBEAT_PERIOD_S))
         now = self.clock()
         for item in ([first] if first is not None else []) + self.inbox.drain():
-            if isinstance(item, tuple):
-                req, peer = item
-                self._request(req, peer, now)
-            else:
-                if isinstance(item, VisionStatus):
-                    self._vision_answer(item)
-                elif isinstance(item, JobStatus):
-                    self._follow_iteration(item)
-                    self._follow_goto(item)
-                elif isinstance(item, GotoRefused):
-                    self._gotos.discard(item.log_path)
-                    self.live.set_plan_um([])
-                    continue
-                elif isinstance(item, Refit):
-                    self._refitted(item)
-                    continue
-                elif isinstance(item, ModelUpdate):  # `learn fit --rig`: Track and Iterate use it from now on
-                    self.model_path = item.path
-                    self.model, self.model_problem = _load_model(self.model_path)
-                    continue
-                self.live.feed(item, now)
+            self._take(item, now)
         for frame in self.frames.drain():
             self._frame = frame
             self.video.write(frame.pixels, self._center_in(frame))
@@ -194,6 +198,36 @@ class DashboardNode(Node):
         if now >= self._next_stream_s:
             self._next_stream_s = max(self._next_stream_s + self._stream_period_s, now)
             self._stream(now)
+
+    def _take(self, item, now: float) -> None:
+        """One inbox item: a page's request, a bus message, or an answer from the asking thread."""
+        if isinstance(item, tuple):
+            req, peer = item
+            self._request(req, peer, now)
+            return
+        if isinstance(item, VisionStatus):
+            self._vision_answer(item)
+        elif isinstance(item, JobStatus):
+            self._follow_iteration(item)
+            self._follow_goto(item)
+        elif isinstance(item, GotoPlanned):
+            self._send_goto(item)
+            return
+        elif isinstance(item, GotoRefused):
+            self._gotos.discard(item.log_path)
+            self.live.set_plan_um([])
+            return
+        elif isinstance(item, PathJudged):
+            self.live.feasibility = item.shown
+            return
+        elif isinstance(item, Refit):
+            self._refitted(item)
+            return
+        elif isinstance(item, ModelUpdate):  # `learn fit --rig`: Track and Iterate use it from now on
+            self.model_path = item.path
+            self.model, self.model_problem = _load_model(self.model_path)
+            return
+        self.live.feed(item, now)
 
     def teardown(self) -> None:
         self.video.stop()
@@ -212,11 +246,27 @@ class DashboardNode(Node):
                 raise ValueError(f"unknown request {op!r}")
             text = handler(req, peer, now)
             ok = True
-        except (CellbotError, ValueError, TypeError, KeyError, OSError) as exc:
+        except REQUEST_ERRORS as exc:
             text, ok = str(exc), False
-        self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+        if text is not None:  # None: the asking thread answers when its work is done
+            self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+
+    def _off_loop(self, op: str, peer: str, work, *args) -> None:
+        """A page's request finished on the asking thread: its answer (work's text, or what went wrong)
+        to every page, as the node's loop answers the others."""
+
+        def run() -> None:
+            try:
+                text, ok = work(*args), True
+            except REQUEST_ERRORS as exc:
+                text, ok = str(exc), False
+            if text is not None:
+                self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+
+        self._asking.submit(run)
 
     def _op_stop(self, req, peer, now) -> str:
+        self._stops += 1
         self.operator.put(OperatorStop(stop=True, source=f"dashboard ({peer})", reason="STOP button"))
         self.live.stop_requested(now, peer)
         self.player.stop()
@@ -245,9 +295,9 @@ class DashboardNode(Node):
         self._next_reference_s = now
         return f"tracking the {name} path ({path.length_um:.0f} um at {speed_um_s:g} um/s)"
 
-    def _op_feasibility(self, req, peer, now) -> str:
+    def _op_feasibility(self, req, peer, now) -> None:
         """The chosen or drawn path at its speed against the model's top speeds: `cellbot track`'s check
-        (workflow.jobs.path_schedule), shown on every page."""
+        (workflow.jobs.path_schedule), worked out on the asking thread and shown on every page."""
         if self.model is None:
             raise ValueError(f"no model to judge the path by ({self.model_problem})")
         speed_um_s = float(req.get("speed_um_s", 15.0))
@@ -258,8 +308,12 @@ class DashboardNode(Node):
         else:
             name = str(req.get("shape", "lemniscate"))
             points_um = shape_path(name, float(req.get("size_um", 40.0)), speed_um_s, (0.0, 0.0)).points_um
-        schedule = path_schedule(points_um, speed_um_s, self.model, self.rig.control.f_max_hz)
-        self.live.feasibility = {"path": name, **schedule.to_dict()}
+        self._off_loop("feasibility", peer, self._judge, name, points_um, speed_um_s, self.model)
+
+    def _judge(self, name: str, points_um: np.ndarray, speed_um_s: float, model) -> str:
+        """On the asking thread: the check, for every page (through the inbox), in one line."""
+        schedule = path_schedule(points_um, speed_um_s, model, self.rig.control.f_max_hz)
+        self.inbox.put(PathJudged({"path": name, **schedule.to_dict()}))
         auto = f"auto speed {schedule.auto_speed_um_s:.1f} um/s at margin {schedule.margin:g}"
         if schedule.problem is None:
             return f"the {name} path is feasible at {speed_um_s:g} um/s ({auto})"
@@ -294,9 +348,10 @@ class DashboardNode(Node):
         self.live.set_obstacles("keep-out", self.keep_out)
         return f"removed keep-out zone {number}; {len(self.keep_out)} left"
 
-    def _op_goto(self, req, peer, now) -> str:
+    def _op_goto(self, req, peer, now) -> None:
         """A goto job to the clicked pixel around the rig's obstacles and the operator's zones, as
-        `cellbot goto` runs it (a JobSpec for the controller node); the plan is checked and drawn here."""
+        `cellbot goto` runs it (a JobSpec for the controller node); the plan is made on the asking thread
+        (a goal in a zone is refused before anything moves) and drawn here."""
         if not self.model_path:
             raise ValueError("goto needs a learned model: set [control] model in the rig file")
         if self.obstacles_problem:
@@ -320,17 +375,41 @@ class DashboardNode(Node):
             keep_out=tuple(self.keep_out),
         )
         workspace = goto_workspace(spec, self.rig)
-        plan = plan_path((state.x_um, state.y_um), goal, workspace)  # PlanningError: nothing sent
+        self._off_loop("goto", peer, self._plan, spec, (state.x_um, state.y_um), workspace, self._stops)
+
+    def _plan(self, spec: JobSpec, start_um, workspace, stops: int) -> None:
+        """On the asking thread: the goto's plan back to the node's loop (PlanningError: nothing sent)."""
+        plan = plan_path(start_um, goal_of(spec), workspace)
+        self.inbox.put(GotoPlanned(spec, plan, len(workspace.circles) + len(workspace.polygons), stops))
+
+    def _send_goto(self, planned: GotoPlanned) -> None:
+        """A planned goto to the controller, drawn; dropped if STOP was pressed since the click."""
+        spec, plan, goal = planned.spec, planned.plan_um, goal_of(planned.spec)
+        if planned.stops != self._stops:
+            self.server.notice(
+                {
+                    "type": "notice",
+                    "op": "goto",
+                    "ok": False,
+                    "text": "goto dropped: STOP pressed while planning",
+                }
+            )
+            return
         self.player.stop()  # the job commands now; no played path competes with it afterwards
         self.live.set_path_um([])
         self.live.set_plan_um(plan)
         self._gotos.add(spec.log_path)
         self.directory.mkdir(parents=True, exist_ok=True)
         self._asking.submit(self._ask, "goto", JOB_SERVICE, spec.to_json().encode(), spec.log_path)
-        zones = len(workspace.circles) + len(workspace.polygons)
-        return (
-            f"goto ({goal[0]:.0f}, {goal[1]:.0f}) um: planned {_length_um(plan):.0f} um around {zones} zone(s) "
-            f"at {spec.path.speed_um_s:g} um/s; asking the controller (run log {spec.log_path})"
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "goto",
+                "ok": True,
+                "text": f"goto ({goal[0]:.0f}, {goal[1]:.0f}) um: planned {_length_um(plan):.0f} um around "
+                f"{planned.zones} zone(s) at {spec.path.speed_um_s:g} um/s; asking the controller "
+                f"(run log {spec.log_path})",
+            }
         )
 
     def _follow_goto(self, status: JobStatus) -> None:

@@ -355,7 +355,9 @@ def test_a_keep_out_zone_drawn_on_the_page_and_a_goto_click_steer_the_cellbot_ar
             "window.cellbot.notices.some(n => n.op === 'goto' && n.ok && n.text.includes('planned'))",
             timeout=15_000,
         )
-        assert len(page.evaluate("window.cellbot.state.plan_px")) >= 3  # around the zone, not straight
+        page.wait_for_function(  # the notice comes at once, the state with the plan at the next update
+            "window.cellbot.state.plan_px.length >= 3", timeout=15_000
+        )  # around the zone, not straight
         page.wait_for_function(
             "window.cellbot.state.job && window.cellbot.state.job.kind === 'goto' && "
             "['running', 'done'].includes(window.cellbot.state.job.state)",

@@ -6,6 +6,7 @@ test_browser_e2e.py."""
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -80,12 +81,39 @@ def page(rig, monkeypatch):
     node.teardown()
 
 
+def settle(node) -> None:
+    """Until the asking thread is idle and the node's loop has taken all it sent back."""
+    while True:
+        node._asking.submit(lambda: None).result(timeout=60)
+        items = node.inbox.drain()
+        if not items:
+            return
+        for item in items:
+            node._take(item, 1.0)
+
+
 def ask(node, **request) -> dict:
-    """One request as the page sends it; its notice (one line)."""
+    """One request as the page sends it, answered in full; its first notice (one line)."""
+    seen = len(node.server.notices)
     node._request(request, "127.0.0.1", now=1.0)
-    notice = node.server.notices[-1]
+    settle(node)
+    notice = node.server.notices[seen]
     assert notice["op"] == request["op"] and "\n" not in notice["text"], notice
     return notice
+
+
+def held_up(monkeypatch, name: str):
+    """The node's `name` (its planner or feasibility check) waits for `release` once `started`."""
+    started, release = threading.Event(), threading.Event()
+    work = getattr(dashboard_node, name)
+
+    def slow(*args, **kwargs):
+        started.set()
+        assert release.wait(timeout=60), f"{name} was never released: it ran in the node's loop"
+        return work(*args, **kwargs)
+
+    monkeypatch.setattr(dashboard_node, name, slow)
+    return started, release
 
 
 def robot_at(node, x_um, y_um) -> None:
@@ -181,7 +209,6 @@ def test_a_goto_click_sends_the_cli_job_with_every_zone_and_draws_the_plan(page,
     assert (
         notice["ok"] and "goto (80, 0) um: planned" in notice["text"] and "around 2 zone(s)" in notice["text"]
     )
-    page._asking.submit(lambda: None).result(timeout=10)  # the job request has gone
     (spec,) = page.jobs
     assert spec.kind == "goto" and spec.goal_um == pytest.approx((80.0, 0.0), abs=1e-6)
     assert spec.obstacles_file == rig.dashboard.obstacles and spec.keep_out == (
@@ -211,7 +238,6 @@ def test_bad_goto_requests_are_one_line_errors_and_start_nothing(page, rig):
         assert not notice["ok"] and match in notice["text"], notice
     notice = ask(page, op="goto", x_px=1.0, y_px=1.0, speed_um_s=-3.0)
     assert not notice["ok"] and "speed_um_s" in notice["text"]
-    page._asking.submit(lambda: None).result(timeout=10)
     assert page.jobs == [] and page.live.plan_px == [] and page.stops.get(0) is None
 
 
@@ -254,9 +280,7 @@ def test_a_goto_the_controller_refuses_is_forgotten(page):
     page.bus.serve(JOB_SERVICE, lambda payload: JobReply(False, error="a job is already running").encode())
     robot_at(page, 0.0, 0.0)
     ask(page, op="goto", x_px=px_of(page, 30, 0)[0], y_px=px_of(page, 30, 0)[1])
-    page._asking.submit(lambda: None).result(timeout=10)
     assert any("refused the job: a job is already running" in n["text"] for n in page.server.notices)
-    page.step()  # the refusal comes back through the inbox
     assert page._gotos == set() and page.live.plan_px == []
 
 
@@ -273,3 +297,35 @@ def test_a_goto_job_round_trips_and_its_zones_are_checked_before_it_runs(rig, tm
     bad = JobSpec.from_json(spec.to_json().replace("3.0]]", "-3.0]]"))
     with pytest.raises(UserError, match="keep-out zone 1: .* give a positive radius"):
         check_job(bad, rig)
+
+
+def test_a_stop_is_handled_while_a_feasibility_check_is_still_working(page, monkeypatch):
+    started, release = held_up(monkeypatch, "path_schedule")
+    page._request(dict(op="feasibility", shape="circle", size_um=30.0, speed_um_s=2.0), "127.0.0.1", 1.0)
+    assert started.wait(timeout=60)
+    page._request(dict(op="stop"), "127.0.0.1", 1.0)  # returns: the node's loop does not wait for the check
+    stop = page.stops.get(0)
+    assert stop is not None and stop.stop and page.server.notices[-1]["op"] == "stop"
+    assert page.live.feasibility is None  # still working
+    release.set()
+    settle(page)
+    notice = page.server.notices[-1]
+    assert notice["op"] == "feasibility" and "feasible at 2 um/s" in notice["text"]
+    assert page.live.feasibility["feasible"]
+
+
+def test_a_stop_while_a_goto_is_planned_drops_that_goto(page, monkeypatch):
+    robot_at(page, 0.0, 0.0)
+    started, release = held_up(monkeypatch, "plan_path")
+    goal_px = px_of(page, 30, 0)
+    page._request(dict(op="goto", x_px=goal_px[0], y_px=goal_px[1]), "127.0.0.1", 1.0)
+    assert started.wait(timeout=60)
+    page._request(dict(op="stop"), "127.0.0.1", 1.0)
+    stop = page.stops.get(0)
+    assert stop is not None and stop.stop
+    release.set()
+    settle(page)
+    assert page.server.notices[-1]["text"] == "goto dropped: STOP pressed while planning"
+    assert page.jobs == [] and page._gotos == set() and page.live.plan_px == []
+    assert ask(page, op="goto", x_px=goal_px[0], y_px=goal_px[1])["ok"]  # a click after the STOP is sent
+    assert len(page.jobs) == 1 and page._gotos
