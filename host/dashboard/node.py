@@ -375,6 +375,7 @@ class DashboardNode(Node):
             keep_out=tuple(self.keep_out),
         )
         workspace = goto_workspace(spec, self.rig)
+        self.directory.mkdir(parents=True, exist_ok=True)  # OSError: a one-line refusal, here
         self._off_loop("goto", peer, self._plan, spec, (state.x_um, state.y_um), workspace, self._stops)
 
     def _plan(self, spec: JobSpec, start_um, workspace, stops: int) -> None:
@@ -399,7 +400,6 @@ class DashboardNode(Node):
         self.live.set_path_um([])
         self.live.set_plan_um(plan)
         self._gotos.add(spec.log_path)
-        self.directory.mkdir(parents=True, exist_ok=True)
         self._asking.submit(self._ask, "goto", JOB_SERVICE, spec.to_json().encode(), spec.log_path)
         self.server.notice(
             {
