@@ -17,6 +17,16 @@ loop never waits on a reply. Iterate is a tracking job like any other, followed
 by its JobStatus; when it is done the model is refitted on its run log in a
 child process (iteration.py) and the new model is the one the page's next
 Track and Iterate use. The session video is written here.
+
+A chosen or drawn path is judged here by `cellbot track`'s own feasibility check
+(workflow.jobs.path_schedule). Obstacles are drawn by source (the rig's obstacle file,
+the operator's keep-out zones; any list of circles fits, LiveState.set_obstacles). A
+goto click is planned here with the planner the job uses (so a goal in a zone is refused
+before anything moves) and sent as the JobSpec `cellbot goto` builds, the zones as its
+`keep_out`; when it ends the cellbot is held where it is, and a failed one also stops the
+field (OperatorStop) and says why. The check and the plan take tenths of a second, so they
+run on the asking thread and come back through the inbox (PathJudged, GotoPlanned): a STOP
+never waits behind them, and a goto clicked before a STOP is dropped, not sent after it.
 """
 
 from __future__ import annotations
@@ -25,7 +35,7 @@ import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -47,14 +57,17 @@ from ..bus.messages import (
     VisionStatus,
 )
 from ..bus.zenoh_bus import Inbox
+from ..control.obstacle_files import keep_out_circles, load_obstacles
+from ..control.planner import plan_path
 from ..control.references import ArcLengthPath, line
+from ..errors import CellbotError
 from ..nodes.base import HEARTBEAT_PERIOD_S, Node
 from ..settings import MPC_MODES as SETTING_MPC_MODES
 from ..settings import DetectorSettings
 from ..vision.blobs import DarkBlobDetector
 from ..vision.calibration import PixelToStage
 from ..workflow.bus_session import ABORT_SERVICE, JOB_SERVICE, JobReply
-from ..workflow.jobs import JobSpec, PathSpec
+from ..workflow.jobs import JobSpec, PathSpec, goal_of, goto_workspace, path_schedule
 from .access import AccessPolicy, dashboard_names
 from .frame_stream import KIND_FULL, KIND_MASK, KIND_ZOOM, FrameEncoder, Window, candidates, mask_preview
 from .iteration import Refit, Refitter
@@ -82,6 +95,34 @@ JOB_REPLY_TIMEOUT_S = 5.0
 DETECTOR_FIELDS = tuple(f.name for f in fields(DetectorSettings))  # what the page tunes: [vision]'s detector
 VISION_SILENT_S = 2.0  # no vision heartbeat for this long: no vision node to ask
 ANSWERED_OPS = {"pick": "select", "settings": "detector_apply"}  # vision's answer -> the page's request
+MAX_KEEP_OUT = 50  # operator keep-out zones at once
+GOTO_SPEED_UM_S = 10.0  # `cellbot goto`'s default speed
+REQUEST_ERRORS = (CellbotError, ValueError, TypeError, KeyError, OSError)  # a page's bad request: one notice
+
+
+@dataclass(frozen=True)
+class GotoRefused:
+    """The controller refused the page's goto job (from the asking thread, through the inbox)."""
+
+    log_path: str
+
+
+@dataclass(frozen=True)
+class GotoPlanned:
+    """The page's goto has its plan (from the asking thread, through the inbox); the node's loop asks the
+    controller for it unless a STOP came after the click (`stops` is the STOP count at the click)."""
+
+    spec: JobSpec
+    plan_um: np.ndarray
+    zones: int
+    stops: int
+
+
+@dataclass(frozen=True)
+class PathJudged:
+    """A path's feasibility (Schedule.to_dict), worked out on the asking thread, for every page."""
+
+    shown: dict
 
 
 class DashboardNode(Node):
@@ -105,7 +146,14 @@ class DashboardNode(Node):
         self.refitter = Refitter()
         self._iterations: dict[str, Refit] = {}  # run log path of an iteration's tracking job -> its refit
         self.directory = Path(cfg.directory).absolute()  # one path for this and the controller node
-        self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-jobs")
+        self.obstacles_file = str(Path(cfg.obstacles).absolute()) if cfg.obstacles else ""
+        self.obstacles_problem = self._load_obstacle_file()
+        self.keep_out: list[tuple[float, float, float]] = []  # the operator's zones, stage frame (um)
+        self._gotos: set[str] = set()  # run logs of the goto jobs this page started and still follows
+        # the controller's replies, feasibility checks and goto plans: never in the node's loop, where a
+        # STOP queued behind one would wait for it
+        self._asking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dashboard-asking")
+        self._stops = 0  # STOPs pressed: a goto clicked before the newest one is never sent
         self._frame: Frame | None = None
         self._vision_answered: int | None = None  # the vision node's answer count last seen
         self._stream_period_s = 1.0 / cfg.stream_fps
@@ -141,22 +189,7 @@ class DashboardNode(Node):
         first = self.inbox.get(min(max(0.0, wake_s - now), HEARTBEAT_PERIOD_S))
         now = self.clock()
         for item in ([first] if first is not None else []) + self.inbox.drain():
-            if isinstance(item, tuple):
-                req, peer = item
-                self._request(req, peer, now)
-            else:
-                if isinstance(item, VisionStatus):
-                    self._vision_answer(item)
-                elif isinstance(item, JobStatus):
-                    self._follow_iteration(item)
-                elif isinstance(item, Refit):
-                    self._refitted(item)
-                    continue
-                elif isinstance(item, ModelUpdate):  # `learn fit --rig`: Track and Iterate use it from now on
-                    self.model_path = item.path
-                    self.model, self.model_problem = _load_model(self.model_path)
-                    continue
-                self.live.feed(item, now)
+            self._take(item, now)
         for frame in self.frames.drain():
             self._frame = frame
             self.video.write(frame.pixels, self._center_in(frame))
@@ -165,6 +198,36 @@ class DashboardNode(Node):
         if now >= self._next_stream_s:
             self._next_stream_s = max(self._next_stream_s + self._stream_period_s, now)
             self._stream(now)
+
+    def _take(self, item, now: float) -> None:
+        """One inbox item: a page's request, a bus message, or an answer from the asking thread."""
+        if isinstance(item, tuple):
+            req, peer = item
+            self._request(req, peer, now)
+            return
+        if isinstance(item, VisionStatus):
+            self._vision_answer(item)
+        elif isinstance(item, JobStatus):
+            self._follow_iteration(item)
+            self._follow_goto(item)
+        elif isinstance(item, GotoPlanned):
+            self._send_goto(item)
+            return
+        elif isinstance(item, GotoRefused):
+            self._gotos.discard(item.log_path)
+            self.live.set_plan_um([])
+            return
+        elif isinstance(item, PathJudged):
+            self.live.feasibility = item.shown
+            return
+        elif isinstance(item, Refit):
+            self._refitted(item)
+            return
+        elif isinstance(item, ModelUpdate):  # `learn fit --rig`: Track and Iterate use it from now on
+            self.model_path = item.path
+            self.model, self.model_problem = _load_model(self.model_path)
+            return
+        self.live.feed(item, now)
 
     def teardown(self) -> None:
         self.video.stop()
@@ -183,11 +246,27 @@ class DashboardNode(Node):
                 raise ValueError(f"unknown request {op!r}")
             text = handler(req, peer, now)
             ok = True
-        except (ValueError, TypeError, KeyError, OSError) as exc:
+        except REQUEST_ERRORS as exc:
             text, ok = str(exc), False
-        self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+        if text is not None:  # None: the asking thread answers when its work is done
+            self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+
+    def _off_loop(self, op: str, peer: str, work, *args) -> None:
+        """A page's request finished on the asking thread: its answer (work's text, or what went wrong)
+        to every page, as the node's loop answers the others."""
+
+        def run() -> None:
+            try:
+                text, ok = work(*args), True
+            except REQUEST_ERRORS as exc:
+                text, ok = str(exc), False
+            if text is not None:
+                self.server.notice({"type": "notice", "op": op, "ok": ok, "text": text, "peer": peer})
+
+        self._asking.submit(run)
 
     def _op_stop(self, req, peer, now) -> str:
+        self._stops += 1
         self.operator.put(OperatorStop(stop=True, source=f"dashboard ({peer})", reason="STOP button"))
         self.live.stop_requested(now, peer)
         self.player.stop()
@@ -203,10 +282,8 @@ class DashboardNode(Node):
     def _op_path(self, req, peer, now) -> str:
         speed_um_s = float(req.get("speed_um_s", 15.0))
         if req.get("points_px"):
-            points_px = np.asarray(req["points_px"], dtype=float)
-            if points_px.ndim != 2 or points_px.shape[1] != 2:
-                raise ValueError("points_px is a list of [x, y] image pixels")
-            path, name = ArcLengthPath(self.calibration.transform(points_px), speed_um_s), "drawn"
+            points_um = self.calibration.transform(_points_px(req["points_px"]))
+            path, name = ArcLengthPath(points_um, speed_um_s), "drawn"
         else:
             state = self.live.state
             if state is None or not state.valid:
@@ -217,6 +294,146 @@ class DashboardNode(Node):
         self.live.set_path_um(path.points_um)
         self._next_reference_s = now
         return f"tracking the {name} path ({path.length_um:.0f} um at {speed_um_s:g} um/s)"
+
+    def _op_feasibility(self, req, peer, now) -> None:
+        """The chosen or drawn path at its speed against the model's top speeds: `cellbot track`'s check
+        (workflow.jobs.path_schedule), worked out on the asking thread and shown on every page."""
+        if self.model is None:
+            raise ValueError(f"no model to judge the path by ({self.model_problem})")
+        speed_um_s = float(req.get("speed_um_s", 15.0))
+        if not (math.isfinite(speed_um_s) and speed_um_s > 0):
+            raise ValueError(f"speed_um_s = {speed_um_s!r}; give a positive speed in um/s")
+        if req.get("points_px"):
+            points_um, name = self.calibration.transform(_points_px(req["points_px"])), "drawn"
+        else:
+            name = str(req.get("shape", "lemniscate"))
+            points_um = shape_path(name, float(req.get("size_um", 40.0)), speed_um_s, (0.0, 0.0)).points_um
+        self._off_loop("feasibility", peer, self._judge, name, points_um, speed_um_s, self.model)
+
+    def _judge(self, name: str, points_um: np.ndarray, speed_um_s: float, model) -> str:
+        """On the asking thread: the check, for every page (through the inbox), in one line."""
+        schedule = path_schedule(points_um, speed_um_s, model, self.rig.control.f_max_hz)
+        self.inbox.put(PathJudged({"path": name, **schedule.to_dict()}))
+        auto = f"auto speed {schedule.auto_speed_um_s:.1f} um/s at margin {schedule.margin:g}"
+        if schedule.problem is None:
+            return f"the {name} path is feasible at {speed_um_s:g} um/s ({auto})"
+        return f"the {name} path is infeasible at {speed_um_s:g} um/s: {schedule.problem.message()}; {auto}"
+
+    def _op_keep_out_add(self, req, peer, now) -> str:
+        """A keep-out circle at a sensor pixel, its radius in px (dragged) or um; every goto from the page
+        avoids it."""
+        if len(self.keep_out) >= MAX_KEEP_OUT:
+            raise ValueError(f"{MAX_KEEP_OUT} keep-out zones already: remove one first")
+        x_um, y_um = self.calibration.transform([float(req["x_px"]), float(req["y_px"])])
+        radius_um = (
+            float(req["radius_um"])
+            if "radius_um" in req
+            else float(req["radius_px"]) / self.live.to_px.px_per_um
+        )
+        (circle,) = keep_out_circles([(x_um, y_um, radius_um)], "keep-out zone")
+        self.keep_out.append((*circle.center_um, circle.radius_um))
+        self.live.set_obstacles("keep-out", self.keep_out)
+        return f"keep-out zone {len(self.keep_out)} at ({x_um:.0f}, {y_um:.0f}) um, radius {radius_um:.1f} um"
+
+    def _op_keep_out_remove(self, req, peer, now) -> str:
+        """Remove one keep-out zone (its 1-based number), or all of them (`all`)."""
+        if req.get("all"):
+            removed, self.keep_out = len(self.keep_out), []
+            self.live.set_obstacles("keep-out", self.keep_out)
+            return f"removed {removed} keep-out zone(s)"
+        number = int(req["number"])
+        if not 1 <= number <= len(self.keep_out):
+            raise ValueError(f"no keep-out zone {number}: there are {len(self.keep_out)}")
+        del self.keep_out[number - 1]
+        self.live.set_obstacles("keep-out", self.keep_out)
+        return f"removed keep-out zone {number}; {len(self.keep_out)} left"
+
+    def _op_goto(self, req, peer, now) -> None:
+        """A goto job to the clicked pixel around the rig's obstacles and the operator's zones, as
+        `cellbot goto` runs it (a JobSpec for the controller node); the plan is made on the asking thread
+        (a goal in a zone is refused before anything moves) and drawn here."""
+        if not self.model_path:
+            raise ValueError("goto needs a learned model: set [control] model in the rig file")
+        if self.obstacles_problem:
+            raise ValueError(f"the rig's obstacle file cannot be used: {self.obstacles_problem}")
+        state = self.live.state
+        if state is None or not state.valid:
+            raise ValueError("no valid robot state yet: a goto starts where the cellbot is")
+        goal = self.calibration.transform([float(req["x_px"]), float(req["y_px"])])
+        if not np.all(np.isfinite(goal)):
+            raise ValueError("x_px and y_px are the clicked sensor pixel (finite numbers)")
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        spec = JobSpec(
+            "goto",
+            str(self.directory / f"{stamp}-goto.run.npz"),
+            model_path=self.model_path,
+            mode=self.rig.control.mode,
+            path=PathSpec(speed_um_s=float(req.get("speed_um_s", GOTO_SPEED_UM_S))),
+            name=f"{stamp}-goto",
+            goal_um=(float(goal[0]), float(goal[1])),
+            obstacles_file=self.obstacles_file,
+            keep_out=tuple(self.keep_out),
+        )
+        workspace = goto_workspace(spec, self.rig)
+        self.directory.mkdir(parents=True, exist_ok=True)  # OSError: a one-line refusal, here
+        self._off_loop("goto", peer, self._plan, spec, (state.x_um, state.y_um), workspace, self._stops)
+
+    def _plan(self, spec: JobSpec, start_um, workspace, stops: int) -> None:
+        """On the asking thread: the goto's plan back to the node's loop (PlanningError: nothing sent)."""
+        plan = plan_path(start_um, goal_of(spec), workspace)
+        self.inbox.put(GotoPlanned(spec, plan, len(workspace.circles) + len(workspace.polygons), stops))
+
+    def _send_goto(self, planned: GotoPlanned) -> None:
+        """A planned goto to the controller, drawn; dropped if STOP was pressed since the click."""
+        spec, plan, goal = planned.spec, planned.plan_um, goal_of(planned.spec)
+        if planned.stops != self._stops:
+            self.server.notice(
+                {
+                    "type": "notice",
+                    "op": "goto",
+                    "ok": False,
+                    "text": "goto dropped: STOP pressed while planning",
+                }
+            )
+            return
+        self.player.stop()  # the job commands now; no played path competes with it afterwards
+        self.live.set_path_um([])
+        self.live.set_plan_um(plan)
+        self._gotos.add(spec.log_path)
+        self._asking.submit(self._ask, "goto", JOB_SERVICE, spec.to_json().encode(), spec.log_path)
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "goto",
+                "ok": True,
+                "text": f"goto ({goal[0]:.0f}, {goal[1]:.0f}) um: planned {_length_um(plan):.0f} um around "
+                f"{planned.zones} zone(s) at {spec.path.speed_um_s:g} um/s; asking the controller "
+                f"(run log {spec.log_path})",
+            }
+        )
+
+    def _follow_goto(self, status: JobStatus) -> None:
+        """The page's goto ended: the closed loop then holds the cellbot where it is (never a stale
+        reference); a failed one also turns the field off (operator STOP) and says why in one line."""
+        if status.log_path not in self._gotos or status.state not in ("done", "failed"):
+            return
+        self._gotos.discard(status.log_path)
+        state = self.live.state
+        if state is not None and state.valid:
+            self.references.put(ReferencePoint(x_um=state.x_um, y_um=state.y_um))
+        if status.state == "done":
+            self.server.notice({"type": "notice", "op": "goto", "ok": True, "text": "goto done: at the goal"})
+            return
+        self.operator.put(OperatorStop(stop=True, source="dashboard", reason=f"goto failed: {status.error}"))
+        self.live.set_plan_um([])
+        self.server.notice(
+            {
+                "type": "notice",
+                "op": "goto",
+                "ok": False,
+                "text": f"goto failed: {status.error}; field off (STOP): Release when ready",
+            }
+        )
 
     def _op_path_stop(self, req, peer, now) -> str:
         self.player.stop()
@@ -405,8 +622,9 @@ class DashboardNode(Node):
         self._next_reference_s = now
         return f"driving {path.length_um:.0f} um to the start point (the controller must run closed loop)"
 
-    def _ask(self, op: str, service: str, payload: bytes) -> None:
-        """A request to the controller node, on the worker thread; its answer goes to every page."""
+    def _ask(self, op: str, service: str, payload: bytes, goto_log: str = "") -> None:
+        """A request to the controller node, on the worker thread; its answer goes to every page (a
+        refused goto back to the node's loop too)."""
         reply = self.bus.request(service, payload, timeout_s=JOB_REPLY_TIMEOUT_S)
         if reply is None:
             notice = {"ok": False, "text": f"no controller node answers on svc/{service}"}
@@ -421,6 +639,8 @@ class DashboardNode(Node):
                 if answer.accepted
                 else f"the controller refused the job: {answer.error}",
             }
+        if goto_log and not notice["ok"]:
+            self.inbox.put(GotoRefused(goto_log))
         self.server.notice({"type": "notice", "op": op, **notice})
 
     def _play(self, now: float) -> None:
@@ -446,6 +666,7 @@ class DashboardNode(Node):
         snapshot["detector"] = self.detector_settings
         snapshot["model"] = self.model_path or None
         snapshot["iterating"] = bool(self._iterations) or self.refitter.busy
+        snapshot["obstacles_file"] = {"path": self.obstacles_file or None, "problem": self.obstacles_problem}
         images = {}
         frame = self._frame
         if frame is not None:
@@ -494,6 +715,20 @@ class DashboardNode(Node):
                 "std": np.round(std[0], 3).tolist(),
             }
 
+    def _load_obstacle_file(self) -> str:
+        """Draw the rig's obstacle file ([dashboard] obstacles); why it cannot be used ("" if it can)."""
+        if not self.obstacles_file:
+            return ""
+        try:
+            circles, polygons = load_obstacles(self.obstacles_file)
+        except ValueError as exc:
+            log.warning("%s", exc)
+            return str(exc)
+        self.live.set_obstacles(
+            "file", [(*c.center_um, c.radius_um) for c in circles], [p.vertices_um for p in polygons]
+        )
+        return ""
+
     def _hello(self) -> dict:
         control = self.rig.control
         return {
@@ -505,6 +740,7 @@ class DashboardNode(Node):
             "model": control.model or None,
             "dt_s": control.dt_s,
             "online": control.online,
+            "robot_radius_um": control.robot_radius_um,
             "detector": self.detector_settings,
             "detector_inputs": _number_inputs(DetectorSettings),
         }
@@ -536,3 +772,20 @@ def _load_model(path: str):
         return CellbotModel.load(path), ""
     except (OSError, ValueError) as exc:
         return None, f"cannot load model {path}: {exc}"
+
+
+def _points_px(points) -> np.ndarray:
+    """A drawn polyline from the page: (n, 2) finite image pixels, at least two."""
+    points_px = np.asarray(points, dtype=float)
+    if (
+        points_px.ndim != 2
+        or points_px.shape[1] != 2
+        or len(points_px) < 2
+        or not np.all(np.isfinite(points_px))
+    ):
+        raise ValueError("points_px is a list of at least two [x, y] image pixels")
+    return points_px
+
+
+def _length_um(points_um: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(points_um, axis=0).T).sum())
