@@ -17,6 +17,7 @@ from .settings import (
     ControlSettings,
     DashboardSettings,
     EstimatorSettings,
+    ObstacleSettings,
     RecorderSettings,
     SafetySettings,
     SerialSettings,
@@ -39,6 +40,7 @@ class RigConfig:
     serial: SerialSettings = field(default_factory=SerialSettings)
     camera: CameraSettings = field(default_factory=CameraSettings)
     vision: VisionSettings = field(default_factory=VisionSettings)
+    obstacles: ObstacleSettings = field(default_factory=ObstacleSettings)
     calibration: CalibrationSettings = field(default_factory=CalibrationSettings)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     control: ControlSettings = field(default_factory=ControlSettings)

@@ -118,6 +118,35 @@ class VisionSettings(DetectorSettings):
 
 
 @dataclass
+class ObstacleSettings:
+    """Obstacles seen in whole frames (host/vision/obstacles.py): other cells and debris, kept out of."""
+
+    min_radius_um: float = setting(2.0, "smaller dark specks are not obstacles (um)", above=0.0)
+    max_radius_um: float = setting(
+        30.0,
+        "larger dark regions are not obstacles: the background estimate spans 4 of these (um)",
+        above=0.0,
+    )
+    contrast: float = setting(
+        0.06,
+        "a pixel this much darker than the background (fraction) is inside an obstacle",
+        above=0.0,
+        maximum=0.9,
+    )
+    halo_um: float = setting(
+        1.5, "a cell's bright halo beyond its darker interior, counted as part of it (um)", minimum=0.0
+    )
+    downscale: int = setting(2, "search a frame this many times smaller", minimum=1, maximum=16)
+    publish_period_s: float = setting(
+        5.0, "vision publishes the obstacles of a whole frame at most this often (s); 0: never", minimum=0.0
+    )
+
+    def check(self) -> None:
+        if not self.min_radius_um < self.max_radius_um:
+            raise ValueError("min_radius_um must be below max_radius_um")
+
+
+@dataclass
 class CalibrationSettings:
     """Pixel -> stage: stage_um = um_per_px * R(rotation_deg) * (x - x0, y0 - y if flip_y else y - y0)."""
 

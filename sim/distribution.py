@@ -4,6 +4,9 @@ One TOML file (sim/scenarios/distribution.toml documents the format and the
 ranges). `ScenarioDistribution.draw(seed, index)` gives one `Draw`: a valid
 scenario plus the path speed and size it is tracked at, set from its own top
 speed so that every draw is feasible. Draw i of seed S depends on (S, i) alone.
+`obstacle_field(seed, index, run, ...)` gives a random field of obstacle cells
+between the cellbot's start and a goal (the obstacle campaign's goto runs),
+from its own stream (S, i, run).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +30,10 @@ LEMNISCATE_LENGTH_PER_HALF_WIDTH = 5.244115  # perimeter of a lemniscate of Bern
 KINDS = ("uniform", "log_uniform", "integers", "choice")
 RELATIVE = ("axis_gain_ratio", "heading_bias_fraction", "flow_fraction", "flow_direction_rad")
 PATH_KEYS = ("speed_fraction", "lap_s", "min_speed_um_s")
+FIELD_SPECS = ("count", "radius_um", "goal_distance_um")  # [obstacle_field] keys drawn by a spec
+FIELD_NUMBERS = ("corridor_um", "free_um")  # [obstacle_field] keys that are plain positive numbers
+FIELD_STREAM = 1_000_003  # marks the obstacle fields' random streams apart from the scenarios'
+PLACEMENT_TRIES = 200  # tries to place one obstacle clear of the others, the start and the goal
 MAX_ATTEMPTS = 100
 HEADINGS = 120  # command headings, frequencies and travel directions the top speed is found on
 FREQUENCIES = 11
@@ -43,6 +51,15 @@ class Draw:
     slowest_top_speed_um_s: float
 
 
+@dataclass(frozen=True)
+class ObstacleField:
+    """Obstacle cells (x_um, y_um, radius_um) between a start and a goal (stage um): one goto run's world."""
+
+    run: int
+    circles: tuple[tuple[float, float, float], ...]
+    goal_um: tuple[float, float]
+
+
 class ScenarioDistribution:
     """Parameter ranges (section -> field -> spec) over a base scenario; see distribution.toml."""
 
@@ -55,6 +72,7 @@ class ScenarioDistribution:
         speed_fraction: float,
         lap_s: float,
         min_speed_um_s: float,
+        obstacle_field: dict | None = None,
         name: str = "distribution",
     ):
         self.base = base
@@ -63,6 +81,7 @@ class ScenarioDistribution:
         self.speed_fraction = speed_fraction
         self.lap_s = lap_s
         self.min_speed_um_s = min_speed_um_s
+        self.obstacle_field_spec = obstacle_field or {}
         self.name = name
 
     @classmethod
@@ -82,7 +101,9 @@ class ScenarioDistribution:
             raise ScenarioError(
                 f"{source}: version = {table.get('version')!r}; set `version = {FORMAT_VERSION}`"
             )
-        unknown = sorted(set(table) - {"version", "name", "base", "relative", "path", *SECTIONS})
+        unknown = sorted(
+            set(table) - {"version", "name", "base", "relative", "path", "obstacle_field", *SECTIONS}
+        )
         if unknown:
             raise ScenarioError(f"{source}: unknown key(s) {', '.join(unknown)}; see {DEFAULT_DISTRIBUTION}")
         ranges = {}
@@ -109,6 +130,7 @@ class ScenarioDistribution:
             load(table.get("base", "default")),
             ranges,
             relative,
+            obstacle_field=_checked_field(table.get("obstacle_field", {}), source),
             name=str(table.get("name", source)),
             **{k: float(path[k]) for k in PATH_KEYS},
         )
@@ -126,6 +148,33 @@ class ScenarioDistribution:
         raise ScenarioError(
             f"{MAX_ATTEMPTS} draws in a row were slower than min_speed_um_s = "
             f"{self.min_speed_um_s}; narrow the ranges or lower it"
+        )
+
+    def obstacle_field(
+        self, seed: int, index: int, run: int, start_um, path_exists: Callable[[ObstacleField], bool]
+    ) -> ObstacleField:
+        """Field `run` of scenario `index` of `seed`: the goal in a random direction from `start_um`, and
+        obstacle cells in the corridor between them, none overlapping another, each at least `free_um`
+        from start and goal; drawn again (next stream) until `path_exists` says it can be crossed."""
+        spec = self.obstacle_field_spec
+        if not spec:
+            raise ScenarioError(
+                f"{self.name}: no [obstacle_field] section; add one (see {DEFAULT_DISTRIBUTION})"
+            )
+        start = np.asarray(start_um, dtype=float)
+        for attempt in range(MAX_ATTEMPTS):
+            rng = np.random.default_rng([seed, index, FIELD_STREAM, run, attempt])
+            distance = _sample(spec["goal_distance_um"], rng)
+            direction = rng.uniform(-math.pi, math.pi)
+            along = np.array([math.cos(direction), math.sin(direction)])
+            goal = start + distance * along
+            circles = _placed(rng, _sample(spec["count"], rng), spec, start, goal, along)
+            field = ObstacleField(run, circles, (float(goal[0]), float(goal[1])))
+            if circles is not None and path_exists(field):
+                return field
+        raise ScenarioError(
+            f"{self.name}: {MAX_ATTEMPTS} obstacle fields in a row could not be crossed or placed; "
+            "lower [obstacle_field] count or radius_um, or widen corridor_um"
         )
 
     def _scenario(self, rng: np.random.Generator, seed: int, index: int, f_max_hz: float) -> Scenario:
@@ -185,6 +234,47 @@ def top_speeds(scenario: Scenario, f_max_hz: float, directions: int = DIRECTIONS
     with np.errstate(divide="ignore"):
         reach = np.where(towards > 1e-12, -offsets / towards, np.inf)
     return reach.min(axis=1)
+
+
+def _placed(rng, count: int, spec: dict, start, goal, along):
+    """`count` circles in the corridor from start to goal, clear of each other and of both ends; None when
+    one does not fit."""
+    across = np.array([-along[1], along[0]])
+    length = float(np.hypot(*(goal - start)))
+    circles: list[tuple[float, float, float]] = []
+    for _ in range(count):
+        for _ in range(PLACEMENT_TRIES):
+            radius = _sample(spec["radius_um"], rng)
+            center = (
+                start
+                + rng.uniform(0.1, 0.9) * length * along
+                + rng.uniform(-1.0, 1.0) * spec["corridor_um"] * across
+            )
+            ends_clear = min(np.hypot(*(center - start)), np.hypot(*(center - goal))) - radius
+            others_clear = all(np.hypot(center[0] - x, center[1] - y) > radius + r for x, y, r in circles)
+            if ends_clear >= spec["free_um"] and others_clear:
+                circles.append((float(center[0]), float(center[1]), float(radius)))
+                break
+        else:
+            return None
+    return tuple(circles)
+
+
+def _checked_field(spec, source: str) -> dict:
+    """The [obstacle_field] section, checked (empty when absent: no obstacle campaign from this file)."""
+    if not spec:
+        return {}
+    where = f"{source}: [obstacle_field]"
+    if set(spec) != set(FIELD_SPECS + FIELD_NUMBERS):
+        raise ScenarioError(f"{where} needs exactly {', '.join(FIELD_SPECS + FIELD_NUMBERS)}")
+    for key in FIELD_SPECS:
+        _check_spec(spec[key], f"{where} {key}")
+    if next(iter(spec["count"])) != "integers":
+        raise ScenarioError(f"{where} count: give {{ integers = [low, high] }}")
+    for key in FIELD_NUMBERS:
+        if not isinstance(spec[key], (int, float)) or spec[key] <= 0:
+            raise ScenarioError(f"{where} {key} = {spec[key]!r}; give a positive number (um)")
+    return dict(spec)
 
 
 def _check_spec(spec, where: str) -> None:

@@ -142,6 +142,20 @@ class VisionStatus(BusMessage):
 
 
 @dataclass
+class Obstacles(BusMessage):
+    """The obstacle circles (other cells, debris) vision saw in one frame, stage frame: published at most
+    every [obstacles] publish_period_s (host/vision/obstacles.py finds them; `cellbot goto --obstacles auto`
+    and the dashboard read them). Entry i of x_um, y_um and radius_um is one circle, an obstacle file's row."""
+
+    TOPIC: ClassVar[str] = "vision/obstacles"
+    frame_seq: int = 0  # the frame they were seen in
+    x_um: list = field(default_factory=list)  # centre x of each circle (um)
+    y_um: list = field(default_factory=list)  # centre y of each circle (um)
+    radius_um: list = field(default_factory=list)  # radius of each circle, a cell's halo included (um)
+    region_px: list = field(default_factory=list)  # [x, y, width, height]: the sensor region searched
+
+
+@dataclass
 class RobotState(BusMessage):
     """Estimated stage position and filtered velocity of the cellbot."""
 
@@ -321,6 +335,7 @@ ALL_TYPES = (
     VisionPick,
     VisionSettingsUpdate,
     VisionStatus,
+    Obstacles,
     RobotState,
     ReferencePoint,
     FieldRequest,

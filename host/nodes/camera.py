@@ -316,6 +316,7 @@ class InlineVision:
         detection = self.vision.detect(frame)
         self.estimator.process(detection)
         self.vision.publisher.put(detection)
+        self.vision.publish_obstacles_when_due(frame, detection)
         if self._frame_sent_ns is not None and frame.t_ns - self._frame_sent_ns < self._frame_period_ns:
             return False
         self._frame_sent_ns = frame.t_ns

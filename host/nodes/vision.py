@@ -11,7 +11,9 @@ Operators steer it while it runs (the dashboard): a VisionPick names which
 object is the cellbot (picked in the newest frame processed, the one closest
 to what the operator saw), and a VisionSettingsUpdate retunes the tracker,
 checked by the rig file's own rules. Each answer, and once a second the
-settings in effect, go out as VisionStatus.
+settings in effect, go out as VisionStatus. At most every [obstacles]
+publish_period_s, the obstacles (other cells, debris) in the frame go out as
+Obstacles, after the frame's Detection (a whole frame costs tens of ms).
 """
 
 from __future__ import annotations
@@ -22,11 +24,12 @@ import time
 
 import cv2
 
-from ..bus.messages import Detection, Frame, VisionPick, VisionSettingsUpdate, VisionStatus
+from ..bus.messages import Detection, Frame, Obstacles, VisionPick, VisionSettingsUpdate, VisionStatus
 from ..bus.zenoh_bus import Inbox
 from ..rig import VisionSettings
 from ..settings_file import validate
 from ..vision import CellbotTracker, PixelToStage
+from ..vision.obstacles import ObstacleFinder
 from .base import HEARTBEAT_PERIOD_S, Node
 
 STATUS_PERIOD_S = 1.0
@@ -72,6 +75,11 @@ class VisionService:
         bus.subscribe(VisionSettingsUpdate, callback=self.requests.put)
         self.status = VisionStatus(settings=dataclasses.asdict(self.settings))
         self.status_publisher = bus.publisher(VisionStatus)
+        self.obstacle_finder = ObstacleFinder.from_settings(rig.obstacles, self.calibration)
+        self.obstacles_period_s = rig.obstacles.publish_period_s
+        self.cellbot_radius_um = rig.control.robot_radius_um
+        self.obstacles_publisher = bus.publisher(Obstacles)
+        self._next_obstacles_s = 0.0
         self.detail = ""
         self._next_status_s = 0.0
         self._last_frame: Frame | None = None
@@ -87,7 +95,33 @@ class VisionService:
         """The frame's Detection, published (and returned)."""
         detection = self.detect(frame)
         self.publisher.put(detection)
+        self.publish_obstacles_when_due(frame, detection)
         return detection
+
+    def publish_obstacles_when_due(self, frame: Frame, detection: Detection) -> None:
+        """The frame's obstacles (the cellbot left out) as Obstacles, when [obstacles] publish_period_s is up."""
+        now_s = self._bus.clock_ns() * 1e-9
+        if not self.obstacles_period_s or now_s < self._next_obstacles_s:
+            return
+        self._next_obstacles_s = now_s + self.obstacles_period_s
+        seen = self.obstacle_finder.find(
+            frame.pixels,
+            cellbot_um=(detection.x_um, detection.y_um) if detection.found else None,
+            cellbot_radius_um=self.cellbot_radius_um,
+            roi_x=frame.roi_x,
+            roi_y=frame.roi_y,
+        )
+        height, width = frame.pixels.shape
+        self.obstacles_publisher.put(
+            Obstacles(
+                t_ns=frame.t_ns,
+                frame_seq=frame.seq,
+                x_um=[o.x_um for o in seen],
+                y_um=[o.y_um for o in seen],
+                radius_um=[o.radius_um for o in seen],
+                region_px=[frame.roi_x, frame.roi_y, width, height],
+            )
+        )
 
     def detect(self, frame: Frame) -> Detection:
         """The frame's Detection, not yet published (the camera node sends the state first)."""

@@ -53,10 +53,11 @@ def microscope_frame(
     debris: int = 40,
     noise: float = 3.0,
     seed: int = 0,
+    obstacles_px: tuple[tuple[float, float, float], ...] = (),
 ) -> np.ndarray:
     """A bright-field frame (uint8): the robot (dark, -60 %) in a cell with a halo, debris (-25 % at most),
     empty cells, a brightness gradient and Gaussian noise. Debris and cells are placed by `seed` and
-    kept clear of the robot's cell."""
+    kept clear of the robot's cell; `obstacles_px` adds empty cells (x, y, radius) where given."""
     rng = np.random.default_rng(seed)
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -67,11 +68,9 @@ def microscope_frame(
         c = (rng.uniform(0, w), rng.uniform(0, h))
         if np.hypot(c[0] - rx, c[1] - ry) > 4 * cell_radius_px:
             cells.append(c)
-    for cx, cy in cells:
-        ring = disc_coverage(shape, cx, cy, cell_radius_px + 2.5) - disc_coverage(
-            shape, cx, cy, cell_radius_px
-        )
-        image *= 1.0 + 0.3 * ring - 0.12 * disc_coverage(shape, cx, cy, cell_radius_px)
+    for cx, cy, radius in [(x, y, cell_radius_px) for x, y in cells] + list(obstacles_px):
+        ring = disc_coverage(shape, cx, cy, radius + 2.5) - disc_coverage(shape, cx, cy, radius)
+        image *= 1.0 + 0.3 * ring - 0.12 * disc_coverage(shape, cx, cy, radius)
     for _ in range(debris):
         dx, dy = rng.uniform(0, w), rng.uniform(0, h)
         if np.hypot(dx - rx, dy - ry) > 2 * cell_radius_px:

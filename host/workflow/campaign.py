@@ -6,8 +6,12 @@ saves each one, runs `run_demo` on every one in lockstep in worker processes
 with plots: per controller the median / p90 / worst of the mean and max
 error, the share of scenarios it beats the naive MPC on, failures by cause,
 model error and sigma coverage. Any scenario reruns alone with the command in
-its entry (`cellbot demo --scenario ...`). This is a composition root: it
-wires host and simulator, like `cellbot demo`.
+its entry (`cellbot demo --scenario ...`). With `obstacle_fields` > 0 the
+same campaign runs goto among random obstacle fields instead of tracking
+(cellbot.workflow.obstacle_campaign: per variant of the keep-out constraints,
+contacts, reached-goal rate, time to goal, clearance; every run's rerun command in
+its entry). This is a composition root: it wires host and simulator, like
+`cellbot demo`.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np  # noqa: E402
 
 from .. import __version__  # noqa: E402
 from ..rig import RigConfig, load_rig  # noqa: E402
+from . import obstacle_campaign  # noqa: E402
 from .demo import CONTROLLERS, DemoSettings, default_controller, run_demo  # noqa: E402
 from .steps import PathSpec  # noqa: E402
 
@@ -47,6 +52,7 @@ class CampaignSettings:
     cluster: str = ""  # dask.distributed scheduler address; empty: local worker processes
     distribution: str = ""  # distribution file; empty: sim/scenarios/distribution.toml
     firmware: str = "python"
+    obstacle_fields: int = 0  # goto runs among random obstacle fields per scenario; 0: track the lemniscate
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,9 @@ class ScenarioJob:
     quick: bool
     controllers: tuple[str, ...]
     firmware: str
+    fields: tuple[
+        obstacle_campaign.FieldRun, ...
+    ] = ()  # goto among these obstacle fields instead of tracking
 
     @property
     def rerun(self) -> str:
@@ -86,6 +95,9 @@ def plan(settings: CampaignSettings, rig: RigConfig) -> list[ScenarioJob]:
         draw = distribution.draw(settings.seed, index, rig.control.f_max_hz)
         path = folder / f"{index:03d}.toml"
         draw.scenario.dump(path)
+        fields = obstacle_campaign.draw_fields(
+            distribution, settings.seed, index, draw.scenario, rig, settings.obstacle_fields, folder
+        )
         jobs.append(
             ScenarioJob(
                 index,
@@ -97,6 +109,7 @@ def plan(settings: CampaignSettings, rig: RigConfig) -> list[ScenarioJob]:
                 settings.quick,
                 settings.controllers,
                 settings.firmware,
+                fields,
             )
         )
     return jobs
@@ -115,6 +128,11 @@ def run_scenario(job: ScenarioJob) -> dict:
     }
     try:
         rig = load_rig(job.rig_file or None)
+        if job.fields:
+            del entry["rerun"]  # each goto run has its own
+            with threadpool_limits(1):
+                entry.update(obstacle_campaign.run_fields(job, rig))
+            return entry
         settings = DemoSettings(
             out=Path(job.out),
             scenario=job.scenario_file,
@@ -184,6 +202,8 @@ def _on_cluster(jobs: list[ScenarioJob], address: str):
 def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> dict:
     """Per-controller statistics over the scenarios (a failed scenario counts as a loss for every controller)."""
     done = [e for e in entries if "failure" not in e]
+    if settings.obstacle_fields:
+        return {**_header(entries, default, settings), "goto": obstacle_campaign.summarize(done)}
     labels = list(dict.fromkeys(label for e in done for label in e["tracking"]))
     controllers = {}
     for label in labels:
@@ -201,6 +221,11 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
                 entries
             )
         controllers[label] = stats
+    return {**_header(entries, default, settings), "controllers": controllers, "model": _model_stats(done)}
+
+
+def _header(entries: list[dict], default: str, settings: CampaignSettings) -> dict:
+    """What every campaign's JSON says: versions, draws, failed scenarios by cause, and each scenario."""
     causes: dict[str, list[int]] = {}
     for e in entries:
         if "failure" in e:
@@ -208,14 +233,13 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
     return {
         "campaign_version": CAMPAIGN_VERSION,
         "software": {"cellbot": __version__, "python": platform.python_version(), "numpy": np.__version__},
+        "mode": "obstacles" if settings.obstacle_fields else "tracking",
         "seed": settings.seed,
         "quick": settings.quick,
         "scenarios": len(entries),
         "distribution": settings.distribution or "sim/scenarios/distribution.toml",
         "default_controller": default,
-        "controllers": controllers,
-        "failures": {"count": len(entries) - len(done), "by_cause": causes},
-        "model": _model_stats(done),
+        "failures": {"count": sum("failure" in e for e in entries), "by_cause": causes},
         "per_scenario": entries,
     }
 
@@ -261,7 +285,11 @@ def _spread(values: list[float]) -> dict:
 
 
 def write_report(campaign: dict, out: Path) -> None:
-    """report.md with the tables and two figures (change against naive, and errors per scenario)."""
+    """report.md with the tables and two figures (change against naive, and errors per scenario); an
+    obstacle campaign's with its goto table."""
+    if campaign["mode"] == "obstacles":
+        (out / "report.md").write_text(_obstacle_markdown(campaign))
+        return
     entries = [e for e in campaign["per_scenario"] if "failure" not in e]
     figures = []
     labels = [label for label in campaign["controllers"] if label != "naive"]
@@ -307,6 +335,31 @@ def _plot_errors(entries: list[dict], labels: list[str], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _obstacle_markdown(c: dict) -> str:
+    lines = [
+        "# cellbot obstacle campaign",
+        "",
+        f"{c['scenarios']} scenarios drawn from {c['distribution']} with seed {c['seed']}"
+        f"{' (quick: one heading sweep per frequency)' if c['quick'] else ''}; controller mode of the rig "
+        f"file: **{c['default_controller']}**; {c['failures']['count']} scenarios failed.",
+        "",
+        *obstacle_campaign.markdown(c),
+        *_failure_lines(c),
+        "",
+        "Rerun any goto run alone with the `rerun` command of its entry in campaign.json.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _failure_lines(c: dict) -> list[str]:
+    if not c["failures"]["by_cause"]:
+        return []
+    return ["", "## Failures", "", "| cause | scenarios |", "|---|---|"] + [
+        f"| {cause} | {', '.join(map(str, ids))} |" for cause, ids in c["failures"]["by_cause"].items()
+    ]
 
 
 def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
@@ -356,11 +409,7 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
                 f"{_three(model['iterative_over_circular_mae'])}; samples added: "
                 f"{_three(model['iterative_samples_added'], '%.0f')}.",
             ]
-    if c["failures"]["by_cause"]:
-        lines += ["", "## Failures", "", "| cause | scenarios |", "|---|---|"]
-        lines += [
-            f"| {cause} | {', '.join(map(str, ids))} |" for cause, ids in c["failures"]["by_cause"].items()
-        ]
+    lines += _failure_lines(c)
     lines += [
         "",
         "## Scenarios",

@@ -35,6 +35,14 @@ def register(sub) -> None:
     p.add_argument(
         "--distribution", default="", help="distribution file (default sim/scenarios/distribution.toml)"
     )
+    p.add_argument(
+        "--obstacles",
+        type=int,
+        default=0,
+        metavar="FIELDS",
+        help="goto runs instead of tracking: per scenario, FIELDS random obstacle fields, each run with the "
+        "chance-constrained and the nominal keep-out constraints (runs = scenarios x FIELDS)",
+    )
     p.add_argument("--rig", default=None, help="simulated rig file (default: the simulated rig)")
     p.set_defaults(func=_campaign)
 
@@ -48,6 +56,10 @@ def _campaign(args) -> int:
 
     if args.scenarios < 1:
         raise UserError(f"--scenarios {args.scenarios}: give at least 1")
+    if args.obstacles < 0:
+        raise UserError(
+            f"--obstacles {args.obstacles}: give a number of obstacle fields per scenario, e.g. 5"
+        )
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     if jobs < 1:
         raise UserError(f"--jobs {jobs}: give at least 1 worker")
@@ -67,6 +79,7 @@ def _campaign(args) -> int:
         cluster=args.cluster,
         distribution=args.distribution,
         firmware=rig.sim.firmware,
+        obstacle_fields=args.obstacles,
     )
     with Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()
@@ -76,6 +89,15 @@ def _campaign(args) -> int:
             campaign = run_campaign(settings, rig, on_done=lambda k, n: progress.update(task, completed=k))
         except (ScenarioError, RuntimeError, OSError) as exc:
             raise UserError(str(exc)) from None
+    if args.obstacles:
+        g = campaign["goto"]
+        print(
+            f"{g['runs']} goto runs: contacts {g['chance']['contacts']} with the chance constraints, "
+            f"{g['nominal']['contacts']} nominal; reached the goal {100 * g['chance']['reached_goal_rate']:.0f} % "
+            f"/ {100 * g['nominal']['reached_goal_rate']:.0f} %; {campaign['failures']['count']} scenarios failed"
+        )
+        print(f"report: {Path(args.out) / 'report.md'}")
+        return 0
     default = campaign["controllers"].get(campaign["default_controller"], {})
     print(
         f"default controller {campaign['default_controller']}: beats naive on "

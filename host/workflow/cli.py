@@ -126,7 +126,16 @@ def register(sub) -> None:
         "--obstacles",
         default="",
         metavar="FILE",
-        help="keep-out zones: CSV x_um,y_um,radius_um, or TOML [[circle]] / [[polygon]]",
+        help="keep-out zones: CSV x_um,y_um,radius_um, or TOML [[circle]] / [[polygon]]; auto: the cells and "
+        "debris vision sees in the frame (saved beside the run log as <log>.obstacles.csv)",
+    )
+    goto.add_argument(
+        "--keep-out-probability",
+        type=_probability,
+        default=None,
+        metavar="P",
+        help="chance constraints: each keep-out zone holds with this probability; 0.5 leaves them "
+        "untightened (default: the rig file's [control] keep_out_probability)",
     )
     goto.add_argument("--model", default="", help="model file (default: the rig file's [control] model)")
     goto.add_argument("--speed", type=_speed, default=10.0, help="path speed, um/s (default 10)")
@@ -471,6 +480,9 @@ def _feasible_path(spec, model, rig, args, *, contouring: bool):
     )
 
 
+FRAME_TRIES = 20  # --obstacles auto: frames the simulated camera may drop in a row
+
+
 def _point(text: str) -> tuple[float, float]:
     """--goal X_UM,Y_UM."""
     try:
@@ -480,6 +492,17 @@ def _point(text: str) -> tuple[float, float]:
     if not (math.isfinite(x) and math.isfinite(y)):
         raise argparse.ArgumentTypeError(f"{text!r}: give finite X_UM,Y_UM")
     return x, y
+
+
+def _probability(text: str) -> float:
+    """--keep-out-probability P."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.5 <= value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a probability in [0.5, 1), e.g. 0.95")
+    return value
 
 
 def _goto(args) -> int:
@@ -496,28 +519,40 @@ def _goto(args) -> int:
         raise UserError(f"no model: give --model or set [control] model in {rig.source}")
     model_path = Path(model_path).absolute()
     _load_model(model_path)
-    obstacles_file = str(Path(args.obstacles).absolute()) if args.obstacles else ""
-    try:
-        circles, polygons = load_obstacles(obstacles_file) if obstacles_file else ((), ())
-        workspace = Workspace(circles=circles, polygons=polygons, robot_radius_um=rig.control.robot_radius_um)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    spec = JobSpec(
-        "goto",
-        str(Path(args.out).absolute()),
-        model_path=str(model_path),
-        mode=rig.control.mode,
-        path=PathSpec(speed_um_s=args.speed),
-        name=Path(args.out).stem,
-        goal_um=args.goal,
-        obstacles_file=obstacles_file,
-    )
-    with _executor(args, rig, circles) as executor, _progress() as stage:
+    auto = args.obstacles == "auto"
+    obstacles_file = str(Path(args.obstacles).absolute()) if args.obstacles and not auto else ""
+
+    def keep_out(obstacles_file: str) -> Workspace:
+        try:
+            circles, polygons = load_obstacles(obstacles_file) if obstacles_file else ((), ())
+            return Workspace(circles=circles, polygons=polygons, robot_radius_um=rig.control.robot_radius_um)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+
+    workspace = keep_out(obstacles_file)  # a bad file is refused before the rig opens
+    with _executor(args, rig, workspace.circles) as executor, _progress() as stage:
+        if auto:
+            obstacles_file = _seen_obstacles_file(executor, rig, Path(args.out).absolute())
+            workspace = keep_out(obstacles_file)
+        spec = JobSpec(
+            "goto",
+            str(Path(args.out).absolute()),
+            model_path=str(model_path),
+            mode=rig.control.mode,
+            path=PathSpec(speed_um_s=args.speed),
+            name=Path(args.out).stem,
+            goal_um=args.goal,
+            obstacles_file=obstacles_file,
+            keep_out_probability=args.keep_out_probability,
+        )
         try:
             log = executor.run(spec, stage("goto"))
         except ValueError as exc:  # no path (start or goal in an obstacle, closed off): nothing moved
             raise UserError(str(exc)) from None
+        contacts = _contacts(executor)
     outcome = goto_outcome(log, workspace, args.goal)
+    if contacts is not None:
+        outcome["contacts"] = contacts
     print(
         json.dumps(outcome, indent=1)
         if args.json
@@ -525,6 +560,74 @@ def _goto(args) -> int:
         f"{outcome['min_clearance_um']:.1f} um"
     )
     return 0 if outcome["reached_goal"] else 1
+
+
+def _seen_obstacles_file(executor, rig, out: Path) -> str:
+    """--obstacles auto: the obstacles vision sees now, written beside the run log (empty: none seen)."""
+    from ..vision.obstacles import SeenObstacle
+
+    seen: list[SeenObstacle] = (
+        _obstacles_in_frame(executor, rig) if _lockstep(executor) else _obstacles_on_the_bus(executor, rig)
+    )
+    if not seen:
+        return ""
+    path = out.with_name(out.stem + ".obstacles.csv")
+    path.write_text(
+        "x_um,y_um,radius_um\n" + "".join(f"{o.x_um:.3f},{o.y_um:.3f},{o.radius_um:.3f}\n" for o in seen)
+    )
+    return str(path)
+
+
+def _lockstep(executor):
+    """The lockstep rig an executor runs on (None: the live stack)."""
+    from .jobs import LocalExecutor
+    from .lockstep import LockstepRig
+
+    if isinstance(executor, LocalExecutor) and isinstance(executor.session, LockstepRig):
+        return executor.session
+    return None
+
+
+def _obstacles_in_frame(executor, rig):
+    """The simulated camera's whole frame now, searched (the cellbot, where vision has it, left out)."""
+    from ..vision import PixelToStage
+    from ..vision.obstacles import ObstacleFinder
+    from .experiment import wait_until_seen
+
+    session = _lockstep(executor)
+    cellbot = wait_until_seen(session).position_um
+    frames = (session.full_frame() for _ in range(FRAME_TRIES))
+    pixels = next((f for f in frames if f is not None), None)
+    if pixels is None:
+        raise UserError(f"--obstacles auto: the camera dropped {FRAME_TRIES} frames in a row; try again")
+    finder = ObstacleFinder.from_settings(rig.obstacles, PixelToStage.from_settings(rig.calibration))
+    return finder.find(pixels, cellbot_um=cellbot, cellbot_radius_um=rig.control.robot_radius_um)
+
+
+def _obstacles_on_the_bus(executor, rig):
+    """The newest Obstacles vision publishes on the live stack's bus."""
+    from ..bus.messages import Obstacles
+    from ..vision.obstacles import SeenObstacle
+
+    period = rig.obstacles.publish_period_s
+    if not period:
+        raise UserError(
+            f"--obstacles auto: vision publishes no obstacles ([obstacles] publish_period_s = 0 in "
+            f"{rig.source}); set it, e.g. 5, or give an obstacle file"
+        )
+    message = executor.bus.subscribe(Obstacles, newest_only=True).get(timeout_s=2 * period + 1.0)
+    if message is None:
+        raise UserError(
+            f"--obstacles auto: no obstacles from vision within {2 * period + 1.0:g} s; check `cellbot status` "
+            "(vision running?) or give an obstacle file"
+        )
+    return [SeenObstacle(x, y, r) for x, y, r in zip(message.x_um, message.y_um, message.radius_um)]
+
+
+def _contacts(executor) -> int | None:
+    """Times the cellbot touched an obstacle cell (simulated rig in lockstep; None elsewhere)."""
+    session = _lockstep(executor)
+    return None if session is None else session.contacts
 
 
 def _iterate(args) -> int:

@@ -146,6 +146,8 @@ class JobSpec:
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
     goal_um: tuple[float, float] | None = None  # goto: where to, stage frame; path.speed_um_s is the speed
     obstacles_file: str = ""  # goto: keep-out zones (cellbot.control.obstacle_files); empty: none
+    # goto: the chance constraints' probability; None: the rig file's [control] keep_out_probability
+    keep_out_probability: float | None = None
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -262,7 +264,9 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
             circles,
             polygons,
             robot_radius_um=cfg.robot_radius_um,
-            probability=cfg.keep_out_probability,
+            probability=cfg.keep_out_probability
+            if spec.keep_out_probability is None
+            else spec.keep_out_probability,
         )
         config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
         policy = GotoPolicy(
@@ -272,6 +276,7 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
             mode=spec.mode,
             goal_um=list(spec.goal_um),
             obstacles=spec.obstacles_file,
+            keep_out_probability=workspace.probability,
             speed_um_s=spec.path.speed_um_s,
             model=spec.model_path,
         )

@@ -124,6 +124,15 @@ class LockstepRig:
     def time_s(self) -> float:
         return self.sim.time_s
 
+    @property
+    def contacts(self) -> int:
+        """Times the cellbot touched an obstacle cell so far (the physics' count)."""
+        return self.sim.physics.contacts
+
+    def full_frame(self):
+        """The whole sensor's frame now, as the camera sees it (None: dropped), e.g. to find obstacles in."""
+        return self.sim.frame(None)
+
     def observe(self) -> Observation:
         """The newest observation (at the start of the coming period)."""
         return self._last

@@ -24,11 +24,13 @@ from cellbot.settings import (
     DashboardSettings,
     DetectorSettings,
     EstimatorSettings,
+    ObstacleSettings,
     VisionSettings,
 )
 from cellbot.settings_file import BOUNDS
 from cellbot.vision.blobs import DarkBlobDetector
 from cellbot.vision.calibration import PixelToStage
+from cellbot.vision.obstacles import ObstacleFinder
 from cellbot.vision.tracker import CellbotTracker
 
 # (a core's configuration, the rig file section it shares settings with, how to build it with one setting)
@@ -37,8 +39,9 @@ CORES = [
     (StateEstimator.__init__, EstimatorSettings, lambda **kw: StateEstimator(**kw)),
     (DarkBlobDetector.__init__, DetectorSettings, lambda **kw: DarkBlobDetector(**kw)),
     (CellbotTracker.__init__, VisionSettings, lambda **kw: CellbotTracker(DarkBlobDetector(), **kw)),
+    (ObstacleFinder.__init__, ObstacleSettings, lambda **kw: ObstacleFinder(PixelToStage(), **kw)),
 ]
-IDS = ["MpcConfig", "StateEstimator", "DarkBlobDetector", "CellbotTracker"]
+IDS = ["MpcConfig", "StateEstimator", "DarkBlobDetector", "CellbotTracker", "ObstacleFinder"]
 # Defaults only: (a core's configuration, the section, its names for the section's settings where they differ)
 DEFAULTS_ONLY = [
     (PixelToStage.__init__, CalibrationSettings, {"rotation_rad": "rotation_deg"}),
