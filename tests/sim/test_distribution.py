@@ -86,3 +86,72 @@ def test_the_distribution_file_is_not_a_shipped_scenario_and_errors_say_what_to_
     bad.write_text("version = 1\n[physics]\nlatency_s = { normal = [0, 1] }\n")
     with pytest.raises(sc.ScenarioError, match="give one of"):
         ScenarioDistribution.load(bad)
+
+
+def test_obstacle_fields_are_fixed_by_their_seed_and_valid():
+    distribution = ScenarioDistribution.load()
+    spec = distribution.obstacle_field_spec
+    start = np.array([3.0, -2.0])
+    for run in range(12):
+        field = distribution.obstacle_field(7, 2, run, start, lambda f: True)
+        assert field == distribution.obstacle_field(7, 2, run, start, lambda f: True)
+        circles = np.array(field.circles)
+        goal = np.array(field.goal_um)
+        assert 5 <= len(circles) <= 15 and 150.0 <= np.hypot(*(goal - start)) <= 220.0
+        assert np.all((4.0 <= circles[:, 2]) & (circles[:, 2] <= 12.0))
+        for end in (start, goal):
+            assert np.all(np.hypot(*(circles[:, :2] - end).T) - circles[:, 2] >= spec["free_um"])
+        gaps = (
+            np.hypot(*(circles[:, None, :2] - circles[None, :, :2]).T)
+            - circles[:, None, 2]
+            - circles[None, :, 2]
+        )
+        assert np.all(gaps[~np.eye(len(circles), dtype=bool)] > 0)  # no two overlap
+        along = (circles[:, :2] - start) @ (goal - start) / np.hypot(*(goal - start))
+        assert np.all(along > 0) and np.all(along < np.hypot(*(goal - start)))  # between start and goal
+    assert distribution.obstacle_field(7, 2, 0, start, lambda f: True) != distribution.obstacle_field(
+        7, 2, 1, start, lambda f: True
+    )
+
+
+def test_a_field_that_cannot_be_crossed_is_drawn_again():
+    distribution = ScenarioDistribution.load()
+    first = distribution.obstacle_field(7, 2, 0, (0.0, 0.0), lambda f: True)
+    seen = []
+    field = distribution.obstacle_field(7, 2, 0, (0.0, 0.0), lambda f: seen.append(f) or len(seen) > 1)
+    assert seen[0] == first and field == seen[1] != first
+    with pytest.raises(sc.ScenarioError, match="could not be crossed"):
+        distribution.obstacle_field(7, 2, 0, (0.0, 0.0), lambda f: False)
+
+
+@pytest.mark.parametrize(
+    "field, match",
+    [
+        ({"count": {"integers": [5, 15]}}, "needs exactly"),
+        (
+            {
+                "count": {"uniform": [5.0, 15.0]},
+                "radius_um": {"uniform": [4.0, 12.0]},
+                "goal_distance_um": {"uniform": [150.0, 220.0]},
+                "corridor_um": 40.0,
+                "free_um": 15.0,
+            },
+            "count: give",
+        ),
+        (
+            {
+                "count": {"integers": [5, 15]},
+                "radius_um": {"uniform": [4.0, 12.0]},
+                "goal_distance_um": {"uniform": [150.0, 220.0]},
+                "corridor_um": -1.0,
+                "free_um": 15.0,
+            },
+            "corridor_um",
+        ),
+    ],
+)
+def test_a_bad_obstacle_field_section_is_a_one_line_error(field, match):
+    table = {"version": 1, "path": {"speed_fraction": 0.6, "lap_s": 42.0, "min_speed_um_s": 2.0}}
+    with pytest.raises(sc.ScenarioError, match=match) as error:
+        ScenarioDistribution.from_dict({**table, "obstacle_field": field}, "d.toml")
+    assert "\n" not in str(error.value) and "d.toml: [obstacle_field]" in str(error.value)

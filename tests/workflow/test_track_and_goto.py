@@ -1,11 +1,17 @@
 """`cellbot track` checks the schedule against the model before the rig moves (--speed auto, contouring);
-`cellbot goto` plans around obstacles, with one-line errors for bad obstacle files and goals."""
+`cellbot goto` plans around obstacles (from a file, or those vision sees: --obstacles auto), with one-line
+errors for bad obstacle files and goals."""
 
 import json
 
+import numpy as np
 import pytest
 
 from cellbot.cli import main
+from cellbot.control.constraints import KeepOutCircle, Workspace
+from cellbot.control.obstacle_files import load_obstacles
+from cellbot.rig import load_rig
+from cellbot.sim import scenario as sc
 from cellbot.workflow.runlog import RunLog
 
 pytestmark = pytest.mark.slow
@@ -150,3 +156,29 @@ def test_bad_obstacles_or_goal_are_one_line_errors_and_nothing_moves(
     error = capsys.readouterr().err.strip()
     assert match in error and error.count("\n") == 0
     assert not out.exists()
+
+
+def test_goto_obstacles_auto_steers_around_the_cells_the_camera_sees(model_file, tmp_path, capsys):
+    """The scenario's obstacle cells are rendered and solid; the one on the straight line to the goal
+    would be hit by a run that ignored what vision found."""
+    cells = [(60.0, 2.0, 10.0), (90.0, -35.0, 8.0)]
+    scenario = tmp_path / "cells.toml"
+    sc.with_obstacle_cells(sc.load_default(), cells).dump(scenario)
+    out = tmp_path / "g.npz"
+    argv = ["goto", "--scenario", str(scenario), "--goal", "120,0", "--obstacles", "auto"]
+    assert main([*argv, "--model", str(model_file), "--out", str(out), "--json"]) == 0
+    printed = capsys.readouterr().out
+    outcome = json.loads(printed[printed.index("{") :])
+    seen_file = tmp_path / "g.obstacles.csv"
+    assert RunLog.load(out).metadata["obstacles"] == str(seen_file)  # the run kept out of what vision saw
+    seen, _ = load_obstacles(seen_file)
+    for x, y, r in cells:
+        hit = min(seen, key=lambda c: np.hypot(c.center_um[0] - x, c.center_um[1] - y))
+        assert np.hypot(hit.center_um[0] - x, hit.center_um[1] - y) < 3.0 and hit.radius_um >= 0.7 * r
+    assert outcome["reached_goal"] and outcome["contacts"] == 0
+    truth = RunLog.load(out).array("true_position_um")
+    true_cells = Workspace(
+        circles=tuple(KeepOutCircle((x, y), r) for x, y, r in cells),
+        robot_radius_um=load_rig(None).control.robot_radius_um,
+    )
+    assert true_cells.clearance_um(truth).min() > 0  # the true outline never touched a true cell
