@@ -129,8 +129,9 @@ def run_fields(job, rig: RigConfig) -> dict:
 def _rerun(job, field: FieldRun, seed: int, model_path: Path, log_path: Path, probability) -> str:
     return (
         f"cellbot goto --scenario {job.scenario_file} --seed {seed} --obstacles {field.obstacles_file} "
-        f"--goal {field.goal_um[0]!r},{field.goal_um[1]!r} --model {model_path} "
-        f"--speed {job.speed_um_s!r}"  # full precision: a rounded goal or speed would be another run
+        # --goal=: a goal with a negative x would read as an option; full precision: a rounded goal or
+        # speed would be another run
+        f"--goal={field.goal_um[0]!r},{field.goal_um[1]!r} --model {model_path} --speed {job.speed_um_s!r}"
         + (f" --keep-out-probability {probability:g}" if probability is not None else "")
         + (f" --rig {job.rig_file}" if job.rig_file else "")
         + f" --out {log_path} --json"

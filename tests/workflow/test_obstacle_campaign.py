@@ -10,7 +10,7 @@ import shlex
 
 import pytest
 
-from cellbot.cli import main
+from cellbot.cli import build_parser, main
 from cellbot.control.obstacle_files import load_obstacles
 
 pytestmark = pytest.mark.slow
@@ -63,7 +63,11 @@ def test_the_chance_constrained_runs_touch_no_obstacle_and_the_json_has_its_keys
 
 def test_a_run_reruns_alone_with_the_same_outcome(campaign, capsys):
     _, c = campaign
-    run = c["per_scenario"][0]["goto"][0]
+    runs = c["per_scenario"][0]["goto"]
+    for variant in ("chance", "nominal"):  # a goal with a negative x too (run 2 of this seed)
+        assert all(build_parser().parse_args(shlex.split(r["rerun"][variant])[1:]) for r in runs)
+    assert min(r["goal_um"][0] for r in runs) < 0
+    run = runs[0]
     command = shlex.split(run["rerun"]["nominal"])
     assert command[0] == "cellbot" and "--keep-out-probability" in command
     out = command[command.index("--out") + 1]
