@@ -151,6 +151,8 @@ class JobSpec:
     obstacles_file: str = ""  # goto: keep-out zones (cellbot.control.obstacle_files); empty: none
     # goto: more keep-out circles (x_um, y_um, radius_um) besides the file's: the dashboard's zones, or any source
     keep_out: tuple[tuple[float, float, float], ...] = ()
+    # goto: the chance constraints' probability; None: the rig file's [control] keep_out_probability
+    keep_out_probability: float | None = None
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -226,9 +228,8 @@ def goto_workspace(spec: JobSpec, rig: RigConfig) -> Workspace:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     walls = (rig.workspace.x_um[0], rig.workspace.y_um[0], rig.workspace.x_um[1], rig.workspace.y_um[1])
-    return Workspace(
-        walls, circles, polygons, robot_radius_um=cfg.robot_radius_um, probability=cfg.keep_out_probability
-    )
+    probability = cfg.keep_out_probability if spec.keep_out_probability is None else spec.keep_out_probability
+    return Workspace(walls, circles, polygons, robot_radius_um=cfg.robot_radius_um, probability=probability)
 
 
 def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Experiment:
@@ -301,6 +302,7 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
             goal_um=list(goal),
             obstacles=spec.obstacles_file,
             keep_out=[list(c) for c in spec.keep_out],
+            keep_out_probability=workspace.probability,
             speed_um_s=spec.path.speed_um_s,
             model=spec.model_path,
         )
