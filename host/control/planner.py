@@ -11,15 +11,23 @@ union taken, so touching zones merge. Circles become polygons of `circle_sides` 
 circumscribing the grown circle (never inside it). Graph nodes are the start, the goal
 and the vertices of the grown zones; an edge joins two nodes that see each other
 (the segment does not enter a grown zone) and weighs its length; A* finds the path.
+
+A start inside the clearance (flow or Brownian motion carried the cellbot there before
+goto planned, or off its path before a replan) first leaves the grown zones by the
+shortest way, so that a cellbot that is free is never refused; a start overlapping a
+zone is an error, except for a replan mid-run (`from_contact`), which leaves it too
+rather than end the run beside the obstacle.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import networkx as nx
 import numpy as np
 import shapely
+import shapely.ops
 
 from .constraints import Workspace
 
@@ -39,8 +47,10 @@ def plan_path(
     *,
     clearance_um: float = CLEARANCE_UM,
     circle_sides: int = CIRCLE_SIDES,
+    from_contact: bool = False,
 ) -> np.ndarray:
-    """The shortest collision-free polyline (n, 2) from start to goal, start and goal included."""
+    """The shortest collision-free polyline (n, 2) from start to goal, start and goal included; a start
+    inside the clearance (or, `from_contact`, overlapping a zone) leaves it first (module docstring)."""
     start, goal = (np.asarray(p, dtype=float) for p in (start_um, goal_um))
     if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
         raise PlanningError(
@@ -48,20 +58,29 @@ def plan_path(
         )
     grow = workspace.robot_radius_um + clearance_um
     zones = _grown_zones(workspace, grow, circle_sides)
-    nodes = [tuple(start), tuple(goal)]
+    slack = None if zones is None else _grown_zones(workspace, grow + VERTEX_SLACK_UM, circle_sides)
+    if zones is not None and zones.contains(shapely.Point(goal)):
+        raise PlanningError(
+            f"the goal ({goal[0]:.1f}, {goal[1]:.1f}) um is inside an obstacle (grown by the "
+            f"cellbot's radius and {clearance_um:g} um clearance); choose a free goal"
+        )
+    if not from_contact and _overlaps_a_zone(start, workspace):
+        raise PlanningError(
+            f"the start ({start[0]:.1f}, {start[1]:.1f}) um is inside an obstacle (grown by the cellbot's "
+            "radius); move the cellbot out of it first"
+        )
+    lead_in = []  # the way out of the grown zones, when the start is inside them
+    if slack is not None and zones is not None and zones.contains(shapely.Point(start)):
+        exit_point, _ = shapely.ops.nearest_points(slack.boundary, shapely.Point(start))
+        lead_in, start = [start], np.array([exit_point.x, exit_point.y])
     for label, point in (("start", start), ("goal", goal)):
-        if zones is not None and zones.contains(shapely.Point(point)):
-            raise PlanningError(
-                f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is inside an obstacle (grown by the "
-                f"cellbot's radius and {clearance_um:g} um clearance); choose a free {label}"
-            )
         if workspace.bounds_um is not None and not _inside_bounds(point, workspace.bounds_um, grow):
             raise PlanningError(
                 f"the {label} ({point[0]:.1f}, {point[1]:.1f}) um is outside the workspace "
                 f"{workspace.bounds_um} less the cellbot's radius; choose a {label} inside it"
             )
+    nodes = [tuple(start), tuple(goal)]
     if zones is not None:
-        slack = _grown_zones(workspace, grow + VERTEX_SLACK_UM, circle_sides)
         for polygon in getattr(slack, "geoms", [slack]):
             for ring in [polygon.exterior, *polygon.interiors]:
                 nodes += [
@@ -91,7 +110,12 @@ def plan_path(
             f"no collision-free path from ({start[0]:.1f}, {start[1]:.1f}) to ({goal[0]:.1f}, "
             f"{goal[1]:.1f}) um: the obstacles close it off; remove a keep-out zone or move the goal"
         ) from None
-    return points[route]
+    return np.vstack([*lead_in, points[route]])
+
+
+def _overlaps_a_zone(point: np.ndarray, workspace: Workspace) -> bool:
+    """The cellbot's outline at `point` overlaps a keep-out zone (walls are the bounds check's)."""
+    return bool(dataclasses.replace(workspace, bounds_um=None).clearance_um(point[None])[0] < 0)
 
 
 def _grown_zones(workspace: Workspace, grow_um: float, sides: int):

@@ -93,3 +93,25 @@ def test_grown_circles_circumscribe_the_true_circle():
     path = plan_path((-40, 0.5), (40, 0.5), workspace)
     assert _clear_of(path, workspace, 2.0) and len(path) > 2
     assert shapely.LineString(path).length < 100
+
+
+def test_a_start_inside_the_clearance_leaves_it_by_the_shortest_way_first():
+    """Flow carried the cellbot within the clearance before goto planned: it is free, so it gets a path,
+    whose first leg is the shortest way out of the grown zone."""
+    workspace = Workspace((-100, -100, 100, 100), (KeepOutCircle((50, 0), 10),), robot_radius_um=8.0)
+    # 1 um beyond the outline's contact, inside the 2 um clearance
+    start = np.array([50.0 - 10 - 8 - 1.0, 0.0])
+    path = plan_path(start, (-60, 0), workspace)
+    assert np.array_equal(path[0], start) and np.array_equal(path[-1], [-60, 0])
+    assert np.hypot(*(path[1] - start)) < 1.5  # out: 1 um, plus the polygon's and the vertices' slack
+    assert _clear_of(path[1:], workspace, 2.0)
+
+
+def test_a_start_overlapping_a_zone_is_refused_but_a_replan_from_contact_leaves_it():
+    workspace = Workspace((-100, -100, 100, 100), (KeepOutCircle((50, 0), 10),), robot_radius_um=8.0)
+    touching = np.array([50.0, 17.0])  # the outline overlaps the circle by 1 um
+    with pytest.raises(PlanningError, match=r"the start \(50.0, 17.0\) um is inside an obstacle"):
+        plan_path(touching, (0, 60), workspace)
+    path = plan_path(touching, (0, 60), workspace, from_contact=True)
+    assert np.array_equal(path[0], touching) and path[1][1] > 10 + 8 + 2  # straight out, upwards
+    assert _clear_of(path[1:], workspace, 2.0)
