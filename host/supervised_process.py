@@ -25,13 +25,20 @@ def follow_supervisor() -> int | None:
     pid = os.environ.get(SUPERVISOR_PID_ENV, "")
     if not pid.isdigit():
         return None
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != int(pid):
-        os.kill(os.getpid(), signal.SIGTERM)
+    end_with_parent(int(pid))
     if not os.environ.get(PRIORITY_ENV):
         drop_inherited_priority()
     return int(pid)
+
+
+def end_with_parent(parent_pid: int) -> None:
+    """SIGTERM for this process when its parent dies (Linux: the kernel sends it); at once when
+    `parent_pid` is no longer its parent. Also a campaign's worker processes: a campaign killed
+    never leaves them running their scenarios for minutes."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def drop_inherited_priority() -> None:

@@ -17,6 +17,7 @@ its entry). This is a composition root: it wires host and simulator, like
 from __future__ import annotations
 
 import json
+import os
 import platform
 import traceback
 from collections.abc import Callable
@@ -33,6 +34,7 @@ import numpy as np  # noqa: E402
 
 from .. import __version__  # noqa: E402
 from ..rig import RigConfig, load_rig  # noqa: E402
+from ..supervised_process import end_with_parent  # noqa: E402
 from . import obstacle_campaign  # noqa: E402
 from .demo import CONTROLLERS, DemoSettings, default_controller, run_demo  # noqa: E402
 from .steps import PathSpec  # noqa: E402
@@ -183,7 +185,12 @@ def _locally(jobs: list[ScenarioJob], workers: int):
     if workers <= 1:
         yield from map(run_scenario, jobs)
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=end_with_parent,
+        initargs=(os.getpid(),),
+    ) as pool:
         for future in as_completed([pool.submit(run_scenario, job) for job in jobs]):
             yield future.result()
 

@@ -6,6 +6,12 @@ campaign saved, and a cluster gives the same figures as local workers.
 """
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -91,3 +97,49 @@ def test_bad_arguments_are_one_line_errors(capsys, tmp_path):
     assert "give at least 1" in capsys.readouterr().err
     assert main(["campaign", "--distribution", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
     assert "cannot be read" in capsys.readouterr().err
+
+
+def _children(pid: int) -> set[int]:
+    """The live child processes of `pid` (Linux /proc)."""
+    found: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*/children"):
+        found |= {int(c) for c in task.read_text().split()}
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="the kernel's parent-death signal is Linux's"
+)
+def test_a_killed_campaign_leaves_no_worker_running(tmp_path):
+    """SIGKILL of `cellbot campaign --jobs 2` (no chance to clean up): its workers end with it instead of
+    running their scenarios on for minutes."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", "campaign", "--scenarios", "2", "--quick", "--jobs", "2"]
+        + ["--out", str(tmp_path / "c")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while len(_children(proc.pid)) < 3 and time.monotonic() < deadline:  # 2 workers + resource tracker
+            time.sleep(0.1)
+        children = _children(proc.pid)
+        assert len(children) >= 3, "the campaign started no workers"
+        time.sleep(2.0)  # the workers run their initializer, then their scenarios
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 60
+    while any(_alive(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [c for c in children if _alive(c)]
+    for c in left:
+        os.kill(c, signal.SIGKILL)
+    assert not left, f"processes {left} of the killed campaign still ran"
