@@ -53,6 +53,11 @@ class RigConfig:
     def check(self) -> None:
         if not self.name.replace("-", "").replace("_", "").isalnum():
             raise ValueError("name may hold letters, digits, - and _ only (it is part of bus keys)")
+        if self.supervisor.clock == "simulated" and not self.simulated:
+            raise ValueError(
+                'supervisor.clock = "simulated" needs a simulated rig (simulated = true); a real rig '
+                'runs on the wall clock: set clock = "wall"'
+            )
 
 
 def load_rig(path: str | Path | None = None) -> RigConfig:

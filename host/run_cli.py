@@ -117,7 +117,7 @@ def _up(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     sim_camera = (args.scenario or "") if args.sim_camera else None
     supervisor = Supervisor(rig, rig.source, sim_camera=sim_camera)
-    if rig.supervisor.realtime:  # the router carries the real-time nodes' messages
+    if rig.supervisor.asks_realtime:  # the router carries the real-time nodes' messages
         supervisor.priority = request_priority(rig.supervisor.realtime_priority)
         logging.getLogger("cellbot.supervisor").info("priority: %s", supervisor.priority)
     stop_signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)

@@ -293,6 +293,12 @@ class SupervisorSettings:
     status_period_ms: int = setting(
         100, "SupervisorStatus (and a repeated stop while unsafe) this often", minimum=10, maximum=1000
     )
+    clock: Literal["wall", "simulated"] = setting(
+        "wall",
+        "wall: every node on monotonic time; simulated (a simulated rig only): the supervisor, the "
+        "simulator and the nodes on the control path run on the simulator's clock on the bus, in lockstep "
+        "(a loaded machine runs the same steps, only slower; docs/simulated-clock.md)",
+    )
     realtime: list[str] = setting(
         ["link", "controller", "camera"],
         "nodes on the control path, most urgent first, asked to run at real-time priority (SCHED_FIFO, "
@@ -306,9 +312,16 @@ class SupervisorSettings:
         maximum=99,
     )
 
+    @property
+    def asks_realtime(self) -> bool:
+        """Whether the supervisor and its realtime nodes ask for real-time priority: not on the
+        simulated clock, where no wall-clock deadline exists and nodes in lockstep keep the CPU busy
+        (at SCHED_FIFO they would starve the wall-clock nodes and the bus's keep-alives)."""
+        return bool(self.realtime) and self.clock == "wall"
+
     def priority_of(self, node: str) -> int | None:
         """The SCHED_FIFO priority the supervisor asks for this node (None: not a real-time node)."""
-        if node not in self.realtime:
+        if node not in self.realtime or not self.asks_realtime:
             return None
         return self.realtime_priority - self.realtime.index(node)
 

@@ -16,6 +16,8 @@ import sys
 
 SUPERVISOR_PID_ENV = "CELLBOT_SUPERVISOR_PID"
 PRIORITY_ENV = "CELLBOT_REALTIME"  # the SCHED_FIFO priority (1..99) the supervisor asks of a node
+# "simulated": the node follows the simulator's clock on the bus (cellbot.bus.clock)
+CLOCK_ENV = "CELLBOT_CLOCK"
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 

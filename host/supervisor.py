@@ -16,6 +16,13 @@ restarts the rig). A node's heartbeat warning (the recorder's "recording
 stopped: disk nearly full") is logged once and reported in SupervisorStatus;
 the rig runs on.
 
+Time: with `[supervisor] clock = "simulated"` (a simulated rig) the supervisor, the
+simulator and every node but the recorder and the dashboard (WALL_CLOCK_NODES) run on
+the simulator's clock on the bus (cellbot.bus.clock): the simulator steps only when
+they have all done their part of a step, so every timeout here (silence, detection,
+status period) is simulated time. The recorder and the dashboard stay on wall time for
+their own flushing and streaming; their heartbeats are judged on it.
+
 The children never outlive it: they run in its process group with SIGINT
 ignored (a Ctrl-C in the terminal reaches the supervisor alone, which stops
 them in order), and each follows it through CELLBOT_SUPERVISOR_PID
@@ -37,6 +44,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .bus.clock import clock_for
 from .bus.messages import (
     Detection,
     FieldRequest,
@@ -50,12 +58,16 @@ from .link.command_gate import SUPERVISOR_SOURCE
 from .nodes.link import PORT_ENV
 from .nodes.realtime import PRIORITY_ENV
 from .rig import RigConfig, SafetySettings
-from .supervised_process import SUPERVISOR_PID_ENV
+from .supervised_process import CLOCK_ENV, SUPERVISOR_PID_ENV
 
 log = logging.getLogger("cellbot.supervisor")
 
 SIM_START_TIMEOUT_S = 60.0
 CHILD_STOP_TIMEOUT_S = 5.0
+PROCESS_POLL_S = 0.2  # wall time: how often the children are checked for having exited
+# Observers that do not act on time stay on the wall clock under a simulated clock: the recorder
+# (flushes) and the dashboard (streams to a browser in real time).
+WALL_CLOCK_NODES = ("recorder", "dashboard")
 
 
 @dataclass(frozen=True)
@@ -81,6 +93,8 @@ class SafetyMonitor:
     safety: SafetySettings = field(default_factory=SafetySettings)
     watch_vision: bool = True
     watch_link: bool = True
+    # nodes whose heartbeats come in wall time (given to evaluate as wall_s)
+    wall_nodes: frozenset = frozenset()
 
     def __post_init__(self) -> None:
         self._health = {name: _NodeHealth() for name in self.nodes}
@@ -129,22 +143,24 @@ class SafetyMonitor:
     def firmware(self, link: str, detail: str) -> None:
         self._link_state, self._link_detail = link, detail
 
-    def node_states(self, now_s: float) -> dict:
+    def node_states(self, now_s: float, wall_s: float | None = None) -> dict:
         silent_s = self.safety.node_silent_ms / 1000
         states = {}
         for name, h in self._health.items():
+            node_now_s = wall_s if wall_s is not None and name in self.wall_nodes else now_s
             if h.exited or (h.was_alive and not h.token):
                 states[name] = "dead"
             elif not h.token or h.heartbeat_s is None:
                 states[name] = "starting"
-            elif now_s - h.heartbeat_s > silent_s:
+            elif node_now_s - h.heartbeat_s > silent_s:
                 states[name] = "silent"
             else:
                 states[name] = "alive"
         return states
 
-    def evaluate(self, now_s: float) -> Verdict:
-        states = self.node_states(now_s)
+    def evaluate(self, now_s: float, wall_s: float | None = None) -> Verdict:
+        """The verdict at `now_s`; `wall_s` is now for the `wall_nodes` (now_s when None)."""
+        states = self.node_states(now_s, wall_s)
         problem = self._problem(states, now_s)
         return Verdict(bool(problem), problem, states)
 
@@ -202,23 +218,37 @@ def cellbot_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "cellbot.cli", *args]
 
 
-def simulator_args(rig_file: str, follow_scenario: str | None = None) -> tuple[list[str], str]:
+def simulator_args(
+    rig_file: str, follow_scenario: str | None = None, followers: list[str] | None = None
+) -> tuple[list[str], str]:
     """`cellbot sim` (scenario and firmware from the rig file's [sim], frames published as a client
-    of this router) and the line it prints when ready ("serial port: <pty>"). With `follow_scenario`
-    ("" for the rig file's scenario) it follows the rig's real driver instead (`--follow-driver`,
-    ready at "following:")."""
+    of this router) and the line it prints when ready ("serial port: <pty>"); in lockstep with
+    `followers` on the simulated clock when given. With `follow_scenario` ("" for the rig file's
+    scenario) it follows the rig's real driver instead (`--follow-driver`, ready at "following:")."""
     args = ["sim", "--rig", rig_file, "--bus", "peer"]
     if follow_scenario is None:
-        return args, "serial port:"
+        return args + (["--lockstep-with", ",".join(followers)] if followers else []), "serial port:"
     return args + ["--follow-driver"] + (
         ["--scenario", follow_scenario] if follow_scenario else []
     ), "following:"
 
 
 def node_env(rig: RigConfig, name: str, env: dict) -> dict:
-    """A node's environment: the real-time priority to ask for when [supervisor] realtime names it."""
+    """A node's environment: the real-time priority to ask for when [supervisor] realtime names it,
+    and the simulated clock when it follows the simulator."""
     priority = rig.supervisor.priority_of(name)
-    return env if priority is None else {**env, PRIORITY_ENV: str(priority)}
+    env = env if priority is None else {**env, PRIORITY_ENV: str(priority)}
+    return {**env, CLOCK_ENV: "simulated"} if on_simulated_clock(rig, name) else env
+
+
+def on_simulated_clock(rig: RigConfig, name: str) -> bool:
+    """Whether this node (or "supervisor") runs on the simulator's clock."""
+    return rig.supervisor.clock == "simulated" and name not in WALL_CLOCK_NODES
+
+
+def clock_followers(rig: RigConfig, nodes: list[str]) -> list[str]:
+    """Who the simulator waits for at every step: the supervisor and the nodes on its clock."""
+    return [n for n in ["supervisor", *nodes] if on_simulated_clock(rig, n)]
 
 
 def start_child(args: list[str], env: dict, **popen) -> subprocess.Popen:
@@ -311,14 +341,19 @@ class Supervisor:
         self.sim_camera = sim_camera
         self.stopping = threading.Event()
         self.nodes = supervised_nodes(rig, sim_camera is not None)
-        self.monitor = SafetyMonitor(self.nodes, rig.safety)
+        self.simulated_clock = on_simulated_clock(rig, "supervisor")
+        wall_nodes = frozenset(
+            n for n in self.nodes if self.simulated_clock and not on_simulated_clock(rig, n)
+        )
+        self.monitor = SafetyMonitor(self.nodes, rig.safety, wall_nodes=wall_nodes)
         self.children: dict[str, subprocess.Popen] = {}
         self.verdict = Verdict(True, "starting", {})
         self.priority = ""  # what `cellbot up` got for this process (cellbot.nodes.realtime), for the status
 
     def run(self) -> None:
-        with Bus(self.rig.bus, "supervisor", as_router=True) as bus:
-            self._events = Inbox(10_000)
+        with Bus(self.rig.bus, "supervisor", as_router=True, clock=clock_for(self.simulated_clock)) as bus:
+            self._clock = bus.clock
+            self._events = Inbox(10_000, bus.clock)
             bus.watch_alive(lambda node, alive: self._events.put(("alive", node, alive)))
             bus.subscribe(
                 NodeHeartbeat, suffix="*", callback=lambda m: self._events.put(("beat", m.node, m.warning))
@@ -331,8 +366,10 @@ class Supervisor:
             self._status = bus.publisher(SupervisorStatus)
             self._stop = bus.publisher(FieldRequest)
             self._publish(self.verdict)
+            watcher = threading.Thread(target=self._watch_processes, name="supervisor-children", daemon=True)
             try:
                 self._start_children()
+                watcher.start()
                 self._watch()
             finally:
                 self._shutdown()
@@ -342,7 +379,8 @@ class Supervisor:
         (Ctrl-C during start-up), and `run` stops whatever had started."""
         env = dict(os.environ)
         if self.sim_camera is not None or self.rig.simulated:
-            args, ready = simulator_args(self.rig_file, self.sim_camera)
+            followers = clock_followers(self.rig, self.nodes) if self.simulated_clock else None
+            args, ready = simulator_args(self.rig_file, self.sim_camera, followers)
             self.children["sim"] = start_child(
                 args, env, stdout=subprocess.PIPE, stderr=self.log_file, text=True, bufsize=1
             )
@@ -367,17 +405,13 @@ class Supervisor:
 
     def _watch(self) -> None:
         period_s = self.rig.supervisor.status_period_ms / 1000
-        next_status_s = time.monotonic()
+        next_status_s = self._clock.now_s()
         while not self.stopping.is_set():
-            event = self._events.get(max(0.0, next_status_s - time.monotonic()))
-            now = time.monotonic()
+            event = self._events.get(max(0.0, next_status_s - self._clock.now_s()))
+            now = self._clock.now_s()
             for item in ([event] if event else []) + self._events.drain():
                 self._apply(item, now)
-            for name, proc in self.children.items():
-                code = proc.poll()
-                if code is not None:
-                    self.monitor.exited(name, f"exit code {code}")
-            verdict = self.monitor.evaluate(now)
+            verdict = self.monitor.evaluate(now, time.monotonic())
             if verdict.safe != self.verdict.safe or verdict.reason != self.verdict.reason:
                 log.warning(
                     "%s: %s", "SAFE STOP" if verdict.safe else "running", verdict.reason or "all rules hold"
@@ -390,12 +424,26 @@ class Supervisor:
                 self._status.put(self._status_message(verdict))
                 next_status_s = now + period_s
 
+    def _watch_processes(self) -> None:
+        """On wall time, also while simulated time stands still (a follower that never started)."""
+        reported: set[str] = set()
+        while not self.stopping.wait(PROCESS_POLL_S):
+            for name, proc in list(self.children.items()):
+                code = proc.poll()
+                if code is not None and name not in reported:
+                    reported.add(name)
+                    self._events.put(("exited", name, f"exit code {code}"))
+        self._events.put(("stopping", "", ""))  # wakes the watch loop, whatever time it waits for
+
     def _apply(self, item, now: float) -> None:
         kind, a, b = item
         if kind == "alive":
             self.monitor.alive(a, b)
+        elif kind == "exited":
+            self.monitor.exited(a, b)
         elif kind == "beat":
-            if self.monitor.heartbeat(a, now, b):
+            beat_s = time.monotonic() if a in self.monitor.wall_nodes else now
+            if self.monitor.heartbeat(a, beat_s, b):
                 log.warning("node %s: %s", a, b)
         elif kind == "detection":
             self.monitor.detection(a, b, now)

@@ -7,7 +7,10 @@ rig's name, its bus endpoint and (section [sim]) the scenario and firmware;
 the command line overrides the last two. With --follow-driver there is no
 simulated firmware: a real coil driver runs on the rig's serial port (driver
 bring-up, `cellbot up --sim-camera`), and the simulated cellbot and camera
-follow the field it reports in the link's FirmwareStatus.
+follow the field it reports in the link's FirmwareStatus. With --lockstep-with
+(`cellbot up` passes it for `[supervisor] clock = "simulated"`) it runs in
+simulated time instead, publishing its clock on the bus and stepping only when the
+named nodes have done their part (cellbot.bus.clock, sim.rig.LockstepRunner).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 
 from cellbot.settings_file import option
 
-from .rig import FIRMWARE_BACKENDS, BackendUnavailable, RealTimeRunner, SimulatedRig
+from .rig import FIRMWARE_BACKENDS, BackendUnavailable, LockstepRunner, RealTimeRunner, SimulatedRig
 
 BUS_MODES = ("router", "peer", "off")
 
@@ -65,6 +68,12 @@ def register(sub) -> None:
         help="no simulated firmware: the cellbot and camera follow the field the rig's real coil "
         "driver reports on the bus (driver bring-up; `cellbot up --sim-camera` starts this)",
     )
+    parser.add_argument(
+        "--lockstep-with",
+        metavar="NODES",
+        help="run on a simulated clock published on the bus, stepping only when these nodes (comma "
+        "separated, e.g. supervisor,link,vision) have done their part; `cellbot up` passes it",
+    )
     parser.set_defaults(func=run)
 
 
@@ -83,6 +92,9 @@ def run(args) -> int:
         raise UserError(str(exc)) from None
     if args.follow_driver:
         return _follow_driver(args, rig_config)
+    followers = [n for n in (args.lockstep_with or "").split(",") if n]
+    if args.lockstep_with is not None and (not followers or args.bus == "off"):
+        raise UserError("--lockstep-with needs node names (e.g. supervisor,link) and the bus (not --bus off)")
     firmware = args.firmware or rig_config.sim.firmware
     backend_options = {}
     if args.driver_config is not None:
@@ -97,16 +109,23 @@ def run(args) -> int:
     with contextlib.ExitStack() as stack:
         stack.callback(rig.close)
         on_frame = None
-        if args.bus != "off":
-            on_frame = _frame_publisher(
-                stack.enter_context(_bus(rig_config, "sim", args.bus == "router")), rig_config
-            )
-        runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
+        runner: RealTimeRunner
+        if followers:
+            bus = stack.enter_context(_bus(rig_config, "sim", args.bus == "router", sim_time=rig))
+            runner = _lockstep_runner(rig, bus, rig_config, followers, fps)
+        else:
+            if args.bus != "off":
+                on_frame = _frame_publisher(
+                    stack.enter_context(_bus(rig_config, "sim", args.bus == "router")), rig_config
+                )
+            runner = RealTimeRunner(rig, frame_period_s=1.0 / fps, on_frame=on_frame)
         print(
             f"cellbot sim: rig {rig_config.name!r}, firmware {firmware}, scenario {scenario.name!r}, {fps:g} fps"
         )
+        if followers:
+            print(f"clock: simulated, in lockstep with {', '.join(followers)}")
         print(f"serial port: {runner.path}")
-        if on_frame is None:
+        if args.bus == "off":
             print("camera frames: not published (--bus off)")
         else:
             print(f"camera frames: {frame_key} (bus {args.bus} at {rig_config.bus.router})")
@@ -177,12 +196,30 @@ def _serve(runner, duration_s) -> None:
         runner.close()
 
 
-def _bus(rig_config, node: str, as_router: bool):
+def _lockstep_runner(rig, bus, rig_config, followers: list[str], fps: float):
+    """The rig in lockstep with `followers`; every frame it publishes counts as their input."""
+    from cellbot.bus.clock import ClockMaster
+    from cellbot.bus.messages import Frame
+
+    master = ClockMaster(bus, followers)
+    publish = _frame_publisher(bus, rig_config)
+
+    def on_frame(frame, t_ns: int) -> None:
+        publish(frame, t_ns)
+        master.published(Frame.TOPIC, t_ns)
+
+    return LockstepRunner(rig, master, frame_period_s=1.0 / fps, on_frame=on_frame)
+
+
+def _bus(rig_config, node: str, as_router: bool, sim_time=None):
+    """The simulator's bus session; stamps in the time of `sim_time` (a SimulatedRig) when given."""
+    from cellbot.bus.clock import WallClock
     from cellbot.bus.zenoh_bus import Bus, BusUnavailable
     from cellbot.errors import UserError
 
+    clock = None if sim_time is None else WallClock(lambda: round(sim_time.time_s * 1e9))
     try:
-        return Bus(rig_config.bus, node, as_router=as_router)
+        return Bus(rig_config.bus, node, as_router=as_router, clock=clock)
     except BusUnavailable as exc:
         raise UserError(f"{exc} Set [bus] router in the rig file, or run with --bus off.") from None
 

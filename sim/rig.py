@@ -6,7 +6,9 @@ duties, the physics moves the cellbot with the field those duties make, and the
 renderer draws the frame a camera would see. `RealTimeRunner` paces the same
 rig with the wall clock, serves the firmware's UART on a pty for the unchanged
 host link, and hands each camera frame to `on_frame(frame, t_ns)`: the seam
-where a bus publisher plugs in.
+where a bus publisher plugs in. `LockstepRunner` serves the same pty and frames
+in simulated time instead, stepping only when the host has done its part of a
+step (`cellbot up` with `[supervisor] clock = "simulated"`).
 """
 
 from __future__ import annotations
@@ -152,12 +154,13 @@ class RealTimeRunner:
         self._positions: queue.Queue = queue.Queue(maxsize=1)
         self._errors: list[BaseException] = []
         self._threads = [
-            threading.Thread(target=self._guard, args=(self._serve,), name="sim-serial", daemon=True)
+            threading.Thread(target=self._guard, args=(loop,), name=name, daemon=True)
+            for name, loop in self._loops()
         ]
-        if on_frame is not None:
-            self._threads.append(
-                threading.Thread(target=self._guard, args=(self._render,), name="sim-camera", daemon=True)
-            )
+
+    def _loops(self) -> list[tuple[str, Callable[[], None]]]:
+        """The threads' loops by name: serving the port, and rendering when frames are wanted."""
+        return [("sim-serial", self._serve)] + ([("sim-camera", self._render)] if self.on_frame else [])
 
     @property
     def path(self) -> str:
@@ -242,3 +245,58 @@ class RealTimeRunner:
             if frame is not None and self.on_frame is not None:
                 self.frames_rendered += 1
                 self.on_frame(frame, t_ns)
+
+
+class LockstepRunner(RealTimeRunner):
+    """Runs a SimulatedRig in simulated time, in lockstep with the host (PX4's lockstep SITL).
+
+    At each step's time t it renders the frame due (and hands it to `on_frame(frame, t_ns)`), then
+    `clock.step(t_ns, stopping)` publishes t and waits until every node following the clock has done
+    its part (the link has written that step's bytes, the controller has answered the state); only
+    then it takes the bytes the link wrote and advances firmware and physics to the next time someone
+    waits for (`clock.next_due_ns()`, at least `min_step_s`, at most `step_s`, never past a frame).
+    Wall time plays no part: a loaded machine runs the same steps, only slower.
+    """
+
+    def __init__(
+        self,
+        rig: SimulatedRig,
+        clock,
+        *,
+        frame_period_s: float = 0.1,
+        on_frame: Callable[[np.ndarray, int], None] | None = None,
+        step_s: float = 0.005,
+        min_step_s: float = 0.001,
+    ):
+        """`clock`: the simulator's end of the bus clock (cellbot.bus.clock.ClockMaster)."""
+        if not 0 < min_step_s <= step_s:
+            raise ValueError("min_step_s must be > 0 and at most step_s")
+        self.lockstep = clock
+        self.min_step_ns = round(min_step_s * 1e9)
+        super().__init__(rig, frame_period_s=frame_period_s, on_frame=on_frame, step_s=step_s)
+
+    def _loops(self) -> list[tuple[str, Callable[[], None]]]:
+        return [("sim-lockstep", self._serve)]
+
+    def _serve(self) -> None:
+        port = self.port
+        assert port is not None  # a lockstep rig always serves its firmware's UART
+        frame_period_ns, max_step_ns = round(self.frame_period_s * 1e9), round(self.step_s * 1e9)
+        t_ns = next_frame_ns = round(self.rig.time_s * 1e9)
+        while not self._stop.is_set():
+            if self.on_frame is not None and t_ns >= next_frame_ns:
+                frame = self.rig.frame()
+                if frame is not None:
+                    self.frames_rendered += 1
+                    self.on_frame(frame, t_ns)
+                next_frame_ns += frame_period_ns
+            if not self.lockstep.step(t_ns, self._stop):
+                return
+            data = port.receive(0)
+            if data:
+                self.rig.write(data)
+            due_ns = max(t_ns + self.min_step_ns, min(self.lockstep.next_due_ns(), t_ns + max_step_ns))
+            next_ns = min(due_ns, next_frame_ns) if self.on_frame is not None else due_ns
+            self.rig.step((next_ns - t_ns) * 1e-9)
+            t_ns = next_ns
+            port.send(self.rig.read())

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Callable
 
+from .clock import WallClock
 from .config import BusConfig
 from .zenoh_bus import Inbox, topic_of
 
@@ -50,6 +51,8 @@ class LocalBus:
         self.config = config
         self.node = node
         self.clock_ns = clock_ns
+        # lockstep reads the time; it never waits (nodes' `step` is not called)
+        self.clock = WallClock(clock_ns)
         self._receivers: defaultdict[str, list[Callable]] = defaultdict(list)
         self._services: dict[str, Callable[[bytes], bytes]] = {}
         self._tokens: set[str] = set()
@@ -71,7 +74,7 @@ class LocalBus:
         callback: Callable | None = None,
     ) -> Inbox:
         """Messages of a typed topic in the returned Inbox (or handed to `callback` at once)."""
-        inbox = Inbox(1 if newest_only else depth)
+        inbox = Inbox(1 if newest_only else depth, self.clock)
         self._receivers[self.key(topic_of(msg_type, suffix))].append(callback or inbox.put)
         return inbox
 

@@ -228,6 +228,26 @@ class NodeHeartbeat(BusMessage):
 
 
 @dataclass
+class SimClock(BusMessage):
+    """The simulator's time, `t_ns`: what now is for every node on `[supervisor] clock = "simulated"`
+    (cellbot.bus.clock). Sent again with the same time when an answer is overdue."""
+
+    TOPIC: ClassVar[str] = "sim/clock"
+
+
+@dataclass
+class ClockAck(BusMessage):
+    """A node on the simulated clock is done at `t_ns`: every thread of it waits, for input or for a
+    later time. The simulator steps on once every such node is done and has heard what was published."""
+
+    TOPIC: ClassVar[str] = "sim/ack"  # published under sim/ack/<node>
+    node: str = ""
+    next_ns: int = 0  # the earliest time one of its threads waits for
+    heard: dict = field(default_factory=dict)  # topic it subscribes to -> newest t_ns received (-1: none)
+    published: dict = field(default_factory=dict)  # topic -> newest t_ns it published
+
+
+@dataclass
 class SupervisorStatus(BusMessage):
     """Rig health as the supervisor sees it; `safe` means the field is held off."""
 

@@ -16,7 +16,6 @@ as a plain payload, which zenoh copies twice more on the way; docs/bus.md).
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -28,6 +27,7 @@ try:
 except ImportError:  # a zenoh build without shared memory: payloads go as plain copies
     _shm = None  # type: ignore[assignment]
 
+from .clock import WallClock
 from .config import BusConfig, BusCredentialsError, BusUnavailable, read_setting_file
 from .messages import BusMessage, BusMessageError, Frame
 
@@ -67,9 +67,11 @@ class Inbox:
     oldest are dropped (counted in `dropped`).
     """
 
-    def __init__(self, depth: int):
+    def __init__(self, depth: int, clock: WallClock | None = None):
+        """`clock`: the node's (cellbot.bus.clock), whose time the timeouts run in; wall time without."""
         self._items: deque = deque(maxlen=depth)
-        self._cond = threading.Condition()
+        self._clock = clock or WallClock()
+        self._cond = self._clock.condition
         self.dropped = 0
         self.errors = 0
 
@@ -78,19 +80,19 @@ class Inbox:
             if len(self._items) == self._items.maxlen:
                 self.dropped += 1
             self._items.append(item)
-            self._cond.notify()
+            self._clock.wake()
 
     def get(self, timeout_s: float | None = None):
         """The next message, or None when none arrives within the timeout."""
         with self._cond:
-            if not self._items and not self._cond.wait_for(lambda: bool(self._items), timeout_s):
+            if not self._items and not self._clock.wait_for(lambda: bool(self._items), timeout_s):
                 return None
             return self._items.popleft()
 
     def wait(self, timeout_s: float | None = None) -> bool:
         """Wait until a message is queued, without taking it; False when none came within the timeout."""
         with self._cond:
-            return bool(self._items) or self._cond.wait_for(lambda: bool(self._items), timeout_s)
+            return bool(self._items) or self._clock.wait_for(lambda: bool(self._items), timeout_s)
 
     def drain(self) -> list:
         with self._cond:
@@ -137,9 +139,10 @@ class SharedMemoryPool:
 class Publisher:
     """Publishes one message type, stamping `t_ns` (if unset) and `seq`."""
 
-    def __init__(self, bus: Bus, key: str, clock_ns: Callable[[], int]):
+    def __init__(self, bus: Bus, key: str, topic: str):
         self._pub = bus.session.declare_publisher(key)
-        self._clock_ns = clock_ns
+        self._clock = bus.clock
+        self._topic = topic
         self._shared_memory = SharedMemoryPool()
         self._frame_buffer: bytearray | None = (
             None  # the last large frame's, reused: zenoh copies before put returns
@@ -151,7 +154,7 @@ class Publisher:
         self.seq += 1
         msg.seq = self.seq
         if not msg.t_ns:
-            msg.t_ns = self._clock_ns()
+            msg.t_ns = self._clock.now_ns()
         payload: bytes | bytearray
         if isinstance(msg, Frame):
             payload = frame = msg.encode(into=self._frame_buffer)
@@ -162,6 +165,7 @@ class Publisher:
         else:
             payload = msg.encode()
         self._pub.put(self._shared_memory.wrap(payload))
+        self._clock.published(self._topic, msg.t_ns)
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """True once some subscriber on the bus matches this key (then a put reaches it)."""
@@ -186,20 +190,23 @@ class Bus:
         node: str,
         *,
         as_router: bool = False,
-        clock_ns: Callable[[], int] = time.monotonic_ns,
+        clock: WallClock | None = None,
         connect_timeout_s: float = 5.0,
     ):
+        """`clock`: the node's time (cellbot.bus.clock); the wall clock by default."""
         self.config = config
         self.node = node
-        self.clock_ns = clock_ns
+        self.clock = clock or WallClock()
+        self.clock_ns = self.clock.now_ns
         self.session = _open(config, node, as_router, connect_timeout_s)
         self._closables: list = []
+        self.clock.attach(self, node)
 
     def key(self, topic: str) -> str:
         return self.config.key(topic)
 
-    def publisher(self, msg_type: type, suffix: str = "") -> Publisher:
-        pub = Publisher(self, self.key(topic_of(msg_type, suffix)), self.clock_ns)
+    def publisher(self, msg_type: type[BusMessage] | type[Frame], suffix: str = "") -> Publisher:
+        pub = Publisher(self, self.key(topic_of(msg_type, suffix)), msg_type.TOPIC)
         self._closables.append(pub)
         return pub
 
@@ -214,7 +221,8 @@ class Bus:
     ) -> Inbox:
         """Subscribe to a typed topic; messages arrive decoded in the returned Inbox
         (or are handed to `callback` on zenoh's thread, which must be quick)."""
-        inbox = Inbox(1 if newest_only else depth)
+        inbox = Inbox(1 if newest_only else depth, self.clock)
+        self.clock.heard_topic(msg_type.TOPIC)
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
@@ -222,7 +230,7 @@ class Bus:
             except BusMessageError:
                 inbox.errors += 1
                 return
-            (callback or inbox.put)(msg)
+            self.clock.deliver(msg_type.TOPIC, msg, callback or inbox.put)
 
         self._closables.append(
             self.session.declare_subscriber(self.key(topic_of(msg_type, suffix)), on_sample)

@@ -10,9 +10,11 @@ step at a time over an in-process bus. `run_node` runs one until SIGTERM, SIGHUP
 or SIGINT, always closing the session so the interpreter can exit.
 
 Time: every time a node reads (stamps, ages, staleness, heartbeats, periods) comes
-from `clock()`, its bus's clock: monotonic time live, the simulator's in lockstep.
-Only the waits for input in `step()` are wall-clock time, and lockstep never
-calls `step()`.
+from `clock()`, its bus's clock (cellbot.bus.clock): monotonic time live, the
+simulator's in lockstep and under `cellbot up` with `[supervisor] clock =
+"simulated"` (the supervisor sets CELLBOT_CLOCK for the node). Its waits in
+`step()` go through the same clock (`sleep`, the bus's inboxes), so the node's code
+is the same on either; lockstep never calls `step()`.
 
 A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
 Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),
@@ -29,11 +31,12 @@ import signal
 import threading
 from typing import ClassVar
 
+from ..bus.clock import clock_for
 from ..bus.local_bus import LocalBus
 from ..bus.messages import NodeHeartbeat
 from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
-from ..supervised_process import follow_supervisor
+from ..supervised_process import CLOCK_ENV, follow_supervisor
 from .realtime import priority_from_environment
 
 HEARTBEAT_PERIOD_S = 0.1
@@ -62,12 +65,16 @@ class Node:
         """Now in seconds on the bus's clock."""
         return self.bus.clock_ns() * 1e-9
 
+    def sleep(self, timeout_s: float) -> bool:
+        """Wait `timeout_s` on the node's clock, or until it is stopping (True)."""
+        return self.bus.clock.wait_for(self.stopping.is_set, timeout_s)
+
     def setup(self) -> None:
         """Declare publishers and subscriptions."""
 
     def step(self) -> None:
         """One pass of the node's loop; must return within about HEARTBEAT_PERIOD_S."""
-        self.stopping.wait(HEARTBEAT_PERIOD_S)
+        self.sleep(HEARTBEAT_PERIOD_S)
 
     def teardown(self) -> None:
         """Leave things safe (the link stops the field here)."""
@@ -108,13 +115,19 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
 
     Under a supervisor SIGINT stays ignored: the supervisor alone answers the terminal's Ctrl-C."""
     stopping = threading.Event()
+    clock = clock_for(os.environ.get(CLOCK_ENV) == "simulated")
+
+    def stop(*_) -> None:
+        stopping.set()
+        clock.release()  # its condition's lock is re-entrant: safe in a handler that interrupts a wait
+
     stop_signals = [signal.SIGTERM, signal.SIGHUP]
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         stop_signals.append(signal.SIGINT)
-    previous = {sig: signal.signal(sig, lambda *_: stopping.set()) for sig in stop_signals}
+    previous = {sig: signal.signal(sig, stop) for sig in stop_signals}
     supervisor_pid = follow_supervisor()
     priority = priority_from_environment()  # before the bus starts threads: they inherit it
-    with Bus(rig.bus, node_cls.NAME) as bus:
+    with Bus(rig.bus, node_cls.NAME, clock=clock) as bus:
         node = node_cls(rig, bus, **kwargs)
         node.stopping, node.supervisor_pid, node.priority = stopping, supervisor_pid, priority
         try:

@@ -100,7 +100,7 @@ class ControllerNode(Node):
         self.job_status = self.bus.publisher(JobStatus)
         self.pacing = ControlPacing(self.period_s)
         self.periods = DeadlineCounter(PERIOD_SLACK_S)
-        self.states = Inbox(1)
+        self.states = Inbox(1, self.bus.clock)
         self.bus.subscribe(RobotState, callback=self._on_state)
         self.references = self.bus.subscribe(ReferencePoint, newest_only=True)
         self.supervisor = self.bus.subscribe(SupervisorStatus, newest_only=True)
@@ -124,7 +124,7 @@ class ControllerNode(Node):
         """One control period, started by a new RobotState (so a frame's command leaves at once),
         or by the clock when no state comes (then the stale state counts as lost)."""
         opens_s = self.pacing.opens_s()
-        self.stopping.wait(max(0.0, opens_s - self.clock()))
+        self.sleep(max(0.0, opens_s - self.clock()))
         deadline_s = self.pacing.deadline_s()
         fresh = self._next_state(opens_s, deadline_s)
         now = self.clock()

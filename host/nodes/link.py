@@ -101,9 +101,9 @@ class LinkNode(Node):
         """Live: the node's own thread only beats; the timer thread does the work (and its failure ends
         the node)."""
         if self.timer is None:
-            self.timer = DeadlineTimer(self.NAME, TICK_S, self.tick, self.clock)
+            self.timer = DeadlineTimer(self.NAME, TICK_S, self.tick, self.bus.clock)
             self.timer.start()
-        self.stopping.wait(HEARTBEAT_PERIOD_S)
+        self.sleep(HEARTBEAT_PERIOD_S)
         self.deadline_misses = self.heartbeats.misses
         if self.timer.failed:
             self.timer.stop()  # raises what the timer thread raised

@@ -11,7 +11,8 @@ without the right (no root, no CAP_SYS_NICE, no rtprio limit) runs on, saying so
 
 `DeadlineTimer` runs one plain method of a node on a thread of its own, every
 period and at once when kicked (new input), so bus callbacks, heartbeats and
-logging on the node's main thread never delay it. `DeadlineCounter` counts the
+logging on the node's main thread never delay it. Its period runs on the node's
+clock (cellbot.bus.clock): wall time, or the simulator's. `DeadlineCounter` counts the
 deadlines a node misses, so a late heartbeat shows up as a number rather than as
 a watchdog trip.
 """
@@ -21,10 +22,10 @@ from __future__ import annotations
 import logging
 import os
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..bus.clock import WallClock
 from ..supervised_process import PRIORITY_ENV
 
 log = logging.getLogger("cellbot.realtime")
@@ -98,10 +99,12 @@ class DeadlineTimer:
     Exceptions from `work` end the timer and are re-raised by `stop()`, so a node's failure
     is not silent."""
 
-    def __init__(self, name: str, period_s: float, work: Callable[[float], None], clock=time.monotonic):
+    def __init__(
+        self, name: str, period_s: float, work: Callable[[float], None], clock: WallClock | None = None
+    ):
         self.period_s = period_s
         self._work = work
-        self._clock = clock
+        self._clock = clock or WallClock()
         self._kicked = threading.Event()
         self._stopping = threading.Event()
         self._error: BaseException | None = None
@@ -112,6 +115,7 @@ class DeadlineTimer:
 
     def kick(self) -> None:
         self._kicked.set()
+        self._clock.wake()
 
     @property
     def failed(self) -> bool:
@@ -119,25 +123,27 @@ class DeadlineTimer:
 
     def stop(self) -> None:
         self._stopping.set()
-        self._kicked.set()
+        self.kick()
         if self._thread.is_alive():
             self._thread.join()
         if self._error is not None:
             raise self._error
 
     def _run(self) -> None:
-        next_s = self._clock()
+        # whole ns: on the simulated clock a float sum of periods can fall a rounding short of the
+        # step it means, and the period would never count as due
+        period_ns = round(self.period_s * 1e9)
+        next_ns = self._clock.now_ns()
         try:
             while not self._stopping.is_set():
-                self._kicked.wait(max(0.0, next_s - self._clock()))
+                self._clock.wait_for(self._kicked.is_set, max(0, next_ns - self._clock.now_ns()) * 1e-9)
                 self._kicked.clear()
                 if self._stopping.is_set():
                     return
-                now = self._clock()
-                self._work(now)
-                if (
-                    now >= next_s
-                ):  # a period's run (not a kick): the next one a period on, or from now if late
-                    next_s = next_s + self.period_s if now - next_s < self.period_s else now + self.period_s
+                now_ns = self._clock.now_ns()
+                self._work(now_ns * 1e-9)
+                # a period's run (not a kick): the next one a period on, or from now if late
+                if now_ns >= next_ns:
+                    next_ns = next_ns + period_ns if now_ns - next_ns < period_ns else now_ns + period_ns
         except BaseException as exc:  # handed to stop(): the node's thread raises it
             self._error = exc

@@ -10,6 +10,7 @@ the host's nodes, exactly as on a real rig.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -23,6 +24,7 @@ import pytest
 
 from cellbot.bus.messages import Frame
 from cellbot.bus.zenoh_bus import Bus, BusConfig
+from cellbot.rig import RigConfig, load_rig
 from cellbot.sim import scenario as scenarios
 from cellbot.sim.rig import RealTimeRunner, SimulatedRig
 
@@ -220,3 +222,49 @@ def make_stack(tmp_path):
     yield make
     for stack in stacks:
         stack.close()
+
+
+@contextlib.contextmanager
+def simulated_rig_up(
+    tmp_path: Path, *, firmware: str, camera: dict, physics: dict | None = None, extra: dict | None = None
+):
+    """`cellbot up` on a simulated rig (the supervisor starts `cellbot sim` and every node) with the
+    default scenario's camera and physics replaced in part; yields the rig once its router listens."""
+    scenario = scenarios.load_default()
+    scenario = dataclasses.replace(
+        scenario,
+        camera=dataclasses.replace(scenario.camera, **camera),
+        physics=dataclasses.replace(scenario.physics, **(physics or {})),
+    )
+    (tmp_path / "scenario.toml").write_text(scenario.to_toml())
+    router = f"tcp/127.0.0.1:{free_port()}"
+    table = {
+        "name": f"sil{os.getpid()}x{free_port()}",
+        "simulated": True,
+        "bus": {"router": router},
+        "calibration": {
+            "um_per_px": scenario.camera.um_per_px,
+            "origin_px": [scenario.camera.stage_origin_x_px, scenario.camera.stage_origin_y_px],
+        },
+        "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": firmware},
+        "recorder": {"directory": str(tmp_path / "runs")},
+    }
+    for section, values in (extra or {}).items():
+        table.setdefault(section, {}).update(values)
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(toml_text(table))
+    log = open(tmp_path / "up.log", "w")
+    up = subprocess.Popen(
+        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    try:
+        port = int(router.rsplit(":", 1)[1])  # the router first: a client gives up after a few seconds
+        wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
+        rig: RigConfig = load_rig(rig_file)
+        yield rig
+    finally:
+        stop_up(up)
+        log.close()

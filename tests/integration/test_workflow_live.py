@@ -8,21 +8,15 @@ short (two frequencies, one sweep, a small circle, each controller twice) and th
 deadlines generous.
 """
 
-import dataclasses
-import os
-import subprocess
-import sys
 import time
 
 import pytest
 
-from cellbot.rig import load_rig
-from cellbot.sim import scenario as scenarios
 from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
-from .conftest import STARTUP_TIMEOUT_S, Stack, free_port, stop_up, toml_text, wait_for
+from .conftest import simulated_rig_up, wait_for
 
 pytestmark = [
     pytest.mark.simavr,
@@ -42,46 +36,15 @@ PHYSICS = dict(flow_x_um_s=5.0, flow_y_um_s=-3.0, start_x_um=-60.0, start_y_um=4
 
 @pytest.fixture
 def live_rig(tmp_path):
-    scenario = scenarios.load_default()
-    scenario = dataclasses.replace(
-        scenario,
-        camera=dataclasses.replace(scenario.camera, **CAMERA),
-        physics=dataclasses.replace(scenario.physics, **PHYSICS),
-    )
-    (tmp_path / "scenario.toml").write_text(scenario.to_toml())
-    router = f"tcp/127.0.0.1:{free_port()}"
-    rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(
-        toml_text(
-            {
-                "name": f"live{os.getpid()}",
-                "simulated": True,
-                "bus": {"router": router},
-                "calibration": {"um_per_px": scenario.camera.um_per_px, "origin_px": [512.0, 512.0]},
-                "control": {"f_max_hz": 2.0},
-                # Real time on a shared machine: simavr starved of CPU answers late, so the rig's own deadlines
-                # (not the SPEC's) are generous here; the workflow is the point, not the reply pace.
-                "serial": {"reply_timeout_ms": 250},
-                "safety": {"node_silent_ms": 2000},
-                "sim": {"scenario": str(tmp_path / "scenario.toml"), "firmware": "avr"},
-                "recorder": {"directory": str(tmp_path / "runs")},
-            }
-        )
-    )
-    log = open(tmp_path / "up.log", "w")
-    up = subprocess.Popen(
-        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    try:
-        port = int(router.rsplit(":", 1)[1])  # the router first: a client gives up after a few seconds
-        wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
-        yield load_rig(rig_file)
-    finally:
-        stop_up(up)
-        log.close()
+    # Real time on a shared machine: simavr starved of CPU answers late, so the rig's own deadlines
+    # (not the SPEC's) are generous here; the workflow is the point, not the reply pace.
+    extra = {
+        "control": {"f_max_hz": 2.0},
+        "serial": {"reply_timeout_ms": 250},
+        "safety": {"node_silent_ms": 2000},
+    }
+    with simulated_rig_up(tmp_path, firmware="avr", camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
+        yield rig
 
 
 def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
