@@ -1,6 +1,6 @@
 """The short workflow through `cellbot up` on the simulated clock (`[supervisor] clock = "simulated"`).
 
-The supervisor, the simulator and every node on the control path run in lockstep on the simulator's
+The supervisor, the simulator (with the Python firmware, or the real one in simavr) and every node on the control path run in lockstep on the simulator's
 time (cellbot.bus.clock, docs/simulated-clock.md), so how the run goes is up to the simulation alone:
 no period loses its frame and a run of n periods spans exactly n - 1 control periods, however loaded
 the machine. On the wall clock (the `wall` case, run by `make test-load` with the other real-time
@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
@@ -26,10 +27,23 @@ PATH = PathSpec("circle", size_um=10.0, speed_um_s=8.0)
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("clock", ["simulated", pytest.param("wall", marks=pytest.mark.realtime)])
-def test_short_workflow_through_up(tmp_path, clock):
+AVR = pytest.mark.skipif(
+    not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
+    reason="firmware ELF or simavr harness not built (make firmware harness)",
+)
+
+
+@pytest.mark.parametrize(
+    "firmware, clock",
+    [
+        ("python", "simulated"),
+        pytest.param("avr", "simulated", marks=[pytest.mark.simavr, AVR]),
+        pytest.param("python", "wall", marks=pytest.mark.realtime),
+    ],
+)
+def test_short_workflow_through_up(tmp_path, firmware, clock):
     extra = {"control": {"f_max_hz": 2.0}, "supervisor": {"clock": clock}}
-    with simulated_rig_up(tmp_path, firmware="python", camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
+    with simulated_rig_up(tmp_path, firmware=firmware, camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
         with BusExecutor(rig) as executor:
             wait_for(
                 lambda: executor.bus.request("controller/job", b"{}", timeout_s=1.0), 90, "the controller"
@@ -46,7 +60,9 @@ def test_short_workflow_through_up(tmp_path, clock):
             wall_s = time.monotonic() - started
     runs = [training, tracked]
     simulated_s = sum(len(run) * rig.control.dt_s for run in runs)
-    print(f"\n{clock} clock: {simulated_s:.1f} s of control periods in {wall_s:.1f} s of wall time")
+    print(
+        f"\n{firmware} firmware, {clock} clock: {simulated_s:.1f} s of control periods in {wall_s:.1f} s of wall time"
+    )
     assert model.has_gp and metrics.samples == len(tracked) > 50
     if clock == "simulated":
         for run in runs:
