@@ -1,6 +1,6 @@
 """`cellbot up` on a simulated rig starts `cellbot sim` itself and hands its pty to the link:
 a scripted command reaches the simulator's firmware (Python emulator, and the real firmware
-in simavr when its back end is built)."""
+in simavr when its back end is built), on the wall clock and on the simulated one."""
 
 import importlib.util
 import os
@@ -28,8 +28,9 @@ def avr_backend_missing() -> str:
     return ""
 
 
+@pytest.mark.parametrize("clock", ["wall", "simulated"])
 @pytest.mark.parametrize("firmware", ["python", pytest.param("avr", marks=pytest.mark.simavr)])
-def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware):
+def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware, clock):
     if firmware == "avr" and (reason := avr_backend_missing()):
         pytest.skip(reason)
     router = f"tcp/127.0.0.1:{free_port()}"
@@ -48,7 +49,7 @@ def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware):
                 "bus": {"router": router},
                 "sim": {"firmware": firmware},
                 "control": {"script": str(script)},
-                "supervisor": {"nodes": ["link", "controller"]},
+                "supervisor": {"nodes": ["link", "controller"], "clock": clock},
             }
         )
     )
