@@ -11,6 +11,7 @@ from cellbot.nodes import realtime
 from cellbot.nodes.realtime import DeadlineCounter, DeadlineTimer, priority_from_environment, request_priority
 from cellbot.rig import load_rig
 from cellbot.run_cli import status_report
+from cellbot.supervised_process import CLOCK_ENV
 from cellbot.supervisor import node_env
 
 
@@ -76,6 +77,15 @@ def test_the_supervisor_asks_for_priority_for_the_realtime_nodes_only(tmp_path):
     assert node_env(rig, "link", {"A": "1"}) == {"A": "1", realtime.PRIORITY_ENV: "30"}
     assert node_env(rig, "camera", {"A": "1"}) == {"A": "1", realtime.PRIORITY_ENV: "29"}  # less urgent
     assert node_env(rig, "vision", {"A": "1"}) == {"A": "1"}
+
+
+def test_on_the_simulated_clock_nodes_follow_it_and_none_asks_for_real_time_priority(tmp_path):
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text('name = "rt"\nsimulated = true\n[supervisor]\nclock = "simulated"\n')
+    rig = load_rig(rig_file)
+    assert not rig.supervisor.asks_realtime
+    assert node_env(rig, "link", {"A": "1"}) == {"A": "1", CLOCK_ENV: "simulated"}
+    assert node_env(rig, "recorder", {"A": "1"}) == {"A": "1"}  # an observer stays on wall time
 
 
 def test_the_timer_runs_at_once_when_kicked_and_hands_its_failure_to_stop():

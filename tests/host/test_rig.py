@@ -25,6 +25,7 @@ def test_lab_example_loads():
         ("name = 'x'\n[safety]\non_vision_lost = 'panic'\n", r"on_vision_lost: 'panic' is not one of"),
         ("name = 'x' [", r"not valid TOML"),
         ("name = 'a b'\n", r"name may hold"),
+        ("name = 'x'\nsimulated = false\n[supervisor]\nclock = 'simulated'\n", r"needs a simulated rig"),
     ],
 )
 def test_bad_rig_files_name_file_and_field(tmp_path, text, match):
