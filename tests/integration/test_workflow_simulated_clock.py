@@ -43,6 +43,10 @@ AVR = pytest.mark.skipif(
 )
 def test_short_workflow_through_up(tmp_path, firmware, clock):
     extra = {"control": {"f_max_hz": 2.0}, "supervisor": {"clock": clock}}
+    if clock == "simulated":
+        # zenoh's liveliness stays on wall time: in lockstep the nodes keep a loaded machine's CPU busy,
+        # and a client token once vanished for a moment at the default 1 s (the job then fails)
+        extra["bus"] = {"lease_ms": 5000}
     with simulated_rig_up(tmp_path, firmware=firmware, camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
         with BusExecutor(rig) as executor:
             wait_for(
