@@ -1,11 +1,11 @@
 """The short workflow through `cellbot up` on the simulated clock (`[supervisor] clock = "simulated"`).
 
-The supervisor, the simulator (with the Python firmware, or the real one in simavr) and every node on the control path run in lockstep on the simulator's
-time (cellbot.bus.clock, docs/simulated-clock.md), so how the run goes is up to the simulation alone:
-no period loses its frame and a run of n periods spans exactly n - 1 control periods, however loaded
-the machine. On the wall clock (the `wall` case, run by `make test-load` with the other real-time
-tests) the same workflow runs with no such promise; test_workflow_live.py is the real-time SIL test
-with the real firmware.
+The supervisor, the simulator (Python firmware) and every node on the control path run in lockstep on
+the simulator's time (cellbot.bus.clock, docs/simulated-clock.md), so how the run goes is up to the
+simulation alone: no period loses its frame and a run of n periods spans exactly n - 1 control periods,
+however loaded the machine. The real firmware in simavr on the simulated clock: test_up_simulated.py;
+the real-time SIL test on the wall clock, with the real firmware: test_workflow_live.py (kept apart so
+that `make test` stays under its time budget).
 """
 
 import time
@@ -13,7 +13,6 @@ import time
 import numpy as np
 import pytest
 
-from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
@@ -27,26 +26,11 @@ PATH = PathSpec("circle", size_um=10.0, speed_um_s=8.0)
 pytestmark = pytest.mark.slow
 
 
-AVR = pytest.mark.skipif(
-    not (FIRMWARE_PATH.exists() and HARNESS_PATH.exists()),
-    reason="firmware ELF or simavr harness not built (make firmware harness)",
-)
-
-
-@pytest.mark.parametrize(
-    "firmware, clock",
-    [
-        ("python", "simulated"),
-        pytest.param("avr", "simulated", marks=[pytest.mark.simavr, AVR]),
-        pytest.param("python", "wall", marks=pytest.mark.realtime),
-    ],
-)
-def test_short_workflow_through_up(tmp_path, firmware, clock):
-    extra = {"control": {"f_max_hz": 2.0}, "supervisor": {"clock": clock}}
-    if clock == "simulated":
-        # zenoh's liveliness stays on wall time: in lockstep the nodes keep a loaded machine's CPU busy,
-        # and a client token once vanished for a moment at the default 1 s (the job then fails)
-        extra["bus"] = {"lease_ms": 5000}
+def test_short_workflow_through_up_on_the_simulated_clock(tmp_path):
+    firmware, clock = "python", "simulated"
+    # zenoh's liveliness stays on wall time: in lockstep the nodes keep a loaded machine's CPU busy,
+    # and a client token once vanished for a moment at the default 1 s (the job then fails)
+    extra = {"control": {"f_max_hz": 2.0}, "supervisor": {"clock": clock}, "bus": {"lease_ms": 5000}}
     with simulated_rig_up(tmp_path, firmware=firmware, camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
         with BusExecutor(rig) as executor:
             wait_for(
@@ -68,9 +52,8 @@ def test_short_workflow_through_up(tmp_path, firmware, clock):
         f"\n{firmware} firmware, {clock} clock: {simulated_s:.1f} s of control periods in {wall_s:.1f} s of wall time"
     )
     assert model.has_gp and metrics.samples == len(tracked) > 50
-    if clock == "simulated":
-        for run in runs:
-            assert np.all(run.array("found") == 1.0)  # no period lost its frame
-            # the periods keep the control period's grid exactly: the simulation's time, not the wall's
-            t = run.array("time_s")
-            assert t[-1] - t[0] == pytest.approx((len(run) - 1) * rig.control.dt_s, rel=0, abs=1e-9)
+    for run in runs:
+        assert np.all(run.array("found") == 1.0)  # no period lost its frame
+        # the periods keep the control period's grid exactly: the simulation's time, not the wall's
+        t = run.array("time_s")
+        assert t[-1] - t[0] == pytest.approx((len(run) - 1) * rig.control.dt_s, rel=0, abs=1e-9)
