@@ -221,14 +221,21 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
         if label != "naive":
             change = [e["improvement_vs_naive"][label] for e in runs]
             mean_pct = [c["mean_error_pct"] for c in change]
+            ran = [
+                p for p, e in zip(mean_pct, runs) if "stopped" not in e["tracking"][label]
+            ]  # a stop: a loss
             stats["mean_error_pct_vs_naive"] = _spread(mean_pct)
             stats["max_error_pct_vs_naive"] = _spread([c["max_error_pct"] for c in change])
-            stats["win_rate_vs_naive"] = sum(p < 0 for p in mean_pct) / len(entries)
-            stats["within_5pct_of_naive_rate"] = sum(p <= WORSE_TOLERANCE_PCT for p in mean_pct) / len(
-                entries
-            )
+            stats["win_rate_vs_naive"] = sum(p < 0 for p in ran) / len(entries)
+            stats["within_5pct_of_naive_rate"] = sum(p <= WORSE_TOLERANCE_PCT for p in ran) / len(entries)
+            stats["stopped_runs"] = len(runs) - len(ran)
         controllers[label] = stats
     return {**_header(entries, default, settings), "controllers": controllers, "model": _model_stats(done)}
+
+
+def _run_cell(metrics: dict) -> str:
+    cell = f"{metrics['mean_error_um']:.2f} / {metrics['max_error_um']:.2f}"
+    return f"{cell} *stopped*" if "stopped" in metrics else cell
 
 
 def _header(entries: list[dict], default: str, settings: CampaignSettings) -> dict:
@@ -431,13 +438,16 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
             entries = [f"failed: {e['failure']['cause']}"] + [""] * (len(c["controllers"]) - 1)
         else:
             entries = [
-                f"{e['tracking'][label]['mean_error_um']:.2f} / {e['tracking'][label]['max_error_um']:.2f}"
-                if label in e["tracking"]
-                else ""
+                _run_cell(e["tracking"][label]) if label in e["tracking"] else ""
                 for label in c["controllers"]
             ]
         lines.append(f"| {e['index']} | {e['speed_um_s']:.1f} | " + " | ".join(entries) + " |")
-    lines += ["", "Rerun one scenario alone with the `rerun` command of its entry in campaign.json.", ""]
+    lines += [
+        "",
+        "Rerun one scenario alone with the `rerun` command of its entry in campaign.json. *stopped*: a guard "
+        "stopped the run (its figures cover it as far as it went; a loss against naive).",
+        "",
+    ]
     for caption, name in figures:
         lines += [f"## {caption}", "", f"![{caption}]({name})", ""]
     return "\n".join(lines)

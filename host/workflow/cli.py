@@ -277,6 +277,7 @@ def _demo(args) -> int:
 def _headline(summary: dict) -> str:
     parts = [
         f"{label}: mean {m['mean_error_um']:.2f} um, max {m['max_error_um']:.2f} um"
+        + (f" (stopped: {m['stopped']})" if "stopped" in m else "")
         for label, m in summary["tracking"].items()
     ]
     return "\n".join(parts)

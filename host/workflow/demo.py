@@ -20,12 +20,14 @@ from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from ..errors import GuardStop
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
 from . import steps
 from .experiment import online_model_path
 from .jobs import Executor, LocalExecutor
 from .report import ExperimentRecord, write_report
+from .runlog import RunLog
 
 # Controllers compared after circular training, by report label: MPC mode
 CONTROLLERS = {
@@ -117,7 +119,7 @@ def run_workflow(
         mode = CONTROLLERS[label]
         started = time.perf_counter()
         with executor(1) as ex:
-            runs[label], _ = steps.track(
+            runs[label] = _kept_when_stopped(
                 ex,
                 out / "model_circular.npz",
                 mode,
@@ -133,7 +135,7 @@ def run_workflow(
     timings["iterate_s"] = time.perf_counter() - started
 
     with executor(1) as ex:
-        runs[f"{default}_iterative"], _ = steps.track(
+        runs[f"{default}_iterative"] = _kept_when_stopped(
             ex,
             out / "model_iterative.npz",
             rig.control.mode,
@@ -145,7 +147,7 @@ def run_workflow(
     # lap (`tracking.online`), with the model it leaves (`model_error.gp_online`).
     started = time.perf_counter()
     with executor(1) as ex:
-        online_log, _ = steps.track(
+        online_log = _kept_when_stopped(
             ex,
             out / "model_circular.npz",
             rig.control.mode,
@@ -160,7 +162,7 @@ def run_workflow(
 
     # Held-out data for every model: a run none of them was trained on.
     with executor(2) as ex:
-        held_out, _ = steps.track(
+        held_out = _kept_when_stopped(
             ex,
             out / "model_iterative.npz",
             rig.control.mode,
@@ -184,7 +186,21 @@ def run_workflow(
             "circular_periods": len(circular_log),
             "iterative_samples_added": added,
             "online_samples_learned": online_log.metadata["online"]["counts"].get("learned", 0),
+            "stopped_runs": {
+                label: log.metadata["stopped"]
+                for label, log in {**runs, "online": online_log, "held_out": held_out}.items()
+                if log.metadata.get("stopped")
+            },
             **{k: round(v, 2) for k, v in timings.items()},
         },
     )
     return write_report(record, out / "report")
+
+
+def _kept_when_stopped(executor: Executor, model_path: Path, mode: str, path, out: Path, **options) -> RunLog:
+    """A tracking run; one a guard stopped (a runaway: the field went off) is kept as far as it went, its
+    metadata saying why, so that one controller's failure costs the workflow none of the others' results."""
+    try:
+        return steps.track(executor, model_path, mode, path, out, **options)[0]
+    except GuardStop:
+        return RunLog.load(out)

@@ -43,7 +43,7 @@ class ExperimentRecord:
 
 
 def summarize(record: ExperimentRecord) -> dict:
-    tracking = {label: metrics_of(log).to_dict() for label, log in record.runs.items()}
+    tracking = {label: _tracking(log) for label, log in record.runs.items()}
     truth = {
         label: metrics_of(log, truth=True).to_dict()
         for label, log in record.runs.items()
@@ -76,6 +76,14 @@ def summarize(record: ExperimentRecord) -> dict:
             for stage, s in scores.items()
         }
     return summary
+
+
+def _tracking(log: RunLog) -> dict:
+    """A run's metrics; a run a guard stopped says why (`stopped`): its figures cover it only that far."""
+    metrics = metrics_of(log).to_dict()
+    if log.metadata.get("stopped"):
+        metrics["stopped"] = log.metadata["stopped"]
+    return metrics
 
 
 def _improvements(tracking: dict) -> dict:

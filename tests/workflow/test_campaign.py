@@ -143,3 +143,25 @@ def test_a_killed_campaign_leaves_no_worker_running(tmp_path):
     for c in left:
         os.kill(c, signal.SIGKILL)
     assert not left, f"processes {left} of the killed campaign still ran"
+
+
+def test_a_run_a_guard_stopped_counts_as_a_loss_however_low_its_error_so_far():
+    """A runaway stopped early has little error yet: it must count against the controller, not for it."""
+    from cellbot.workflow.campaign import summarize
+
+    def entry(index, stopped):
+        tabulated = {
+            "mean_error_um": 0.5,
+            "max_error_um": 1.0,
+            **({"stopped": "runaway: ..."} if stopped else {}),
+        }
+        return {
+            "index": index,
+            "tracking": {"naive": {"mean_error_um": 1.0, "max_error_um": 2.0}, "gp_tabulated": tabulated},
+            "improvement_vs_naive": {"gp_tabulated": {"mean_error_pct": -50.0, "max_error_pct": -50.0}},
+        }
+
+    c = summarize([entry(0, False), entry(1, True)], "gp_tabulated", CampaignSettings())
+    stats = c["controllers"]["gp_tabulated"]
+    assert stats["win_rate_vs_naive"] == 0.5 and stats["within_5pct_of_naive_rate"] == 0.5
+    assert stats["stopped_runs"] == 1

@@ -84,3 +84,35 @@ def test_the_online_controller_is_scored_on_its_second_lap(demo):
     one_lap = summary["tracking"]["naive"]["samples"]
     assert abs(summary["tracking"]["online"]["samples"] - one_lap) <= 1
     assert summary["context"]["online_samples_learned"] > 0.5 * one_lap
+
+
+def test_a_run_a_guard_stops_is_kept_and_reported_and_the_workflow_goes_on(tmp_path, monkeypatch):
+    """Iterative training that hands over a model of the other handedness (here: one learned on the default
+    scenario, on mirrored coils): its tracking run and the held-out run are stopped by the runaway guard,
+    field off. The workflow keeps them as far as they went, says so, and still reports every other run,
+    instead of losing the scenario (a campaign then counted it as failed for every controller)."""
+    from cellbot.learning.model import CellbotModel
+    from cellbot.sim.scenario import load_default
+    from cellbot.workflow import steps
+    from cellbot.workflow.jobs import LocalExecutor
+    from cellbot.workflow.lockstep import LockstepRig
+
+    rig = load_rig()
+    with LockstepRig(rig, load_default(), seed=3) as session:
+        _, dataset = steps.collect_circular(
+            LocalExecutor(session, rig), tmp_path / "d.npz", sweeps=1, steps_per_sweep=60
+        )
+    other_handedness = CellbotModel.fit(dataset, with_gp=False, f_max_hz=rig.control.f_max_hz)
+    monkeypatch.setattr(steps, "iterate", lambda model, logs: (other_handedness, 0))
+    settings = DemoSettings(
+        out=tmp_path / "demo", scenario="mirrored_coils", sweeps=1, steps_per_sweep=60, controllers=()
+    )
+    summary = run_demo(rig, settings)
+    tracking, default = summary["tracking"], summary["context"]["default_controller"]
+    stopped = summary["context"]["stopped_runs"]
+    assert set(stopped) == {f"{default}_iterative", "held_out"}, stopped
+    assert all(reason.startswith("runaway") for reason in stopped.values())
+    assert tracking[f"{default}_iterative"]["stopped"] == stopped[f"{default}_iterative"]
+    assert {"naive", default, "online"} <= set(tracking) and "stopped" not in tracking[default]
+    assert summary["improvement_vs_naive"][default]["mean_error_pct"] < 0  # the others' results stand
+    assert "model_error" in summary  # the held-out run, as far as it went, still scores the models
