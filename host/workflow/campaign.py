@@ -77,8 +77,8 @@ class ScenarioJob:
     @property
     def rerun(self) -> str:
         return (
-            f"cellbot demo --scenario {self.scenario_file} --speed {self.speed_um_s:.3f} "
-            f"--size {self.size_um:.3f}"
+            f"cellbot demo --scenario {self.scenario_file} --speed {float(self.speed_um_s)!r} "
+            f"--size {float(self.size_um)!r}"  # full precision: a rounded speed is another run
             + (" --quick" if self.quick else "")
             + (f" --rig {self.rig_file}" if self.rig_file else "")
             + f" --out {self.out}"

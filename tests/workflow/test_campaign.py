@@ -7,6 +7,7 @@ campaign saved, and a cluster gives the same figures as local workers.
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -71,6 +72,9 @@ def test_the_report_and_every_scenario_are_written(campaign):
         draw = distribution.draw(1, entry["index"], load_rig().control.f_max_hz)
         assert load(entry["scenario_file"]) == draw.scenario  # saved as drawn
         assert f"--scenario {entry['scenario_file']}" in entry["rerun"] and "--quick" in entry["rerun"]
+        argv = shlex.split(entry["rerun"])  # the same run: speed and size at full precision
+        assert float(argv[argv.index("--speed") + 1]) == entry["speed_um_s"]
+        assert float(argv[argv.index("--size") + 1]) == entry["size_um"]
         assert (out / "runs" / f"{entry['index']:03d}" / "report" / "summary.json").exists()
 
 
