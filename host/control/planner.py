@@ -14,9 +14,10 @@ and the vertices of the grown zones; an edge joins two nodes that see each other
 
 A start inside the clearance (flow or Brownian motion carried the cellbot there before
 goto planned, or off its path before a replan) first leaves the grown zones by the
-shortest way, so that a cellbot that is free is never refused; a start overlapping a
-zone is an error, except for a replan mid-run (`from_contact`), which leaves it too
-rather than end the run beside the obstacle.
+shortest way, so that a cellbot that is free is never refused. A start overlapping a zone
+is an error, also for a replan mid-run: on the obstacle campaign, leaving from contact
+instead kept a cellbot pressed against a cell by the flow for 70 s (the tightened problem
+infeasible, the field off), where ending the run let it reach no goal but touch nothing more.
 """
 
 from __future__ import annotations
@@ -47,10 +48,9 @@ def plan_path(
     *,
     clearance_um: float = CLEARANCE_UM,
     circle_sides: int = CIRCLE_SIDES,
-    from_contact: bool = False,
 ) -> np.ndarray:
     """The shortest collision-free polyline (n, 2) from start to goal, start and goal included; a start
-    inside the clearance (or, `from_contact`, overlapping a zone) leaves it first (module docstring)."""
+    inside the clearance leaves it first (module docstring)."""
     start, goal = (np.asarray(p, dtype=float) for p in (start_um, goal_um))
     if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
         raise PlanningError(
@@ -64,7 +64,7 @@ def plan_path(
             f"the goal ({goal[0]:.1f}, {goal[1]:.1f}) um is inside an obstacle (grown by the "
             f"cellbot's radius and {clearance_um:g} um clearance); choose a free goal"
         )
-    if not from_contact and _overlaps_a_zone(start, workspace):
+    if _overlaps_a_zone(start, workspace):
         raise PlanningError(
             f"the start ({start[0]:.1f}, {start[1]:.1f}) um is inside an obstacle (grown by the cellbot's "
             "radius); move the cellbot out of it first"

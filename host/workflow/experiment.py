@@ -241,9 +241,8 @@ class GotoPolicy:
         self._plan(np.asarray(start_um, dtype=float), 0)  # a PlanningError here: before anything moved
 
     def _plan(self, position_um: np.ndarray, k: int) -> None:
-        self.path = ArcLengthPath(  # a replan mid-run leaves a zone it touches rather than end the run there
-            plan_path(position_um, self.goal_um, self.controller.workspace, from_contact=k > 0),
-            self.speed_um_s,
+        self.path = ArcLengthPath(
+            plan_path(position_um, self.goal_um, self.controller.workspace), self.speed_um_s
         )
         self._since, self.replans = k, self.replans + (k > 0)
 

@@ -107,11 +107,8 @@ def test_a_start_inside_the_clearance_leaves_it_by_the_shortest_way_first():
     assert _clear_of(path[1:], workspace, 2.0)
 
 
-def test_a_start_overlapping_a_zone_is_refused_but_a_replan_from_contact_leaves_it():
+def test_a_start_overlapping_a_zone_is_refused():
     workspace = Workspace((-100, -100, 100, 100), (KeepOutCircle((50, 0), 10),), robot_radius_um=8.0)
     touching = np.array([50.0, 17.0])  # the outline overlaps the circle by 1 um
     with pytest.raises(PlanningError, match=r"the start \(50.0, 17.0\) um is inside an obstacle"):
         plan_path(touching, (0, 60), workspace)
-    path = plan_path(touching, (0, 60), workspace, from_contact=True)
-    assert np.array_equal(path[0], touching) and path[1][1] > 10 + 8 + 2  # straight out, upwards
-    assert _clear_of(path[1:], workspace, 2.0)
