@@ -391,7 +391,11 @@ def _track(args) -> int:
         raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
     job = JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec)
     spec = _feasible_path(
-        spec, check_job(job, rig, margin=args.margin), rig, args, contouring=mode == "contouring"
+        spec,
+        check_job(job, rig, margin=args.margin, speed_auto=args.speed == "auto"),
+        rig,
+        args,
+        contouring=mode == "contouring",
     )
     with _executor(args, rig) as executor, _progress() as stage:
         try:

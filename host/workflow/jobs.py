@@ -82,10 +82,13 @@ class PathSpec:
     def __post_init__(self) -> None:
         check_bounds(self)
 
-    def build(self, start_um: np.ndarray | None, workspace=None) -> ArcLengthPath:
+    def build(
+        self, start_um: np.ndarray | None, workspace=None, *, stand_in_speed: bool = False
+    ) -> ArcLengthPath:
         """The path placed so that it starts where the cellbot is (None: not known yet); refused
         (UserError) when it does not fit the workspace (rig file [workspace]), leaves it from the
-        start, or takes longer than MAX_TRACK_S."""
+        start, or takes longer than MAX_TRACK_S (not judged at a `stand_in_speed`: `--speed auto`
+        picks the speed from this path, and that path is judged)."""
         start = np.zeros(2) if start_um is None else np.asarray(start_um, dtype=float)
         try:
             if self.name == "lemniscate":
@@ -106,7 +109,7 @@ class PathSpec:
                 raise UserError(
                     f"{self._described(start_um)}: {problem}; {self._smaller()} or widen the workspace"
                 )
-        if path.duration_s > MAX_TRACK_S:
+        if path.duration_s > MAX_TRACK_S and not stand_in_speed:
             raise UserError(
                 f"{self._described(None)}: {path.length_um:.4g} um at {self.speed_um_s:g} um/s takes "
                 f"{path.duration_s:.4g} s, more than the {MAX_TRACK_S:g} s a job may run; raise --speed "
@@ -174,11 +177,15 @@ class JobSpec:
         )
 
 
-def check_job(spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN) -> Schedule | None:
+def check_job(
+    spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN, speed_auto: bool = False
+) -> Schedule | None:
     """Refuse (CellbotError, naming the file or option) a job that could not run to its end, before
     anything moves: its log path, model and path, where the cellbot's start does not matter. A track
     job's schedule (its path at its speed against the model's top speeds, `--speed auto`'s speed at
-    `margin`) is returned: a speed no direction reaches is refused, a path too fast somewhere warned of."""
+    `margin`) is returned: a speed no direction reaches is refused, a path too fast somewhere warned of.
+    `speed_auto`: the path's speed is a stand-in, judged neither for these nor for its duration (the
+    job with the speed it picks is checked again)."""
     check_output(spec.log_path, option="run log", force=True)
     if spec.kind == "goto":
         goal_of(spec)
@@ -187,9 +194,11 @@ def check_job(spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN) -> Sched
     if spec.kind != "track":
         return None
     model = CellbotModel.load(spec.model_path)
-    path = spec.path.build(None, rig.workspace)
+    path = spec.path.build(None, rig.workspace, stand_in_speed=speed_auto)
     schedule = path_schedule(path.points_um, spec.path.speed_um_s, model, rig.control.f_max_hz, margin)
     speed, speeds = spec.path.speed_um_s, schedule.speeds
+    if speed_auto:
+        return schedule
     if not schedule.reachable:
         raise UserError(
             f"--speed {speed:g} um/s: the model reaches at most {speeds.fastest_um_s:.1f} um/s (at "

@@ -10,6 +10,7 @@ import pytest
 from cellbot.cli import main
 from cellbot.control.constraints import KeepOutCircle, Workspace
 from cellbot.control.obstacle_files import load_obstacles
+from cellbot.errors import UserError
 from cellbot.rig import load_rig
 from cellbot.sim import scenario as sc
 from cellbot.workflow.runlog import RunLog
@@ -59,6 +60,26 @@ def test_speed_auto_tracks_at_the_fastest_feasible_speed(model_file, tmp_path, c
     assert 5.0 < speed < 40.0 and RunLog.load(out).metadata["speed_um_s"] == pytest.approx(speed, abs=0.01)
     metrics = json.loads(printed[printed.index("{") :])
     assert metrics["max_contour_error_um"] <= metrics["max_error_um"]
+
+
+def test_speed_auto_is_not_refused_for_the_hour_its_stand_in_speed_would_take(model_file, tmp_path):
+    """A long waypoint path inside the workspace (4 mm): at 1 um/s, the stand-in before --speed auto
+    picks the speed, it would take over an hour; the job is judged at the speed auto picks instead."""
+    from cellbot.workflow.jobs import JobSpec, PathSpec, check_job
+
+    waypoints = tmp_path / "zigzag.csv"
+    waypoints.write_text("x_um,y_um\n" + "".join(f"{(k % 2) * 400},{k * 40}\n" for k in range(11)))
+    rig = load_rig()
+
+    def job(speed_um_s):
+        path = PathSpec(name=str(waypoints), speed_um_s=speed_um_s)
+        return JobSpec("track", str(tmp_path / "z.npz"), model_path=str(model_file), mode="none", path=path)
+
+    with pytest.raises(UserError, match="more than the 3600 s a job may run"):
+        check_job(job(1.0), rig)  # a speed given as such is judged
+    schedule = check_job(job(1.0), rig, speed_auto=True)
+    assert schedule is not None and schedule.auto_speed_um_s > 5.0
+    check_job(job(schedule.auto_speed_um_s), rig)  # the job at auto's speed: well within the hour
 
 
 def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tmp_path, capsys):
