@@ -136,7 +136,11 @@ class DeadlineTimer:
         next_ns = self._clock.now_ns()
         try:
             while not self._stopping.is_set():
-                self._clock.wait_for(self._kicked.is_set, max(0, next_ns - self._clock.now_ns()) * 1e-9)
+                timeout_s = max(0, next_ns - self._clock.now_ns()) * 1e-9
+                if self._clock.released:  # the process stops: periods on the wall until stop(), no spin
+                    self._kicked.wait(max(timeout_s, 1e-3))
+                else:
+                    self._clock.wait_for(self._kicked.is_set, timeout_s)
                 self._kicked.clear()
                 if self._stopping.is_set():
                     return

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
@@ -110,6 +111,25 @@ def test_the_timer_runs_at_once_when_kicked_and_hands_its_failure_to_stop():
     with pytest.raises(RuntimeError, match="port gone"):
         broken.stop()
     assert broken.failed
+
+
+def test_the_timer_keeps_its_period_once_the_clock_is_released_instead_of_spinning():
+    """SIGTERM releases the node's clock (no wait blocks, so every thread reaches its teardown). The
+    link's timer must not spin then: calling its work in a tight loop starved the link's own teardown
+    (its STOP came after the driver's watchdog, test_up_lifecycle's SIGKILL case, 1 run in 2)."""
+    from cellbot.bus.clock import WallClock
+
+    clock, runs = WallClock(), []
+    timer = DeadlineTimer("test", period_s=3600.0, work=runs.append, clock=clock)
+    timer.start()
+    for _ in range(1000):  # its first period runs at once
+        if runs:
+            break
+        time.sleep(0.01)
+    clock.release()
+    time.sleep(0.3)  # a spinning timer runs its work thousands of times here
+    assert len(runs) <= 2, len(runs)
+    timer.stop()  # and it still stops at once
 
 
 def test_status_says_what_priority_each_node_got_and_its_missed_deadlines(tmp_path):
