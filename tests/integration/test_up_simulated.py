@@ -3,17 +3,13 @@ a scripted command reaches the simulator's firmware (Python emulator, and the re
 in simavr when its back end is built), on the wall clock and on the simulated one."""
 
 import importlib.util
-import os
-import signal
-import subprocess
-import sys
 
 import pytest
 
 from cellbot.bus.messages import FirmwareStatus
-from cellbot.bus.zenoh_bus import Bus, BusConfig
+from cellbot.bus.zenoh_bus import Bus
 
-from .conftest import STARTUP_TIMEOUT_S, free_port, toml_text, wait_for
+from .conftest import STARTUP_TIMEOUT_S, simulated_rig_up, wait_for
 
 
 def avr_backend_missing() -> str:
@@ -33,36 +29,17 @@ def avr_backend_missing() -> str:
 def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware, clock):
     if firmware == "avr" and (reason := avr_backend_missing()):
         pytest.skip(reason)
-    router = f"tcp/127.0.0.1:{free_port()}"
     script = tmp_path / "script.toml"
     script.write_text(
         'format = "cellbot-command-script"\nversion = 1\n'
         "[[step]]\nduration_s = 60.0\nfrequency_hz = 3.0\nheading_rad = 1.0\n"
     )
-    name = f"up{free_port()}"
-    rig_file = tmp_path / "rig.toml"
-    rig_file.write_text(
-        toml_text(
-            {
-                "name": name,
-                "simulated": True,
-                "bus": {"router": router},
-                "sim": {"firmware": firmware},
-                "control": {"script": str(script)},
-                "supervisor": {"nodes": ["link", "controller"], "clock": clock},
-            }
-        )
-    )
-    log = open(tmp_path / "up.log", "w")
-    up = subprocess.Popen(
-        [sys.executable, "-m", "cellbot.cli", "up", "--rig", str(rig_file)],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    try:
-        wait_for(lambda: _listening(router) or up.poll() is not None, 30, "the router")
-        with Bus(BusConfig(rig=name, router=router), "test") as bus:
+    extra = {
+        "control": {"script": str(script)},
+        "supervisor": {"nodes": ["link", "controller"], "clock": clock},
+    }
+    with simulated_rig_up(tmp_path, firmware=firmware, camera={}, extra=extra) as rig:
+        with Bus(rig.bus, "test") as bus:
             status = bus.subscribe(FirmwareStatus, newest_only=True)
 
             def rolling():
@@ -76,25 +53,4 @@ def test_up_runs_the_simulator_and_drives_its_firmware(tmp_path, firmware, clock
                     rolling, STARTUP_TIMEOUT_S, "the simulator's firmware to report the scripted command"
                 )
             except AssertionError:
-                log.flush()
                 raise AssertionError((tmp_path / "up.log").read_text()[-3000:]) from None
-    finally:
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGTERM)
-            try:
-                up.wait(20)
-            except subprocess.TimeoutExpired:
-                pass
-        try:
-            os.killpg(up.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        up.wait(10)
-        log.close()
-
-
-def _listening(router: str) -> bool:
-    import socket
-
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", int(router.rsplit(":", 1)[1]))) == 0
