@@ -254,7 +254,8 @@ class LockstepRunner(RealTimeRunner):
     `clock.step(t_ns, stopping)` publishes t and waits until every node following the clock has done
     its part (the link has written that step's bytes, the controller has answered the state); only
     then it takes the bytes the link wrote and advances firmware and physics to the next time someone
-    waits for (`clock.next_due_ns()`, at least `min_step_s`, at most `step_s`, never past a frame).
+    waits for (`clock.next_due_ns()`, at least `min_step_s`, at most `step_s`, never past a frame;
+    the link names its own due times, so an idle link does not hold a step to its 5 ms poll).
     Wall time plays no part: a loaded machine runs the same steps, only slower.
     """
 
@@ -265,7 +266,7 @@ class LockstepRunner(RealTimeRunner):
         *,
         frame_period_s: float = 0.1,
         on_frame: Callable[[np.ndarray, int], None] | None = None,
-        step_s: float = 0.005,
+        step_s: float = 0.1,
         min_step_s: float = 0.001,
     ):
         """`clock`: the simulator's end of the bus clock (cellbot.bus.clock.ClockMaster)."""

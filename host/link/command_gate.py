@@ -95,6 +95,11 @@ class CommandGate:
         """A (re)handshake at now_s: commands received up to now are never sent."""
         self._command, self._valid_after_s = None, now_s
 
+    @property
+    def stale_after_s(self) -> float:
+        """From just after this time the last command counts as stale (-inf before any)."""
+        return self._command_s + self.stale_s
+
     def decide(self, now_s: float) -> Decision:
         if self._held:
             return Decision(p.Stop(), f"supervisor: {self._held}")

@@ -122,6 +122,11 @@ class DriverSession:
     def connected(self) -> bool:
         return self.state == "connected"
 
+    @property
+    def awaiting_reply(self) -> bool:
+        """A command sent and neither answered nor given up on yet."""
+        return bool(self._pending)
+
     # ---- what the caller drives ------------------------------------------------
 
     def open(self, now_s: float) -> bytes:

@@ -118,7 +118,12 @@ class ControllerNode(Node):
     def _on_state(self, state: RobotState) -> None:
         """On zenoh's thread: counted for the pacing, kept newest only with its arrival time."""
         self.pacing.state_arrived()
-        self.states.put((state, self.clock()))
+        self.states.put((state, max(self.clock(), self._ahead_s(state))))
+
+    def _ahead_s(self, state: RobotState) -> float:
+        """On the simulated clock, the state's own time (-inf elsewhere): made from the simulator's frame
+        of that time, it can come before that time's SimClock (the bus orders no two publishers)."""
+        return state.t_ns * 1e-9 if self.bus.clock.follows_simulator else -math.inf
 
     def step(self) -> None:
         """One control period, started by a new RobotState (so a frame's command leaves at once),
@@ -127,6 +132,8 @@ class ControllerNode(Node):
         self.sleep(max(0.0, opens_s - self.clock()))
         deadline_s = self.pacing.deadline_s()
         fresh = self._next_state(opens_s, deadline_s)
+        if fresh is not None and self._ahead_s(fresh) > self.clock():
+            self.sleep(self._ahead_s(fresh) - self.clock())  # its period starts at its time, not before
         now = self.clock()
         if math.isfinite(deadline_s):
             self.periods.check(deadline_s, now)

@@ -14,7 +14,7 @@ CELLBOT_SERIAL_PORT (set by `cellbot up` to the simulator's pty), which wins.
 
 Timing: the serial side (`tick`) runs on a timer thread of its own
 (cellbot.nodes.realtime.DeadlineTimer), every TICK_S and at once when a command
-arrives, so the node's bus heartbeat, logging and zenoh's callbacks never hold
+arrives (on the simulated clock: on every step and when `next_due_s` says), so the node's bus heartbeat, logging and zenoh's callbacks never hold
 up a driver heartbeat; the supervisor gives the process real-time priority
 ([supervisor] realtime). A driver heartbeat sent more than HEARTBEAT_SLACK_S after
 it was due counts as a missed deadline (in the node heartbeat, `cellbot status`).
@@ -101,7 +101,7 @@ class LinkNode(Node):
         """Live: the node's own thread only beats; the timer thread does the work (and its failure ends
         the node)."""
         if self.timer is None:
-            self.timer = DeadlineTimer(self.NAME, TICK_S, self.tick, self.bus.clock)
+            self.timer = DeadlineTimer(self.NAME, TICK_S, self.tick, self.bus.clock, next_due=self.next_due_s)
             self.timer.start()
         self.sleep(HEARTBEAT_PERIOD_S)
         self.deadline_misses = self.heartbeats.misses
@@ -132,6 +132,23 @@ class LinkNode(Node):
                 self._lost_port(f"serial port {self.port_name} failed: {exc}")
         if not self.session.connected and now - self._status_s >= DISCONNECTED_STATUS_PERIOD_S:
             self._publish_status()  # the driver sends no STATUS: say why, twice a second
+
+    def next_due_s(self) -> float:
+        """When `tick` must run next if no input comes: a tick on while the port, the handshake or a reply
+        is pending, else the next heartbeat, stale command or silent supervisor. On the simulated clock
+        the timer runs it at these times and on every step (serial bytes arrive only with a step), so
+        the simulator can step on to the next frame instead of a tick at a time."""
+        now = self.clock()
+        if self.port is None:
+            return self._open_tried_s + REOPEN_INTERVAL_S
+        if not self.session.connected or self.session.awaiting_reply:
+            return now + TICK_S
+        due = [self._sent_s + self._heartbeat_s()]
+        changes = [self.gate.stale_after_s]  # after these the field goes off (unless it is off already)
+        if self._supervisor_s is not None:
+            changes.append(self._supervisor_s + self.rig.safety.node_silent_ms / 1000)
+        due += [t + TICK_S for t in changes if t + TICK_S > now]
+        return min(due)
 
     def teardown(self) -> None:
         timer = getattr(self, "timer", None)

@@ -19,6 +19,7 @@ a watchdog trip.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import threading
@@ -96,15 +97,25 @@ class DeadlineCounter:
 class DeadlineTimer:
     """Calls `work(now_s)` on its own thread every `period_s`, and at once after `kick()`.
 
+    On a clock that follows the simulator and with `next_due` given, it runs instead on every new
+    simulated time and at the time `next_due()` names after each run: what a poll every period would
+    look for can only have come with a step, so the simulator steps on as far as the work allows.
     Exceptions from `work` end the timer and are re-raised by `stop()`, so a node's failure
     is not silent."""
 
     def __init__(
-        self, name: str, period_s: float, work: Callable[[float], None], clock: WallClock | None = None
+        self,
+        name: str,
+        period_s: float,
+        work: Callable[[float], None],
+        clock: WallClock | None = None,
+        *,
+        next_due: Callable[[], float] | None = None,
     ):
         self.period_s = period_s
         self._work = work
         self._clock = clock or WallClock()
+        self._next_due = next_due if self._clock.follows_simulator else None
         self._kicked = threading.Event()
         self._stopping = threading.Event()
         self._error: BaseException | None = None
@@ -129,25 +140,32 @@ class DeadlineTimer:
         if self._error is not None:
             raise self._error
 
+    def _stepped_or_kicked(self, ran_ns: int) -> bool:
+        return self._kicked.is_set() or self._clock.now_ns() != ran_ns
+
     def _run(self) -> None:
         # whole ns: on the simulated clock a float sum of periods can fall a rounding short of the
         # step it means, and the period would never count as due
         period_ns = round(self.period_s * 1e9)
-        next_ns = self._clock.now_ns()
+        next_ns = ran_ns = self._clock.now_ns()
         try:
             while not self._stopping.is_set():
                 timeout_s = max(0, next_ns - self._clock.now_ns()) * 1e-9
                 if self._clock.released:  # the process stops: periods on the wall until stop(), no spin
                     self._kicked.wait(max(timeout_s, 1e-3))
+                elif self._next_due is not None:
+                    self._clock.wait_for(functools.partial(self._stepped_or_kicked, ran_ns), timeout_s)
                 else:
                     self._clock.wait_for(self._kicked.is_set, timeout_s)
                 self._kicked.clear()
                 if self._stopping.is_set():
                     return
-                now_ns = self._clock.now_ns()
+                now_ns = ran_ns = self._clock.now_ns()
                 self._work(now_ns * 1e-9)
+                if self._next_due is not None:  # when it names (to the ns), else the next step
+                    next_ns = max(round(self._next_due() * 1e9), now_ns + 1)
                 # a period's run (not a kick): the next one a period on, or from now if late
-                if now_ns >= next_ns:
+                elif now_ns >= next_ns:
                     next_ns = next_ns + period_ns if now_ns - next_ns < period_ns else now_ns + period_ns
         except BaseException as exc:  # handed to stop(): the node's thread raises it
             self._error = exc

@@ -3,6 +3,9 @@ ClockAcks caught) and the simulator's StepBarrier (fed ClockAcks)."""
 
 import queue
 import threading
+import time
+
+import pytest
 
 from cellbot.bus.clock import NEVER_NS, SimulatedClock, StepBarrier, timeout_ns
 from cellbot.bus.messages import ClockAck, FieldRequest, SimClock
@@ -77,6 +80,23 @@ def test_the_deadline_timer_runs_once_per_period_on_the_simulated_clock():
         assert ack_at(bus, k * 5_000_000).next_ns == (k + 1) * 5_000_000
     timer.stop()
     assert len(runs) == 41
+
+
+def test_a_timer_with_a_due_time_runs_on_every_step_and_at_its_due_time_and_says_when():
+    clock, bus = follower()
+    runs, due_ns = [], [30_000_000]
+    timer = DeadlineTimer("test", 0.005, runs.append, clock, next_due=lambda: due_ns[0] * 1e-9)
+    timer.start()
+    assert ack_at(bus, 0).next_ns == 30_000_000  # not a period (5 ms) on
+    bus.tick(SimClock(t_ns=10_000_000))  # a step of someone else's: what the work waits for may have come
+    deadline = time.monotonic() + WAIT_S
+    while len(runs) < 2 and time.monotonic() < deadline:  # no new ack: its answer (30 ms) still holds
+        time.sleep(0.001)
+    due_ns[0] = 0  # a due time already past: the next step, not a spin at this one
+    bus.tick(SimClock(t_ns=30_000_000))
+    assert ack_at(bus, 30_000_000).next_ns == 30_000_001
+    timer.stop()
+    assert runs == pytest.approx([0.0, 0.01, 0.03], abs=1e-12)
 
 
 def test_the_barrier_waits_for_every_follower_to_be_idle_and_to_have_heard_what_was_published():

@@ -29,8 +29,14 @@ pytestmark = pytest.mark.slow
 def test_short_workflow_through_up_on_the_simulated_clock(tmp_path):
     firmware, clock = "python", "simulated"
     # zenoh's liveliness stays on wall time: in lockstep the nodes keep a loaded machine's CPU busy,
-    # and a client token once vanished for a moment at the default 1 s (the job then fails)
-    extra = {"control": {"f_max_hz": 2.0}, "supervisor": {"clock": clock}, "bus": {"lease_ms": 5000}}
+    # and a client token once vanished for a moment at the default 1 s (the job then fails). The
+    # recorder stays on the wall clock too, and at load 8 on 2 cores it was once silent for 500 ms.
+    extra = {
+        "control": {"f_max_hz": 2.0},
+        "supervisor": {"clock": clock},
+        "bus": {"lease_ms": 5000},
+        "safety": {"node_silent_ms": 2000},
+    }
     with simulated_rig_up(tmp_path, firmware=firmware, camera=CAMERA, physics=PHYSICS, extra=extra) as rig:
         with BusExecutor(rig) as executor:
             wait_for(
@@ -55,5 +61,5 @@ def test_short_workflow_through_up_on_the_simulated_clock(tmp_path):
     for run in runs:
         assert np.all(run.array("found") == 1.0)  # no period lost its frame
         # the periods keep the control period's grid exactly: the simulation's time, not the wall's
-        t = run.array("time_s")
-        assert t[-1] - t[0] == pytest.approx((len(run) - 1) * rig.control.dt_s, rel=0, abs=1e-9)
+        steps = np.diff(run.array("time_s"))
+        assert np.abs(steps - rig.control.dt_s).max() < 1e-9, f"periods off the grid: {steps}"
