@@ -28,7 +28,6 @@ from __future__ import annotations
 import logging
 import os
 import signal
-import threading
 from typing import ClassVar
 
 from ..bus.clock import clock_for
@@ -44,13 +43,32 @@ HEARTBEAT_PERIOD_S = 0.1
 log = logging.getLogger("cellbot.node")
 
 
+class StopFlag:
+    """A node's request to stop: set by a signal handler, its own loop or another thread.
+
+    Not a threading.Event, whose set() takes a plain lock: a signal handler runs on the main thread
+    between any two bytecodes, also inside a set() under way there (the parent check's, or an
+    earlier SIGTERM's: a dying supervisor's PR_SET_PDEATHSIG comes once for each of its threads),
+    and would wait for that lock forever. A bool needs none; the node's waits see it through its
+    clock, which the handler releases."""
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+
 class Node:
     NAME: ClassVar[str] = ""
 
     def __init__(self, rig: RigConfig, bus: Bus | LocalBus):
         self.rig = rig
         self.bus = bus
-        self.stopping = threading.Event()
+        self.stopping = StopFlag()
         self.steps = 0
         self.detail = ""
         self.warning = ""  # a standing problem the rig runs on with (the supervisor logs and reports it)
@@ -114,7 +132,7 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
     """Run one node in this process until SIGTERM, SIGHUP or SIGINT (or its supervisor's death).
 
     Under a supervisor SIGINT stays ignored: the supervisor alone answers the terminal's Ctrl-C."""
-    stopping = threading.Event()
+    stopping = StopFlag()
     clock = clock_for(os.environ.get(CLOCK_ENV) == "simulated")
 
     def stop(*_) -> None:
