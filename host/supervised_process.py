@@ -4,7 +4,8 @@ the supervisor never leaves a node (or the simulator) driving the rig alone.
 The supervisor names itself in CELLBOT_SUPERVISOR_PID; on Linux the child asks the kernel for SIGTERM
 when its parent dies (PR_SET_PDEATHSIG). Kept apart from the node base class so that the simulator
 (`cellbot sim`) follows the supervisor without importing the bus. A child the supervisor gave no
-real-time priority leaves the one it inherited from a real-time supervisor here.
+real-time priority leaves the one it inherited from a real-time supervisor here; a real-time node
+leaves its own once its outputs are safe (cellbot.nodes.base.run_node).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def follow_supervisor() -> int | None:
         return None
     end_with_parent(int(pid))
     if not os.environ.get(PRIORITY_ENV):
-        drop_inherited_priority()
+        drop_priority()
     return int(pid)
 
 
@@ -43,9 +44,10 @@ def end_with_parent(parent_pid: int) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def drop_inherited_priority() -> None:
+def drop_priority() -> None:
     """Back to normal scheduling, every thread: a real-time supervisor's child inherits its priority
-    (its threads must, so SCHED_RESET_ON_FORK is no option), and only the nodes it names keep one."""
+    (its threads must, so SCHED_RESET_ON_FORK is no option), and only the nodes it names keep one,
+    until they stop."""
     if not hasattr(os, "sched_getscheduler"):
         return
     try:

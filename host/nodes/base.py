@@ -20,7 +20,11 @@ A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
 Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),
 and every node checks its parent on each heartbeat as well (other systems, and
 a supervisor that died before the request). Either way it stops as on SIGTERM:
-teardown leaves its outputs safe (the link sends STOP).
+teardown leaves its outputs safe (the link sends STOP), then a real-time node
+gives its priority back: the interpreter's exit takes a node about 0.35 s of CPU
+on the 2-core development machine, and at SCHED_FIFO, with every node stopping
+at once, it kept every other process off both cores (the driver's emulator in
+`cellbot sim` or in a test among them).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from ..bus.local_bus import LocalBus
 from ..bus.messages import NodeHeartbeat
 from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
-from ..supervised_process import CLOCK_ENV, follow_supervisor
+from ..supervised_process import CLOCK_ENV, drop_priority, follow_supervisor
 from .realtime import priority_from_environment
 
 HEARTBEAT_PERIOD_S = 0.1
@@ -153,3 +157,5 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            if priority:
+                drop_priority()  # its outputs are safe: what is left must not starve the machine

@@ -39,7 +39,7 @@ from cellbot import protocol as p
 from ..bus.messages import FieldRequest, Frame, NodeHeartbeat, RobotState
 from ..bus.zenoh_bus import Bus
 from ..rig import load_rig
-from ..supervised_process import PRIORITY_ENV, drop_inherited_priority
+from ..supervised_process import PRIORITY_ENV, drop_priority
 from .realtime import request_priority
 
 STARTUP_TIMEOUT_S = 60.0
@@ -196,7 +196,7 @@ def router_priority(rig):
     try:
         yield granted
     finally:
-        drop_inherited_priority()
+        drop_priority()
 
 
 def bench_link_heartbeat(quick: bool) -> dict:

@@ -35,8 +35,8 @@ def test_priority_is_granted_to_every_thread_of_a_fresh_process():
         "t.start(); t.join()\n"
         "pid = os.fork()\n"
         "if pid == 0:\n"
-        "    from cellbot.supervised_process import drop_inherited_priority\n"
-        "    drop_inherited_priority()\n"
+        "    from cellbot.supervised_process import drop_priority\n"
+        "    drop_priority()\n"
         "    os._exit(policy())\n"
         "print(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == os.SCHED_OTHER)\n"
     )
