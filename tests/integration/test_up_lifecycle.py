@@ -45,9 +45,10 @@ def test_sigkill_of_the_supervisor_stops_every_node_and_the_link_sends_stop(make
     elapsed_s = measure_field_off(stack, lambda: os.kill(stack.up.pid, signal.SIGKILL))
     print(f"\nfield off {1000 * elapsed_s:.0f} ms after SIGKILL of the supervisor alone (nodes follow it)")
     assert elapsed_s < FIELD_OFF_DEADLINE_S
-    # the link's STOP (IDLE) or, when its teardown comes later than the driver's 500 ms watchdog, the
-    # watchdog (FAULT): about 1 run in 3-5 here, cause not found yet (issue #16); the field is off either way
-    assert stack.driver.state.name in ("IDLE", "FAULT") and not stack.field_on()
+    # the link's STOP, not the driver's watchdog: a node's stop survives the burst of SIGTERMs (one for
+    # each thread of the supervisor), and the nodes exit at normal priority, so the emulated driver runs
+    assert stack.driver.state.name == "IDLE", f"{stack.driver.state.name} {stack.driver.fault.name}"
+    assert stack.driver.watchdog_trips == 0
     wait_gone(children, "every node to end with its supervisor")
 
 
