@@ -20,7 +20,11 @@ A node the supervisor started (CELLBOT_SUPERVISOR_PID set) follows it: on
 Linux the kernel sends it SIGTERM when the supervisor dies (PR_SET_PDEATHSIG, supervised_process.py),
 and every node checks its parent on each heartbeat as well (other systems, and
 a supervisor that died before the request). Either way it stops as on SIGTERM:
-teardown leaves its outputs safe (the link sends STOP).
+teardown leaves its outputs safe (the link sends STOP), then a real-time node
+gives its priority back: the interpreter's exit takes a node about 0.35 s of CPU
+on the 2-core development machine, and at SCHED_FIFO, with every node stopping
+at once, it kept every other process off both cores (the driver's emulator in
+`cellbot sim` or in a test among them).
 """
 
 from __future__ import annotations
@@ -28,7 +32,6 @@ from __future__ import annotations
 import logging
 import os
 import signal
-import threading
 from typing import ClassVar
 
 from ..bus.clock import clock_for
@@ -36,12 +39,31 @@ from ..bus.local_bus import LocalBus
 from ..bus.messages import NodeHeartbeat
 from ..bus.zenoh_bus import Bus
 from ..rig import RigConfig
-from ..supervised_process import CLOCK_ENV, follow_supervisor
+from ..supervised_process import CLOCK_ENV, drop_priority, follow_supervisor
 from .realtime import priority_from_environment
 
 HEARTBEAT_PERIOD_S = 0.1
 
 log = logging.getLogger("cellbot.node")
+
+
+class StopFlag:
+    """A node's request to stop: set by a signal handler, its own loop or another thread.
+
+    Not a threading.Event, whose set() takes a plain lock: a signal handler runs on the main thread
+    between any two bytecodes, also inside a set() under way there (the parent check's, or an
+    earlier SIGTERM's: a dying supervisor's PR_SET_PDEATHSIG comes once for each of its threads),
+    and would wait for that lock forever. A bool needs none; the node's waits see it through its
+    clock, which the handler releases."""
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
 
 
 class Node:
@@ -50,7 +72,7 @@ class Node:
     def __init__(self, rig: RigConfig, bus: Bus | LocalBus):
         self.rig = rig
         self.bus = bus
-        self.stopping = threading.Event()
+        self.stopping = StopFlag()
         self.steps = 0
         self.detail = ""
         self.warning = ""  # a standing problem the rig runs on with (the supervisor logs and reports it)
@@ -114,7 +136,7 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
     """Run one node in this process until SIGTERM, SIGHUP or SIGINT (or its supervisor's death).
 
     Under a supervisor SIGINT stays ignored: the supervisor alone answers the terminal's Ctrl-C."""
-    stopping = threading.Event()
+    stopping = StopFlag()
     clock = clock_for(os.environ.get(CLOCK_ENV) == "simulated")
 
     def stop(*_) -> None:
@@ -135,3 +157,5 @@ def run_node(node_cls: type[Node], rig: RigConfig, **kwargs) -> None:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            if priority:
+                drop_priority()  # its outputs are safe: what is left must not starve the machine
