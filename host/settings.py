@@ -326,7 +326,8 @@ class SupervisorSettings:
         "wall",
         "wall: every node on monotonic time; simulated (a simulated rig only): the supervisor, the "
         "simulator and the nodes on the control path run on the simulator's clock on the bus, in lockstep "
-        "(a loaded machine runs the same steps, only slower; docs/simulated-clock.md)",
+        "(a loaded machine runs the same steps, only slower; time stands still while the controller has "
+        "nothing to do; docs/simulated-clock.md)",
     )
     realtime: list[str] = setting(
         ["link", "controller", "camera"],

@@ -412,6 +412,8 @@ class Supervisor:
             for item in ([event] if event else []) + self._events.drain():
                 self._apply(item, now)
             verdict = self.monitor.evaluate(now, time.monotonic())
+            # simulated time waits for every node to be up: when they come up is wall time
+            self._clock.hold("starting" in verdict.nodes.values())
             if verdict.safe != self.verdict.safe or verdict.reason != self.verdict.reason:
                 log.warning(
                     "%s: %s", "SAFE STOP" if verdict.safe else "running", verdict.reason or "all rules hold"

@@ -74,6 +74,9 @@ class WallClock:
     def attach(self, bus, node: str) -> None:
         """Nothing to follow."""
 
+    def hold(self, held: bool) -> None:
+        """Nothing to hold: wall time runs on."""
+
     def deliver(self, topic: str, msg, receive: Callable) -> None:
         receive(msg)
 
@@ -102,6 +105,7 @@ class SimulatedClock(WallClock):
         self._published: dict[str, int] = {}
         self._acked: tuple | None = None
         self._ack_publisher = None
+        self._held = False
         self.node = ""
 
     def _now(self) -> int:
@@ -112,6 +116,16 @@ class SimulatedClock(WallClock):
         self.node = node
         self._ack_publisher = bus.publisher(ClockAck, suffix=node)
         bus.subscribe(SimClock, callback=self._tick)
+
+    def hold(self, held: bool) -> None:
+        """While held, this node never says it is idle, so simulated time stands still once the simulator
+        has stepped as far as the node's last ack allows. The controller holds it while it has nothing to
+        do: the wall time a client spends between jobs (fitting a model) then passes in no simulated
+        time, and the next job starts at the same simulated time however long that took."""
+        with self.condition:
+            if held != self._held:
+                self._held, self._acked = held, None
+                self.wake()
 
     def wait_for(self, ready: Callable[[], bool], timeout_s: float | None) -> bool:
         me = threading.current_thread()
@@ -177,6 +191,8 @@ class SimulatedClock(WallClock):
 
     def _ack_if_idle(self) -> None:
         """Called with the condition held by a thread about to wait: ack when every thread waits."""
+        if self._held:
+            return
         self._threads = {t for t in self._threads if t.is_alive()}
         if any(self._waiting.get(t, (-1, 0))[0] != self._generation for t in self._threads):
             return

@@ -79,7 +79,7 @@ class Node:
         self.deadline_misses = 0  # deadlines this node missed (a late heartbeat, a late control period)
         self.priority = ""  # the OS priority it was granted (cellbot.nodes.realtime), "" if none was asked
         self._heartbeat = bus.publisher(NodeHeartbeat, suffix=self.NAME)
-        self._last_beat = 0.0
+        self._last_beat: float | None = None  # the first beat goes at once: on the simulated clock too
         self._beat_steps = 0
         self.supervisor_pid: int | None = None  # set by run_node: the node stops when its parent is gone
 
@@ -105,6 +105,7 @@ class Node:
         self.setup()
         self.bus.declare_alive()
         try:
+            self._beat()  # up before its first step, which may wait for simulated time to pass
             while not self.stopping.is_set():
                 self.step()
                 self.steps += 1
@@ -114,11 +115,12 @@ class Node:
 
     def _beat(self) -> None:
         now = self.clock()
-        if now - self._last_beat >= HEARTBEAT_PERIOD_S:
+        if self._last_beat is None or now - self._last_beat >= HEARTBEAT_PERIOD_S:
             if self.supervisor_pid is not None and os.getppid() != self.supervisor_pid:
                 log.warning("%s: the supervisor (pid %d) is gone; stopping", self.NAME, self.supervisor_pid)
                 self.stopping.set()
-            rate = (self.steps - self._beat_steps) / (now - self._last_beat) if self._last_beat else 0.0
+            since_s = now - self._last_beat if self._last_beat is not None else 0.0
+            rate = (self.steps - self._beat_steps) / since_s if since_s > 0 else 0.0
             self._heartbeat.put(
                 NodeHeartbeat(
                     node=self.NAME,

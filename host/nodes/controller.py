@@ -173,6 +173,10 @@ class ControllerNode(Node):
         else:
             self.detail = f"idle: {self.idle_reason}"
             self.commands.put(FieldRequest(source=self.NAME, reason=f"controller idle: {self.idle_reason}"))
+        with self._lock:  # nothing to do: simulated time waits for the next job (cellbot.bus.clock)
+            self.bus.clock.hold(
+                self._job is None and self._pending is None and self.script is None and self.mpc is None
+            )
 
     def teardown(self) -> None:
         if self._job is not None:
@@ -211,6 +215,7 @@ class ControllerNode(Node):
                 ).encode()
             job_id = uuid.uuid4().hex[:12]
             self._pending = (job_id, spec)
+        self.bus.clock.hold(False)
         return JobReply(True, job_id=job_id).encode()
 
     def _on_abort_request(self, payload: bytes) -> bytes:

@@ -99,6 +99,16 @@ def test_a_timer_with_a_due_time_runs_on_every_step_and_at_its_due_time_and_says
     assert runs == pytest.approx([0.0, 0.01, 0.03], abs=1e-12)
 
 
+def test_a_held_follower_never_says_it_is_idle_until_it_lets_go():
+    clock, bus = follower()
+    clock.hold(True)
+    threading.Thread(target=lambda: clock.wait_for(lambda: False, 0.010), daemon=True).start()
+    with pytest.raises(queue.Empty):
+        bus.acks.get(timeout=0.5)  # the simulator cannot step past it
+    clock.hold(False)
+    assert ack_at(bus, 0).next_ns == 10_000_000
+
+
 def test_the_barrier_waits_for_every_follower_to_be_idle_and_to_have_heard_what_was_published():
     barrier = StepBarrier(["a", "b"])
     assert barrier.waiting_for(0) == ["a", "b"]

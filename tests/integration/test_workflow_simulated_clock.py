@@ -53,6 +53,9 @@ def test_short_workflow_through_up_on_the_simulated_clock(tmp_path):
             )
             wall_s = time.monotonic() - started
     runs = [training, tracked]
+    # the controller holds the clock between jobs: the GP fit's wall time passed in no simulated time
+    between_s = tracked.array("time_s")[0] - training.array("time_s")[-1]
+    assert between_s < 0.5, f"{between_s:.1f} s of simulated time passed between the two jobs"
     simulated_s = sum(len(run) * rig.control.dt_s for run in runs)
     print(
         f"\n{firmware} firmware, {clock} clock: {simulated_s:.1f} s of control periods in {wall_s:.1f} s of wall time"
