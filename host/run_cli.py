@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 import logging
 import signal
+import threading
 import time
+from collections.abc import Callable
 
 from .settings_file import option
 
@@ -121,7 +123,8 @@ def _up(args) -> int:
         supervisor.priority = request_priority(rig.supervisor.realtime_priority)
         logging.getLogger("cellbot.supervisor").info("priority: %s", supervisor.priority)
     stop_signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
-    previous = {sig: signal.signal(sig, lambda *_: supervisor.stopping.set()) for sig in stop_signals}
+    stop = set_once(supervisor.stopping)
+    previous = {sig: signal.signal(sig, stop) for sig in stop_signals}
     try:
         supervisor.run()
     except (RuntimeError, BusUnavailable) as exc:
@@ -130,6 +133,22 @@ def _up(args) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+def set_once(event: threading.Event) -> Callable[..., None]:
+    """A signal handler that sets `event` the first time only. A second signal can land inside the
+    first one's `set()` (Ctrl-C twice, a closed terminal's SIGHUP after it), and its own `set()` would
+    wait for the Event's lock, which that same thread holds, forever: the supervisor would hang with
+    every node, and the field, still on."""
+    asked = False
+
+    def stop(*_) -> None:
+        nonlocal asked
+        if not asked:
+            asked = True
+            event.set()
+
+    return stop
 
 
 def _status(args) -> int:

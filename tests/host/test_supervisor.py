@@ -3,6 +3,7 @@
 import json
 import re
 import socket
+import threading
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from cellbot.cli import main
 from cellbot.learning.model import CellbotModel
 from cellbot.nodes.controller import NO_MODEL, ControllerNode
 from cellbot.rig import SafetySettings, load_rig
-from cellbot.run_cli import status_record, status_report
+from cellbot.run_cli import set_once, status_record, status_report
 from cellbot.supervisor import SafetyMonitor
 from cellbot.workflow.bus_session import announce_model
 
@@ -227,3 +228,19 @@ def test_a_model_announced_on_the_bus_is_picked_up_by_the_running_controller(tmp
         assert node.mpc is not None and node.warning == ""
         assert node.detail == "no valid robot state"  # closed loop now, waiting for a state
     assert "no `cellbot up` runs rig x" in announce_model(rig, str(tmp_path / "lab1.npz"))
+
+
+def test_a_second_stop_signal_inside_the_first_ones_set_returns_at_once():
+    """Ctrl-C twice: the second handler runs on the same thread while the first holds the Event's lock."""
+    event = threading.Event()
+    stop = set_once(event)
+    stop()
+    returned = threading.Event()
+
+    def second_signal_inside_set():
+        with event._cond:  # what the first handler's set() holds while the second signal lands
+            stop()
+            returned.set()
+
+    threading.Thread(target=second_signal_inside_set, daemon=True).start()
+    assert returned.wait(5.0) and event.is_set()
