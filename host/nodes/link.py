@@ -14,8 +14,9 @@ CELLBOT_SERIAL_PORT (set by `cellbot up` to the simulator's pty), which wins.
 
 Timing: the serial side (`tick`) runs on a timer thread of its own
 (cellbot.nodes.realtime.DeadlineTimer), every TICK_S and at once when a command
-arrives (on the simulated clock: on every step and when `next_due_s` says), so the node's bus heartbeat, logging and zenoh's callbacks never hold
-up a driver heartbeat; the supervisor gives the process real-time priority
+arrives (on the simulated clock: on every step and when `next_due_s` says), so
+the node's bus heartbeat, logging and zenoh's callbacks never hold up a driver
+heartbeat; the supervisor gives the process real-time priority
 ([supervisor] realtime). A driver heartbeat sent more than HEARTBEAT_SLACK_S after
 it was due counts as a missed deadline (in the node heartbeat, `cellbot status`).
 """
