@@ -132,8 +132,9 @@ class ControllerNode(Node):
         self.sleep(max(0.0, opens_s - self.clock()))
         deadline_s = self.pacing.deadline_s()
         fresh = self._next_state(opens_s, deadline_s)
-        if fresh is not None and self._ahead_s(fresh) > self.clock():
-            self.sleep(self._ahead_s(fresh) - self.clock())  # its period starts at its time, not before
+        early_s = self._ahead_s(fresh) - self.clock() if fresh is not None else 0.0
+        if early_s > 0:
+            self.sleep(early_s)  # its period starts at its time, not before
         now = self.clock()
         if math.isfinite(deadline_s):
             self.periods.check(deadline_s, now)
@@ -173,10 +174,11 @@ class ControllerNode(Node):
         else:
             self.detail = f"idle: {self.idle_reason}"
             self.commands.put(FieldRequest(source=self.NAME, reason=f"controller idle: {self.idle_reason}"))
-        with self._lock:  # nothing to do: simulated time waits for the next job (cellbot.bus.clock)
-            self.bus.clock.hold(
-                self._job is None and self._pending is None and self.script is None and self.mpc is None
-            )
+        if self.bus.clock.follows_simulator:  # nothing to do: simulated time waits for the next job
+            with self._lock:
+                self.bus.clock.hold(
+                    self._job is None and self._pending is None and self.script is None and self.mpc is None
+                )
 
     def teardown(self) -> None:
         if self._job is not None:
