@@ -1,8 +1,8 @@
 """Command scripts: timed sequences of rolling commands played without feedback.
 
 Circular training (the paper's learning phase) is one: every f = 1 .. floor(f_max)
-Hz with the heading swept 0 .. 2 pi in 160 steps, three sweeps per frequency, like
-the lab's recording. Others come from a script TOML (see `CommandScript.load`).
+Hz with the heading swept once round in 160 steps, three sweeps per frequency, like
+the lab's recording, but in alternate directions. Others come from a script TOML (see `CommandScript.load`).
 
 A script may name breaks: times between its steps where a player may pause it
 and resume it later without spoiling its design (circular training: between
@@ -62,17 +62,21 @@ class CommandScript:
     def circular(
         cls, f_max_hz: float, amplitude: float, step_s: float, steps_per_sweep: int = 160, sweeps: int = 3
     ) -> CommandScript:
-        """Circular training: each f = 1 .. floor(f_max) Hz, heading swept 0 .. 2 pi `sweeps` times;
-        a break between every two sweeps."""
+        """Circular training: each f = 1 .. floor(f_max) Hz, heading swept once round `sweeps` times;
+        a break between every two sweeps.
+
+        Sweeps alternate in direction (the first counter-clockwise). In sweeps of one direction only,
+        a command-to-motion lag is the same as a rotation of the actuation map, which the calibration
+        absorbs, so the lag cannot be told from the data; a reversed sweep turns the other way."""
         frequencies = range(1, int(math.floor(f_max_hz)) + 1)
         if not frequencies:
             raise ValueError(f"f_max_hz is {f_max_hz}; circular training needs f_max_hz >= 1")
-        headings = 2 * math.pi * np.arange(steps_per_sweep) / steps_per_sweep
+        turns = np.arange(steps_per_sweep) / steps_per_sweep
+        directions = (2 * math.pi * turns, 2 * math.pi * ((-turns) % 1.0))
         steps = [
             ScriptStep(step_s, float(f), float(h), amplitude)
-            for f in frequencies
-            for _ in range(sweeps)
-            for h in headings
+            for sweep, f in enumerate(f for f in frequencies for _ in range(sweeps))
+            for h in directions[sweep % 2]
         ]
         return cls(steps, breaks=tuple(range(steps_per_sweep, len(steps), steps_per_sweep)))
 

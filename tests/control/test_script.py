@@ -15,6 +15,14 @@ def test_circular_training_sweeps_every_frequency_and_heading():
     assert script.at(239.95).frequency_hz == 5.0 and script.at(240.01) is None
 
 
+def test_circular_training_sweeps_alternate_in_direction():
+    script = CommandScript.circular(f_max_hz=2.0, amplitude=1.0, step_s=0.1, steps_per_sweep=4, sweeps=1)
+    quarter = math.pi / 2
+    assert [s.heading_rad for s in script.steps] == pytest.approx(
+        [0, quarter, 2 * quarter, 3 * quarter, 0, 3 * quarter, 2 * quarter, quarter]
+    )
+
+
 def test_a_script_file_plays_its_steps(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(

@@ -1,6 +1,9 @@
+import math
+
 import numpy as np
 import pytest
 
+from cellbot.control.script import CommandScript
 from cellbot.learning import DataError, Dataset, SavitzkyGolayVelocity, align_commands, estimate_lag
 
 from .conftest import circular_run, known_map
@@ -60,3 +63,27 @@ def test_align_pairs_each_velocity_with_the_command_lag_earlier():
 def test_negative_lag_is_refused():
     with pytest.raises(DataError, match="lag_s must be >= 0"):
         align_commands(circular_run(np.eye(2)), -0.1)
+
+
+@pytest.mark.parametrize("lag_frames", [1, 2, 3])
+def test_the_shipped_circular_training_tells_a_lag_from_a_rotation(lag_frames):
+    """In sweeps of one direction a lag is a rotation the calibration absorbs (such runs gave a lag of 0 for
+    every one of these); circular training alternates the direction, so its lag is found, to the frame,
+    under a heading bias, a frequency-dependent gain and Brownian-sized noise."""
+    script = CommandScript.circular(f_max_hz=5.0, amplitude=1.0, step_s=0.1, sweeps=1)
+    frequency = np.array([s.frequency_hz for s in script.steps])
+    heading = np.array([s.heading_rad for s in script.steps])
+    u = frequency[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
+    cause = np.concatenate([np.repeat(u[:1], lag_frames, axis=0), u[: len(u) - lag_frames]])
+    f, h = np.hypot(*cause.T), np.arctan2(cause[:, 1], cause[:, 0])
+    for seed in range(4):
+        velocity = (
+            cause @ known_map(1.25, (5.6, 6.6), -1).T * (1 - 0.07 * (f - 3))[:, None]
+            + 2.0 * f[:, None] * np.column_stack([np.cos(2 * h + 1), np.sin(2 * h + 1)])
+            + [4.0, -4.0]
+            + 3.0 * np.random.default_rng(seed).standard_normal(u.shape)
+        )
+        time_s = np.arange(len(u)) * 0.1
+        run = Dataset.from_arrays(time_s, np.cumsum(velocity * 0.1, axis=0), frequency, heading, velocity)
+        # commands are held for a frame, so any lag in (k - 1, k] frames pairs with the command k frames back
+        assert math.ceil(estimate_lag(run) / 0.1 - 1e-6) == lag_frames
