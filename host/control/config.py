@@ -86,7 +86,7 @@ class MpcConfig:
     dead_time_periods: int | None = setting(
         None,
         "control periods between a command and the motion it causes (camera, actuation latency), "
-        "0..horizon-1; None: the model's lag_s in whole periods",
+        "0..horizon-1; None: the model's lag_s rounded to whole periods",
         minimum=0,
     )
     disk_sides: int = setting(

@@ -269,9 +269,10 @@ class OnlineLearner:
         return self.learn(*sample)
 
     def _sample(self) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """(command in effect lag_s before the finished period, that period's velocity, the largest change of
-        the command into and out of its period), or None: as `RunLog.to_dataset` + `align_commands`, within
-        one stretch of periods where the bot was seen."""
+        """(the command that caused the finished period's motion lag_s later, that period's velocity, the
+        largest change of the command into and out of its cause's period), or None: as `RunLog.to_dataset` +
+        `align_commands` (the time-weighted mean of two held commands for a lag between periods), within one
+        stretch of periods where the bot was seen."""
         history = list(self._history)
         if len(history) < 2 or history[-1][1] is None:
             return None
@@ -284,6 +285,11 @@ class OnlineLearner:
             if t <= cause_t:
                 neighbours = [history[i][2] for i in (j - 1, j + 1) if 0 <= i < len(history)]
                 step = max([float(np.hypot(*(u - n))) for n in neighbours if n is not None], default=0.0)
+                if j + 1 < len(history) - 1:  # the window [t0, t1] moved lag_s back ends in the next command
+                    t_next, _, u_next = history[j + 1]
+                    share = min(max((t1 - self.model.lag_s - t_next - 1e-9) / (t1 - t0), 0.0), 1.0)
+                    if share > 0 and u_next is not None:
+                        u = (1 - share) * u + share * u_next
                 return u, (p1 - p0) / (t1 - t0), step
         return None
 
