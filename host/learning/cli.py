@@ -199,9 +199,9 @@ def _cv(args) -> int:
 
 def _refine(args) -> int:
     check_output(args.out, inputs=[args.model, args.dataset], force=args.force)
-    model, added = refine(
-        CellbotModel.load(args.model), Dataset.load(args.dataset), min_distance=args.min_distance
-    )
+    old = CellbotModel.load(args.model)
+    model, added = refine(old, Dataset.load(args.dataset), min_distance=args.min_distance)
     model.save(args.out)
-    print(f"wrote {args.out}: added {added} samples, {len(model.training_u)} in total")
+    lag = "" if model.lag_s == old.lag_s else f"; lag {model.lag_s:.3f} s, the run's (was {old.lag_s:.3f} s)"
+    print(f"wrote {args.out}: added {added} samples, {len(model.training_u)} in total{lag}")
     return 0

@@ -58,16 +58,25 @@ def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
 
 
 def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None) -> float:
-    """The lag in 0..max_lag_s minimising the linear calibration's squared residual.
+    """The lag in 0..max_lag_s minimising the linear calibration's squared residual (see `lag_costs`)."""
+    lags, costs = lag_costs(dataset, max_lag_s, step_s)
+    return float(lags[int(np.argmin(costs))])
+
+
+def lag_costs(
+    dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(candidate lags, the linear calibration's mean squared residual at each).
 
     All candidate lags are scored on the same samples (those at least the largest
     candidate into their segment), which must be at least half the samples. When
     the segments are too short for that (a camera that drops frames splits the
     recording), the search stops at the longest lag they allow, with a warning;
-    a dataset too fragmented for any lag raises DataError. step_s defaults to half
-    the median frame interval. On a pure constant-rate heading sweep a lag is nearly
-    equivalent to a rotation; the frequency steps and speed changes are what pin it
-    down, so the minimum is shallow there.
+    a dataset too fragmented for any lag raises DataError. step_s defaults to a
+    quarter of the median frame interval. In heading sweeps of one direction at one
+    rate a lag is equivalent to a rotation and the minimum is shallow (only the
+    frequency steps pin it down); circular training alternates the direction, and a
+    closed-loop run, whose command changes every period, pins it down best.
     """
     intervals = np.diff(dataset.time_s)[np.diff(dataset.segment) == 0]
     if len(intervals) == 0:
@@ -94,7 +103,7 @@ def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None 
         u = _blended(dataset.command, *(part[scored] for part in _causes(dataset, float(lag))))
         fit = ActuationCalibration().fit(u, velocity)
         costs.append(np.mean((velocity - fit.predict(u)) ** 2))
-    return float(lags[int(np.argmin(costs))])
+    return lags, np.asarray(costs)
 
 
 def _median_segment_s(dataset: Dataset) -> float:

@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from cellbot.learning import CellbotModel, DataError, novel_samples, refine
+from cellbot.learning import (
+    CellbotModel,
+    DataError,
+    Dataset,
+    align_commands,
+    iterative,
+    novel_samples,
+    refine,
+)
 
 from .conftest import circular_run, heading_bias, known_map
 
@@ -64,6 +72,7 @@ def test_refine_keeps_the_calibration_and_learns_a_clustered_run_in_the_gp():
     run = circular_run(GAIN, noise=0.5, disturbance=step_out, frequencies=(4.9,), steps=400, seed=2)
     refined, _ = refine(model, run)
     np.testing.assert_array_equal(refined.gain_matrix, model.gain_matrix)
+    assert refined.lag_s == model.lag_s  # sweeps at one frequency cannot tell a lag from a rotation
     check = circular_run(GAIN, disturbance=step_out, frequencies=(4.9,), steps=97, seed=3)
     error = np.abs(refined.predict_velocity(check.command)[0] - check.velocity).mean()
     # most of it: the sweep at 5 Hz, 0.1 Hz away, still pulls towards the old speed
@@ -103,3 +112,33 @@ def test_refine_calibrates_sigma_on_the_run_so_that_new_runs_like_it_are_covered
     assert np.allclose(
         loaded.predict_velocity(noisy[1].command)[0], refined.predict_velocity(noisy[1].command)[0]
     )
+
+
+def _closed_loop_run(lag_frames: int, seed: int, periods: int = 600) -> Dataset:
+    """A tracking run as a controller drives it: a new command every period, the motion lag_frames behind."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-3.5, 3.5, (periods, 2))
+    cause = np.concatenate([np.repeat(u[:1], lag_frames, axis=0), u[: periods - lag_frames]])
+    velocity = cause @ GAIN.T + heading_bias(cause) + rng.normal(0.0, 1.0, (periods, 2))
+    time_s = np.arange(periods) * 0.1
+    return Dataset.from_arrays(
+        time_s, np.cumsum(velocity * 0.1, axis=0), np.hypot(*u.T), np.arctan2(u[:, 1], u[:, 0]), velocity
+    )
+
+
+def test_refine_takes_the_lag_a_closed_loop_run_shows_and_pairs_its_samples_with_it(monkeypatch):
+    """Circular training's lag came out a frame short; the run, whose command changes every period, shows
+    the lag of two frames, and its samples paired with it teach the model, where paired with the old lag
+    they teach it a smeared, slower bot."""
+    model = CellbotModel.fit(circular_run(GAIN, noise=1.0, disturbance=heading_bias, seed=1), lag_s=0.1)
+    run, check = _closed_loop_run(2, seed=2), _closed_loop_run(2, seed=3)
+    refined, _ = refine(model, run)
+    assert refined.lag_s == pytest.approx(0.2, abs=0.03)
+    monkeypatch.setattr(iterative, "run_lag", lambda model, dataset: model.lag_s)
+    old_lag, _ = refine(model, run)
+
+    def error(m: CellbotModel) -> float:
+        aligned = align_commands(check, m.lag_s)
+        return float(np.abs(m.predict_velocity(aligned.command)[0] - aligned.velocity).mean())
+
+    assert error(refined) < 0.5 * error(old_lag)
