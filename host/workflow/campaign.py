@@ -155,7 +155,13 @@ def run_scenario(job: ScenarioJob) -> dict:
     entry.update(
         {
             k: summary[k]
-            for k in ("tracking", "improvement_vs_naive", "model_error", "sigma_coverage")
+            for k in (
+                "tracking",
+                "improvement_vs_naive",
+                "model_error",
+                "model_error_vs_truth",
+                "sigma_coverage",
+            )
             if k in summary
         }
     )
@@ -268,14 +274,19 @@ def _model_stats(done: list[dict]) -> dict:
         for s in stages
     }
     stats = {"velocity_unit": scored[0]["model_error"]["velocity_unit"], "mae": mae}
+    truth = [e["model_error_vs_truth"] for e in scored if "model_error_vs_truth" in e]
+    if len(truth) == len(scored):
+        stats["mae_vs_truth"] = {s: _spread([np.mean([t[s]["x"], t[s]["y"]]) for t in truth]) for s in stages}
     if {"gp_circular", "gp_iterative"} <= set(stages):
-        stats["iterative_over_circular_mae"] = _spread(
-            [
-                np.mean([e["model_error"]["gp_iterative"][a] for a in "xy"])
-                / np.mean([e["model_error"]["gp_circular"][a] for a in "xy"])
-                for e in scored
-            ]
-        )
+        for key, errors in (("mae", [e["model_error"] for e in scored]), ("mae_vs_truth", truth)):
+            if errors and key in stats:
+                stats[f"iterative_over_circular_{key}"] = _spread(
+                    [
+                        np.mean([err["gp_iterative"][a] for a in "xy"])
+                        / np.mean([err["gp_circular"][a] for a in "xy"])
+                        for err in errors
+                    ]
+                )
     stats["sigma_coverage"] = {
         stage: {
             band: _spread([e["sigma_coverage"][stage][band] for e in scored])
@@ -405,8 +416,8 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
             "",
             f"## Model (held-out velocity, {model['velocity_unit']}; median / p90 / worst)",
             "",
-            "| model | MAE (mean of x, y) | within 1 sigma | within 2 sigma |",
-            "|---|---|---|---|",
+            "| model | MAE (mean of x, y) | MAE against the simulator's truth | within 1 sigma | within 2 sigma |",
+            "|---|---|---|---|---|",
         ]
         for stage, spread in model["mae"].items():
             cov = model["sigma_coverage"].get(stage)
@@ -415,13 +426,23 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
                 if cov
                 else " | "
             )
-            lines.append(f"| {stage} | {_three(spread)} | {cells} |")
+            truth = _three(model["mae_vs_truth"][stage]) if "mae_vs_truth" in model else ""
+            lines.append(f"| {stage} | {_three(spread)} | {truth} | {cells} |")
         if "iterative_over_circular_mae" in model:
+            against_truth = (
+                f" (against the truth: {_three(model['iterative_over_circular_mae_vs_truth'])})"
+                if "iterative_over_circular_mae_vs_truth" in model
+                else ""
+            )
             lines += [
                 "",
                 f"MAE after iterative training / after circular training: "
-                f"{_three(model['iterative_over_circular_mae'])}; samples added: "
+                f"{_three(model['iterative_over_circular_mae'])}{against_truth}; samples added: "
                 f"{_three(model['iterative_samples_added'], '%.0f')}.",
+                "",
+                "A measured velocity over one period is mostly Brownian motion and tracking noise, which no "
+                "model predicts; the error against the simulator's noise-free velocity at the same commands "
+                "shows what a model learned.",
             ]
     lines += _failure_lines(c)
     lines += [

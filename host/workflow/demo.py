@@ -20,7 +20,10 @@ from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import GuardStop
+from ..learning.dataset import Dataset
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
 from . import steps
@@ -66,6 +69,7 @@ def run_demo(
     """The workflow on the simulated rig in lockstep: each run on a fresh rig with its own seed."""
     from contextlib import contextmanager
 
+    from ..sim.physics.motion import RollingMotion
     from ..sim.scenario import load, load_default
     from .lockstep import LockstepRig
 
@@ -78,7 +82,14 @@ def run_demo(
             yield LocalExecutor(session, rig)
 
     context = {"scenario": scenario.name, "firmware": settings.firmware, "seed": seed}
-    return run_workflow(executor, rig, settings, progress=progress, context=context)
+    motion = RollingMotion(scenario.physics)
+
+    def true_velocity(dataset: Dataset) -> np.ndarray:
+        return motion.commanded_velocity(dataset.heading_rad, dataset.frequency_hz, rig.control.amplitude)
+
+    return run_workflow(
+        executor, rig, settings, progress=progress, context=context, true_velocity=true_velocity
+    )
 
 
 def run_workflow(
@@ -88,8 +99,10 @@ def run_workflow(
     *,
     progress: ProgressFactory = lambda name: None,
     context: dict | None = None,
+    true_velocity: Callable[[Dataset], np.ndarray] | None = None,
 ) -> dict:
-    """Every step of the paper on the rig `executor(run)` opens (run 0: training, 1: tracking, 2: held out)."""
+    """Every step of the paper on the rig `executor(run)` opens (run 0: training, 1: tracking, 2: held out).
+    true_velocity: a simulated rig's noise-free velocity at a dataset's commands, to score the models on."""
     out = settings.out
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
@@ -175,6 +188,7 @@ def run_workflow(
         runs=runs,
         models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
+        true_velocity=true_velocity,
         context={
             **(context or {}),
             "rig": rig.name,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import platform
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +41,8 @@ class ExperimentRecord:
     models: dict[str, CellbotModel] = field(default_factory=dict)  # "circular", "iterative"
     evaluation: Dataset | None = None  # held-out data every model is scored on
     context: dict = field(default_factory=dict)  # scenario, firmware, seed, timings
+    # simulated rigs: the noise-free steady velocity at each sample's command (the simulator's physics)
+    true_velocity: Callable[[Dataset], np.ndarray] | None = None
 
 
 def summarize(record: ExperimentRecord) -> dict:
@@ -75,7 +78,29 @@ def summarize(record: ExperimentRecord) -> dict:
             f"gp_{stage}": {"within_1sigma": s["within_1sigma"], "within_2sigma": s["within_2sigma"]}
             for stage, s in scores.items()
         }
+        if record.true_velocity is not None:
+            summary["model_error_vs_truth"] = _error_vs_truth(record)
     return summary
+
+
+def _error_vs_truth(record: ExperimentRecord) -> dict:
+    """MAE per axis of each model's mean against the simulator's noise-free velocity at the held-out commands
+    (each model pairs them with its own lag). A measured velocity over one period is mostly Brownian motion
+    and tracking noise, which no model predicts; against the truth, what a model learned shows."""
+    assert record.evaluation is not None and record.true_velocity is not None
+    errors: dict = {"velocity_unit": next(iter(record.models.values())).velocity_unit}
+    for stage, model in record.models.items():
+        aligned = align_commands(record.evaluation, model.lag_s)
+        truth = record.true_velocity(aligned)
+        if stage == next(iter(record.models)):
+            linear = model.linear_only().predict_velocity(aligned.command)[0]
+            errors["linear"] = _axis_mae(linear - truth)
+        errors[f"gp_{stage}"] = _axis_mae(model.predict_velocity(aligned.command)[0] - truth)
+    return errors
+
+
+def _axis_mae(error: np.ndarray) -> dict[str, float]:
+    return {"x": float(np.abs(error[:, 0]).mean()), "y": float(np.abs(error[:, 1]).mean())}
 
 
 def _tracking(log: RunLog) -> dict:

@@ -67,6 +67,12 @@ def test_the_report_and_every_scenario_are_written(campaign):
     stats = c["controllers"][c["default_controller"]]
     assert set(stats["mean_error_um"]) >= {"median", "p90", "worst"}
     assert 0 <= c["model"]["sigma_coverage"]["gp_circular"]["within_1sigma"]["median"] <= 1
+    assert {"mae_vs_truth", "iterative_over_circular_mae_vs_truth"} <= set(c["model"])
+    assert "against the simulator's truth" in report
+    for entry in c["per_scenario"]:
+        truth, measured = entry["model_error_vs_truth"], entry["model_error"]
+        for axis in "xy":
+            assert truth["gp_circular"][axis] < truth["linear"][axis] < measured["linear"][axis]
     distribution = ScenarioDistribution.load()
     for entry in c["per_scenario"]:
         draw = distribution.draw(1, entry["index"], load_rig().control.f_max_hz)

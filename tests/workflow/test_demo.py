@@ -79,6 +79,18 @@ def test_the_gp_predicts_held_out_velocity_better_than_the_linear_model(demo):
         assert err["gp_online"][axis] < err["linear"][axis]
 
 
+def test_against_the_simulators_truth_the_gp_is_far_closer_than_the_measured_velocity_shows(demo):
+    """A period's measured velocity is mostly Brownian motion and tracking noise; against the simulator's
+    noise-free velocity at the same commands, the GP's error is a fraction of the linear model's."""
+    _, summary = demo
+    measured, truth = summary["model_error"], summary["model_error_vs_truth"]
+    assert set(truth) == {"velocity_unit", "linear", "gp_circular", "gp_iterative", "gp_online"}
+    for axis in ("x", "y"):
+        for stage in ("gp_circular", "gp_iterative", "gp_online"):
+            assert truth[stage][axis] < 0.6 * truth["linear"][axis]
+            assert truth[stage][axis] < 0.5 * measured[stage][axis]
+
+
 def test_the_online_controller_is_scored_on_its_second_lap(demo):
     _, summary = demo
     one_lap = summary["tracking"]["naive"]["samples"]
