@@ -21,8 +21,10 @@ over a period, paired with the command in effect lag_s before it, as
 
 - a sample whose command differs from the one before or after it by more than
   `max_command_step_hz` is refused: a lag that is not a whole number of periods
-  mixes the two commands' motion in it (a chattering controller under 150 ms of
-  latency: most of its misses were such samples);
+  mixes the two commands' motion in it, and their time-weighted mean, exact for
+  the linear map, is a poor cause for the GP when they are far apart (a
+  chattering controller under 150 ms of latency: most of its misses were such
+  samples);
 
 - a frozen camera (a position repeated exactly while the field rolls the bot)
   and a velocity outlier (more than `outlier_sigma` predicted stds from the
