@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cellbot.learning import BinnedGaussianProcess, CellbotModel
+from cellbot.learning import BinnedGaussianProcess, CellbotModel, Dataset, align_commands
 from cellbot.learning.gaussian_process import bin_samples
 from cellbot.learning.online import OnlineGaussianProcess, OnlineLearner, OnlineSettings
 
@@ -171,6 +171,26 @@ def test_observe_pairs_each_velocity_with_the_command_lag_s_before():
     # frame 6 is lost, so nothing after it has a seen stretch reaching back 0.2 s by frame 9
     assert [float(u[0]) for u, _ in seen] == [0.0, 1.0, 2.0]
     np.testing.assert_allclose([float(v[0]) for _, v in seen], [5.0, 7.0, 9.0])
+
+
+def test_a_lag_between_periods_pairs_the_velocity_with_the_time_weighted_mean_of_two_commands():
+    """As align_commands does offline: with a lag of 1.25 periods, the motion of period k comes a quarter
+    from the command of period k - 2 and three quarters from that of period k - 1."""
+    model = _model()
+    model.lag_s = 0.125
+    learner = OnlineLearner(model)
+    seen = []
+    learner.learn = lambda u, v, step: seen.append(u.copy())
+    commands = np.arange(8.0)[:, None] * [1.0, 0.0]
+    for k in range(8):
+        learner.observe(0.1 * k, np.array([k * 0.1, 0.0]), commands[k - 1] if k else None)
+    # period k - 1 (from t = 0.1 (k - 1)) completes at frame k; its causes are the commands of k - 3 and k - 2
+    np.testing.assert_allclose([float(u[0]) for u in seen], [k - 3 + 0.75 for k in range(3, 8)])
+    dataset = Dataset.from_arrays(
+        0.1 * np.arange(8), np.zeros((8, 2)), commands[:, 0], np.zeros(8), np.zeros((8, 2))
+    )
+    offline = align_commands(dataset, 0.125).frequency_hz
+    np.testing.assert_allclose(offline, [k + 0.75 for k in range(6)])  # period k: k - 1.25, the same rule
 
 
 def test_a_sample_whose_command_jumped_next_to_it_is_refused():
