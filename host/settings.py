@@ -212,19 +212,6 @@ class ControlSettings:
     online: bool = setting(
         False, "track/iterate learn the GP during the run (--online/--no-online override it)"
     )
-    residual_time_constant_s: float = setting(
-        0.0,
-        "GP modes: correct the prediction by the model's persistent miss measured during the run, an "
-        "exponential mean over this time (s; cellbot.control.residual_observer); 0: off",
-        minimum=0.0,
-        maximum=600.0,
-    )
-    residual_significance: float = setting(
-        3.0,
-        "the residual observer hands on only the part of its mean beyond this many standard errors",
-        minimum=0.0,
-        maximum=100.0,
-    )
     robot_radius_um: float = setting(
         10.0,
         "the cellbot's outline around the tracked robot (the carrying cell's "

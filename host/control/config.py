@@ -102,8 +102,6 @@ class MpcConfig:
     )
     f_max_hz: float = same_as(ControlSettings, "f_max_hz")
     amplitude: float = same_as(ControlSettings, "amplitude")
-    residual_time_constant_s: float = same_as(ControlSettings, "residual_time_constant_s")
-    residual_significance: float = same_as(ControlSettings, "residual_significance")
     velocity_unit: str = setting("um/s", "the unit the model's velocities must be in (positions are um)")
     source: str = field(default="MpcConfig", repr=False)
 

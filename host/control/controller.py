@@ -22,7 +22,6 @@ from .config import MpcConfig
 from .disturbance_table import DisturbanceTable
 from .frequency_disk import FrequencyDisk
 from .frequency_limit import frequency_limit
-from .residual_observer import ResidualObserver
 from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP, stage_weights
 
 log = logging.getLogger(__name__)
@@ -126,10 +125,6 @@ class MpcController:
             if cfg.dead_time_periods is None
             else cfg.dead_time_periods
         )
-        self._observer = ResidualObserver(
-            cfg.residual_time_constant_s if cfg.mode != "none" else 0.0, cfg.dt_s, cfg.residual_significance
-        )
-        self._p0 = np.zeros(2)
         self._refused: str | None = None
         self.reset()
 
@@ -166,7 +161,6 @@ class MpcController:
         self._pending = np.zeros((self.dead_time_periods, 2))  # sent, not yet moving the bot (oldest first)
         self._plan: np.ndarray | None = None
         self._last_reason: str | None = None
-        self._observer.reset()
 
     def step(self, position_um: np.ndarray, reference_um: np.ndarray) -> StepResult:
         """The command for now, given the position p_0 (2,) and the reference r_1..r_N (N, 2) in um."""
@@ -199,8 +193,6 @@ class MpcController:
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
         if not _finite(refs):
             return self._field_off("reference contains a non-finite point")
-        self._p0 = p0
-        self._observer.measure(p0)
         if self.config.mode == "gp_tabulated" and (
             self._table is None or getattr(self.model, "revision", 0) != self._table_revision
         ):
@@ -217,7 +209,7 @@ class MpcController:
         velocity, expected = self._held_disturbance()
         if velocity is None:
             return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
-        velocity = velocity.repeat(n, axis=0) + self._observer.correction
+        velocity = velocity.repeat(n, axis=0)
         solution = self._qp.solve(p0, self.config.dt_s * velocity, refs)
         return self._command(solution, velocity, solves=1, iterations=solution.iterations)
 
@@ -241,7 +233,7 @@ class MpcController:
             mean = self._disturbance_mean(self._pending)
             if mean is None:
                 return None, refs
-            velocity = velocity + mean + self._observer.correction
+            velocity = velocity + mean
         last_step = refs[-1] - (refs[-2] if len(refs) > 1 else p0)
         later = refs[-1] + last_step * np.arange(1, d + 1)[:, None]
         return p0 + self.config.dt_s * velocity.sum(axis=0), np.vstack([refs[d:], later])
@@ -342,9 +334,7 @@ class MpcController:
     ) -> QpSolution:
         """The QP with the disturbance linearised at `plan`: d(u) ~ velocity + jacobian (u - plan)."""
         self._qp.set_gains(self._gain + jacobian)
-        offsets = self.config.dt_s * (
-            velocity + self._observer.correction - np.einsum("tij,tj->ti", jacobian, plan)
-        )
+        offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
         return self._qp.solve(p0, offsets, refs)
 
     def _cheapest(
@@ -372,7 +362,7 @@ class MpcController:
         mean = self._disturbance_mean(controls.reshape(-1, 2))
         if mean is None:
             return None
-        velocity = controls @ self._gain.T + mean.reshape(controls.shape) + self._observer.correction
+        velocity = controls @ self._gain.T + mean.reshape(controls.shape)
         error = p0 + self.config.dt_s * np.cumsum(velocity, axis=1) - refs
         return np.einsum("mti,tij,mtj->m", error, self._weights, error) + np.einsum(
             "mti,ij,mtj->m", controls, self.config.r, controls
@@ -403,21 +393,8 @@ class MpcController:
 
     def _sent(self, u: np.ndarray) -> None:
         self._applied = u
-        if self._observer.rate:
-            self._expect(u)
         if self.dead_time_periods:
             self._pending = np.vstack([self._pending[1:], u[None]])
-
-    def _expect(self, u: np.ndarray) -> None:
-        """Tell the observer what the model predicts over the coming period: the motion of the command sent
-        dead_time_periods ago (u itself without dead time). A model that fails here only skips a sample."""
-        cause = (self._pending[0] if self.dead_time_periods else u)[None]
-        try:
-            mean = self._disturbance_mean(cause)
-        except Exception:  # the step's own call reports a broken model; this one must not raise
-            mean = None
-        if mean is not None:
-            self._observer.expect(self._p0, (cause @ self._gain.T + mean)[0])
 
     def _field_off(self, reason: str) -> StepResult:
         self._sent(np.zeros(2))
