@@ -182,8 +182,8 @@ class ControlSettings:
     mode: str = setting(
         "gp_tabulated",
         "how the MPC uses the GP: none (naive), gp_constant (the paper's, held constant over the horizon), "
-        "gp_along_horizon, gp_tabulated (along the horizon from a table: the default, never worse than "
-        "naive over the campaigns so far)",
+        "gp_along_horizon, gp_tabulated (along the horizon from a table: the default, the best median "
+        "over the campaigns; it still loses to naive on a few scenarios, docs/campaign.md)",
         choices=MPC_MODES,
     )
     dt_s: float = setting(0.1, "control period (s)", minimum=0.02, maximum=10.0)
