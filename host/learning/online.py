@@ -312,24 +312,21 @@ class OnlineLearner:
             )
         residual = velocity - self._mean_velocity(u[None], self._bins())[0]
         self._prequential.append((u, residual))
-        if command_step_hz > s.max_command_step_hz:
+        offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
+        z = self._outlier_z(u, np.abs(residual - offset))
+        if command_step_hz > s.max_command_step_hz and z is None:
             return self._refuse(
                 "command not steady",
                 f"the command changed by {command_step_hz:.2f} Hz around the "
                 "sample's cause: its motion mixes two commands",
             )
-        x = u / self.model.f_max_hz
-        offset = _median(self._residuals) if len(self._residuals) >= MIN_RECENT else np.zeros(2)
         self._residuals.append(residual)
-        miss = np.abs(residual - offset)
-        if np.max(miss / self._noise_std) > s.outlier_sigma:  # perhaps: judge by the full predictive std
-            z = float(np.max(miss / self.model.predict_velocity(u[None])[1][0]))
-            if z > s.outlier_sigma:
-                return self._refuse(
-                    "outlier",
-                    f"velocity {z:.1f} sigma from the model and the recent samples "
-                    "(a lost or misdetected frame?)",
-                )
+        if z is not None:  # reported as an outlier, the graver cause, even when the command also jumped
+            return self._refuse(
+                "outlier",
+                f"velocity {z:.1f} sigma from the model and the recent samples (a lost or misdetected frame?)",
+            )
+        x = u / self.model.f_max_hz
         self._passed += 1
         if self._passed % s.holdout_every == 0:
             self._holdout.append((u, velocity))
@@ -349,6 +346,15 @@ class OnlineLearner:
         if len(self._learned) - self._checkpoint[0] >= s.check_every and len(self._holdout) >= s.min_holdout:
             return self._check()
         return None
+
+    def _outlier_z(self, u: np.ndarray, miss: np.ndarray) -> float | None:
+        """How many predicted stds the miss is, when that is more than outlier_sigma; else None. The cheap
+        bound (the least std there is) comes first: the full predictive std costs a GP variance."""
+        sigma = self.settings.outlier_sigma
+        if np.max(miss / self._noise_std) <= sigma:
+            return None
+        z = float(np.max(miss / self.model.predict_velocity(u[None])[1][0]))
+        return z if z > sigma else None
 
     def _check(self) -> str | None:
         """Score the model against the last checkpoint on the held-back samples; roll back if it got worse."""
