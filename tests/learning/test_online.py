@@ -205,9 +205,7 @@ def test_a_sample_whose_command_jumped_next_to_it_is_refused():
         causes = commands[np.maximum(np.arange(8) - round(lag_s / 0.1), 0)]
         steps = 0.1 * model.predict_velocity(causes)[0]
         positions = np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
-        reasons = [
-            learner.observe(0.1 * k, positions[k], commands[k - 1] if k else None) for k in range(8)
-        ]
+        reasons = [learner.observe(0.1 * k, positions[k], commands[k - 1] if k else None) for k in range(8)]
         assert [k for k, r in enumerate(reasons) if r and "command changed by 6.00 Hz" in r] == expected
         assert learner.counts["command not steady"] == len(expected)
 
