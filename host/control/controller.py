@@ -118,8 +118,9 @@ class MpcController:
         headings = 2 * np.pi * np.arange(cfg.linearisation_starts) / max(1, cfg.linearisation_starts)
         starts = self.disk.face_distance_hz * np.column_stack([np.cos(headings), np.sin(headings)])
         self._start_plans = np.repeat(starts[:, None, :], cfg.horizon, axis=1)
-        # the nearest whole number of periods: a lag of 1.4 periods moves the bot 60 % by the command one back
-        lag_periods = math.floor(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s + 0.5)
+        # the nearest whole number of periods (a lag of 1.4 periods moves the bot 60 % by the command one back),
+        # half a period up however the lag's float fell (the lag is found on a grid of quarter periods)
+        lag_periods = math.floor(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s + 0.5 + 1e-6)
         self.dead_time_periods = (
             min(max(0, lag_periods), cfg.horizon - 1)
             if cfg.dead_time_periods is None

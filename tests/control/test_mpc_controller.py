@@ -197,3 +197,15 @@ def test_plan_starts_where_the_commands_already_sent_leave_the_bot():
     # the first predicted position is one period after the pending commands, under the plan's first control
     velocity = LAB_LIKE_GAIN @ third.planned_controls[0] + third.disturbance_velocity[0]
     np.testing.assert_allclose(third.predicted_path_um[0], start + 0.1 * velocity, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "lag_s, periods",
+    [(0.0, 0), (0.025, 0), (0.04999999999999982, 1), (0.05, 1), (0.075, 1), (0.125, 1), (0.14, 1), (0.15, 2)],
+)
+def test_dead_time_is_the_models_lag_rounded_to_whole_periods_half_up(lag_s, periods):
+    """A lag found on the quarter-period grid lands on half a period as 0.05 or as 0.0499999...: both are
+    one period, not one or none by the float's last bit."""
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    model.lag_s = lag_s
+    assert MpcController(MpcConfig(rig="testrig", mode="gp_constant"), model).dead_time_periods == periods
