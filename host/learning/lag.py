@@ -130,9 +130,10 @@ def _causes(dataset: Dataset, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.
         duration = np.append(np.diff(times), typical_s)  # the segment's last sample: a typical frame
         following = np.minimum(local + 1, len(rows) - 1)
         overlap = times - lag_s + duration - times[following] - tolerance_s
-        share[rows] = np.where(
-            local + 1 < np.arange(len(rows)) + 1, np.clip(overlap / np.maximum(duration, 1e-12), 0, 1), 0.0
-        )
+        earlier = local < np.arange(
+            len(rows)
+        )  # else the window starts in the sample's own period: one command
+        share[rows] = np.where(earlier, np.clip(overlap / np.maximum(duration, 1e-12), 0, 1), 0.0)
     return first, np.minimum(first + 1, len(dataset) - 1), share
 
 

@@ -88,11 +88,12 @@ def _error_vs_truth(record: ExperimentRecord) -> dict:
     (each model pairs them with its own lag). A measured velocity over one period is mostly Brownian motion
     and tracking noise, which no model predicts; against the truth, what a model learned shows."""
     assert record.evaluation is not None and record.true_velocity is not None
-    errors: dict = {"velocity_unit": next(iter(record.models.values())).velocity_unit}
+    first = next(iter(record.models))
+    errors: dict = {"velocity_unit": record.models[first].velocity_unit}
     for stage, model in record.models.items():
         aligned = align_commands(record.evaluation, model.lag_s)
         truth = record.true_velocity(aligned)
-        if stage == next(iter(record.models)):
+        if stage == first:
             linear = model.linear_only().predict_velocity(aligned.command)[0]
             errors["linear"] = _axis_mae(linear - truth)
         errors[f"gp_{stage}"] = _axis_mae(model.predict_velocity(aligned.command)[0] - truth)
