@@ -1,11 +1,24 @@
 """The tracking MPC kept inside a workspace and out of keep-out zones, with chance constraints.
 
-The same controller and modes (none, gp_constant, gp_along_horizon) as MpcController, with
-the tracking QP's positions also held to the half-planes of constraints.py at every
-stage, linearised at the previous plan's predicted path and tightened by the position
-std the model predicts along it. When no plan meets them, PIQP reports the problem
-infeasible and the controller turns the field off and says so: it never sends a plan
-that crosses a tightened constraint.
+The same controller and modes (none, gp_constant, gp_along_horizon, gp_tabulated) as MpcController,
+with the tracking QP's positions also held to the half-planes of constraints.py at every stage. The
+half-planes are built once per step, linearised along the plan sent at the last step (one stage on), and
+tightened by the position std along the horizon, so every QP of a step (the re-linearising modes solve
+several) answers to the same constraints.
+
+The std of a period's step is the larger of the model's (its velocity std at the planned control) and
+the one this run shows: the exponential mean, over about `RESIDUAL_PERIODS` periods, of the squared
+miss between each measured period's displacement and the model's for the command that moved the bot.
+In closed loop the model can miss by far more than it says (a wrong lag makes the commands chatter, a
+command near step-out is not what circular training saw): on the obstacle campaign the measured miss
+was up to 6x the model's std where the cellbot touched a cell. The commands already sent (dead time)
+add their periods' variance too: the plan starts where they take the bot, which is not known better.
+
+When no plan meets the constraints at the step's linearisations, a constant plan that the model itself
+says keeps them (the cheapest of `RESCUE_HEADINGS` headings x `RESCUE_FRACTIONS` of the frequency
+limit) is linearised at, which makes that QP feasible; a linearisation at a plan near the frequency
+limit can say no plan exists where one does. Only when none does either, PIQP's verdict stands and the
+controller turns the field off and says so: it never sends a plan that crosses a tightened constraint.
 """
 
 from __future__ import annotations
@@ -17,9 +30,13 @@ import piqp
 
 from .config import MpcConfig
 from .constraints import Workspace
-from .controller import ActuationModel, MpcController
+from .controller import ActuationModel, MpcController, StepResult
 from .frequency_disk import FrequencyDisk
 from .tracking_qp import CondensedTrackingQP, QpSolution
+
+RESIDUAL_PERIODS = 30.0  # the run's measured miss is averaged over about this many periods
+RESCUE_HEADINGS = 16
+RESCUE_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the frequency disk's face distance
 
 
 class ConstrainedTrackingQP(CondensedTrackingQP):
@@ -35,29 +52,40 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         gamma: float,
         disk: FrequencyDisk,
         workspace: Workspace,
-        std_of: Callable[[np.ndarray], np.ndarray],
+        step_std_of: Callable[[np.ndarray], np.ndarray],
     ):
         super().__init__(gains, dt_s, q, r, gamma, disk)
         self.workspace = workspace
-        self._std_of = std_of  # velocity std (N, 2) at planned controls (N, 2)
-        self._previous: QpSolution | None = None
-        self.last_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._step_std_of = step_std_of  # position std (N,) of one period's step at controls (N, 2), um
+        self._sent: QpSolution | None = None
+        self._dead_variance = 0.0
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def begin_step(self, sent: QpSolution | None, dead_variance_um2: float) -> None:
+        """A new period: linearise along `sent` (the plan sent at the last step, None: at the current position)
+        and add the variance of the dead-time periods before the plan starts."""
+        self._sent, self._dead_variance, self.rows = sent, dead_variance_um2, None
 
     def forget(self) -> None:
-        """Drop the previous plan (the next linearisation starts at the current position)."""
-        self._previous = None
+        """Drop the plan sent last (the next linearisation starts at the current position)."""
+        self.begin_step(None, 0.0)
 
-    def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
-        n, dt = self.horizon, self.dt_s
-        if self._previous is not None:
-            predicted = np.vstack([self._previous.path_um[1:], self._previous.path_um[-1:]])
-            planned = np.vstack([self._previous.controls[1:], self._previous.controls[-1:]])
+    def _rows_at(self, p0_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.horizon
+        if self._sent is not None:
+            predicted = np.vstack([self._sent.path_um[1:], self._sent.path_um[-1:]])
+            planned = np.vstack([self._sent.controls[1:], self._sent.controls[-1:]])
         else:
             predicted, planned = np.repeat(np.asarray(p0_um, float)[None], n, axis=0), np.zeros((n, 2))
-        std = np.asarray(self._std_of(planned), dtype=float).max(axis=1)
-        sigma = dt * np.sqrt(np.cumsum(std**2))
-        stages, normals, bounds = self.workspace.half_planes(predicted, sigma)
-        self.last_rows = (stages, normals, bounds)
+        step_std = np.asarray(self._step_std_of(planned), dtype=float)
+        sigma = np.sqrt(self._dead_variance + np.cumsum(step_std**2))
+        return self.workspace.half_planes(predicted, sigma)
+
+    def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
+        n = self.horizon
+        if self.rows is None:  # once per step, at its first QP (p0 is where the dead time leaves the bot)
+            self.rows = self._rows_at(p0_um)
+        stages, normals, bounds = self.rows
         c = self.linear_term(p0_um, offsets_um, refs_um)
         base = self.predicted_path(p0_um, offsets_um, np.zeros(2 * n))  # positions with U = 0
         path_from_controls = self._path_term[:, -2 * n :].reshape(n, 2, 2 * n)  # stage, axis, control
@@ -94,11 +122,9 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
                 f"{100 * self.workspace.probability:g} % probability"
             )
         )
-        solution = QpSolution(
+        return QpSolution(
             controls.reshape(-1, 2), self._path(controls), solved, name, solver.result.info.iter
         )
-        self._previous = solution if solved else None
-        return solution
 
 
 class ConstrainedController(MpcController):
@@ -113,18 +139,87 @@ class ConstrainedController(MpcController):
         gains = np.repeat(self._gain[None], self.config.horizon, axis=0)
         cfg = self.config
         self._qp = ConstrainedTrackingQP(
-            gains,
-            cfg.dt_s,
-            cfg.q,
-            cfg.r,
-            cfg.gamma,
-            self.disk,
-            self.workspace,
-            lambda u: np.asarray(self.model.disturbance(u)[1], dtype=float),
+            gains, cfg.dt_s, cfg.q, cfg.r, cfg.gamma, self.disk, self.workspace, self._step_std
         )
+        headings = 2 * np.pi * np.arange(RESCUE_HEADINGS) / RESCUE_HEADINGS
+        unit = np.column_stack([np.cos(headings), np.sin(headings)])
+        levels = self.disk.face_distance_hz * np.array(RESCUE_FRACTIONS)
+        self._rescue_plans = np.repeat(
+            (levels[:, None, None] * unit[None]).reshape(-1, 1, 2), cfg.horizon, axis=1
+        )
+        self._miss_um2 = np.zeros(2)  # the run's mean squared miss per period, per axis (0: none seen yet)
+        self._measured: tuple[np.ndarray, np.ndarray] | None = None  # last position and the command moving it
 
     def reset(self) -> None:
         super().reset()
-        qp = getattr(self, "_qp", None)
-        if isinstance(qp, ConstrainedTrackingQP):  # not yet while the base installs
-            qp.forget()
+        self._sent_plan: QpSolution | None = None
+        self._measured = None
+
+    @property
+    def measured_step_std_um(self) -> float:
+        """The run's measured one-period miss (larger axis), um; 0 before the second measured step."""
+        return float(np.sqrt(self._miss_um2.max()))
+
+    def _step_std(self, controls: np.ndarray) -> np.ndarray:
+        """Position std (N,) of one period's step at controls (N, 2): the model's or the run's, the larger."""
+        model_std = self.config.dt_s * np.asarray(self.model.disturbance(controls)[1], dtype=float).max(
+            axis=1
+        )
+        return np.maximum(model_std, self.measured_step_std_um)
+
+    def _step(self, position_um, reference_um) -> StepResult:
+        p0 = np.asarray(position_um, dtype=float)
+        self._learn_miss(p0)
+        d = self.dead_time_periods
+        dead_variance = float(np.sum(self._step_std(self._pending) ** 2)) if d else 0.0
+        self._qp.begin_step(self._sent_plan, dead_variance)
+        # the command that moves the bot over the coming period: the oldest one still pending, else this one
+        moving = self._pending[0].copy() if d else None
+        result = super()._step(position_um, reference_um)
+        if result.ok and result.planned_controls is not None and result.predicted_path_um is not None:
+            self._sent_plan = QpSolution(
+                result.planned_controls, result.predicted_path_um, True, result.status, 0
+            )
+        else:
+            self._sent_plan = None
+        if p0.shape == (2,) and np.all(np.isfinite(p0)):
+            self._measured = p0, self._applied.copy() if moving is None else moving
+        else:
+            self._measured = None
+        return result
+
+    def _learn_miss(self, p0: np.ndarray) -> None:
+        """Fold the last period's miss (measured step less the model's for the command that moved the bot)
+        into the run's mean."""
+        if self._measured is None or p0.shape != (2,) or not np.all(np.isfinite(p0)):
+            return
+        last, moving = self._measured
+        mean = self._disturbance_mean(moving[None])
+        if mean is None:
+            return
+        miss = p0 - last - self.config.dt_s * (self._gain @ moving + mean[0])
+        if not np.all(np.isfinite(miss)):
+            return
+        if not self._miss_um2.any():
+            self._miss_um2 = miss**2
+        else:
+            self._miss_um2 = self._miss_um2 + (miss**2 - self._miss_um2) / RESIDUAL_PERIODS
+
+    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> np.ndarray | None:
+        """The cheapest constant plan whose path under the model itself keeps this step's tightened
+        half-planes, or None: the QP linearised at it has it as a feasible point."""
+        rows = self._qp.rows
+        if rows is None:
+            return None
+        stages, normals, bounds = rows
+        plans = self._rescue_plans
+        mean = self._disturbance_mean(plans.reshape(-1, 2))
+        if mean is None:
+            return None
+        velocity = plans @ self._gain.T + mean.reshape(plans.shape)
+        paths = p0 + self.config.dt_s * np.cumsum(velocity, axis=1)
+        keeps = np.all(np.einsum("ri,mri->mr", normals, paths[:, stages]) <= bounds, axis=1)
+        if not keeps.any():
+            return None
+        costs = self._model_costs(p0, refs, plans[keeps])
+        return None if costs is None else plans[keeps][int(np.argmin(costs))]

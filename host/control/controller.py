@@ -243,14 +243,35 @@ class MpcController:
         """Sequential QPs, each linearising the disturbance along the previous iterate:
         d(u) ~ d(v) + J(v) (u - v), J by forward differences. Run from the previous plan and from
         the start plans together (one batched model call per round of QPs); the plan of least
-        cost under the model itself wins, the previous plan's on a tie."""
+        cost under the model itself wins, the previous plan's on a tie. When none is solved, once more
+        from the rescue plan (`_rescue_plan`)."""
         n = self.config.horizon
         warm = (
             np.vstack([self._plan[1:], self._plan[-1:]])
             if self._plan is not None
             else np.repeat(self._applied[None], n, axis=0)
         )
-        plans = np.concatenate([warm[None], self._start_plans])
+        outcome = self._sequential_on_model(p0, refs, np.concatenate([warm[None], self._start_plans]))
+        if outcome is None:
+            return self._field_off("model disturbance is not finite along the planned controls")
+        solutions, velocities, solves, iterations = outcome
+        rescue = None if any(s.solved for s in solutions) else self._rescue_plan(p0, refs)
+        if rescue is not None:
+            more = self._sequential_on_model(p0, refs, rescue[None])
+            if more is None:
+                return self._field_off("model disturbance is not finite along the planned controls")
+            solutions, velocities = solutions + more[0], velocities + more[1]
+            solves, iterations = solves + more[2], iterations + more[3]
+        return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _sequential_on_model(
+        self, p0: np.ndarray, refs: np.ndarray, plans: np.ndarray
+    ) -> tuple[list[QpSolution], list[np.ndarray], int, int] | None:
+        """Up to `sequential_iterations` QPs from each of plans (m, N, 2), each linearised at its last iterate
+        with the model itself: per plan its last solved iterate (or its first failure) and the disturbance
+        it was linearised at, the QPs solved and their iterations; None if the model is not finite."""
+        n = self.config.horizon
+        plans = plans.copy()
         step_hz = 1e-4 * self.f_max_hz
         # every plan is solved in the first round, so these hold no None once the loop has run
         solutions: list[Any] = [None] * len(plans)
@@ -265,27 +286,30 @@ class MpcController:
             probes = np.concatenate([batch, batch + [step_hz, 0.0], batch + [0.0, step_hz]])
             mean = self._disturbance_mean(probes.reshape(-1, 2))
             if mean is None:
-                return self._field_off("model disturbance is not finite along the planned controls")
+                return None
             mean = mean.reshape(3, len(rows), n, 2)
             for j, i in enumerate(rows):
                 velocity = mean[0, j]
                 jacobian = np.stack([mean[1, j] - velocity, mean[2, j] - velocity], axis=-1) / step_hz
                 solution = self._linearised_solve(p0, refs, plans[i], velocity, jacobian)
-                solutions[i], velocities[i] = solution, velocity
                 solves, iterations = solves + 1, iterations + solution.iterations
                 if not solution.solved:
                     active[i] = False
+                    if solutions[i] is None:  # a later iterate that fails keeps the one solved before it
+                        solutions[i], velocities[i] = solution, velocity
                     continue
+                solutions[i], velocities[i] = solution, velocity
                 moved = np.abs(solution.controls - plans[i]).max()
                 plans[i] = solution.controls
                 active[i] = moved > SEQUENTIAL_TOLERANCE_HZ
-        return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+        return solutions, velocities, solves, iterations
 
     def _along_table(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
         """gp_along_horizon at a fraction of the cost: the mean and its Jacobian from the table, and the
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
-        out of a poor local linearisation). The cheaper result wins."""
+        out of a poor local linearisation). The cheaper result wins. When neither is solved, once more from the
+        rescue plan (`_rescue_plan`)."""
         n = self.config.horizon
         warm = (
             np.vstack([self._plan[1:], self._plan[-1:]])
@@ -309,7 +333,18 @@ class MpcController:
             solutions.append(solution)
             velocities.append(velocity)
             solves, iterations = solves + more_solves, iterations + more_iterations
+        rescue = None if any(s.solved for s in solutions) else self._rescue_plan(p0, refs)
+        if rescue is not None:
+            solution, velocity, more_solves, more_iterations = self._sequential_on_table(p0, refs, rescue)
+            solutions.append(solution)
+            velocities.append(velocity)
+            solves, iterations = solves + more_solves, iterations + more_iterations
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> np.ndarray | None:
+        """A plan (N, 2) to linearise at when no QP of the step was solved, or None. The QP without state
+        constraints is always feasible, so there is none here (constrained.py has one)."""
+        return None
 
     def _sequential_on_table(
         self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray
@@ -318,16 +353,20 @@ class MpcController:
         solution, the disturbance it was linearised at, the QPs solved and their interior-point iterations."""
         table = cast(DisturbanceTable, self._table)  # built by the step before it plans
         solves = iterations = 0
+        solved: tuple[QpSolution, np.ndarray] | None = None
         for _ in range(self.config.sequential_iterations):
             velocity, jacobian = table.mean_and_jacobian(plan)
             solution = self._linearised_solve(p0, refs, plan, velocity, jacobian)
             solves, iterations = solves + 1, iterations + solution.iterations
             if not solution.solved:
                 break
+            solved = solution, velocity
             moved = np.abs(solution.controls - plan).max()
             plan = solution.controls
             if moved <= SEQUENTIAL_TOLERANCE_HZ:
                 break
+        if solved is not None:  # a later linearisation that fails keeps the plan solved before it
+            solution, velocity = solved
         return solution, velocity, solves, iterations
 
     def _linearised_solve(

@@ -34,7 +34,7 @@ squares = st.lists(st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(2
     st.integers(1, 4),
     st.sampled_from(["gp_constant", "gp_tabulated"]),
 )
-@example(  # start inside a zone; the default mode solves several QPs a step, the last one's rows differ
+@example(  # start inside a zone; the default mode solves several QPs a step
     [KeepOutCircle((0.0, 0.0), 2.0), KeepOutCircle((0.0, 12.0), 8.0)],
     [],
     (0.0, 0.0),
@@ -59,9 +59,8 @@ def test_no_plan_crosses_a_tightened_constraint(zones, boxes, start, goal, proba
             assert result.command.is_field_off and "not solved" in result.reason
             return
         path = result.predicted_path_um
-        if mode == "gp_constant":  # one QP a step: its rows are the plan's (re-linearising modes solve
-            stages, normals, bounds = controller._qp.last_rows  # several; the clearance below holds)
-            assert np.all(np.einsum("ij,ij->i", normals, path[stages]) <= bounds + 1e-6)
+        stages, normals, bounds = controller._qp.rows  # every QP of a step answers to the same rows
+        assert np.all(np.einsum("ij,ij->i", normals, path[stages]) <= bounds + 1e-6)
         sigma = CONFIG.dt_s * 0.1 * np.sqrt(np.arange(1, CONFIG.horizon + 1))
         # the half-planes lie outside the zones, so the plan keeps the tightened clearance itself
         assert np.all(workspace.clearance_um(path) >= workspace.z * sigma - 1e-6)
