@@ -59,16 +59,16 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         self._step_std_of = step_std_of  # position std (N,) of one period's step at controls (N, 2), um
         self._sent: QpSolution | None = None
         self._dead_variance = 0.0
-        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
+            None  # this step's (stage, normal, bound)
+        )
+        self.p0_um = np.zeros(2)  # where this step's plans start
+        self.sigma_um = np.zeros(len(gains))  # this step's position std per stage
 
     def begin_step(self, sent: QpSolution | None, dead_variance_um2: float) -> None:
         """A new period: linearise along `sent` (the plan sent at the last step, None: at the current position)
         and add the variance of the dead-time periods before the plan starts."""
         self._sent, self._dead_variance, self.rows = sent, dead_variance_um2, None
-
-    def forget(self) -> None:
-        """Drop the plan sent last (the next linearisation starts at the current position)."""
-        self.begin_step(None, 0.0)
 
     def _rows_at(self, p0_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.horizon
@@ -78,13 +78,13 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         else:
             predicted, planned = np.repeat(np.asarray(p0_um, float)[None], n, axis=0), np.zeros((n, 2))
         step_std = np.asarray(self._step_std_of(planned), dtype=float)
-        sigma = np.sqrt(self._dead_variance + np.cumsum(step_std**2))
-        return self.workspace.half_planes(predicted, sigma)
+        self.sigma_um = np.sqrt(self._dead_variance + np.cumsum(step_std**2))
+        return self.workspace.half_planes(predicted, self.sigma_um)
 
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
         n = self.horizon
         if self.rows is None:  # once per step, at its first QP (p0 is where the dead time leaves the bot)
-            self.rows = self._rows_at(p0_um)
+            self.rows, self.p0_um = self._rows_at(p0_um), np.array(p0_um, dtype=float)
         stages, normals, bounds = self.rows
         c = self.linear_term(p0_um, offsets_um, refs_um)
         base = self.predicted_path(p0_um, offsets_um, np.zeros(2 * n))  # positions with U = 0
@@ -138,9 +138,10 @@ class ConstrainedController(MpcController):
         super()._install(model)
         gains = np.repeat(self._gain[None], self.config.horizon, axis=0)
         cfg = self.config
-        self._qp = ConstrainedTrackingQP(
+        self._constrained = ConstrainedTrackingQP(
             gains, cfg.dt_s, cfg.q, cfg.r, cfg.gamma, self.disk, self.workspace, self._step_std
         )
+        self._qp = self._constrained
         headings = 2 * np.pi * np.arange(RESCUE_HEADINGS) / RESCUE_HEADINGS
         unit = np.column_stack([np.cos(headings), np.sin(headings)])
         levels = self.disk.face_distance_hz * np.array(RESCUE_FRACTIONS)
@@ -172,16 +173,17 @@ class ConstrainedController(MpcController):
         self._learn_miss(p0)
         d = self.dead_time_periods
         dead_variance = float(np.sum(self._step_std(self._pending) ** 2)) if d else 0.0
-        self._qp.begin_step(self._sent_plan, dead_variance)
+        self._constrained.begin_step(self._sent_plan, dead_variance)
         # the command that moves the bot over the coming period: the oldest one still pending, else this one
         moving = self._pending[0].copy() if d else None
         result = super()._step(position_um, reference_um)
-        if result.ok and result.planned_controls is not None and result.predicted_path_um is not None:
-            self._sent_plan = QpSolution(
-                result.planned_controls, result.predicted_path_um, True, result.status, 0
-            )
-        else:
-            self._sent_plan = None
+        # the next step linearises along the sent plan's path under the model itself: a linearised path can
+        # run through a zone, whose tangent facing that point would then shut out the side the bot is on
+        plan, self._sent_plan = result.planned_controls, None
+        if result.ok and plan is not None and self._constrained.rows is not None:
+            kept = self._kept(self._constrained.p0_um, plan[None])
+            if kept is not None:
+                self._sent_plan = QpSolution(plan, kept[1][0], True, result.status, 0)
         if p0.shape == (2,) and np.all(np.isfinite(p0)):
             self._measured = p0, self._applied.copy() if moving is None else moving
         else:
@@ -205,21 +207,35 @@ class ConstrainedController(MpcController):
         else:
             self._miss_um2 = self._miss_um2 + (miss**2 - self._miss_um2) / RESIDUAL_PERIODS
 
-    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> np.ndarray | None:
+    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> tuple[QpSolution, np.ndarray] | None:
         """The cheapest constant plan whose path under the model itself keeps this step's tightened
-        half-planes, or None: the QP linearised at it has it as a feasible point."""
-        rows = self._qp.rows
-        if rows is None:
-            return None
-        stages, normals, bounds = rows
+        half-planes, with its disturbance, or None. The QP linearised at it has it as a feasible point."""
         plans = self._rescue_plans
+        kept = self._kept(p0, plans)
+        if kept is None or not kept[0].any():
+            return None
+        keeps, paths, mean = kept
+        costs = self._model_costs(p0, refs, plans[keeps])
+        if costs is None:
+            return None
+        best = np.flatnonzero(keeps)[int(np.argmin(costs))]
+        return QpSolution(plans[best], paths[best], True, "solved (rescue plan)", 0), mean[best]
+
+    def _keeps_constraints(self, p0: np.ndarray, controls: np.ndarray) -> bool:
+        kept = self._kept(p0, controls[None])
+        return kept is not None and bool(kept[0][0])
+
+    def _kept(self, p0: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Which of plans (m, N, 2) keep this step's half-planes along their paths under the model itself,
+        the paths (m, N, 2) and the disturbance (m, N, 2); None if the model is not finite there."""
         mean = self._disturbance_mean(plans.reshape(-1, 2))
         if mean is None:
             return None
-        velocity = plans @ self._gain.T + mean.reshape(plans.shape)
-        paths = p0 + self.config.dt_s * np.cumsum(velocity, axis=1)
-        keeps = np.all(np.einsum("ri,mri->mr", normals, paths[:, stages]) <= bounds, axis=1)
-        if not keeps.any():
-            return None
-        costs = self._model_costs(p0, refs, plans[keeps])
-        return None if costs is None else plans[keeps][int(np.argmin(costs))]
+        mean = mean.reshape(plans.shape)
+        paths = p0 + self.config.dt_s * np.cumsum(plans @ self._gain.T + mean, axis=1)
+        rows = self._constrained.rows
+        if rows is None:  # no QP this step yet: nothing to keep
+            return np.ones(len(plans), dtype=bool), paths, mean
+        stages, normals, bounds = rows
+        keeps = np.all(np.einsum("ri,mri->mr", normals, paths[:, stages]) <= bounds + 1e-6, axis=1)
+        return keeps, paths, mean

@@ -255,12 +255,12 @@ class MpcController:
         if outcome is None:
             return self._field_off("model disturbance is not finite along the planned controls")
         solutions, velocities, solves, iterations = outcome
-        rescue = None if any(s.solved for s in solutions) else self._rescue_plan(p0, refs)
+        rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
-            more = self._sequential_on_model(p0, refs, rescue[None])
+            more = self._sequential_on_model(p0, refs, rescue[0].controls[None])
             if more is None:
                 return self._field_off("model disturbance is not finite along the planned controls")
-            solutions, velocities = solutions + more[0], velocities + more[1]
+            solutions, velocities = solutions + more[0] + [rescue[0]], velocities + more[1] + [rescue[1]]
             solves, iterations = solves + more[2], iterations + more[3]
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
@@ -333,18 +333,31 @@ class MpcController:
             solutions.append(solution)
             velocities.append(velocity)
             solves, iterations = solves + more_solves, iterations + more_iterations
-        rescue = None if any(s.solved for s in solutions) else self._rescue_plan(p0, refs)
+        rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
-            solution, velocity, more_solves, more_iterations = self._sequential_on_table(p0, refs, rescue)
-            solutions.append(solution)
-            velocities.append(velocity)
+            solution, velocity, more_solves, more_iterations = self._sequential_on_table(
+                p0, refs, rescue[0].controls
+            )
+            solutions += [solution, rescue[0]]
+            velocities += [velocity, rescue[1]]
             solves, iterations = solves + more_solves, iterations + more_iterations
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
-    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> np.ndarray | None:
-        """A plan (N, 2) to linearise at when no QP of the step was solved, or None. The QP without state
-        constraints is always feasible, so there is none here (constrained.py has one)."""
+    def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> tuple[QpSolution, np.ndarray] | None:
+        """When no plan of the step is usable: a plan that is, to send or to linearise at, with its
+        disturbance, or None. Without state constraints every solved plan is usable, so there is none
+        here (constrained.py has one)."""
         return None
+
+    def _keeps_constraints(self, p0: np.ndarray, controls: np.ndarray) -> bool:
+        """Whether the plan's path under the model itself (not a linearisation) keeps the step's state
+        constraints; there are none here (constrained.py has them)."""
+        return True
+
+    def _usable(self, p0: np.ndarray, solution: QpSolution) -> bool:
+        return (
+            solution.solved and _finite(solution.controls) and self._keeps_constraints(p0, solution.controls)
+        )
 
     def _sequential_on_table(
         self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray
@@ -386,11 +399,18 @@ class MpcController:
         solves: int,
         iterations: int,
     ) -> StepResult:
-        """The command of the solved plan of least cost under the model (the first on a tie)."""
-        solved = [i for i, s in enumerate(solutions) if s.solved and np.isfinite(s.controls).all()]
-        if len(solved) <= 1:
-            best = solved[0] if solved else 0
-            return self._command(solutions[best], velocities[best], solves, iterations)
+        """The command of the usable plan of least cost under the model (the first on a tie)."""
+        solved = [i for i, s in enumerate(solutions) if self._usable(p0, s)]
+        if not solved:  # the field goes off: say why, the solver's verdict first
+            failed = [i for i, s in enumerate(solutions) if not (s.solved and _finite(s.controls))]
+            if not failed:
+                return self._field_off(
+                    "every plan solved crosses a tightened constraint under the model itself (the QP's "
+                    "linearisation of the model did not)"
+                )
+            return self._command(solutions[failed[0]], velocities[failed[0]], solves, iterations)
+        if len(solved) == 1:
+            return self._command(solutions[solved[0]], velocities[solved[0]], solves, iterations)
         costs = self._model_costs(p0, refs, np.stack([solutions[i].controls for i in solved]))
         if costs is None:
             return self._field_off("model disturbance is not finite along the planned controls")

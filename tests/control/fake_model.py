@@ -88,3 +88,24 @@ STRONG_FLOW_LIKE = dict(
     phase_rad=2.0,
     flow_um_s=(-6.0, 3.5),
 )
+
+
+class SteppingOutModel:
+    """Rolls as gain_matrix u up to `stepout_hz`; above it the bot slips and rolls as if at
+    stepout_hz - fall (f - stepout_hz), as near a rig's step-out. Linearised at a fast command toward
+    something, turning away looks slower than it is, so a linearised QP can find no way out where one exists."""
+
+    def __init__(self, gain_matrix, stepout_hz, fall, *, rig="testrig", velocity_unit="um/s", f_max_hz=5.0):
+        self.gain_matrix = np.asarray(gain_matrix, dtype=float)
+        self.stepout_hz, self.fall = stepout_hz, fall
+        self.rig, self.velocity_unit, self.f_max_hz = rig, velocity_unit, f_max_hz
+
+    def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(u, dtype=float)
+        f = np.hypot(u[:, 0], u[:, 1])
+        slipping = np.clip(self.stepout_hz - self.fall * (f - self.stepout_hz), 0, None) / np.maximum(f, 1e-9)
+        factor = np.where(f <= self.stepout_hz, 1.0, slipping)
+        return (u @ self.gain_matrix.T) * (factor[:, None] - 1), np.full(u.shape, 0.1)
+
+    def velocity(self, u: np.ndarray) -> np.ndarray:
+        return self.gain_matrix @ u + self.disturbance(np.asarray(u, dtype=float)[None])[0][0]

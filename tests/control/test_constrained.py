@@ -11,7 +11,7 @@ from cellbot.control import MpcConfig
 from cellbot.control.constrained import ConstrainedController
 from cellbot.control.constraints import KeepOutCircle, KeepOutPolygon, Workspace
 
-from .fake_model import LAB_LIKE_GAIN, AffineModel
+from .fake_model import LAB_LIKE_GAIN, AffineModel, SteppingOutModel
 
 CONFIG = MpcConfig(rig="testrig", dead_time_periods=0)
 MODEL = AffineModel(LAB_LIKE_GAIN, offset=[0.5, -0.3])  # std 0.1 um/s everywhere
@@ -98,3 +98,59 @@ def test_an_obstacle_on_the_way_is_passed_and_an_unreachable_goal_turns_the_fiel
 def test_bad_workspaces_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Workspace(**kwargs)
+
+
+def _drive_past(controller, plant_velocity, *, goal=(80.0, 0.0), steps=200, noise_um=0.0, seed=0):
+    """Steps toward `goal` past the zone at (40, 0): field-off steps, rescued steps, closest clearance, end."""
+    rng = np.random.default_rng(seed)
+    p, goal = np.array([0.0, 0.5]), np.asarray(goal)
+    off = rescued = 0
+    closest = np.inf
+    for _ in range(steps):
+        result = controller.step(p, np.repeat(goal[None], controller.config.horizon, axis=0))
+        off, rescued = off + (not result.ok), rescued + ("rescue" in result.status)
+        p = (
+            p
+            + controller.config.dt_s * plant_velocity(result.command.control)
+            + noise_um * rng.normal(size=2)
+        )
+        closest = min(closest, float(controller.workspace.clearance_um(p[None])[0]))
+    return off, rescued, closest, p
+
+
+def test_a_linearisation_that_sees_no_way_out_is_rescued_by_a_plan_the_model_says_keeps_the_zones():
+    model = SteppingOutModel(LAB_LIKE_GAIN, stepout_hz=4.5, fall=3.0)
+    workspace = Workspace(circles=(KeepOutCircle((40.0, 0.0), 10.0),), robot_radius_um=3.0)
+    off, rescued, closest, end = _drive_past(ConstrainedController(CONFIG, model, workspace), model.velocity)
+    assert off == 0 and rescued > 0 and closest > 0 and np.hypot(*(end - (80.0, 0.0))) < 5.0
+    # without the rescue the same run is held at the zone with the field off most of the time
+    unrescued = ConstrainedController(CONFIG, model, workspace)
+    unrescued._rescue_plan = lambda p0, refs: None  # type: ignore[method-assign]
+    off, _, _, end = _drive_past(unrescued, model.velocity)
+    assert off > 100 and np.hypot(*(end - (80.0, 0.0))) > 20.0
+
+
+def test_the_tube_widens_to_the_miss_the_run_measures_when_the_model_claims_less():
+    """The model says 0.01 um a period; the plant misses by 0.4 um. The tube takes the measured miss, so
+    the cellbot keeps off a zone its reference runs through, where the model's own tube lets it touch."""
+    workspace = Workspace(circles=(KeepOutCircle((40.0, 0.0), 10.0),), robot_radius_um=3.0)
+    measured = ConstrainedController(CONFIG, MODEL, workspace)
+    _, _, closest, _ = _drive_past(measured, MODEL.velocity, noise_um=0.4, seed=3)
+    assert 0.3 < measured.measured_step_std_um < 0.6
+    assert closest > 0
+    sigma = measured._constrained.sigma_um
+    assert sigma[0] == pytest.approx(measured.measured_step_std_um)
+    assert sigma[-1] == pytest.approx(measured.measured_step_std_um * np.sqrt(CONFIG.horizon))
+    models_own = ConstrainedController(CONFIG, MODEL, workspace)
+    models_own._learn_miss = lambda p0: None  # type: ignore[method-assign]
+    _, _, closest, _ = _drive_past(models_own, MODEL.velocity, noise_um=0.4, seed=3)
+    assert closest < 0
+
+
+def test_the_commands_already_sent_widen_the_tube_by_their_periods():
+    workspace = Workspace(circles=(KeepOutCircle((40.0, 0.0), 10.0),), robot_radius_um=3.0)
+    controller = ConstrainedController(replace(CONFIG, dead_time_periods=2), MODEL, workspace)
+    controller.step(np.array([0.0, 0.5]), np.repeat([[80.0, 0.0]], CONFIG.horizon, axis=0))
+    step_std = CONFIG.dt_s * 0.1  # the model's, before any miss is measured
+    expected = step_std * np.sqrt(2 + np.arange(1, CONFIG.horizon + 1))
+    assert controller._constrained.sigma_um == pytest.approx(expected)
