@@ -24,6 +24,8 @@ controller turns the field off and says so: it never sends a plan that crosses a
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
+from statistics import NormalDist
 
 import numpy as np
 import piqp
@@ -35,6 +37,10 @@ from .frequency_disk import FrequencyDisk
 from .tracking_qp import CondensedTrackingQP, QpSolution
 
 RESIDUAL_PERIODS = 30.0  # the run's measured miss is averaged over about this many periods
+RELAXED_PROBABILITIES = (
+    0.75,
+    0.5,
+)  # when no plan holds the zones with the stated probability: these, in turn
 RESCUE_HEADINGS = 16
 RESCUE_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the frequency disk's face distance
 
@@ -64,11 +70,16 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         )
         self.p0_um = np.zeros(2)  # where this step's plans start
         self.sigma_um = np.zeros(len(gains))  # this step's position std per stage
+        self.probability = workspace.probability  # this step's: the workspace's, or less when relaxed
 
-    def begin_step(self, sent: QpSolution | None, dead_variance_um2: float) -> None:
-        """A new period: linearise along `sent` (the plan sent at the last step, None: at the current position)
-        and add the variance of the dead-time periods before the plan starts."""
+    def begin_step(
+        self, sent: QpSolution | None, dead_variance_um2: float, probability: float | None = None
+    ) -> None:
+        """A new period: linearise along `sent` (the plan sent at the last step, None: at the current position),
+        add the variance of the dead-time periods before the plan starts, and hold the zones with `probability`
+        (None: the workspace's)."""
         self._sent, self._dead_variance, self.rows = sent, dead_variance_um2, None
+        self.probability = self.workspace.probability if probability is None else probability
 
     def _rows_at(self, p0_um: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.horizon
@@ -79,7 +90,9 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
             predicted, planned = np.repeat(np.asarray(p0_um, float)[None], n, axis=0), np.zeros((n, 2))
         step_std = np.asarray(self._step_std_of(planned), dtype=float)
         self.sigma_um = np.sqrt(self._dead_variance + np.cumsum(step_std**2))
-        return self.workspace.half_planes(predicted, self.sigma_um)
+        relaxed = self.probability < self.workspace.probability  # then the workspace's z > 0
+        z_ratio = NormalDist().inv_cdf(self.probability) / self.workspace.z if relaxed else 1.0  # 50 %: 0
+        return self.workspace.half_planes(predicted, z_ratio * self.sigma_um)
 
     def solve(self, p0_um: np.ndarray, offsets_um: np.ndarray, refs_um: np.ndarray) -> QpSolution:
         n = self.horizon
@@ -119,7 +132,7 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
             if solved or status != piqp.PIQP_PRIMAL_INFEASIBLE
             else (
                 f"infeasible: no plan keeps the cellbot inside the workspace and out of the keep-out zones with "
-                f"{100 * self.workspace.probability:g} % probability"
+                f"{100 * self.probability:g} % probability"
             )
         )
         return QpSolution(
@@ -148,6 +161,9 @@ class ConstrainedController(MpcController):
         self._rescue_plans = np.repeat(
             (levels[:, None, None] * unit[None]).reshape(-1, 1, 2), cfg.horizon, axis=1
         )
+        self._relaxed_probabilities = [p for p in RELAXED_PROBABILITIES if p < self.workspace.probability]
+        self.held_probability = self.workspace.probability  # the last step's plan held the zones with this
+        self.relaxed_steps = 0
         self._miss_um2 = np.zeros(2)  # the run's mean squared miss per period, per axis (0: none seen yet)
         self._measured: tuple[np.ndarray, np.ndarray] | None = None  # last position and the command moving it
 
@@ -176,7 +192,24 @@ class ConstrainedController(MpcController):
         self._constrained.begin_step(self._sent_plan, dead_variance)
         # the command that moves the bot over the coming period: the oldest one still pending, else this one
         moving = self._pending[0].copy() if d else None
+        before = self._pending.copy(), self._applied.copy(), self._plan
         result = super()._step(position_um, reference_um)
+        self.held_probability = self.workspace.probability
+        for probability in self._relaxed_probabilities:
+            if result.ok or self._constrained.rows is None:  # solved, or failed before any QP
+                break
+            self._pending, self._applied, self._plan = before[0].copy(), before[1].copy(), before[2]
+            self._constrained.begin_step(self._sent_plan, dead_variance, probability)
+            relaxed = super()._step(position_um, reference_um)
+            if relaxed.ok:
+                self.held_probability, self.relaxed_steps = probability, self.relaxed_steps + 1
+                result = replace(
+                    relaxed,
+                    status=f"{relaxed.status}: keep-out zones held with {100 * probability:g} % probability, "
+                    f"not {100 * self.workspace.probability:g} %",
+                )
+        if not result.ok and self._relaxed_probabilities and self._constrained.rows is not None:
+            result = replace(result, reason=f"{result.reason}; nor with less, down to the zones untightened")
         # the next step linearises along the sent plan's path under the model itself: a linearised path can
         # run through a zone, whose tangent facing that point would then shut out the side the bot is on
         plan, self._sent_plan = result.planned_controls, None

@@ -6,7 +6,8 @@ import numpy as np
 
 
 class AffineModel:
-    """Stage velocity = gain_matrix u + (slope u + offset); records the controls it was asked about."""
+    """Stage velocity = gain_matrix u + (slope u + offset), std `std` everywhere; records the controls it
+    was asked about."""
 
     def __init__(
         self,
@@ -17,8 +18,10 @@ class AffineModel:
         rig="testrig",
         velocity_unit="um/s",
         f_max_hz=5.0,
+        std=0.1,
     ):
         self.gain_matrix = np.asarray(gain_matrix, dtype=float)
+        self.std = std
         self.slope = np.asarray(slope, dtype=float)
         self.offset = np.asarray(offset, dtype=float)
         self.rig = rig
@@ -29,7 +32,7 @@ class AffineModel:
     def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u = np.asarray(u, dtype=float)
         self.calls.append(u.copy())
-        return u @ self.slope.T + self.offset, np.full(u.shape, 0.1)
+        return u @ self.slope.T + self.offset, np.full(u.shape, self.std)
 
     def velocity(self, u: np.ndarray) -> np.ndarray:
         """The true velocity of the plant this model describes exactly."""

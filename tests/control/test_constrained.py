@@ -1,6 +1,7 @@
 """Workspace and keep-out constraints in the MPC: the plan never crosses a tightened constraint."""
 
 from dataclasses import replace
+from statistics import NormalDist
 
 import numpy as np
 import pytest
@@ -62,8 +63,11 @@ def test_no_plan_crosses_a_tightened_constraint(zones, boxes, start, goal, proba
         stages, normals, bounds = controller._qp.rows  # every QP of a step answers to the same rows
         assert np.all(np.einsum("ij,ij->i", normals, path[stages]) <= bounds + 1e-6)
         sigma = CONFIG.dt_s * 0.1 * np.sqrt(np.arange(1, CONFIG.horizon + 1))
-        # the half-planes lie outside the zones, so the plan keeps the tightened clearance itself
-        assert np.all(workspace.clearance_um(path) >= workspace.z * sigma - 1e-6)
+        assert np.all(controller._constrained.sigma_um >= sigma - 1e-12)  # the model's at least
+        # the half-planes lie outside the zones, so the plan keeps the tightened clearance itself, at the
+        # probability the step held them with (less than the workspace's only when that had no plan)
+        z = NormalDist().inv_cdf(controller.held_probability)
+        assert np.all(workspace.clearance_um(path) >= z * controller._constrained.sigma_um - 1e-6)
         p = p + CONFIG.dt_s * MODEL.velocity(result.command.control)
 
 
@@ -154,3 +158,24 @@ def test_the_commands_already_sent_widen_the_tube_by_their_periods():
     step_std = CONFIG.dt_s * 0.1  # the model's, before any miss is measured
     expected = step_std * np.sqrt(2 + np.arange(1, CONFIG.horizon + 1))
     assert controller._constrained.sigma_um == pytest.approx(expected)
+
+
+def test_with_no_plan_at_the_stated_probability_the_zones_are_held_with_less_before_the_field_goes_off():
+    """A flow pushes the cellbot at a zone faster than the tightened problem allows for: turning the field
+    off would let the flow carry it into the zone, so the plan that holds the zones with less is sent."""
+    # rolls at most about 10 um/s, the flow pushes it 9 um/s at the zone below: it gets away 0.1 um a period
+    model = AffineModel(np.diag([2.0, 2.0]), offset=[0.0, -9.0], std=5.0)  # 0.5 um a period
+    workspace = Workspace(
+        circles=(KeepOutCircle((0.0, -20.0), 10.0),), robot_radius_um=3.0, probability=0.999
+    )
+    controller = ConstrainedController(CONFIG, model, workspace)
+    start = np.array([0.0, -6.0])  # 1 um clear; 99.9 % needs 1.5 um a period on, 75 % 0.3 um
+    result = controller.step(start, np.repeat(start[None], CONFIG.horizon, axis=0))
+    assert result.ok and "held with 75 %" in result.status and controller.relaxed_steps == 1
+    assert controller.held_probability == 0.75
+    stages, normals, bounds = controller._constrained.rows
+    assert np.all(np.einsum("ij,ij->i", normals, result.predicted_path_um[stages]) <= bounds + 1e-6)
+    strict = ConstrainedController(CONFIG, model, workspace)
+    strict._relaxed_probabilities = []  # what the stated probability alone allows: the field off
+    result = strict.step(start, np.repeat(start[None], CONFIG.horizon, axis=0))
+    assert result.command.is_field_off and "99.9 % probability" in result.reason
