@@ -2,9 +2,10 @@
 
 The same controller and modes (none, gp_constant, gp_along_horizon, gp_tabulated) as MpcController,
 with the tracking QP's positions also held to the half-planes of constraints.py at every stage. The
-half-planes are built once per step, linearised along the plan sent at the last step (one stage on), and
-tightened by the position std along the horizon, so every QP of a step (the re-linearising modes solve
-several) answers to the same constraints.
+half-planes are built once per step, linearised along the path the model itself predicts for the plan
+sent at the last step (one stage on; a QP's linearised path can run through a zone, and the tangent
+facing such a point shuts out the side the cellbot is on), and tightened by the position std along the
+horizon, so every QP of a step (the re-linearising modes solve several) answers to the same constraints.
 
 The std of a period's step is the larger of the model's (its velocity std at the planned control) and
 the one this run shows: the exponential mean, over about `RESIDUAL_PERIODS` periods, of the squared
@@ -17,12 +18,19 @@ add their periods' variance too: the plan starts where they take the bot, which 
 When no plan meets the constraints at the step's linearisations, a constant plan that the model itself
 says keeps them (the cheapest of `RESCUE_HEADINGS` headings x `RESCUE_FRACTIONS` of the frequency
 limit) is linearised at, which makes that QP feasible; a linearisation at a plan near the frequency
-limit can say no plan exists where one does. Only when none does either, PIQP's verdict stands and the
-controller turns the field off and says so: it never sends a plan that crosses a tightened constraint.
+limit can say no plan exists where one does. Every plan sent keeps the step's half-planes along its
+path under the model itself, not only under the QP's linearisation of it.
+
+When no plan holds the zones with the stated probability, the step holds them with
+`RELAXED_PROBABILITIES` in turn (75 %, then untightened) and says so (a warning, and the step's status).
+Only when not even the untightened zones can be kept does the controller turn the field off and say
+so. Turning it off at once, as this module first did, let a flow carry the cellbot into the very cell
+the constraint was about (obstacle campaign, docs/campaign.md).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import replace
 from statistics import NormalDist
@@ -37,6 +45,8 @@ from .frequency_disk import FrequencyDisk
 from .tracking_qp import CondensedTrackingQP, QpSolution
 
 RESIDUAL_PERIODS = 30.0  # the run's measured miss is averaged over about this many periods
+log = logging.getLogger(__name__)
+
 RELAXED_PROBABILITIES = (
     0.75,
     0.5,
@@ -194,7 +204,7 @@ class ConstrainedController(MpcController):
         moving = self._pending[0].copy() if d else None
         before = self._pending.copy(), self._applied.copy(), self._plan
         result = super()._step(position_um, reference_um)
-        self.held_probability = self.workspace.probability
+        held_before, self.held_probability = self.held_probability, self.workspace.probability
         for probability in self._relaxed_probabilities:
             if result.ok or self._constrained.rows is None:  # solved, or failed before any QP
                 break
@@ -210,8 +220,9 @@ class ConstrainedController(MpcController):
                 )
         if not result.ok and self._relaxed_probabilities and self._constrained.rows is not None:
             result = replace(result, reason=f"{result.reason}; nor with less, down to the zones untightened")
-        # the next step linearises along the sent plan's path under the model itself: a linearised path can
-        # run through a zone, whose tangent facing that point would then shut out the side the bot is on
+        if result.ok and self.held_probability < min(held_before, self.workspace.probability):
+            log.warning("%s: no plan held them with more", result.status)
+        # the next step linearises along the sent plan's path under the model itself (module docstring)
         plan, self._sent_plan = result.planned_controls, None
         if result.ok and plan is not None and self._constrained.rows is not None:
             kept = self._kept(self._constrained.p0_um, plan[None])
