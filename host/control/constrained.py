@@ -234,6 +234,19 @@ class ConstrainedController(MpcController):
             self._measured = None
         return result
 
+    def coast(self) -> StepResult:
+        result = super().coast()
+        sent = self._sent_plan
+        if result.ok and sent is not None:  # the next step's half-planes lie one stage further on
+            self._sent_plan = sent._replace(
+                controls=np.vstack([sent.controls[1:], sent.controls[-1:]]),
+                path_um=np.vstack([sent.path_um[1:], sent.path_um[-1:]]),
+            )
+        else:
+            self._sent_plan = None
+        self._measured = None  # no position this period: the next one's miss is not one period's
+        return result
+
     def _learn_miss(self, p0: np.ndarray) -> None:
         """Fold the last period's miss (measured step less the model's for the command that moved the bot)
         into the run's mean."""

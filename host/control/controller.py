@@ -161,6 +161,7 @@ class MpcController:
         self._applied = np.zeros(2)
         self._pending = np.zeros((self.dead_time_periods, 2))  # sent, not yet moving the bot (oldest first)
         self._plan: np.ndarray | None = None
+        self._coasted = 0  # periods in a row sent from the last plan without a position (`coast`)
         self._last_reason: str | None = None
 
     def step(self, position_um: np.ndarray, reference_um: np.ndarray) -> StepResult:
@@ -176,7 +177,29 @@ class MpcController:
         self._last_reason = result.reason
         return result
 
+    def coast(self) -> StepResult:
+        """A period without a position (a dropped frame): the next command of the plan sent last, which
+        the step before planned for this period, for at most horizon - 1 periods in a row; then, or
+        with no plan, field off."""
+        if self._plan is None or self._coasted >= self.config.horizon - 1:
+            result = self._field_off("no position (lost track?) and no plan left to follow")
+        else:
+            u = self.disk.clip(self._plan[1])
+            self._sent(u)
+            self._plan, self._coasted = np.vstack([self._plan[1:], self._plan[-1:]]), self._coasted + 1
+            result = StepResult(
+                FieldCommand.from_control(u, self.config.amplitude),
+                None,
+                "coasting on the last plan",
+                self._plan,
+            )
+        if result.reason != self._last_reason and result.reason is not None:
+            log.warning("field off: %s", result.reason)
+        self._last_reason = result.reason
+        return result
+
     def _step(self, position_um, reference_um) -> StepResult:
+        self._coasted = 0
         if self._refused:
             return self._field_off(self._refused)
         n = self.config.horizon

@@ -247,8 +247,9 @@ class GotoPolicy:
         self._since, self.replans = k, self.replans + (k > 0)
 
     def command(self, obs: Observation, k: int) -> Plan:
-        if not obs.found:  # never drive blind; the vision-lost rule turns the field off if it lasts
-            return Plan(FieldCommand.field_off(), self.goal_um)
+        if not obs.found:  # a dropped frame: on along the last plan a few periods (field off, a flow could
+            # carry the cellbot into a cell), then field off; the vision-lost rule stops the run if it lasts
+            return Plan(self.controller.coast().command, self.goal_um)
         p = np.asarray(obs.position_um, dtype=float)
         if np.hypot(*(p - self.goal_um)) <= self.tolerance_um:
             self.periods = k + 1

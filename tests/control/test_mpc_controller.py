@@ -209,3 +209,18 @@ def test_dead_time_is_the_models_lag_rounded_to_whole_periods_half_up(lag_s, per
     model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
     model.lag_s = lag_s
     assert MpcController(MpcConfig(rig="testrig", mode="gp_constant"), model).dead_time_periods == periods
+
+
+def test_a_period_without_a_position_coasts_on_the_last_plan_for_at_most_horizon_minus_one_periods():
+    controller, _ = _controller("gp_tabulated")
+    assert controller.coast().command.is_field_off  # no plan yet: nothing to follow
+    controller.reset()
+    result = controller.step(np.array([0.0, 0.0]), REFS)
+    plan = result.planned_controls
+    for k in range(1, controller.config.horizon):
+        coasted = controller.coast()
+        assert coasted.ok and np.allclose(coasted.command.control, plan[k], atol=1e-6)
+    ended = controller.coast()
+    assert ended.command.is_field_off and "no plan left" in ended.reason
+    # a step with a position starts the count again
+    assert controller.step(np.array([0.0, 0.0]), REFS).ok and controller.coast().ok
