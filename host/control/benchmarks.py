@@ -189,7 +189,7 @@ def bench_controller_step(quick: bool) -> dict:
 
 
 def bench_constrained_and_contouring_step(quick: bool) -> dict:
-    """Step cost (N = 4, gp_constant disturbance) of the tracking MPC, the MPC with 10 keep-out circles and
+    """Step cost (N = 4, the shipped mode: gp_tabulated) of the tracking MPC, the MPC with 10 keep-out circles and
     a workspace in view (chance-constrained at 95 %), and path following (contouring), on one recorded run."""
     from .constrained import ConstrainedController
     from .constraints import KeepOutCircle, Workspace
