@@ -183,7 +183,8 @@ def check_job(
     """Refuse (CellbotError, naming the file or option) a job that could not run to its end, before
     anything moves: its log path, model and path, where the cellbot's start does not matter. A track
     job's schedule (its path at its speed against the model's top speeds, `--speed auto`'s speed at
-    `margin`) is returned: a speed no direction reaches is refused, a path too fast somewhere warned of.
+    `margin`) is returned: a speed no direction reaches is refused (path following, which slows down,
+    is only warned), a path too fast somewhere warned of.
     `speed_auto`: the path's speed is a stand-in, judged neither for these nor for its duration (the
     job with the speed it picks is checked again)."""
     check_output(spec.log_path, option="run log", force=True)
@@ -200,11 +201,14 @@ def check_job(
     if speed_auto:
         return schedule
     if not schedule.reachable:
-        raise UserError(
+        message = (
             f"--speed {speed:g} um/s: the model reaches at most {speeds.fastest_um_s:.1f} um/s (at "
-            f"{speeds.f_max_hz:g} Hz) in any direction; track at {schedule.auto_speed_um_s:.1f} um/s or less"
+            f"{speeds.f_max_hz:g} Hz) in any direction"
         )
-    if schedule.problem is not None:
+        if spec.mode != CONTOURING:
+            raise UserError(f"{message}; track at {schedule.auto_speed_um_s:.1f} um/s or less")
+        log_warning(f"{message}: path following goes along the path as fast as the cellbot can")
+    elif schedule.problem is not None:
         log_warning(
             f"--speed {speed:g} um/s: {schedule.problem.message()}: the cellbot will fall behind there"
         )

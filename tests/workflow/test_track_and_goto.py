@@ -108,6 +108,24 @@ def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tm
     assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 1.0
 
 
+def test_a_speed_no_direction_reaches_is_refused_for_tracking_and_warned_of_for_path_following(
+    model_file, tmp_path, caplog
+):
+    """Path following slows down to what the cellbot can, so even a speed beyond its top speed in every
+    direction is a path it can follow (the README's answer to the refusal)."""
+    from cellbot.workflow.jobs import CONTOURING, JobSpec, PathSpec, check_job
+
+    def job(mode):
+        path = PathSpec("circle", 20.0, 500.0)
+        return JobSpec("track", str(tmp_path / "t.npz"), model_path=str(model_file), mode=mode, path=path)
+
+    with pytest.raises(UserError, match=r"reaches at most .* in any direction; track at"):
+        check_job(job("gp_tabulated"), load_rig())
+    schedule = check_job(job(CONTOURING), load_rig())
+    assert schedule is not None and not schedule.reachable
+    assert "path following goes along the path as fast as the cellbot can" in caplog.text
+
+
 @pytest.mark.parametrize(
     "argv, match",
     [
