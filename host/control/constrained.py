@@ -44,13 +44,11 @@ from .controller import ActuationModel, MpcController, StepResult
 from .frequency_disk import FrequencyDisk
 from .tracking_qp import CondensedTrackingQP, QpSolution
 
-RESIDUAL_PERIODS = 30.0  # the run's measured miss is averaged over about this many periods
 log = logging.getLogger(__name__)
 
-RELAXED_PROBABILITIES = (
-    0.75,
-    0.5,
-)  # when no plan holds the zones with the stated probability: these, in turn
+RESIDUAL_PERIODS = 30.0  # the run's measured miss is averaged over about this many periods
+# when no plan holds the zones with the stated probability: these, in turn
+RELAXED_PROBABILITIES = (0.75, 0.5)
 RESCUE_HEADINGS = 16
 RESCUE_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the frequency disk's face distance
 
@@ -75,9 +73,8 @@ class ConstrainedTrackingQP(CondensedTrackingQP):
         self._step_std_of = step_std_of  # position std (N,) of one period's step at controls (N, 2), um
         self._sent: QpSolution | None = None
         self._dead_variance = 0.0
-        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
-            None  # this step's (stage, normal, bound)
-        )
+        # this step's half-planes (stage, normal, bound), built at its first QP
+        self.rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.p0_um = np.zeros(2)  # where this step's plans start
         self.sigma_um = np.zeros(len(gains))  # this step's position std per stage
         self.probability = workspace.probability  # this step's: the workspace's, or less when relaxed
