@@ -540,6 +540,7 @@ class DashboardNode(Node):
             str(req.get("shape", "lemniscate")),
             float(req.get("size_um", 40.0)),
             float(req.get("speed_um_s", 15.0)),
+            req.get("laps", 1),  # an integer >= 1, else PathSpec's one-line ValueError
         )
         shape_path(path.name, path.size_um, path.speed_um_s, (0.0, 0.0))  # ValueError names a bad shape
         online = req.get("online", self.rig.control.online)

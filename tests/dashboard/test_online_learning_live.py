@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import pytest
 
+from cellbot.control.references import lemniscate
 from cellbot.rig import load_rig
 from cellbot.sim import scenario as scenarios
 from cellbot.workflow import steps
@@ -24,7 +25,10 @@ from .test_iterate_live import _serving
 
 pytestmark = pytest.mark.slow
 
-LEARNING_TIMEOUT_S = 90.0  # two checks need about 60 learned samples: 8 s of tracking, slack for 2 busy cores
+# two checks need about 62 samples that pass the guard (50 for the first check's 10 held back, then 10 more
+# learned); one lap of this lemniscate gives about 60 in lockstep (most periods are refused as unsteady), so
+# the job runs two laps (about 40 s) and the checks come about 25 s in; slack for 2 busy cores
+LEARNING_TIMEOUT_S = 90.0
 
 
 def circular_model(path, rig_name: str) -> None:
@@ -66,9 +70,10 @@ def test_the_page_shows_online_learning_on_its_samples_and_the_model_error(stack
     )
     assert page.is_checked("#online")  # the rig file's [control] online
     assert page.text_content("#learning-badge") == "off"  # no job yet
-    page.select_option("#shape", "lemniscate")  # about 20 s at 10 um/s: time for several checks
+    page.select_option("#shape", "lemniscate")  # about 20 s a lap at 10 um/s
     page.fill("#size", "40")
     page.fill("#speed", "10")
+    page.fill("#laps", "2")
     page.click("#workflow button[data-step=track]")
     try:
         page.wait_for_function(
@@ -87,5 +92,8 @@ def test_the_page_shows_online_learning_on_its_samples_and_the_model_error(stack
         f"job {learning['job_id']}" in info and "samples learned" in info and "held-back model error" in info
     )
     assert all(e > 0 for _, e in learning["model_error_um_s"])
-    job_log = page.evaluate("window.cellbot.state.job.log_path")
+    job = page.evaluate("window.cellbot.state.job")
+    lap_periods = lemniscate(40.0, 10.0).duration_s / load_rig(stack.rig_file).control.dt_s
+    assert job["total"] >= 1.9 * lap_periods  # the page sent its laps
+    job_log = job["log_path"]
     assert job_log.startswith(str(stack.tmp_path / "dashboard"))

@@ -303,7 +303,7 @@ for (const button of $("workflow").querySelectorAll("button")) {
       Object.assign(request, { x_px: live.start[0], y_px: live.start[1], speed_um_s: +$("speed").value });
     }
     if (step === "track" || step === "iterate") Object.assign(request, { shape: $("shape").value, size_um: +$("size").value,
-      speed_um_s: +$("speed").value, mode: $("controller").value, online: $("online").checked });
+      speed_um_s: +$("speed").value, laps: +$("laps").value, mode: $("controller").value, online: $("online").checked });
     send(request);
   };
 }
