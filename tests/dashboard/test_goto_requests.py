@@ -173,7 +173,9 @@ def test_bad_feasibility_requests_are_one_line_errors(page, request_, match):
 
 
 def test_a_track_request_takes_its_laps_and_refuses_laps_that_are_not_whole_numbers(page):
-    track = dict(op="workflow", step="track", shape="circle", size_um=30.0, speed_um_s=5.0, mode="gp_constant")
+    track = dict(
+        op="workflow", step="track", shape="circle", size_um=30.0, speed_um_s=5.0, mode="gp_constant"
+    )
     assert ask(page, **track, laps=3)["ok"]
     assert [job.path.laps for job in page.jobs] == [3]
     assert ask(page, **track)["ok"] and page.jobs[-1].path.laps == 1  # the CLI's default
