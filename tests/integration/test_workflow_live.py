@@ -10,10 +10,12 @@ deadlines generous.
 
 import time
 
+import numpy as np
 import pytest
 
 from cellbot.sim.avr_firmware import FIRMWARE_PATH, HARNESS_PATH
 from cellbot.workflow.bus_session import BusExecutor
+from cellbot.workflow.jobs import path_schedule
 from cellbot.workflow.steps import PathSpec, collect_circular, fit_model, track
 
 from .conftest import simulated_rig_up, wait_for
@@ -28,10 +30,15 @@ pytestmark = [
     ),
 ]
 CAMERA = dict(width_px=1024, height_px=1024, stage_origin_x_px=512.0, stage_origin_y_px=512.0)
-# A steady flow of about a quarter of the top speed, so the learned disturbance matters more than the
-# noise of a short real-time run (in lockstep: naive 0.8-1.4 um mean error, GP-MPC 30-45 % lower);
-# the cellbot starts upstream so that the flow keeps it in view.
+# A steady flow of about half the top speed at the rig's 2 Hz, so the learned disturbance matters more
+# than the noise of a short real-time run; the cellbot starts upstream so that the flow keeps it in view.
 PHYSICS = dict(flow_x_um_s=5.0, flow_y_um_s=-3.0, start_x_um=-60.0, start_y_um=40.0)
+# A path the cellbot can follow everywhere against that flow (`cellbot track`'s feasibility check). At
+# 8 um/s on a 20 um circle 30 % of it was too fast: both controllers fell 4-5 um behind upwind, and how
+# soon they caught up decided the comparison (the GP-MPC lost it 1 run in 4). Here, 3 runs of each,
+# every GP-MPC run beat every naive one: mean error 0.48-0.61 um against 0.75-0.81 um (lockstep:
+# 0.34-0.39 against 0.64-0.70).
+PATH = PathSpec("circle", size_um=12.0, speed_um_s=5.0)
 
 
 @pytest.fixture
@@ -56,14 +63,17 @@ def test_short_workflow_gp_mpc_tracks_better_than_naive(live_rig, tmp_path):
         _, dataset = collect_circular(executor, tmp_path / "circular.npz", sweeps=1, steps_per_sweep=90)
         model = fit_model([dataset], live_rig)
         model.save(tmp_path / "model.npz")
-        path = PathSpec("circle", size_um=20.0, speed_um_s=8.0)
+        schedule = path_schedule(
+            PATH.build(np.zeros(2)).points_um, PATH.speed_um_s, model, live_rig.control.f_max_hz
+        )
+        assert schedule.problem is None, f"the comparison needs a path the cellbot can follow: {schedule}"
         # alternate the two controllers, twice each, so that a slow change in machine load
         # (real time: the pipeline's latency varies with it) weighs on both alike
         runs = {"none": [], "gp_along_horizon": []}
         for k in range(2):
             for mode in runs:
                 runs[mode].append(
-                    track(executor, tmp_path / "model.npz", mode, path, tmp_path / f"{mode}{k}.npz")[1]
+                    track(executor, tmp_path / "model.npz", mode, PATH, tmp_path / f"{mode}{k}.npz")[1]
                 )
     naive, gp = ([round(m.mean_error_um, 2) for m in runs[mode]] for mode in runs)
     print(
