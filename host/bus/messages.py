@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from functools import cache
 from typing import Any, ClassVar
 
@@ -36,11 +36,12 @@ class BusMessage:
     seq: int = 0
 
     def encode(self) -> bytes:
-        data = {"v": SCHEMA_VERSION, **asdict(self)}
-        try:
-            return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
-        except ValueError:  # a NaN or infinity somewhere: standard JSON has null for it
-            return json.dumps(_nan_to_null(data), separators=(",", ":"), allow_nan=False).encode()
+        # the fields themselves, a NaN or infinity as null (standard JSON has no NaN); not `asdict`, whose
+        # deep copy and a second pass for a NaN took a third of a small message's hop
+        data: dict[str, Any] = {"v": SCHEMA_VERSION}
+        for name in _ordered_names(type(self)):  # type: ignore[arg-type]  (hashable, as in decode)
+            data[name] = _nan_to_null(getattr(self, name))
+        return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
 
     @classmethod
     def decode(cls, payload: bytes):
@@ -57,6 +58,11 @@ class BusMessage:
             return cls(**values)
         except (ValueError, TypeError, AttributeError) as exc:
             raise BusMessageError(f"{cls.__name__}: bad payload ({exc})") from None
+
+
+@cache
+def _ordered_names(cls) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
 
 
 @cache
