@@ -39,7 +39,7 @@ class BusMessage:
         # the fields themselves, a NaN or infinity as null (standard JSON has no NaN); not `asdict`, whose
         # deep copy and a second pass for a NaN took a third of a small message's hop
         data: dict[str, Any] = {"v": SCHEMA_VERSION}
-        for name in _ordered_names(type(self)):  # type: ignore[arg-type]  (hashable, as in decode)
+        for name in _ordered_names(type(self)):  # type: ignore[arg-type]
             data[name] = _nan_to_null(getattr(self, name))
         return json.dumps(data, separators=(",", ":"), allow_nan=False).encode()
 
