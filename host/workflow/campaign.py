@@ -79,6 +79,7 @@ class ScenarioJob:
         return (
             f"cellbot demo --scenario {self.scenario_file} --speed {float(self.speed_um_s)!r} "
             f"--size {float(self.size_um)!r}"  # full precision: a rounded speed is another run
+            + " --allow-infeasible"
             + (" --quick" if self.quick else "")
             + (f" --rig {self.rig_file}" if self.rig_file else "")
             + f" --out {self.out}"
@@ -142,6 +143,7 @@ def run_scenario(job: ScenarioJob) -> dict:
             path=PathSpec(size_um=job.size_um, speed_um_s=job.speed_um_s),
             sweeps=1 if job.quick else 3,
             controllers=job.controllers,
+            allow_infeasible=True,  # the distribution's speed, whatever the learned model says of it
         )
         with threadpool_limits(1):  # one core per worker: the workers are the parallelism
             summary = run_demo(rig, settings)

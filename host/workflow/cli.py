@@ -45,6 +45,11 @@ def register(sub) -> None:
     demo.add_argument(
         "--quick", action="store_true", help="one heading sweep per frequency (a faster, rougher run)"
     )
+    demo.add_argument(
+        "--allow-infeasible",
+        action="store_true",
+        help="track even at a speed the learned model says no direction reaches (as the campaign does)",
+    )
     demo.set_defaults(func=_demo)
 
     collect = sub.add_parser("collect", help="record training data on a rig")
@@ -223,7 +228,7 @@ def _progress():
                 nonlocal task
                 if task is None:
                     task = progress.add_task(name, total=total)
-                progress.update(task, completed=k)
+                progress.update(task, completed=k, total=total)  # a run's periods may grow
 
             return on_period
 
@@ -266,6 +271,7 @@ def _demo(args) -> int:
         seed=args.seed,
         path=_path_spec(size_um=args.size, speed_um_s=args.speed),
         sweeps=1 if args.quick else 3,
+        allow_infeasible=args.allow_infeasible,
     )
     with _progress() as stage:
         summary = run_demo(rig, settings, progress=stage)
@@ -389,7 +395,15 @@ def _track(args) -> int:
     _outputs(args, out, inputs=[model_path])
     if not 0 < args.margin <= 1:
         raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
-    job = JobSpec("track", str(out), model_path=str(model_path), mode=mode, online=online, path=spec)
+    job = JobSpec(
+        "track",
+        str(out),
+        model_path=str(model_path),
+        mode=mode,
+        online=online,
+        path=spec,
+        allow_infeasible=args.allow_infeasible,
+    )
     spec = _feasible_path(
         spec,
         check_job(job, rig, margin=args.margin, speed_auto=args.speed == "auto"),
@@ -406,6 +420,7 @@ def _track(args) -> int:
                 spec,
                 out,
                 online=online,
+                allow_infeasible=args.allow_infeasible,
                 on_period=stage(f"track ({mode}{', online' if online else ''})"),
             )
         except KeyboardInterrupt as exc:

@@ -57,6 +57,7 @@ class DemoSettings:
     sweeps: int = 3  # circular training: heading sweeps per frequency
     steps_per_sweep: int = 160
     controllers: tuple[str, ...] = tuple(CONTROLLERS)  # labels of CONTROLLERS to track with
+    allow_infeasible: bool = False  # track even at a speed no direction reaches (JobSpec), to compare there
 
 
 # progress(stage_name) -> on_period(k, total) callback, or None for no progress display
@@ -138,6 +139,7 @@ def run_workflow(
                 mode,
                 settings.path,
                 out / f"track_{label}.npz",
+                settings=settings,
                 on_period=progress(f"track: {label}"),
             )
         timings[f"track_{label}_s"] = time.perf_counter() - started
@@ -154,6 +156,7 @@ def run_workflow(
             rig.control.mode,
             settings.path,
             out / f"track_{default}_iterative.npz",
+            settings=settings,
             on_period=progress(f"track: {default} after iterative training"),
         )
     # The rig's default controller learning online, two laps from the circular model; reported on the second
@@ -167,6 +170,7 @@ def run_workflow(
             replace(settings.path, laps=2),
             out / "track_online.npz",
             online=True,
+            settings=settings,
             on_period=progress("track: online learning, two laps"),
         )
     runs["online"] = online_log.since(len(online_log) // 2)
@@ -181,6 +185,7 @@ def run_workflow(
             rig.control.mode,
             settings.path,
             out / "heldout.npz",
+            settings=settings,
             on_period=progress("held-out run"),
         )
 
@@ -211,10 +216,14 @@ def run_workflow(
     return write_report(record, out / "report")
 
 
-def _kept_when_stopped(executor: Executor, model_path: Path, mode: str, path, out: Path, **options) -> RunLog:
+def _kept_when_stopped(
+    executor: Executor, model_path: Path, mode: str, path, out: Path, *, settings: DemoSettings, **options
+) -> RunLog:
     """A tracking run; one a guard stopped (a runaway: the field went off) is kept as far as it went, its
     metadata saying why, so that one controller's failure costs the workflow none of the others' results."""
     try:
-        return steps.track(executor, model_path, mode, path, out, **options)[0]
+        return steps.track(
+            executor, model_path, mode, path, out, allow_infeasible=settings.allow_infeasible, **options
+        )[0]
     except GuardStop:
         return RunLog.load(out)

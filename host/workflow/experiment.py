@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,12 @@ from .runlog import RunLog
 from .session import Observation, RigSession
 
 log_warning = logging.getLogger(__name__).warning
+
+# path following whose progress gains less than STALL_UM in STALL_S has stalled (a cellbot stuck to the
+# surface): the run stops, field off, saying so
+STALL_S = 10.0
+STALL_UM = 1.0
+ARRIVE_UM = 2.0  # a path-following run is done once the cellbot is this close to the path's end
 
 
 @dataclass(frozen=True)
@@ -202,18 +209,45 @@ class TrackingPolicy:
 
 @dataclass
 class ContouringPolicy:
-    """Path following: the controller chooses its own progress along its path; the logged reference
-    is the schedule's point, so time-indexed errors compare with TrackingPolicy's."""
+    """Path following (the controller's laps): the controller chooses its own progress along the path, and
+    the run lasts until that progress has reached the end and the cellbot has too (within ARRIVE_UM, or
+    STALL_S after its progress did), however much slower than the schedule it is (`periods` grows while it
+    plays); it stops (field off, saying why) when the progress stalls before the end, less than STALL_UM in
+    STALL_S. The logged reference is the schedule's point, held at the schedule's end once that is over, so
+    time-indexed errors compare with TrackingPolicy's."""
 
-    controller: ContouringController
-
-    @property
-    def periods(self) -> int:
-        return int(math.ceil(self.controller.path.duration_s / self.controller.config.dt_s))
+    def __init__(self, controller: ContouringController):
+        self.controller = controller
+        dt = controller.config.dt_s
+        self._schedule_s = controller.end_um / controller.path.speed_um_s
+        self._end = controller.path.position(self._schedule_s)
+        self.periods = int(math.ceil(self._schedule_s / dt))
+        self._recent: deque[float] = deque(maxlen=int(math.ceil(STALL_S / dt)) + 1)
+        self._progress_ended_k: int | None = None
 
     def command(self, obs: Observation, k: int) -> Plan:
-        result = self.controller.step(obs.position_um)
-        return Plan(result.command, self.controller.path.position(k * self.controller.config.dt_s))
+        controller = self.controller
+        path, dt = controller.path, controller.config.dt_s
+        reference = path.position(min(k * dt, self._schedule_s))
+        if controller.end_um - controller.progress_um <= path.speed_um_s * dt:  # within a period of the end
+            if self._progress_ended_k is None:
+                self._progress_ended_k = k
+            near = obs.found and np.hypot(*(np.asarray(obs.position_um) - self._end)) <= ARRIVE_UM
+            if near or (k - self._progress_ended_k) * dt >= STALL_S:
+                self.periods = k + 1
+                return Plan(FieldCommand.field_off(), reference)
+        else:
+            self._recent.append(controller.progress_um)
+            if len(self._recent) == self._recent.maxlen and self._recent[-1] - self._recent[0] < STALL_UM:
+                return Plan(
+                    FieldCommand.field_off(),
+                    reference,
+                    stop=f"path following gained less than {STALL_UM:g} um along the path in {STALL_S:g} s "
+                    f"({self._recent[-1]:.1f} of {controller.end_um:.1f} um): is the cellbot stuck?",
+                )
+        result = controller.step(obs.position_um)
+        self.periods = max(self.periods, k + 2)  # on until the path is done
+        return Plan(result.command, reference)
 
 
 class GotoPolicy:

@@ -148,6 +148,9 @@ class JobSpec:
         False  # track: learn the GP during the run (cellbot.learning.online), model saved beside the log
     )
     path: PathSpec = field(default_factory=PathSpec)
+    # track: a speed no direction reaches is warned of, not refused (controllers compared at such a speed:
+    # `cellbot track --allow-infeasible`, `cellbot demo --allow-infeasible`, the campaign)
+    allow_infeasible: bool = False
     name: str = ""
     owner: str = ""  # the client's token (bus_session.CLIENT_TOKENS): the job aborts when it vanishes
     goal_um: tuple[float, float] | None = None  # goto: where to, stage frame; path.speed_um_s is the speed
@@ -205,9 +208,14 @@ def check_job(
             f"--speed {speed:g} um/s: the model reaches at most {speeds.fastest_um_s:.1f} um/s (at "
             f"{speeds.f_max_hz:g} Hz) in any direction"
         )
-        if spec.mode != CONTOURING:
-            raise UserError(f"{message}; track at {schedule.auto_speed_um_s:.1f} um/s or less")
-        log_warning(f"{message}: path following goes along the path as fast as the cellbot can")
+        if spec.mode == CONTOURING:
+            log_warning(f"{message}: path following goes along the path as fast as the cellbot can")
+        elif spec.allow_infeasible:
+            log_warning(f"{message}: tracking anyway (the cellbot falls behind all the way)")
+        else:
+            raise UserError(
+                f"{message}; track at {schedule.auto_speed_um_s:.1f} um/s or less (or --allow-infeasible)"
+            )
     elif schedule.problem is not None:
         log_warning(
             f"--speed {speed:g} um/s: {schedule.problem.message()}: the cellbot will fall behind there"
@@ -280,7 +288,7 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
         if spec.mode == CONTOURING:  # path following, the disturbance held as in the paper's mode
             config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode="gp_constant")
             try:
-                policy = ContouringPolicy(ContouringController(config, model, path))
+                policy = ContouringPolicy(ContouringController(config, model, path, laps=spec.path.laps))
             except ValueError as exc:
                 raise UserError(f"{spec.model_path}: {exc}") from None
         else:

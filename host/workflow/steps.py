@@ -100,12 +100,21 @@ def track(
     out: Path,
     *,
     online: bool = False,
+    allow_infeasible: bool = False,
     on_period: Progress | None = None,
 ) -> tuple[RunLog, TrackingMetrics]:
     """Track `path` with the MPC in `mode` ("none": the naive MPC on the model's linear calibration);
-    `online` learns the GP during the run and leaves the updated model beside the run log."""
+    `online` learns the GP during the run and leaves the updated model beside the run log;
+    `allow_infeasible` runs even at a speed the model says no direction reaches (JobSpec)."""
     spec = JobSpec(
-        "track", str(out), model_path=str(model_path), mode=mode, online=online, path=path, name=out.stem
+        "track",
+        str(out),
+        model_path=str(model_path),
+        mode=mode,
+        online=online,
+        path=path,
+        allow_infeasible=allow_infeasible,
+        name=out.stem,
     )
     log = executor.run(spec, on_period)
     return log, metrics_of(log)

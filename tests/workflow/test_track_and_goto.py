@@ -3,6 +3,7 @@
 errors for bad obstacle files and goals."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from cellbot.cli import main
 from cellbot.control.constraints import KeepOutCircle, Workspace
 from cellbot.control.obstacle_files import load_obstacles
+from cellbot.control.references import lemniscate
 from cellbot.errors import UserError
 from cellbot.rig import load_rig
 from cellbot.sim import scenario as sc
@@ -105,7 +107,13 @@ def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tm
     printed = capsys.readouterr().out
     assert "warning: infeasible schedule" in printed and "contouring slows down" in printed
     metrics = json.loads(printed[printed.index("{") :])
-    assert RunLog.load(out).metadata["mode"] == "contouring" and metrics["progress_rate"] < 1.0
+    log = RunLog.load(out)
+    assert log.metadata["mode"] == "contouring" and metrics["progress_rate"] < 1.0
+    # slower than the schedule, and on until the cellbot is back at the lemniscate's start: the whole path
+    scheduled = lemniscate(20.0, 28.0).duration_s / log.metadata["dt_s"]
+    assert len(log) > 1.1 * scheduled and not log.metadata.get("stopped")
+    positions = log.array("position_um")
+    assert np.hypot(*(positions[-1] - positions[0])) <= 3.0
 
 
 def test_a_speed_no_direction_reaches_is_refused_for_tracking_and_warned_of_for_path_following(
@@ -124,6 +132,10 @@ def test_a_speed_no_direction_reaches_is_refused_for_tracking_and_warned_of_for_
     schedule = check_job(job(CONTOURING), load_rig())
     assert schedule is not None and not schedule.reachable
     assert "path following goes along the path as fast as the cellbot can" in caplog.text
+    # asked for (a comparison of controllers at that speed: --allow-infeasible, the campaign), tracking runs
+    caplog.clear()
+    assert check_job(replace(job("gp_tabulated"), allow_infeasible=True), load_rig()) is not None
+    assert "tracking anyway" in caplog.text
 
 
 @pytest.mark.parametrize(
