@@ -380,8 +380,8 @@ def _load_model(path):
 
 
 def _track(args) -> int:
-    from .jobs import JobSpec, check_job
-    from .steps import track
+    from .jobs import check_job
+    from .steps import track, track_job
 
     rig = _load_rig(args.rig)
     model_path = Path(args.model or args.no_gp).absolute()
@@ -395,15 +395,7 @@ def _track(args) -> int:
     _outputs(args, out, inputs=[model_path])
     if not 0 < args.margin <= 1:
         raise UserError(f"--margin {args.margin}: give a fraction in (0, 1], e.g. 0.8")
-    job = JobSpec(
-        "track",
-        str(out),
-        model_path=str(model_path),
-        mode=mode,
-        online=online,
-        path=spec,
-        allow_infeasible=args.allow_infeasible,
-    )
+    job = track_job(model_path, mode, spec, out, online, args.allow_infeasible)
     spec = _feasible_path(
         spec,
         check_job(job, rig, margin=args.margin, speed_auto=args.speed == "auto"),

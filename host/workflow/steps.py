@@ -106,7 +106,20 @@ def track(
     """Track `path` with the MPC in `mode` ("none": the naive MPC on the model's linear calibration);
     `online` learns the GP during the run and leaves the updated model beside the run log;
     `allow_infeasible` runs even at a speed the model says no direction reaches (JobSpec)."""
-    spec = JobSpec(
+    log = executor.run(track_job(model_path, mode, path, out, online, allow_infeasible), on_period)
+    return log, metrics_of(log)
+
+
+def track_job(
+    model_path: Path,
+    mode: str,
+    path: PathSpec,
+    out: Path,
+    online: bool = False,
+    allow_infeasible: bool = False,
+) -> JobSpec:
+    """The job `track` runs (`cellbot track` checks it before anything moves)."""
+    return JobSpec(
         "track",
         str(out),
         model_path=str(model_path),
@@ -116,8 +129,6 @@ def track(
         allow_infeasible=allow_infeasible,
         name=out.stem,
     )
-    log = executor.run(spec, on_period)
-    return log, metrics_of(log)
 
 
 def metrics_of(log: RunLog, *, truth: bool = False) -> TrackingMetrics:
