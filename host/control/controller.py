@@ -172,10 +172,7 @@ class MpcController:
         except Exception as exc:  # the loop must get a command, whatever broke
             result = self._field_off(f"internal error in the controller: {exc!r}")
         result.solve_time_s = time.perf_counter() - start
-        if result.reason != self._last_reason and result.reason is not None:
-            log.warning("field off: %s", result.reason)
-        self._last_reason = result.reason
-        return result
+        return self._reported(result)
 
     def coast(self) -> StepResult:
         """A period without a position (a dropped frame): the next command of the plan sent last, which
@@ -193,8 +190,14 @@ class MpcController:
                 "coasting on the last plan",
                 self._plan,
             )
+        return self._reported(result)
+
+    def _reported(self, result: StepResult) -> StepResult:
+        """The result, its reason logged once when it changes (a field off, or coasting on the plan)."""
         if result.reason != self._last_reason and result.reason is not None:
-            log.warning("field off: %s", result.reason)
+            log.warning(
+                "%s: %s", "field off" if result.command.is_field_off else "no position", result.reason
+            )
         self._last_reason = result.reason
         return result
 
