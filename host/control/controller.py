@@ -193,11 +193,9 @@ class MpcController:
         return self._reported(result)
 
     def _reported(self, result: StepResult) -> StepResult:
-        """The result, its reason logged once when it changes (a field off, or coasting on the plan)."""
+        """The result, why the field is off logged once each time that changes."""
         if result.reason != self._last_reason and result.reason is not None:
-            log.warning(
-                "%s: %s", "field off" if result.command.is_field_off else "no position", result.reason
-            )
+            log.warning("field off: %s", result.reason)
         self._last_reason = result.reason
         return result
 
