@@ -83,8 +83,9 @@ def lag_costs(
         raise DataError("the dataset has no two consecutive samples; cannot estimate a lag")
     step_s = step_s or float(np.median(intervals)) / 4
     lags = np.arange(0.0, max_lag_s + step_s / 2, step_s)
-    scored_counts = np.array([(_causes(dataset, float(lag))[0] >= 0).sum() for lag in lags])
-    usable = lags[scored_counts >= max(len(dataset) // 2, 2)]
+    causes = [_causes(dataset, float(lag)) for lag in lags]
+    keep = np.array([(first >= 0).sum() for first, _, _ in causes]) >= max(len(dataset) // 2, 2)
+    usable = lags[keep]
     if len(usable) < 2:
         raise DataError(
             f"the recording is split into pieces too short to estimate a lag (median "
@@ -95,12 +96,12 @@ def lag_costs(
             f"lag searched only up to {usable[-1]:.2f} s, not {max_lag_s:g} s: the recording's pieces are "
             f"short (median {_median_segment_s(dataset):.2f} s, frames lost)"
         )
-    lags = usable
-    scored = _causes(dataset, float(lags[-1]))[0] >= 0
+    lags, causes = usable, [c for c, kept in zip(causes, keep) if kept]
+    scored = causes[-1][0] >= 0
     velocity = dataset.velocity[scored]
     costs = []
-    for lag in lags:
-        u = _blended(dataset.command, *(part[scored] for part in _causes(dataset, float(lag))))
+    for cause in causes:
+        u = _blended(dataset.command, *(part[scored] for part in cause))
         fit = ActuationCalibration().fit(u, velocity)
         costs.append(np.mean((velocity - fit.predict(u)) ** 2))
     return lags, np.asarray(costs)
