@@ -222,7 +222,7 @@ class ContouringPolicy:
         self._schedule_s = controller.end_um / controller.path.speed_um_s
         self._end = controller.path.position(self._schedule_s)
         self.periods = int(math.ceil(self._schedule_s / dt))
-        self._recent: deque[float] = deque(maxlen=int(math.ceil(STALL_S / dt)) + 1)
+        self._recent: deque[tuple[float, bool]] = deque(maxlen=int(math.ceil(STALL_S / dt)) + 1)
         self._progress_ended_k: int | None = None
 
     def command(self, obs: Observation, k: int) -> Plan:
@@ -237,13 +237,22 @@ class ContouringPolicy:
                 self.periods = k + 1
                 return Plan(FieldCommand.field_off(), reference)
         else:
-            self._recent.append(controller.progress_um)
-            if len(self._recent) == self._recent.maxlen and self._recent[-1] - self._recent[0] < STALL_UM:
+            self._recent.append((controller.progress_um, obs.found))
+            if (
+                len(self._recent) == self._recent.maxlen
+                and self._recent[-1][0] - self._recent[0][0] < STALL_UM
+            ):
+                unseen = sum(not found for _, found in self._recent)
+                why = (
+                    f"the cellbot was not seen in {unseen} of its {len(self._recent)} periods (out of view?)"
+                    if 2 * unseen > len(self._recent)
+                    else "is the cellbot stuck?"
+                )
                 return Plan(
                     FieldCommand.field_off(),
                     reference,
                     stop=f"path following gained less than {STALL_UM:g} um along the path in {STALL_S:g} s "
-                    f"({self._recent[-1]:.1f} of {controller.end_um:.1f} um): is the cellbot stuck?",
+                    f"({self._recent[-1][0]:.1f} of {controller.end_um:.1f} um): {why}",
                 )
         result = controller.step(obs.position_um)
         self.periods = max(self.periods, k + 2)  # on until the path is done

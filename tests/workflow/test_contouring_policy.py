@@ -19,13 +19,16 @@ MODEL = AffineModel(GAIN, offset=[0.4, -0.3], rig="testrig", f_max_hz=1.0)
 CONFIG = MpcConfig(rig="testrig", f_max_hz=1.0, dead_time_periods=0)
 
 
-def _play(policy: ContouringPolicy, plant=MODEL.velocity, limit: int = 5000):
-    """The policy in closed loop on `plant` until its run is over: (periods run, the plans, positions)."""
+def _play(policy: ContouringPolicy, plant=MODEL.velocity, limit: int = 5000, seen=lambda k: True):
+    """The policy in closed loop on `plant` until its run is over: (periods run, the plans, positions);
+    `seen(k)`: whether the camera sees the cellbot in period k."""
     dt, path = CONFIG.dt_s, policy.controller.path
     p, plans, positions, k = path.position(0.0).copy(), [], [], 0
     while k < policy.periods and k < limit:
         positions.append(p.copy())
-        obs = Observation(k * dt, p.copy(), np.zeros(2), True, True, p.copy(), "ROLLING")
+        found = seen(k)
+        position = p.copy() if found else np.full(2, np.nan)
+        obs = Observation(k * dt, position, np.zeros(2), found, found, p.copy(), "ROLLING")
         plans.append(policy.command(obs, k))
         p = p + dt * plant(plans[-1].command.control)
         k += 1
@@ -64,3 +67,10 @@ def test_a_cellbot_that_does_not_move_stops_the_run_saying_so():
     k, plans, _ = _play(policy, plant=lambda u: np.zeros(2))
     assert plans[-1].stop and "stuck" in plans[-1].stop and plans[-1].command.is_field_off
     assert k < policy.periods + math.ceil(STALL_S / CONFIG.dt_s)  # it did not wait for the schedule's end
+
+
+def test_a_cellbot_out_of_view_stops_the_run_saying_so():
+    policy = ContouringPolicy(ContouringController(CONFIG, MODEL, circle(20.0, 3.0)))
+    k, plans, _ = _play(policy, seen=lambda k: k < 30)
+    assert plans[-1].stop and "not seen" in plans[-1].stop and "out of view" in plans[-1].stop
+    assert all(plan.command.is_field_off for plan in plans[30:])  # no position: no command
