@@ -362,6 +362,28 @@ SUITE: tuple[Benchmark, ...] = (
         + (Figure("link priority granted", "busy/link_priority"),),
     ),
     Benchmark(
+        "bus_hop",
+        "One hop of a small message, publisher process -> router process: through the Bus (RobotState) and "
+        "as raw zenoh bytes, at 10 Hz (idle between messages) and at 1 kHz (kept awake)",
+        "cellbot.nodes.benchmarks:bench_bus_hop",
+        (
+            Figure("Bus at 10 Hz: p50", "bus_10hz_median_us"),
+            Figure("Bus at 10 Hz: p99", "bus_10hz_p99_us"),
+            Figure(
+                "raw zenoh at 10 Hz: p50",
+                "raw_10hz_median_us",
+                ratio="bus_over_raw_10hz_median",
+                ratio_label="Bus / raw",
+            ),
+            Figure(
+                "Bus at 1 kHz: p50",
+                "bus_1khz_median_us",
+                ratio="bus_10hz_over_1khz_median",
+                ratio_label="10 Hz / 1 kHz",
+            ),
+        ),
+    ),
+    Benchmark(
         "command_to_serial",
         "Command to serial bytes through the link process alone",
         "cellbot.nodes.benchmarks:bench_command_to_serial",

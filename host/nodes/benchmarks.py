@@ -13,6 +13,9 @@
   published to a vision process.
 - bench_link_heartbeat: the gaps between the link's frames to a driver whose
   watchdog is short, quiet and with two busy processes beside it.
+- bench_bus_hop: one hop of a small message from a publisher process to this one,
+  through cellbot's Bus and as raw zenoh bytes, at the control rate (both processes
+  idle between messages) and at 1 kHz (kept awake): what each of the chain's hops costs.
 This process is the bus router, so it sees every topic; all times are on one
 clock (CLOCK_MONOTONIC, shared by the processes). Like the supervisor, it runs at
 the real-time priority it gives the nodes on the control path (where the OS allows;
@@ -240,6 +243,69 @@ def bench_link_heartbeat(quick: bool) -> dict:
             "over_limit": int((gaps_ms > out["limit_ms"]).sum()),
         }
     return out
+
+
+HOP_PUBLISHER = (  # argv: router endpoint, raw (1) or a RobotState (0), period (s), messages
+    "import sys, time\n"
+    "from cellbot.bus.config import BusConfig\n"
+    "from cellbot.bus.messages import RobotState\n"
+    "from cellbot.bus.zenoh_bus import Bus\n"
+    "router, raw, period, n = sys.argv[1], sys.argv[2] == '1', float(sys.argv[3]), int(sys.argv[4])\n"
+    "with Bus(BusConfig(rig='bench', router=router), 'hop') as bus:\n"
+    "    pub = bus.publisher(RobotState)\n"
+    "    time.sleep(1.0)  # the router learns the subscription\n"
+    "    for i in range(n):\n"
+    "        if raw:\n"
+    "            bus.put_raw(bus.key('hop'), time.monotonic_ns().to_bytes(8, 'little') + bytes(80))\n"
+    "        else:\n"
+    "            pub.put(RobotState(t_ns=time.monotonic_ns(), x_um=1.0, y_um=2.0, valid=True))\n"
+    "        time.sleep(period)\n"
+)
+
+
+def bench_bus_hop(quick: bool) -> dict:
+    """A small message from a publisher process to this one (the router, as the supervisor is), its
+    publish time to its callback here: a RobotState through the Bus (JSON, decoded) and 88 raw bytes,
+    at the control rate (10 Hz: both processes idle between messages) and at 1 kHz (kept awake)."""
+    n = 30 if quick else 300
+    out: dict = {"messages": n}
+    for name, raw, period_s in (
+        ("bus_10hz", False, 0.1),
+        ("raw_10hz", True, 0.1),
+        ("bus_1khz", False, 0.001),
+    ):
+        out.update(_percentiles(_hop(raw, period_s, n)[10:], f"{name}_"))
+    out["bus_10hz_over_1khz_median"] = out["bus_10hz_median_us"] / out["bus_1khz_median_us"]
+    out["bus_over_raw_10hz_median"] = out["bus_10hz_median_us"] / out["raw_10hz_median_us"]
+    return out
+
+
+def _hop(raw: bool, period_s: float, n: int) -> list[float]:
+    from ..bus.config import BusConfig
+
+    config = BusConfig(rig="bench", router=f"tcp/127.0.0.1:{_free_port()}")
+    latencies: list[float] = []
+    with Bus(config, "bench", as_router=True) as bus:
+        if raw:
+            bus.subscribe_raw(
+                bus.key("hop"),
+                lambda _, payload: latencies.append(
+                    (time.monotonic_ns() - int.from_bytes(payload[:8], "little")) * 1e-9
+                ),
+            )
+        else:
+            bus.subscribe(
+                RobotState, callback=lambda m: latencies.append((time.monotonic_ns() - m.t_ns) * 1e-9)
+            )
+        subprocess.run(
+            [sys.executable, "-c", HOP_PUBLISHER, config.router, str(int(raw)), str(period_s), str(n)],
+            check=True,
+            timeout=STARTUP_TIMEOUT_S + n * period_s,
+        )
+        time.sleep(0.2)
+    if len(latencies) < n // 2:
+        raise RuntimeError(f"only {len(latencies)} of {n} messages arrived")
+    return latencies
 
 
 def bench_command_to_serial(quick: bool) -> dict:
