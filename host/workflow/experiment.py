@@ -45,7 +45,8 @@ log_warning = logging.getLogger(__name__).warning
 # surface): the run stops, field off, saying so
 STALL_S = 10.0
 STALL_UM = 1.0
-ARRIVE_UM = 2.0  # a path-following run is done once the cellbot is this close to the path's end
+ARRIVE_UM = 2.0  # a path-following run is done once the cellbot is this close to the path's end, or past it
+END_WINDOW_UM = 30.0  # the stretch of path either side of its end that the cellbot is projected onto
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,8 @@ class TrackingPolicy:
 @dataclass
 class ContouringPolicy:
     """Path following (the controller's laps): the controller chooses its own progress along the path, and
-    the run lasts until that progress has reached the end and the cellbot has too (within ARRIVE_UM, or
+    the run lasts until that progress has reached the end and the cellbot has too (within ARRIVE_UM of it,
+    or past it along the path: a closed path's progress runs on through its end; or
     STALL_S after its progress did), however much slower than the schedule it is (`periods` grows while it
     plays); it stops (field off, saying why) when the progress stalls before the end, less than STALL_UM in
     STALL_S. The logged reference is the schedule's point, held at the schedule's end once that is over, so
@@ -220,7 +222,8 @@ class ContouringPolicy:
         self.controller = controller
         dt = controller.config.dt_s
         self._schedule_s = controller.end_um / controller.path.speed_um_s
-        self._end = controller.path.position(self._schedule_s)
+        self._end_arcs = controller.end_um + np.linspace(-END_WINDOW_UM, END_WINDOW_UM, 241)
+        self._end_points = controller.path.at_arc(self._end_arcs)[0]
         self.periods = int(math.ceil(self._schedule_s / dt))
         self._recent: deque[tuple[float, bool]] = deque(maxlen=int(math.ceil(STALL_S / dt)) + 1)
         self._progress_ended_k: int | None = None
@@ -232,7 +235,7 @@ class ContouringPolicy:
         if controller.end_um - controller.progress_um <= path.speed_um_s * dt:  # within a period of the end
             if self._progress_ended_k is None:
                 self._progress_ended_k = k
-            near = obs.found and np.hypot(*(np.asarray(obs.position_um) - self._end)) <= ARRIVE_UM
+            near = obs.found and self._arrived(np.asarray(obs.position_um, dtype=float))
             if near or (k - self._progress_ended_k) * dt >= STALL_S:
                 self.periods = k + 1
                 return Plan(FieldCommand.field_off(), reference)
@@ -257,6 +260,13 @@ class ContouringPolicy:
         result = controller.step(obs.position_um)
         self.periods = max(self.periods, k + 2)  # on until the path is done
         return Plan(result.command, reference)
+
+    def _arrived(self, position_um: np.ndarray) -> bool:
+        """Within ARRIVE_UM of the path's end, or past it: its nearest point on the stretch END_WINDOW_UM
+        either side of the end is beyond the end (an open path's end point counts as beyond)."""
+        distance = np.hypot(*(self._end_points - position_um).T)
+        nearest = int(np.argmin(distance))
+        return distance[len(distance) // 2] <= ARRIVE_UM or self._end_arcs[nearest] >= self.controller.end_um
 
 
 class GotoPolicy:

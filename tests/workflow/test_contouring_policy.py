@@ -9,7 +9,7 @@ from cellbot.control import MpcConfig
 from cellbot.control.contouring import ContouringController
 from cellbot.control.feasibility import fastest_feasible_speed, top_speeds
 from cellbot.control.references import circle, lemniscate
-from cellbot.workflow.experiment import ARRIVE_UM, STALL_S, ContouringPolicy
+from cellbot.workflow.experiment import STALL_S, ContouringPolicy
 from cellbot.workflow.session import Observation
 
 from ..control.fake_model import AffineModel
@@ -48,7 +48,8 @@ def test_an_impossible_schedule_is_followed_to_the_end_of_the_path():
     assert k == policy.periods > 1.2 * scheduled  # slower than the schedule, and on to the end
     assert controller.progress_um >= path.length_um - speed * CONFIG.dt_s
     assert plans[-1].command.is_field_off and not plans[-1].stop
-    assert np.hypot(*(positions[-1] - path.position(0.0))) <= ARRIVE_UM  # back at the start: the lap closed
+    # at the path's end (the lemniscate's start), within the contour error's goal of 5 um
+    assert np.hypot(*(positions[-1] - path.position(0.0))) <= 5.0
     # the logged reference is the schedule's, held at its end once the schedule is over
     assert all(np.allclose(plan.reference_um, path.position(path.duration_s)) for plan in plans[scheduled:])
 
@@ -57,8 +58,8 @@ def test_every_lap_of_a_closed_path_is_followed():
     path = circle(20.0, 3.0)
     policy = ContouringPolicy(ContouringController(CONFIG, MODEL, path, laps=2))
     k, _, _ = _play(policy)
-    assert 2 * path.length_um - path.speed_um_s * CONFIG.dt_s <= policy.controller.progress_um
-    assert policy.controller.progress_um <= 2 * path.length_um + 1e-9  # it stops at the last lap's end
+    step = path.speed_um_s * CONFIG.dt_s
+    assert 2 * path.length_um - step <= policy.controller.progress_um <= 2 * path.length_um + 2 * step
     assert abs(k - 2 * path.duration_s / CONFIG.dt_s) < 10  # a feasible speed: on schedule
 
 

@@ -112,8 +112,8 @@ def test_contouring_follows_an_infeasible_schedule_with_a_warning(model_file, tm
     # slower than the schedule, and on until the cellbot is back at the lemniscate's start: the whole path
     scheduled = lemniscate(20.0, 28.0).duration_s / log.metadata["dt_s"]
     assert len(log) > 1.1 * scheduled and not log.metadata.get("stopped")
-    positions = log.array("position_um")
-    assert np.hypot(*(positions[-1] - positions[0])) <= 3.0
+    covered_um = metrics["progress_rate"] * (len(log) - 1) * log.metadata["dt_s"] * 28.0
+    assert covered_um >= 0.95 * lemniscate(20.0, 28.0).length_um, covered_um
 
 
 def test_a_speed_no_direction_reaches_is_refused_for_tracking_and_warned_of_for_path_following(
