@@ -140,7 +140,7 @@ class ContouringQP:
 class ContouringController(MpcController):
     """The MPC with a progress variable: `step(position_um)` follows `path` to `end_um` (arc length: an
     open path's end, where its progress stops, or `laps` times round a closed one, whose progress runs on
-    through its end as through its start: a run ends there, workflow.experiment.ContouringPolicy); the
+    through its end as through its start unless it is late: a run ends there, ContouringPolicy); the
     disturbance as in gp_constant, or none when config.mode is "none"."""
 
     def __init__(
@@ -194,9 +194,11 @@ class ContouringController(MpcController):
             return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
         speed = self.path.speed_um_s
         max_rate = speed * self.settings.max_progress_ratio
-        if not self.path.closed:  # the progress stops at the end of an open path
-            max_rate = min(max_rate, max(0.0, self.end_um - self.progress_um) / (n * dt))
         schedule = speed * (self.periods + self.dead_time_periods) * dt
+        # the progress stops at the end of an open path, and of a closed one that is behind its schedule
+        # (slowing into the end keeps a late cellbot on the path there; on time, it runs through)
+        if not self.path.closed or schedule >= self.end_um:
+            max_rate = min(max_rate, max(0.0, self.end_um - self.progress_um) / (n * dt))
         target = float(
             np.clip(speed + (schedule - self.progress_um) / self.settings.catch_up_s, 0.0, max_rate)
         )
