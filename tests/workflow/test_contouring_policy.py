@@ -75,3 +75,14 @@ def test_a_cellbot_out_of_view_stops_the_run_saying_so():
     k, plans, _ = _play(policy, seen=lambda k: k < 30)
     assert plans[-1].stop and "not seen" in plans[-1].stop and "out of view" in plans[-1].stop
     assert all(plan.command.is_field_off for plan in plans[30:])  # no position: no command
+
+
+def test_on_time_the_run_ends_with_the_schedule_and_does_not_slow_into_the_end():
+    slowest = fastest_feasible_speed(lemniscate(60.0, 1.0).points_um, top_speeds(MODEL, 1.0), margin=1.0)
+    path = lemniscate(60.0, 0.7 * slowest)
+    policy = ContouringPolicy(ContouringController(CONFIG, MODEL, path))
+    scheduled = policy.periods
+    k, plans, positions = _play(policy)
+    assert k <= scheduled + 2
+    error = np.hypot(*(positions - np.array([plan.reference_um for plan in plans])).T)
+    assert error[-10:].max() <= 1.1 * error[:-10].max()  # the last periods track as the lap did
