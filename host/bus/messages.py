@@ -67,7 +67,7 @@ def _ordered_names(cls) -> tuple[str, ...]:
 
 @cache
 def _field_names(cls) -> frozenset:
-    return frozenset(f.name for f in fields(cls))
+    return frozenset(_ordered_names(cls))
 
 
 @cache

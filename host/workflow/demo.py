@@ -139,7 +139,7 @@ def run_workflow(
                 mode,
                 settings.path,
                 out / f"track_{label}.npz",
-                settings=settings,
+                allow_infeasible=settings.allow_infeasible,
                 on_period=progress(f"track: {label}"),
             )
         timings[f"track_{label}_s"] = time.perf_counter() - started
@@ -156,7 +156,7 @@ def run_workflow(
             rig.control.mode,
             settings.path,
             out / f"track_{default}_iterative.npz",
-            settings=settings,
+            allow_infeasible=settings.allow_infeasible,
             on_period=progress(f"track: {default} after iterative training"),
         )
     # The rig's default controller learning online, two laps from the circular model; reported on the second
@@ -170,7 +170,7 @@ def run_workflow(
             replace(settings.path, laps=2),
             out / "track_online.npz",
             online=True,
-            settings=settings,
+            allow_infeasible=settings.allow_infeasible,
             on_period=progress("track: online learning, two laps"),
         )
     runs["online"] = online_log.since(len(online_log) // 2)
@@ -185,7 +185,7 @@ def run_workflow(
             rig.control.mode,
             settings.path,
             out / "heldout.npz",
-            settings=settings,
+            allow_infeasible=settings.allow_infeasible,
             on_period=progress("held-out run"),
         )
 
@@ -216,14 +216,10 @@ def run_workflow(
     return write_report(record, out / "report")
 
 
-def _kept_when_stopped(
-    executor: Executor, model_path: Path, mode: str, path, out: Path, *, settings: DemoSettings, **options
-) -> RunLog:
+def _kept_when_stopped(executor: Executor, model_path: Path, mode: str, path, out: Path, **options) -> RunLog:
     """A tracking run; one a guard stopped (a runaway: the field went off) is kept as far as it went, its
     metadata saying why, so that one controller's failure costs the workflow none of the others' results."""
     try:
-        return steps.track(
-            executor, model_path, mode, path, out, allow_infeasible=settings.allow_infeasible, **options
-        )[0]
+        return steps.track(executor, model_path, mode, path, out, **options)[0]
     except GuardStop:
         return RunLog.load(out)

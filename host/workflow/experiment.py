@@ -208,7 +208,6 @@ class TrackingPolicy:
         return Plan(result.command, reference)
 
 
-@dataclass
 class ContouringPolicy:
     """Path following (the controller's laps): the controller chooses its own progress along the path, and
     the run lasts until that progress has reached the end and the cellbot has too (within ARRIVE_UM of it,
