@@ -10,7 +10,12 @@ e_t = p_t - r(s_t) is split into its contour part (along the normal n_t) and its
 
     gamma^(t-1) (q_c (n_t' e_t)^2 + q_l (tau_t' e_t)^2) + u_t' R u_t + w_v (v_t - v_target)^2
 
-still one QP per step (PIQP, dense, 3N variables), with the frequency polygon on u. The
+one QP per step (PIQP, dense, 3N variables), with the frequency polygon on u. The
+disturbance follows the rig's [control] mode: none, or held at the previous plan's control
+(gp_constant), or, for gp_tabulated and gp_along_horizon, linearised along the previous plan
+on the table of the model's mean, d(u_t) ~ d(v_t) + J_t (u_t - v_t), and re-linearised at
+each solution for up to `sequential_iterations` QPs, as the tracking MPC's gp_tabulated does
+(the held form tracks worse on rigs whose disturbance changes with the heading). The
 target rate is the path speed plus a catch-up term towards the schedule, capped at
 v_max: when the cellbot can keep up, the progress follows the schedule and the mode
 tracks like the MPC; when it cannot, the progress falls behind, the contour weight keeps
@@ -24,10 +29,12 @@ from typing import cast
 
 import numpy as np
 import piqp
+from scipy.linalg import block_diag
 
 from ..settings_file import check_bounds, setting
 from .config import MpcConfig
-from .controller import ActuationModel, MpcController, StepResult
+from .controller import SEQUENTIAL_TOLERANCE_HZ, ActuationModel, MpcController, StepResult
+from .disturbance_table import DisturbanceTable
 from .frequency_disk import FrequencyDisk
 from .references import ArcLengthPath
 from .tracking_qp import QpSolution
@@ -53,6 +60,11 @@ class ContouringSettings:
         check_bounds(self)
 
 
+HELD_MODES = ("none", "gp_constant")  # modes whose disturbance is one value over the horizon
+# the path linearised for one step: points and tangents at s_bar, s_bar, the progress, target and max rate
+LinearisedPath = tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]
+
+
 class ContouringQP:
     """The contouring QP of one step over x = [u_0..u_{N-1}, v_0..v_{N-1}] (see the module docstring)."""
 
@@ -61,8 +73,9 @@ class ContouringQP:
     ):
         n, dt = config.horizon, config.dt_s
         self.horizon, self.dt_s, self.settings = n, dt, settings
+        self._gain = np.asarray(gain, dtype=float)
         self._cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(2))
-        self._path_from_controls = self._cumulative @ np.kron(np.eye(n), dt * np.asarray(gain, dtype=float))
+        self._path_from_controls = self._cumulative @ np.kron(np.eye(n), dt * self._gain)
         self._progress_from_rates = dt * np.tril(np.ones((n, n)))
         self._discount = config.gamma ** np.arange(n)
         self._fixed_hessian = np.zeros((3 * n, 3 * n))
@@ -96,14 +109,20 @@ class ContouringQP:
         progress_um: float,
         target_rate_um_s: float,
         max_rate_um_s: float,
+        jacobians: np.ndarray | None = None,
     ) -> tuple[QpSolution, np.ndarray]:
         """Plan from p0 with stage offsets o (N, 2) along the path linearised at s_bar (N,): points r(s_bar)
-        and unit tangents (N, 2). Returns the solution (controls, positions) and the progress rates (N,)."""
+        and unit tangents (N, 2); the stage velocity is G u_t + J_t u_t + o_t / dt with the disturbance's
+        Jacobians J (N, 2, 2), none by default. Returns the solution (controls, positions) and the
+        progress rates (N,)."""
         n, s = self.horizon, self.settings
+        path_from_controls = self._path_from_controls
+        if jacobians is not None:
+            path_from_controls = self._cumulative @ block_diag(*(self.dt_s * (self._gain + jacobians)))
         stacked_tangents = np.zeros((2 * n, n))
         stacked_tangents[2 * np.arange(n), np.arange(n)] = tangents[:, 0]
         stacked_tangents[2 * np.arange(n) + 1, np.arange(n)] = tangents[:, 1]
-        error_matrix = np.hstack([self._path_from_controls, -stacked_tangents @ self._progress_from_rates])
+        error_matrix = np.hstack([path_from_controls, -stacked_tangents @ self._progress_from_rates])
         base = (
             p0_um
             + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
@@ -131,7 +150,7 @@ class ContouringQP:
         path = (
             p0_um
             + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
-            + (self._path_from_controls @ x[: 2 * n]).reshape(n, 2)
+            + (path_from_controls @ x[: 2 * n]).reshape(n, 2)
         )
         solution = QpSolution(controls, path, status == piqp.PIQP_SOLVED, status.name, result.info.iter)
         return solution, x[2 * n :]
@@ -141,7 +160,7 @@ class ContouringController(MpcController):
     """The MPC with a progress variable: `step(position_um)` follows `path` to `end_um` (arc length: an
     open path's end, where its progress stops, or `laps` times round a closed one, whose progress runs on
     through its end as through its start unless it is late: a run ends there, ContouringPolicy); the
-    disturbance as in gp_constant, or none when config.mode is "none"."""
+    disturbance by config.mode (the module docstring)."""
 
     def __init__(
         self,
@@ -184,14 +203,14 @@ class ContouringController(MpcController):
             return self._field_off(f"position has shape {p0.shape}, expected (2,) in um")
         if not np.all(np.isfinite(p0)):
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
+        along = cfg.mode not in HELD_MODES
+        if along:
+            self._refresh_table()
         if self.dead_time_periods:
             shifted, _ = self._after_dead_time(p0, np.zeros((n, 2)))
             if shifted is None:
                 return self._field_off("model disturbance is not finite at the commands already sent")
             p0 = shifted
-        velocity, expected = self._held_disturbance()
-        if velocity is None:
-            return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
         speed = self.path.speed_um_s
         max_rate = speed * self.settings.max_progress_ratio
         schedule = speed * (self.periods + self.dead_time_periods) * dt
@@ -209,18 +228,49 @@ class ContouringController(MpcController):
         )
         progress_bar = self.progress_um + dt * np.cumsum(np.minimum(rates, max_rate))
         points, tangents = self.path.at_arc(progress_bar)
-        solution, rates = self._contouring_qp.solve(
-            p0,
-            dt * velocity.repeat(n, axis=0),
-            points,
-            tangents,
-            progress_bar,
-            self.progress_um,
-            target,
-            max_rate,
-        )
-        result = self._command(solution, velocity.repeat(n, axis=0), solves=1, iterations=solution.iterations)
+        path: LinearisedPath = (points, tangents, progress_bar, self.progress_um, target, max_rate)
+        if along:
+            solution, rates, velocity, solves, iterations = self._along_plan(p0, path)
+        else:
+            held, expected = self._held_disturbance()
+            if held is None:
+                return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
+            velocity = held.repeat(n, axis=0)
+            solution, rates = self._contouring_qp.solve(p0, dt * velocity, *path)
+            solves, iterations = 1, solution.iterations
+        result = self._command(solution, velocity, solves=solves, iterations=iterations)
         if result.ok:
             self._rates = np.clip(rates, 0.0, max_rate)
             self.progress_um += dt * float(self._rates[0])
         return result
+
+    def _along_plan(
+        self, p0: np.ndarray, path: LinearisedPath
+    ) -> tuple[QpSolution, np.ndarray, np.ndarray, int, int]:
+        """Up to `sequential_iterations` contouring QPs, the disturbance linearised from the table at the
+        previous plan, then at each solution: the last solved (or the first failure), its progress rates and
+        the disturbance it was linearised at, the QPs solved and their interior-point iterations."""
+        n = self.config.horizon
+        table = cast(DisturbanceTable, self._table)  # refreshed by the step before it plans
+        plan = (
+            np.vstack([self._plan[1:], self._plan[-1:]])
+            if self._plan is not None
+            else np.repeat(self._applied[None], n, axis=0)
+        )
+        solves = iterations = 0
+        solved = None
+        for _ in range(self.config.sequential_iterations):
+            velocity, jacobian = table.mean_and_jacobian(plan)
+            offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
+            solution, rates = self._contouring_qp.solve(p0, offsets, *path, jacobians=jacobian)
+            solves, iterations = solves + 1, iterations + solution.iterations
+            if not solution.solved:
+                break
+            solved = solution, rates, velocity
+            moved = np.abs(solution.controls - plan).max()
+            plan = solution.controls
+            if moved <= SEQUENTIAL_TOLERANCE_HZ:
+                break
+        if solved is not None:  # a later linearisation that fails keeps the plan solved before it
+            solution, rates, velocity = solved
+        return solution, rates, velocity, solves, iterations

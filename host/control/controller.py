@@ -139,6 +139,11 @@ class MpcController:
         self._table = DisturbanceTable(self._grid_mean, self.f_max_hz)
         self._table_revision, self._mean_of = revision, self._table.mean
 
+    def _refresh_table(self) -> None:
+        """The table, built at the first step and again whenever the model's `revision` moved on."""
+        if self._table is None or getattr(self.model, "revision", 0) != self._table_revision:
+            self._tabulate()
+
     def _grid_mean(self, u: np.ndarray) -> np.ndarray:
         mean = self._disturbance_mean(u)
         if mean is None:
@@ -218,10 +223,8 @@ class MpcController:
             return self._field_off(f"position {p0.tolist()} is not finite (lost track?)")
         if not _finite(refs):
             return self._field_off("reference contains a non-finite point")
-        if self.config.mode == "gp_tabulated" and (
-            self._table is None or getattr(self.model, "revision", 0) != self._table_revision
-        ):
-            self._tabulate()
+        if self.config.mode == "gp_tabulated":
+            self._refresh_table()
         if self.dead_time_periods:
             shifted, refs = self._after_dead_time(p0, refs)
             if shifted is None:

@@ -285,8 +285,8 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
             raise UserError("online learning does not run with --mode contouring yet; track with --no-online")
         learner = OnlineLearner(model) if spec.online else None
         path = spec.path.build(start_um, rig.workspace)
-        if spec.mode == CONTOURING:  # path following, the disturbance held as in the paper's mode
-            config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode="gp_constant")
+        if spec.mode == CONTOURING:  # path following, the disturbance by the rig file's [control] mode
+            config = MpcConfig.from_settings(cfg, rig=rig.name)
             try:
                 policy = ContouringPolicy(ContouringController(config, model, path, laps=spec.path.laps))
             except ValueError as exc:
