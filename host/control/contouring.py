@@ -25,7 +25,7 @@ the cellbot on the path, and the progress weight w_v sets how hard it is pushed.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
+from typing import NamedTuple, cast
 
 import numpy as np
 import piqp
@@ -45,9 +45,16 @@ class ContouringSettings:
     """Weights of the contouring cost and the progress limits (bounds checked as every setting's are)."""
 
     contour_weight: float = setting(1.0, "q_c (1/um^2): distance across the path", above=0.0)
-    lag_weight: float = setting(0.1, "q_l (1/um^2): distance along the path", above=0.0)
+    lag_weight: float = setting(0.1, "q_l (1/um^2): distance along the path, behind the schedule", above=0.0)
     progress_weight: float = setting(
-        0.03, "w_v (1/(um/s)^2): pull of the progress rate towards its target", above=0.0
+        0.03, "w_v (1/(um/s)^2): pull of the progress rate towards its target, behind the schedule", above=0.0
+    )
+    on_time_lag_weight: float = setting(1.0, "q_l (1/um^2) while on schedule (tracks as the MPC)", above=0.0)
+    on_time_progress_weight: float = setting(0.3, "w_v (1/(um/s)^2) while on schedule", above=0.0)
+    behind_um: float = setting(
+        2.0,
+        "the weights go from the on-time ones to the others as the progress falls this far behind",
+        above=0.0,
     )
     catch_up_s: float = setting(
         0.5, "the target rate closes the gap to the schedule in about this time (s)", above=0.0
@@ -61,8 +68,20 @@ class ContouringSettings:
 
 
 HELD_MODES = ("none", "gp_constant")  # modes whose disturbance is one value over the horizon
-# the path linearised for one step: points and tangents at s_bar, s_bar, the progress, target and max rate
-LinearisedPath = tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]
+
+
+class StepPath(NamedTuple):
+    """One step's path terms: the path linearised at s_bar (points and unit tangents (N, 2) there), the
+    progress now, the target and top progress rate, and the lag and progress weights in force."""
+
+    points_um: np.ndarray
+    tangents: np.ndarray
+    progress_bar_um: np.ndarray
+    progress_um: float
+    target_rate_um_s: float
+    max_rate_um_s: float
+    lag_weight: float
+    progress_weight: float
 
 
 class ContouringQP:
@@ -80,7 +99,6 @@ class ContouringQP:
         self._discount = config.gamma ** np.arange(n)
         self._fixed_hessian = np.zeros((3 * n, 3 * n))
         self._fixed_hessian[: 2 * n, : 2 * n] = np.kron(np.eye(n), config.r)
-        self._fixed_hessian[2 * n :, 2 * n :] = settings.progress_weight * np.eye(n)
         rows = disk.rows_per_step * n
         faces = np.hstack([np.kron(np.eye(n), disk.face_normals), np.zeros((rows, n))]) if rows else None
         limit = np.full(rows, disk.face_distance_hz) if rows else None
@@ -103,19 +121,14 @@ class ContouringQP:
         self,
         p0_um: np.ndarray,
         offsets_um: np.ndarray,
-        points_um: np.ndarray,
-        tangents: np.ndarray,
-        progress_bar_um: np.ndarray,
-        progress_um: float,
-        target_rate_um_s: float,
-        max_rate_um_s: float,
+        step: StepPath,
         jacobians: np.ndarray | None = None,
     ) -> tuple[QpSolution, np.ndarray]:
-        """Plan from p0 with stage offsets o (N, 2) along the path linearised at s_bar (N,): points r(s_bar)
-        and unit tangents (N, 2); the stage velocity is G u_t + J_t u_t + o_t / dt with the disturbance's
-        Jacobians J (N, 2, 2), none by default. Returns the solution (controls, positions) and the
-        progress rates (N,)."""
+        """Plan from p0 with stage offsets o (N, 2) along the step's path; the stage velocity is
+        G u_t + J_t u_t + o_t / dt with the disturbance's Jacobians J (N, 2, 2), none by default.
+        Returns the solution (controls, positions) and the progress rates (N,)."""
         n, s = self.horizon, self.settings
+        tangents = step.tangents
         path_from_controls = self._path_from_controls
         if jacobians is not None:
             path_from_controls = self._cumulative @ block_diag(*(self.dt_s * (self._gain + jacobians)))
@@ -126,22 +139,23 @@ class ContouringQP:
         base = (
             p0_um
             + (self._cumulative @ offsets_um.ravel()).reshape(n, 2)
-            - points_um
-            + tangents * (progress_bar_um - progress_um)[:, None]
+            - step.points_um
+            + tangents * (step.progress_bar_um - step.progress_um)[:, None]
         ).ravel()
         normals = np.column_stack([-tangents[:, 1], tangents[:, 0]])
         blocks = self._discount[:, None, None] * (
             s.contour_weight * normals[:, :, None] * normals[:, None, :]
-            + s.lag_weight * tangents[:, :, None] * tangents[:, None, :]
+            + step.lag_weight * tangents[:, :, None] * tangents[:, None, :]
         )
         weights = np.zeros((2 * n, 2 * n))
         for t in range(n):
             weights[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = blocks[t]
         weighted = error_matrix.T @ weights
         hessian = weighted @ error_matrix + self._fixed_hessian
+        hessian[2 * n :, 2 * n :] += step.progress_weight * np.eye(n)
         linear = weighted @ base
-        linear[2 * n :] -= s.progress_weight * target_rate_um_s
-        self._upper[2 * n :] = max_rate_um_s
+        linear[2 * n :] -= step.progress_weight * step.target_rate_um_s
+        self._upper[2 * n :] = step.max_rate_um_s
         self._solver.update(P=np.asfortranarray(0.5 * (hessian + hessian.T)), c=linear, x_u=self._upper)
         status = self._solver.solve()
         result = self._solver.result
@@ -228,7 +242,18 @@ class ContouringController(MpcController):
         )
         progress_bar = self.progress_um + dt * np.cumsum(np.minimum(rates, max_rate))
         points, tangents = self.path.at_arc(progress_bar)
-        path: LinearisedPath = (points, tangents, progress_bar, self.progress_um, target, max_rate)
+        on_time = float(np.clip(1.0 - (schedule - self.progress_um) / self.settings.behind_um, 0.0, 1.0))
+        s = self.settings
+        path = StepPath(
+            points,
+            tangents,
+            progress_bar,
+            self.progress_um,
+            target,
+            max_rate,
+            s.lag_weight + on_time * (s.on_time_lag_weight - s.lag_weight),
+            s.progress_weight + on_time * (s.on_time_progress_weight - s.progress_weight),
+        )
         if along:
             solution, rates, velocity, solves, iterations = self._along_plan(p0, path)
         else:
@@ -236,7 +261,7 @@ class ContouringController(MpcController):
             if held is None:
                 return self._field_off(f"model disturbance is not finite at u = {expected.tolist()}")
             velocity = held.repeat(n, axis=0)
-            solution, rates = self._contouring_qp.solve(p0, dt * velocity, *path)
+            solution, rates = self._contouring_qp.solve(p0, dt * velocity, path)
             solves, iterations = 1, solution.iterations
         result = self._command(solution, velocity, solves=solves, iterations=iterations)
         if result.ok:
@@ -245,24 +270,51 @@ class ContouringController(MpcController):
         return result
 
     def _along_plan(
-        self, p0: np.ndarray, path: LinearisedPath
+        self, p0: np.ndarray, path: StepPath
     ) -> tuple[QpSolution, np.ndarray, np.ndarray, int, int]:
-        """Up to `sequential_iterations` contouring QPs, the disturbance linearised from the table at the
-        previous plan, then at each solution: the last solved (or the first failure), its progress rates and
-        the disturbance it was linearised at, the QPs solved and their interior-point iterations."""
+        """The disturbance along the plan, as the tracking MPC's gp_tabulated takes it: sequential QPs from
+        the previous plan; then from the start plan (constant at f_max) of least cost under the model, if
+        that start as it is beats the first result (its way out of a poor local linearisation). The solved
+        result of least cost under the model wins: its solution, progress rates, the disturbance it was
+        linearised at, the QPs solved and their interior-point iterations."""
         n = self.config.horizon
-        table = cast(DisturbanceTable, self._table)  # refreshed by the step before it plans
-        plan = (
+        warm = (
             np.vstack([self._plan[1:], self._plan[-1:]])
             if self._plan is not None
             else np.repeat(self._applied[None], n, axis=0)
         )
+        first = self._sequential(p0, path, warm)
+        solution, rates = first[0], first[1]
+        plans = np.concatenate(
+            [solution.controls[None] if solution.solved else warm[None], self._start_plans]
+        )
+        costs = self._model_costs_along(p0, path, plans, rates)
+        best_start = int(np.argmin(costs))
+        if not best_start:
+            return first
+        second = self._sequential(p0, path, self._start_plans[best_start - 1])
+        if not second[0].solved:
+            return first
+        if solution.solved:
+            pair = np.stack([solution.controls, second[0].controls])
+            first_cost, second_cost = self._model_costs_along(p0, path, pair, np.stack([rates, second[1]]))
+            if first_cost <= second_cost:
+                return (*first[:3], first[3] + second[3], first[4] + second[4])
+        return (*second[:3], first[3] + second[3], first[4] + second[4])
+
+    def _sequential(
+        self, p0: np.ndarray, path: StepPath, plan: np.ndarray
+    ) -> tuple[QpSolution, np.ndarray, np.ndarray, int, int]:
+        """Up to `sequential_iterations` contouring QPs, the disturbance linearised from the table at `plan`,
+        then at each solution: the last solved (or the first failure), its progress rates and the
+        disturbance it was linearised at, the QPs solved and their interior-point iterations."""
+        table = cast(DisturbanceTable, self._table)  # refreshed by the step before it plans
         solves = iterations = 0
         solved = None
         for _ in range(self.config.sequential_iterations):
             velocity, jacobian = table.mean_and_jacobian(plan)
             offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
-            solution, rates = self._contouring_qp.solve(p0, offsets, *path, jacobians=jacobian)
+            solution, rates = self._contouring_qp.solve(p0, offsets, path, jacobians=jacobian)
             solves, iterations = solves + 1, iterations + solution.iterations
             if not solution.solved:
                 break
@@ -274,3 +326,27 @@ class ContouringController(MpcController):
         if solved is not None:  # a later linearisation that fails keeps the plan solved before it
             solution, rates, velocity = solved
         return solution, rates, velocity, solves, iterations
+
+    def _model_costs_along(
+        self, p0: np.ndarray, path: StepPath, controls: np.ndarray, rates: np.ndarray
+    ) -> np.ndarray:
+        """The contouring cost of plans (m, N, 2) with progress rates (N,) or (m, N), with the model's own
+        velocity G u + d(u) and the path itself, not their linearisations (inf where not finite)."""
+        cfg, s = self.config, self.settings
+        rates = np.broadcast_to(np.clip(rates, 0.0, path.max_rate_um_s), controls.shape[:2])
+        mean = self._disturbance_mean(controls.reshape(-1, 2))
+        if mean is None:
+            return np.full(len(controls), np.inf)
+        velocity = controls @ self._gain.T + mean.reshape(controls.shape)
+        positions = p0 + cfg.dt_s * np.cumsum(velocity, axis=1)
+        points, tangents = self.path.at_arc((path.progress_um + cfg.dt_s * np.cumsum(rates, axis=1)).ravel())
+        error = positions - points.reshape(controls.shape)
+        tangents = tangents.reshape(controls.shape)
+        along = np.einsum("mti,mti->mt", error, tangents)
+        across = error[..., 1] * tangents[..., 0] - error[..., 0] * tangents[..., 1]
+        discount = cfg.gamma ** np.arange(cfg.horizon)
+        return (
+            (discount * (s.contour_weight * across**2 + path.lag_weight * along**2)).sum(axis=1)
+            + np.einsum("mti,ij,mtj->m", controls, cfg.r, controls)
+            + path.progress_weight * ((rates - path.target_rate_um_s) ** 2).sum(axis=1)
+        )

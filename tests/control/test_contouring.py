@@ -2,6 +2,7 @@
 too fast (where tracking cuts across), and tracks like the MPC when it is not."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,17 +13,17 @@ from cellbot.control.feasibility import fastest_feasible_speed, top_speeds
 from cellbot.control.metrics import tracking_metrics
 from cellbot.control.references import lemniscate, line
 
-from .fake_model import AffineModel
+from .fake_model import STRONG_FLOW_LIKE, AffineModel, HeadingBiasModel
 
 GAIN = np.array([[-1.2, -14.0], [-7.0, 0.8]])  # rotated, flipped, slower along one axis (um/s per Hz)
 MODEL = AffineModel(GAIN, offset=[0.4, -0.3], rig="testrig", f_max_hz=1.0)
 CONFIG = MpcConfig(rig="testrig", f_max_hz=1.0, dead_time_periods=0)
 
 
-def _run(controller, path, contouring: bool, seed: int = 3):
+def _run(controller, path, contouring: bool, seed: int = 3, plant=MODEL):
     """Closed loop on the plant the model describes, with Brownian motion; metrics against the schedule."""
     rng = np.random.default_rng(seed)
-    dt, n = CONFIG.dt_s, CONFIG.horizon
+    dt, n = controller.config.dt_s, controller.config.horizon
     periods = math.ceil(path.duration_s / dt)
     p, positions, references, controls = path.position(0.0).copy(), [], [], []
     for k in range(periods):
@@ -31,7 +32,7 @@ def _run(controller, path, contouring: bool, seed: int = 3):
         result = controller.step(p) if contouring else controller.step(p, path.horizon(k * dt, dt, n))
         u = result.command.control
         controls.append(u)
-        p = p + dt * MODEL.velocity(u) + rng.normal(scale=math.sqrt(2 * 0.05 * dt), size=2)
+        p = p + dt * plant.velocity(u) + rng.normal(scale=math.sqrt(2 * 0.05 * dt), size=2)
     return tracking_metrics(
         np.array(positions), np.array(references), np.array(controls), dt, 10.0, path.speed_um_s
     )
@@ -59,6 +60,28 @@ def test_a_feasible_schedule_is_tracked_as_well_as_by_the_mpc():
     contouring = _run(ContouringController(CONFIG, MODEL, path), path, contouring=True)
     assert contouring.mean_error_um <= 1.1 * tracking.mean_error_um + 0.05
     assert contouring.progress_rate == pytest.approx(1.0, abs=0.03)
+
+
+def test_a_disturbance_that_turns_with_the_heading_is_taken_along_the_plan():
+    """With the default mode (gp_tabulated) the disturbance is linearised along the planned controls, as
+    the tracking MPC's is, and path following on time tracks as well as the MPC; held at one value over
+    the horizon (gp_constant) it misleads the plan on a plant whose bias turns twice as fast as the
+    heading (the simulator's kind)."""
+    plant = HeadingBiasModel(**STRONG_FLOW_LIKE)
+    config = MpcConfig(rig="testrig", f_max_hz=5.0, dead_time_periods=0)
+    assert config.mode == "gp_tabulated"
+    top = fastest_feasible_speed(lemniscate(60.0, 1.0).points_um, top_speeds(plant, 5.0), margin=1.0)
+    path = lemniscate(60.0, 0.7 * top)
+    along = _run(ContouringController(config, plant, path), path, contouring=True, plant=plant)
+    held = _run(
+        ContouringController(replace(config, mode="gp_constant"), plant, path),
+        path,
+        contouring=True,
+        plant=plant,
+    )
+    tracking = _run(MpcController(config, plant), path, contouring=False, plant=plant)
+    assert along.mean_error_um <= 1.1 * tracking.mean_error_um  # on time it tracks as the MPC does
+    assert along.mean_error_um < 0.2 * held.mean_error_um and along.max_error_um < 0.25 * held.max_error_um
 
 
 def test_progress_stops_at_the_end_of_an_open_path():
