@@ -35,6 +35,7 @@ from ..settings_file import check_bounds, setting
 from .config import MpcConfig
 from .controller import SEQUENTIAL_TOLERANCE_HZ, ActuationModel, MpcController, StepResult
 from .disturbance_table import DisturbanceTable
+from .feasibility import top_speeds
 from .frequency_disk import FrequencyDisk
 from .references import ArcLengthPath
 from .tracking_qp import QpSolution
@@ -55,6 +56,13 @@ class ContouringSettings:
         2.0,
         "the weights go from the on-time ones to the others as the progress falls this far behind",
         above=0.0,
+    )
+    on_time_speed_fraction: float = setting(
+        0.9,
+        "the on-time weights hold where the path speed is at most this fraction of the model's top speed "
+        "along the horizon's stretch of path; from the top speed on, the others",
+        above=0.0,
+        maximum=0.99,
     )
     catch_up_s: float = setting(
         0.5, "the target rate closes the gap to the schedule in about this time (s)", above=0.0
@@ -193,6 +201,7 @@ class ContouringController(MpcController):
     def _install(self, model: ActuationModel) -> None:
         super()._install(model)
         self._contouring_qp = ContouringQP(self._gain, self.config, self.disk, self.settings)
+        self._top_speeds = top_speeds(model, self.f_max_hz)
 
     def reset(self) -> None:
         """Back to the path's start, with no plan (a new run)."""
@@ -242,8 +251,12 @@ class ContouringController(MpcController):
         )
         progress_bar = self.progress_um + dt * np.cumsum(np.minimum(rates, max_rate))
         points, tangents = self.path.at_arc(progress_bar)
-        on_time = float(np.clip(1.0 - (schedule - self.progress_um) / self.settings.behind_um, 0.0, 1.0))
         s = self.settings
+        # on time and able to keep up along the coming stretch: track; behind or unable: follow the path
+        keeping_up = (1.0 - speed / max(float(self._top_speeds.along(tangents).min()), 1e-9)) / (
+            1.0 - s.on_time_speed_fraction
+        )
+        on_time = float(np.clip(min(1.0 - (schedule - self.progress_um) / s.behind_um, keeping_up), 0.0, 1.0))
         path = StepPath(
             points,
             tangents,
