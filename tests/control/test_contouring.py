@@ -84,6 +84,19 @@ def test_a_disturbance_that_turns_with_the_heading_is_taken_along_the_plan():
     assert along.mean_error_um < 0.2 * held.mean_error_um and along.max_error_um < 0.25 * held.max_error_um
 
 
+def test_where_the_model_says_it_cannot_keep_up_the_cellbot_is_not_pulled_across_the_path():
+    """At 1.4x the slowest top speed on the heading-biased plant: the on-time weights (which track as the
+    MPC does) give way before the progress falls behind, where the coming stretch is faster than the
+    model's top speed; pulled along the schedule until it lagged, the cellbot cut the lobes (max 3.1 um)."""
+    plant = HeadingBiasModel(**STRONG_FLOW_LIKE)
+    config = MpcConfig(rig="testrig", f_max_hz=5.0, dead_time_periods=0)
+    top = fastest_feasible_speed(lemniscate(60.0, 1.0).points_um, top_speeds(plant, 5.0), margin=1.0)
+    path = lemniscate(60.0, 1.4 * top)
+    following = _run(ContouringController(config, plant, path), path, contouring=True, plant=plant)
+    assert following.mean_contour_error_um <= 0.5 and following.max_contour_error_um <= 2.5
+    assert following.mean_error_um > 4.0  # it did fall behind the schedule
+
+
 def test_progress_stops_at_the_end_of_an_open_path():
     path = line((0.0, 0.0), (20.0, 0.0), 10.0)
     controller = ContouringController(CONFIG, MODEL, path)
