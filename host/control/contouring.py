@@ -10,16 +10,20 @@ e_t = p_t - r(s_t) is split into its contour part (along the normal n_t) and its
 
     gamma^(t-1) (q_c (n_t' e_t)^2 + q_l (tau_t' e_t)^2) + u_t' R u_t + w_v (v_t - v_target)^2
 
-one QP per step (PIQP, dense, 3N variables), with the frequency polygon on u. The
-disturbance follows the rig's [control] mode: none, or held at the previous plan's control
-(gp_constant), or, for gp_tabulated and gp_along_horizon, linearised along the previous plan
-on the table of the model's mean, d(u_t) ~ d(v_t) + J_t (u_t - v_t), and re-linearised at
-each solution for up to `sequential_iterations` QPs, as the tracking MPC's gp_tabulated does
-(the held form tracks worse on rigs whose disturbance changes with the heading). The
-target rate is the path speed plus a catch-up term towards the schedule, capped at
-v_max: when the cellbot can keep up, the progress follows the schedule and the mode
-tracks like the MPC; when it cannot, the progress falls behind, the contour weight keeps
-the cellbot on the path, and the progress weight w_v sets how hard it is pushed.
+a dense QP over 3N variables (PIQP), with the frequency polygon on u. The disturbance
+follows the rig's [control] mode: none, or held at the previous plan's control
+(gp_constant): one QP a step; or, for gp_tabulated and gp_along_horizon, linearised along
+the previous plan on the table of the model's mean, d(u_t) ~ d(v_t) + J_t (u_t - v_t), and
+re-linearised at each solution for up to `sequential_iterations` QPs, once more from the
+cheapest constant start plan when that beats the result, as the tracking MPC's gp_tabulated
+does (the held form tracks worse on rigs whose disturbance changes with the heading).
+
+The target rate is the path speed plus a catch-up term towards the schedule, capped at
+v_max. On schedule q_l and w_v are high (ContouringSettings.on_time_*), so the progress
+keeps the schedule and the mode tracks as the MPC does; as the progress falls behind, or
+where the path ahead is faster than the model's top speed along it, they fall to the low
+values: the progress slows, the contour weight keeps the cellbot on the path, and w_v sets
+how hard it is pushed.
 """
 
 from __future__ import annotations
