@@ -281,20 +281,19 @@ def build_experiment(spec: JobSpec, rig: RigConfig, start_um: np.ndarray) -> Exp
                 "online learning needs a model with a GP; the naive MPC (--no-gp) has none: "
                 "track with --no-online"
             )
-        if spec.online and spec.mode == CONTOURING:
-            raise UserError("online learning does not run with --mode contouring yet; track with --no-online")
         learner = OnlineLearner(model) if spec.online else None
+        steered = learner.model if learner else model  # online: the model the learner updates in place
         path = spec.path.build(start_um, rig.workspace)
         if spec.mode == CONTOURING:  # path following, the disturbance by the rig file's [control] mode
             config = MpcConfig.from_settings(cfg, rig=rig.name)
             try:
-                policy = ContouringPolicy(ContouringController(config, model, path, laps=spec.path.laps))
+                policy = ContouringPolicy(ContouringController(config, steered, path, laps=spec.path.laps))
             except ValueError as exc:
                 raise UserError(f"{spec.model_path}: {exc}") from None
         else:
             config = replace(MpcConfig.from_settings(cfg, rig=rig.name), mode=spec.mode)
             try:
-                controller = MpcController(config, learner.model if learner else model)
+                controller = MpcController(config, steered)
             except ValueError as exc:
                 raise UserError(f"{spec.model_path}: {exc}") from None
             guard = RunawayGuard(rig.safety.runaway_distance_um, rig.safety.runaway_away_s, cfg.dt_s)

@@ -11,8 +11,8 @@ from cellbot.rig import load_rig
 from cellbot.sim.physics.motion import RollingMotion
 from cellbot.sim.scenario import load_default
 from cellbot.workflow import steps
-from cellbot.workflow.experiment import online_model_path
-from cellbot.workflow.jobs import LocalExecutor
+from cellbot.workflow.experiment import online_model_path, run_experiment
+from cellbot.workflow.jobs import LocalExecutor, build_experiment
 from cellbot.workflow.lockstep import LockstepRig
 
 pytestmark = pytest.mark.slow
@@ -117,3 +117,17 @@ def test_online_with_the_naive_mpc_is_one_line_exit_2(model_path, tmp_path, caps
     assert main(["track", "--no-gp", str(model_path), "--online", "--out", str(tmp_path / "t.npz")]) == 2
     assert "--online needs the GP" in capsys.readouterr().err
     assert not (tmp_path / "t.npz").exists()
+
+
+def test_path_following_learns_online_and_steers_with_the_model_it_updates(model_path, tmp_path):
+    rig = load_rig()
+    path = steps.PathSpec("circle", size_um=30.0, speed_um_s=10.0, laps=2)
+    job = steps.track_job(model_path, "contouring", path, tmp_path / "track.npz", True, False)
+    with LockstepRig(rig, load_default(), seed=12) as session:
+        experiment = build_experiment(job, rig, session.observe().position_um)
+        assert experiment.policy.controller.model is experiment.learner.model
+        log = run_experiment(session, experiment)
+    counts = log.metadata["online"]["counts"]
+    assert counts["learned"] >= 20
+    model = CellbotModel.load(online_model_path(tmp_path / "track.npz"))
+    assert len(model.training_u) == len(CellbotModel.load(model_path).training_u) + counts["learned"]
