@@ -282,11 +282,10 @@ class ConstrainedController(MpcController):
     def _kept(self, p0: np.ndarray, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Which of plans (m, N, 2) keep this step's half-planes along their paths under the model itself,
         the paths (m, N, 2) and the disturbance (m, N, 2); None if the model is not finite there."""
-        mean = self._disturbance_mean(plans.reshape(-1, 2))
-        if mean is None:
+        predicted = self._model_paths(p0, plans)
+        if predicted is None:
             return None
-        mean = mean.reshape(plans.shape)
-        paths = p0 + self.config.dt_s * np.cumsum(plans @ self._gain.T + mean, axis=1)
+        paths, mean = predicted
         rows = self._constrained.rows
         if rows is None:  # no QP this step yet: nothing to keep
             return np.ones(len(plans), dtype=bool), paths, mean

@@ -37,8 +37,7 @@ from scipy.linalg import block_diag
 
 from ..settings_file import check_bounds, setting
 from .config import MpcConfig
-from .controller import SEQUENTIAL_TOLERANCE_HZ, ActuationModel, MpcController, StepResult
-from .disturbance_table import DisturbanceTable
+from .controller import ActuationModel, MpcController, StepResult, linearised_offsets
 from .feasibility import top_speeds
 from .frequency_disk import FrequencyDisk
 from .references import ArcLengthPath
@@ -108,7 +107,7 @@ class ContouringQP:
         self._cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(2))
         self._path_from_controls = self._cumulative @ np.kron(np.eye(n), dt * self._gain)
         self._progress_from_rates = dt * np.tril(np.ones((n, n)))
-        self._discount = config.gamma ** np.arange(n)
+        self.discount = config.gamma ** np.arange(n)  # gamma^(t-1) per stage
         self._fixed_hessian = np.zeros((3 * n, 3 * n))
         self._fixed_hessian[: 2 * n, : 2 * n] = np.kron(np.eye(n), config.r)
         rows = disk.rows_per_step * n
@@ -155,7 +154,7 @@ class ContouringQP:
             + tangents * (step.progress_bar_um - step.progress_um)[:, None]
         ).ravel()
         normals = np.column_stack([-tangents[:, 1], tangents[:, 0]])
-        blocks = self._discount[:, None, None] * (
+        blocks = self.discount[:, None, None] * (
             s.contour_weight * normals[:, :, None] * normals[:, None, :]
             + step.lag_weight * tangents[:, :, None] * tangents[:, None, :]
         )
@@ -294,13 +293,16 @@ class ContouringController(MpcController):
         that start as it is beats the first result (its way out of a poor local linearisation). The solved
         result of least cost under the model wins: its solution, progress rates, the disturbance it was
         linearised at, the QPs solved and their interior-point iterations."""
-        n = self.config.horizon
-        warm = (
-            np.vstack([self._plan[1:], self._plan[-1:]])
-            if self._plan is not None
-            else np.repeat(self._applied[None], n, axis=0)
-        )
-        first = self._sequential(p0, path, warm)
+        dt = self.config.dt_s
+
+        def solve(
+            plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray
+        ) -> tuple[QpSolution, np.ndarray]:
+            offsets = linearised_offsets(dt, plan, velocity, jacobian)
+            return self._contouring_qp.solve(p0, offsets, path, jacobians=jacobian)
+
+        warm = self._warm_plan()
+        first = self._sequential_on_table(warm, solve)
         solution, rates = first[0], first[1]
         plans = np.concatenate(
             [solution.controls[None] if solution.solved else warm[None], self._start_plans]
@@ -309,61 +311,36 @@ class ContouringController(MpcController):
         best_start = int(np.argmin(costs))
         if not best_start:
             return first
-        second = self._sequential(p0, path, self._start_plans[best_start - 1])
+        second = self._sequential_on_table(self._start_plans[best_start - 1], solve)
         if not second[0].solved:
             return first
-        if solution.solved:
-            pair = np.stack([solution.controls, second[0].controls])
-            first_cost, second_cost = self._model_costs_along(p0, path, pair, np.stack([rates, second[1]]))
-            if first_cost <= second_cost:
-                return (*first[:3], first[3] + second[3], first[4] + second[4])
-        return (*second[:3], first[3] + second[3], first[4] + second[4])
-
-    def _sequential(
-        self, p0: np.ndarray, path: StepPath, plan: np.ndarray
-    ) -> tuple[QpSolution, np.ndarray, np.ndarray, int, int]:
-        """Up to `sequential_iterations` contouring QPs, the disturbance linearised from the table at `plan`,
-        then at each solution: the last solved (or the first failure), its progress rates and the
-        disturbance it was linearised at, the QPs solved and their interior-point iterations."""
-        table = cast(DisturbanceTable, self._table)  # refreshed by the step before it plans
-        solves = iterations = 0
-        solved = None
-        for _ in range(self.config.sequential_iterations):
-            velocity, jacobian = table.mean_and_jacobian(plan)
-            offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
-            solution, rates = self._contouring_qp.solve(p0, offsets, path, jacobians=jacobian)
-            solves, iterations = solves + 1, iterations + solution.iterations
-            if not solution.solved:
-                break
-            solved = solution, rates, velocity
-            moved = np.abs(solution.controls - plan).max()
-            plan = solution.controls
-            if moved <= SEQUENTIAL_TOLERANCE_HZ:
-                break
-        if solved is not None:  # a later linearisation that fails keeps the plan solved before it
-            solution, rates, velocity = solved
-        return solution, rates, velocity, solves, iterations
+        solves, iterations = first[3] + second[3], first[4] + second[4]
+        # the first result's cost is costs[0] (its plan with its own rates)
+        if (
+            solution.solved
+            and costs[0] <= self._model_costs_along(p0, path, second[0].controls[None], second[1])[0]
+        ):
+            return (*first[:3], solves, iterations)
+        return (*second[:3], solves, iterations)
 
     def _model_costs_along(
         self, p0: np.ndarray, path: StepPath, controls: np.ndarray, rates: np.ndarray
     ) -> np.ndarray:
-        """The contouring cost of plans (m, N, 2) with progress rates (N,) or (m, N), with the model's own
+        """The contouring cost of plans (m, N, 2), all with progress rates (N,), with the model's own
         velocity G u + d(u) and the path itself, not their linearisations (inf where not finite)."""
         cfg, s = self.config, self.settings
-        rates = np.broadcast_to(np.clip(rates, 0.0, path.max_rate_um_s), controls.shape[:2])
-        mean = self._disturbance_mean(controls.reshape(-1, 2))
-        if mean is None:
+        predicted = self._model_paths(p0, controls)
+        if predicted is None:
             return np.full(len(controls), np.inf)
-        velocity = controls @ self._gain.T + mean.reshape(controls.shape)
-        positions = p0 + cfg.dt_s * np.cumsum(velocity, axis=1)
-        points, tangents = self.path.at_arc((path.progress_um + cfg.dt_s * np.cumsum(rates, axis=1)).ravel())
-        error = positions - points.reshape(controls.shape)
-        tangents = tangents.reshape(controls.shape)
-        along = np.einsum("mti,mti->mt", error, tangents)
-        across = error[..., 1] * tangents[..., 0] - error[..., 0] * tangents[..., 1]
-        discount = cfg.gamma ** np.arange(cfg.horizon)
+        rates = np.clip(rates, 0.0, path.max_rate_um_s)
+        points, tangents = self.path.at_arc(path.progress_um + cfg.dt_s * np.cumsum(rates))
+        error = predicted[0] - points
+        along = np.einsum("mti,ti->mt", error, tangents)
+        across = error[..., 1] * tangents[:, 0] - error[..., 0] * tangents[:, 1]
         return (
-            (discount * (s.contour_weight * across**2 + path.lag_weight * along**2)).sum(axis=1)
+            (self._contouring_qp.discount * (s.contour_weight * across**2 + path.lag_weight * along**2)).sum(
+                axis=1
+            )
             + np.einsum("mti,ij,mtj->m", controls, cfg.r, controls)
-            + path.progress_weight * ((rates - path.target_rate_um_s) ** 2).sum(axis=1)
+            + path.progress_weight * ((rates - path.target_rate_um_s) ** 2).sum()
         )

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
@@ -272,12 +273,7 @@ class MpcController:
         the start plans together (one batched model call per round of QPs); the plan of least
         cost under the model itself wins, the previous plan's on a tie. When none is solved, once more
         from the rescue plan (`_rescue_plan`)."""
-        n = self.config.horizon
-        warm = (
-            np.vstack([self._plan[1:], self._plan[-1:]])
-            if self._plan is not None
-            else np.repeat(self._applied[None], n, axis=0)
-        )
+        warm = self._warm_plan()
         outcome = self._sequential_on_model(p0, refs, np.concatenate([warm[None], self._start_plans]))
         if outcome is None:
             return self._field_off("model disturbance is not finite along the planned controls")
@@ -290,6 +286,13 @@ class MpcController:
             solutions, velocities = solutions + more[0] + [rescue[0]], velocities + more[1] + [rescue[1]]
             solves, iterations = solves + more[2], iterations + more[3]
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _warm_plan(self) -> np.ndarray:
+        """The plan to start this step's linearisations at: the last plan one stage on, or the last
+        applied control held (no plan yet)."""
+        if self._plan is not None:
+            return np.vstack([self._plan[1:], self._plan[-1:]])
+        return np.repeat(self._applied[None], self.config.horizon, axis=0)
 
     def _sequential_on_model(
         self, p0: np.ndarray, refs: np.ndarray, plans: np.ndarray
@@ -337,13 +340,12 @@ class MpcController:
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation). The cheaper result wins. When neither is solved, once more from the
         rescue plan (`_rescue_plan`)."""
-        n = self.config.horizon
-        warm = (
-            np.vstack([self._plan[1:], self._plan[-1:]])
-            if self._plan is not None
-            else np.repeat(self._applied[None], n, axis=0)
-        )
-        solution, velocity, solves, iterations = self._sequential_on_table(p0, refs, warm)
+        warm = self._warm_plan()
+
+        def solve(plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray) -> tuple[QpSolution, None]:
+            return self._linearised_solve(p0, refs, plan, velocity, jacobian), None
+
+        solution, _, velocity, solves, iterations = self._sequential_on_table(warm, solve)
         solutions, velocities = [solution], [velocity]
         costs = self._model_costs(
             p0,
@@ -354,16 +356,16 @@ class MpcController:
             return self._field_off("model disturbance is not finite along the planned controls")
         best_start = int(np.argmin(costs))
         if best_start:
-            solution, velocity, more_solves, more_iterations = self._sequential_on_table(
-                p0, refs, self._start_plans[best_start - 1]
+            solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(
+                self._start_plans[best_start - 1], solve
             )
             solutions.append(solution)
             velocities.append(velocity)
             solves, iterations = solves + more_solves, iterations + more_iterations
         rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
-            solution, velocity, more_solves, more_iterations = self._sequential_on_table(
-                p0, refs, rescue[0].controls
+            solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(
+                rescue[0].controls, solve
             )
             solutions += [solution, rescue[0]]
             velocities += [velocity, rescue[1]]
@@ -387,35 +389,36 @@ class MpcController:
         )
 
     def _sequential_on_table(
-        self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray
-    ) -> tuple[QpSolution, np.ndarray, int, int]:
-        """Up to `sequential_iterations` QPs, each linearised at the last plan from the table: the last
-        solution, the disturbance it was linearised at, the QPs solved and their interior-point iterations."""
+        self, plan: np.ndarray, solve: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[QpSolution, Any]]
+    ) -> tuple[QpSolution, Any, np.ndarray, int, int]:
+        """Up to `sequential_iterations` QPs, each linearised at the last plan from the table by
+        `solve(plan, velocity, jacobian)` (a QpSolution and whatever else that QP gives: the contouring QP's
+        progress rates): the last solved (or the first failure) with that, the disturbance it was
+        linearised at, the QPs solved and their interior-point iterations."""
         table = cast(DisturbanceTable, self._table)  # built by the step before it plans
         solves = iterations = 0
-        solved: tuple[QpSolution, np.ndarray] | None = None
+        solved: tuple[QpSolution, Any, np.ndarray] | None = None
         for _ in range(self.config.sequential_iterations):
             velocity, jacobian = table.mean_and_jacobian(plan)
-            solution = self._linearised_solve(p0, refs, plan, velocity, jacobian)
+            solution, extra = solve(plan, velocity, jacobian)
             solves, iterations = solves + 1, iterations + solution.iterations
             if not solution.solved:
                 break
-            solved = solution, velocity
+            solved = solution, extra, velocity
             moved = np.abs(solution.controls - plan).max()
             plan = solution.controls
             if moved <= SEQUENTIAL_TOLERANCE_HZ:
                 break
         if solved is not None:  # a later linearisation that fails keeps the plan solved before it
-            solution, velocity = solved
-        return solution, velocity, solves, iterations
+            solution, extra, velocity = solved
+        return solution, extra, velocity, solves, iterations
 
     def _linearised_solve(
         self, p0: np.ndarray, refs: np.ndarray, plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray
     ) -> QpSolution:
         """The QP with the disturbance linearised at `plan`: d(u) ~ velocity + jacobian (u - plan)."""
         self._qp.set_gains(self._gain + jacobian)
-        offsets = self.config.dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
-        return self._qp.solve(p0, offsets, refs)
+        return self._qp.solve(p0, linearised_offsets(self.config.dt_s, plan, velocity, jacobian), refs)
 
     def _cheapest(
         self,
@@ -444,13 +447,21 @@ class MpcController:
         best = solved[int(np.argmin(costs))]
         return self._command(solutions[best], velocities[best], solves, iterations)
 
-    def _model_costs(self, p0: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> np.ndarray | None:
-        """The MPC cost of plans (m, N, 2) with the model's own velocity, G u + d(u), not a linearisation."""
+    def _model_paths(self, p0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The paths (m, N, 2) of plans (m, N, 2) under the model itself, G u + d(u) (not a linearisation),
+        and the disturbance (m, N, 2) along them; None if the model is not finite there."""
         mean = self._disturbance_mean(controls.reshape(-1, 2))
         if mean is None:
             return None
-        velocity = controls @ self._gain.T + mean.reshape(controls.shape)
-        error = p0 + self.config.dt_s * np.cumsum(velocity, axis=1) - refs
+        mean = mean.reshape(controls.shape)
+        return p0 + self.config.dt_s * np.cumsum(controls @ self._gain.T + mean, axis=1), mean
+
+    def _model_costs(self, p0: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> np.ndarray | None:
+        """The MPC cost of plans (m, N, 2) with the model's own velocity, G u + d(u), not a linearisation."""
+        paths = self._model_paths(p0, controls)
+        if paths is None:
+            return None
+        error = paths[0] - refs
         return np.einsum("mti,tij,mtj->m", error, self._weights, error) + np.einsum(
             "mti,ij,mtj->m", controls, self.config.r, controls
         )
@@ -487,6 +498,14 @@ class MpcController:
         self._sent(np.zeros(2))
         self._plan = None
         return StepResult(FieldCommand.field_off(), reason, "field_off")
+
+
+def linearised_offsets(
+    dt_s: float, plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray
+) -> np.ndarray:
+    """Stage offsets (N, 2) of the disturbance linearised at `plan`, d(u) ~ velocity + jacobian (u - plan):
+    dt (velocity - jacobian plan); the QP adds dt jacobian u through its gains."""
+    return dt_s * (velocity - np.einsum("tij,tj->ti", jacobian, plan))
 
 
 def _finite(values: np.ndarray) -> bool:
