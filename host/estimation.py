@@ -10,6 +10,7 @@ scipy.signal.savgol_coeffs(window, polyorder, deriv=1, pos=window - 1).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -25,9 +26,16 @@ def endpoint_derivative(t_s: np.ndarray, values: np.ndarray, polyorder: int) -> 
     t_s = np.asarray(t_s, dtype=float)
     tau = t_s - t_s[-1]
     scale = -tau[0] if tau[0] < 0 else 1.0  # tau in -1..0 keeps the Vandermonde matrix well conditioned
-    vander = np.vander(tau / scale, polyorder + 1, increasing=True)
-    coef, *_ = np.linalg.lstsq(vander, np.asarray(values, dtype=float), rcond=None)
-    return coef[1] / scale
+    weights = _endpoint_slope_weights(tuple(np.round(tau / scale, 12).tolist()), polyorder)
+    return weights @ np.asarray(values, dtype=float) / scale
+
+
+@functools.lru_cache(maxsize=256)
+def _endpoint_slope_weights(tau: tuple[float, ...], polyorder: int) -> np.ndarray:
+    """The row of the least-squares (minimum-norm) solve that gives the slope at tau = 0: kept, since
+    frames mostly come at the same spacing, so the same few windows recur."""
+    vander = np.vander(np.array(tau), polyorder + 1, increasing=True)
+    return np.linalg.pinv(vander)[1]
 
 
 @dataclass(frozen=True)

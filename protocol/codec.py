@@ -137,16 +137,16 @@ def validate(msg: Message, seq: int | None = None) -> None:
     Every float is checked for NaN/infinity before any range check (SPEC section 4,
     checks 6 then 7), so the error does not depend on the order of the fields.
     """
-    mdef = msg.DEF
-    values = [
-        (f, v)
-        for f in mdef.fields
-        for v in (getattr(msg, f.name) if f.count > 1 else (getattr(msg, f.name),))
-    ]
-    for f, v in values:
-        if f.is_float and not math.isfinite(v):
+    _check_values(msg.DEF, msg.values(), seq)
+
+
+def _check_values(mdef: MessageDef, values, seq: int | None) -> None:
+    """validate's checks on the wire values (in wire order) of a message of `mdef`."""
+    checked = tuple(zip(mdef.wire_fields, values))
+    for f, v in checked:
+        if f.type == "f32" and not math.isfinite(v):
             raise NotFinite(f"{mdef.name}.{f.name} is {v}, must be finite", seq, mdef.id)
-    for f, v in values:
+    for f, v in checked:
         if f.min is not None and not (f.min <= v <= f.max):
             raise OutOfRange(f"{mdef.name}.{f.name} = {v} outside [{f.min}, {f.max}]", seq, mdef.id)
 
@@ -164,14 +164,12 @@ def encode(msg: Message, seq: int, *, check: bool = True) -> bytes:
     return b"\x00" + cobs.encode(raw_frame(msg, seq)) + b"\x00"
 
 
-def _parse(mdef: MessageDef, payload: bytes) -> Message:
-    values = list(mdef.struct.unpack(payload))
+def _parse(mdef: MessageDef, values: tuple) -> Message:
     kwargs: dict[str, Any] = {}
+    start = 0
     for f in mdef.fields:
-        if f.count > 1:
-            kwargs[f.name], values = tuple(values[: f.count]), values[f.count :]
-        else:
-            kwargs[f.name] = values.pop(0)
+        kwargs[f.name] = values[start : start + f.count] if f.count > 1 else values[start]
+        start += f.count
     return MESSAGE_CLASSES[mdef.id](**kwargs)
 
 
@@ -199,10 +197,10 @@ def decode_frame(frame: bytes, *, check: bool = True) -> Packet:
         raise BadLength(
             f"{mdef.name} payload is {len(payload)} bytes, expected {mdef.payload_size}", seq, msg_id
         )
-    msg = _parse(mdef, payload)
+    values = mdef.struct.unpack(payload)
     if check:
-        validate(msg, seq)
-    return Packet(seq, msg)
+        _check_values(mdef, values, seq)
+    return Packet(seq, _parse(mdef, values))
 
 
 class StreamDecoder:

@@ -55,6 +55,11 @@ class MessageDef:
     def struct(self) -> struct.Struct:
         return struct.Struct("<" + "".join(f.format for f in self.fields))
 
+    @cached_property
+    def wire_fields(self) -> tuple[FieldDef, ...]:
+        """The field of each wire value, in wire order (an array's field once per element)."""
+        return tuple(f for f in self.fields for _ in range(f.count))
+
     @property
     def payload_size(self) -> int:
         return self.struct.size

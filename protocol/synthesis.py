@@ -47,7 +47,9 @@ def rolling_field(phases, heading_rad: float, amplitude: float, chirality: int) 
 def coil_duties(field, coil_gain, coil_sign) -> np.ndarray:
     """duty[i] = clamp(coil_sign[i] * coil_gain[i] * B[axis(i)], -1, 1) for fields (k, 3) (SPEC 7.4)."""
     scale = np.asarray(coil_sign, dtype=np.float64) * np.asarray(coil_gain, dtype=np.float64)
-    return np.clip(np.asarray(field, dtype=np.float64).reshape(-1, 3)[:, COIL_AXIS] * scale, -1.0, 1.0)
+    return np.clip(
+        np.take(np.asarray(field, dtype=np.float64).reshape(-1, 3), COIL_AXIS, axis=1) * scale, -1.0, 1.0
+    )
 
 
 def rolling_duties(config, phase: int, heading_rad: float, amplitude: float) -> np.ndarray:

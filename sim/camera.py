@@ -5,9 +5,16 @@ once; each frame pastes the moving cell (a disc with a bright halo) and its dark
 robot at the bot's position, adds shot and read noise, and quantises to 8 bits.
 Only the requested region of interest is computed. The image frame is x right,
 y DOWN, pixel centres at integer coordinates (as OpenCV's moments assume); the
-stage frame is x right, y up, in um. Noise comes from OpenCV's fast generator,
-reseeded for every frame from the renderer's own seeded stream (it resets
-OpenCV's global RNG; nothing else here uses it).
+stage frame is x right, y up, in um.
+
+Two shortcuts keep a tracking-window frame cheap (the lockstep rig renders one per period):
+- The cell-and-robot pattern is blurred once per 1/SUBPIXEL_STEPS px of the robot's position
+  and kept, so the robot is drawn at most 1/(2 SUBPIXEL_STEPS) px from where it is.
+- A frame's unit Gaussian noise is a window, at a place drawn afresh for each frame, of a field of
+  NOISE_FIELD_PX^2 independent draws made once: within a frame every pixel's noise is independent, and
+  two frames share a pixel's draw only when their windows line up (odds about 1 in 600,000). A
+  window larger than half the field (a full frame) gets noise of its own from OpenCV's generator,
+  reseeded from the renderer's seeded stream (it resets OpenCV's global RNG; nothing else here uses it).
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ from cellbot.sim.scenario import CameraParams, Scenario
 
 CAMERA_STREAM = 1  # random stream of the camera under the scenario seed (the physics uses 0)
 _BLUR_REACH = 4.0  # a Gaussian blur is drawn to this many sigmas
+SUBPIXEL_STEPS = 16  # the robot's drawn position is rounded to 1/16 px
+NOISE_FIELD_PX = 1024  # side of the noise field that windows of up to half its side are cut from
 
 
 class MicroscopeRenderer:
@@ -39,6 +48,8 @@ class MicroscopeRenderer:
         self._background = self._illumination()
         self._draw_static_scene(np.random.default_rng([seed, CAMERA_STREAM, 0]))
         self._sigma = self._noise_sigma(self._background)
+        self._noise_field: np.ndarray | None = None  # drawn at the first frame small enough to use it
+        self._patterns: dict[tuple[int, int], np.ndarray] = {}  # transmission per sub-pixel position
 
     # ---- frames --------------------------------------------------------------------
 
@@ -58,15 +69,30 @@ class MicroscopeRenderer:
         rows, cols = slice(y0, y0 + height), slice(x0, x0 + width)
         noise = None
         if self._sigma is not None:
-            noise = np.empty((height, width), np.float32)
-            cv2.setRNGSeed(noise_seed)
-            cv2.randn(noise, 0.0, 1.0)  # type: ignore[call-overload]  # OpenCV's stubs: mean, stddev as arrays
+            noise = self._unit_noise(height, width, noise_seed)
             image = cv2.add(cv2.multiply(noise, self._sigma[rows, cols]), self._background[rows, cols])
         else:
             image = self._background[rows, cols].copy()
         self._paste_cellbot(image, noise, x0, y0, self.stage_to_pixel(position_um))
         np.clip(image, 0.0, 255.0, out=image)
         return cv2.convertScaleAbs(image)  # rounds; saturation is already done
+
+    def _unit_noise(self, height: int, width: int, seed: int) -> np.ndarray:
+        """Independent unit Gaussian noise (height, width) float32 for one frame (see the module's docstring)."""
+        if max(height, width) > NOISE_FIELD_PX // 2:
+            noise = np.empty((height, width), np.float32)
+            cv2.setRNGSeed(seed)
+            cv2.randn(noise, 0.0, 1.0)  # type: ignore[call-overload]  # OpenCV's stubs: mean, stddev as arrays
+            return noise
+        if self._noise_field is None:
+            self._noise_field = np.empty((NOISE_FIELD_PX, NOISE_FIELD_PX), np.float32)
+            cv2.setRNGSeed(seed)
+            cv2.randn(self._noise_field, 0.0, 1.0)  # type: ignore[call-overload]
+        top, left = (
+            seed % (NOISE_FIELD_PX - height + 1),
+            (seed // NOISE_FIELD_PX) % (NOISE_FIELD_PX - width + 1),
+        )
+        return self._noise_field[top : top + height, left : left + width]
 
     def _checked_roi(self, roi):
         if roi is None:
@@ -88,23 +114,34 @@ class MicroscopeRenderer:
 
     def _paste_cellbot(self, image, noise, x0: int, y0: int, robot_px: np.ndarray) -> None:
         """Multiply the cell-and-robot transmission into `image` (whose top-left pixel is x0, y0)."""
+        steps = np.round(np.asarray(robot_px) * SUBPIXEL_STEPS).astype(int)
+        whole, key = steps // SUBPIXEL_STEPS, (int(steps[0] % SUBPIXEL_STEPS), int(steps[1] % SUBPIXEL_STEPS))
+        pattern = self._patterns.get(key)
+        if pattern is None:
+            pattern = self._patterns[key] = self._transmission(np.array(key) / SUBPIXEL_STEPS)
+        patch = _Patch(whole, pattern.shape[0] // 2, x0, y0, image.shape)
+        if patch.empty:
+            return
+        clean = self._background[patch.frame_rows, patch.frame_cols] * patch.crop(pattern)
+        if noise is not None:
+            clean += noise[patch.image_rows, patch.image_cols] * self._noise_sigma(clean)
+        image[patch.image_rows, patch.image_cols] = clean
+
+    def _transmission(self, robot_px: np.ndarray) -> np.ndarray:
+        """The blurred cell-and-robot transmission for a robot at `robot_px` (each 0..1): a square centred
+        on pixel (0, 0), so it fits any robot whose position has the same fraction of a pixel."""
         c = self.camera
         offset_um = np.array([c.robot_offset_x_um, c.robot_offset_y_um])
         cell_px = robot_px - offset_um @ self._stage_to_pixel.T
         reach = max(np.hypot(*(robot_px - cell_px)) + c.robot_diameter_um / 2, c.cell_diameter_um / 2)
         reach = reach / c.um_per_px + 3 * c.halo_width_um / c.um_per_px + _BLUR_REACH * c.blur_sigma_px + 2
-        patch = _Patch(robot_px, reach, x0, y0, image.shape)
-        if patch.empty:
-            return
-        contrast = self._cell_contrast(patch.distance_to(cell_px))
+        half = int(np.ceil(reach))
+        square = _Patch((0, 0), half, -half, -half, (2 * half + 1, 2 * half + 1))
+        contrast = self._cell_contrast(square.distance_to(cell_px))
         contrast += c.robot_contrast * _disc(
-            patch.distance_to(robot_px), c.robot_diameter_um / 2 / c.um_per_px
+            square.distance_to(robot_px), c.robot_diameter_um / 2 / c.um_per_px
         )
-        transmission = 1.0 + _blurred(contrast, c.blur_sigma_px)
-        clean = self._background[patch.frame_rows, patch.frame_cols] * patch.crop(transmission)
-        if noise is not None:
-            clean += noise[patch.image_rows, patch.image_cols] * self._noise_sigma(clean)
-        image[patch.image_rows, patch.image_cols] = clean
+        return (1.0 + _blurred(contrast, c.blur_sigma_px)).astype(np.float32)
 
     # ---- the static scene -------------------------------------------------------------
 

@@ -44,6 +44,7 @@ class CellbotPhysics:
         self._field = CoilField(scenario.rig.coil_wiring, scenario.rig.coil_time_constant_s)
         self._rng = np.random.default_rng([scenario.seed if seed is None else seed, PHYSICS_STREAM])
         self._samples_per_substep = max(1, round(p.substep_s / p.field_sample_s))
+        self._grids: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.time_s = 0.0
         self.position_um = np.array([p.start_x_um, p.start_y_um], dtype=float)
         self.true_velocity_um_s = np.zeros(2)
@@ -70,12 +71,13 @@ class CellbotPhysics:
         p = self.params
         count = max(1, math.ceil(span / p.field_sample_s - 1e-6))  # not one extra for a rounding excess
         step_s = span / count
-        grid_t = self.time_s + step_s * np.arange(1, count + 1)
+        samples, last_of_substep = self._grid(count)
+        grid_t = self.time_s + step_s * samples
         previous = self._field.field
         field = self._field.sample(grid_t, step_s)
         rotation, magnitude = rotation_per_substep(previous, field, self._samples_per_substep)
-        ends = grid_t[np.minimum(np.arange(1, len(rotation) + 1) * self._samples_per_substep, count) - 1]
-        durations = np.diff(np.concatenate([[self.time_s], ends]))
+        ends = np.take(grid_t, last_of_substep)
+        durations = np.diff(ends, prepend=self.time_s)
         heading, rate = rolling_heading_and_rate(rotation / durations[:, None], p.chirality)
         state = self._delayed(np.column_stack([ends, heading, rate, magnitude]))
         velocity = self.motion.velocity(state[:, 1], state[:, 2], state[:, 3])
@@ -87,6 +89,15 @@ class CellbotPhysics:
         self.position_um = self._moved(step)
         self.true_velocity_um_s = velocity[-1]
         self.time_s = float(t_end_s)
+
+    def _grid(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample numbers 1..count of an advance and the index of each sub-step's last sample (kept: the
+        periods of a run mostly have the same count)."""
+        if count not in self._grids:
+            substeps = -(-count // self._samples_per_substep)
+            last = np.minimum(np.arange(1, substeps + 1) * self._samples_per_substep, count) - 1
+            self._grids[count] = np.arange(1, count + 1, dtype=float), last
+        return self._grids[count]
 
     def _moved(self, steps: np.ndarray) -> np.ndarray:
         """The position after the sub-steps' displacements (k, 2), with the obstacles solid."""
@@ -137,4 +148,4 @@ class CellbotPhysics:
         lookup = np.clip(lookup, 0, len(history) - 1)
         keep_from = max(0, np.searchsorted(history[:, 0], new_state[-1, 0] - latency, side="left") - 1)
         self._history = history[keep_from:]
-        return history[lookup]
+        return np.take(history, lookup, axis=0)

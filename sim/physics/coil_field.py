@@ -46,21 +46,21 @@ class CoilField:
             )
         if len(t_s) == 0:
             return
-        if not (np.isfinite(t_s).all() and np.isfinite(duties).all()):
-            raise ValueError("duty samples contain NaN or infinity; give finite times and duties")
-        if np.abs(duties).max() > 1.0 + 1e-9:
-            raise ValueError(f"a duty is {np.abs(duties).max():.4g}; duties are signed fractions in -1..1")
-        if np.any(np.diff(t_s) < 0) or (len(self._pending_t) and t_s[0] < self._pending_t[-1]):
+        peak = np.abs(duties).max()
+        if not (peak <= 1.0 + 1e-9 and np.isfinite(t_s).all()):  # a NaN duty fails the comparison too
+            if not (np.isfinite(t_s).all() and np.isfinite(duties).all()):
+                raise ValueError("duty samples contain NaN or infinity; give finite times and duties")
+            raise ValueError(f"a duty is {peak:.4g}; duties are signed fractions in -1..1")
+        if (t_s[1:] < t_s[:-1]).any() or (len(self._pending_t) and t_s[0] < self._pending_t[-1]):
             raise ValueError("duty sample times go backwards; give them in non-decreasing order")
         self._pending_t = np.concatenate([self._pending_t, t_s])
         self._pending_duty = np.concatenate([self._pending_duty, duties])
 
     def sample(self, grid_t: np.ndarray, step_s: float) -> np.ndarray:
         """B (M, 3) at the uniform grid `grid_t` (spacing `step_s`), consuming the samples it passes."""
-        times = np.concatenate([[-np.inf], self._pending_t])
         duties = np.concatenate([self._held[None, :], self._pending_duty])
-        held = np.searchsorted(times, grid_t + 1e-6 * step_s, side="right") - 1  # rounding-proof
-        commanded = duties[held] @ self._duty_to_field
+        held = np.searchsorted(self._pending_t, grid_t + 1e-6 * step_s, side="right")  # rounding-proof
+        commanded = np.take(duties @ self._duty_to_field, held, axis=0)  # take: a third of indexing's cost
         if self.time_constant_s > 0:
             decay = np.exp(-step_s / self.time_constant_s)
             field, _ = lfilter(

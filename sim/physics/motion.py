@@ -27,6 +27,7 @@ class RollingMotion:
         self.coil_to_stage = rotation @ np.diag([1.0, float(params.coil_to_stage_handedness)])
         self.axis_gain = np.array([params.gain_x, params.gain_y])
         self.flow_um_s = np.array([params.flow_x_um_s, params.flow_y_um_s])
+        self._direction_to_stage = self.coil_to_stage.T * self.axis_gain  # row vectors: d @ (M^T K)
 
     def rolling_rate_hz(self, frequency_hz, field_magnitude):
         """Mean rotation rate of the bot: step-out above the (field-proportional) cut-off, adhesion below."""
@@ -34,10 +35,8 @@ class RollingMotion:
         f = np.asarray(frequency_hz, dtype=float)
         cutoff = p.stepout_hz_at_full_field * np.asarray(field_magnitude, dtype=float)
         excess = np.sqrt(np.maximum(f * f - cutoff * cutoff, 0.0))
-        slipping = (
-            cutoff * cutoff / np.where(f + excess > 0, f + excess, 1.0)
-        )  # f - excess, without cancellation
-        rate = np.where(f <= cutoff, f, slipping)
+        # above the cut-off the rate is f - excess, written without the cancellation; below, f itself
+        rate = np.where(f <= cutoff, f, cutoff * cutoff / np.maximum(f + excess, 1e-300))
         return np.where(f < p.adhesion_below_hz, 0.0, rate)
 
     def velocity(self, heading_rad, frequency_hz, field_magnitude) -> np.ndarray:
@@ -45,14 +44,20 @@ class RollingMotion:
         p = self.params
         heading = np.asarray(heading_rad, dtype=float)
         rate = self.rolling_rate_hz(frequency_hz, field_magnitude)
-        gain = np.maximum(0.0, 1.0 + p.gain_slope_per_hz * (rate - p.gain_reference_hz))
-        direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1) @ self.coil_to_stage.T
-        rolling = (p.rolling_um_per_cycle * rate * gain)[..., None] * direction * self.axis_gain
-        bias_angle = p.heading_bias_harmonic * heading + p.heading_bias_phase_rad
-        bias = (p.heading_bias_um_per_cycle * rate)[..., None] * np.stack(
-            [np.cos(bias_angle), np.sin(bias_angle)], axis=-1
+        speed = (
+            p.rolling_um_per_cycle
+            * rate
+            * np.maximum(0.0, 1.0 + p.gain_slope_per_hz * (rate - p.gain_reference_hz))
         )
-        return rolling + bias + self.flow_um_s
+        bias_angle = p.heading_bias_harmonic * heading + p.heading_bias_phase_rad
+        bias = p.heading_bias_um_per_cycle * rate
+        velocity = np.empty((*heading.shape, 2))
+        velocity[..., 0] = speed * np.cos(heading)
+        velocity[..., 1] = speed * np.sin(heading)
+        velocity = velocity @ self._direction_to_stage
+        velocity[..., 0] += bias * np.cos(bias_angle) + self.flow_um_s[0]
+        velocity[..., 1] += bias * np.sin(bias_angle) + self.flow_um_s[1]
+        return velocity
 
     def commanded_velocity(self, heading_rad, frequency_hz, amplitude=1.0, field_chirality: int = 1):
         """Ground-truth steady velocity for a rolling-field command (coil-frame heading), e.g. to score a learner.

@@ -14,18 +14,20 @@ def rotation_per_substep(previous_field: np.ndarray, field: np.ndarray, samples_
     """Summed rotation vector (n, 3) in rad and mean |B| (n,) per group of `samples_per_substep` samples.
 
     `previous_field` (3,) is the field just before `field` (M, 3); the last group may be shorter.
+    Component rows (3, M) keep the arithmetic on contiguous arrays: a period is about 1000 samples,
+    where numpy's cost is per call, not per element.
     """
-    before = np.concatenate([previous_field[None, :], field[:-1]])
-    (ax, ay, az), (bx, by, bz) = before.T, field.T
-    axis = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=1)
-    sin_part = np.sqrt(np.einsum("ij,ij->i", axis, axis))
-    angle = np.arctan2(sin_part, np.einsum("ij,ij->i", before, field))
-    scale = np.divide(angle, sin_part, out=np.zeros_like(angle), where=sin_part > 0)
-    rotation = axis * scale[:, None]
-    starts = np.arange(0, len(field), samples_per_substep)
-    counts = np.diff(np.append(starts, len(field)))
-    summed = np.add.reduceat(rotation, starts, axis=0)
-    magnitude = np.add.reduceat(np.sqrt(np.einsum("ij,ij->i", field, field)), starts) / counts
+    b = np.ascontiguousarray(np.asarray(field, dtype=float).T)
+    a = np.empty_like(b)
+    a[:, 0], a[:, 1:] = previous_field, b[:, :-1]
+    axis = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    sin_part = np.sqrt((axis * axis).sum(axis=0))
+    angle = np.arctan2(sin_part, (a * b).sum(axis=0))
+    axis *= angle / np.where(sin_part > 0, sin_part, 1.0)  # no axis (sin 0): no rotation
+    starts = np.arange(0, b.shape[1], samples_per_substep)
+    counts = np.diff(np.append(starts, b.shape[1]))
+    summed = np.add.reduceat(axis, starts, axis=1).T
+    magnitude = np.add.reduceat(np.sqrt((b * b).sum(axis=0)), starts) / counts
     return summed, magnitude
 
 

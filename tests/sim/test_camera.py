@@ -147,3 +147,27 @@ def test_frames_drop_at_the_configured_rate_and_are_reproducible_under_a_seed():
 def test_a_roi_outside_the_frame_is_refused(roi):
     with pytest.raises(ValueError, match="not inside the 640 x 512 frame"):
         MicroscopeRenderer(clean(**SMALL)).render([0.0, 0.0], roi=roi)
+
+
+def test_tracking_window_frames_get_noise_independent_of_each_other_and_of_the_full_frame_path():
+    """A window's noise is cut from a field drawn once: two frames of the same scene must not share it,
+    and its std is the same as a full frame's, whose noise is drawn for it alone."""
+    s = scenario(debris_count=0, distractor_cell_count=0, gradient_x=0.0, gradient_y=0.0, vignetting=0.0)
+    renderer = MicroscopeRenderer(s, seed=5)
+    roi = (100, 100, 256, 256)
+    frames = [renderer.render([900.0, 900.0], roi=roi).astype(float) for _ in range(3)]  # robot out of view
+    residuals = [f - f.mean() for f in frames]
+    for a, b in [(0, 1), (1, 2), (0, 2)]:
+        assert abs(np.corrcoef(residuals[a].ravel(), residuals[b].ravel())[0, 1]) < 0.02
+    full = renderer.render([900.0, 900.0]).astype(float)[100:356, 100:356]
+    assert frames[0].std() == pytest.approx(full.std(), rel=0.05)
+
+
+def test_the_robot_is_drawn_within_a_32nd_of_a_pixel_of_where_it_is():
+    renderer = MicroscopeRenderer(clean(**SMALL, robot_offset_x_um=0.0, robot_offset_y_um=0.0))
+    base = renderer.render([0.0, 0.0]).astype(float)
+    steps = []
+    for shift_px in (0.02, 0.05, 0.25):  # a shift under half a step draws the same; one over it moves
+        moved = renderer.render([shift_px * renderer.camera.um_per_px, 0.0]).astype(float)
+        steps.append(np.abs(moved - base).sum())
+    assert steps[0] == 0.0 and steps[1] > 0.0 and steps[2] > steps[1]
