@@ -235,11 +235,16 @@ def _progress():
         yield stage
 
 
+def _runs_here(args, rig) -> bool:
+    """Whether jobs run in this process (a simulated rig in lockstep), whose executor checks them too."""
+    return rig.simulated and not args.live
+
+
 @contextmanager
 def _executor(args, rig, obstacle_circles=()):
     """Where jobs run: the simulated rig in lockstep here, or the live stack's controller node.
     obstacle_circles (keep-out circles) are added to a simulated rig's scenario: solid, drawn, counted."""
-    if rig.simulated and not args.live:
+    if _runs_here(args, rig):
         from ..sim.scenario import load, load_default, with_obstacle_cells
         from .jobs import LocalExecutor
         from .lockstep import LockstepRig
@@ -398,7 +403,9 @@ def _track(args) -> int:
     job = track_job(model_path, mode, spec, out, online, args.allow_infeasible)
     spec = _feasible_path(
         spec,
-        check_job(job, rig, margin=args.margin, speed_auto=args.speed == "auto"),
+        check_job(
+            job, rig, margin=args.margin, speed_auto=args.speed == "auto", warn=not _runs_here(args, rig)
+        ),
         rig,
         args,
         contouring=mode == "contouring",
@@ -653,6 +660,7 @@ def _iterate(args) -> int:
             path=spec,
         ),
         rig,
+        warn=not _runs_here(args, rig),
     )
     with _executor(args, rig) as executor, _progress() as stage:
         log, _ = track(

@@ -181,7 +181,7 @@ class JobSpec:
 
 
 def check_job(
-    spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN, speed_auto: bool = False
+    spec: JobSpec, rig: RigConfig, *, margin: float = MARGIN, speed_auto: bool = False, warn: bool = True
 ) -> Schedule | None:
     """Refuse (CellbotError, naming the file or option) a job that could not run to its end, before
     anything moves: its log path, model and path, where the cellbot's start does not matter. A track
@@ -189,7 +189,8 @@ def check_job(
     `margin`) is returned: a speed no direction reaches is refused (path following, which slows down,
     is only warned), a path too fast somewhere warned of.
     `speed_auto`: the path's speed is a stand-in, judged neither for these nor for its duration (the
-    job with the speed it picks is checked again)."""
+    job with the speed it picks is checked again). `warn` False: refuse, but leave the warnings to the
+    check the executor makes of the same job (the CLI when the job runs in its own process)."""
     check_output(spec.log_path, option="run log", force=True)
     if spec.kind == "goto":
         goal_of(spec)
@@ -209,14 +210,16 @@ def check_job(
             f"{speeds.f_max_hz:g} Hz) in any direction"
         )
         if spec.mode == CONTOURING:
-            log_warning(f"{message}: path following goes along the path as fast as the cellbot can")
+            warning = f"{message}: path following goes along the path as fast as the cellbot can"
         elif spec.allow_infeasible:
-            log_warning(f"{message}: tracking anyway (the cellbot falls behind all the way)")
+            warning = f"{message}: tracking anyway (the cellbot falls behind all the way)"
         else:
             raise UserError(
                 f"{message}; track at {schedule.auto_speed_um_s:.1f} um/s or less (or --allow-infeasible)"
             )
-    elif schedule.problem is not None:
+        if warn:
+            log_warning(warning)
+    elif schedule.problem is not None and warn:
         log_warning(
             f"--speed {speed:g} um/s: {schedule.problem.message()}: the cellbot will fall behind there"
         )

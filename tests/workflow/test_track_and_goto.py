@@ -3,6 +3,7 @@
 errors for bad obstacle files and goals."""
 
 import json
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -233,3 +234,17 @@ def test_goto_obstacles_auto_steers_around_the_cells_the_camera_sees(model_file,
         robot_radius_um=load_rig(None).control.robot_radius_um,
     )
     assert true_cells.clearance_um(truth).min() > 0  # the true outline never touched a true cell
+
+
+def test_a_track_in_lockstep_warns_of_its_schedule_once(model_file, tmp_path, caplog):
+    """The CLI checks the job before the rig comes up and the lockstep executor checks it again: the
+    refusals are the CLI's, the warnings the executor's alone (they were printed twice)."""
+    caplog.set_level(logging.WARNING)
+    out = tmp_path / "fast.npz"
+    args = ["track", "--model", str(model_file), "--speed", "500", "--size", "20", "--out", str(out)]
+    assert main([*args, "--allow-infeasible"]) == 0
+    warned = [r.getMessage() for r in caplog.records if "tracking anyway" in r.getMessage()]
+    assert len(warned) == 1, warned
+    caplog.clear()
+    assert main([*args, "--force"]) != 0  # without --allow-infeasible: still refused, by the CLI
+    assert not [r for r in caplog.records if "tracking anyway" in r.getMessage()]
