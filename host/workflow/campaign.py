@@ -36,7 +36,7 @@ from .. import __version__  # noqa: E402
 from ..rig import RigConfig, load_rig  # noqa: E402
 from ..supervised_process import end_with_parent  # noqa: E402
 from . import obstacle_campaign  # noqa: E402
-from .demo import CONTROLLERS, DemoSettings, default_controller, run_demo  # noqa: E402
+from .demo import CONTROLLERS, ORACLE, DemoSettings, default_controller, run_demo  # noqa: E402
 from .steps import PathSpec  # noqa: E402
 
 CAMPAIGN_VERSION = 1
@@ -81,6 +81,7 @@ class ScenarioJob:
             f"--size {float(self.size_um)!r}"  # full precision: a rounded speed is another run
             + " --allow-infeasible"
             + (" --quick" if self.quick else "")
+            + (" --oracle" if ORACLE in self.controllers else "")
             + (f" --rig {self.rig_file}" if self.rig_file else "")
             + f" --out {self.out}"
         )

@@ -9,7 +9,7 @@ from ..errors import UserError
 
 
 def register(sub) -> None:
-    from .demo import CONTROLLERS
+    from .demo import CONTROLLERS, ORACLE
 
     p = sub.add_parser(
         "campaign", help="the workflow on N drawn scenarios (simulated rig), with campaign.json and report.md"
@@ -19,9 +19,10 @@ def register(sub) -> None:
     p.add_argument(
         "--controllers",
         nargs="+",
-        choices=list(CONTROLLERS),
+        choices=[*CONTROLLERS, ORACLE],
         default=list(CONTROLLERS),
-        help="controllers to compare (naive always runs; default: all)",
+        help=f"controllers to compare (naive always runs; default: all but {ORACLE}, the default controller "
+        "steering by the simulator's noise-free velocity: what no learned model could do better than)",
     )
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the CPU count)")
     p.add_argument("--quick", action="store_true", help="one heading sweep per frequency (faster, rougher)")

@@ -50,6 +50,12 @@ def register(sub) -> None:
         action="store_true",
         help="track even at a speed the learned model says no direction reaches (as the campaign does)",
     )
+    demo.add_argument(
+        "--oracle",
+        action="store_true",
+        help="also track with the default controller steering by the simulator's noise-free velocity "
+        "(what no learned model could do better than)",
+    )
     demo.set_defaults(func=_demo)
 
     collect = sub.add_parser("collect", help="record training data on a rig")
@@ -263,7 +269,7 @@ def _executor(args, rig, obstacle_circles=()):
 
 
 def _demo(args) -> int:
-    from .demo import DemoSettings, run_demo
+    from .demo import CONTROLLERS, ORACLE, DemoSettings, run_demo
 
     rig = _load_rig(args.rig)
     if not rig.simulated:
@@ -277,6 +283,7 @@ def _demo(args) -> int:
         path=_path_spec(size_um=args.size, speed_um_s=args.speed),
         sweeps=1 if args.quick else 3,
         allow_infeasible=args.allow_infeasible,
+        controllers=(*CONTROLLERS, ORACLE) if args.oracle else tuple(CONTROLLERS),
     )
     with _progress() as stage:
         summary = run_demo(rig, settings, progress=stage)

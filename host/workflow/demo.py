@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GuardStop
-from ..learning.dataset import Dataset
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
 from . import steps
@@ -40,6 +39,9 @@ CONTROLLERS = {
     "gp_tabulated": "gp_tabulated",
     "contouring": "contouring",
 }  # path following: slows down instead of cutting across
+# Not a controller of its own: the default controller steering by the simulator's own noise-free velocity
+# (steps.oracle_model), so a campaign shows what no model could do better than (asked for by label).
+ORACLE = "oracle"
 
 
 def default_controller(rig: RigConfig) -> str:
@@ -85,8 +87,9 @@ def run_demo(
     context = {"scenario": scenario.name, "firmware": settings.firmware, "seed": seed}
     motion = RollingMotion(scenario.physics)
 
-    def true_velocity(dataset: Dataset) -> np.ndarray:
-        return motion.commanded_velocity(dataset.heading_rad, dataset.frequency_hz, rig.control.amplitude)
+    def true_velocity(u: np.ndarray) -> np.ndarray:
+        f = np.hypot(u[:, 0], u[:, 1])
+        return motion.commanded_velocity(np.arctan2(u[:, 1], u[:, 0]), f, rig.control.amplitude)
 
     return run_workflow(
         executor, rig, settings, progress=progress, context=context, true_velocity=true_velocity
@@ -100,10 +103,18 @@ def run_workflow(
     *,
     progress: ProgressFactory = lambda name: None,
     context: dict | None = None,
-    true_velocity: Callable[[Dataset], np.ndarray] | None = None,
+    true_velocity: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> dict:
     """Every step of the paper on the rig `executor(run)` opens (run 0: training, 1: tracking, 2: held out).
-    true_velocity: a simulated rig's noise-free velocity at a dataset's commands, to score the models on."""
+    true_velocity: a simulated rig's noise-free velocity at commands u (n, 2), to score the models on and
+    for the ORACLE controller."""
+    unknown = sorted(set(settings.controllers) - {*CONTROLLERS, ORACLE})
+    if unknown:
+        raise ValueError(
+            f"unknown controller(s) {', '.join(unknown)}; choose from {', '.join([*CONTROLLERS, ORACLE])}"
+        )
+    if ORACLE in settings.controllers and true_velocity is None:
+        raise ValueError(f"the {ORACLE} controller needs the simulator's true velocity: a simulated rig")
     out = settings.out
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
@@ -125,17 +136,16 @@ def run_workflow(
     timings["fit_s"] = time.perf_counter() - started
 
     default = default_controller(rig)
-    unknown = sorted(set(settings.controllers) - set(CONTROLLERS))
-    if unknown:
-        raise ValueError(f"unknown controller(s) {', '.join(unknown)}; choose from {', '.join(CONTROLLERS)}")
+    if ORACLE in settings.controllers and true_velocity is not None:  # (refused above without it)
+        steps.oracle_model(model, true_velocity).save(out / "model_oracle.npz")
     runs = {}
     for label in dict.fromkeys(("naive", *settings.controllers, default)):
-        mode = CONTROLLERS[label]
+        mode = rig.control.mode if label == ORACLE else CONTROLLERS[label]
         started = time.perf_counter()
         with executor(1) as ex:
             runs[label] = _kept_when_stopped(
                 ex,
-                out / "model_circular.npz",
+                out / ("model_oracle.npz" if label == ORACLE else "model_circular.npz"),
                 mode,
                 settings.path,
                 out / f"track_{label}.npz",
@@ -193,7 +203,7 @@ def run_workflow(
         runs=runs,
         models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
-        true_velocity=true_velocity,
+        true_velocity=None if true_velocity is None else (lambda dataset: true_velocity(dataset.command)),
         context={
             **(context or {}),
             "rig": rig.name,

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..control.metrics import TrackingMetrics, tracking_metrics
 from ..learning.dataset import Dataset
+from ..learning.gaussian_process import BinnedGaussianProcess
 from ..learning.iterative import refine
 from ..learning.model import CellbotModel
 from ..rig import RigConfig
@@ -89,6 +90,26 @@ def fit_model(datasets: list[Dataset], rig: RigConfig, *, with_gp: bool = True) 
         merged = merged.merge(more)
     return CellbotModel.fit(
         merged, with_gp=with_gp, f_max_hz=rig.control.f_max_hz, fallback_lag_s=rig.control.fallback_lag_s
+    )
+
+
+def oracle_model(model: CellbotModel, true_velocity, rings: int = 16, headings: int = 48) -> CellbotModel:
+    """What a perfect learner would hand the controller: calibration and GP fitted to the noise-free
+    `true_velocity(u)` of a simulated rig on a polar grid of commands over `model`'s range, with `model`'s
+    lag (the oracle knows the velocity map, not the dead time)."""
+    radii = model.f_max_hz * np.arange(1, rings + 1) / rings
+    angles = 2 * np.pi * np.arange(headings) / headings
+    u = np.vstack(
+        [[0.0, 0.0], (radii[:, None, None] * np.stack([np.cos(angles), np.sin(angles)], -1)).reshape(-1, 2)]
+    )
+    return CellbotModel.from_samples(
+        u,
+        np.asarray(true_velocity(u), dtype=float),
+        model.velocity_unit,
+        model.f_max_hz,
+        lag_s=model.lag_s,
+        gaussian_process=BinnedGaussianProcess(),
+        metadata={**model.metadata, "sources": ["the simulator's noise-free velocity"]},
     )
 
 

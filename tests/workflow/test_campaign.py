@@ -40,11 +40,22 @@ def campaign(tmp_path_factory):
         "2",
         "--controllers",
         "naive",
+        "oracle",
         "--out",
         str(out),
     ]
     assert main(argv) == 0
     return out, json.loads((out / "campaign.json").read_text())
+
+
+def test_the_oracle_steers_by_the_simulators_velocity_and_sets_the_floor_beside_the_default(campaign):
+    """The default controller with the simulator's noise-free velocity for a model: it beats naive, and
+    the learned default is not far above it (how much a better model could still give)."""
+    out, c = campaign
+    oracle, default = c["controllers"]["oracle"], c["controllers"][c["default_controller"]]
+    assert oracle["scenarios"] == SCENARIOS and oracle["win_rate_vs_naive"] == 1.0
+    assert oracle["mean_error_um"]["median"] <= 1.1 * default["mean_error_um"]["median"]
+    assert (out / "runs" / "000" / "model_oracle.npz").exists()
 
 
 def test_the_default_controller_beats_the_naive_mpc_on_every_scenario(campaign):
@@ -78,6 +89,7 @@ def test_the_report_and_every_scenario_are_written(campaign):
         draw = distribution.draw(1, entry["index"], load_rig().control.f_max_hz)
         assert load(entry["scenario_file"]) == draw.scenario  # saved as drawn
         assert f"--scenario {entry['scenario_file']}" in entry["rerun"] and "--quick" in entry["rerun"]
+        assert "--oracle" in entry["rerun"]  # the campaign's controllers ask for it
         argv = shlex.split(entry["rerun"])  # the same run: speed and size at full precision
         assert float(argv[argv.index("--speed") + 1]) == entry["speed_um_s"]
         assert float(argv[argv.index("--size") + 1]) == entry["size_um"]
@@ -94,7 +106,7 @@ def test_a_dask_cluster_runs_the_same_campaign(campaign, tmp_path):
             out=tmp_path,
             scenarios=1,
             seed=1,
-            controllers=("naive",),
+            controllers=("naive", "oracle"),
             quick=True,
             cluster=cluster.scheduler_address,
         )
