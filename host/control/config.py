@@ -55,7 +55,8 @@ class MpcConfig:
     enters the prediction (see ControlSettings.mode); gp_along_horizon re-linearises at the
     previous solution for `sequential_iterations` QPs; gp_tabulated does the same from a table of the
     model's mean and Jacobian, from the previous plan and the cheapest start plan only (under 1 ms a
-    step). f_max_hz is the rig's limit; the
+    step), and from every start plan when a plan's first command is at the frequency limit. f_max_hz
+    is the rig's limit; the
     controller drives at most `frequency_limit` of it and the model's trained range.
 
     linearisation_starts: when the disturbance depends strongly on the heading, the velocity map

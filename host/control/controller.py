@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 
 # Sequential mode stops re-linearising once the plan moves less than this.
 SEQUENTIAL_TOLERANCE_HZ = 1e-6
+# gp_tabulated refines every start plan when a plan's first command is at this share of the limit or more
+SATURATED = 0.98
 
 
 class ActuationModel(Protocol):
@@ -338,7 +340,8 @@ class MpcController:
         """gp_along_horizon at a fraction of the cost: the mean and its Jacobian from the table, and the
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
-        out of a poor local linearisation). The cheaper result wins. When neither is solved, once more from the
+        out of a poor local linearisation); from every start when a plan is at the limit (`_saturated`).
+        The cheapest result wins. When neither is solved, once more from the
         rescue plan (`_rescue_plan`)."""
         warm = self._warm_plan()
 
@@ -362,6 +365,12 @@ class MpcController:
             solutions.append(solution)
             velocities.append(velocity)
             solves, iterations = solves + more_solves, iterations + more_iterations
+        if any(self._saturated(s) for s in solutions):  # every other start refined too
+            for start in (p for i, p in enumerate(self._start_plans) if i != best_start - 1):
+                solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(start, solve)
+                solutions.append(solution)
+                velocities.append(velocity)
+                solves, iterations = solves + more_solves, iterations + more_iterations
         rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
             solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(
@@ -371,6 +380,12 @@ class MpcController:
             velocities += [velocity, rescue[1]]
             solves, iterations = solves + more_solves, iterations + more_iterations
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _saturated(self, solution: QpSolution) -> bool:
+        """Whether a solved plan's first command is at the frequency limit: the cellbot pushed as hard as
+        it can, where the model's speed may fall (step-out) and the linearisation from one start is least
+        to be trusted."""
+        return solution.solved and math.hypot(*solution.controls[0]) >= SATURATED * self.disk.face_distance_hz
 
     def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> tuple[QpSolution, np.ndarray] | None:
         """When no plan of the step is usable: a plan that is, to send or to linearise at, with its

@@ -1,5 +1,7 @@
 """gp_tabulated: the disturbance along the horizon from a table of the model's mean and Jacobian."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -59,8 +61,12 @@ def test_tabulated_solves_the_true_problem_for_an_affine_disturbance(formulation
     controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated", formulation=formulation), model)
     result = controller.step(np.zeros(2), REFS)
     expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
-    assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
+    config = controller.config  # 30 um behind: at the limit, so every start is refined too
+    assert result.ok and result.qp_solves <= (1 + config.linearisation_starts) * config.sequential_iterations
     np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
+    near = controller.step(np.zeros(2), REFS / 30)  # under the limit: the previous plan and one start at most
+    assert near.ok and np.hypot(*near.command.control) < 4.0
+    assert near.qp_solves <= 2 * config.sequential_iterations
 
 
 def test_the_model_is_asked_once_and_again_only_when_its_revision_changes():
@@ -96,3 +102,12 @@ def test_tabulated_escapes_a_poor_local_linearisation():
     """The strong_flow-like plant along -135 degrees (see test_mpc_controller): only alternating two
     headings keeps up, which the start plans find."""
     assert line_error(MpcConfig(rig="testrig", mode="gp_tabulated")) < 1.5
+
+
+def test_at_the_frequency_limit_tabulated_refines_every_start_and_tracks_as_the_along_horizon_mode():
+    """On that plant the cellbot is pushed at the limit most of the time. There one start refined beside
+    the previous plan settled on a worse alternation (0.88 um against 0.40 for the along-horizon mode,
+    which refines all eight); refining all of them at the limit tracks as that mode does."""
+    config = MpcConfig(rig="testrig", mode="gp_tabulated")
+    along = line_error(replace(config, mode="gp_along_horizon"))
+    assert line_error(config) <= 1.05 * along
