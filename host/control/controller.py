@@ -21,6 +21,7 @@ import numpy as np
 from .command import FieldCommand
 from .config import MpcConfig
 from .disturbance_table import DisturbanceTable
+from .feasibility import step_out_hz
 from .frequency_disk import FrequencyDisk
 from .frequency_limit import frequency_limit
 from .tracking_qp import CondensedTrackingQP, QpSolution, SparseTrackingQP, stage_weights
@@ -30,6 +31,7 @@ log = logging.getLogger(__name__)
 # Sequential mode stops re-linearising once the plan moves less than this.
 SEQUENTIAL_TOLERANCE_HZ = 1e-6
 # gp_tabulated refines every start plan when a plan's first command is at this share of the limit or more
+# and the model's speed falls before the limit (feasibility.step_out_hz)
 SATURATED = 0.98
 
 
@@ -113,6 +115,7 @@ class MpcController:
         self.f_max_hz = frequency_limit(cfg.f_max_hz, model_hz=model.f_max_hz).hz
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._table: DisturbanceTable | None = None  # gp_tabulated: built at the first step
+        self.step_out_hz: float | None = None  # gp_tabulated: the model's step-out, found from the table
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
@@ -141,6 +144,8 @@ class MpcController:
         revision = getattr(self.model, "revision", 0)
         self._table = DisturbanceTable(self._grid_mean, self.f_max_hz)
         self._table_revision, self._mean_of = revision, self._table.mean
+        table = self._table
+        self.step_out_hz = step_out_hz(lambda u: u @ self._gain.T + table.mean(u), self.f_max_hz)
 
     def _refresh_table(self) -> None:
         """The table, built at the first step and again whenever the model's `revision` moved on."""
@@ -382,10 +387,15 @@ class MpcController:
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
     def _saturated(self, solution: QpSolution) -> bool:
-        """Whether a solved plan's first command is at the frequency limit: the cellbot pushed as hard as
-        it can, where the model's speed may fall (step-out) and the linearisation from one start is least
-        to be trusted."""
-        return solution.solved and math.hypot(*solution.controls[0]) >= SATURATED * self.disk.face_distance_hz
+        """Whether a solved plan's first command is at the frequency limit of a model whose speed falls
+        before it (step-out): pushed as hard as it can where pushing harder is slower, the linearisation
+        from one start is least to be trusted. Without a step-out the limit is where the cellbot is
+        fastest, and one start serves."""
+        return (
+            self.step_out_hz is not None
+            and solution.solved
+            and math.hypot(*solution.controls[0]) >= SATURATED * self.disk.face_distance_hz
+        )
 
     def _rescue_plan(self, p0: np.ndarray, refs: np.ndarray) -> tuple[QpSolution, np.ndarray] | None:
         """When no plan of the step is usable: a plan that is, to send or to linearise at, with its

@@ -38,6 +38,8 @@ MARGIN = 0.8  # the fastest feasible speed is this fraction of the top speed alo
 DIRECTIONS = 72  # 5 degree steps
 RADII = 12  # frequency rings of the disk grid (plus u = 0)
 HEADINGS = 72  # command headings per ring
+STEP_OUT_RADII = 40  # frequency steps of f_max / 40 along each heading, to find where the speed peaks
+STEP_OUT_HEADINGS = 16
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,21 @@ def top_speeds(
     angles = 2 * np.pi * np.arange(directions) / directions
     speeds = np.array([_top_speed_along(velocity, std, angle, k_sigma) for angle in angles])
     return TopSpeeds(angles, speeds, float(k_sigma), float(f_max_hz))
+
+
+def step_out_hz(velocity_of, f_max_hz: float, *, headings: int = STEP_OUT_HEADINGS) -> float | None:
+    """The frequency above which a model's velocity `velocity_of(u)` (n, 2) says the cellbot slows down
+    (its magnet slips behind the field: step-out), or None when its speed rises all the way to f_max_hz:
+    per command heading, the frequency at which the speed along that heading's direction of travel
+    peaks; the median over the headings."""
+    radii = f_max_hz * np.arange(STEP_OUT_RADII + 1) / STEP_OUT_RADII
+    angles = 2 * np.pi * np.arange(headings) / headings
+    u = (radii[None, :, None] * np.stack([np.cos(angles), np.sin(angles)], -1)[:, None, :]).reshape(-1, 2)
+    velocity = np.asarray(velocity_of(u), dtype=float).reshape(headings, len(radii), 2)
+    moved = velocity - velocity[:, :1]
+    travel = moved[:, -1] / np.maximum(np.linalg.norm(moved[:, -1], axis=-1, keepdims=True), 1e-12)
+    peak_hz = float(np.median(radii[np.argmax(np.einsum("hrk,hk->hr", moved, travel), axis=1)]))
+    return None if peak_hz >= f_max_hz else peak_hz
 
 
 def _top_speed_along(velocity: np.ndarray, std: np.ndarray, angle: float, k_sigma: float) -> float:

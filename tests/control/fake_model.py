@@ -112,3 +112,22 @@ class SteppingOutModel:
 
     def velocity(self, u: np.ndarray) -> np.ndarray:
         return self.gain_matrix @ u + self.disturbance(np.asarray(u, dtype=float)[None])[0][0]
+
+
+class SlippingHeadingBiasModel(HeadingBiasModel):
+    """HeadingBiasModel whose rolling (gain and bias, not the flow) falls above `stepout_hz` as the magnet
+    slips, to stepout_hz - fall (f - stepout_hz) cycles per second: the simulator's step-out below
+    f_max, where a coil's L/R lowers the field at high frequency."""
+
+    def __init__(self, stepout_hz, fall, **heading_bias):
+        super().__init__(**heading_bias)
+        self.stepout_hz, self.fall = stepout_hz, fall
+
+    def disturbance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(u, dtype=float)
+        f = np.hypot(u[:, 0], u[:, 1])
+        slipping = np.clip(self.stepout_hz - self.fall * (f - self.stepout_hz), 0, None) / np.maximum(f, 1e-9)
+        factor = np.where(f <= self.stepout_hz, 1.0, slipping)
+        bias, std = super().disturbance(u)
+        rolling = u @ self.gain_matrix.T + bias - self.flow
+        return rolling * factor[:, None] - u @ self.gain_matrix.T + self.flow, std

@@ -7,9 +7,15 @@ import pytest
 
 from cellbot.control import MpcConfig, MpcController
 from cellbot.control.disturbance_table import DisturbanceTable
-from cellbot.control.references import circle
+from cellbot.control.references import circle, line
 
-from .fake_model import LAB_LIKE_GAIN, AffineModel
+from .fake_model import (
+    LAB_LIKE_GAIN,
+    STRONG_FLOW_LIKE,
+    AffineModel,
+    HeadingBiasModel,
+    SlippingHeadingBiasModel,
+)
 from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected, line_error
 
 
@@ -61,12 +67,8 @@ def test_tabulated_solves_the_true_problem_for_an_affine_disturbance(formulation
     controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated", formulation=formulation), model)
     result = controller.step(np.zeros(2), REFS)
     expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
-    config = controller.config  # 30 um behind: at the limit, so every start is refined too
-    assert result.ok and result.qp_solves <= (1 + config.linearisation_starts) * config.sequential_iterations
+    assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
     np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
-    near = controller.step(np.zeros(2), REFS / 30)  # under the limit: the previous plan and one start at most
-    assert near.ok and np.hypot(*near.command.control) < 4.0
-    assert near.qp_solves <= 2 * config.sequential_iterations
 
 
 def test_the_model_is_asked_once_and_again_only_when_its_revision_changes():
@@ -104,10 +106,38 @@ def test_tabulated_escapes_a_poor_local_linearisation():
     assert line_error(MpcConfig(rig="testrig", mode="gp_tabulated")) < 1.5
 
 
-def test_at_the_frequency_limit_tabulated_refines_every_start_and_tracks_as_the_along_horizon_mode():
-    """On that plant the cellbot is pushed at the limit most of the time. There one start refined beside
-    the previous plan settled on a worse alternation (0.88 um against 0.40 for the along-horizon mode,
-    which refines all eight); refining all of them at the limit tracks as that mode does."""
+def test_at_the_limit_of_a_model_that_steps_out_tabulated_refines_every_start():
+    """The strong_flow-like plant whose rolling falls above 4.2 Hz, along -135 degrees at 10 um/s: at the
+    limit the previous plan and one start settle where pushing harder is slower, and the cellbot runs
+    away (75 um); every start refined there tracks as the along-horizon mode does. The step-out is read
+    off the table (no model call of its own)."""
+    model = SlippingHeadingBiasModel(4.2, 2.0, **STRONG_FLOW_LIKE)
+    path = line([0.0, 0.0], [-110.0, -110.0], 10.0)
+
+    def mean_error(controller):
+        p, errors = path.position(0.0), []
+        for k in range(150):
+            result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+            assert result.ok
+            p = p + 0.1 * model.velocity(result.command.control)
+            errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+        return np.mean(errors)
+
     config = MpcConfig(rig="testrig", mode="gp_tabulated")
-    along = line_error(replace(config, mode="gp_along_horizon"))
-    assert line_error(config) <= 1.05 * along
+    tabulated = MpcController(config, model)
+    assert mean_error(tabulated) < 0.05
+    assert tabulated.step_out_hz == pytest.approx(4.2, abs=0.15)
+    assert mean_error(MpcController(replace(config, mode="gp_along_horizon"), model)) < 0.05
+    one_start = MpcController(config, model)
+    one_start._saturated = lambda solution: False  # type: ignore[method-assign]
+    assert mean_error(one_start) > 10.0
+
+
+def test_without_a_step_out_the_limit_is_where_the_cellbot_is_fastest_and_one_start_serves():
+    """The strong_flow-like plant itself: its speed rises to f_max, so no step-out and no extra QPs."""
+    controller = MpcController(
+        MpcConfig(rig="testrig", mode="gp_tabulated"), HeadingBiasModel(**STRONG_FLOW_LIKE)
+    )
+    result = controller.step(np.zeros(2), np.array([[-30.0, -30.0]] * 4))  # far behind: at the limit
+    assert controller.step_out_hz is None
+    assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
