@@ -55,7 +55,8 @@ class MpcConfig:
     enters the prediction (see ControlSettings.mode); gp_along_horizon re-linearises at the
     previous solution for `sequential_iterations` QPs; gp_tabulated does the same from a table of the
     model's mean and Jacobian, from the previous plan and the cheapest start plan only (under 1 ms a
-    step), and from every start plan when a plan's first command is at the frequency limit. f_max_hz
+    step), and from every start plan when a plan's first command is at the frequency limit of a model
+    that steps out below it. f_max_hz
     is the rig's limit; the
     controller drives at most `frequency_limit` of it and the model's trained range.
 

@@ -345,7 +345,7 @@ class MpcController:
         """gp_along_horizon at a fraction of the cost: the mean and its Jacobian from the table, and the
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
-        out of a poor local linearisation); from every start when a plan is at the limit (`_saturated`).
+        out of a poor local linearisation); from every start when a plan is at the limit of a model that steps out (`_saturated`).
         The cheapest result wins. When neither is solved, once more from the
         rescue plan (`_rescue_plan`)."""
         warm = self._warm_plan()
