@@ -129,13 +129,17 @@ def line_error(config: MpcConfig) -> float:
     """Mean error (um) tracking 15 um/s along -135 degrees, where the strong_flow-like plant is slowest,
     with a plant the model describes exactly."""
     model = HeadingBiasModel(**STRONG_FLOW_LIKE)
-    controller = MpcController(config, model)
-    path = line([0.0, 0.0], [-110.0, -110.0], 15.0)
+    return diagonal_error(MpcController(config, model), model, 15.0, 100)
+
+
+def diagonal_error(controller: MpcController, plant, speed_um_s: float, steps: int) -> float:
+    """Mean error (um) of `controller` on `plant` (exactly as its model says) along -135 degrees."""
+    path = line([0.0, 0.0], [-110.0, -110.0], speed_um_s)
     p, errors = path.position(0.0), []
-    for k in range(100):
+    for k in range(steps):
         result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
         assert result.ok
-        p = p + 0.1 * model.velocity(result.command.control)
+        p = p + 0.1 * plant.velocity(result.command.control)
         errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
     return np.mean(errors)
 

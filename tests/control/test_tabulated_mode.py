@@ -7,7 +7,7 @@ import pytest
 
 from cellbot.control import MpcConfig, MpcController
 from cellbot.control.disturbance_table import DisturbanceTable
-from cellbot.control.references import circle, line
+from cellbot.control.references import circle
 
 from .fake_model import (
     LAB_LIKE_GAIN,
@@ -16,7 +16,7 @@ from .fake_model import (
     HeadingBiasModel,
     SlippingHeadingBiasModel,
 )
-from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected, line_error
+from .test_mpc_controller import OFFSET, REFS, SLOPE, _expected, diagonal_error, line_error
 
 
 def _bumps(u):
@@ -112,16 +112,9 @@ def test_at_the_limit_of_a_model_that_steps_out_tabulated_refines_every_start():
     away (75 um); every start refined there tracks as the along-horizon mode does. The step-out is read
     off the table (no model call of its own)."""
     model = SlippingHeadingBiasModel(4.2, 2.0, **STRONG_FLOW_LIKE)
-    path = line([0.0, 0.0], [-110.0, -110.0], 10.0)
 
     def mean_error(controller):
-        p, errors = path.position(0.0), []
-        for k in range(150):
-            result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
-            assert result.ok
-            p = p + 0.1 * model.velocity(result.command.control)
-            errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
-        return np.mean(errors)
+        return diagonal_error(controller, model, 10.0, 150)
 
     config = MpcConfig(rig="testrig", mode="gp_tabulated")
     tabulated = MpcController(config, model)
