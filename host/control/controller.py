@@ -345,45 +345,45 @@ class MpcController:
         """gp_along_horizon at a fraction of the cost: the mean and its Jacobian from the table, and the
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
-        out of a poor local linearisation); from every start when a plan is at the limit of a model that steps out (`_saturated`).
-        The cheapest result wins. When neither is solved, once more from the
-        rescue plan (`_rescue_plan`)."""
-        warm = self._warm_plan()
+        out of a poor local linearisation); from every start when a plan is at the limit of a model that
+        steps out (`_saturated`). The cheapest result wins. When none is solved, once more from the rescue
+        plan (`_rescue_plan`)."""
+        solutions: list[QpSolution] = []
+        velocities: list[np.ndarray] = []
+        solves = iterations = 0
 
         def solve(plan: np.ndarray, velocity: np.ndarray, jacobian: np.ndarray) -> tuple[QpSolution, None]:
             return self._linearised_solve(p0, refs, plan, velocity, jacobian), None
 
-        solution, _, velocity, solves, iterations = self._sequential_on_table(warm, solve)
-        solutions, velocities = [solution], [velocity]
-        costs = self._model_costs(
-            p0,
-            refs,
-            np.concatenate([solution.controls[None] if solution.solved else warm[None], self._start_plans]),
-        )
-        if costs is None:
-            return self._field_off("model disturbance is not finite along the planned controls")
-        best_start = int(np.argmin(costs))
-        if best_start:
-            solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(
-                self._start_plans[best_start - 1], solve
-            )
+        def refine(plan: np.ndarray) -> QpSolution:
+            nonlocal solves, iterations
+            solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(plan, solve)
             solutions.append(solution)
             velocities.append(velocity)
             solves, iterations = solves + more_solves, iterations + more_iterations
+            return solution
+
+        warm = self._warm_plan()
+        first = refine(warm)
+        costs = self._model_costs(
+            p0,
+            refs,
+            np.concatenate([first.controls[None] if first.solved else warm[None], self._start_plans]),
+        )
+        if costs is None:
+            return self._field_off("model disturbance is not finite along the planned controls")
+        best_start = int(np.argmin(costs)) - 1  # -1: the previous plan's result is the cheapest
+        if best_start >= 0:
+            refine(self._start_plans[best_start])
         if any(self._saturated(s) for s in solutions):  # every other start refined too
-            for start in (p for i, p in enumerate(self._start_plans) if i != best_start - 1):
-                solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(start, solve)
-                solutions.append(solution)
-                velocities.append(velocity)
-                solves, iterations = solves + more_solves, iterations + more_iterations
+            for i, start in enumerate(self._start_plans):
+                if i != best_start:
+                    refine(start)
         rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
-            solution, _, velocity, more_solves, more_iterations = self._sequential_on_table(
-                rescue[0].controls, solve
-            )
-            solutions += [solution, rescue[0]]
-            velocities += [velocity, rescue[1]]
-            solves, iterations = solves + more_solves, iterations + more_iterations
+            refine(rescue[0].controls)
+            solutions.append(rescue[0])
+            velocities.append(rescue[1])
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
     def _saturated(self, solution: QpSolution) -> bool:

@@ -203,7 +203,7 @@ def run_workflow(
         runs=runs,
         models={"circular": model, "iterative": iterative, "online": online_model},
         evaluation=held_out.to_dataset(),
-        true_velocity=None if true_velocity is None else (lambda dataset: true_velocity(dataset.command)),
+        true_velocity=true_velocity,
         context={
             **(context or {}),
             "rig": rig.name,

@@ -42,7 +42,9 @@ class ExperimentRecord:
     evaluation: Dataset | None = None  # held-out data every model is scored on
     context: dict = field(default_factory=dict)  # scenario, firmware, seed, timings
     # simulated rigs: the noise-free steady velocity at each sample's command (the simulator's physics)
-    true_velocity: Callable[[Dataset], np.ndarray] | None = None
+    true_velocity: Callable[[np.ndarray], np.ndarray] | None = (
+        None  # noise-free velocity at commands u (n, 2)
+    )
 
 
 def summarize(record: ExperimentRecord) -> dict:
@@ -92,7 +94,7 @@ def _error_vs_truth(record: ExperimentRecord) -> dict:
     errors: dict = {"velocity_unit": record.models[first].velocity_unit}
     for stage, model in record.models.items():
         aligned = align_commands(record.evaluation, model.lag_s)
-        truth = record.true_velocity(aligned)
+        truth = record.true_velocity(aligned.command)
         if stage == first:
             linear = model.linear_only().predict_velocity(aligned.command)[0]
             errors["linear"] = _axis_mae(linear - truth)
