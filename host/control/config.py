@@ -64,9 +64,11 @@ class MpcConfig:
     is not convex in u, and a single linearisation can settle on a heading that is a poor local
     optimum and keep it (the strong_flow scenario: 9 s at 10 um/s against a 15 um/s reference,
     with an accurate model); plans from several constant starts avoid that.
-    dead_time_periods: the plan starts where the commands already sent will have taken the bot,
-    and is compared with the reference that much later (the reference's last step extrapolated
-    for the periods past r_N).
+    dead_time_periods: the plan starts where the commands already sent will have taken the bot
+    when the command sent now starts to move it, and is compared with the reference that much later
+    (interpolated between its samples; its last step extrapolated past r_N). From the model's lag
+    it is the lag in periods, a fraction included: the oldest command still pending moves the bot
+    for the rest of the coming period.
     """
 
     rig: str  # the rig this controller drives; a model learned on another rig is refused
@@ -88,7 +90,7 @@ class MpcConfig:
     dead_time_periods: int | None = setting(
         None,
         "control periods between a command and the motion it causes (camera, actuation latency), "
-        "0..horizon-1; None: the model's lag_s rounded to whole periods",
+        "0..horizon-1; None: the model's lag_s in periods, a fraction included",
         minimum=0,
     )
     disk_sides: int = setting(

@@ -195,10 +195,8 @@ class ConstrainedController(MpcController):
         p0 = np.asarray(position_um, dtype=float)
         self._learn_miss(p0)
         d = self.dead_time_periods
-        dead_variance = float(np.sum(self._step_std(self._pending) ** 2)) if d else 0.0
+        dead_variance = float(self.pending_shares @ self._step_std(self._pending) ** 2) if d else 0.0
         self._constrained.begin_step(self._sent_plan, dead_variance)
-        # the command that moves the bot over the coming period: the oldest one still pending, else this one
-        moving = self._pending[0].copy() if d else None
         before = self._pending.copy(), self._applied.copy(), self._plan
         result = super()._step(position_um, reference_um)
         held_before, self.held_probability = self.held_probability, self.workspace.probability
@@ -226,7 +224,7 @@ class ConstrainedController(MpcController):
             if kept is not None:
                 self._sent_plan = QpSolution(plan, kept[1][0], True, result.status, 0)
         if p0.shape == (2,) and np.all(np.isfinite(p0)):
-            self._measured = p0, self._applied.copy() if moving is None else moving
+            self._measured = p0, self._coming_command(before[0])
         else:
             self._measured = None
         return result
@@ -243,6 +241,16 @@ class ConstrainedController(MpcController):
             self._sent_plan = None
         self._measured = None  # no position this period: the next one's miss is not one period's
         return result
+
+    def _coming_command(self, pending: np.ndarray) -> np.ndarray:
+        """The command that moves the bot over the coming period, given the commands pending before this
+        step: the oldest for its share of the period and the next (or the one sent now) for the rest, taken
+        as their weighted mean; with no dead time, the one sent now."""
+        if not self.dead_time_periods:
+            return self._applied.copy()
+        share = self.pending_shares[0]
+        following = pending[1] if len(pending) > 1 else self._applied
+        return share * pending[0] + (1 - share) * following
 
     def _learn_miss(self, p0: np.ndarray) -> None:
         """Fold the last period's miss (measured step less the model's for the command that moved the bot)

@@ -239,7 +239,7 @@ class ContouringController(MpcController):
             p0 = shifted
         speed = self.path.speed_um_s
         max_rate = speed * self.settings.max_progress_ratio
-        schedule = speed * (self.periods + self.dead_time_periods) * dt
+        schedule = speed * (self.periods + self.lead_periods) * dt
         # the progress stops at the end of an open path, and of a closed one that is behind its schedule
         # (slowing into the end keeps a late cellbot on the path there; on time, it runs through)
         if not self.path.closed or schedule >= self.end_um:

@@ -124,14 +124,23 @@ class MpcController:
         headings = 2 * np.pi * np.arange(cfg.linearisation_starts) / max(1, cfg.linearisation_starts)
         starts = self.disk.face_distance_hz * np.column_stack([np.cos(headings), np.sin(headings)])
         self._start_plans = np.repeat(starts[:, None, :], cfg.horizon, axis=1)
-        # the nearest whole number of periods (a lag of 1.4 periods moves the bot 60 % by the command one back),
-        # half a period up however the lag's float fell (the lag is found on a grid of quarter periods)
-        lag_periods = math.floor(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s + 0.5 + 1e-6)
-        self.dead_time_periods = (
-            min(max(0, lag_periods), cfg.horizon - 1)
+        # the lag in periods, fraction and all (a lag of 1.4 periods moves the bot 60 % of the coming period
+        # by the command one back and 40 % by the one before), to a millionth (the lag is found on a grid of
+        # quarter periods; its float can fall a hair off)
+        lead = (
+            min(max(0.0, round(float(getattr(model, "lag_s", 0.0)) / cfg.dt_s, 6)), cfg.horizon - 1)
             if cfg.dead_time_periods is None
-            else cfg.dead_time_periods
+            else float(cfg.dead_time_periods)
         )
+        self.lead_periods = lead
+        self.dead_time_periods = math.ceil(lead)  # commands sent that have not yet moved the bot in full
+        # the share of the period each moves the bot for until the command sent now does: the oldest for the
+        # rest of the coming period, the others in full; then the reference lead + 1..N periods on (r_k is
+        # k periods on; the last step extrapolated past r_N)
+        self.pending_shares = np.ones(self.dead_time_periods)
+        self.pending_shares[:1] = 1.0 - (self.dead_time_periods - lead)
+        at = lead + np.arange(1, cfg.horizon + 1)
+        self._reference_index = np.floor(at).astype(int) - 1, (at - np.floor(at))[:, None]
         self._refused: str | None = None
         self.reset()
 
@@ -261,8 +270,11 @@ class MpcController:
         return self._disturbance_mean(expected[None]), expected
 
     def _after_dead_time(self, p0: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
-        """Where the commands already sent leave the bot (by this mode's model), and the reference from
-        then on: r_{d+1}..r_N, then r_N's last step repeated."""
+        """Where the commands already sent leave the bot when the command sent now starts to move it,
+        lead_periods on (by this mode's model; the oldest for its share of the coming period), and the
+        reference from then on: lead + 1..N periods on, interpolated between r_k (k periods on), and r_N's
+        last step repeated past r_N. Exact for commands held over each period and a reference straight
+        between its samples."""
         d = self.dead_time_periods
         velocity = self._pending @ self._gain.T
         if self.config.mode != "none":
@@ -271,8 +283,12 @@ class MpcController:
                 return None, refs
             velocity = velocity + mean
         last_step = refs[-1] - (refs[-2] if len(refs) > 1 else p0)
-        later = refs[-1] + last_step * np.arange(1, d + 1)[:, None]
-        return p0 + self.config.dt_s * velocity.sum(axis=0), np.vstack([refs[d:], later])
+        extended = np.vstack([refs, refs[-1] + last_step * np.arange(1, d + 1)[:, None]])
+        index, fraction = self._reference_index
+        later = extended[index] + fraction * (
+            extended[np.minimum(index + 1, len(extended) - 1)] - extended[index]
+        )
+        return p0 + self.config.dt_s * (self.pending_shares @ velocity), later
 
     def _along_horizon(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
         """Sequential QPs, each linearising the disturbance along the previous iterate:

@@ -1,5 +1,6 @@
 """The controller: disturbance modes against the independent solver, command output, closed loop."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -204,15 +205,67 @@ def test_plan_starts_where_the_commands_already_sent_leave_the_bot():
 
 
 @pytest.mark.parametrize(
-    "lag_s, periods",
-    [(0.0, 0), (0.025, 0), (0.04999999999999982, 1), (0.05, 1), (0.075, 1), (0.125, 1), (0.14, 1), (0.15, 2)],
+    "lag_s, lead, pending, oldest_share",
+    [
+        (0.0, 0.0, 0, None),
+        (0.025, 0.25, 1, 0.25),
+        (0.04999999999999982, 0.5, 1, 0.5),
+        (0.1000000000000002, 1.0, 1, 1.0),
+        (0.14, 1.4, 2, 0.4),
+        (0.15, 1.5, 2, 0.5),
+        (9.0, 3.0, 3, 1.0),
+    ],
 )
-def test_dead_time_is_the_models_lag_rounded_to_whole_periods_half_up(lag_s, periods):
-    """A lag found on the quarter-period grid lands on half a period as 0.05 or as 0.0499999...: both are
-    one period, not one or none by the float's last bit."""
+def test_dead_time_is_the_models_lag_in_periods_a_fraction_included(lag_s, lead, pending, oldest_share):
+    """A lag of 1.4 periods leaves two commands pending, the oldest moving the bot for 40 % of the coming
+    period; a lag found on the quarter-period grid counts to a millionth of a period (0.1000...02 s is one
+    period, not a second command pending for 2e-15 of it); at most horizon - 1 periods."""
     model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
     model.lag_s = lag_s
-    assert MpcController(MpcConfig(rig="testrig", mode="gp_constant"), model).dead_time_periods == periods
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_constant"), model)
+    assert controller.lead_periods == pytest.approx(lead)
+    assert controller.dead_time_periods == pending
+    if pending:
+        assert controller.pending_shares[0] == pytest.approx(oldest_share)
+        np.testing.assert_array_equal(controller.pending_shares[1:], 1.0)
+
+
+def _fractional_lag_error(lag_periods: float, dead_time_periods: int | None) -> float:
+    """Mean error (um) on a circle when the plant answers lag_periods late: over a period the command sent
+    ceil(lag) periods back moves the bot for the lag's fraction of it, the next one for the rest."""
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    model.lag_s = 0.1 * lag_periods
+    config = MpcConfig(rig="testrig", mode="gp_along_horizon", dead_time_periods=dead_time_periods)
+    controller = MpcController(config, model)
+    late = math.ceil(lag_periods)
+    oldest = 1.0 - (late - lag_periods)
+    path = circle(40.0, 15.0)
+    p, sent, errors = path.position(0.0), [np.zeros(2)] * (late + 1), []
+    for k in range(150):
+        result = controller.step(p, path.horizon(k * 0.1, 0.1, 4))
+        sent = [*sent[1:], result.command.control]  # the last entry: the command sent now
+        p = p + 0.1 * (oldest * model.velocity(sent[0]) + (1 - oldest) * model.velocity(sent[1]))
+        errors.append(np.hypot(*(p - path.position((k + 1) * 0.1))))
+    return float(np.mean(errors[30:]))
+
+
+def test_a_lag_between_whole_periods_is_compensated_better_than_by_either_whole_number():
+    """A plant 1.5 periods late: the plan that takes the half period tracks better than one rounded either
+    way (the dead time this controller had before counted whole periods only)."""
+    fractional = _fractional_lag_error(1.5, None)
+    one, two = _fractional_lag_error(1.5, 1), _fractional_lag_error(1.5, 2)
+    assert fractional < 0.5 * min(one, two)
+
+
+def test_the_reference_is_taken_where_the_plan_will_be_lead_periods_on():
+    """With 1.5 periods of lag the plan's first position is 2.5 periods on: halfway between r_2 and r_3;
+    its last, past r_N, on r_N's last step extrapolated."""
+    model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
+    model.lag_s = 0.15
+    controller = MpcController(MpcConfig(rig="testrig", mode="gp_constant"), model)
+    refs = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 1.0], [4.0, 1.0]])
+    _, later = controller._after_dead_time(np.zeros(2), refs)
+    np.testing.assert_allclose(later, [[2.5, 0.5], [3.5, 1.0], [4.5, 1.0], [5.5, 1.0]])
 
 
 def test_a_period_without_a_position_coasts_on_the_last_plan_for_at_most_horizon_minus_one_periods():
