@@ -19,19 +19,24 @@ import numpy as np
 from ..errors import DataError
 
 
+def check_frequencies(u: np.ndarray) -> None:
+    """DataError unless the commands u (N, 2) hold at least two distinct nonzero frequencies."""
+    frequencies = np.unique(np.round(np.hypot(u[:, 0], u[:, 1]), 6))
+    if len(frequencies[frequencies > 0]) < 2:
+        raise DataError(
+            f"the data has {len(frequencies[frequencies > 0])} distinct nonzero command "
+            "frequencies; record at least two (circular training sweeps 1..f_max Hz) so gain "
+            "and frequency-dependent disturbance can be told apart"
+        )
+
+
 class ActuationCalibration:
     """Least-squares fit of v = gain_matrix @ u + drift."""
 
     def fit(self, u: np.ndarray, velocity: np.ndarray) -> ActuationCalibration:
         u = np.asarray(u, dtype=float)
         velocity = np.asarray(velocity, dtype=float)
-        frequencies = np.unique(np.round(np.hypot(u[:, 0], u[:, 1]), 6))
-        if len(frequencies[frequencies > 0]) < 2:
-            raise DataError(
-                f"the data has {len(frequencies[frequencies > 0])} distinct nonzero command "
-                "frequencies; record at least two (circular training sweeps 1..f_max Hz) so gain "
-                "and frequency-dependent disturbance can be told apart"
-            )
+        check_frequencies(u)
         design = np.column_stack([u, np.ones(len(u))])
         if np.linalg.matrix_rank(design) < 3:
             raise DataError("the commands do not span two directions; sweep the heading through a full turn")

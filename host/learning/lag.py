@@ -3,14 +3,18 @@
 Motion answers a command late (camera exposure, tracking, the robot's own
 response, and any lag in how the velocity was estimated). Paired naively, a
 heading sweep then looks rotated. The lag is found as the dead time that best
-explains the velocity with the linear actuation map; `align_commands` pairs each
-velocity sample with the command that caused it, `lag_s` earlier.
+explains the velocity with a smooth map of the command (the linear actuation map,
+the drift and a heading bias: `heading_harmonics`); `align_commands` pairs each
+velocity sample with the command that caused it, `lag_s` earlier. With the linear
+map alone a heading bias the map cannot hold is partly absorbed by a wrong lag:
+circular training's lag was then off by a quarter frame or more where the bias
+was strong, up to 1.5 frames.
 
 A sample's velocity is its displacement over one frame interval [t, t + dt], so it
 is the motion of the commands in effect over [t - lag, t + dt - lag]. Commands are
 held between frames, so for a lag that is not a whole number of frames that
 window holds two commands, and the cause is their mean weighted by the time each
-was in effect (exact for the linear map). A closed-loop run changes its command
+was in effect (exact for a map linear in its features, their mean so weighted). A closed-loop run changes its command
 every frame; paired with one of the two commands instead, its held-out velocity
 error was twice as large on a rig of 140 ms latency. The lag is therefore found to
 a quarter of a frame, not to whole frames.
@@ -23,10 +27,15 @@ import logging
 import numpy as np
 
 from ..errors import DataError
-from .calibration import ActuationCalibration
 from .dataset import Dataset
 
 log_warning = logging.getLogger(__name__).warning
+
+# heading harmonics in the map the lag is scored with: the heading biases rigs show are smooth (the simulated
+# distribution draws up to the third); scored with the linear map alone, circular training's lag was off by
+# 0.019-0.028 s on average against the closed-loop run's (50 scenarios each of 4 seeds), with this map
+# 0.010-0.013 s (the closed-loop run's own: 0.008-0.009 s off the simulated latency plus coil L/R)
+HARMONICS = 4
 
 
 def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
@@ -57,16 +66,20 @@ def align_commands(dataset: Dataset, lag_s: float) -> Dataset:
     )
 
 
-def estimate_lag(dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None) -> float:
-    """The lag in 0..max_lag_s minimising the linear calibration's squared residual (see `lag_costs`)."""
-    lags, costs = lag_costs(dataset, max_lag_s, step_s)
+def estimate_lag(
+    dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None, harmonics: int = HARMONICS
+) -> float:
+    """The lag in 0..max_lag_s minimising the squared residual of a smooth map of the command (see
+    `lag_costs`)."""
+    lags, costs = lag_costs(dataset, max_lag_s, step_s, harmonics)
     return float(lags[int(np.argmin(costs))])
 
 
 def lag_costs(
-    dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None
+    dataset: Dataset, max_lag_s: float = 2.0, step_s: float | None = None, harmonics: int = HARMONICS
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(candidate lags, the linear calibration's mean squared residual at each).
+    """(candidate lags, the mean squared residual at each of the least-squares map of the command's
+    `heading_harmonics`: the linear actuation map, the drift and a heading bias up to that harmonic).
 
     All candidate lags are scored on the same samples (those at least the largest
     candidate into their segment), which must be at least half the samples. When
@@ -99,12 +112,25 @@ def lag_costs(
     lags, causes = usable, [c for c, kept in zip(causes, keep) if kept]
     scored = causes[-1][0] >= 0
     velocity = dataset.velocity[scored]
+    features = heading_harmonics(dataset.command, harmonics)
     costs = []
     for cause in causes:
-        u = _blended(dataset.command, *(part[scored] for part in cause))
-        fit = ActuationCalibration().fit(u, velocity)
-        costs.append(np.mean((velocity - fit.predict(u)) ** 2))
+        x = _blended(features, *(part[scored] for part in cause))
+        weights, *_ = np.linalg.lstsq(x, velocity, rcond=None)
+        costs.append(np.mean((velocity - x @ weights) ** 2))
     return lags, np.asarray(costs)
+
+
+def heading_harmonics(command: np.ndarray, harmonics: int = HARMONICS) -> np.ndarray:
+    """Features (N, 2 + 2 harmonics) of commands u (N, 2) whose linear span holds the drift, the linear
+    actuation map and a heading bias up to the given harmonic proportional to the frequency:
+    1, f, f cos(n h), f sin(n h) for n = 1..harmonics (f = |u|, h its heading)."""
+    f = np.hypot(command[:, 0], command[:, 1])
+    h = np.arctan2(command[:, 1], command[:, 0])
+    n = np.arange(1, harmonics + 1)
+    return np.column_stack(
+        [np.ones(len(command)), f, f[:, None] * np.cos(n * h[:, None]), f[:, None] * np.sin(n * h[:, None])]
+    )
 
 
 def _median_segment_s(dataset: Dataset) -> float:
@@ -138,6 +164,6 @@ def _causes(dataset: Dataset, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.
     return first, np.minimum(first + 1, len(dataset) - 1), share
 
 
-def _blended(command: np.ndarray, first: np.ndarray, following: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """The time-weighted mean of each sample's two cause commands."""
-    return (1 - share)[:, None] * command[first] + share[:, None] * command[following]
+def _blended(rows: np.ndarray, first: np.ndarray, following: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """The time-weighted mean of each sample's two causes' rows (commands, or their features)."""
+    return (1 - share)[:, None] * rows[first] + share[:, None] * rows[following]

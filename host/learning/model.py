@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import DataError
 from .archive import read_archive, write_archive
-from .calibration import ActuationCalibration
+from .calibration import ActuationCalibration, check_frequencies
 from .dataset import Dataset
 from .gaussian_process import BinnedGaussianProcess
 from .lag import align_commands, estimate_lag
@@ -85,6 +85,7 @@ class CellbotModel:
         with_gp=False builds the linear baseline. fallback_lag_s: the lag to use, with a
         warning, when the data are too fragmented to estimate one (None: raise DataError).
         """
+        check_frequencies(dataset.command)  # as recorded: a lag between frames blends commands into others
         lag = float(lag_s) if lag_s is not None else _estimated_lag(dataset, max_lag_s, fallback_lag_s)
         aligned = align_commands(dataset, lag)
         metadata = {

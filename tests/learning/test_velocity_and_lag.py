@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pytest
 
@@ -65,25 +63,40 @@ def test_negative_lag_is_refused():
         align_commands(circular_run(np.eye(2)), -0.1)
 
 
-@pytest.mark.parametrize("lag_frames", [1, 2, 3])
-def test_the_shipped_circular_training_tells_a_lag_from_a_rotation(lag_frames):
-    """In sweeps of one direction a lag is a rotation the calibration absorbs (such runs gave a lag of 0 for
-    every one of these); circular training alternates the direction, so its lag is found, to the frame,
-    under a heading bias, a frequency-dependent gain and Brownian-sized noise."""
+def _circular_training(lag_frames, seed, harmonic=2):
+    """The shipped circular training's commands and the velocity they cause lag_frames later on a plant with
+    a heading bias of the given harmonic, a frequency-dependent gain, a drift and Brownian-sized noise."""
     script = CommandScript.circular(f_max_hz=5.0, amplitude=1.0, step_s=0.1, sweeps=1)
     frequency = np.array([s.frequency_hz for s in script.steps])
     heading = np.array([s.heading_rad for s in script.steps])
     u = frequency[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
     cause = np.concatenate([np.repeat(u[:1], lag_frames, axis=0), u[: len(u) - lag_frames]])
     f, h = np.hypot(*cause.T), np.arctan2(cause[:, 1], cause[:, 0])
+    velocity = (
+        cause @ known_map(1.25, (5.6, 6.6), -1).T * (1 - 0.07 * (f - 3))[:, None]
+        + 2.0 * f[:, None] * np.column_stack([np.cos(harmonic * h + 1), np.sin(harmonic * h + 1)])
+        + [4.0, -4.0]
+        + 3.0 * np.random.default_rng(seed).standard_normal(u.shape)
+    )
+    time_s = np.arange(len(u)) * 0.1
+    return Dataset.from_arrays(time_s, np.cumsum(velocity * 0.1, axis=0), frequency, heading, velocity)
+
+
+@pytest.mark.parametrize("lag_frames", [1, 2, 3])
+def test_the_shipped_circular_training_tells_a_lag_from_a_rotation(lag_frames):
+    """In sweeps of one direction a lag is a rotation the calibration absorbs (such runs gave a lag of 0 for
+    every one of these); circular training alternates the direction, so its lag is found, to a quarter
+    frame (the search's step), under a heading bias, a frequency-dependent gain and Brownian-sized noise."""
     for seed in range(4):
-        velocity = (
-            cause @ known_map(1.25, (5.6, 6.6), -1).T * (1 - 0.07 * (f - 3))[:, None]
-            + 2.0 * f[:, None] * np.column_stack([np.cos(2 * h + 1), np.sin(2 * h + 1)])
-            + [4.0, -4.0]
-            + 3.0 * np.random.default_rng(seed).standard_normal(u.shape)
-        )
-        time_s = np.arange(len(u)) * 0.1
-        run = Dataset.from_arrays(time_s, np.cumsum(velocity * 0.1, axis=0), frequency, heading, velocity)
-        # commands are held for a frame, so any lag in (k - 1, k] frames pairs with the command k frames back
-        assert math.ceil(estimate_lag(run) / 0.1 - 1e-6) == lag_frames
+        assert abs(estimate_lag(_circular_training(lag_frames, seed)) - 0.1 * lag_frames) <= 0.025 + 1e-9
+
+
+def test_a_heading_bias_the_linear_map_cannot_hold_does_not_move_the_lag():
+    """Under a third-harmonic heading bias the lag scored with the linear map alone (harmonics=1) was off by
+    a quarter frame or more in 7 of these 8 runs; scored with the heading's harmonics, none."""
+    runs = [_circular_training(lag_frames, seed, harmonic=3) for lag_frames in (1, 2) for seed in range(4)]
+    truth = np.repeat([0.1, 0.2], 4)
+    harmonic = np.array([estimate_lag(run) for run in runs])
+    linear = np.array([estimate_lag(run, harmonics=1) for run in runs])
+    np.testing.assert_allclose(harmonic, truth, atol=1e-9)
+    assert np.sum(np.abs(linear - truth) > 0.02) >= 6
