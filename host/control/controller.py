@@ -362,7 +362,7 @@ class MpcController:
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation); from every start when a plan is at the limit of a model that
-        steps out (`_saturated`). The cheapest result wins. When none is solved, once more from the rescue
+        steps out or of a bot behind by more than the reference travels over the horizon (`_saturated`). The cheapest result wins. When none is solved, once more from the rescue
         plan (`_rescue_plan`)."""
         solutions: list[QpSolution] = []
         velocities: list[np.ndarray] = []
@@ -391,7 +391,10 @@ class MpcController:
         best_start = int(np.argmin(costs)) - 1  # -1: the previous plan's result is the cheapest
         if best_start >= 0:
             refine(self._start_plans[best_start])
-        if any(self._saturated(s) for s in solutions):  # every other start refined too
+        # behind by more than the reference travels over the horizon: the plan cannot catch up, and a
+        # heading taken from a poor linearisation is kept while the bot falls further behind
+        behind = math.dist(p0, refs[0]) > math.dist(refs[0], refs[-1])
+        if any(self._saturated(s, behind) for s in solutions):  # every other start refined too
             for i, start in enumerate(self._start_plans):
                 if i != best_start:
                     refine(start)
@@ -402,13 +405,14 @@ class MpcController:
             velocities.append(rescue[1])
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
-    def _saturated(self, solution: QpSolution) -> bool:
+    def _saturated(self, solution: QpSolution, behind: bool) -> bool:
         """Whether a solved plan's first command is at the frequency limit of a model whose speed falls
-        before it (step-out): pushed as hard as it can where pushing harder is slower, the linearisation
-        from one start is least to be trusted. Without a step-out the limit is where the cellbot is
-        fastest, and one start serves."""
+        before it (step-out), or while the bot is behind (see `_along_table`): pushed as hard as it can
+        where pushing harder is slower, or where only the right heading catches up, the linearisation
+        from one start is least to be trusted. Otherwise the limit is where the cellbot is fastest, and
+        one start serves."""
         return (
-            self.step_out_hz is not None
+            (self.step_out_hz is not None or behind)
             and solution.solved
             and math.hypot(*solution.controls[0]) >= SATURATED * self.disk.face_distance_hz
         )

@@ -131,7 +131,7 @@ def test_a_linearisation_that_sees_no_way_out_is_rescued_by_a_plan_the_model_say
     # refinement of every start at the frequency limit, which finds a way here too, left out as well)
     unrescued = ConstrainedController(CONFIG, model, workspace)
     unrescued._rescue_plan = lambda p0, refs: None  # type: ignore[method-assign]
-    unrescued._saturated = lambda solution: False  # type: ignore[method-assign]
+    unrescued._saturated = lambda solution, behind: False  # type: ignore[method-assign]
     off, _, _, end = _drive_past(unrescued, model.velocity)
     assert off > 100 and np.hypot(*(end - (80.0, 0.0))) > 20.0
 

@@ -65,8 +65,9 @@ def test_table_needs_three_points_per_axis():
 def test_tabulated_solves_the_true_problem_for_an_affine_disturbance(formulation):
     model = AffineModel(LAB_LIKE_GAIN, SLOPE, OFFSET)
     controller = MpcController(MpcConfig(rig="testrig", mode="gp_tabulated", formulation=formulation), model)
-    result = controller.step(np.zeros(2), REFS)
-    expected = _expected(np.zeros(2), [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
+    p0 = np.array([27.0, 9.0])  # not behind (see the next test but one): the previous plan and one start
+    result = controller.step(p0, REFS)
+    expected = _expected(p0, [LAB_LIKE_GAIN + SLOPE] * 4, np.tile(OFFSET, (4, 1)), REFS)
     assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
     np.testing.assert_allclose(result.planned_controls, expected, atol=1e-6)
 
@@ -122,15 +123,24 @@ def test_at_the_limit_of_a_model_that_steps_out_tabulated_refines_every_start():
     assert tabulated.step_out_hz == pytest.approx(4.2, abs=0.15)
     assert mean_error(MpcController(replace(config, mode="gp_along_horizon"), model)) < 0.05
     one_start = MpcController(config, model)
-    one_start._saturated = lambda solution: False  # type: ignore[method-assign]
+    one_start._saturated = lambda solution, behind: False  # type: ignore[method-assign]
     assert mean_error(one_start) > 10.0
 
 
 def test_without_a_step_out_the_limit_is_where_the_cellbot_is_fastest_and_one_start_serves():
-    """The strong_flow-like plant itself: its speed rises to f_max, so no step-out and no extra QPs."""
+    """The strong_flow-like plant itself: its speed rises to f_max, so no step-out, and a reference that runs
+    away faster than the plant can follow puts the plan at the limit without extra QPs while the bot is not
+    behind by more than the reference travels over the horizon. Farther behind, every start is refined
+    (on a drawn scenario's model a single linearisation kept a heading that fell further behind: 3.9-17.8
+    um mean error at three seeds, naive 1.76; see test_tabulated_campaign_case)."""
     controller = MpcController(
         MpcConfig(rig="testrig", mode="gp_tabulated"), HeadingBiasModel(**STRONG_FLOW_LIKE)
     )
-    result = controller.step(np.zeros(2), np.array([[-30.0, -30.0]] * 4))  # far behind: at the limit
+    running = np.array([[-3.0, -3.0], [-6.0, -6.0], [-9.0, -9.0], [-12.0, -12.0]])  # 42 um/s
+    result = controller.step(np.zeros(2), running)
     assert controller.step_out_hz is None
+    assert np.hypot(*result.planned_controls[0]) >= 0.98 * controller.disk.face_distance_hz
     assert result.ok and result.qp_solves <= 2 * controller.config.sequential_iterations
+    controller.reset()
+    behind = controller.step(np.zeros(2), np.array([[-30.0, -30.0]] * 4))
+    assert behind.ok and behind.qp_solves > 2 * controller.config.sequential_iterations
