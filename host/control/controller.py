@@ -33,6 +33,11 @@ SEQUENTIAL_TOLERANCE_HZ = 1e-6
 # gp_tabulated refines every start plan when a plan's first command is at this share of the limit or more
 # and the model's speed falls before the limit (feasibility.step_out_hz)
 SATURATED = 0.98
+# how far behind (in the reference's travel over the horizon) a plan at the limit has every start refined: at
+# 1 the bench's step with the lab model (at the limit 93 % of the time, 1.39 travels behind at the median)
+# took 3.4-3.6 ms, at 2 0.6-0.7 ms; a drawn scenario's runaway (tests/workflow/test_tabulated_campaign_case)
+# 1.5 / 1.4 um at 1 / 2 (4.7 um without), at two more seeds 1.5, 1.6 / 1.4, 3.0 (3.9, 17.8)
+BEHIND = 2.0
 
 
 class ActuationModel(Protocol):
@@ -362,7 +367,7 @@ class MpcController:
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation); from every start when a plan is at the limit of a model that
-        steps out or of a bot behind by more than the reference travels over the horizon (`_saturated`). The cheapest result wins. When none is solved, once more from the rescue
+        steps out or of a bot far behind (`BEHIND`, `_saturated`). The cheapest result wins. When none is solved, once more from the rescue
         plan (`_rescue_plan`)."""
         solutions: list[QpSolution] = []
         velocities: list[np.ndarray] = []
@@ -391,9 +396,9 @@ class MpcController:
         best_start = int(np.argmin(costs)) - 1  # -1: the previous plan's result is the cheapest
         if best_start >= 0:
             refine(self._start_plans[best_start])
-        # behind by more than the reference travels over the horizon: the plan cannot catch up, and a
-        # heading taken from a poor linearisation is kept while the bot falls further behind
-        behind = math.dist(p0, refs[0]) > math.dist(refs[0], refs[-1])
+        # behind by more than BEHIND times what the reference travels over the horizon: the plan cannot
+        # catch up, and a heading taken from a poor linearisation is kept while the bot falls further behind
+        behind = math.dist(p0, refs[0]) > BEHIND * math.dist(refs[0], refs[-1])
         if any(self._saturated(s, behind) for s in solutions):  # every other start refined too
             for i, start in enumerate(self._start_plans):
                 if i != best_start:

@@ -130,7 +130,7 @@ def test_at_the_limit_of_a_model_that_steps_out_tabulated_refines_every_start():
 def test_without_a_step_out_the_limit_is_where_the_cellbot_is_fastest_and_one_start_serves():
     """The strong_flow-like plant itself: its speed rises to f_max, so no step-out, and a reference that runs
     away faster than the plant can follow puts the plan at the limit without extra QPs while the bot is not
-    behind by more than the reference travels over the horizon. Farther behind, every start is refined
+    behind by more than twice what the reference travels over the horizon. Farther behind, every start is refined
     (on a drawn scenario's model a single linearisation kept a heading that fell further behind: 3.9-17.8
     um mean error at three seeds, naive 1.76; see test_tabulated_campaign_case)."""
     controller = MpcController(

@@ -31,7 +31,7 @@ def _mean_error(tmp_path) -> float:
 
 
 def test_behind_at_the_limit_every_start_is_refined_and_the_cellbot_keeps_up(tmp_path):
-    assert _mean_error(tmp_path) < 2.5  # measured 1.55
+    assert _mean_error(tmp_path) < 2.5  # measured 1.40
 
 
 def test_without_that_the_same_run_falls_behind(tmp_path, monkeypatch):
