@@ -47,8 +47,8 @@ class ArcLengthPath:
         return self.length_um / self.speed_um_s
 
     def position(self, t_s: np.ndarray | float) -> np.ndarray:
-        """Reference position(s) at time(s) t_s: shape (..., 2)."""
-        arc = self.speed_um_s * np.asarray(t_s, dtype=float)
+        """Reference position(s) at time(s) t_s: shape (..., 2); before time 0, the start."""
+        arc = self.speed_um_s * np.maximum(np.asarray(t_s, dtype=float), 0.0)
         arc = np.mod(arc, self.length_um) if self.closed else np.clip(arc, 0.0, self.length_um)
         return np.stack([np.interp(arc, self._arc_um, self.points_um[:, i]) for i in range(2)], axis=-1)
 

@@ -182,21 +182,28 @@ class RecentringScriptPolicy:
 
 @dataclass
 class TrackingPolicy:
-    """MPC along a path, `laps` times round: the horizon's references are the path's next N samples;
-    the runaway guard stops the run when the cellbot leaves the reference against the model's prediction."""
+    """MPC along a path, `laps` times round: the horizon's references are the path's next N samples, on a
+    schedule that starts when the first command sent moves the bot (`start_s`, the controller's dead time;
+    before, the reference waits at the path's start: no controller can follow it sooner, and a schedule
+    that left at once gave every controller the same error there, up to the path's speed times the lag:
+    the largest of the run in 9 and 10 of 50 default runs on seeds 1 and 2); the runaway guard stops the run
+    when the cellbot leaves the reference against the model's prediction."""
 
     controller: MpcController
     path: ArcLengthPath
     laps: int = 1
     guard: RunawayGuard | None = None
 
+    def __post_init__(self) -> None:
+        self.start_s = self.controller.lead_periods * self.controller.config.dt_s
+
     @property
     def periods(self) -> int:
-        return int(math.ceil(self.laps * self.path.duration_s / self.controller.config.dt_s))
+        return int(math.ceil((self.laps * self.path.duration_s + self.start_s) / self.controller.config.dt_s))
 
     def command(self, obs: Observation, k: int):
         cfg = self.controller.config
-        t_s = k * cfg.dt_s
+        t_s = k * cfg.dt_s - self.start_s
         result = self.controller.step(obs.position_um, self.path.horizon(t_s, cfg.dt_s, cfg.horizon))
         reference = self.path.position(t_s)
         if self.guard is not None:
