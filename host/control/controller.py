@@ -367,8 +367,8 @@ class MpcController:
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation); from every start when a plan is at the limit of a model that
-        steps out or of a bot far behind (`BEHIND`, `_saturated`). The cheapest result wins. When none is solved, once more from the rescue
-        plan (`_rescue_plan`)."""
+        steps out or of a bot far behind (`BEHIND`, `_saturated`). The cheapest result wins. When none is
+        solved, once more from the rescue plan (`_rescue_plan`)."""
         solutions: list[QpSolution] = []
         velocities: list[np.ndarray] = []
         solves = iterations = 0
