@@ -35,8 +35,8 @@ SEQUENTIAL_TOLERANCE_HZ = 1e-6
 SATURATED = 0.98
 # how far behind (in the reference's travel over the horizon) a plan at the limit has every start refined: at
 # 1 the bench's step with the lab model (at the limit 93 % of the time, 1.39 travels behind at the median)
-# took 3.4-3.6 ms, at 2 0.6-0.7 ms; a drawn scenario's runaway (tests/workflow/test_tabulated_campaign_case)
-# 1.5 / 1.4 um at 1 / 2 (4.7 um without), at two more seeds 1.5, 1.6 / 1.4, 3.0 (3.9, 17.8)
+# took 3.4-3.6 ms, at 2 0.6-0.7 ms; a drawn scenario's runaway (tests/workflow/test_tabulated_campaign_case):
+# 1.5-1.9 um mean error at six seeds with it at 2, 1.9-10.5 um without
 BEHIND = 2.0
 
 

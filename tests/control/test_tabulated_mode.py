@@ -131,8 +131,8 @@ def test_without_a_step_out_the_limit_is_where_the_cellbot_is_fastest_and_one_st
     """The strong_flow-like plant itself: its speed rises to f_max, so no step-out, and a reference that runs
     away faster than the plant can follow puts the plan at the limit without extra QPs while the bot is not
     behind by more than twice what the reference travels over the horizon. Farther behind, every start is refined
-    (on a drawn scenario's model a single linearisation kept a heading that fell further behind: 3.9-17.8
-    um mean error at three seeds, naive 1.76; see test_tabulated_campaign_case)."""
+    (on a drawn scenario's model a single linearisation kept a heading that fell further behind: 1.9-10.5
+    um mean error at six seeds, 1.5-1.9 so refined; see test_tabulated_campaign_case)."""
     controller = MpcController(
         MpcConfig(rig="testrig", mode="gp_tabulated"), HeadingBiasModel(**STRONG_FLOW_LIKE)
     )
