@@ -367,8 +367,9 @@ class MpcController:
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation); from every start when a plan is at the limit of a model that
-        steps out or of a bot far behind (`BEHIND`, `_saturated`). The cheapest result wins. When none is
-        solved, once more from the rescue plan (`_rescue_plan`)."""
+        steps out or of a bot far behind (`BEHIND`, `_saturated`), and then, for a model that steps out,
+        the starts held at its step-out are candidates as they are (`_held_at_step_out`). The cheapest
+        result wins. When none is solved, once more from the rescue plan (`_rescue_plan`)."""
         solutions: list[QpSolution] = []
         velocities: list[np.ndarray] = []
         solves = iterations = 0
@@ -403,12 +404,31 @@ class MpcController:
             for i, start in enumerate(self._start_plans):
                 if i != best_start:
                     refine(start)
+            held, means = self._held_at_step_out(p0)
+            solutions += held
+            velocities += means
         rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
             refine(rescue[0].controls)
             solutions.append(rescue[0])
             velocities.append(rescue[1])
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
+
+    def _held_at_step_out(self, p0: np.ndarray) -> tuple[list[QpSolution], list[np.ndarray]]:
+        """Under a model that steps out, the start plans held at its step-out frequency instead of f_max (the
+        fastest constant plans there), as candidates, with their disturbance: linearised at the limit, the
+        sequential QPs can settle at f_max, where the model itself says the cellbot is slower
+        (tests/workflow/test_tabulated_campaign_case.py). None without a step-out."""
+        if self.step_out_hz is None:
+            return [], []
+        held = self._start_plans * min(1.0, self.step_out_hz / self.disk.face_distance_hz)
+        paths = self._model_paths(p0, held)
+        if paths is None:
+            return [], []
+        return [
+            QpSolution(plan, path, True, "held at the model's step-out", 0)
+            for plan, path in zip(held, paths[0])
+        ], list(paths[1])
 
     def _saturated(self, solution: QpSolution, behind: bool) -> bool:
         """Whether a solved plan's first command is at the frequency limit of a model whose speed falls

@@ -1,9 +1,18 @@
-"""A drawn scenario on which the default controller once ran away: seed 1's scenario 17 of the quick
-campaign (a flow of 6.8 um/s against a path of 6.2 um/s, the step-out near f_max) with the model its
-iterative training fitted. At the limit and behind, the previous plan and one start kept a heading
-that fell further behind (in the campaign 4.7 um mean error, naive 1.76 um; with the schedule that waits
-for the dead time, 1.9-10.5 um at six seeds, over 2.8 at five): every start is refined there now
-(1.50-1.88 um at the same six)."""
+"""Drawn scenarios on which the default controller once fell far behind, each with a model the campaign fitted
+(tests/data/README.md).
+
+Seed 1's scenario 17 (a flow of 6.8 um/s against a path of 6.2 um/s, the step-out near f_max), with its
+iterative training's model: at the limit and behind, the previous plan and one start kept a heading that
+fell further behind (in the campaign 4.7 um mean error, naive 1.76 um; with the schedule that waits for
+the dead time, 1.9-10.5 um at six seeds, over 2.8 at five). Every start is refined there now (1.50-1.88 um
+at the same six).
+
+Seed 5's scenario 3 (a coil L/R of 19 ms takes the step-out to about 4.5 Hz; its model's speed peaks at
+3.9 Hz), with its circular training's model: the sequential QPs, from starts at f_max or at the model's
+step-out alike, settled at f_max, where the model itself says the cellbot is slower (a plan there cost
+332 under the model, a constant one at 4 Hz 198), and the cellbot fell 15 um behind (2.5-8.4 um mean
+error at three seeds, naive 1.16 um). The constant plans at the model's step-out are candidates too now
+(0.95-1.33 um at the same three)."""
 
 from pathlib import Path
 
@@ -19,20 +28,32 @@ from cellbot.workflow.steps import PathSpec, track
 
 pytestmark = pytest.mark.slow
 
-CASE = Path(__file__).resolve().parents[1] / "data" / "campaign_case"
+DATA = Path(__file__).resolve().parents[1] / "data"
+# case: (folder, path size um, path speed um/s, seed offset)
+S1_17 = ("campaign_s1_17", 49.91857273906529, 6.232827049512461, 3)
+S5_3 = ("campaign_s5_3", 72.59574319289838, 9.064295852714912, 4)
 
 
-def _mean_error(tmp_path) -> float:
-    rig, scenario = load_rig(), load(CASE / "scenario.toml")
-    path = PathSpec(size_um=49.91857273906529, speed_um_s=6.232827049512461)
-    with LockstepRig(rig, scenario, seed=scenario.seed + 3) as session:
-        track(LocalExecutor(session, rig), CASE / "model.npz", "gp_tabulated", path, tmp_path / "t.npz")
+def _mean_error(case, tmp_path) -> float:
+    folder, size, speed, offset = case
+    rig, scenario = load_rig(), load(DATA / folder / "scenario.toml")
+    with LockstepRig(rig, scenario, seed=scenario.seed + offset) as session:
+        executor = LocalExecutor(session, rig)
+        path = PathSpec(size_um=size, speed_um_s=speed)
+        track(
+            executor,
+            DATA / folder / "model.npz",
+            "gp_tabulated",
+            path,
+            tmp_path / "t.npz",
+            allow_infeasible=True,
+        )
     run = np.load(tmp_path / "t.npz")
     return float(np.mean(np.hypot(*(run["position_um"] - run["reference_um"]).T)))
 
 
 def test_behind_at_the_limit_every_start_is_refined_and_the_cellbot_keeps_up(tmp_path):
-    assert _mean_error(tmp_path) < 2.5  # measured 1.50 (1.50-1.88 at six seeds)
+    assert _mean_error(S1_17, tmp_path) < 2.5  # measured 1.50
 
 
 def test_without_that_the_same_run_falls_behind(tmp_path, monkeypatch):
@@ -40,4 +61,13 @@ def test_without_that_the_same_run_falls_behind(tmp_path, monkeypatch):
     monkeypatch.setattr(
         MpcController, "_saturated", lambda self, solution, behind: saturated(self, solution, False)
     )
-    assert _mean_error(tmp_path) > 3.5  # measured 10.5 (1.9-10.5 at six seeds, over 2.8 at five)
+    assert _mean_error(S1_17, tmp_path) > 3.5  # measured 10.5
+
+
+def test_at_the_limit_of_a_model_that_steps_out_plans_held_at_its_step_out_are_candidates(tmp_path):
+    assert _mean_error(S5_3, tmp_path) < 1.8  # measured 0.95
+
+
+def test_without_them_the_same_run_falls_behind(tmp_path, monkeypatch):
+    monkeypatch.setattr(MpcController, "_held_at_step_out", lambda self, p0: ([], []))
+    assert _mean_error(S5_3, tmp_path) > 4.0  # measured 8.4
