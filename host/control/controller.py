@@ -121,6 +121,7 @@ class MpcController:
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._table: DisturbanceTable | None = None  # gp_tabulated: built at the first step
         self.step_out_hz: float | None = None  # gp_tabulated: the model's step-out, found from the table
+        self._step_out_plans: np.ndarray | None = None  # and the start plans held at it
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
@@ -145,7 +146,10 @@ class MpcController:
         self.pending_shares = np.ones(self.dead_time_periods)
         self.pending_shares[:1] = 1.0 - (self.dead_time_periods - lead)
         at = lead + np.arange(1, cfg.horizon + 1)
-        self._reference_index = np.floor(at).astype(int) - 1, (at - np.floor(at))[:, None]
+        # into r_1..r_{N+d}: the sample at or before each, the next one, and the share between them
+        index = np.floor(at).astype(int) - 1
+        following = np.minimum(index + 1, cfg.horizon + self.dead_time_periods - 1)
+        self._reference_index = index, following, (at - np.floor(at))[:, None]
         self._refused: str | None = None
         self.reset()
 
@@ -160,6 +164,11 @@ class MpcController:
         self._table_revision, self._mean_of = revision, self._table.mean
         table = self._table
         self.step_out_hz = step_out_hz(lambda u: u @ self._gain.T + table.mean(u), self.f_max_hz)
+        self._step_out_plans = (
+            None
+            if self.step_out_hz is None
+            else self._start_plans * min(1.0, self.step_out_hz / self.disk.face_distance_hz)
+        )
 
     def _refresh_table(self) -> None:
         """The table, built at the first step and again whenever the model's `revision` moved on."""
@@ -289,10 +298,8 @@ class MpcController:
             velocity = velocity + mean
         last_step = refs[-1] - (refs[-2] if len(refs) > 1 else p0)
         extended = np.vstack([refs, refs[-1] + last_step * np.arange(1, d + 1)[:, None]])
-        index, fraction = self._reference_index
-        later = extended[index] + fraction * (
-            extended[np.minimum(index + 1, len(extended) - 1)] - extended[index]
-        )
+        index, following, fraction = self._reference_index
+        later = extended[index] + fraction * (extended[following] - extended[index])
         return p0 + self.config.dt_s * (self.pending_shares @ velocity), later
 
     def _along_horizon(self, p0: np.ndarray, refs: np.ndarray) -> StepResult:
@@ -419,11 +426,9 @@ class MpcController:
         fastest constant plans there), as candidates, with their disturbance: linearised at the limit, the
         sequential QPs can settle at f_max, where the model itself says the cellbot is slower
         (tests/workflow/test_tabulated_campaign_case.py). None without a step-out."""
-        if self.step_out_hz is None:
-            return [], []
-        held = self._start_plans * min(1.0, self.step_out_hz / self.disk.face_distance_hz)
-        paths = self._model_paths(p0, held)
-        if paths is None:
+        held = self._step_out_plans
+        paths = None if held is None else self._model_paths(p0, held)
+        if held is None or paths is None:
             return [], []
         return [
             QpSolution(plan, path, True, "held at the model's step-out", 0)

@@ -14,8 +14,8 @@ A sample's velocity is its displacement over one frame interval [t, t + dt], so 
 is the motion of the commands in effect over [t - lag, t + dt - lag]. Commands are
 held between frames, so for a lag that is not a whole number of frames that
 window holds two commands, and the cause is their mean weighted by the time each
-was in effect (exact for a map linear in its features, their mean so weighted). A closed-loop run changes its command
-every frame; paired with one of the two commands instead, its held-out velocity
+was in effect (exact for a map linear in its features: their mean so weighted).
+A closed-loop run changes its command every frame; paired with one of the two commands instead, its held-out velocity
 error was twice as large on a rig of 140 ms latency. The lag is therefore found to
 a quarter of a frame, not to whole frames.
 """

@@ -41,10 +41,8 @@ class ExperimentRecord:
     models: dict[str, CellbotModel] = field(default_factory=dict)  # "circular", "iterative"
     evaluation: Dataset | None = None  # held-out data every model is scored on
     context: dict = field(default_factory=dict)  # scenario, firmware, seed, timings
-    # simulated rigs: the noise-free steady velocity at each sample's command (the simulator's physics)
-    true_velocity: Callable[[np.ndarray], np.ndarray] | None = (
-        None  # noise-free velocity at commands u (n, 2)
-    )
+    # simulated rigs: the noise-free steady velocity (n, 2) at commands u (n, 2) (the simulator's physics)
+    true_velocity: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 def summarize(record: ExperimentRecord) -> dict:
