@@ -55,13 +55,16 @@ def test_frames_to_coil_duties_move_the_cellbot(make_stack, tmp_path):
         30,
         "the cellbot to roll 10 um",
     )
-    # the estimator follows the true position (through camera, vision and calibration)
-    state = stack.wait(lambda: (s := states.get(0.1)) and s.valid and s, 10, "a valid RobotState")
+    # the estimator follows the true position (through camera, vision and calibration); the field comes
+    # on from the script before vision and the estimator need be up, so they get the startup's deadline
+    state = stack.wait(
+        lambda: (s := states.get(0.1)) and s.valid and s, STARTUP_TIMEOUT_S, "a valid RobotState"
+    )
     true_um = np.array(stack.sim.position_um, dtype=float)
     assert np.linalg.norm([state.x_um - true_um[0], state.y_um - true_um[1]]) < 10.0
-    fw = stack.wait(lambda: firmware.get(0.1), 10, "FirmwareStatus")
+    fw = stack.wait(lambda: firmware.get(0.1), STARTUP_TIMEOUT_S, "FirmwareStatus")
     assert fw.link == "connected" and fw.state == "ACTIVE" and fw.frequency_hz == pytest.approx(2.0)
-    sup = stack.wait(lambda: supervisor.get(0.1), 10, "SupervisorStatus")
+    sup = stack.wait(lambda: supervisor.get(0.1), STARTUP_TIMEOUT_S, "SupervisorStatus")
     assert not sup.safe and set(sup.nodes.values()) == {"alive"}
     assert np.any(stack.driver._duty != 0.0)
 
