@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from .physics.coil_field import settled_magnitude
 from .physics.motion import RollingMotion
 from .scenario import SCENARIO_DIR, SECTIONS, Scenario, ScenarioError, from_dict, load
 
@@ -222,8 +223,7 @@ def top_speeds(scenario: Scenario, f_max_hz: float, directions: int = DIRECTIONS
     heading, frequency = np.meshgrid(
         np.linspace(0, 2 * np.pi, HEADINGS, endpoint=False), np.linspace(0, f_max_hz, FREQUENCIES)
     )
-    tau = scenario.rig.coil_time_constant_s
-    magnitude = 1.0 / np.sqrt(1.0 + (2 * np.pi * frequency.ravel() * tau) ** 2)
+    magnitude = settled_magnitude(frequency.ravel(), 1.0, scenario.rig.coil_time_constant_s)
     velocity = motion.velocity(heading.ravel(), frequency.ravel(), magnitude)
     hull = ConvexHull(velocity)
     normals, offsets = hull.equations[:, :2], hull.equations[:, 2]

@@ -38,6 +38,10 @@ SATURATED = 0.98
 # took 3.4-3.6 ms, at 2 0.6-0.7 ms; a drawn scenario's runaway (tests/workflow/test_tabulated_campaign_case):
 # 1.5-1.9 um mean error at six seeds with it at 2, 1.9-10.5 um without
 BEHIND = 2.0
+# and then constant plans at this many frequencies up to the limit (and at the model's step-out) times this
+# many headings are costed under the model, the cheapest a candidate and a start (`_cheapest_constant_plan`)
+CONSTANT_FREQUENCIES = 8
+CONSTANT_HEADINGS = 16
 
 
 class ActuationModel(Protocol):
@@ -121,7 +125,9 @@ class MpcController:
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._table: DisturbanceTable | None = None  # gp_tabulated: built at the first step
         self.step_out_hz: float | None = None  # gp_tabulated: the model's step-out, found from the table
-        self._step_out_plans: np.ndarray | None = None  # and the start plans held at it
+        self._constant_plans: np.ndarray | None = (
+            None  # gp_tabulated: the constant plans searched at the limit
+        )
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
@@ -164,11 +170,15 @@ class MpcController:
         self._table_revision, self._mean_of = revision, self._table.mean
         table = self._table
         self.step_out_hz = step_out_hz(lambda u: u @ self._gain.T + table.mean(u), self.f_max_hz)
-        self._step_out_plans = (
-            None
-            if self.step_out_hz is None
-            else self._start_plans * min(1.0, self.step_out_hz / self.disk.face_distance_hz)
+        face = self.disk.face_distance_hz
+        frequencies = face * np.arange(1, CONSTANT_FREQUENCIES + 1) / CONSTANT_FREQUENCIES
+        if self.step_out_hz is not None and self.step_out_hz < face:
+            frequencies = np.append(frequencies, self.step_out_hz)
+        headings = 2 * np.pi * np.arange(CONSTANT_HEADINGS) / CONSTANT_HEADINGS
+        controls = (frequencies[:, None, None] * np.stack([np.cos(headings), np.sin(headings)], -1)).reshape(
+            -1, 2
         )
+        self._constant_plans = np.repeat(controls[:, None, :], self.config.horizon, axis=1)
 
     def _refresh_table(self) -> None:
         """The table, built at the first step and again whenever the model's `revision` moved on."""
@@ -374,9 +384,9 @@ class MpcController:
         sequential QPs run from the previous plan; then from the start plan (constant at f_max) of least cost
         under the model only if that start, as it is, already beats the previous plan's result (its way
         out of a poor local linearisation); from every start when a plan is at the limit of a model that
-        steps out or of a bot far behind (`BEHIND`, `_saturated`), and then, for a model that steps out,
-        the starts held at its step-out are candidates as they are (`_held_at_step_out`). The cheapest
-        result wins. When none is solved, once more from the rescue plan (`_rescue_plan`)."""
+        steps out or of a bot far behind (`BEHIND`, `_saturated`), and then the cheapest constant plan on a
+        grid is a candidate as it is and refined too (`_cheapest_constant_plan`). The cheapest result wins.
+        When none is solved, once more from the rescue plan (`_rescue_plan`)."""
         solutions: list[QpSolution] = []
         velocities: list[np.ndarray] = []
         solves = iterations = 0
@@ -411,9 +421,11 @@ class MpcController:
             for i, start in enumerate(self._start_plans):
                 if i != best_start:
                     refine(start)
-            held, means = self._held_at_step_out(p0)
-            solutions += held
-            velocities += means
+            constant = self._cheapest_constant_plan(p0, refs)
+            if constant is not None:
+                solutions.append(constant[0])
+                velocities.append(constant[1])
+                refine(constant[0].controls)
         rescue = None if any(self._usable(p0, s) for s in solutions) else self._rescue_plan(p0, refs)
         if rescue is not None:
             refine(rescue[0].controls)
@@ -421,19 +433,25 @@ class MpcController:
             velocities.append(rescue[1])
         return self._cheapest(p0, refs, solutions, velocities, solves, iterations)
 
-    def _held_at_step_out(self, p0: np.ndarray) -> tuple[list[QpSolution], list[np.ndarray]]:
-        """Under a model that steps out, the start plans held at its step-out frequency instead of f_max (the
-        fastest constant plans there), as candidates, with their disturbance: linearised at the limit, the
-        sequential QPs can settle at f_max, where the model itself says the cellbot is slower
-        (tests/workflow/test_tabulated_campaign_case.py). None without a step-out."""
-        held = self._step_out_plans
-        paths = None if held is None else self._model_paths(p0, held)
-        if held is None or paths is None:
-            return [], []
-        return [
-            QpSolution(plan, path, True, "held at the model's step-out", 0)
-            for plan, path in zip(held, paths[0])
-        ], list(paths[1])
+    def _cheapest_constant_plan(
+        self, p0: np.ndarray, refs: np.ndarray
+    ) -> tuple[QpSolution, np.ndarray] | None:
+        """The constant plan of least cost under the model (`_constant_plans`: fractions of the limit and the
+        model's step-out, over the turn), with its disturbance, as a candidate and a start. At the limit the
+        sequential QPs, from the previous plan and from starts at f_max alike, can settle at f_max where
+        the model itself says the cellbot is slower than below it: linearised past a step-out, the speed
+        falls as the frequency rises, so to go slower they push on to the limit (seed 5's scenario 3, coil
+        L/R 19 ms, a plan there costing 332 against 198 for one held at 4 Hz; seed 4's scenarios 7 and 37,
+        17 and 19 ms, at f_max to the end of the run with the heading thrown from side to side, 5.3 against
+        2.2 for a constant plan at 2.25 Hz; tests/workflow/test_tabulated_campaign_case.py). None when
+        the model is not finite there."""
+        plans = cast(np.ndarray, self._constant_plans)  # built with the table
+        costs = self._model_costs(p0, refs, plans)
+        best = None if costs is None else plans[int(np.argmin(costs))]
+        paths = None if best is None else self._model_paths(p0, best[None])
+        if best is None or paths is None:
+            return None
+        return QpSolution(best, paths[0][0], True, "the cheapest constant plan", 0), paths[1][0]
 
     def _saturated(self, solution: QpSolution, behind: bool) -> bool:
         """Whether a solved plan's first command is at the frequency limit of a model whose speed falls

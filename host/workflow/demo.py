@@ -89,7 +89,12 @@ def run_demo(
 
     def true_velocity(u: np.ndarray) -> np.ndarray:
         f = np.hypot(u[:, 0], u[:, 1])
-        return motion.commanded_velocity(np.arctan2(u[:, 1], u[:, 0]), f, rig.control.amplitude)
+        return motion.commanded_velocity(
+            np.arctan2(u[:, 1], u[:, 0]),
+            f,
+            rig.control.amplitude,
+            coil_time_constant_s=scenario.rig.coil_time_constant_s,
+        )
 
     return run_workflow(
         executor, rig, settings, progress=progress, context=context, true_velocity=true_velocity

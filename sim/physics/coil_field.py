@@ -14,6 +14,14 @@ COIL_COUNT = 6
 COIL_AXIS = np.array([0, 0, 1, 1, 2, 2])  # coils +X -X +Y -Y +Z -Z drive axes x x y y z z
 
 
+def settled_magnitude(frequency_hz, amplitude, time_constant_s: float):
+    """|B| of a rolling field of `amplitude` at `frequency_hz` once the coils' first-order lag has settled:
+    every axis is a sinusoid at that frequency, attenuated and delayed alike, so the field still rotates
+    at it, only smaller (which takes the step-out down with it)."""
+    omega_tau = 2.0 * np.pi * np.asarray(frequency_hz, dtype=float) * time_constant_s
+    return np.asarray(amplitude, dtype=float) / np.sqrt(1.0 + omega_tau * omega_tau)
+
+
 class CoilField:
     """Field B (normalised: duty 1 on both coils of an axis, default wiring, gives 1) from held duties.
 

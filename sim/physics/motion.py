@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cellbot.sim.physics.coil_field import settled_magnitude
 from cellbot.sim.scenario import PhysicsParams
 
 
@@ -59,12 +60,24 @@ class RollingMotion:
         velocity[..., 1] += bias * np.sin(bias_angle) + self.flow_um_s[1]
         return velocity
 
-    def commanded_velocity(self, heading_rad, frequency_hz, amplitude=1.0, field_chirality: int = 1):
+    def commanded_velocity(
+        self,
+        heading_rad,
+        frequency_hz,
+        amplitude=1.0,
+        field_chirality: int = 1,
+        coil_time_constant_s: float = 0.0,
+    ):
         """Ground-truth steady velocity for a rolling-field command (coil-frame heading), e.g. to score a learner.
 
-        A field of chirality c rotates so that a bot of chirality +1 rolls along c * d.
+        A field of chirality c rotates so that a bot of chirality +1 rolls along c * d. Coils with a time
+        constant (the scenario's rig.coil_time_constant_s) make the settled field smaller at higher
+        frequencies, and the step-out earlier.
         """
         heading = np.asarray(heading_rad, dtype=float)
         if field_chirality * self.params.chirality < 0:
             heading = heading + np.pi
-        return self.velocity(heading, frequency_hz, np.broadcast_to(amplitude, np.shape(heading)))
+        magnitude = settled_magnitude(frequency_hz, amplitude, coil_time_constant_s)
+        return self.velocity(
+            heading, frequency_hz, np.broadcast_to(magnitude, np.broadcast(heading, magnitude).shape)
+        )

@@ -127,9 +127,9 @@ def test_a_linearisation_that_sees_no_way_out_is_rescued_by_a_plan_the_model_say
     workspace = Workspace(circles=(KeepOutCircle((40.0, 0.0), 10.0),), robot_radius_um=3.0)
     off, _, closest, end = _drive_past(ConstrainedController(CONFIG, model, workspace), model.velocity)
     assert off == 0 and closest > 0 and np.hypot(*(end - (80.0, 0.0))) < 5.0
-    # the plans held at the model's step-out find a way here too: without them, the rescue does
+    # the cheapest constant plan at the limit finds a way here too: without it, the rescue does
     rescuing = ConstrainedController(CONFIG, model, workspace)
-    rescuing._held_at_step_out = lambda p0: ([], [])  # type: ignore[method-assign]
+    rescuing._cheapest_constant_plan = lambda p0, refs: None  # type: ignore[method-assign]
     off, rescued, closest, end = _drive_past(rescuing, model.velocity)
     assert off == 0 and rescued > 0 and closest > 0 and np.hypot(*(end - (80.0, 0.0))) < 5.0
     # without either the same run is held at the zone with the field off most of the time (the
@@ -137,7 +137,7 @@ def test_a_linearisation_that_sees_no_way_out_is_rescued_by_a_plan_the_model_say
     unrescued = ConstrainedController(CONFIG, model, workspace)
     unrescued._rescue_plan = lambda p0, refs: None  # type: ignore[method-assign]
     unrescued._saturated = lambda solution, behind: False  # type: ignore[method-assign]
-    unrescued._held_at_step_out = lambda p0: ([], [])  # type: ignore[method-assign]
+    unrescued._cheapest_constant_plan = lambda p0, refs: None  # type: ignore[method-assign]
     off, _, _, end = _drive_past(unrescued, model.velocity)
     assert off > 100 and np.hypot(*(end - (80.0, 0.0))) > 20.0
 

@@ -208,6 +208,19 @@ def test_step_out_above_the_field_scaled_cutoff():
         assert moved[0] == pytest.approx(A0 * rate, rel=2e-3)
 
 
+def test_the_ground_truth_takes_the_coils_field_loss_and_its_earlier_step_out():
+    # 4.5 Hz through coils of 15 ms: the settled field is 8 % smaller, the step-out 4.8 -> 4.42 Hz
+    scenario = ideal(stepout_hz_at_full_field=4.8)
+    scenario = replace(scenario, rig=replace(scenario.rig, coil_time_constant_s=0.015))
+    physics = CellbotPhysics(scenario)
+    drive(physics, 0.0, 0.3, frequency_hz=4.5, heading_rad=0.4, amplitude=1.0)
+    moved = displacement(physics, 0.3, 1.3, frequency_hz=4.5, heading_rad=0.4, amplitude=1.0)
+    motion = RollingMotion(scenario.physics)
+    truth = motion.commanded_velocity(0.4, 4.5, 1.0, coil_time_constant_s=0.015)
+    np.testing.assert_allclose(moved, truth, rtol=5e-3)
+    assert np.linalg.norm(motion.commanded_velocity(0.4, 4.5, 1.0)) > 1.15 * np.linalg.norm(moved)
+
+
 def test_adhesion_keeps_a_slowly_turned_bot_in_place():
     physics = CellbotPhysics(ideal(adhesion_below_hz=1.5))
     assert np.allclose(displacement(physics, 0.0, 1.0, frequency_hz=1.0, heading_rad=0.3), 0.0)

@@ -11,8 +11,15 @@ Seed 5's scenario 3 (a coil L/R of 19 ms takes the step-out to about 4.5 Hz; its
 3.9 Hz), with its circular training's model: the sequential QPs, from starts at f_max or at the model's
 step-out alike, settled at f_max, where the model itself says the cellbot is slower (a plan there cost
 332 under the model, a constant one at 4 Hz 198), and the cellbot fell 15 um behind (2.5-8.4 um mean
-error at three seeds, naive 1.16 um). The constant plans at the model's step-out are candidates too now
-(0.95-1.33 um at the same three)."""
+error at three seeds, naive 1.16 um).
+
+Seed 4's scenario 7 (a coil L/R of 17 ms, the step-out near f_max; its model's speed peaks at 4 Hz), with its
+circular training's model: once at the limit, the sequential QPs, linearised past the model's step-out,
+stayed at f_max with the heading thrown from side to side for the rest of the run (1.06-1.30 um mean error
+at four seeds, naive 1.08-1.12 um).
+
+At the limit the cheapest constant plan on a grid of frequencies and headings is a candidate and a start
+now (MpcController._cheapest_constant_plan)."""
 
 from pathlib import Path
 
@@ -32,6 +39,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 # case: (folder, path size um, path speed um/s, seed offset)
 S1_17 = ("campaign_s1_17", 49.91857273906529, 6.232827049512461, 3)
 S5_3 = ("campaign_s5_3", 72.59574319289838, 9.064295852714912, 4)
+S4_7 = ("campaign_s4_7", 120.27413602786834, 15.017414306090112, 2)
 
 
 def _mean_error(case, tmp_path) -> float:
@@ -53,7 +61,7 @@ def _mean_error(case, tmp_path) -> float:
 
 
 def test_behind_at_the_limit_every_start_is_refined_and_the_cellbot_keeps_up(tmp_path):
-    assert _mean_error(S1_17, tmp_path) < 2.5  # measured 1.50
+    assert _mean_error(S1_17, tmp_path) < 2.5  # measured 1.40
 
 
 def test_without_that_the_same_run_falls_behind(tmp_path, monkeypatch):
@@ -64,10 +72,23 @@ def test_without_that_the_same_run_falls_behind(tmp_path, monkeypatch):
     assert _mean_error(S1_17, tmp_path) > 3.5  # measured 10.5
 
 
-def test_at_the_limit_of_a_model_that_steps_out_plans_held_at_its_step_out_are_candidates(tmp_path):
-    assert _mean_error(S5_3, tmp_path) < 1.8  # measured 0.95
+def without_constant_plans(monkeypatch):
+    monkeypatch.setattr(MpcController, "_cheapest_constant_plan", lambda self, p0, refs: None)
 
 
-def test_without_them_the_same_run_falls_behind(tmp_path, monkeypatch):
-    monkeypatch.setattr(MpcController, "_held_at_step_out", lambda self, p0: ([], []))
+def test_at_the_limit_of_a_model_that_steps_out_the_cheapest_constant_plan_is_a_candidate(tmp_path):
+    assert _mean_error(S5_3, tmp_path) < 1.8  # measured 0.71
+
+
+def test_without_it_the_same_run_falls_behind(tmp_path, monkeypatch):
+    without_constant_plans(monkeypatch)
     assert _mean_error(S5_3, tmp_path) > 4.0  # measured 8.4
+
+
+def test_at_the_limit_past_a_step_out_the_cheapest_constant_plan_is_refined(tmp_path):
+    assert _mean_error(S4_7, tmp_path) < 0.95  # measured 0.62
+
+
+def test_without_it_the_same_run_stays_at_f_max(tmp_path, monkeypatch):
+    without_constant_plans(monkeypatch)
+    assert _mean_error(S4_7, tmp_path) > 1.1  # measured 1.21
