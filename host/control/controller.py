@@ -38,8 +38,8 @@ SATURATED = 0.98
 # took 3.4-3.6 ms, at 2 0.6-0.7 ms; a drawn scenario's runaway (tests/workflow/test_tabulated_campaign_case):
 # 1.5-1.9 um mean error at six seeds with it at 2, 1.9-10.5 um without
 BEHIND = 2.0
-# and then constant plans at this many frequencies up to the limit (and at the model's step-out) times this
-# many headings are costed under the model, the cheapest a candidate and a start (`_cheapest_constant_plan`)
+# in that state, constant plans at this many frequencies up to the limit (and at the model's step-out) times
+# this many headings are costed under the model, the cheapest a candidate and a start (`_cheapest_constant_plan`)
 CONSTANT_FREQUENCIES = 8
 CONSTANT_HEADINGS = 16
 
@@ -125,9 +125,7 @@ class MpcController:
         self.disk = FrequencyDisk(self.f_max_hz, cfg.disk_sides)
         self._table: DisturbanceTable | None = None  # gp_tabulated: built at the first step
         self.step_out_hz: float | None = None  # gp_tabulated: the model's step-out, found from the table
-        self._constant_plans: np.ndarray | None = (
-            None  # gp_tabulated: the constant plans searched at the limit
-        )
+        self._constant_plans: np.ndarray | None = None  # gp_tabulated: searched at the limit
         self._gain = np.asarray(model.gain_matrix, dtype=float)
         gains = np.repeat(self._gain[None], cfg.horizon, axis=0)
         qp_class = CondensedTrackingQP if cfg.formulation == "condensed" else SparseTrackingQP
