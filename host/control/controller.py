@@ -444,12 +444,15 @@ class MpcController:
         2.2 for a constant plan at 2.25 Hz; tests/workflow/test_tabulated_campaign_case.py). None when
         the model is not finite there."""
         plans = cast(np.ndarray, self._constant_plans)  # built with the table
-        costs = self._model_costs(p0, refs, plans)
-        best = None if costs is None else plans[int(np.argmin(costs))]
-        paths = None if best is None else self._model_paths(p0, best[None])
-        if best is None or paths is None:
+        held = self._disturbance_mean(plans[:, 0])  # each plan holds one command: one lookup per plan
+        if held is None:
             return None
-        return QpSolution(best, paths[0][0], True, "the cheapest constant plan", 0), paths[1][0]
+        paths, mean = cast(
+            tuple[np.ndarray, np.ndarray],
+            self._model_paths(p0, plans, np.repeat(held[:, None], plans.shape[1], axis=1)),
+        )
+        best = int(np.argmin(self._path_costs(paths, refs, plans)))
+        return QpSolution(plans[best], paths[best], True, "the cheapest constant plan", 0), mean[best]
 
     def _saturated(self, solution: QpSolution, behind: bool) -> bool:
         """Whether a solved plan's first command is at the frequency limit of a model whose speed falls
@@ -538,21 +541,27 @@ class MpcController:
         best = solved[int(np.argmin(costs))]
         return self._command(solutions[best], velocities[best], solves, iterations)
 
-    def _model_paths(self, p0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _model_paths(
+        self, p0: np.ndarray, controls: np.ndarray, mean: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """The paths (m, N, 2) of plans (m, N, 2) under the model itself, G u + d(u) (not a linearisation),
-        and the disturbance (m, N, 2) along them; None if the model is not finite there."""
-        mean = self._disturbance_mean(controls.reshape(-1, 2))
+        and the disturbance (m, N, 2) along them (`mean`, when the caller has it); None if the model is
+        not finite there."""
         if mean is None:
-            return None
-        mean = mean.reshape(controls.shape)
+            mean = self._disturbance_mean(controls.reshape(-1, 2))
+            if mean is None:
+                return None
+            mean = mean.reshape(controls.shape)
         return p0 + self.config.dt_s * np.cumsum(controls @ self._gain.T + mean, axis=1), mean
 
     def _model_costs(self, p0: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> np.ndarray | None:
         """The MPC cost of plans (m, N, 2) with the model's own velocity, G u + d(u), not a linearisation."""
         paths = self._model_paths(p0, controls)
-        if paths is None:
-            return None
-        error = paths[0] - refs
+        return None if paths is None else self._path_costs(paths[0], refs, controls)
+
+    def _path_costs(self, paths: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The MPC cost (m,) of plans (m, N, 2) whose paths are (m, N, 2)."""
+        error = paths - refs
         return np.einsum("mti,tij,mtj->m", error, self._weights, error) + np.einsum(
             "mti,ij,mtj->m", controls, self.config.r, controls
         )
