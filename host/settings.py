@@ -111,6 +111,12 @@ class VisionSettings(DetectorSettings):
     """The dark-blob tracker (host/vision/tracker.py): the detector's settings and the tracking window's."""
 
     roi_px: int = setting(256, "side of the tracking window around the last position", minimum=16)
+    association_radius_px: float = setting(
+        24.0,
+        "in the window, the best blob this near the last position is taken, the nearest one when none is "
+        "(px; a cellbot moves a few px a frame, and a faint blob it passes must not keep the track)",
+        minimum=0.0,
+    )
     reacquire_after_frames: int = setting(3, "full-frame search after this many misses in the ROI", minimum=0)
     acquire_downscale: int = setting(
         4, "full-frame search on a frame this many times smaller (keep < robot diameter / 2)", minimum=1

@@ -124,6 +124,7 @@ class VisionSettingsUpdate(BusMessage):
     min_area_px: float | None = None
     max_area_px: float | None = None
     roi_px: int | None = None
+    association_radius_px: float | None = None
     reacquire_after_frames: int | None = None
     acquire_downscale: int | None = None
     source: str = ""

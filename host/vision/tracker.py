@@ -4,9 +4,12 @@ Acquisition searches a frame `acquire_downscale` times smaller (a 2448 x 2048
 frame is 5 MB; one pass of anything over it at full resolution already costs
 the time budget), then refines the best few candidates at full resolution in a
 tracking window around each and keeps the best. Tracking searches only the
-window around the last position and takes the plausible blob closest to it,
+window around the last position and takes the best blob within
+`association_radius_px` of it (the closest one when none is that near),
 preferring blobs that the window does not clip (a clipped one is searched
-again in a window centred on it). After `reacquire_after_frames` misses in a
+again in a window centred on it). Best, not closest: where two empty cells
+overlap, their interiors make a faint dark lens, and a cellbot rolling over it
+would otherwise leave the track behind on it. After `reacquire_after_frames` misses in a
 row the full frame is searched again. When several objects pass for a cellbot,
 the operator can `pick` one: the blob nearest the chosen pixel is tracked from
 that frame on (acquisition still takes the best one after a loss). Positions are sensor pixels: a frame that
@@ -44,17 +47,20 @@ class CellbotTracker:
         detector: DarkBlobDetector,
         *,
         roi_px: int = default_of(VisionSettings, "roi_px"),
+        association_radius_px: float = default_of(VisionSettings, "association_radius_px"),
         reacquire_after_frames: int = default_of(VisionSettings, "reacquire_after_frames"),
         acquire_downscale: int = default_of(VisionSettings, "acquire_downscale"),
     ):
         check_as(
             VisionSettings,
             roi_px=roi_px,
+            association_radius_px=association_radius_px,
             reacquire_after_frames=reacquire_after_frames,
             acquire_downscale=acquire_downscale,
         )  # the rig file's rules
         self.detector = detector
         self.roi_px = roi_px
+        self.association_radius_px = association_radius_px
         self.reacquire_after_frames = reacquire_after_frames
         self.acquire_downscale = acquire_downscale
         self._coarse = detector.scaled_down(acquire_downscale)
@@ -68,6 +74,7 @@ class CellbotTracker:
         return cls(
             detector,
             roi_px=vision.roi_px,
+            association_radius_px=vision.association_radius_px,
             reacquire_after_frames=vision.reacquire_after_frames,
             acquire_downscale=vision.acquire_downscale,
         )
@@ -84,7 +91,7 @@ class CellbotTracker:
             raise ValueError(f"expected a 2-D uint8 frame, got {pixels.dtype} of shape {pixels.shape}")
         if not (math.isfinite(x_px) and math.isfinite(y_px)):
             raise ValueError(f"pick at ({x_px}, {y_px}): give finite sensor pixel coordinates")
-        hit = self._track(pixels, roi_x, roi_y, (x_px, y_px))
+        hit = self._track(pixels, roi_x, roi_y, (x_px, y_px), nearest=True)
         if hit is None:
             return None
         self.last_xy, self.lost_frames = (hit.x_px, hit.y_px), 0
@@ -106,8 +113,11 @@ class CellbotTracker:
         self.last_xy, self.lost_frames = (hit.x_px, hit.y_px), 0
         return Track(True, hit.x_px, hit.y_px, hit.quality, 0, searched)
 
-    def _track(self, pixels, roi_x, roi_y, near_xy, recentre: bool = True) -> Blob | None:
-        """The blob closest to `near_xy` (sensor px) in the window around it, in sensor px."""
+    def _track(
+        self, pixels, roi_x, roi_y, near_xy, recentre: bool = True, nearest: bool = False
+    ) -> Blob | None:
+        """The tracked blob in the window around `near_xy` (sensor px), in sensor px: unclipped first, then
+        the best within the association radius, else (and always when `nearest`: a pick) the closest."""
         x0, y0, window = self._window(pixels, near_xy[0] - roi_x, near_xy[1] - roi_y)
         if window is None:
             return None
@@ -115,7 +125,13 @@ class CellbotTracker:
         if not blobs:
             return None
         fx, fy = near_xy[0] - roi_x - x0, near_xy[1] - roi_y - y0
-        best = min(blobs, key=lambda b: (b.touches_border, math.hypot(b.x_px - fx, b.y_px - fy)))
+        radius = -1.0 if nearest else self.association_radius_px
+
+        def rank(b: Blob) -> tuple:
+            distance = math.hypot(b.x_px - fx, b.y_px - fy)
+            return (b.touches_border, distance > radius, -b.quality if distance <= radius else distance)
+
+        best = min(blobs, key=rank)
         found = Blob(
             best.x_px + x0 + roi_x,
             best.y_px + y0 + roi_y,
@@ -125,7 +141,7 @@ class CellbotTracker:
             best.touches_border,
         )
         if best.touches_border and recentre:
-            return self._track(pixels, roi_x, roi_y, (found.x_px, found.y_px), recentre=False) or found
+            return self._track(pixels, roi_x, roi_y, (found.x_px, found.y_px), False, nearest) or found
         return found
 
     def _acquire(self, pixels, roi_x, roi_y) -> Blob | None:

@@ -1,9 +1,13 @@
 """The tracker: full-frame acquisition, ROI tracking, lost frames, re-acquisition, sensor coordinates."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from cellbot.rig import VisionSettings
+from cellbot.sim.camera import MicroscopeRenderer
+from cellbot.sim.scenario import load_default, with_obstacle_cells
 from cellbot.vision import CellbotTracker, DarkBlobDetector
 from cellbot.vision.synthetic import clean_disc, microscope_frame
 
@@ -130,3 +134,24 @@ def test_a_pick_on_empty_background_leaves_tracking_unchanged():
     assert tr.update(two_objects(302, 700)).x_px == pytest.approx(302, abs=0.1)
     with pytest.raises(ValueError, match="finite"):
         tr.pick(two_objects(300, 700), float("nan"), 3.0)
+
+
+def test_a_faint_lens_where_two_empty_cells_overlap_does_not_keep_the_track():
+    """Two overlapping empty cells darken their common part into a faint blob; the cellbot rolls over
+    it. Taking the blob nearest the last position left the track there for good (20 px behind, 'found'
+    all the while, in a campaign's circular training); the best blob near it is the cellbot again."""
+    base = load_default()
+    camera = dataclasses.replace(base.camera, distractor_cell_count=0, debris_count=0, blur_sigma_px=2.2)
+    cells = [(30.0, -4.0, 8.0), (30.0, 5.0, 8.0)]  # (x, y, radius) um: overlapping by 7 um
+    renderer = MicroscopeRenderer(
+        with_obstacle_cells(dataclasses.replace(base, camera=camera), cells), seed=3
+    )
+    tr = tracker()
+    errors = []
+    for i in range(30):
+        robot_um = (10.0 + 2.3 * i, 2.0)  # 6.7 px a frame, over the lens from about frame 5 to 12
+        track = tr.update(renderer.render(robot_um))
+        x_px, y_px = renderer.stage_to_pixel(robot_um)
+        errors.append(np.hypot(track.x_px - x_px, track.y_px - y_px) if track.found else np.inf)
+    assert max(errors[:5]) < 0.5  # before: the robot alone
+    assert max(errors[14:]) < 0.5  # after: on the robot again, not left on the lens
