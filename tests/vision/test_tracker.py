@@ -155,3 +155,29 @@ def test_a_faint_lens_where_two_empty_cells_overlap_does_not_keep_the_track():
         errors.append(np.hypot(track.x_px - x_px, track.y_px - y_px) if track.found else np.inf)
     assert max(errors[:5]) < 0.5  # before: the robot alone
     assert max(errors[14:]) < 0.5  # after: on the robot again, not left on the lens
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_acquisition_finds_the_cellbot_in_a_frame_darkened_towards_a_corner(seed):
+    """A lamp's gradient and vignetting (a drawn campaign camera's) darken a corner by a quarter; against
+    the frame's mean alone, its noise outranked the cellbot in the coarse pass and acquisition failed for
+    seconds on end. Against the local mean the cellbot is the one candidate."""
+    base = load_default()
+    camera = dataclasses.replace(
+        base.camera,
+        gradient_x=-0.137,
+        gradient_y=-0.096,
+        vignetting=0.106,
+        blur_sigma_px=2.36,
+        read_noise_levels=2.35,
+        robot_contrast=-0.40,
+        background_level=180.0,
+        debris_count=42,
+        drop_probability=0.0,
+    )
+    renderer = MicroscopeRenderer(dataclasses.replace(base, camera=camera), seed=seed)
+    robot_um = (7.0, 7.0)
+    track = tracker().update(renderer.render(robot_um))
+    x_px, y_px = renderer.stage_to_pixel(robot_um)
+    assert track.found and track.searched == "full"
+    assert np.hypot(track.x_px - x_px, track.y_px - y_px) < 0.5
