@@ -160,6 +160,7 @@ def run_scenario(job: ScenarioJob) -> dict:
             k: summary[k]
             for k in (
                 "tracking",
+                "tracking_true_position",
                 "improvement_vs_naive",
                 "model_error",
                 "model_error_vs_truth",
@@ -238,8 +239,27 @@ def summarize(entries: list[dict], default: str, settings: CampaignSettings) -> 
             stats["win_rate_vs_naive"] = sum(p < 0 for p in ran) / len(entries)
             stats["within_5pct_of_naive_rate"] = sum(p <= WORSE_TOLERANCE_PCT for p in ran) / len(entries)
             stats["stopped_runs"] = len(runs) - len(ran)
+        truth = _true_position_stats(runs, label)
+        if truth:
+            stats["true_position"] = truth
         controllers[label] = stats
     return {**_header(entries, default, settings), "controllers": controllers, "model": _model_stats(done)}
+
+
+def _true_position_stats(runs: list[dict], label: str) -> dict:
+    """The same errors at the simulator's true positions (no tracking noise in them), and their change
+    against naive's: {} unless every run has them."""
+    if not all(label in e.get("tracking_true_position", {}) for e in runs):
+        return {}
+    truth = [e["tracking_true_position"][label] for e in runs]
+    stats = {key: _spread([t[key] for t in truth]) for key in ("mean_error_um", "max_error_um")}
+    if label != "naive" and all("naive" in e["tracking_true_position"] for e in runs):
+        naive = [e["tracking_true_position"]["naive"] for e in runs]
+        for key in ("mean_error", "max_error"):
+            stats[f"{key}_pct_vs_naive"] = _spread(
+                [100.0 * (t[f"{key}_um"] / n[f"{key}_um"] - 1.0) for t, n in zip(truth, naive)]
+            )
+    return stats
 
 
 def _run_cell(metrics: dict) -> str:
@@ -413,6 +433,22 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
                 f" | {100 * s['win_rate_vs_naive']:.0f} % | {100 * s['within_5pct_of_naive_rate']:.0f} % |"
             )
         lines.append(row)
+    truth = {label: s["true_position"] for label, s in c["controllers"].items() if "true_position" in s}
+    if truth:
+        lines += [
+            "",
+            "At the simulator's true positions (the same runs without the tracking noise):",
+            "",
+            "| controller | mean error | max error | mean vs naive | max vs naive |",
+            "|---|---|---|---|---|",
+        ]
+        for label, t in truth.items():
+            change = (
+                f" {_three(t['mean_error_pct_vs_naive'], '%+.0f %%')} | {_three(t['max_error_pct_vs_naive'], '%+.0f %%')} |"
+                if "mean_error_pct_vs_naive" in t
+                else " | |"
+            )
+            lines.append(f"| {label} | {_three(t['mean_error_um'])} | {_three(t['max_error_um'])} |{change}")
     model = c["model"]
     if model:
         lines += [

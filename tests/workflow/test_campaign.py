@@ -79,7 +79,8 @@ def test_the_report_and_every_scenario_are_written(campaign):
     assert set(stats["mean_error_um"]) >= {"median", "p90", "worst"}
     assert 0 <= c["model"]["sigma_coverage"]["gp_circular"]["within_1sigma"]["median"] <= 1
     assert {"mae_vs_truth", "iterative_over_circular_mae_vs_truth"} <= set(c["model"])
-    assert "against the simulator's truth" in report
+    assert "against the simulator's truth" in report and "At the simulator's true positions" in report
+    assert set(stats["true_position"]) >= {"mean_error_um", "max_error_um", "max_error_pct_vs_naive"}
     for entry in c["per_scenario"]:
         truth, measured = entry["model_error_vs_truth"], entry["model_error"]
         for axis in "xy":
@@ -187,3 +188,39 @@ def test_a_run_a_guard_stopped_counts_as_a_loss_however_low_its_error_so_far():
     stats = c["controllers"]["gp_tabulated"]
     assert stats["win_rate_vs_naive"] == 0.5 and stats["within_5pct_of_naive_rate"] == 0.5
     assert stats["stopped_runs"] == 1
+
+
+def test_the_errors_at_the_true_positions_are_summarised_beside_the_measured_ones():
+    """The simulator knows where the cellbot is; its errors there leave out the tracking noise that the
+    measured ones hold, which no controller removes. Both are reported; measured ones stay the headline."""
+    from cellbot.workflow.campaign import _markdown, summarize
+
+    def entry(index, true_default):
+        return {
+            "index": index,
+            "speed_um_s": 5.0,
+            "tracking": {
+                "naive": {"mean_error_um": 1.0, "max_error_um": 3.0},
+                "gp_tabulated": {"mean_error_um": 0.5, "max_error_um": 2.4},
+            },
+            "tracking_true_position": {
+                "naive": {"mean_error_um": 0.9, "max_error_um": 2.5},
+                "gp_tabulated": true_default,
+            },
+            "improvement_vs_naive": {"gp_tabulated": {"mean_error_pct": -50.0, "max_error_pct": -20.0}},
+        }
+
+    runs = [
+        entry(0, {"mean_error_um": 0.45, "max_error_um": 1.5}),
+        entry(1, {"mean_error_um": 0.36, "max_error_um": 1.0}),
+    ]
+    c = summarize(runs, "gp_tabulated", CampaignSettings())
+    truth = c["controllers"]["gp_tabulated"]["true_position"]
+    assert truth["max_error_um"]["worst"] == 1.5
+    assert truth["mean_error_pct_vs_naive"]["median"] == pytest.approx(-55.0)  # -50 % and -60 %
+    assert truth["max_error_pct_vs_naive"]["median"] == pytest.approx(-50.0)  # -40 % and -60 %
+    assert "mean_error_pct_vs_naive" not in c["controllers"]["naive"]["true_position"]
+    assert c["controllers"]["gp_tabulated"]["max_error_pct_vs_naive"]["median"] == -20.0  # measured: as given
+    assert "At the simulator's true positions" in _markdown(c, [])
+    del runs[1]["tracking_true_position"]  # a campaign saved before: no true-position figures
+    assert "true_position" not in summarize(runs, "gp_tabulated", CampaignSettings())["controllers"]["naive"]
