@@ -433,8 +433,8 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
                 f" | {100 * s['win_rate_vs_naive']:.0f} % | {100 * s['within_5pct_of_naive_rate']:.0f} % |"
             )
         lines.append(row)
-    truth = {label: s["true_position"] for label, s in c["controllers"].items() if "true_position" in s}
-    if truth:
+    at_truth = {label: s["true_position"] for label, s in c["controllers"].items() if "true_position" in s}
+    if at_truth:
         lines += [
             "",
             "At the simulator's true positions (the same runs without the tracking noise):",
@@ -442,7 +442,7 @@ def _markdown(c: dict, figures: list[tuple[str, str]]) -> str:
             "| controller | mean error | max error | mean vs naive | max vs naive |",
             "|---|---|---|---|---|",
         ]
-        for label, t in truth.items():
+        for label, t in at_truth.items():
             change = (
                 f" {_three(t['mean_error_pct_vs_naive'], '%+.0f %%')} | {_three(t['max_error_pct_vs_naive'], '%+.0f %%')} |"
                 if "mean_error_pct_vs_naive" in t

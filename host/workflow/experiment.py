@@ -47,6 +47,7 @@ STALL_S = 10.0
 STALL_UM = 1.0
 ARRIVE_UM = 2.0  # a path-following run is done once the cellbot is this close to the path's end, or past it
 END_WINDOW_UM = 30.0  # the stretch of path either side of its end that the cellbot is projected onto
+SIGHTING_S = 1.0  # a re-centring decision at a break whose frame was dropped goes by a sighting this recent
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,7 @@ class RecentringScriptPolicy:
         self.recentring_periods = 0
         self._breaks = script.break_periods
         self._start_um: np.ndarray | None = None
+        self._seen: tuple[int, np.ndarray] | None = None  # the last period the cellbot was seen, and where
         self._phase: RecentringController | None = None
         self._phase_periods = 0
 
@@ -128,11 +130,13 @@ class RecentringScriptPolicy:
         return self.script.periods + self.recentring_periods
 
     def command(self, obs: Observation, k: int) -> Plan:
-        if self._start_um is None and obs.found:
-            self._start_um = np.array(obs.position_um, dtype=float)
+        if obs.found:
+            self._seen = (k, np.array(obs.position_um, dtype=float))
+            if self._start_um is None:
+                self._start_um = self._seen[1]
         k_script = k - self.recentring_periods
         if self._phase is None and k_script in self._breaks:
-            self._phase = self._phase_needed(obs, k_script)
+            self._phase = self._phase_needed(obs, k, k_script)
         if self._phase is not None:
             plan = self._recentre(obs, self._phase)
             if plan is not None:
@@ -143,10 +147,17 @@ class RecentringScriptPolicy:
         self._phase_periods = 0
         return self.script.command(obs, k_script)
 
-    def _phase_needed(self, obs: Observation, k_script: int) -> RecentringController | None:
-        """A controller for a re-centring phase before the script's period k_script, or None."""
-        if self._start_um is None or not obs.found:
+    def _phase_needed(self, obs: Observation, k: int, k_script: int) -> RecentringController | None:
+        """A controller for a re-centring phase before the script's period k_script, or None. A frame
+        dropped at the break does not skip the decision (at 10 % drops one break in ten, and a flow then
+        carried the cellbot out of view in the sweep after): it goes by the last sighting, if recent."""
+        if (
+            self._start_um is None
+            or self._seen is None
+            or (k - self._seen[0]) * self.script.dt_s > SIGHTING_S
+        ):
             return None
+        position_um = self._seen[1]
         controller = RecentringController(self._start_um, self.settings.gain_per_s, self.f_max_hz)
         try:
             data = self.log.to_dataset()
@@ -155,10 +166,10 @@ class RecentringScriptPolicy:
             log_warning(f"circular training: no re-centring before period {k_script} ({exc})")
             return None
         coming = [
-            self.script.command(obs, k).command.control for k in range(k_script, self._next_break(k_script))
+            self.script.command(obs, j).command.control for j in range(k_script, self._next_break(k_script))
         ]
-        path = controller.predict_path(obs.position_um, np.array(coming), self.script.dt_s)
-        farthest = max([controller.distance_um(obs.position_um), *map(controller.distance_um, path)])
+        path = controller.predict_path(position_um, np.array(coming), self.script.dt_s)
+        farthest = max([controller.distance_um(position_um), *map(controller.distance_um, path)])
         return controller if farthest > self.settings.radius_um else None
 
     def _recentre(self, obs: Observation, controller: RecentringController) -> Plan | None:

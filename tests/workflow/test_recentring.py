@@ -5,6 +5,7 @@ simulator's default scenario) plus seeded Brownian steps. The job is built as `c
 and the controller node build theirs (jobs.build_experiment) and played by run_experiment.
 """
 
+import dataclasses
 import json
 import math
 
@@ -62,15 +63,30 @@ class DriftingRig:
         pass
 
 
-def run(tmp_path, rig_drift, **recentring):
+class DroppingRig(DriftingRig):
+    """The drifting cellbot through a camera that drops every frame of the periods `dropped` says."""
+
+    def __init__(self, drift_um_s, dropped):
+        super().__init__(drift_um_s)
+        self.dropped, self.period = dropped, 0
+
+    def observe(self):
+        obs = super().observe()
+        return dataclasses.replace(obs, found=False) if self.dropped(self.period) else obs
+
+    def tick(self):
+        self.period += 1
+        return super().tick()
+
+
+def run(tmp_path, rig_drift, session=None, **recentring):
     spec = JobSpec(
         "circular",
         str(tmp_path / "c.run.npz"),
         steps_per_sweep=SWEEP,
         recentring=RecentringSettings(**recentring),
     )
-    session = DriftingRig(rig_drift)
-    return LocalExecutor(session, load_rig()).run(spec), spec
+    return LocalExecutor(session or DriftingRig(rig_drift), load_rig()).run(spec), spec
 
 
 def sweep_commands(log):
@@ -119,6 +135,19 @@ def test_radius_zero_recentres_after_every_sweep_that_moved_it(tmp_path):
     recentring = log.array("recentring").astype(int)
     phases = int(np.sum(np.diff(recentring) == 1))
     assert phases == 5 * 3 - 1  # every break
+
+
+def test_a_frame_dropped_at_a_break_decides_by_the_last_sighting_and_a_stale_one_does_not(tmp_path):
+    """Skipping the decision at a break whose frame was dropped (one in ten at 10 % drops) let a flow carry
+    a campaign's cellbot out of view in the sweep after: it was seen in 36 % of its periods."""
+    log, _ = run(tmp_path, None, DroppingRig((0.0, -2.0), lambda k: k == SWEEP), radius_um=0.0)
+    recentring = log.array("recentring")
+    assert recentring[SWEEP] == 1  # the first break, on the dropped frame, re-centres
+    assert int(np.sum(np.diff(recentring.astype(int)) == 1)) == 5 * 3 - 1  # and so does every other
+    blind = DroppingRig((0.0, -2.0), lambda k: SWEEP - 15 <= k <= SWEEP)  # from 1.5 s before it
+    log, _ = run(tmp_path, None, blind, radius_um=0.0)
+    assert log.array("recentring")[SWEEP] == 0  # where it was 1.5 s ago is not where it is
+    assert int(np.sum(np.diff(log.array("recentring").astype(int)) == 1)) == 5 * 3 - 2
 
 
 def test_the_dataset_keeps_recentring_periods_unless_asked_to_leave_them_out(tmp_path):
