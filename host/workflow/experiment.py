@@ -124,6 +124,7 @@ class RecentringScriptPolicy:
         self._seen: tuple[int, np.ndarray] | None = None  # the last period the cellbot was seen, and where
         self._phase: RecentringController | None = None
         self._phase_periods = 0
+        self._may_interrupt = True  # a sweep may pause for a phase until one gives up, then until the break
 
     @property
     def periods(self) -> int:
@@ -136,7 +137,10 @@ class RecentringScriptPolicy:
                 self._start_um = self._seen[1]
         k_script = k - self.recentring_periods
         if self._phase is None and k_script in self._breaks:
+            self._may_interrupt = True
             self._phase = self._phase_needed(obs, k, k_script)
+        elif self._phase is None and self._leaving(obs):
+            self._phase = self._fitted_controller(k_script)
         if self._phase is not None:
             plan = self._recentre(obs, self._phase)
             if plan is not None:
@@ -158,12 +162,8 @@ class RecentringScriptPolicy:
         ):
             return None
         position_um = self._seen[1]
-        controller = RecentringController(self._start_um, self.settings.gain_per_s, self.f_max_hz)
-        try:
-            data = self.log.to_dataset()
-            controller.fit(data.command, data.velocity)
-        except DataError as exc:
-            log_warning(f"circular training: no re-centring before period {k_script} ({exc})")
+        controller = self._fitted_controller(k_script)
+        if controller is None:
             return None
         coming = [
             self.script.command(obs, j).command.control for j in range(k_script, self._next_break(k_script))
@@ -172,11 +172,35 @@ class RecentringScriptPolicy:
         farthest = max([controller.distance_um(position_um), *map(controller.distance_um, path)])
         return controller if farthest > self.settings.radius_um else None
 
+    def _leaving(self, obs: Observation) -> bool:
+        """In a sweep, the cellbot is about to leave the view: the break's prediction missed (a linear
+        calibration knows no step-out, and a flow then wins), so the sweep pauses for a phase at once."""
+        return (
+            self._may_interrupt
+            and obs.found
+            and self._start_um is not None
+            and float(np.hypot(*(np.asarray(obs.position_um) - self._start_um)))
+            > self.settings.interrupt_radius_um
+        )
+
+    def _fitted_controller(self, k_script: int) -> RecentringController | None:
+        """A re-centring controller on the actuation the samples so far show, or None (and a warning)."""
+        assert self._start_um is not None
+        controller = RecentringController(self._start_um, self.settings.gain_per_s, self.f_max_hz)
+        try:
+            data = self.log.to_dataset()
+            controller.fit(data.command, data.velocity)
+        except DataError as exc:
+            log_warning(f"circular training: no re-centring before period {k_script} ({exc})")
+            return None
+        return controller
+
     def _recentre(self, obs: Observation, controller: RecentringController) -> Plan | None:
         """This period's re-centring plan; None once the phase is over (arrived or out of time)."""
         if obs.found and controller.distance_um(obs.position_um) <= self.settings.tolerance_um:
             return None
         if self._phase_periods * self.script.dt_s >= self.settings.max_s:
+            self._may_interrupt = False
             log_warning(
                 f"circular training: re-centring gave up after {self.settings.max_s:g} s, "
                 f"{controller.distance_um(obs.position_um):.0f} um from the start; the sweeps go on"

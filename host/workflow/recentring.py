@@ -11,7 +11,10 @@ through the calibration inverted,
     u = G^-1 (gain_per_s (start - p) - drift),  |u| clipped to f_max,
 
 until it is within `tolerance_um` (or `max_s` has passed). The script then
-resumes where it paused, so the sweeps keep their design.
+resumes where it paused, so the sweeps keep their design. The prediction can
+miss (the calibration is linear: it knows no step-out, where a flow then wins);
+a cellbot that gets farther than `interrupt_radius_um` in a sweep, about to
+leave the view, is brought back at once and the sweep resumes after it.
 """
 
 from __future__ import annotations
@@ -35,6 +38,13 @@ class RecentringSettings:
         "re-centre when the cellbot is, or by the calibration's prediction of the coming sweep would get, "
         "farther than this from the start; the default keeps a 10x view (845 x 707 um) around a centred start and "
         "leaves a run without much drift untouched (the default scenario's sweeps reach ~220 um)",
+        minimum=0.0,
+    )
+    interrupt_radius_um: float = setting(
+        300.0,
+        "in a sweep, re-centre at once when the cellbot gets this far from the start (the view of a 10x "
+        "objective is 353 um from its centre to the top and bottom edges): the break's prediction missed, and "
+        "the sweep resumes where it paused; inf: never",
         minimum=0.0,
     )
     tolerance_um: float = setting(5.0, "a re-centring phase ends this close to the start", above=0.0)

@@ -150,6 +150,25 @@ def test_a_frame_dropped_at_a_break_decides_by_the_last_sighting_and_a_stale_one
     assert int(np.sum(np.diff(log.array("recentring").astype(int)) == 1)) == 5 * 3 - 2
 
 
+def test_a_cellbot_about_to_leave_the_view_in_a_sweep_is_brought_back_at_once(tmp_path):
+    """The breaks' prediction can miss (a linear calibration knows no step-out): past interrupt_radius_um
+    the sweep pauses for a phase and resumes where it paused, every sweep still played in full."""
+    log, _ = run(tmp_path, FLOW_UM_S, radius_um=1e6, interrupt_radius_um=40.0)  # no break re-centres
+    recentring = log.array("recentring") > 0
+    starts = np.flatnonzero(np.diff(recentring.astype(int)) == 1) + 1
+    sweep_index = np.cumsum(~recentring) - 1
+    assert len(starts) >= 2 and any(sweep_index[s] % SWEEP != SWEEP - 1 for s in starts)  # mid-sweep
+    assert np.hypot(*log.array("position_um").T).max() < 40.0 + 5
+    script = CommandScript.circular(5.0, 1.0, 0.1, steps_per_sweep=SWEEP)
+    expected = np.array([[s.frequency_hz, s.heading_rad] for s in script.steps])
+    np.testing.assert_array_equal(sweep_commands(log), expected)
+    # a phase that gives up does not start again before the next break: the sweeps go on
+    log, _ = run(tmp_path, (-40.0, 0.0), radius_um=1e6, interrupt_radius_um=10.0, max_s=2.0)
+    recentring = log.array("recentring").astype(int)
+    assert (recentring == 0).sum() == 5 * 3 * SWEEP
+    assert int(np.sum(np.diff(recentring) == 1)) <= 5 * 3
+
+
 def test_the_dataset_keeps_recentring_periods_unless_asked_to_leave_them_out(tmp_path):
     log, _ = run(tmp_path, FLOW_UM_S, radius_um=60.0)
     recentring = log.array("recentring") > 0
