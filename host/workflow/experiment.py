@@ -139,8 +139,9 @@ class RecentringScriptPolicy:
         if self._phase is None and k_script in self._breaks:
             self._may_interrupt = True
             self._phase = self._phase_needed(obs, k, k_script)
-        elif self._phase is None and self._leaving(obs):
-            self._phase = self._fitted_controller(k_script)
+        elif self._phase is None and self._start_um is not None and self._leaving(obs, self._start_um):
+            self._phase = self._fitted_controller(self._start_um, k_script)
+            self._may_interrupt = self._phase is not None  # no calibration yet: not again before the break
         if self._phase is not None:
             plan = self._recentre(obs, self._phase)
             if plan is not None:
@@ -162,7 +163,7 @@ class RecentringScriptPolicy:
         ):
             return None
         position_um = self._seen[1]
-        controller = self._fitted_controller(k_script)
+        controller = self._fitted_controller(self._start_um, k_script)
         if controller is None:
             return None
         coming = [
@@ -172,21 +173,15 @@ class RecentringScriptPolicy:
         farthest = max([controller.distance_um(position_um), *map(controller.distance_um, path)])
         return controller if farthest > self.settings.radius_um else None
 
-    def _leaving(self, obs: Observation) -> bool:
+    def _leaving(self, obs: Observation, start_um: np.ndarray) -> bool:
         """In a sweep, the cellbot is about to leave the view: the break's prediction missed (a linear
         calibration knows no step-out, and a flow then wins), so the sweep pauses for a phase at once."""
-        return (
-            self._may_interrupt
-            and obs.found
-            and self._start_um is not None
-            and float(np.hypot(*(np.asarray(obs.position_um) - self._start_um)))
-            > self.settings.interrupt_radius_um
-        )
+        distance_um = float(np.hypot(*(np.asarray(obs.position_um) - start_um)))
+        return self._may_interrupt and obs.found and distance_um > self.settings.interrupt_radius_um
 
-    def _fitted_controller(self, k_script: int) -> RecentringController | None:
+    def _fitted_controller(self, start_um: np.ndarray, k_script: int) -> RecentringController | None:
         """A re-centring controller on the actuation the samples so far show, or None (and a warning)."""
-        assert self._start_um is not None
-        controller = RecentringController(self._start_um, self.settings.gain_per_s, self.f_max_hz)
+        controller = RecentringController(start_um, self.settings.gain_per_s, self.f_max_hz)
         try:
             data = self.log.to_dataset()
             controller.fit(data.command, data.velocity)
