@@ -16,7 +16,9 @@ error at three seeds, naive 1.16 um).
 Seed 4's scenario 7 (a coil L/R of 17 ms, the step-out near f_max; its model's speed peaks at 4 Hz), with its
 circular training's model: once at the limit, the sequential QPs, linearised past the model's step-out,
 stayed at f_max with the heading thrown from side to side for the rest of the run (1.06-1.30 um mean error
-at four seeds, naive 1.08-1.12 um).
+at four seeds, naive 1.08-1.12 um). Whether a run gets there depends on its noise: with the tracker that
+takes the best blob near the last position, noise seed 2 (the test's before) no longer does, so the case
+is run at noise seeds 1-8 (without the grid 0.60-1.28 um, mean 0.96; with it 0.60-0.69).
 
 At the limit the cheapest constant plan on a grid of frequencies and headings is a candidate and a start
 now (MpcController._cheapest_constant_plan)."""
@@ -85,10 +87,17 @@ def test_without_it_the_same_run_falls_behind(tmp_path, monkeypatch):
     assert _mean_error(S5_3, tmp_path) > 4.0  # measured 8.4
 
 
+def _at_noise_seeds(case, tmp_path) -> list[float]:
+    """The case's mean error at noise seeds 1-8: whether a run reaches the limit past the step-out at all
+    depends on its noise (and on how the tracker saw it), so one seed cannot show what the grid does."""
+    return [_mean_error((*case[:3], offset), tmp_path) for offset in range(1, 9)]
+
+
 def test_at_the_limit_past_a_step_out_the_cheapest_constant_plan_is_refined(tmp_path):
-    assert _mean_error(S4_7, tmp_path) < 0.95  # measured 0.62
+    assert max(_at_noise_seeds(S4_7, tmp_path)) < 0.95  # measured 0.60-0.69
 
 
-def test_without_it_the_same_run_stays_at_f_max(tmp_path, monkeypatch):
+def test_without_it_the_same_runs_stay_at_f_max(tmp_path, monkeypatch):
     without_constant_plans(monkeypatch)
-    assert _mean_error(S4_7, tmp_path) > 1.1  # measured 1.21
+    errors = _at_noise_seeds(S4_7, tmp_path)
+    assert np.mean(errors) > 0.85 and max(errors) > 1.1  # measured 0.96, 0.60-1.28 (3 of 8 over 1.1)
