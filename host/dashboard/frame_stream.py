@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..settings import DashboardSettings
+from ..settings import DashboardSettings, VisionSettings
 from ..settings_file import default_of
 from ..vision.blobs import DarkBlobDetector
 
@@ -93,15 +93,22 @@ def mask_preview(pixels: np.ndarray, window: Window, detector: DarkBlobDetector)
     return preview, blobs
 
 
-def candidates(pixels: np.ndarray, detector: DarkBlobDetector, *, downscale: int = 4) -> list[dict]:
-    """Every plausible cellbot in the whole frame (sensor px), for the operator to pick one."""
+def candidates(
+    pixels: np.ndarray,
+    detector: DarkBlobDetector,
+    *,
+    downscale: int = 4,
+    local_mean_px: int = default_of(VisionSettings, "roi_px"),
+) -> list[dict]:
+    """Every plausible cellbot in the whole frame (sensor px), for the operator to pick one; each pixel
+    over the mean of a tracking window (`local_mean_px`, [vision] roi_px) around it, as acquisition does."""
     k = max(1, downscale)
     small = (
         pixels
         if k == 1
         else cv2.resize(pixels, (pixels.shape[1] // k, pixels.shape[0] // k), interpolation=cv2.INTER_AREA)
     )
-    coarse = detector.scaled_down(k)  # the tracker's acquisition rule
+    coarse = detector.scaled_down(k, local_mean_px)  # the tracker's acquisition rule
     sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
     return [
         {

@@ -139,6 +139,7 @@ class DashboardNode(Node):
         )
         self.detector_settings = {name: getattr(rig.vision, name) for name in DETECTOR_FIELDS}
         self.detector = DarkBlobDetector(**self.detector_settings)
+        self.roi_px = rig.vision.roi_px  # candidates are found as acquisition finds them
         self.video = SessionVideo(cfg.directory, fps=rig.camera.fps, crop_px=cfg.zoom_px)
         self.player = PathPlayer()
         self.model_path = rig.control.model  # the model tracking jobs use: the rig's, then each iteration's
@@ -687,7 +688,7 @@ class DashboardNode(Node):
             ]
             snapshot["candidates"] = [
                 {**c, "x_px": c["x_px"] + frame.roi_x, "y_px": c["y_px"] + frame.roi_y}
-                for c in candidates(frame.pixels, self.detector)
+                for c in candidates(frame.pixels, self.detector, local_mean_px=self.roi_px)
             ]
             images = {KIND_FULL: full, KIND_ZOOM: zoom, KIND_MASK: self.encoder.jpeg(preview)}
         self.server.publish(snapshot, images)

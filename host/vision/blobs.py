@@ -58,12 +58,17 @@ class DarkBlobDetector:
         self.blur_px = blur_px
         self.min_area_px: float = min_area_px  # float: a scaled-down copy (scaled_down) holds fractions
         self.max_area_px: float = max_area_px
+        self.local_mean_px: int | None = None  # a scaled-down copy's flattening square (scaled_down)
 
-    def scaled_down(self, k: int) -> DarkBlobDetector:
+    def scaled_down(self, k: int, local_mean_px: int | None = None) -> DarkBlobDetector:
         """This detector for an image k times smaller on each side (acquisition's coarse pass): no blur,
-        areas scaled, with room for the blur and the resize smearing a small blob."""
+        areas scaled, with room for the blur and the resize smearing a small blob. With `local_mean_px`
+        (the side of a full-resolution square, a tracking window's) and an automatic threshold, each pixel
+        is first divided by the mean of that square around it: a whole frame's mean is no background
+        where a lamp's gradient or vignetting darkens a corner until its noise outranks the cellbot."""
         coarse = copy.copy(self)
         coarse.blur_px = 0
+        coarse.local_mean_px = None if local_mean_px is None else max(local_mean_px // k, 3)
         coarse.min_area_px = max(self.min_area_px / k**2 / 4, 0.5)
         coarse.max_area_px = self.max_area_px / k**2 * 2
         return coarse
@@ -77,6 +82,9 @@ class DarkBlobDetector:
         if gray.ndim != 2 or gray.dtype != np.uint8:
             raise ValueError(f"expected a 2-D uint8 image, got {gray.dtype} of shape {gray.shape}")
         smooth = cv2.GaussianBlur(gray, (self.blur_px, self.blur_px), 0) if self.blur_px > 1 else gray
+        if self.local_mean_px and not self.threshold:  # relative to the local brightness (scaled_down)
+            side = self.local_mean_px
+            smooth = cv2.divide(smooth, cv2.blur(smooth, (side, side)), scale=max(cv2.mean(smooth)[0], 1.0))
         background = max(cv2.mean(smooth)[0], 1.0)
         level = float(self.threshold) if self.threshold else background * (1.0 - self.dark_contrast)
         _, mask = cv2.threshold(smooth, level, 255, cv2.THRESH_BINARY_INV)

@@ -2,10 +2,9 @@
 
 Acquisition searches a frame `acquire_downscale` times smaller (a 2448 x 2048
 frame is 5 MB; one pass of anything over it at full resolution already costs
-the time budget), flattened first: each pixel over the mean of the tracking
-window around it, as tracking thresholds against its window's mean (with the
-frame's mean alone a lamp's gradient or vignetting darkens a corner until its
-noise outranks the cellbot), then refines the best few candidates at full resolution in a
+the time budget), each pixel taken over the mean of the tracking window around
+it, as tracking thresholds against its window's mean (DarkBlobDetector.scaled_down),
+then refines the best few candidates at full resolution in a
 tracking window around each and keeps the best. Tracking searches only the
 window around the last position and takes the best blob within
 `association_radius_px` of it (the closest one when none is that near),
@@ -66,7 +65,7 @@ class CellbotTracker:
         self.association_radius_px = association_radius_px
         self.reacquire_after_frames = reacquire_after_frames
         self.acquire_downscale = acquire_downscale
-        self._coarse = detector.scaled_down(acquire_downscale)
+        self._coarse = detector.scaled_down(acquire_downscale, local_mean_px=roi_px)
         self.last_xy: tuple[float, float] | None = None
         self.lost_frames = 0
 
@@ -153,9 +152,6 @@ class CellbotTracker:
         if k > 1:
             h, w = pixels.shape
             small = cv2.resize(pixels, (max(w // k, 1), max(h // k, 1)), interpolation=cv2.INTER_LINEAR)
-        if not self.detector.threshold:  # an automatic threshold: relative to the local brightness
-            side = max(self.roi_px // k, 3)
-            small = cv2.divide(small, cv2.blur(small, (side, side)), scale=max(cv2.mean(small)[0], 1.0))
         candidates = self._coarse.detect(small)[:REFINED_CANDIDATES]
         sx, sy = pixels.shape[1] / small.shape[1], pixels.shape[0] / small.shape[0]
         refined = [

@@ -37,6 +37,7 @@ from ..rig import RigConfig, load_rig  # noqa: E402
 from ..supervised_process import end_with_parent  # noqa: E402
 from . import obstacle_campaign  # noqa: E402
 from .demo import CONTROLLERS, ORACLE, DemoSettings, default_controller, run_demo  # noqa: E402
+from .report import improvements_vs_naive  # noqa: E402
 from .steps import PathSpec  # noqa: E402
 
 CAMPAIGN_VERSION = 1
@@ -253,12 +254,10 @@ def _true_position_stats(runs: list[dict], label: str) -> dict:
         return {}
     truth = [e["tracking_true_position"][label] for e in runs]
     stats = {key: _spread([t[key] for t in truth]) for key in ("mean_error_um", "max_error_um")}
-    if label != "naive" and all("naive" in e["tracking_true_position"] for e in runs):
-        naive = [e["tracking_true_position"]["naive"] for e in runs]
-        for key in ("mean_error", "max_error"):
-            stats[f"{key}_pct_vs_naive"] = _spread(
-                [100.0 * (t[f"{key}_um"] / n[f"{key}_um"] - 1.0) for t, n in zip(truth, naive)]
-            )
+    changes = [improvements_vs_naive(e["tracking_true_position"]) for e in runs]
+    if label != "naive" and all(label in c for c in changes):
+        for key in ("mean_error_pct", "max_error_pct"):
+            stats[f"{key}_vs_naive"] = _spread([c[label][key] for c in changes])
     return stats
 
 

@@ -63,7 +63,7 @@ def summarize(record: ExperimentRecord) -> dict:
         "context": record.context,
         "tracking": tracking,
         "tracking_true_position": truth,
-        "improvement_vs_naive": _improvements(tracking),
+        "improvement_vs_naive": improvements_vs_naive(tracking),
     }
     if record.evaluation is not None and record.models:
         scores = {stage: evaluate(model, record.evaluation) for stage, model in record.models.items()}
@@ -112,7 +112,7 @@ def _tracking(log: RunLog) -> dict:
     return metrics
 
 
-def _improvements(tracking: dict) -> dict:
+def improvements_vs_naive(tracking: dict) -> dict:
     """Percent change of mean and max error of each controller against the naive MPC."""
     if "naive" not in tracking:
         return {}

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from cellbot.dashboard.frame_stream import candidates
 from cellbot.rig import VisionSettings
 from cellbot.sim.camera import MicroscopeRenderer
 from cellbot.sim.scenario import load_default, with_obstacle_cells
@@ -177,7 +178,10 @@ def test_acquisition_finds_the_cellbot_in_a_frame_darkened_towards_a_corner(seed
     )
     renderer = MicroscopeRenderer(dataclasses.replace(base, camera=camera), seed=seed)
     robot_um = (7.0, 7.0)
-    track = tracker().update(renderer.render(robot_um))
+    frame = renderer.render(robot_um)
+    track = tracker().update(frame)
     x_px, y_px = renderer.stage_to_pixel(robot_um)
     assert track.found and track.searched == "full"
     assert np.hypot(track.x_px - x_px, track.y_px - y_px) < 0.5
+    best = candidates(frame, tracker().detector)[0]  # the dashboard's list to pick from, the same rule
+    assert np.hypot(best["x_px"] - x_px, best["y_px"] - y_px) < 4.0
