@@ -275,9 +275,12 @@ def test_camera_node_sends_windows_around_what_vision_tracks(rig, tmp_path):
         np.testing.assert_array_equal(
             frame.pixels, image[frame.roi_y : frame.roi_y + 256, frame.roi_x : frame.roi_x + 256]
         )
-    seqs = [f.seq for f in received]
-    runs = np.diff([s for s, f in zip(seqs, received) if f.pixels.shape == SHAPE])
-    assert len(runs) and runs.max() <= 5  # a whole frame at least every full_frame_every frames
+    # a whole frame at least every full_frame_every frames sent: judged between whole frames with every
+    # frame in between received (on a loaded machine the bus may drop one, a whole frame too)
+    seqs = {f.seq for f in received}
+    whole = [f.seq for f in received if f.pixels.shape == SHAPE]
+    runs = [b - a for a, b in zip(whole, whole[1:]) if seqs >= set(range(a, b))]
+    assert len(runs) >= 5 and max(runs) <= 5, (whole, sorted(seqs))
 
 
 def two_cellbots(a_xy, b_xy) -> np.ndarray:
