@@ -107,6 +107,7 @@ class Stack:
         scenario = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera, **CAMERA))
         self.sim = SimulatedRig.from_scenario(scenario, firmware="python", seed=seed)
         self._frame_pub = None
+        self._frames_published = 0
         self.runner = RealTimeRunner(self.sim, frame_period_s=0.1, on_frame=self._publish_frame)
         cam = scenario.camera
         table = {
@@ -169,8 +170,15 @@ class Stack:
             raise AssertionError(f"{exc}; `cellbot up` log:\n{self.log()}") from None
 
     def log(self) -> str:
+        """The end of `cellbot up`'s log, and what the simulator in this process did (a stack that never
+        sees the cellbot may have had no frames)."""
         self._log.flush()
-        return self.log_path.read_text()[-4000:]
+        state = self.driver.state
+        return (
+            f"{self.log_path.read_text()[-4000:]}\n(this process: the simulator rendered "
+            f"{self.runner.frames_rendered} frames and published {self._frames_published}; the driver is "
+            f"{getattr(state, 'name', state)})"
+        )
 
     def close(self) -> None:
         """Stop `cellbot up` (SIGTERM, then SIGKILL for its whole process group), the bus and the rig."""
@@ -198,6 +206,7 @@ class Stack:
     def _publish_frame(self, pixels, t_ns: int) -> None:
         if self._frame_pub is not None:
             self._frame_pub.put(Frame(t_ns=t_ns, seq=0, pixels=pixels))
+            self._frames_published += 1
 
     def _died(self) -> bool:
         if self.up.poll() is not None:
@@ -265,6 +274,11 @@ def simulated_rig_up(
         wait_for(lambda: Stack._listening(port) or up.poll() is not None, STARTUP_TIMEOUT_S, "the router")
         rig: RigConfig = load_rig(rig_file)
         yield rig
+    except AssertionError as exc:  # the stack's side of a failure: the end of its log
+        log.flush()
+        raise AssertionError(
+            f"{exc}; `cellbot up` log:\n{(tmp_path / 'up.log').read_text()[-4000:]}"
+        ) from None
     finally:
         stop_up(up)
         log.close()
