@@ -254,8 +254,10 @@ def _true_position_stats(runs: list[dict], label: str) -> dict:
         return {}
     truth = [e["tracking_true_position"][label] for e in runs]
     stats = {key: _spread([t[key] for t in truth]) for key in ("mean_error_um", "max_error_um")}
+    if label == "naive":
+        return stats
     changes = [improvements_vs_naive(e["tracking_true_position"]) for e in runs]
-    if label != "naive" and all(label in c for c in changes):
+    if all(label in c for c in changes):
         for key in ("mean_error_pct", "max_error_pct"):
             stats[f"{key}_vs_naive"] = _spread([c[label][key] for c in changes])
     return stats

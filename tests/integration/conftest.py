@@ -94,6 +94,11 @@ def child_pids(parent: int) -> dict[int, str]:
     return out
 
 
+def log_tail(path: Path) -> str:
+    """The end of a `cellbot up` log, for a failure message."""
+    return path.read_text()[-4000:]
+
+
 class Stack:
     """A simulated rig in this process and `cellbot up` in a child process group."""
 
@@ -175,7 +180,7 @@ class Stack:
         self._log.flush()
         state = self.driver.state
         return (
-            f"{self.log_path.read_text()[-4000:]}\n(this process: the simulator rendered "
+            f"{log_tail(self.log_path)}\n(this process: the simulator rendered "
             f"{self.runner.frames_rendered} frames and published {self._frames_published}; the driver is "
             f"{getattr(state, 'name', state)})"
         )
@@ -276,9 +281,7 @@ def simulated_rig_up(
         yield rig
     except AssertionError as exc:  # the stack's side of a failure: the end of its log
         log.flush()
-        raise AssertionError(
-            f"{exc}; `cellbot up` log:\n{(tmp_path / 'up.log').read_text()[-4000:]}"
-        ) from None
+        raise AssertionError(f"{exc}; `cellbot up` log:\n{log_tail(tmp_path / 'up.log')}") from None
     finally:
         stop_up(up)
         log.close()

@@ -179,9 +179,11 @@ def test_acquisition_finds_the_cellbot_in_a_frame_darkened_towards_a_corner(seed
     renderer = MicroscopeRenderer(dataclasses.replace(base, camera=camera), seed=seed)
     robot_um = (7.0, 7.0)
     frame = renderer.render(robot_um)
-    track = tracker().update(frame)
+    tr = tracker()
+    track = tr.update(frame)
     x_px, y_px = renderer.stage_to_pixel(robot_um)
     assert track.found and track.searched == "full"
     assert np.hypot(track.x_px - x_px, track.y_px - y_px) < 0.5
-    best = candidates(frame, tracker().detector)[0]  # the dashboard's list to pick from, the same rule
+    # the dashboard's list to pick from, by the same rule
+    best = candidates(frame, tr.detector, local_mean_px=tr.roi_px)[0]
     assert np.hypot(best["x_px"] - x_px, best["y_px"] - y_px) < 4.0
